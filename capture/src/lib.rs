@@ -1,0 +1,4 @@
+//! Photons to 2-D: frame sources (synthetic, replay, V4L2 behind the `v4l` feature), the
+//! frame wire types shared with the fusion stage, and 2-D marker detection.
+//!
+//! Depends only on the geometry crate (`triangulate`) for the camera model.

@@ -1,0 +1,5 @@
+//! The Ocellus runtime: iceoryx2 services and the 3-D/command wire types, fusion, tracker,
+//! servo runner, sim world, recorder, supervisor, configuration, metrics and the CLI
+//! subcommands that the `ocellus` binary dispatches to.
+
+pub mod offline_triangulate;
