@@ -2,3 +2,7 @@
 //! frame wire types shared with the fusion stage, and 2-D marker detection.
 //!
 //! Depends only on the geometry crate (`triangulate`) for the camera model.
+
+pub mod detect;
+pub mod image;
+pub mod synthetic;
