@@ -1,1 +1,624 @@
-//! (in progress)
+//! N-view linear triangulation (DLT), Hartley-normalised, by homogeneous least squares.
+//!
+//! Each view `i` with normalised projection matrix `P_i = [R_i | t_i]` and undistorted
+//! normalised image point `(x_i, y_i)` gives two rows of `A X = 0`:
+//!
+//! ```text
+//! x_i · p3ᵀ − p1ᵀ
+//! y_i · p3ᵀ − p2ᵀ
+//! ```
+//!
+//! Conditioning (Hartley & Zisserman §4.4, applied to triangulation): image points are in
+//! normalised coordinates (`K⁻¹` applied, i.e. the per-view image normalisation), the world
+//! is translated to the centroid of the camera centres and scaled so their RMS distance
+//! from it is √3, and every row of `A` is scaled to unit length before the per-view weight
+//! is applied. The solution is the eigenvector of the 4×4 normal matrix `AᵀA` for its
+//! smallest eigenvalue — the same right singular vector the SVD of `A` gives; the normal
+//! matrix is cheaper for 2–16 views and, after normalisation, equally accurate (see
+//! `benches/triangulate.rs`, which measures both; [`dlt_svd`] is kept as the reference).
+//!
+//! Degenerate cases never produce NaN: fewer than two views is `Ok(None)`; non-finite
+//! input, bad weights, rays that are nearly parallel, a solution at infinity, or a solution
+//! behind a camera is a typed [`DltError`].
+
+use arrayvec::ArrayVec;
+use nalgebra::{
+    Matrix3x4, Matrix4, Point2, Point3, SMatrix, SymmetricEigen, Vector2, Vector3, Vector4,
+};
+
+use crate::camera::{CameraError, CameraModel};
+
+/// Most views one point may be triangulated from.
+pub const MAX_VIEWS: usize = 16;
+
+/// Default smallest angle between two rays of a point (1°): below it depth is worse than
+/// ~57× the lateral error, which is no 3-D point worth reporting.
+pub const DEFAULT_MIN_RAY_ANGLE_RAD: f64 = 1.0 * std::f64::consts::PI / 180.0;
+
+/// One view of a point on normalised coordinates.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct NormalisedView {
+    /// `[R | t]` of the camera (world→camera).
+    pub pose: Matrix3x4<f64>,
+    /// The undistorted normalised image point `(X/Z, Y/Z)`.
+    pub point: Vector2<f64>,
+    /// Relative weight of this view (> 0; 1 for equal weights).
+    pub weight: f64,
+}
+
+/// Options of [`dlt`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DltOptions {
+    /// Smallest accepted angle between the two most divergent rays, radians.
+    pub min_ray_angle_rad: f64,
+}
+
+impl Default for DltOptions {
+    fn default() -> Self {
+        DltOptions {
+            min_ray_angle_rad: DEFAULT_MIN_RAY_ANGLE_RAD,
+        }
+    }
+}
+
+/// A linearly triangulated point.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DltPoint {
+    /// The point, world frame.
+    pub point: Point3<f64>,
+    /// Conditioning figure `σ₄ / σ₃` of the normalised system: 0 for a perfectly
+    /// determined point, tending to 1 as the point becomes undetermined (nearly parallel
+    /// rays); grows with noise too.
+    pub ambiguity: f64,
+    /// Largest angle between any two of the point's rays, radians.
+    pub max_ray_angle_rad: f64,
+}
+
+/// Why a point could not be triangulated.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum DltError {
+    /// More than [`MAX_VIEWS`] views.
+    #[error("{views} views given; at most {MAX_VIEWS} are supported")]
+    TooManyViews {
+        /// Number of views.
+        views: usize,
+    },
+    /// A view's image point or pose is NaN or infinite.
+    #[error("view {view}: non-finite image point or pose")]
+    NonFinite {
+        /// Index of the view.
+        view: usize,
+    },
+    /// A weight is not finite and positive.
+    #[error("view {view}: weight {weight} must be finite and positive")]
+    InvalidWeight {
+        /// Index of the view.
+        view: usize,
+        /// The weight.
+        weight: f64,
+    },
+    /// The rays are nearly parallel.
+    #[error(
+        "rays are nearly parallel: the widest pair meets at {angle_deg:.4}°, below \
+         {min_deg:.4}°"
+    )]
+    ParallelRays {
+        /// The largest ray angle, degrees.
+        angle_deg: f64,
+        /// The threshold, degrees.
+        min_deg: f64,
+    },
+    /// The homogeneous solution is at infinity.
+    #[error("the solution lies at infinity (rays do not converge)")]
+    AtInfinity,
+    /// The solution lies behind one of the cameras.
+    #[error("view {view}: the triangulated point lies behind the camera (depth {depth})")]
+    BehindCamera {
+        /// Index of the view.
+        view: usize,
+        /// Depth in that camera's frame.
+        depth: f64,
+    },
+    /// An observation could not be undistorted.
+    #[error("view {view}: {source}")]
+    Camera {
+        /// Index of the view.
+        view: usize,
+        /// Why.
+        source: CameraError,
+    },
+}
+
+/// Stacked, normalised system: 2 rows per view.
+struct System {
+    rows: ArrayVec<Vector4<f64>, { 2 * MAX_VIEWS }>,
+    /// Maps normalised homogeneous world coordinates back: `X = X'/s + c`.
+    centroid: Vector3<f64>,
+    scale: f64,
+    max_ray_angle_rad: f64,
+}
+
+fn build_system(views: &[NormalisedView], opts: &DltOptions) -> Result<Option<System>, DltError> {
+    if views.len() > MAX_VIEWS {
+        return Err(DltError::TooManyViews { views: views.len() });
+    }
+    if views.len() < 2 {
+        return Ok(None);
+    }
+    // Validate, collect camera centres and world rays.
+    let mut centres: ArrayVec<Vector3<f64>, MAX_VIEWS> = ArrayVec::new();
+    let mut rays: ArrayVec<Vector3<f64>, MAX_VIEWS> = ArrayVec::new();
+    for (i, v) in views.iter().enumerate() {
+        if !(v.point.x.is_finite() && v.point.y.is_finite() && v.pose.iter().all(|e| e.is_finite()))
+        {
+            return Err(DltError::NonFinite { view: i });
+        }
+        if !(v.weight.is_finite() && v.weight > 0.0) {
+            return Err(DltError::InvalidWeight {
+                view: i,
+                weight: v.weight,
+            });
+        }
+        let r = v.pose.fixed_view::<3, 3>(0, 0);
+        let t = v.pose.fixed_view::<3, 1>(0, 3);
+        centres.push(-(r.transpose() * t));
+        let d = r.transpose() * Vector3::new(v.point.x, v.point.y, 1.0);
+        rays.push(d.normalize());
+    }
+    // Widest ray pair; rays from the same centre never count as parallax.
+    let mut max_angle: f64 = 0.0;
+    for i in 0..rays.len() {
+        for j in (i + 1)..rays.len() {
+            let cross = rays[i].cross(&rays[j]).norm();
+            let dot = rays[i].dot(&rays[j]);
+            max_angle = max_angle.max(cross.atan2(dot));
+        }
+    }
+    if !(max_angle >= opts.min_ray_angle_rad) {
+        return Err(DltError::ParallelRays {
+            angle_deg: max_angle.to_degrees(),
+            min_deg: opts.min_ray_angle_rad.to_degrees(),
+        });
+    }
+    let n = centres.len() as f64;
+    let centroid = centres.iter().sum::<Vector3<f64>>() / n;
+    let rms = (centres
+        .iter()
+        .map(|c| (c - centroid).norm_squared())
+        .sum::<f64>()
+        / n)
+        .sqrt();
+    // All centres coincide only for a degenerate rig; keep scale 1 then.
+    let scale = if rms > 0.0 { 3f64.sqrt() / rms } else { 1.0 };
+    let mut rows = ArrayVec::new();
+    for v in views {
+        // P' = P · T⁻¹ with T⁻¹ = [[I/s, c], [0, 1]]: columns 0..3 scale by 1/s, the last
+        // becomes R c + t.
+        let r = v.pose.fixed_view::<3, 3>(0, 0);
+        let t = v.pose.fixed_view::<3, 1>(0, 3);
+        let last = r * centroid + t;
+        let p = |k: usize| {
+            Vector4::new(
+                r[(k, 0)] / scale,
+                r[(k, 1)] / scale,
+                r[(k, 2)] / scale,
+                last[k],
+            )
+        };
+        let (p1, p2, p3) = (p(0), p(1), p(2));
+        for row in [p3 * v.point.x - p1, p3 * v.point.y - p2] {
+            let norm = row.norm();
+            // A zero row would mean a degenerate pose; it carries no constraint.
+            if norm > 0.0 {
+                rows.push(row * (v.weight / norm));
+            }
+        }
+    }
+    Ok(Some(System {
+        rows,
+        centroid,
+        scale,
+        max_ray_angle_rad: max_angle,
+    }))
+}
+
+fn finish(
+    sys: &System,
+    x: Vector4<f64>,
+    ambiguity: f64,
+    views: &[NormalisedView],
+) -> Result<DltPoint, DltError> {
+    let w = x.w;
+    let norm = x.norm();
+    if !(w.abs() > 1e-12 * norm) {
+        return Err(DltError::AtInfinity);
+    }
+    let xn = Vector3::new(x.x, x.y, x.z) / w;
+    let point = Point3::from(xn / sys.scale + sys.centroid);
+    if !point.coords.iter().all(|v| v.is_finite()) {
+        return Err(DltError::AtInfinity);
+    }
+    for (i, v) in views.iter().enumerate() {
+        let depth = (v.pose * point.to_homogeneous()).z;
+        if !(depth > 0.0) {
+            return Err(DltError::BehindCamera { view: i, depth });
+        }
+    }
+    Ok(DltPoint {
+        point,
+        ambiguity,
+        max_ray_angle_rad: sys.max_ray_angle_rad,
+    })
+}
+
+/// Triangulates one point from 2–[`MAX_VIEWS`] views by the normal-matrix eigenvector.
+///
+/// `Ok(None)` for fewer than two views; errors as documented on [`DltError`].
+pub fn dlt(views: &[NormalisedView], opts: &DltOptions) -> Result<Option<DltPoint>, DltError> {
+    let Some(sys) = build_system(views, opts)? else {
+        return Ok(None);
+    };
+    let mut ata = Matrix4::zeros();
+    for r in &sys.rows {
+        ata += r * r.transpose();
+    }
+    let eig = SymmetricEigen::new(ata);
+    // Eigenvalues are σ²; sort to find the two smallest.
+    let mut idx = [0usize, 1, 2, 3];
+    idx.sort_by(|&a, &b| eig.eigenvalues[a].total_cmp(&eig.eigenvalues[b]));
+    let (l4, l3) = (
+        eig.eigenvalues[idx[0]].max(0.0),
+        eig.eigenvalues[idx[1]].max(0.0),
+    );
+    let ambiguity = if l3 > 0.0 { (l4 / l3).sqrt() } else { 1.0 };
+    let x = eig.eigenvectors.column(idx[0]).into_owned();
+    finish(&sys, x, ambiguity, views).map(Some)
+}
+
+/// The same triangulation by the SVD of the stacked `2N × 4` system: the reference
+/// implementation [`dlt`] is measured against.
+pub fn dlt_svd(views: &[NormalisedView], opts: &DltOptions) -> Result<Option<DltPoint>, DltError> {
+    let Some(sys) = build_system(views, opts)? else {
+        return Ok(None);
+    };
+    // Pad to a fixed 32×4 matrix: zero rows do not change the right singular vectors.
+    let mut a = SMatrix::<f64, { 2 * MAX_VIEWS }, 4>::zeros();
+    for (i, r) in sys.rows.iter().enumerate() {
+        a.set_row(i, &r.transpose());
+    }
+    let svd = a.svd(false, true);
+    let Some(v_t) = svd.v_t else {
+        return Err(DltError::AtInfinity);
+    };
+    let mut idx = [0usize, 1, 2, 3];
+    idx.sort_by(|&a, &b| svd.singular_values[a].total_cmp(&svd.singular_values[b]));
+    let (s4, s3) = (svd.singular_values[idx[0]], svd.singular_values[idx[1]]);
+    let ambiguity = if s3 > 0.0 { s4 / s3 } else { 1.0 };
+    let x = v_t.row(idx[0]).transpose();
+    finish(&sys, x, ambiguity, views).map(Some)
+}
+
+/// One raw observation for [`triangulate_pixels`].
+#[derive(Debug, Clone, Copy)]
+pub struct PixelObservation<'a> {
+    /// The camera that saw it.
+    pub camera: &'a CameraModel,
+    /// Raw (distorted) pixel.
+    pub pixel: Point2<f64>,
+    /// Relative weight (> 0).
+    pub weight: f64,
+}
+
+/// A point triangulated from raw pixels, with its reprojection errors.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Triangulation {
+    /// The point, world frame.
+    pub point: Point3<f64>,
+    /// Per-view reprojection error, pixels (through the full lens model), in input order.
+    pub errors_px: ArrayVec<f64, MAX_VIEWS>,
+    /// RMS of `errors_px`.
+    pub rms_px: f64,
+    /// Conditioning figure of the linear solve (see [`DltPoint::ambiguity`]).
+    pub ambiguity: f64,
+    /// Largest angle between two rays, radians.
+    pub max_ray_angle_rad: f64,
+}
+
+/// Undistorts each observation, triangulates linearly and reports reprojection errors in
+/// pixels through the full lens model.
+pub fn triangulate_pixels(
+    observations: &[PixelObservation<'_>],
+    opts: &DltOptions,
+) -> Result<Option<Triangulation>, DltError> {
+    if observations.len() > MAX_VIEWS {
+        return Err(DltError::TooManyViews {
+            views: observations.len(),
+        });
+    }
+    let mut views: ArrayVec<NormalisedView, MAX_VIEWS> = ArrayVec::new();
+    for (i, o) in observations.iter().enumerate() {
+        let point = o
+            .camera
+            .undistort(o.pixel)
+            .map_err(|source| DltError::Camera { view: i, source })?;
+        views.push(NormalisedView {
+            pose: o.camera.pose().matrix3x4(),
+            point,
+            weight: o.weight,
+        });
+    }
+    let Some(p) = dlt(&views, opts)? else {
+        return Ok(None);
+    };
+    Ok(Some(with_errors(
+        observations,
+        p.point,
+        p.ambiguity,
+        p.max_ray_angle_rad,
+    )?))
+}
+
+/// Builds a [`Triangulation`] for `point`, computing per-view pixel errors.
+pub fn with_errors(
+    observations: &[PixelObservation<'_>],
+    point: Point3<f64>,
+    ambiguity: f64,
+    max_ray_angle_rad: f64,
+) -> Result<Triangulation, DltError> {
+    let mut errors_px = ArrayVec::new();
+    let mut sum_sq = 0.0;
+    for (i, o) in observations.iter().enumerate() {
+        let px = o
+            .camera
+            .project(&point)
+            .map_err(|source| DltError::Camera { view: i, source })?;
+        let e = (px - o.pixel).norm();
+        sum_sq += e * e;
+        errors_px.push(e);
+    }
+    let rms_px = (sum_sq / observations.len().max(1) as f64).sqrt();
+    Ok(Triangulation {
+        point,
+        errors_px,
+        rms_px,
+        ambiguity,
+        max_ray_angle_rad,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::camera::{Intrinsics, Pose};
+    use crate::distortion::Distortion;
+    use nalgebra::Rotation3;
+    use proptest::prelude::*;
+
+    /// A camera at `centre` looking at `target` (y-down image, world z up).
+    pub(crate) fn look_at(name: &str, centre: Point3<f64>, target: Point3<f64>) -> CameraModel {
+        let z = (target - centre).normalize();
+        let up = Vector3::z();
+        let x = z.cross(&up).normalize();
+        let y = z.cross(&x);
+        let r = Rotation3::from_matrix_unchecked(nalgebra::Matrix3::from_rows(&[
+            x.transpose(),
+            y.transpose(),
+            z.transpose(),
+        ]));
+        CameraModel::new(
+            name,
+            (640, 480),
+            Intrinsics::new(600.0, 600.0, 319.5, 239.5, 0.0).unwrap(),
+            Distortion::from_opencv([-0.2, 0.04, 0.0005, -0.0005, 0.0]),
+            Pose::from_centre(r, centre).unwrap(),
+        )
+        .unwrap()
+    }
+
+    fn rig(n: usize) -> Vec<CameraModel> {
+        (0..n)
+            .map(|i| {
+                let a = i as f64 * std::f64::consts::TAU / n as f64 + 0.3;
+                look_at(
+                    &format!("cam{i}"),
+                    Point3::new(2.5 * a.cos(), 2.5 * a.sin(), 1.8 + 0.1 * i as f64),
+                    Point3::new(0.0, 0.0, 0.8),
+                )
+            })
+            .collect()
+    }
+
+    fn views_of(cams: &[CameraModel], p: &Point3<f64>) -> Vec<NormalisedView> {
+        cams.iter()
+            .map(|c| {
+                let pc = c.pose().to_camera(p);
+                NormalisedView {
+                    pose: c.pose().matrix3x4(),
+                    point: Vector2::new(pc.x / pc.z, pc.y / pc.z),
+                    weight: 1.0,
+                }
+            })
+            .collect()
+    }
+
+    #[test]
+    fn two_view_hand_computed_case() {
+        // Cameras at x = 0 and x = 1 looking down +Z: the point (0.5, 0.2, 4) is seen at
+        // x = 0.125 and x = −0.125, y = 0.05 in both.
+        let v = |tx: f64, x: f64| NormalisedView {
+            pose: Pose::from_rodrigues(Vector3::zeros(), Vector3::new(tx, 0.0, 0.0))
+                .unwrap()
+                .matrix3x4(),
+            point: Vector2::new(x, 0.05),
+            weight: 1.0,
+        };
+        let p = dlt(&[v(0.0, 0.125), v(-1.0, -0.125)], &DltOptions::default())
+            .unwrap()
+            .unwrap();
+        assert!(
+            (p.point - Point3::new(0.5, 0.2, 4.0)).norm() < 1e-12,
+            "{p:?}"
+        );
+        assert!(p.ambiguity < 1e-6);
+        // cos θ = (−0.125² + 0.05² + 1) / (0.125² + 0.05² + 1).
+        let cos = (1.0 - 0.015625 + 0.0025) / (1.0 + 0.015625 + 0.0025);
+        assert!((p.max_ray_angle_rad - f64::acos(cos)).abs() < 1e-12);
+    }
+
+    #[test]
+    fn exact_projections_return_the_point_for_2_3_4_and_16_views() {
+        for n in [2, 3, 4, 16] {
+            let cams = rig(n);
+            let p = Point3::new(0.31, -0.22, 0.93);
+            let views = views_of(&cams, &p);
+            for solver in [dlt, dlt_svd] {
+                let got = solver(&views, &DltOptions::default()).unwrap().unwrap();
+                let rel = (got.point - p).norm() / p.coords.norm();
+                assert!(rel < 1e-9, "{n} views: relative error {rel}");
+            }
+        }
+    }
+
+    #[test]
+    fn degenerate_inputs_are_typed_never_nan() {
+        let cams = rig(3);
+        let p = Point3::new(0.1, 0.1, 0.8);
+        let views = views_of(&cams, &p);
+        let o = DltOptions::default();
+        assert_eq!(dlt(&views[..1], &o).unwrap(), None);
+        assert_eq!(dlt(&[], &o).unwrap(), None);
+        let mut bad = views.clone();
+        bad[1].point.x = f64::NAN;
+        assert_eq!(dlt(&bad, &o), Err(DltError::NonFinite { view: 1 }));
+        let mut bad = views.clone();
+        bad[2].weight = 0.0;
+        assert!(matches!(
+            dlt(&bad, &o),
+            Err(DltError::InvalidWeight { view: 2, .. })
+        ));
+        let many = vec![views[0]; MAX_VIEWS + 1];
+        assert!(matches!(dlt(&many, &o), Err(DltError::TooManyViews { .. })));
+        // The same camera twice: parallel rays.
+        assert!(matches!(
+            dlt(&[views[0], views[0]], &o),
+            Err(DltError::ParallelRays { .. })
+        ));
+        // Two cameras 1 mm apart looking at a point 3 m away: ~0.02°.
+        let a = Pose::from_rodrigues(Vector3::zeros(), Vector3::zeros()).unwrap();
+        let b = Pose::from_rodrigues(Vector3::zeros(), Vector3::new(-0.001, 0.0, 0.0)).unwrap();
+        let vv = [
+            NormalisedView {
+                pose: a.matrix3x4(),
+                point: Vector2::new(0.0, 0.0),
+                weight: 1.0,
+            },
+            NormalisedView {
+                pose: b.matrix3x4(),
+                point: Vector2::new(-0.001 / 3.0, 0.0),
+                weight: 1.0,
+            },
+        ];
+        assert!(matches!(dlt(&vv, &o), Err(DltError::ParallelRays { .. })));
+    }
+
+    #[test]
+    fn point_behind_a_camera_is_an_error() {
+        // Two cameras facing each other along x; observations consistent with a point
+        // *behind* camera 0 (between would be fine).
+        let a = Pose::from_centre(Rotation3::identity(), Point3::new(0.0, 0.0, 0.0)).unwrap();
+        let b = Pose::from_centre(
+            Rotation3::from_axis_angle(&Vector3::y_axis(), 0.3),
+            Point3::new(1.0, 0.0, 0.0),
+        )
+        .unwrap();
+        let p = Point3::new(0.2, 0.1, -3.0);
+        let view = |pose: &Pose| {
+            let pc = pose.to_camera(&p);
+            NormalisedView {
+                pose: pose.matrix3x4(),
+                point: Vector2::new(pc.x / pc.z, pc.y / pc.z),
+                weight: 1.0,
+            }
+        };
+        let r = dlt(&[view(&a), view(&b)], &DltOptions::default());
+        assert!(matches!(r, Err(DltError::BehindCamera { .. })), "{r:?}");
+    }
+
+    #[test]
+    fn weights_pull_towards_the_trusted_view() {
+        let cams = rig(3);
+        let p = Point3::new(0.0, 0.2, 0.7);
+        let mut views = views_of(&cams, &p);
+        views[2].point.x += 0.01; // a bad observation
+        let equal = dlt(&views, &DltOptions::default()).unwrap().unwrap();
+        views[2].weight = 0.01;
+        let weighted = dlt(&views, &DltOptions::default()).unwrap().unwrap();
+        assert!((weighted.point - p).norm() < 0.2 * (equal.point - p).norm());
+    }
+
+    #[test]
+    fn noisy_rigs_error_scales_with_noise() {
+        // Deterministic pseudo-noise: 0.2 px on 2, 3 and 4 cameras; 3-D error must be of
+        // the order noise × depth / f ≈ 0.2 × 2.5 / 600 ≈ 0.8 mm and shrink with views.
+        let mut state = 0x2545F4914F6CDD1Du64;
+        let mut gauss = || {
+            let mut u = || {
+                state ^= state << 13;
+                state ^= state >> 7;
+                state ^= state << 17;
+                (state >> 11) as f64 / (1u64 << 53) as f64
+            };
+            let (a, b) = (u().max(1e-300), u());
+            (-2.0 * a.ln()).sqrt() * (std::f64::consts::TAU * b).cos()
+        };
+        let mut rms = Vec::new();
+        for n in [2, 3, 4] {
+            let cams = rig(n);
+            let mut sum = 0.0;
+            let trials = 300;
+            for k in 0..trials {
+                let p = Point3::new(
+                    0.3 * (k as f64 * 0.7).sin(),
+                    0.3 * (k as f64 * 1.3).cos(),
+                    0.8 + 0.2 * (k as f64 * 0.4).sin(),
+                );
+                let obs: Vec<_> = cams
+                    .iter()
+                    .map(|c| {
+                        let px = c.project(&p).unwrap();
+                        PixelObservation {
+                            camera: c,
+                            pixel: px + nalgebra::Vector2::new(0.2 * gauss(), 0.2 * gauss()),
+                            weight: 1.0,
+                        }
+                    })
+                    .collect();
+                let t = triangulate_pixels(&obs, &DltOptions::default())
+                    .unwrap()
+                    .unwrap();
+                sum += (t.point - p).norm_squared();
+                assert!(t.rms_px < 1.5, "reprojection rms {}", t.rms_px);
+            }
+            rms.push((sum / trials as f64).sqrt());
+        }
+        assert!(rms[0] < 2.0e-3 && rms[0] > 1e-4, "2-view RMS {} m", rms[0]);
+        assert!(rms[2] < rms[0], "more views must help: {rms:?}");
+    }
+
+    proptest! {
+        #[test]
+        fn dlt_of_exact_projections_is_exact(
+            x in -0.8f64..0.8, y in -0.8f64..0.8, z in 0.2f64..1.6, n in 2usize..6
+        ) {
+            let cams = rig(n);
+            let p = Point3::new(x, y, z);
+            let got = dlt(&views_of(&cams, &p), &DltOptions::default()).unwrap().unwrap();
+            prop_assert!((got.point - p).norm() <= 1e-9 * p.coords.norm().max(1.0));
+            // And from raw distorted pixels, reprojection ≈ 0.
+            let obs: Vec<_> = cams.iter().map(|c| PixelObservation {
+                camera: c, pixel: c.project(&p).unwrap(), weight: 1.0 }).collect();
+            let t = triangulate_pixels(&obs, &DltOptions::default()).unwrap().unwrap();
+            prop_assert!(t.rms_px < 1e-6);
+        }
+    }
+}
