@@ -1,1 +1,819 @@
-//! (in progress)
+//! Cross-camera correspondence of identical markers.
+//!
+//! Markers are identical dots: which detection in camera A is which in camera B is
+//! unknown, detections may be false (reflections) and markers may be occluded. Given one
+//! list of raw-pixel detections per camera, [`Matcher::solve`] returns 3-D points, each with
+//! the `(camera, detection)` pairs it used:
+//!
+//! 1. Every detection is undistorted once (detections outside the lens model's valid
+//!    region are skipped and counted).
+//! 2. **Epipolar gate**: for each camera pair, detection pairs whose epipolar distance is
+//!    below `epipolar_gate_px` seed a two-view hypothesis (DLT).
+//! 3. **Hypotheses over camera subsets**: each seed is projected into every other camera
+//!    and takes the nearest detection within `reprojection_gate_px`; the grown set is
+//!    re-triangulated and views whose reprojection error exceeds `max_error_px` are
+//!    dropped, worst first, while two remain. Identical view sets are merged.
+//! 4. **Greedy assignment, best first**: hypotheses are ranked by number of views (more is
+//!    better), then by RMS reprojection error; a hypothesis is accepted when none of its
+//!    detections is taken, and each detection is used at most once.
+//! 5. **Ghosts**: a two-view point that projects in front of, and inside the image of,
+//!    `max_unexplained_views` or more other cameras that saw nothing near it is rejected;
+//!    so is any point with a view error above `max_error_px`, and, when a tracking volume
+//!    is given, any point outside it.
+//!
+//! Output order is deterministic: by the first `(camera, detection)` pair of each point.
+//! After warm-up [`Matcher::solve`] allocates nothing (its buffers are reused).
+
+use arrayvec::ArrayVec;
+use nalgebra::{Matrix3, Point2, Vector2, Vector3};
+
+use crate::camera::{CameraError, CameraModel};
+use crate::dlt::{self, DltOptions, MAX_VIEWS, NormalisedView, PixelObservation, Triangulation};
+
+/// Index of "no detection".
+const NONE: u16 = u16::MAX;
+
+/// Most detections one camera may contribute per frame.
+pub const MAX_DETECTIONS_PER_CAMERA: usize = 4096;
+
+/// Options of the matcher.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CorrespondenceOptions {
+    /// Largest epipolar distance for a seed pair, pixels. 2 px: ~10σ of a 0.2 px detector
+    /// plus calibration error on a good rig.
+    pub epipolar_gate_px: f64,
+    /// Search radius around a hypothesis' projection in further cameras, pixels.
+    pub reprojection_gate_px: f64,
+    /// Largest per-view reprojection error kept in a point, pixels.
+    pub max_error_px: f64,
+    /// Fewest views a point needs (≥ 2).
+    pub min_views: usize,
+    /// A two-view point visible to at least this many other cameras that saw nothing near
+    /// it is taken for a ghost. 2: a marker seen by only two cameras while two more look
+    /// straight at it and see nothing is far likelier a ghost than doubly occluded.
+    pub max_unexplained_views: usize,
+    /// The tracking volume, if known: points outside it are ghosts. Two false detections
+    /// that happen to lie on each other's epipolar lines meet somewhere only those two
+    /// cameras see; a volume bound is the only geometric test left for them.
+    pub volume: Option<TrackingVolume>,
+    /// Options of the linear solve.
+    pub dlt: DltOptions,
+}
+
+/// An axis-aligned box in the world frame, in the calibration's unit.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TrackingVolume {
+    /// Minimum corner.
+    pub min: nalgebra::Point3<f64>,
+    /// Maximum corner.
+    pub max: nalgebra::Point3<f64>,
+}
+
+impl TrackingVolume {
+    /// Whether `p` lies inside (boundary included).
+    pub fn contains(&self, p: &nalgebra::Point3<f64>) -> bool {
+        (0..3).all(|k| p[k] >= self.min[k] && p[k] <= self.max[k])
+    }
+}
+
+impl Default for CorrespondenceOptions {
+    fn default() -> Self {
+        CorrespondenceOptions {
+            epipolar_gate_px: 2.0,
+            reprojection_gate_px: 3.0,
+            max_error_px: 2.0,
+            min_views: 2,
+            max_unexplained_views: 2,
+            volume: None,
+            dlt: DltOptions::default(),
+        }
+    }
+}
+
+/// Why correspondence could not run.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum CorrespondenceError {
+    /// Fewer than two cameras, or more than [`MAX_VIEWS`].
+    #[error("{cameras} cameras given; correspondence needs 2 to {MAX_VIEWS}")]
+    CameraCount {
+        /// Number of cameras.
+        cameras: usize,
+    },
+    /// An option is out of range.
+    #[error("option {field} = {value} is invalid: {reason}")]
+    InvalidOption {
+        /// Which option.
+        field: &'static str,
+        /// Its value.
+        value: f64,
+        /// Why.
+        reason: &'static str,
+    },
+    /// The number of detection lists differs from the number of cameras.
+    #[error("{lists} detection lists given for {cameras} cameras")]
+    ListCount {
+        /// Lists given.
+        lists: usize,
+        /// Cameras.
+        cameras: usize,
+    },
+    /// A camera has more detections than [`MAX_DETECTIONS_PER_CAMERA`].
+    #[error(
+        "camera '{camera}': {count} detections exceed the limit of {MAX_DETECTIONS_PER_CAMERA}"
+    )]
+    TooManyDetections {
+        /// Camera name.
+        camera: String,
+        /// Number of detections.
+        count: usize,
+    },
+    /// A detection is NaN or infinite.
+    #[error("camera '{camera}': detection {index} ({x}, {y}) is not finite")]
+    NonFiniteDetection {
+        /// Camera name.
+        camera: String,
+        /// Index in that camera's list.
+        index: usize,
+        /// x.
+        x: f64,
+        /// y.
+        y: f64,
+    },
+}
+
+/// A 3-D point found by correspondence.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MatchedPoint {
+    /// The point and its per-view reprojection errors (in `views` order).
+    pub triangulation: Triangulation,
+    /// `(camera index, detection index)` pairs, by ascending camera index.
+    pub views: ArrayVec<(u16, u16), MAX_VIEWS>,
+}
+
+/// What one [`Matcher::solve`] call saw, for diagnostics.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct MatchStats {
+    /// Detections outside their lens model's valid region (skipped).
+    pub undistort_failures: usize,
+    /// Seed pairs that passed the epipolar gate.
+    pub seeds: usize,
+    /// Distinct hypotheses after growing and merging.
+    pub hypotheses: usize,
+    /// Candidates rejected as ghosts or for their error.
+    pub rejected: usize,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Hypothesis {
+    /// Detection per camera, `NONE` where unused.
+    det: [u16; MAX_VIEWS],
+    n_views: u8,
+    rms_px: f64,
+}
+
+/// Essential matrix of a camera pair: `x_jᵀ E x_i = 0` for normalised points.
+#[derive(Debug, Clone, Copy)]
+struct Pair {
+    i: usize,
+    j: usize,
+    e: Matrix3<f64>,
+    /// Pixels per normalised unit in camera j (for the gate).
+    f_j: f64,
+}
+
+/// Reusable correspondence solver for one rig.
+#[derive(Debug, Clone)]
+pub struct Matcher {
+    cameras: Vec<CameraModel>,
+    poses: Vec<nalgebra::Matrix3x4<f64>>,
+    pairs: Vec<Pair>,
+    opts: CorrespondenceOptions,
+    /// Undistorted normalised detections per camera (`None` where undistortion failed).
+    norm: Vec<Vec<Option<Vector2<f64>>>>,
+    hyps: Vec<Hypothesis>,
+    used: Vec<Vec<bool>>,
+    stats: MatchStats,
+}
+
+fn skew(t: &Vector3<f64>) -> Matrix3<f64> {
+    Matrix3::new(0.0, -t.z, t.y, t.z, 0.0, -t.x, -t.y, t.x, 0.0)
+}
+
+impl Matcher {
+    /// A matcher for `cameras` (2 to [`MAX_VIEWS`]).
+    pub fn new(
+        cameras: &[CameraModel],
+        opts: CorrespondenceOptions,
+    ) -> Result<Self, CorrespondenceError> {
+        if cameras.len() < 2 || cameras.len() > MAX_VIEWS {
+            return Err(CorrespondenceError::CameraCount {
+                cameras: cameras.len(),
+            });
+        }
+        for (field, value) in [
+            ("epipolar_gate_px", opts.epipolar_gate_px),
+            ("reprojection_gate_px", opts.reprojection_gate_px),
+            ("max_error_px", opts.max_error_px),
+        ] {
+            if !(value.is_finite() && value > 0.0) {
+                return Err(CorrespondenceError::InvalidOption {
+                    field,
+                    value,
+                    reason: "must be finite and positive",
+                });
+            }
+        }
+        if let Some(v) = opts.volume {
+            for k in 0..3 {
+                if !(v.min[k].is_finite() && v.max[k].is_finite() && v.min[k] < v.max[k]) {
+                    return Err(CorrespondenceError::InvalidOption {
+                        field: "volume",
+                        value: v.max[k] - v.min[k],
+                        reason: "each axis needs finite min < max",
+                    });
+                }
+            }
+        }
+        if opts.min_views < 2 {
+            return Err(CorrespondenceError::InvalidOption {
+                field: "min_views",
+                value: opts.min_views as f64,
+                reason: "a point needs at least 2 views",
+            });
+        }
+        let mut pairs = Vec::new();
+        for i in 0..cameras.len() {
+            for j in (i + 1)..cameras.len() {
+                let (ri, ti) = (
+                    cameras[i].pose().rotation(),
+                    cameras[i].pose().translation(),
+                );
+                let (rj, tj) = (
+                    cameras[j].pose().rotation(),
+                    cameras[j].pose().translation(),
+                );
+                // x_j = R_ji x_i + t_ji with R_ji = R_j R_iᵀ, t_ji = t_j − R_ji t_i.
+                let r_ji = rj * ri.inverse();
+                let t_ji = tj - r_ji * ti;
+                let k = cameras[j].intrinsics();
+                pairs.push(Pair {
+                    i,
+                    j,
+                    e: skew(&t_ji) * r_ji.matrix(),
+                    f_j: 0.5 * (k.fx() + k.fy()),
+                });
+            }
+        }
+        Ok(Matcher {
+            poses: cameras.iter().map(|c| c.pose().matrix3x4()).collect(),
+            cameras: cameras.to_vec(),
+            pairs,
+            opts,
+            norm: vec![Vec::new(); cameras.len()],
+            hyps: Vec::new(),
+            used: vec![Vec::new(); cameras.len()],
+            stats: MatchStats::default(),
+        })
+    }
+
+    /// The rig's cameras.
+    pub fn cameras(&self) -> &[CameraModel] {
+        &self.cameras
+    }
+
+    /// The options.
+    pub fn options(&self) -> &CorrespondenceOptions {
+        &self.opts
+    }
+
+    /// Diagnostics of the last [`Matcher::solve`].
+    pub fn stats(&self) -> MatchStats {
+        self.stats
+    }
+
+    /// Matches `detections[c]` (raw pixels of camera `c`) across cameras and appends the
+    /// resulting 3-D points to `out` (cleared first).
+    pub fn solve<D: AsRef<[Point2<f64>]>>(
+        &mut self,
+        detections: &[D],
+        out: &mut Vec<MatchedPoint>,
+    ) -> Result<(), CorrespondenceError> {
+        out.clear();
+        self.stats = MatchStats::default();
+        let n_cams = self.cameras.len();
+        if detections.len() != n_cams {
+            return Err(CorrespondenceError::ListCount {
+                lists: detections.len(),
+                cameras: n_cams,
+            });
+        }
+        // 1. Undistort once.
+        for (c, dets) in detections.iter().enumerate() {
+            let dets = dets.as_ref();
+            let cam = &self.cameras[c];
+            if dets.len() > MAX_DETECTIONS_PER_CAMERA {
+                return Err(CorrespondenceError::TooManyDetections {
+                    camera: cam.name().to_owned(),
+                    count: dets.len(),
+                });
+            }
+            let norm = &mut self.norm[c];
+            norm.clear();
+            for (k, px) in dets.iter().enumerate() {
+                if !(px.x.is_finite() && px.y.is_finite()) {
+                    return Err(CorrespondenceError::NonFiniteDetection {
+                        camera: cam.name().to_owned(),
+                        index: k,
+                        x: px.x,
+                        y: px.y,
+                    });
+                }
+                match cam.undistort(*px) {
+                    Ok(n) => norm.push(Some(n)),
+                    Err(CameraError::Undistort { .. }) => {
+                        self.stats.undistort_failures += 1;
+                        norm.push(None);
+                    }
+                    Err(_) => norm.push(None),
+                }
+            }
+            let used = &mut self.used[c];
+            used.clear();
+            used.resize(dets.len(), false);
+        }
+
+        // 2–3. Seeds and hypotheses.
+        self.hyps.clear();
+        for p in 0..self.pairs.len() {
+            let Pair { i, j, e, f_j } = self.pairs[p];
+            for a in 0..self.norm[i].len() {
+                let Some(xa) = self.norm[i][a] else { continue };
+                let line = e * Vector3::new(xa.x, xa.y, 1.0);
+                let ln = (line.x * line.x + line.y * line.y).sqrt();
+                if !(ln > 0.0) {
+                    continue;
+                }
+                for b in 0..self.norm[j].len() {
+                    let Some(xb) = self.norm[j][b] else { continue };
+                    let dist_px = (line.x * xb.x + line.y * xb.y + line.z).abs() / ln * f_j;
+                    if dist_px > self.opts.epipolar_gate_px {
+                        continue;
+                    }
+                    self.stats.seeds += 1;
+                    let mut det = [NONE; MAX_VIEWS];
+                    det[i] = a as u16;
+                    det[j] = b as u16;
+                    if let Some(h) = self.grow(det, detections) {
+                        self.hyps.push(h);
+                    }
+                }
+            }
+        }
+        // Merge identical view sets, then rank.
+        self.hyps
+            .sort_unstable_by(|x, y| x.det.cmp(&y.det).then(x.rms_px.total_cmp(&y.rms_px)));
+        self.hyps.dedup_by(|x, y| x.det == y.det);
+        self.stats.hypotheses = self.hyps.len();
+        self.hyps.sort_by(|x, y| {
+            y.n_views
+                .cmp(&x.n_views)
+                .then(x.rms_px.total_cmp(&y.rms_px))
+                .then(x.det.cmp(&y.det))
+        });
+
+        // 4–5. Greedy assignment with ghost rejection.
+        for h in 0..self.hyps.len() {
+            let hyp = self.hyps[h];
+            let free =
+                (0..n_cams).all(|c| hyp.det[c] == NONE || !self.used[c][hyp.det[c] as usize]);
+            if !free {
+                continue;
+            }
+            let Some(point) = self.evaluate(&hyp.det, detections) else {
+                self.stats.rejected += 1;
+                continue;
+            };
+            if hyp.n_views == 2
+                && self.unexplained_views(&hyp.det, &point, detections)
+                    >= self.opts.max_unexplained_views
+            {
+                self.stats.rejected += 1;
+                continue;
+            }
+            let mut views = ArrayVec::new();
+            for c in 0..n_cams {
+                if hyp.det[c] != NONE {
+                    self.used[c][hyp.det[c] as usize] = true;
+                    views.push((c as u16, hyp.det[c]));
+                }
+            }
+            out.push(MatchedPoint {
+                triangulation: point,
+                views,
+            });
+        }
+        out.sort_by_key(|m| m.views[0]);
+        Ok(())
+    }
+
+    /// Triangulates the views in `det` from their normalised points.
+    fn linear(&self, det: &[u16; MAX_VIEWS]) -> Option<dlt::DltPoint> {
+        let mut views: ArrayVec<NormalisedView, MAX_VIEWS> = ArrayVec::new();
+        for (c, &d) in det.iter().enumerate().take(self.cameras.len()) {
+            if d != NONE {
+                views.push(NormalisedView {
+                    pose: self.poses[c],
+                    point: self.norm[c][d as usize]?,
+                    weight: 1.0,
+                });
+            }
+        }
+        dlt::dlt(&views, &self.opts.dlt).ok().flatten()
+    }
+
+    /// Full evaluation: DLT plus pixel reprojection errors; `None` when it fails the gates.
+    fn evaluate<D: AsRef<[Point2<f64>]>>(
+        &self,
+        det: &[u16; MAX_VIEWS],
+        detections: &[D],
+    ) -> Option<Triangulation> {
+        let p = self.linear(det)?;
+        let mut obs: ArrayVec<PixelObservation<'_>, MAX_VIEWS> = ArrayVec::new();
+        for (c, &d) in det.iter().enumerate().take(self.cameras.len()) {
+            if d != NONE {
+                obs.push(PixelObservation {
+                    camera: &self.cameras[c],
+                    pixel: detections[c].as_ref()[d as usize],
+                    weight: 1.0,
+                });
+            }
+        }
+        if let Some(v) = &self.opts.volume {
+            if !v.contains(&p.point) {
+                return None;
+            }
+        }
+        let t = dlt::with_errors(&obs, p.point, p.ambiguity, p.max_ray_angle_rad).ok()?;
+        let worst = t.errors_px.iter().copied().fold(0.0, f64::max);
+        (worst <= self.opts.max_error_px).then_some(t)
+    }
+
+    /// Grows a seed into a hypothesis over all cameras.
+    fn grow<D: AsRef<[Point2<f64>]>>(
+        &self,
+        mut det: [u16; MAX_VIEWS],
+        detections: &[D],
+    ) -> Option<Hypothesis> {
+        let seed = self.linear(&det)?;
+        for c in 0..self.cameras.len() {
+            if det[c] != NONE {
+                continue;
+            }
+            let Ok(px) = self.cameras[c].project(&seed.point) else {
+                continue;
+            };
+            let mut best = (self.opts.reprojection_gate_px, NONE);
+            for (k, d) in detections[c].as_ref().iter().enumerate() {
+                if self.norm[c][k].is_none() {
+                    continue;
+                }
+                let dist = (d - px).norm();
+                if dist <= best.0 {
+                    best = (dist, k as u16);
+                }
+            }
+            det[c] = best.1;
+        }
+        // Drop the worst view while any exceeds the error bound.
+        loop {
+            let n_views = det.iter().filter(|&&d| d != NONE).count();
+            if n_views < self.opts.min_views {
+                return None;
+            }
+            let p = self.linear(&det)?;
+            let mut worst = (0.0, usize::MAX);
+            let mut sum_sq = 0.0;
+            for c in 0..self.cameras.len() {
+                if det[c] == NONE {
+                    continue;
+                }
+                let err = match self.cameras[c].project(&p.point) {
+                    Ok(px) => (px - detections[c].as_ref()[det[c] as usize]).norm(),
+                    Err(_) => f64::INFINITY,
+                };
+                sum_sq += err * err;
+                if err > worst.0 {
+                    worst = (err, c);
+                }
+            }
+            if worst.0 <= self.opts.max_error_px {
+                return Some(Hypothesis {
+                    det,
+                    n_views: n_views as u8,
+                    rms_px: (sum_sq / n_views as f64).sqrt(),
+                });
+            }
+            if n_views <= 2 {
+                return None;
+            }
+            det[worst.1] = NONE;
+        }
+    }
+
+    /// Cameras outside `det` that should see `point` (in front, inside the image) but have
+    /// no detection within the reprojection gate of it.
+    fn unexplained_views<D: AsRef<[Point2<f64>]>>(
+        &self,
+        det: &[u16; MAX_VIEWS],
+        point: &Triangulation,
+        detections: &[D],
+    ) -> usize {
+        let mut count = 0;
+        for c in 0..self.cameras.len() {
+            if det[c] != NONE {
+                continue;
+            }
+            let Ok(px) = self.cameras[c].project(&point.point) else {
+                continue;
+            };
+            if !self.cameras[c].in_image(px) {
+                continue;
+            }
+            let seen = detections[c]
+                .as_ref()
+                .iter()
+                .any(|d| (d - px).norm() <= self.opts.reprojection_gate_px);
+            if !seen {
+                count += 1;
+            }
+        }
+        count
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::camera::{Intrinsics, Pose};
+    use crate::distortion::Distortion;
+    use nalgebra::{Point3, Rotation3};
+
+    fn look_at(name: &str, centre: Point3<f64>, target: Point3<f64>) -> CameraModel {
+        let z = (target - centre).normalize();
+        let x = z.cross(&Vector3::z()).normalize();
+        let y = z.cross(&x);
+        let r = Rotation3::from_matrix_unchecked(Matrix3::from_rows(&[
+            x.transpose(),
+            y.transpose(),
+            z.transpose(),
+        ]));
+        CameraModel::new(
+            name,
+            (640, 480),
+            Intrinsics::new(500.0, 500.0, 319.5, 239.5, 0.0).unwrap(),
+            Distortion::from_opencv([-0.15, 0.03, 0.0, 0.0, 0.0]),
+            Pose::from_centre(r, centre).unwrap(),
+        )
+        .unwrap()
+    }
+
+    fn rig(n: usize) -> Vec<CameraModel> {
+        (0..n)
+            .map(|i| {
+                let a = i as f64 * std::f64::consts::TAU / n as f64 + 0.4;
+                look_at(
+                    &format!("cam{i}"),
+                    Point3::new(2.8 * a.cos(), 2.8 * a.sin(), 2.0),
+                    Point3::new(0.0, 0.0, 0.9),
+                )
+            })
+            .collect()
+    }
+
+    struct Lcg(u64);
+    impl Lcg {
+        fn next(&mut self) -> f64 {
+            self.0 = self
+                .0
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (self.0 >> 11) as f64 / (1u64 << 53) as f64
+        }
+    }
+
+    fn markers(n: usize, rng: &mut Lcg) -> Vec<Point3<f64>> {
+        (0..n)
+            .map(|_| {
+                Point3::new(
+                    rng.next() * 1.2 - 0.6,
+                    rng.next() * 1.2 - 0.6,
+                    0.4 + rng.next() * 1.0,
+                )
+            })
+            .collect()
+    }
+
+    type Detections = Vec<Vec<Point2<f64>>>;
+    type Truth = Vec<Vec<Option<usize>>>;
+
+    /// Projects markers into each camera, shuffles, adds false detections and noise.
+    fn observe(
+        cams: &[CameraModel],
+        pts: &[Point3<f64>],
+        false_per_cam: usize,
+        noise_px: f64,
+        rng: &mut Lcg,
+    ) -> (Detections, Truth) {
+        let mut dets = Vec::new();
+        let mut truth = Vec::new();
+        for cam in cams {
+            let mut d: Vec<(Point2<f64>, Option<usize>)> = Vec::new();
+            for (m, p) in pts.iter().enumerate() {
+                let px = cam.project(p).unwrap();
+                if cam.in_image(px) {
+                    let n = Vector2::new(rng.next() - 0.5, rng.next() - 0.5) * (2.0 * noise_px);
+                    d.push((px + n, Some(m)));
+                }
+            }
+            for _ in 0..false_per_cam {
+                d.push((Point2::new(rng.next() * 639.0, rng.next() * 479.0), None));
+            }
+            // Deterministic shuffle.
+            for k in (1..d.len()).rev() {
+                let s = (rng.next() * (k + 1) as f64) as usize;
+                d.swap(k, s.min(k));
+            }
+            dets.push(d.iter().map(|x| x.0).collect());
+            truth.push(d.iter().map(|x| x.1).collect());
+        }
+        (dets, truth)
+    }
+
+    #[test]
+    fn finds_every_marker_in_a_cluttered_4_camera_scene() {
+        let cams = rig(4);
+        let mut rng = Lcg(7);
+        let opts = CorrespondenceOptions {
+            volume: Some(TrackingVolume {
+                min: Point3::new(-1.0, -1.0, 0.0),
+                max: Point3::new(1.0, 1.0, 1.8),
+            }),
+            ..Default::default()
+        };
+        let mut matcher = Matcher::new(&cams, opts).unwrap();
+        let mut out = Vec::new();
+        let mut total_found = 0;
+        let mut total = 0;
+        for _trial in 0..30 {
+            let pts = markers(10, &mut rng);
+            let (dets, truth) = observe(&cams, &pts, 2, 0.2, &mut rng);
+            matcher.solve(&dets, &mut out).unwrap();
+            total += pts.len();
+            for m in &out {
+                // Every view of a point must come from the same true marker.
+                let ids: Vec<_> = m
+                    .views
+                    .iter()
+                    .map(|&(c, d)| truth[c as usize][d as usize])
+                    .collect();
+                assert!(
+                    ids.iter().all(|&id| id.is_some() && id == ids[0]),
+                    "mixed views {ids:?} at {:?} views {:?} in-image {:?}",
+                    m.triangulation.point,
+                    m.views,
+                    cams.iter()
+                        .map(|c| c.project(&m.triangulation.point).map(|p| c.in_image(p)))
+                        .collect::<Vec<_>>()
+                );
+                let id = ids[0].unwrap();
+                assert!((m.triangulation.point - pts[id]).norm() < 0.01);
+                total_found += 1;
+            }
+            // Each detection used at most once.
+            let mut seen = std::collections::HashSet::new();
+            for m in &out {
+                for v in &m.views {
+                    assert!(seen.insert(*v));
+                }
+            }
+        }
+        // Markers seen by ≥ 3 cameras are almost always recovered.
+        assert!(
+            total_found as f64 >= 0.97 * total as f64,
+            "{total_found}/{total}"
+        );
+    }
+
+    #[test]
+    fn output_is_deterministic_and_ordered() {
+        let cams = rig(3);
+        let mut rng = Lcg(11);
+        let pts = markers(8, &mut rng);
+        let (dets, _) = observe(&cams, &pts, 1, 0.1, &mut rng);
+        let mut m = Matcher::new(&cams, CorrespondenceOptions::default()).unwrap();
+        let (mut a, mut b) = (Vec::new(), Vec::new());
+        m.solve(&dets, &mut a).unwrap();
+        m.solve(&dets, &mut b).unwrap();
+        assert_eq!(a, b);
+        assert!(a.windows(2).all(|w| w[0].views[0] < w[1].views[0]));
+    }
+
+    #[test]
+    fn two_cameras_match_along_distinct_epipolar_lines() {
+        let cams = rig(2);
+        let pts = vec![Point3::new(0.0, 0.0, 1.0), Point3::new(0.3, -0.2, 0.6)];
+        let mut rng = Lcg(3);
+        let (dets, truth) = observe(&cams, &pts, 0, 0.0, &mut rng);
+        let mut m = Matcher::new(&cams, CorrespondenceOptions::default()).unwrap();
+        let mut out = Vec::new();
+        m.solve(&dets, &mut out).unwrap();
+        assert_eq!(out.len(), 2);
+        for p in &out {
+            let id0 = truth[0][p.views[0].1 as usize];
+            assert_eq!(id0, truth[1][p.views[1].1 as usize]);
+            assert!(p.triangulation.rms_px < 1e-6);
+        }
+    }
+
+    #[test]
+    fn ghost_of_two_markers_is_rejected_when_other_cameras_see_nothing() {
+        // Markers seen by cameras 0 and 1 only would create a ghost pairing; cameras 2, 3
+        // see the real markers, so the ghosts are unexplained there and rejected, and the
+        // real points win on views.
+        let cams = rig(4);
+        let mut rng = Lcg(5);
+        let pts = markers(6, &mut rng);
+        let (dets, _) = observe(&cams, &pts, 0, 0.05, &mut rng);
+        let mut m = Matcher::new(&cams, CorrespondenceOptions::default()).unwrap();
+        let mut out = Vec::new();
+        m.solve(&dets, &mut out).unwrap();
+        for p in &out {
+            let near = pts
+                .iter()
+                .any(|t| (t - p.triangulation.point).norm() < 0.01);
+            assert!(near, "ghost at {:?}", p.triangulation.point);
+        }
+    }
+
+    #[test]
+    fn two_view_point_unexplained_by_two_cameras_is_taken_for_a_ghost() {
+        let cams = rig(4);
+        let p = Point3::new(0.05, -0.1, 0.9);
+        let dets: Vec<Vec<Point2<f64>>> = (0..4)
+            .map(|c| {
+                if c < 2 {
+                    vec![cams[c].project(&p).unwrap()]
+                } else {
+                    vec![]
+                }
+            })
+            .collect();
+        for cam in &cams[2..] {
+            assert!(cam.in_image(cam.project(&p).unwrap()));
+        }
+        let mut out = Vec::new();
+        let mut strict = Matcher::new(&cams, CorrespondenceOptions::default()).unwrap();
+        strict.solve(&dets, &mut out).unwrap();
+        assert!(out.is_empty(), "{out:?}");
+        assert_eq!(strict.stats().rejected, 1);
+        let lenient = CorrespondenceOptions {
+            max_unexplained_views: 3,
+            ..Default::default()
+        };
+        let mut lenient = Matcher::new(&cams, lenient).unwrap();
+        lenient.solve(&dets, &mut out).unwrap();
+        assert_eq!(out.len(), 1);
+        assert!((out[0].triangulation.point - p).norm() < 1e-9);
+        // With one of the two other cameras seeing it, it is a three-view point.
+        let mut dets3 = dets.clone();
+        dets3[2].push(cams[2].project(&p).unwrap());
+        strict.solve(&dets3, &mut out).unwrap();
+        assert_eq!(out.len(), 1);
+        assert_eq!(out[0].views.len(), 3);
+    }
+
+    #[test]
+    fn bad_input_is_a_clear_error() {
+        let cams = rig(3);
+        let mut m = Matcher::new(&cams, CorrespondenceOptions::default()).unwrap();
+        let mut out = Vec::new();
+        let dets: Vec<Vec<Point2<f64>>> = vec![vec![], vec![]];
+        assert!(matches!(
+            m.solve(&dets, &mut out),
+            Err(CorrespondenceError::ListCount { .. })
+        ));
+        let dets = vec![vec![Point2::new(f64::NAN, 1.0)], vec![], vec![]];
+        let err = m.solve(&dets, &mut out).unwrap_err();
+        assert!(err.to_string().contains("cam0"), "{err}");
+        assert!(Matcher::new(&cams[..1], CorrespondenceOptions::default()).is_err());
+        let bad = CorrespondenceOptions {
+            epipolar_gate_px: f64::NAN,
+            ..Default::default()
+        };
+        assert!(Matcher::new(&cams, bad).is_err());
+        // Empty frame: no points, no error.
+        let empty: Vec<Vec<Point2<f64>>> = vec![vec![]; 3];
+        m.solve(&empty, &mut out).unwrap();
+        assert!(out.is_empty());
+    }
+}
