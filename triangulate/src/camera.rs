@@ -598,6 +598,20 @@ mod tests {
     }
 
     #[test]
+    fn look_at_points_the_optical_axis_at_the_target() {
+        let c = Point3::new(2.0, -1.0, 1.5);
+        let t = Point3::new(0.0, 0.5, 0.7);
+        let pose = Pose::look_at(c, t, Vector3::z()).unwrap();
+        assert_relative_eq!(pose.centre_world(), c, epsilon = 1e-12);
+        let tc = pose.to_camera(&t);
+        assert!(tc.x.abs() < 1e-12 && tc.y.abs() < 1e-12 && tc.z > 0.0);
+        // World up appears as image up (−Y).
+        let above = pose.to_camera(&(t + Vector3::z() * 0.1));
+        assert!(above.y < 0.0);
+        assert!(Pose::look_at(c, c + Vector3::z(), Vector3::z()).is_err());
+    }
+
+    #[test]
     fn ray_passes_through_the_point() {
         let c = cam();
         let p = Point3::new(0.3, -0.2, 0.4);
