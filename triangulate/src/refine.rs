@@ -461,6 +461,30 @@ pub fn refine_point(
 /// and `max_ray_angle_rad` of the result are the DLT's. The refined point is returned even
 /// when refinement hit its iteration cap: it is never worse in reprojection than the DLT
 /// point. Call [`refine_point`] directly to see the iteration count and convergence flag.
+///
+/// ```
+/// use nalgebra::{Point3, Rotation3, Vector3};
+/// use triangulate::camera::{CameraModel, Intrinsics, Pose};
+/// use triangulate::distortion::Distortion;
+/// use triangulate::dlt::{DltOptions, PixelObservation};
+/// use triangulate::refine::{triangulate_refined, RefineOptions};
+///
+/// let k = Intrinsics::new(600.0, 600.0, 320.0, 240.0, 0.0)?;
+/// let lens = Distortion::from_opencv([-0.2, 0.04, 0.0, 0.0, 0.0]);
+/// let cam = |x: f64| -> Result<CameraModel, triangulate::camera::CameraError> {
+///     let pose = Pose::from_centre(Rotation3::identity(), Point3::new(x, 0.0, 0.0))?;
+///     CameraModel::new("c", (640, 480), k, lens, pose)
+/// };
+/// let (a, b) = (cam(0.0)?, cam(1.0)?);
+/// let p = Point3::new(0.4, 0.1, 2.0);
+/// let obs = [
+///     PixelObservation { camera: &a, pixel: a.project(&p)?, weight: 1.0 },
+///     PixelObservation { camera: &b, pixel: b.project(&p)?, weight: 1.0 },
+/// ];
+/// let t = triangulate_refined(&obs, &DltOptions::default(), &RefineOptions::default())?;
+/// assert!(t.is_some_and(|t| (t.point - p).norm() < 1e-9));
+/// # Ok::<(), Box<dyn std::error::Error>>(())
+/// ```
 pub fn triangulate_refined(
     observations: &[PixelObservation<'_>],
     dlt_opts: &DltOptions,
@@ -732,6 +756,27 @@ mod tests {
         assert!(matches!(
             triangulate_refined(&bad, &DltOptions::default(), &o),
             Err(RefineError::Dlt { .. })
+        ));
+    }
+
+    #[test]
+    fn start_beyond_the_lens_fold_is_an_error() {
+        // k1 = −0.3 folds at r = √(1/0.9) ≈ 1.054: a start at 60° off-axis (r ≈ 1.73) has
+        // no meaningful projection.
+        let lens = Distortion::from_opencv([-0.3, 0.0, 0.0, 0.0, 0.0]);
+        let k = Intrinsics::new(600.0, 600.0, 320.0, 240.0, 0.0).unwrap();
+        let cams: Vec<_> = [0.0, 1.0]
+            .iter()
+            .map(|&x| {
+                let pose = Pose::from_centre(Rotation3::identity(), Point3::new(x, 0.0, 0.0));
+                CameraModel::new("c", (640, 480), k, lens, pose.unwrap()).unwrap()
+            })
+            .collect();
+        let obs = exact(&cams, &Point3::new(0.5, 0.0, 2.0));
+        let start = Point3::new(0.5 + 3f64.sqrt(), 0.0, 1.0);
+        assert!(matches!(
+            refine_point(&obs, start, &RefineOptions::default()),
+            Err(RefineError::OutsideLensModel { view: 0, .. })
         ));
     }
 

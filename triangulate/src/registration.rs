@@ -331,6 +331,24 @@ pub fn umeyama(
 /// no scale), optionally weighted (weight ≥ 0; 0 leaves a marker, e.g. an occluded one,
 /// out of the fit while still reporting its residual). At least three markers need a
 /// positive weight, at most [`MAX_MARKERS`] markers in all. Allocates nothing.
+///
+/// ```
+/// use nalgebra::{Point3, Rotation3, Vector3};
+/// use triangulate::registration::kabsch;
+///
+/// let body = [
+///     Point3::new(0.0, 0.0, 0.0),
+///     Point3::new(0.1, 0.0, 0.0),
+///     Point3::new(0.0, 0.1, 0.0),
+///     Point3::new(0.0, 0.0, 0.1),
+/// ];
+/// let r = Rotation3::from_axis_angle(&Vector3::z_axis(), 0.5);
+/// let t = Vector3::new(1.0, 2.0, 0.5);
+/// let seen: Vec<_> = body.iter().map(|p| r * p + t).collect();
+/// let pose = kabsch(&body, &seen, None)?;
+/// assert!((pose.t_world_body - t).norm() < 1e-12 && pose.rms < 1e-12);
+/// # Ok::<(), triangulate::registration::RegistrationError>(())
+/// ```
 pub fn kabsch(
     model_points_body: &[Point3<f64>],
     observed_world: &[Point3<f64>],
@@ -552,6 +570,30 @@ mod tests {
         let w2 = w.map(|x| 3.5 * x);
         let k2 = kabsch(&src, &dst, Some(&w2)).unwrap();
         assert!((k2.t_world_body - k.t_world_body).amax() < 1e-12);
+    }
+
+    #[test]
+    fn collinearity_threshold_is_relative_to_the_set_width() {
+        // A 40 cm wand with one marker off the line by `off`: σ₂/σ₁ ≈ (off / length)²
+        // up to a constant, so 1e-6 of the length is collinear and 1e-3 is not.
+        let wand = |off: f64| {
+            vec![
+                Point3::new(0.0, 0.0, 0.0),
+                Point3::new(0.1, 0.0, 0.0),
+                Point3::new(0.25, off, 0.0),
+                Point3::new(0.4, 0.0, 0.0),
+            ]
+        };
+        let r = Rotation3::from_euler_angles(0.1, 0.2, 0.3);
+        let t = Vector3::new(0.0, 1.0, 0.0);
+        let thin = wand(0.4e-6);
+        assert!(matches!(
+            kabsch(&thin, &apply(&r, &t, 1.0, &thin), None),
+            Err(RegistrationError::Collinear { .. })
+        ));
+        let wide = wand(0.4e-3);
+        let k = kabsch(&wide, &apply(&r, &t, 1.0, &wide), None).unwrap();
+        assert!((k.r_world_body.matrix() - r.matrix()).amax() < 1e-9);
     }
 
     #[test]
