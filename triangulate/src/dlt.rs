@@ -365,6 +365,11 @@ pub fn with_errors(
     ambiguity: f64,
     max_ray_angle_rad: f64,
 ) -> Result<Triangulation, DltError> {
+    if observations.len() > MAX_VIEWS {
+        return Err(DltError::TooManyViews {
+            views: observations.len(),
+        });
+    }
     let mut errors_px = ArrayVec::new();
     let mut sum_sq = 0.0;
     for (i, o) in observations.iter().enumerate() {
