@@ -2,3 +2,15 @@
 //!
 //! This crate knows nothing of cameras: it takes positions with timestamps and produces
 //! commands. It depends on no sibling crate.
+//!
+//! Frames: the simulation world is ENU-like, **z up**, metres; vehicle bodies are FLU
+//! (x forward, y left, z up). [`frames`] converts to the NED/FRD convention of
+//! PX4/ArduPilot for the MAVLink interface.
+
+pub mod clock;
+pub mod error;
+pub mod loop_runner;
+pub mod pid;
+pub mod trajectory;
+
+pub use error::ControlError;
