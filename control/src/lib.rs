@@ -7,10 +7,14 @@
 //! (x forward, y left, z up). [`frames`] converts to the NED/FRD convention of
 //! PX4/ArduPilot for the MAVLink interface.
 
+pub mod actuator;
+pub mod cartesian;
 pub mod clock;
 pub mod error;
 pub mod loop_runner;
+pub mod noise;
 pub mod pid;
+pub mod plant;
 pub mod trajectory;
 
 pub use error::ControlError;

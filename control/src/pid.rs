@@ -57,6 +57,10 @@ pub struct PidConfig {
     pub rate_limit_per_s: f64,
     /// Anti-windup strategy.
     pub anti_windup: AntiWindup,
+    /// Integral separation: the integrator only accumulates while `|e| ≤ integral_zone`
+    /// (`f64::INFINITY` for always). Keeps large transients from charging it, which on
+    /// an integrating plant would leave a slow tail.
+    pub integral_zone: f64,
 }
 
 impl Default for PidConfig {
@@ -73,6 +77,7 @@ impl Default for PidConfig {
             output_max: f64::INFINITY,
             rate_limit_per_s: f64::INFINITY,
             anti_windup: AntiWindup::Clamping,
+            integral_zone: f64::INFINITY,
         }
     }
 }
@@ -117,6 +122,14 @@ impl PidConfig {
                 field: "rate_limit_per_s",
                 value: self.rate_limit_per_s,
                 reason: "must be > 0 (infinity for none)",
+            });
+        }
+        if self.integral_zone.is_nan() || self.integral_zone <= 0.0 {
+            return Err(ControlError::InvalidConfig {
+                config: C,
+                field: "integral_zone",
+                value: self.integral_zone,
+                reason: "must be > 0 (infinity for always)",
             });
         }
         if let AntiWindup::BackCalculation { kt } = self.anti_windup {
@@ -223,18 +236,23 @@ impl Pid {
             let du = c.rate_limit_per_s * dt_s;
             u = u.clamp(u_prev - du, u_prev + du);
         }
+        let ki_e = if e.abs() <= c.integral_zone {
+            c.ki * e
+        } else {
+            0.0
+        };
         match c.anti_windup {
-            AntiWindup::None => self.integral += c.ki * e * dt_s,
+            AntiWindup::None => self.integral += ki_e * dt_s,
             AntiWindup::Clamping => {
                 let saturated_high = v > c.output_max && e > 0.0;
                 let saturated_low = v < c.output_min && e < 0.0;
                 if !(saturated_high || saturated_low) {
-                    self.integral += c.ki * e * dt_s;
+                    self.integral += ki_e * dt_s;
                 }
                 self.integral = self.integral.clamp(c.output_min, c.output_max);
             }
             AntiWindup::BackCalculation { kt } => {
-                self.integral += (c.ki * e + kt * (u - v)) * dt_s;
+                self.integral += (ki_e + kt * (u - v)) * dt_s;
             }
         }
         self.prev_measurement = Some(measurement);
@@ -387,6 +405,17 @@ mod tests {
         for c in bad {
             assert!(Pid::new(c).is_err(), "{c:?}");
         }
+    }
+
+    #[test]
+    fn integral_zone_blocks_large_errors() {
+        let mut c = cfg(1.0, 1.0, 0.0);
+        c.integral_zone = 0.5;
+        let mut pid = Pid::new(c).unwrap();
+        pid.step(1.0, 0.0, 0.1);
+        assert_eq!(pid.integral(), 0.0);
+        pid.step(1.0, 0.6, 0.1);
+        assert_abs_diff_eq!(pid.integral(), 0.04, epsilon = 1e-12);
     }
 
     #[test]
