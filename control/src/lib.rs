@@ -11,10 +11,13 @@ pub mod actuator;
 pub mod cartesian;
 pub mod clock;
 pub mod error;
+pub mod frames;
 pub mod loop_runner;
+pub mod mixer;
 pub mod noise;
 pub mod pid;
 pub mod plant;
+pub mod quadrotor;
 pub mod trajectory;
 
 pub use error::ControlError;
