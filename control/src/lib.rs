@@ -8,6 +8,7 @@
 //! PX4/ArduPilot for the MAVLink interface.
 
 pub mod actuator;
+pub mod attitude;
 pub mod cartesian;
 pub mod clock;
 pub mod error;
@@ -19,5 +20,6 @@ pub mod pid;
 pub mod plant;
 pub mod quadrotor;
 pub mod trajectory;
+pub mod vehicle;
 
 pub use error::ControlError;
