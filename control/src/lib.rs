@@ -18,8 +18,10 @@ pub mod mixer;
 pub mod noise;
 pub mod pid;
 pub mod plant;
+pub mod position;
 pub mod quadrotor;
 pub mod trajectory;
 pub mod vehicle;
+pub mod watchdog;
 
 pub use error::ControlError;
