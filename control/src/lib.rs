@@ -2,3 +2,26 @@
 //!
 //! This crate knows nothing of cameras: it takes positions with timestamps and produces
 //! commands. It depends on no sibling crate.
+//!
+//! Frames: the simulation world is ENU-like, **z up**, metres; vehicle bodies are FLU
+//! (x forward, y left, z up). [`frames`] converts to the NED/FRD convention of
+//! PX4/ArduPilot for the MAVLink interface.
+
+pub mod actuator;
+pub mod attitude;
+pub mod cartesian;
+pub mod clock;
+pub mod error;
+pub mod frames;
+pub mod loop_runner;
+pub mod mixer;
+pub mod noise;
+pub mod pid;
+pub mod plant;
+pub mod position;
+pub mod quadrotor;
+pub mod trajectory;
+pub mod vehicle;
+pub mod watchdog;
+
+pub use error::ControlError;
