@@ -205,9 +205,16 @@ impl Intrinsics {
 }
 
 /// A rigid world→camera transform: `x_cam = r_cam_world · x_world + t_cam_world`.
+///
+/// A pose remembers the Rodrigues vector it was built from, so that a calibration file
+/// read and written again carries bit-identical numbers (the conversion vector → matrix →
+/// vector is only exact to rounding).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Pose {
     r_cam_world: Rotation3<f64>,
+    /// The Rodrigues vector of `r_cam_world`: as given to [`Pose::from_rodrigues`], else
+    /// `r_cam_world.scaled_axis()`.
+    rvec_cam_world: Vector3<f64>,
     t_cam_world: Vector3<f64>,
 }
 
@@ -216,6 +223,7 @@ impl Pose {
     pub fn identity() -> Self {
         Pose {
             r_cam_world: Rotation3::identity(),
+            rvec_cam_world: Vector3::zeros(),
             t_cam_world: Vector3::zeros(),
         }
     }
@@ -234,7 +242,7 @@ impl Pose {
                 ),
             });
         }
-        Self::checked(Rotation3::new(rvec), t_cam_world)
+        Self::checked(Rotation3::new(rvec), Some(rvec), t_cam_world)
     }
 
     /// From a rotation matrix (must be orthonormal with determinant +1 within
@@ -259,6 +267,7 @@ impl Pose {
         }
         Self::checked(
             Rotation3::from_matrix_eps(&r, 1e-12, 100, Rotation3::identity()),
+            None,
             t_cam_world,
         )
     }
@@ -268,11 +277,12 @@ impl Pose {
         r_cam_world: Rotation3<f64>,
         centre_world: Point3<f64>,
     ) -> Result<Self, CameraError> {
-        Self::checked(r_cam_world, -(r_cam_world * centre_world.coords))
+        Self::checked(r_cam_world, None, -(r_cam_world * centre_world.coords))
     }
 
     fn checked(
         r_cam_world: Rotation3<f64>,
+        rvec_cam_world: Option<Vector3<f64>>,
         t_cam_world: Vector3<f64>,
     ) -> Result<Self, CameraError> {
         if !t_cam_world.iter().all(|v| v.is_finite()) {
@@ -289,6 +299,7 @@ impl Pose {
         }
         Ok(Pose {
             r_cam_world,
+            rvec_cam_world: rvec_cam_world.unwrap_or_else(|| r_cam_world.scaled_axis()),
             t_cam_world,
         })
     }
@@ -298,9 +309,10 @@ impl Pose {
         &self.r_cam_world
     }
 
-    /// The rotation as a Rodrigues vector (radians).
+    /// The rotation as a Rodrigues vector (radians): exactly the vector given to
+    /// [`Pose::from_rodrigues`], or the rotation's scaled axis for other constructors.
     pub fn rodrigues(&self) -> Vector3<f64> {
-        self.r_cam_world.scaled_axis()
+        self.rvec_cam_world
     }
 
     /// The translation `t` in `x_cam = R · x_world + t`.
@@ -450,7 +462,7 @@ impl CameraModel {
     /// Projects a point given in the camera frame.
     #[inline]
     pub fn project_camera_frame(&self, pc: &Vector3<f64>) -> Result<Point2<f64>, CameraError> {
-        if !(pc.z > 0.0) {
+        if pc.z.is_nan() || pc.z <= 0.0 {
             return Err(CameraError::BehindCamera {
                 camera: self.name.clone(),
                 z_cam: pc.z,
@@ -595,6 +607,21 @@ mod tests {
         assert_relative_eq!(p.rodrigues(), q.rodrigues(), epsilon = 1e-12);
         let k = cam().intrinsics.matrix();
         assert_eq!(Intrinsics::from_matrix(&k).unwrap(), cam().intrinsics);
+    }
+
+    #[test]
+    fn rodrigues_vector_is_kept_bit_exact() {
+        // Includes an angle above π, whose scaled axis would be a different vector.
+        for v in [
+            Vector3::new(0.1, -0.2, 0.05),
+            Vector3::new(0.3347111, 1.0e-17, -2.9),
+            Vector3::new(4.0, 0.0, 0.0),
+        ] {
+            let p = Pose::from_rodrigues(v, Vector3::zeros()).unwrap();
+            assert_eq!(p.rodrigues(), v);
+            let q = Pose::from_matrix(*p.rotation().matrix(), Vector3::zeros()).unwrap();
+            assert_relative_eq!(q.rotation(), p.rotation(), epsilon = 1e-9);
+        }
     }
 
     #[test]
