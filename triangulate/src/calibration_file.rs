@@ -251,6 +251,29 @@ pub enum CalibrationError {
 
 /// A rig's calibration as stored in an anipose `calibration.toml`: the cameras in file
 /// order and the free-form `[metadata]` table, kept as read.
+///
+/// ```
+/// use triangulate::calibration_file::Calibration;
+///
+/// let text = r#"
+/// [cam_0]
+/// name = "A"
+/// size = [640, 480]
+/// matrix = [[800.0, 0.0, 319.5], [0.0, 800.0, 239.5], [0.0, 0.0, 1.0]]
+/// distortions = [-0.2, 0.05, 0.0, 0.0, 0.0]
+/// rotation = [0.0, 0.0, 0.0]
+/// translation = [0.0, 0.0, 0.0]
+///
+/// [metadata]
+/// error = 0.3
+/// "#;
+/// let calibration = Calibration::from_toml_str(text, "calibration.toml")?;
+/// let (index, camera) = calibration.camera("A").ok_or("no camera A")?;
+/// assert_eq!((index, camera.size()), (0, (640, 480)));
+/// let again = Calibration::from_toml_str(&calibration.to_toml_string()?, "again")?;
+/// assert_eq!(again, calibration);
+/// # Ok::<(), Box<dyn std::error::Error>>(())
+/// ```
 #[derive(Debug, Clone, PartialEq)]
 pub struct Calibration {
     /// The cameras, `cam_0` first. Names must be unique and non-empty to be written.
