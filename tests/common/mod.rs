@@ -1,0 +1,94 @@
+//! Helpers shared by the integration tests (each test file uses a subset).
+//!
+//! Python peers are independent implementations (aniposelib, OpenCV, …) that tests
+//! compare against. On a machine without them a peer test prints why and passes; with
+//! `OCELLUS_REQUIRE_PYTHON_PEERS=1` (as CI sets, see `.ci/run`) a missing peer fails it.
+
+#![allow(dead_code, clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
+use std::ffi::{OsStr, OsString};
+use std::io::Write as _;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+/// Set to `1` to make a missing Python peer a test failure instead of a skip.
+pub const REQUIRE_PYTHON_PEERS_ENV: &str = "OCELLUS_REQUIRE_PYTHON_PEERS";
+
+/// The Python interpreter to use; `python3` on `PATH` if unset.
+pub const PYTHON_ENV: &str = "OCELLUS_PYTHON";
+
+/// A Python interpreter on which the requested modules import.
+#[derive(Debug, Clone)]
+pub struct PythonPeer {
+    interpreter: OsString,
+}
+
+/// Returns a peer if `import <module>` works for every module; otherwise prints a SKIPPED
+/// line naming `test` and returns `None`, or panics if [`REQUIRE_PYTHON_PEERS_ENV`] is `1`.
+///
+/// ```ignore
+/// let Some(python) = common::python_peer("my_test", &["aniposelib"]) else { return };
+/// ```
+pub fn python_peer(test: &str, modules: &[&str]) -> Option<PythonPeer> {
+    let interpreter = std::env::var_os(PYTHON_ENV).unwrap_or_else(|| "python3".into());
+    let imports = modules
+        .iter()
+        .map(|m| format!("import {m}"))
+        .collect::<Vec<_>>()
+        .join("; ");
+    let why = match Command::new(&interpreter).args(["-c", &imports]).output() {
+        Ok(out) if out.status.success() => return Some(PythonPeer { interpreter }),
+        Ok(out) => {
+            let stderr = String::from_utf8_lossy(&out.stderr);
+            let last = stderr.lines().last().unwrap_or("").trim().to_owned();
+            format!("{} ({last})", out.status)
+        }
+        Err(e) => format!("cannot run it: {e}"),
+    };
+    let what = format!(
+        "`{} -c '{imports}'` failed: {why}",
+        interpreter.to_string_lossy()
+    );
+    if std::env::var(REQUIRE_PYTHON_PEERS_ENV).as_deref() == Ok("1") {
+        panic!("{test}: Python peer required ({REQUIRE_PYTHON_PEERS_ENV}=1) but {what}");
+    }
+    // Straight to the process's stderr, past the test harness's capture, so the skip
+    // shows in a normal `cargo test` run.
+    let _ = writeln!(
+        std::io::stderr(),
+        "SKIPPED {test}: {what}. Install tests/python/requirements.txt, or set \
+         {REQUIRE_PYTHON_PEERS_ENV}=1 to make this a failure."
+    );
+    None
+}
+
+impl PythonPeer {
+    /// Runs `tests/python/<script>` with `args`; panics with its output if it fails.
+    /// Returns its stdout.
+    pub fn run(&self, script: &str, args: &[&OsStr]) -> String {
+        let path = python_script(script);
+        let out = Command::new(&self.interpreter)
+            .arg(&path)
+            .args(args)
+            .output()
+            .unwrap_or_else(|e| panic!("cannot run {}: {e}", path.display()));
+        if !out.status.success() {
+            panic!(
+                "{} {args:?} failed ({}):\n--- stdout\n{}\n--- stderr\n{}",
+                path.display(),
+                out.status,
+                String::from_utf8_lossy(&out.stdout),
+                String::from_utf8_lossy(&out.stderr)
+            );
+        }
+        String::from_utf8_lossy(&out.stdout).into_owned()
+    }
+}
+
+/// The path of a script in `tests/python/`.
+pub fn python_script(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests")
+        .join("python")
+        .join(name)
+}
