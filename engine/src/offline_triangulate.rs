@@ -1,1 +1,398 @@
 //! `ocellus triangulate`: the offline tool from recorded 2-D observations to 3-D points.
+//!
+//! Input rows `frame,camera,x,y` (camera = a `name` of the calibration file; raw, distorted
+//! pixels; any number of rows per camera per frame; which detection is which marker is
+//! unknown). Rows of one frame must be contiguous (frames may come in any order); the tool
+//! holds one frame at a time, so memory does not grow with the file. Output rows
+//! `frame,point,x,y,z,error_px,cameras` with `error_px` the RMS reprojection error and
+//! `cameras` the names joined by `;`, in the calibration file's unit.
+//!
+//! The output is written to a temporary file beside `--out` and renamed over it only when
+//! every input row has been processed, so a failure never leaves a half-written file (nor
+//! clobbers an older one).
+
+use std::collections::HashMap;
+use std::fs::File;
+use std::io::{BufReader, BufWriter, Write};
+use std::path::{Path, PathBuf};
+
+use nalgebra::Point2;
+use triangulate::calibration_file::{Calibration, CalibrationError};
+use triangulate::correspondence::{
+    CorrespondenceError, CorrespondenceOptions, MatchedPoint, Matcher, TrackingVolume,
+};
+use triangulate::dlt::PixelObservation;
+use triangulate::refine::{self, RefineOptions};
+
+/// Settings of one run.
+#[derive(Debug, Clone)]
+pub struct TriangulateJob {
+    /// The anipose-format calibration file.
+    pub calibration: PathBuf,
+    /// The observations CSV (`frame,camera,x,y`).
+    pub points: PathBuf,
+    /// Where to write `frame,point,x,y,z,error_px,cameras`.
+    pub out: PathBuf,
+    /// Refine each point by Levenberg–Marquardt on its reprojection error.
+    pub refine: bool,
+    /// Largest per-view reprojection error a point may keep, pixels.
+    pub max_error_px: f64,
+    /// Optional tracking volume; points outside it are dropped as ghosts.
+    pub volume: Option<TrackingVolume>,
+}
+
+/// What a run did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct TriangulateReport {
+    /// Observation rows read.
+    pub observations: u64,
+    /// Frames processed.
+    pub frames: u64,
+    /// 3-D points written.
+    pub points: u64,
+    /// Observations that ended up in no point.
+    pub unmatched: u64,
+}
+
+/// Why the tool failed. Every variant names the file (and line) at fault.
+#[derive(Debug, thiserror::Error)]
+pub enum TriangulateToolError {
+    /// The calibration file could not be used.
+    #[error(transparent)]
+    Calibration(#[from] Box<CalibrationError>),
+    /// A file could not be opened, read or written.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// The header of the observations file is wrong.
+    #[error("{path}: line 1: header must be `frame,camera,x,y`, found `{found}`")]
+    Header {
+        /// The file.
+        path: PathBuf,
+        /// What the header was.
+        found: String,
+    },
+    /// A row could not be parsed.
+    #[error("{path}: line {line}: {reason}")]
+    Row {
+        /// The file.
+        path: PathBuf,
+        /// 1-based line number.
+        line: u64,
+        /// What is wrong.
+        reason: String,
+    },
+    /// The settings are out of range.
+    #[error("invalid triangulation settings: {source}")]
+    Settings {
+        /// Why.
+        source: CorrespondenceError,
+    },
+    /// A camera name cannot be written into the output's `cameras` column.
+    #[error(
+        "{path}: camera name `{name}` contains `{ch}`, which the output's `cameras` column \
+         cannot carry; rename the camera"
+    )]
+    CameraName {
+        /// The calibration file.
+        path: PathBuf,
+        /// The name.
+        name: String,
+        /// The offending character.
+        ch: char,
+    },
+    /// Correspondence refused the frame.
+    #[error("{path}: frame {frame} (ending at line {line}): {source}")]
+    Frame {
+        /// The file.
+        path: PathBuf,
+        /// The frame.
+        frame: u64,
+        /// Last line of the frame.
+        line: u64,
+        /// Why.
+        source: CorrespondenceError,
+    },
+}
+
+struct FrameBuffer {
+    frame: u64,
+    last_line: u64,
+    dets: Vec<Vec<Point2<f64>>>,
+}
+
+/// Runs the tool. The output appears only if the whole input was processed.
+pub fn run(job: &TriangulateJob) -> Result<TriangulateReport, TriangulateToolError> {
+    let calib = Calibration::load(&job.calibration).map_err(Box::new)?;
+    let opts = CorrespondenceOptions {
+        max_error_px: job.max_error_px,
+        reprojection_gate_px: job
+            .max_error_px
+            .max(CorrespondenceOptions::default().reprojection_gate_px),
+        volume: job.volume,
+        ..CorrespondenceOptions::default()
+    };
+    let mut matcher = Matcher::new(&calib.cameras, opts)
+        .map_err(|source| TriangulateToolError::Settings { source })?;
+    for c in &calib.cameras {
+        if let Some(ch) = c
+            .name()
+            .chars()
+            .find(|ch| matches!(ch, ',' | ';' | '"' | '\n' | '\r'))
+        {
+            return Err(TriangulateToolError::CameraName {
+                path: job.calibration.clone(),
+                name: c.name().to_owned(),
+                ch,
+            });
+        }
+    }
+    let names: HashMap<&str, usize> = calib
+        .cameras
+        .iter()
+        .enumerate()
+        .map(|(i, c)| (c.name(), i))
+        .collect();
+
+    let input = File::open(&job.points).map_err(|source| TriangulateToolError::Io {
+        path: job.points.clone(),
+        source,
+    })?;
+    let mut reader = csv::ReaderBuilder::new()
+        .has_headers(false)
+        .trim(csv::Trim::All)
+        .from_reader(BufReader::new(input));
+
+    let tmp = temp_path(&job.out);
+    let result = (|| {
+        let file = File::create(&tmp).map_err(|source| TriangulateToolError::Io {
+            path: tmp.clone(),
+            source,
+        })?;
+        let mut writer = BufWriter::new(file);
+        let report = process(job, &mut reader, &mut writer, &mut matcher, &names)?;
+        writer
+            .flush()
+            .and_then(|()| writer.get_ref().sync_all())
+            .map_err(|source| TriangulateToolError::Io {
+                path: tmp.clone(),
+                source,
+            })?;
+        Ok(report)
+    })();
+    match result {
+        Ok(report) => {
+            std::fs::rename(&tmp, &job.out).map_err(|source| TriangulateToolError::Io {
+                path: job.out.clone(),
+                source,
+            })?;
+            Ok(report)
+        }
+        Err(e) => {
+            // The partial output is worthless; the error is what matters.
+            let _ = std::fs::remove_file(&tmp);
+            Err(e)
+        }
+    }
+}
+
+fn temp_path(out: &Path) -> PathBuf {
+    let name = out
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "out.csv".into());
+    out.with_file_name(format!(".{name}.partial-{}", std::process::id()))
+}
+
+fn process<R: std::io::Read, W: Write>(
+    job: &TriangulateJob,
+    reader: &mut csv::Reader<R>,
+    writer: &mut W,
+    matcher: &mut Matcher,
+    names: &HashMap<&str, usize>,
+) -> Result<TriangulateReport, TriangulateToolError> {
+    let path = &job.points;
+    let row_err = |line: u64, reason: String| TriangulateToolError::Row {
+        path: path.clone(),
+        line,
+        reason,
+    };
+    let io_err = |source: std::io::Error| TriangulateToolError::Io {
+        path: job.out.clone(),
+        source,
+    };
+    writeln!(writer, "frame,point,x,y,z,error_px,cameras").map_err(io_err)?;
+
+    let mut report = TriangulateReport::default();
+    let n_cams = matcher.cameras().len();
+    let mut buf = FrameBuffer {
+        frame: 0,
+        last_line: 0,
+        dets: vec![Vec::new(); n_cams],
+    };
+    let mut have_frame = false;
+    let mut done_frames: std::collections::HashSet<u64> = std::collections::HashSet::new();
+    let mut out = Vec::new();
+    let mut record = csv::StringRecord::new();
+    let mut line: u64 = 0;
+    let mut header_seen = false;
+    loop {
+        let more = reader
+            .read_record(&mut record)
+            .map_err(|e| row_err(line + 1, format!("cannot read CSV: {e}")))?;
+        if !more {
+            break;
+        }
+        line = record.position().map_or(line + 1, |p| p.line());
+        if !header_seen {
+            header_seen = true;
+            let fields: Vec<&str> = record.iter().collect();
+            if fields != ["frame", "camera", "x", "y"] {
+                return Err(TriangulateToolError::Header {
+                    path: path.clone(),
+                    found: fields.join(","),
+                });
+            }
+            continue;
+        }
+        if record.len() != 4 {
+            return Err(row_err(
+                line,
+                format!("expected 4 fields, found {}", record.len()),
+            ));
+        }
+        let frame: u64 = record[0].parse().map_err(|_| {
+            row_err(
+                line,
+                format!("frame `{}` is not a non-negative integer", &record[0]),
+            )
+        })?;
+        let camera = names.get(&record[1]).copied().ok_or_else(|| {
+            row_err(
+                line,
+                format!(
+                    "camera `{}` is not in {} (cameras: {})",
+                    &record[1],
+                    job.calibration.display(),
+                    matcher
+                        .cameras()
+                        .iter()
+                        .map(|c| c.name())
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                ),
+            )
+        })?;
+        let coord = |k: usize, what: &str| -> Result<f64, TriangulateToolError> {
+            let v: f64 = record[k]
+                .parse()
+                .map_err(|_| row_err(line, format!("{what} `{}` is not a number", &record[k])))?;
+            if !v.is_finite() {
+                return Err(row_err(line, format!("{what} = {v} is not finite")));
+            }
+            Ok(v)
+        };
+        let px = Point2::new(coord(2, "x")?, coord(3, "y")?);
+        if !have_frame || frame != buf.frame {
+            if have_frame {
+                flush(job, matcher, &mut buf, &mut out, writer, &mut report)?;
+                done_frames.insert(buf.frame);
+            }
+            if done_frames.contains(&frame) {
+                return Err(row_err(
+                    line,
+                    format!("frame {frame} appeared earlier: rows of one frame must be contiguous"),
+                ));
+            }
+            buf.frame = frame;
+            have_frame = true;
+        }
+        buf.dets[camera].push(px);
+        buf.last_line = line;
+        report.observations += 1;
+    }
+    if !header_seen {
+        return Err(TriangulateToolError::Header {
+            path: path.clone(),
+            found: String::new(),
+        });
+    }
+    if have_frame {
+        flush(job, matcher, &mut buf, &mut out, writer, &mut report)?;
+    }
+    Ok(report)
+}
+
+fn flush<W: Write>(
+    job: &TriangulateJob,
+    matcher: &mut Matcher,
+    buf: &mut FrameBuffer,
+    out: &mut Vec<MatchedPoint>,
+    writer: &mut W,
+    report: &mut TriangulateReport,
+) -> Result<(), TriangulateToolError> {
+    matcher
+        .solve(&buf.dets, out)
+        .map_err(|source| TriangulateToolError::Frame {
+            path: job.points.clone(),
+            frame: buf.frame,
+            line: buf.last_line,
+            source,
+        })?;
+    let io_err = |source: std::io::Error| TriangulateToolError::Io {
+        path: job.out.clone(),
+        source,
+    };
+    let total: usize = buf.dets.iter().map(Vec::len).sum();
+    let mut used = 0;
+    for (k, m) in out.iter().enumerate() {
+        used += m.views.len();
+        let mut t = m.triangulation.clone();
+        if job.refine {
+            let obs: arrayvec::ArrayVec<PixelObservation<'_>, { triangulate::dlt::MAX_VIEWS }> = m
+                .views
+                .iter()
+                .map(|&(c, d)| PixelObservation {
+                    camera: &matcher.cameras()[c as usize],
+                    pixel: buf.dets[c as usize][d as usize],
+                    weight: 1.0,
+                })
+                .collect();
+            if let Ok(r) = refine::refine_point(&obs, t.point, &RefineOptions::default()) {
+                if let Ok(better) =
+                    triangulate::dlt::with_errors(&obs, r.point, t.ambiguity, t.max_ray_angle_rad)
+                {
+                    if better.rms_px <= t.rms_px {
+                        t = better;
+                    }
+                }
+            }
+        }
+        write!(
+            writer,
+            "{},{},{},{},{},{:.6},",
+            buf.frame, k, t.point.x, t.point.y, t.point.z, t.rms_px
+        )
+        .map_err(io_err)?;
+        for (i, &(c, _)) in m.views.iter().enumerate() {
+            if i > 0 {
+                writer.write_all(b";").map_err(io_err)?;
+            }
+            writer
+                .write_all(matcher.cameras()[c as usize].name().as_bytes())
+                .map_err(io_err)?;
+        }
+        writer.write_all(b"\n").map_err(io_err)?;
+        report.points += 1;
+    }
+    report.unmatched += (total - used) as u64;
+    report.frames += 1;
+    for d in &mut buf.dets {
+        d.clear();
+    }
+    Ok(())
+}
