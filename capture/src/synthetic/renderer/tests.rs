@@ -602,14 +602,19 @@ fn full_hd_rgb_renders() {
 #[test]
 #[ignore = "timing report, run in release mode"]
 fn render_time() {
-    for (w, h, format) in [
-        (640, 480, SyntheticFormat::Gray8),
-        (640, 480, SyntheticFormat::Rgb24),
-        (1920, 1080, SyntheticFormat::Gray8),
-        (1920, 1080, SyntheticFormat::Rgb24),
+    for (w, h, format, sub_samples) in [
+        (640, 480, SyntheticFormat::Gray8, 1),
+        (640, 480, SyntheticFormat::Gray8, 16),
+        (640, 480, SyntheticFormat::Rgb24, 1),
+        (1920, 1080, SyntheticFormat::Gray8, 1),
+        (1920, 1080, SyntheticFormat::Rgb24, 1),
     ] {
         let s = RenderSettings {
             format,
+            motion_blur: MotionBlurSettings {
+                exposure_ns: 2_000_000,
+                sub_samples,
+            },
             ..RenderSettings::default()
         };
         let mut r = SyntheticRenderer::new(demo_camera(w, h), s).unwrap();
@@ -623,6 +628,8 @@ fn render_time() {
                 .unwrap();
         }
         let per = start.elapsed() / n;
-        println!("{w}x{h} {format:?}, 4 markers, σ = 2: {per:?} per frame");
+        println!(
+            "{w}x{h} {format:?}, 4 markers, σ = 2, {sub_samples} sub-samples: {per:?} per frame"
+        );
     }
 }
