@@ -45,6 +45,21 @@
 //! [`Visibility::OffImage`]. A disc cut by the border is drawn clipped
 //! ([`Visibility::Partial`]); its truth is still the full disc's centre.
 //!
+//! # Noise, blur, determinism
+//!
+//! Sensor noise is Gaussian with σ = [`RenderSettings::noise_sigma`] grey levels, added to
+//! every byte before clipping to 0–255 (so over-exposed markers, radiance > 255, stay
+//! saturated). It is *counter-based*: the sample of byte `i` of the frame stamped `t` is a
+//! SplitMix64 hash of (seed, camera name, `t`, `i`) looked up in an inverse-CDF table
+//! (tails cut at ±4.3 σ). Frames are therefore independent of each other and of the order
+//! they are rendered in, and a frame is a pure function of settings, camera, scene and
+//! stamp. Rounding to 8 bits adds 1/12 to the variance: a flat region's sample std is
+//! `√(σ² + 1/12)`. Cost: one 64-bit hash per four bytes.
+//!
+//! Motion blur averages the marker coverage over [`MotionBlurSettings::sub_samples`]
+//! instants `t_mid − E/2 + (k + ½)·E/K` ([`SyntheticRenderer::sample_times`]); for linear
+//! motion in the image the blob's centroid stays at the mid-exposure position.
+//!
 //! Overlapping markers are composited far to near (painter's order by depth); each marker
 //! occludes what is behind it in proportion to its coverage.
 //!

@@ -156,6 +156,33 @@ fn centroid_with_noise_sigma_2_is_reported_and_within_the_issue_goal() {
 }
 
 #[test]
+fn sphere_bias_matches_the_exact_pinhole_silhouette() {
+    // Under a pinhole the sphere's silhouette is an ellipse whose radial extremes are at
+    // f·tan(θ ± α); its centre minus f·tan θ is the bias the truth reports.
+    let cam = pinhole(640, 480);
+    let mut r = SyntheticRenderer::new(cam, flat(SyntheticFormat::Gray8, 0.0)).unwrap();
+    let mut img = r.new_frame().unwrap();
+    let mut truth = Vec::new();
+    let (rho, z, radius) = (0.5f64, 1.0f64, 0.01f64);
+    r.render_markers(
+        &[marker(Point3::new(rho, 0.0, z), radius, Colour::WHITE)],
+        0,
+        &mut img,
+        &mut truth,
+    )
+    .unwrap();
+    let theta = (rho / z).atan();
+    let alpha = (radius / (rho * rho + z * z).sqrt()).asin();
+    let exact = 600.0 * (0.5 * ((theta + alpha).tan() + (theta - alpha).tan()) - theta.tan());
+    assert!(
+        (truth[0].sphere_bias_px - exact).abs() < 1e-9 * exact.max(1.0),
+        "{} vs {exact}",
+        truth[0].sphere_bias_px
+    );
+    assert!((exact - 0.03).abs() < 1e-3);
+}
+
+#[test]
 fn marker_behind_or_touching_the_camera_is_not_drawn() {
     let mut r = SyntheticRenderer::new(pinhole(64, 48), flat(SyntheticFormat::Gray8, 1.0)).unwrap();
     let mut empty = r.new_frame().unwrap();
