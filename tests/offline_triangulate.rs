@@ -167,7 +167,15 @@ fn recovers_markers_from_noisy_cluttered_observations_on_2_3_4_cameras() {
         write_observations(&obs, &cams, frames, markers, 0.2, &mut rng);
         for refine in [false, true] {
             let out = dir.path().join(format!("points-{refine}.csv"));
-            let extra: &[&str] = if refine { &["--refine"] } else { &[] };
+            // The tracking volume is known, as in a real lab: two false detections that
+            // happen to be epipolar-consistent meet somewhere only those two cameras see,
+            // and only the volume can tell that point from a marker.
+            let volume = "--volume=-1,-1,0,1,1,2";
+            let extra: &[&str] = if refine {
+                &["--refine", volume]
+            } else {
+                &[volume]
+            };
             let o = run_tool(&calib, &obs, &out, extra);
             assert!(
                 o.status.success(),

@@ -11,8 +11,13 @@
 //! Conditioning (Hartley & Zisserman §4.4, applied to triangulation): image points are in
 //! normalised coordinates (`K⁻¹` applied, i.e. the per-view image normalisation), the world
 //! is translated to the centroid of the camera centres and scaled so their RMS distance
-//! from it is √3, and every row of `A` is scaled to unit length before the per-view weight
-//! is applied. The solution is the eigenvector of the 4×4 normal matrix `AᵀA` for its
+//! from it is √3, and each view's rows are multiplied by its weight. The algebraic
+//! residual of a view's rows is its normalised image error times the point's depth in
+//! that camera; a second solve divides each view's rows by the depth the first solve
+//! found, so that near and far cameras count by their image error, as in the
+//! reprojection error (this is what makes the linear result close to the optimum; a
+//! plain DLT, e.g. aniposelib's, over-trusts the far cameras). The solution is the
+//! eigenvector of the 4×4 normal matrix `AᵀA` for its
 //! smallest eigenvalue — the same right singular vector the SVD of `A` gives; the normal
 //! matrix is cheaper for 2–16 views and, after normalisation, equally accurate (see
 //! `benches/triangulate.rs`, which measures both; [`dlt_svd`] is kept as the reference).
@@ -131,7 +136,10 @@ pub enum DltError {
 
 /// Stacked, normalised system: 2 rows per view.
 struct System {
+    /// Two rows per view, in view order.
     rows: ArrayVec<Vector4<f64>, { 2 * MAX_VIEWS }>,
+    /// Third row of each view's normalised projection: `depth = p3 · X'`.
+    depth_rows: ArrayVec<Vector4<f64>, MAX_VIEWS>,
     /// Maps normalised homogeneous world coordinates back: `X = X'/s + c`.
     centroid: Vector3<f64>,
     scale: f64,
@@ -191,6 +199,7 @@ fn build_system(views: &[NormalisedView], opts: &DltOptions) -> Result<Option<Sy
     // All centres coincide only for a degenerate rig; keep scale 1 then.
     let scale = if rms > 0.0 { 3f64.sqrt() / rms } else { 1.0 };
     let mut rows = ArrayVec::new();
+    let mut depth_rows = ArrayVec::new();
     for v in views {
         // P' = P · T⁻¹ with T⁻¹ = [[I/s, c], [0, 1]]: columns 0..3 scale by 1/s, the last
         // becomes R c + t.
@@ -206,16 +215,15 @@ fn build_system(views: &[NormalisedView], opts: &DltOptions) -> Result<Option<Sy
             )
         };
         let (p1, p2, p3) = (p(0), p(1), p(2));
-        for row in [p3 * v.point.x - p1, p3 * v.point.y - p2] {
-            let norm = row.norm();
-            // A zero row would mean a degenerate pose; it carries no constraint.
-            if norm > 0.0 {
-                rows.push(row * (v.weight / norm));
-            }
-        }
+        // Unnormalised rows: their algebraic residual is depth × the normalised image
+        // error; the depth reweighting pass in `solve` divides the depth out.
+        rows.push((p3 * v.point.x - p1) * v.weight);
+        rows.push((p3 * v.point.y - p2) * v.weight);
+        depth_rows.push(p3);
     }
     Ok(Some(System {
         rows,
+        depth_rows,
         centroid,
         scale,
         max_ray_angle_rad: max_angle,
@@ -251,15 +259,14 @@ fn finish(
     })
 }
 
-/// Triangulates one point from 2–[`MAX_VIEWS`] views by the normal-matrix eigenvector.
-///
-/// `Ok(None)` for fewer than two views; errors as documented on [`DltError`].
-pub fn dlt(views: &[NormalisedView], opts: &DltOptions) -> Result<Option<DltPoint>, DltError> {
-    let Some(sys) = build_system(views, opts)? else {
-        return Ok(None);
-    };
+/// A homogeneous least-squares solver: the unit null vector and `σ₄/σ₃`.
+type Solver = fn(&[Vector4<f64>]) -> (Vector4<f64>, f64);
+
+/// Smallest right singular vector of the stacked rows via the 4×4 normal matrix, and
+/// the conditioning figure `σ₄/σ₃`.
+fn solve_eigen(rows: &[Vector4<f64>]) -> (Vector4<f64>, f64) {
     let mut ata = Matrix4::zeros();
-    for r in &sys.rows {
+    for r in rows {
         ata += r * r.transpose();
     }
     let eig = SymmetricEigen::new(ata);
@@ -271,31 +278,69 @@ pub fn dlt(views: &[NormalisedView], opts: &DltOptions) -> Result<Option<DltPoin
         eig.eigenvalues[idx[1]].max(0.0),
     );
     let ambiguity = if l3 > 0.0 { (l4 / l3).sqrt() } else { 1.0 };
-    let x = eig.eigenvectors.column(idx[0]).into_owned();
-    finish(&sys, x, ambiguity, views).map(Some)
+    (eig.eigenvectors.column(idx[0]).into_owned(), ambiguity)
 }
 
-/// The same triangulation by the SVD of the stacked `2N × 4` system: the reference
-/// implementation [`dlt`] is measured against.
-pub fn dlt_svd(views: &[NormalisedView], opts: &DltOptions) -> Result<Option<DltPoint>, DltError> {
-    let Some(sys) = build_system(views, opts)? else {
-        return Ok(None);
-    };
+/// The same by the SVD of the stacked `2N × 4` system.
+fn solve_svd(rows: &[Vector4<f64>]) -> (Vector4<f64>, f64) {
     // Pad to a fixed 32×4 matrix: zero rows do not change the right singular vectors.
     let mut a = SMatrix::<f64, { 2 * MAX_VIEWS }, 4>::zeros();
-    for (i, r) in sys.rows.iter().enumerate() {
+    for (i, r) in rows.iter().enumerate() {
         a.set_row(i, &r.transpose());
     }
     let svd = a.svd(false, true);
     let Some(v_t) = svd.v_t else {
-        return Err(DltError::AtInfinity);
+        return (Vector4::zeros(), 1.0);
     };
     let mut idx = [0usize, 1, 2, 3];
     idx.sort_by(|&a, &b| svd.singular_values[a].total_cmp(&svd.singular_values[b]));
     let (s4, s3) = (svd.singular_values[idx[0]], svd.singular_values[idx[1]]);
     let ambiguity = if s3 > 0.0 { s4 / s3 } else { 1.0 };
-    let x = v_t.row(idx[0]).transpose();
-    finish(&sys, x, ambiguity, views).map(Some)
+    (v_t.row(idx[0]).transpose(), ambiguity)
+}
+
+/// Solves, then re-solves with each view's rows divided by its depth from the first
+/// solution, so the minimised algebraic error is the normalised image error of each view
+/// (close to the reprojection error) instead of the image error times depth.
+fn solve(sys: &mut System, views: &[NormalisedView], solver: Solver) -> Result<DltPoint, DltError> {
+    let (x, ambiguity) = solver(&sys.rows);
+    let mut depths = [0.0; MAX_VIEWS];
+    let mut mean = 0.0;
+    for (i, p3) in sys.depth_rows.iter().enumerate() {
+        depths[i] = p3.dot(&x) / x.w;
+        if !(depths[i].is_finite() && depths[i] > 0.0) {
+            // The first pass already fails cheirality or is at infinity: report that.
+            return finish(sys, x, ambiguity, views);
+        }
+        mean += depths[i];
+    }
+    mean /= sys.depth_rows.len() as f64;
+    for (i, d) in depths.iter().take(sys.depth_rows.len()).enumerate() {
+        let k = mean / d;
+        sys.rows[2 * i] *= k;
+        sys.rows[2 * i + 1] *= k;
+    }
+    let (x, ambiguity) = solver(&sys.rows);
+    finish(sys, x, ambiguity, views)
+}
+
+/// Triangulates one point from 2–[`MAX_VIEWS`] views by the normal-matrix eigenvector.
+///
+/// `Ok(None)` for fewer than two views; errors as documented on [`DltError`].
+pub fn dlt(views: &[NormalisedView], opts: &DltOptions) -> Result<Option<DltPoint>, DltError> {
+    let Some(mut sys) = build_system(views, opts)? else {
+        return Ok(None);
+    };
+    solve(&mut sys, views, solve_eigen).map(Some)
+}
+
+/// The same triangulation by the SVD of the stacked `2N × 4` system: the reference
+/// implementation [`dlt`] is measured against.
+pub fn dlt_svd(views: &[NormalisedView], opts: &DltOptions) -> Result<Option<DltPoint>, DltError> {
+    let Some(mut sys) = build_system(views, opts)? else {
+        return Ok(None);
+    };
+    solve(&mut sys, views, solve_svd).map(Some)
 }
 
 /// One raw observation for [`triangulate_pixels`].

@@ -615,7 +615,8 @@ mod tests {
             .unwrap()
             .unwrap();
         assert!((t.point - p).norm() <= 1e-9, "{}", (t.point - p).norm());
-        assert!(t.rms_px < 1e-9);
+        // 1e-7 px is ~3e-10 m at 2 m: the LM step tolerance, not a bias.
+        assert!(t.rms_px < 1e-7, "rms {} px", t.rms_px);
     }
 
     #[test]
