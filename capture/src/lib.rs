@@ -3,6 +3,9 @@
 //!
 //! Depends only on the geometry crate (`triangulate`) for the camera model.
 
+pub mod clock;
 pub mod detect;
 pub mod image;
 pub mod synthetic;
+pub mod transport;
+pub mod wire;
