@@ -2,4 +2,5 @@
 //! servo runner, sim world, recorder, supervisor, configuration, metrics and the CLI
 //! subcommands that the `ocellus` binary dispatches to.
 
+pub mod bench_ipc;
 pub mod offline_triangulate;
