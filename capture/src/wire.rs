@@ -8,10 +8,6 @@
 //! [`FrameHeader::to_le_bytes`] and [`FrameHeader::from_le_bytes`] give the same layout as
 //! explicit little-endian bytes for sockets and recording files.
 
-// The `ZeroCopySend` derive expands to an `unsafe impl`; this is the one module allowed to
-// contain it (see the SAFETY note on `FrameHeader`).
-#![allow(unsafe_code)]
-
 use iceoryx2::prelude::ZeroCopySend;
 
 use crate::image::PixelFormat;
@@ -193,6 +189,7 @@ mod tests {
     }
 
     #[test]
+    #[allow(unsafe_code)] // only to read the name back; the wire types need no unsafe code
     fn type_name_is_explicit() {
         // SAFETY: `type_name` is only `unsafe` to discourage manual implementations.
         let name = unsafe { <FrameHeader as ZeroCopySend>::type_name() };
