@@ -6,6 +6,7 @@
 pub mod clock;
 pub mod detect;
 pub mod image;
+pub mod source;
 pub mod synthetic;
 pub mod transport;
 pub mod wire;
