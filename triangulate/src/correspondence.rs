@@ -192,6 +192,12 @@ pub struct Matcher {
     norm: Vec<Vec<Option<Vector2<f64>>>>,
     hyps: Vec<Hypothesis>,
     used: Vec<Vec<bool>>,
+    /// Per camera pair, an `n_i × n_j` grid: seed pair already inside a grown hypothesis.
+    covered: Vec<bool>,
+    /// Start of each pair's grid in `covered`.
+    covered_offset: Vec<usize>,
+    /// Index into `pairs` of camera pair `(i, j)`, `i < j`.
+    pair_index: [[u16; MAX_VIEWS]; MAX_VIEWS],
     stats: MatchStats,
 }
 
@@ -242,8 +248,10 @@ impl Matcher {
             });
         }
         let mut pairs = Vec::new();
+        let mut pair_index = [[u16::MAX; MAX_VIEWS]; MAX_VIEWS];
         for i in 0..cameras.len() {
             for j in (i + 1)..cameras.len() {
+                pair_index[i][j] = pairs.len() as u16;
                 let (ri, ti) = (
                     cameras[i].pose().rotation(),
                     cameras[i].pose().translation(),
@@ -272,6 +280,9 @@ impl Matcher {
             norm: vec![Vec::new(); cameras.len()],
             hyps: Vec::new(),
             used: vec![Vec::new(); cameras.len()],
+            covered: Vec::new(),
+            covered_offset: Vec::new(),
+            pair_index,
             stats: MatchStats::default(),
         })
     }
@@ -342,10 +353,21 @@ impl Matcher {
             used.resize(dets.len(), false);
         }
 
-        // 2–3. Seeds and hypotheses.
+        // 2–3. Seeds and hypotheses. A seed pair that already sits inside a grown
+        // hypothesis would grow into the same one again (a 4-view marker is seeded by six
+        // pairs): skip it.
         self.hyps.clear();
+        self.covered_offset.clear();
+        let mut total = 0;
+        for pair in &self.pairs {
+            self.covered_offset.push(total);
+            total += self.norm[pair.i].len() * self.norm[pair.j].len();
+        }
+        self.covered.clear();
+        self.covered.resize(total, false);
         for p in 0..self.pairs.len() {
             let Pair { i, j, e, f_j } = self.pairs[p];
+            let n_j = self.norm[j].len();
             for a in 0..self.norm[i].len() {
                 let Some(xa) = self.norm[i][a] else { continue };
                 let line = e * Vector3::new(xa.x, xa.y, 1.0);
@@ -360,10 +382,14 @@ impl Matcher {
                         continue;
                     }
                     self.stats.seeds += 1;
+                    if self.covered[self.covered_offset[p] + a * n_j + b] {
+                        continue;
+                    }
                     let mut det = [NONE; MAX_VIEWS];
                     det[i] = a as u16;
                     det[j] = b as u16;
                     if let Some(h) = self.grow(det, detections) {
+                        self.mark_covered(&h.det);
                         self.hyps.push(h);
                     }
                 }
@@ -414,6 +440,25 @@ impl Matcher {
         }
         out.sort_by_key(|m| m.views[0]);
         Ok(())
+    }
+
+    /// Marks every camera pair of a grown hypothesis as covered.
+    fn mark_covered(&mut self, det: &[u16; MAX_VIEWS]) {
+        let n = self.cameras.len();
+        for c1 in 0..n {
+            if det[c1] == NONE {
+                continue;
+            }
+            for c2 in (c1 + 1)..n {
+                if det[c2] == NONE {
+                    continue;
+                }
+                let p = self.pair_index[c1][c2] as usize;
+                let n2 = self.norm[c2].len();
+                self.covered[self.covered_offset[p] + det[c1] as usize * n2 + det[c2] as usize] =
+                    true;
+            }
+        }
     }
 
     /// Triangulates the views in `det` from their normalised points.

@@ -28,7 +28,7 @@
 
 use arrayvec::ArrayVec;
 use nalgebra::{
-    Matrix3x4, Matrix4, Point2, Point3, SMatrix, SymmetricEigen, Vector2, Vector3, Vector4,
+    Matrix3, Matrix3x4, Matrix4, Point2, Point3, SMatrix, SymmetricEigen, Vector2, Vector3, Vector4,
 };
 
 use crate::camera::{CameraError, CameraModel};
@@ -71,9 +71,10 @@ impl Default for DltOptions {
 pub struct DltPoint {
     /// The point, world frame.
     pub point: Point3<f64>,
-    /// Conditioning figure `σ₄ / σ₃` of the normalised system: 0 for a perfectly
-    /// determined point, tending to 1 as the point becomes undetermined (nearly parallel
-    /// rays); grows with noise too.
+    /// Conditioning figure of the normalised system, `√(λ₄ / λ_min(B))` (an upper bound
+    /// of `σ₄ / σ₃`, see `solve_eigen`; [`dlt_svd`] reports `σ₄ / σ₃` itself): 0 for a
+    /// perfectly determined point, tending to 1 as the point becomes undetermined (nearly
+    /// parallel rays); grows with noise too.
     pub ambiguity: f64,
     /// Largest angle between any two of the point's rays, radians.
     pub max_ray_angle_rad: f64,
@@ -173,15 +174,20 @@ fn build_system(views: &[NormalisedView], opts: &DltOptions) -> Result<Option<Sy
         let d = r.transpose() * Vector3::new(v.point.x, v.point.y, 1.0);
         rays.push(d.normalize());
     }
-    // Widest ray pair; rays from the same centre never count as parallax.
-    let mut max_angle: f64 = 0.0;
+    // Widest ray pair: the smallest cosine, turned into an angle once (atan2 of the cross
+    // and dot products keeps small angles accurate).
+    let (mut min_cos, mut widest) = (f64::INFINITY, (0, 0));
     for i in 0..rays.len() {
         for j in (i + 1)..rays.len() {
-            let cross = rays[i].cross(&rays[j]).norm();
-            let dot = rays[i].dot(&rays[j]);
-            max_angle = max_angle.max(cross.atan2(dot));
+            let c = rays[i].dot(&rays[j]);
+            if c < min_cos {
+                min_cos = c;
+                widest = (i, j);
+            }
         }
     }
+    let (i, j) = widest;
+    let max_angle = rays[i].cross(&rays[j]).norm().atan2(rays[i].dot(&rays[j]));
     if !(max_angle >= opts.min_ray_angle_rad) {
         return Err(DltError::ParallelRays {
             angle_deg: max_angle.to_degrees(),
@@ -262,14 +268,72 @@ fn finish(
 /// A homogeneous least-squares solver: the unit null vector and `σ₄/σ₃`.
 type Solver = fn(&[Vector4<f64>]) -> (Vector4<f64>, f64);
 
-/// Smallest right singular vector of the stacked rows via the 4×4 normal matrix, and
-/// the conditioning figure `σ₄/σ₃`.
-fn solve_eigen(rows: &[Vector4<f64>]) -> (Vector4<f64>, f64) {
-    let mut ata = Matrix4::zeros();
-    for r in rows {
-        ata += r * r.transpose();
+/// Smallest eigenvalue of a symmetric 3×3 matrix, closed form (Smith 1961).
+fn smallest_eigenvalue_sym3(b: &Matrix3<f64>) -> f64 {
+    let p1 = b[(0, 1)].powi(2) + b[(0, 2)].powi(2) + b[(1, 2)].powi(2);
+    let q = b.trace() / 3.0;
+    let p2 = (b[(0, 0)] - q).powi(2) + (b[(1, 1)] - q).powi(2) + (b[(2, 2)] - q).powi(2) + 2.0 * p1;
+    if !(p2 > 0.0) {
+        return q;
     }
-    let eig = SymmetricEigen::new(ata);
+    let p = (p2 / 6.0).sqrt();
+    let r = ((b - Matrix3::identity() * q) / p).determinant() / 2.0;
+    let phi = r.clamp(-1.0, 1.0).acos() / 3.0;
+    q + 2.0 * p * (phi + 2.0 * std::f64::consts::FRAC_PI_3).cos()
+}
+
+/// The eigenvector of the 4×4 normal matrix `M = AᵀA` for its smallest eigenvalue — the
+/// homogeneous least-squares solution, the same vector the SVD of `A` gives — and a
+/// conditioning figure.
+///
+/// With `M = [[B, b], [bᵀ, c]]` the eigenvector is `(X, 1)` with `(B − λI) X = −b` and
+/// `λ = c + bᵀX`. Newton's method on that secular equation, from `λ = 0`, converges
+/// quadratically to the smallest eigenvalue in 2–4 steps of a 3×3 Cholesky solve: ~10×
+/// cheaper than a general 4×4 eigen decomposition, and exact to rounding (tests check it
+/// against the SVD). Falls back to the full decomposition if `B − λI` stops being
+/// positive definite (only for degenerate geometry).
+///
+/// The figure is `√(λ₄ / λ_min(B))`; by eigenvalue interlacing `λ₄ ≤ λ_min(B) ≤ λ₃`, so it
+/// bounds `σ₄/σ₃` from above: 0 for exact data, towards 1 as the point becomes
+/// undetermined.
+fn solve_eigen(rows: &[Vector4<f64>]) -> (Vector4<f64>, f64) {
+    let mut m = Matrix4::zeros();
+    for r in rows {
+        m.ger(1.0, r, r, 1.0);
+    }
+    let b: Matrix3<f64> = m.fixed_view::<3, 3>(0, 0).into_owned();
+    let bv: Vector3<f64> = m.fixed_view::<3, 1>(0, 3).into_owned();
+    let c = m[(3, 3)];
+    let scale = m.trace().max(f64::MIN_POSITIVE);
+    let mut lambda = 0.0;
+    for _ in 0..8 {
+        let Some(chol) = (b - Matrix3::identity() * lambda).cholesky() else {
+            return solve_full_eigen(&m);
+        };
+        let x = -chol.solve(&bv);
+        let g = c + bv.dot(&x) - lambda;
+        let step = g / (1.0 + x.norm_squared());
+        lambda += step;
+        if step.abs() <= 1e-15 * scale {
+            let Some(chol) = (b - Matrix3::identity() * lambda).cholesky() else {
+                return solve_full_eigen(&m);
+            };
+            let x = -chol.solve(&bv);
+            let lmin_b = smallest_eigenvalue_sym3(&b);
+            let ambiguity = if lmin_b > 0.0 {
+                (lambda.max(0.0) / lmin_b).sqrt().min(1.0)
+            } else {
+                1.0
+            };
+            return (Vector4::new(x.x, x.y, x.z, 1.0), ambiguity);
+        }
+    }
+    solve_full_eigen(&m)
+}
+
+/// The general symmetric eigen decomposition of the normal matrix (`σ₄/σ₃` exactly).
+fn solve_full_eigen(m: &Matrix4<f64>) -> (Vector4<f64>, f64) {
+    let eig = SymmetricEigen::new(*m);
     // Eigenvalues are σ²; sort to find the two smallest.
     let mut idx = [0usize, 1, 2, 3];
     idx.sort_by(|&a, &b| eig.eigenvalues[a].total_cmp(&eig.eigenvalues[b]));
@@ -525,6 +589,33 @@ mod tests {
                 let got = solver(&views, &DltOptions::default()).unwrap().unwrap();
                 let rel = (got.point - p).norm() / p.coords.norm();
                 assert!(rel < 1e-9, "{n} views: relative error {rel}");
+            }
+        }
+    }
+
+    #[test]
+    fn fast_eigen_solve_equals_the_svd_on_noisy_views() {
+        let mut state = 0x1234_5678_9abc_def0u64;
+        let mut u = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        };
+        for n in [2, 3, 4, 7, 16] {
+            let cams = rig(n);
+            for _ in 0..50 {
+                let p = Point3::new(u(), u(), 0.8 + u());
+                let mut views = views_of(&cams, &p);
+                for v in &mut views {
+                    v.point += Vector2::new(u(), u()) * 2e-3; // ~1 px
+                    v.weight = 0.5 + u().abs();
+                }
+                let a = dlt(&views, &DltOptions::default()).unwrap().unwrap();
+                let b = dlt_svd(&views, &DltOptions::default()).unwrap().unwrap();
+                let d = (a.point - b.point).norm();
+                assert!(d < 1e-10, "{n} views: eigen and SVD differ by {d}");
+                assert!(a.ambiguity >= b.ambiguity * (1.0 - 1e-9) && a.ambiguity <= 1.0);
             }
         }
     }
