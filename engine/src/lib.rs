@@ -4,3 +4,4 @@
 
 pub mod bench_ipc;
 pub mod offline_triangulate;
+pub mod tracker;
