@@ -17,6 +17,17 @@
 //!
 //! [`Tracker::predict_at`] gives every track's predicted position at a later stamp, for
 //! ROI detection in the next frame.
+//!
+//! ```
+//! use engine::tracker::{Tracker, TrackerConfig, TrackerOutput, Predictions};
+//! let mut tracker = Tracker::new(TrackerConfig::default(), &[])?;
+//! let mut out = TrackerOutput::default();
+//! tracker.update(1_000_000_000, &[], &mut out)?; // stamp in ns, this frame's points
+//! let mut next = Predictions::new();
+//! tracker.predict_at(1_010_000_000, &mut next); // for ROI detection in the next frame
+//! assert!(out.points.is_empty() && next.is_empty());
+//! # Ok::<(), engine::tracker::TrackerError>(())
+//! ```
 
 pub mod assignment;
 pub mod config;
