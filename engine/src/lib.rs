@@ -5,4 +5,5 @@
 pub mod bench_ipc;
 pub mod fusion;
 pub mod offline_triangulate;
+pub mod tracker;
 pub mod wire;
