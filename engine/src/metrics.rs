@@ -1,0 +1,182 @@
+//! Latency metrics: per-stage HdrHistograms, corrected for coordinated omission at the
+//! frame period, and the figures reported in status lines, exit tables and summaries.
+//!
+//! Every stage stamp is recorded as `stamp − exposure` (µs). When the pipeline stalls,
+//! the frames that would have been measured during the stall are missing from a plain
+//! histogram; `record_correct` back-fills them at the frame period (HdrHistogram's
+//! coordinated-omission correction), so p99 reflects what a consumer polling at the frame
+//! rate would have seen.
+
+use hdrhistogram::Histogram;
+use serde::Serialize;
+
+use crate::wire::StageStamps;
+
+/// Highest latency tracked, µs (10 s); larger values are clamped and counted.
+pub const MAX_LATENCY_US: u64 = 10_000_000;
+
+/// The stage intervals Ocellus reports.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Interval {
+    /// Mid-exposure → the capture process published the frame.
+    ExposureToPublished,
+    /// Mid-exposure → the fusion stage had the whole frame set.
+    ExposureToReceived,
+    /// Received → detection done.
+    ReceivedToDetected,
+    /// Received → triangulation done.
+    ReceivedToTriangulated,
+    /// Received → tracks published.
+    ReceivedToTracks,
+    /// Mid-exposure → tracks published (the end-to-end figure).
+    ExposureToTracks,
+}
+
+impl Interval {
+    /// All intervals, in report order.
+    pub const ALL: [Interval; 6] = [
+        Interval::ExposureToPublished,
+        Interval::ExposureToReceived,
+        Interval::ReceivedToDetected,
+        Interval::ReceivedToTriangulated,
+        Interval::ReceivedToTracks,
+        Interval::ExposureToTracks,
+    ];
+
+    /// The name used in summaries (`exposure_to_tracks`, …).
+    pub fn name(self) -> &'static str {
+        match self {
+            Interval::ExposureToPublished => "exposure_to_published",
+            Interval::ExposureToReceived => "exposure_to_received",
+            Interval::ReceivedToDetected => "received_to_detected",
+            Interval::ReceivedToTriangulated => "received_to_triangulated",
+            Interval::ReceivedToTracks => "received_to_tracks",
+            Interval::ExposureToTracks => "exposure_to_tracks",
+        }
+    }
+
+    fn of(self, s: &StageStamps) -> u64 {
+        let d = |a: u64, b: u64| a.saturating_sub(b);
+        match self {
+            Interval::ExposureToPublished => d(s.published_ns, s.exposure_ns),
+            Interval::ExposureToReceived => d(s.received_ns, s.exposure_ns),
+            Interval::ReceivedToDetected => d(s.detected_ns, s.received_ns),
+            Interval::ReceivedToTriangulated => d(s.triangulated_ns, s.received_ns),
+            Interval::ReceivedToTracks => d(s.sent_ns, s.received_ns),
+            Interval::ExposureToTracks => d(s.sent_ns, s.exposure_ns),
+        }
+    }
+}
+
+/// Percentiles of one interval, µs.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
+pub struct Percentiles {
+    /// Median.
+    pub p50: f64,
+    /// 99th percentile.
+    pub p99: f64,
+    /// 99.9th percentile.
+    pub p999: f64,
+    /// Maximum.
+    pub max: f64,
+    /// Samples recorded (including coordinated-omission back-fill).
+    pub count: u64,
+}
+
+/// One histogram per [`Interval`].
+#[derive(Debug, Clone)]
+pub struct LatencyMetrics {
+    hists: Vec<Histogram<u64>>,
+    period_us: u64,
+}
+
+impl LatencyMetrics {
+    /// Histograms (3 significant digits, 1 µs … 10 s) for a pipeline running at
+    /// `period_ns` per frame set.
+    pub fn new(period_ns: u64) -> Result<Self, hdrhistogram::CreationError> {
+        let hists = Interval::ALL
+            .iter()
+            .map(|_| Histogram::new_with_bounds(1, MAX_LATENCY_US, 3))
+            .collect::<Result<_, _>>()?;
+        Ok(LatencyMetrics {
+            hists,
+            period_us: (period_ns / 1000).max(1),
+        })
+    }
+
+    /// Records one frame set's stamps.
+    pub fn record(&mut self, stamps: &StageStamps) {
+        for (h, iv) in self.hists.iter_mut().zip(Interval::ALL) {
+            let us = (iv.of(stamps) / 1000).clamp(1, MAX_LATENCY_US);
+            // Cannot fail: the value is within the histogram's bounds.
+            let _ = h.record_correct(us, self.period_us);
+        }
+    }
+
+    /// Percentiles of `interval`.
+    pub fn percentiles(&self, interval: Interval) -> Percentiles {
+        let idx = Interval::ALL
+            .iter()
+            .position(|&i| i == interval)
+            .unwrap_or(0);
+        let h = &self.hists[idx];
+        if h.is_empty() {
+            return Percentiles::default();
+        }
+        Percentiles {
+            p50: h.value_at_quantile(0.5) as f64,
+            p99: h.value_at_quantile(0.99) as f64,
+            p999: h.value_at_quantile(0.999) as f64,
+            max: h.max() as f64,
+            count: h.len(),
+        }
+    }
+
+    /// Clears every histogram (e.g. after warm-up).
+    pub fn reset(&mut self) {
+        self.hists.iter_mut().for_each(Histogram::reset);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn intervals_and_percentiles() {
+        let mut m = LatencyMetrics::new(10_000_000).unwrap();
+        for k in 0..1000u64 {
+            let e = 1_000_000_000 + k * 10_000_000;
+            m.record(&StageStamps {
+                exposure_ns: e,
+                published_ns: e + 1_000_000,
+                received_ns: e + 1_200_000,
+                detected_ns: e + 1_300_000,
+                triangulated_ns: e + 1_400_000,
+                tracked_ns: e + 1_450_000,
+                sent_ns: e + 1_500_000 + (k % 10) * 10_000,
+            });
+        }
+        let p = m.percentiles(Interval::ExposureToPublished);
+        assert!((p.p50 - 1000.0).abs() <= 1.0 && p.count == 1000);
+        let r = m.percentiles(Interval::ReceivedToTracks);
+        assert!((r.p50 - 340.0).abs() <= 1.0, "{r:?}");
+        assert!((r.max - 390.0).abs() <= 1.0);
+    }
+
+    #[test]
+    fn a_stall_is_back_filled_at_the_frame_period() {
+        let mut m = LatencyMetrics::new(10_000_000).unwrap();
+        let mut s = StageStamps::default();
+        for _ in 0..98 {
+            s.sent_ns = 1_000_000; // 1 ms
+            m.record(&s);
+        }
+        s.sent_ns = 100_000_000; // one 100 ms stall
+        m.record(&s);
+        let p = m.percentiles(Interval::ExposureToTracks);
+        // The stall hides ~9 frame periods; they are counted, so p99 sees them.
+        assert!(p.count >= 98 + 10, "{p:?}");
+        assert!(p.p99 > 50_000.0, "{p:?}");
+    }
+}
