@@ -13,6 +13,7 @@
 //! `x_cam = R · x_world + t` (OpenCV); pixel (0, 0)'s centre is at (0.0, 0.0); lengths
 //! are in the calibration file's unit.
 
+pub mod calibrate;
 pub mod calibration_file;
 pub mod camera;
 pub mod correspondence;

@@ -1,0 +1,135 @@
+//! Wand extrinsic calibration on synthetic rigs with known truth, and its errors on bad
+//! input.
+
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
+mod common;
+
+use common::wand_rig::{in_camera0_frame, pose_errors, scene};
+use triangulate::calibrate::wand::{WandError, WandOptions, calibrate_wand};
+
+/// The issue's acceptance: 4 cameras, 500 samples, 0.2 px noise, occlusions → centres
+/// within 2 mm, rotations within 0.05°, wand length RMS error ≤ 0.2 mm.
+#[test]
+fn four_camera_rig_meets_the_acceptance_figures() {
+    let s = scene(500, 0.2, 0.1, 0x5EED_0001);
+    let t0 = std::time::Instant::now();
+    let cal = calibrate_wand(&s.cameras, &s.samples, &WandOptions::new(s.wand_length)).unwrap();
+    let elapsed = t0.elapsed();
+    let truth = in_camera0_frame(&s.cameras);
+    let errors = pose_errors(&cal.cameras, &truth);
+    let r = &cal.report;
+    eprintln!(
+        "wand calibration: {elapsed:.2?}, {} iterations, {} of {} samples, rejected {}, \
+         per-camera RMS {:?} px, wand length RMS error {:.4} mm, mean {:.5} m",
+        r.iterations,
+        r.samples_used,
+        r.samples_total,
+        r.rejected_observations,
+        r.per_camera_rms_px,
+        r.wand_length_rms_error.unwrap() * 1e3,
+        r.wand_length_mean.unwrap(),
+    );
+    for (i, (dc, dr)) in errors.iter().enumerate() {
+        eprintln!(
+            "  cam{i}: centre error {:.3} mm, rotation error {:.4}°",
+            dc * 1e3,
+            dr
+        );
+        assert!(*dc < 2e-3, "cam{i} centre error {dc} m");
+        assert!(*dr < 0.05, "cam{i} rotation error {dr}°");
+    }
+    assert!(r.wand_length_rms_error.unwrap() <= 2e-4);
+    for rms in &r.per_camera_rms_px {
+        assert!(rms.unwrap() < 0.4, "per-camera RMS {rms:?}");
+    }
+    assert!(r.pairs.iter().filter(|p| p.in_tree).count() == 3);
+}
+
+#[test]
+fn calibration_is_deterministic() {
+    let s = scene(120, 0.2, 0.1, 7);
+    let opts = WandOptions::new(s.wand_length);
+    let a = calibrate_wand(&s.cameras, &s.samples, &opts).unwrap();
+    let b = calibrate_wand(&s.cameras, &s.samples, &opts).unwrap();
+    assert_eq!(a, b);
+}
+
+#[test]
+fn a_camera_that_never_sees_the_wand_is_named() {
+    let mut s = scene(100, 0.2, 0.0, 3);
+    for sample in &mut s.samples {
+        sample.per_camera[2].clear();
+    }
+    let err = calibrate_wand(&s.cameras, &s.samples, &WandOptions::new(s.wand_length)).unwrap_err();
+    match &err {
+        WandError::TooFewSamples {
+            cameras, counts, ..
+        } => {
+            assert_eq!(cameras, &vec!["cam2".to_owned()]);
+            assert_eq!(counts, &vec![0]);
+        }
+        other => panic!("unexpected {other:?}"),
+    }
+    assert!(err.to_string().contains("cam2"));
+}
+
+#[test]
+fn a_disconnected_pair_graph_lists_the_groups() {
+    let mut s = scene(200, 0.2, 0.0, 4);
+    // Cameras {0, 1} see the first half, {2, 3} the second half: no common samples.
+    for (i, sample) in s.samples.iter_mut().enumerate() {
+        let hide: &[usize] = if i < 100 { &[2, 3] } else { &[0, 1] };
+        for &c in hide {
+            sample.per_camera[c].clear();
+        }
+    }
+    let err = calibrate_wand(&s.cameras, &s.samples, &WandOptions::new(s.wand_length)).unwrap_err();
+    match &err {
+        WandError::DisconnectedPairGraph { components, .. } => {
+            assert_eq!(
+                components,
+                &vec![
+                    vec!["cam0".to_owned(), "cam1".to_owned()],
+                    vec!["cam2".to_owned(), "cam3".to_owned()]
+                ]
+            );
+        }
+        other => panic!("unexpected {other:?}"),
+    }
+    eprintln!("{err}");
+}
+
+#[test]
+fn bad_input_is_an_error_not_a_panic() {
+    let s = scene(50, 0.2, 0.0, 5);
+    assert!(matches!(
+        calibrate_wand(&s.cameras, &s.samples, &WandOptions::new(f64::NAN)),
+        Err(WandError::InvalidOption {
+            field: "wand_length",
+            ..
+        })
+    ));
+    assert!(matches!(
+        calibrate_wand(&s.cameras[..1], &[], &WandOptions::new(0.5)),
+        Err(WandError::TooFewCameras { cameras: 1 })
+    ));
+    assert!(matches!(
+        calibrate_wand(&s.cameras[..3], &s.samples, &WandOptions::new(0.5)),
+        Err(WandError::CameraCountMismatch {
+            sample: 0,
+            got: 4,
+            expected: 3
+        })
+    ));
+    assert!(matches!(
+        calibrate_wand(&s.cameras, &s.samples[..5], &WandOptions::new(0.5)),
+        Err(WandError::TooFewSamples { .. })
+    ));
+    // NaN pixels and crowded cameras are skipped, not fatal.
+    let mut noisy = s.samples.clone();
+    noisy[0].per_camera[0][0].x = f64::NAN;
+    noisy[1].per_camera[1].extend([nalgebra::Point2::new(1.0, 2.0); 3]);
+    let cal = calibrate_wand(&s.cameras, &noisy, &WandOptions::new(s.wand_length)).unwrap();
+    assert!(cal.report.skipped_observations >= 4);
+}
