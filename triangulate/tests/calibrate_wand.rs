@@ -133,3 +133,23 @@ fn bad_input_is_an_error_not_a_panic() {
     let cal = calibrate_wand(&s.cameras, &noisy, &WandOptions::new(s.wand_length)).unwrap();
     assert!(cal.report.skipped_observations >= 4);
 }
+
+#[test]
+fn the_report_round_trips_through_the_calibration_file() {
+    use triangulate::calibrate::report::insert_wand;
+    use triangulate::calibration_file::Calibration;
+    let s = scene(80, 0.2, 0.0, 9);
+    let cal = calibrate_wand(&s.cameras, &s.samples, &WandOptions::new(s.wand_length)).unwrap();
+    let mut file = Calibration {
+        cameras: cal.cameras.clone(),
+        metadata: toml::Table::new(),
+    };
+    insert_wand(&mut file.metadata, &cal.report);
+    let text = file.to_toml_string().unwrap();
+    let back = Calibration::from_toml_str(&text, "t").unwrap();
+    let wand = back.metadata["wand"].as_table().unwrap();
+    let rms = wand["per_camera_rms_px"]["cam1"].as_float().unwrap();
+    assert_eq!(rms, cal.report.per_camera_rms_px[1].unwrap());
+    assert_eq!(wand["pairs"].as_array().unwrap().len(), 6);
+    assert!(wand["wand_length_rms_error"].as_float().unwrap() < 1e-3);
+}

@@ -36,4 +36,6 @@ pub mod wand;
 pub mod world_frame;
 pub mod zhang;
 
+pub use intrinsics::{IntrinsicsCalibration, IntrinsicsOptions, TargetView, calibrate_intrinsics};
 pub use wand::{WandCalibration, WandOptions, WandSample, calibrate_wand};
+pub use world_frame::{WorldTransform, apply_world_transform, floor_frame, l_frame};
