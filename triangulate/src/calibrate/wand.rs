@@ -239,6 +239,13 @@ pub struct WandCalibration {
     pub points: Vec<Point3<f64>>,
     /// For each of `points`, the sample it came from.
     pub point_samples: Vec<usize>,
+    /// The labelled observations the final adjustment used (indices into `cameras` and
+    /// `points`), e.g. for residual plots or another bundle adjuster.
+    pub observations: Vec<BundleObservation>,
+    /// The wand-length constraints of the adjustment (pairs of `points`).
+    pub lengths: Vec<LengthConstraint>,
+    /// The cameras before bundle adjustment: poses chained along the spanning tree.
+    pub initial_cameras: Vec<CameraModel>,
     /// The quality report.
     pub report: WandReport,
 }
@@ -680,9 +687,11 @@ pub fn calibrate_wand(
         .map(|(o, _)| *o)
         .collect();
     let dropped = built.observations.len() - kept.len();
+    let mut final_obs = built.observations.clone();
     rejected += dropped;
     let (result, iterations) = if dropped > 0 {
         check_cameras(cameras, &kept)?;
+        final_obs = kept.clone();
         let second = bundle_adjust(
             &first.cameras,
             &first.points,
@@ -723,6 +732,9 @@ pub fn calibrate_wand(
         cameras: result.cameras,
         points: result.points,
         point_samples: built.point_samples,
+        observations: final_obs,
+        lengths: built.lengths,
+        initial_cameras: cams,
         report,
     })
 }
