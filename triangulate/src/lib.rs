@@ -8,6 +8,8 @@
 //! - [`refine`]: Levenberg–Marquardt refinement of a point's reprojection error.
 //! - [`correspondence`]: matching identical markers across cameras into 3-D points.
 //! - [`registration`]: Umeyama (rigid, similarity) and Kabsch rigid-body pose.
+//! - [`calibrate`]: calibration maths: intrinsics (Zhang + LM), wand extrinsics (essential
+//!   matrices, spanning tree, sparse bundle adjustment), world frame, target geometry.
 //!
 //! Conventions (see `docs/` in the repository): extrinsics are world→camera,
 //! `x_cam = R · x_world + t` (OpenCV); pixel (0, 0)'s centre is at (0.0, 0.0); lengths
