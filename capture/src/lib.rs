@@ -9,4 +9,6 @@ pub mod image;
 pub mod source;
 pub mod synthetic;
 pub mod transport;
+#[cfg(feature = "v4l")]
+pub mod v4l2;
 pub mod wire;
