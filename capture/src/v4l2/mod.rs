@@ -8,6 +8,8 @@
 //! * [`convert`] and [`mjpeg`]: pure pixel conversions into the caller's buffer.
 //! * [`timestamp`]: driver clock → CLOCK_MONOTONIC, mid-exposure, sequence unwrapping,
 //!   trigger offsets; pure.
+//! * [`device`]: the source itself (needs a camera).
+//! * [`enumerate`](mod@enumerate): the cameras on this machine and what they offer.
 //!
 //! Everything but `device` and `enumerate` is tested without hardware. The hardware tests
 //! are `#[ignore]`d; run them with a camera at `/dev/video0` (a UVC webcam, or
@@ -18,7 +20,14 @@
 
 pub mod config;
 pub mod convert;
+pub mod device;
+pub mod enumerate;
 pub mod mjpeg;
 pub mod timestamp;
 
+#[cfg(test)]
+mod hardware_tests;
+
 pub use config::{CameraPixelFormat, OutputFormat, StampPoint, V4l2Config};
+pub use device::{FPS_TOLERANCE, GrantedSettings, V4l2Source};
+pub use enumerate::{CameraInfo, enumerate};
