@@ -576,3 +576,72 @@ impl Drop for V4l2Source {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::path::PathBuf;
+
+    fn setup(
+        pixel_format: CameraPixelFormat,
+        output: OutputFormat,
+        bytes_per_line: u32,
+    ) -> (V4l2Config, GrantedSettings) {
+        let config = V4l2Config {
+            device: PathBuf::from("/dev/video9"),
+            width: 4,
+            height: 2,
+            fps: 30,
+            pixel_format,
+            exposure_us: None,
+            output,
+            stamp_point: StampPoint::Auto,
+            buffers: 4,
+            schedule: None,
+        };
+        let granted = GrantedSettings {
+            width: 4,
+            height: 2,
+            pixel_format,
+            bytes_per_line,
+            size_image: 0,
+            fps: 30.0,
+            exposure_us: None,
+            yuv_range: YuvRange::Limited,
+        };
+        (config, granted)
+    }
+
+    #[test]
+    fn driver_row_padding_is_honoured_for_every_raw_path() {
+        // YUYV rows padded from 8 to 10 bytes by the driver.
+        #[rustfmt::skip]
+        let yuyv = [
+            1, 128, 2, 128, 3, 128, 4, 128, 0, 0,
+            5, 128, 6, 128, 7, 128, 8, 128,
+        ];
+        let (c, g) = setup(CameraPixelFormat::Yuyv, OutputFormat::Gray8, 10);
+        let mut out = [0u8; 8];
+        convert(&c, &g, None, &yuyv, &mut out, 4).unwrap();
+        assert_eq!(out, [1, 2, 3, 4, 5, 6, 7, 8]);
+
+        let (c, g) = setup(CameraPixelFormat::Yuyv, OutputFormat::Yuyv, 10);
+        let mut out = [0u8; 16];
+        convert(&c, &g, None, &yuyv, &mut out, 8).unwrap();
+        assert_eq!(&out[..8], &yuyv[..8]);
+        assert_eq!(&out[8..], &yuyv[10..]);
+
+        // GREY with bytesperline 0 (driver left it unset) means tightly packed.
+        let grey = [9, 8, 7, 6, 5, 4, 3, 2];
+        let (c, g) = setup(CameraPixelFormat::Grey, OutputFormat::Gray8, 0);
+        let mut out = [0u8; 8];
+        convert(&c, &g, None, &grey, &mut out, 4).unwrap();
+        assert_eq!(out, grey);
+
+        // A short buffer (bytesused below a frame) is an error, not a panic.
+        assert!(matches!(
+            convert(&c, &g, None, &grey[..5], &mut out, 4),
+            Err(ConvertError::Source { .. })
+        ));
+    }
+}
