@@ -14,8 +14,11 @@
 //!    re-triangulated and views whose reprojection error exceeds `max_error_px` are
 //!    dropped, worst first, while two remain. Identical view sets are merged.
 //! 4. **Greedy assignment, best first**: hypotheses are ranked by number of views (more is
-//!    better), then by RMS reprojection error; a hypothesis is accepted when none of its
-//!    detections is taken, and each detection is used at most once.
+//!    better), then by RMS reprojection error, and accepted in that order; each detection
+//!    is used at most once. A hypothesis some of whose detections a better point took
+//!    keeps its other views and is re-evaluated on them (≥ `min_views`): the blob where
+//!    two markers merge in one camera goes to one of them, and the other is still
+//!    triangulated from the cameras that saw it apart.
 //! 5. **Ghosts**: a two-view point that projects in front of, and inside the image of,
 //!    `max_unexplained_views` or more other cameras that saw nothing near it is rejected;
 //!    so is any point with a view error above `max_error_px`, and, when a tracking volume
@@ -409,12 +412,24 @@ impl Matcher {
 
         // 4–5. Greedy assignment with ghost rejection.
         for h in 0..self.hyps.len() {
-            let hyp = self.hyps[h];
-            let free =
-                (0..n_cams).all(|c| hyp.det[c] == NONE || !self.used[c][hyp.det[c] as usize]);
-            if !free {
+            let mut hyp = self.hyps[h];
+            // Views whose detection a better point took are dropped: a detection two
+            // markers merged into belongs to neither, and the rest of the views may still
+            // make a point (the camera subset this hypothesis contains).
+            let mut n_free = 0;
+            for c in 0..n_cams {
+                if hyp.det[c] != NONE {
+                    if self.used[c][hyp.det[c] as usize] {
+                        hyp.det[c] = NONE;
+                    } else {
+                        n_free += 1;
+                    }
+                }
+            }
+            if n_free < self.opts.min_views {
                 continue;
             }
+            hyp.n_views = n_free as u8;
             let Some(point) = self.evaluate(&hyp.det, detections) else {
                 self.stats.rejected += 1;
                 continue;

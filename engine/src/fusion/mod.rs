@@ -2,3 +2,4 @@
 //! triangulation, tracking, and the `tracks` publication.
 
 pub mod assembly;
+pub mod pipeline;

@@ -1,0 +1,6 @@
+//! `ocellus demo`: the embedded default — a synthetic four-camera rig, its scene, and
+//! the accuracy report against ground truth.
+
+pub mod accuracy;
+pub mod rig;
+pub mod scene;

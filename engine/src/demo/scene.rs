@@ -1,0 +1,137 @@
+//! The demo's world: three free markers on smooth paths and one rigid body, inside a
+//! ~2 m volume centred 1 m above the floor (world z up). The synthetic cameras render it
+//! and the accuracy report compares the tracks with it.
+//!
+//! Time is seconds since the scene epoch (`epoch_ns`, CLOCK_MONOTONIC); every process of
+//! a demo run uses the same epoch, so all cameras see the same world.
+
+use capture::synthetic::{Colour, Marker, SceneProvider};
+use nalgebra::{Point3, Translation3, UnitQuaternion, Vector3};
+
+/// Radius of every demo marker, metres: 12.5 mm (25 mm balls, the usual size for a
+/// 2–3 m volume; ~2 px in a 640×480 camera 3 m away).
+pub const MARKER_RADIUS_M: f64 = 0.0125;
+
+/// Rigid-body marker positions, body frame, metres: four markers with all six pairwise
+/// distances at least 22 mm apart from each other (64–215 mm), so labelling is
+/// unambiguous.
+pub const BODY_MARKERS_M: [[f64; 3]; 4] = [
+    [0.0, 0.0, 0.0],
+    [0.143, 0.0, 0.0],
+    [-0.039, 0.114, 0.0],
+    [-0.023, 0.039, 0.045],
+];
+
+/// ID of the demo rigid body.
+pub const BODY_ID: u32 = 1;
+
+/// The demo scene.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DemoScene {
+    /// Scene time zero, ns of CLOCK_MONOTONIC.
+    pub epoch_ns: u64,
+}
+
+impl DemoScene {
+    fn t(&self, t_ns: u64) -> f64 {
+        t_ns.saturating_sub(self.epoch_ns) as f64 * 1e-9
+    }
+
+    /// Free marker `k` (0..3) at `t_ns`: Lissajous paths of 0.3–0.5 m amplitude,
+    /// 0.1–0.3 Hz, up to ~0.6 m/s — a hand waving a marker around.
+    pub fn free_marker(&self, k: usize, t_ns: u64) -> Point3<f64> {
+        let t = self.t(t_ns);
+        let tau = std::f64::consts::TAU;
+        match k {
+            0 => Point3::new(
+                0.45 * (tau * 0.11 * t).sin(),
+                0.35 * (tau * 0.17 * t + 0.5).sin(),
+                1.0 + 0.3 * (tau * 0.13 * t).sin(),
+            ),
+            1 => Point3::new(
+                -0.3 + 0.3 * (tau * 0.23 * t + 1.0).cos(),
+                0.3 * (tau * 0.19 * t).sin(),
+                0.8 + 0.25 * (tau * 0.29 * t + 2.0).sin(),
+            ),
+            _ => Point3::new(
+                0.35 * (tau * 0.07 * t + 2.0).cos(),
+                -0.25 + 0.35 * (tau * 0.13 * t + 1.0).cos(),
+                1.2 + 0.3 * (tau * 0.09 * t).cos(),
+            ),
+        }
+    }
+
+    /// The rigid body's pose at `t_ns`: `x_world = r_world_body · x_body + t_world_body`.
+    pub fn body_pose(&self, t_ns: u64) -> (UnitQuaternion<f64>, Translation3<f64>) {
+        let t = self.t(t_ns);
+        let tau = std::f64::consts::TAU;
+        let position = Vector3::new(
+            0.35 * (tau * 0.1 * t).cos(),
+            0.35 * (tau * 0.1 * t).sin(),
+            1.1 + 0.15 * (tau * 0.2 * t).sin(),
+        );
+        let r = UnitQuaternion::from_euler_angles(
+            0.3 * (tau * 0.15 * t).sin(),
+            0.25 * (tau * 0.12 * t + 1.0).sin(),
+            0.6 * t,
+        );
+        (r, Translation3::from(position))
+    }
+
+    /// Body marker `k` at `t_ns`, world frame.
+    pub fn body_marker(&self, k: usize, t_ns: u64) -> Point3<f64> {
+        let (r, t) = self.body_pose(t_ns);
+        let m = BODY_MARKERS_M[k.min(BODY_MARKERS_M.len() - 1)];
+        t * (r * Point3::new(m[0], m[1], m[2]))
+    }
+}
+
+impl SceneProvider for DemoScene {
+    fn markers_at(&self, t_ns: u64, out: &mut Vec<Marker>) {
+        out.clear();
+        for k in 0..3 {
+            out.push(Marker {
+                position_world_m: self.free_marker(k, t_ns),
+                radius_m: MARKER_RADIUS_M,
+                colour: Colour::WHITE,
+            });
+        }
+        for k in 0..BODY_MARKERS_M.len() {
+            out.push(Marker {
+                position_world_m: self.body_marker(k, t_ns),
+                radius_m: MARKER_RADIUS_M,
+                colour: Colour::WHITE,
+            });
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn body_distances_are_distinct_and_the_scene_stays_in_the_volume() {
+        let mut d = Vec::new();
+        for (i, a) in BODY_MARKERS_M.iter().enumerate() {
+            for b in &BODY_MARKERS_M[i + 1..] {
+                d.push((Vector3::from(*a) - Vector3::from(*b)).norm());
+            }
+        }
+        d.sort_by(f64::total_cmp);
+        assert!(d.windows(2).all(|w| w[1] - w[0] > 0.02), "{d:?}");
+        let s = DemoScene { epoch_ns: 0 };
+        let mut v = Vec::new();
+        for k in 0..2000u64 {
+            s.markers_at(k * 10_000_000, &mut v);
+            assert_eq!(v.len(), 7);
+            for m in &v {
+                let p = m.position_world_m;
+                assert!(
+                    p.x.abs() < 1.0 && p.y.abs() < 1.0 && p.z > 0.3 && p.z < 1.7,
+                    "{p:?}"
+                );
+            }
+        }
+    }
+}

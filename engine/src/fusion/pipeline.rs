@@ -1,0 +1,382 @@
+//! The fusion pipeline, free of transport: images (or recorded detections) of one frame
+//! set in, a [`TracksMessage`] out.
+//!
+//! 1. [`FusionPipeline::detect`]: 2-D detection on every camera in parallel (rayon), in
+//!    windows around the tracker's predictions projected into each camera, with a
+//!    full-frame sweep every `full_sweep_every` sets and whenever a track is coasting or
+//!    nothing is tracked yet.
+//! 2. [`FusionPipeline::fuse`]: correspondence + DLT ([`triangulate::correspondence`]),
+//!    tracker (persistent IDs, rigid bodies), and the wire message.
+//!
+//! The live stage and `ocellus replay` both call these two functions, so a recording of
+//! detections replayed through `fuse` gives the tracks the live run gave, bit for bit.
+//! Nothing allocates per frame set after the first few.
+
+use arrayvec::ArrayVec;
+use capture::detect::{DetectError, Detections, Detector, DetectorConfig, MAX_WINDOWS};
+use capture::image::ImageView;
+use nalgebra::Point2;
+use rayon::prelude::*;
+use triangulate::camera::CameraModel;
+use triangulate::correspondence::{
+    CorrespondenceError, CorrespondenceOptions, MatchedPoint, Matcher,
+};
+
+use crate::tracker::{
+    PointFlags, PoseSource, Predictions, RigidBodyConfig, Tracker, TrackerConfig, TrackerError,
+    TrackerOutput, Views,
+};
+use crate::wire::{
+    MAX_BODIES, MAX_POINTS, POINT_BODY_MEMBER, POINT_COASTING, POINT_TENTATIVE, POSE_KABSCH,
+    POSE_NONE, POSE_PREDICTED, POSE_RAYS, RigidBodyPose, TrackedPoint, TracksMessage,
+};
+
+/// Settings of the pipeline (from the rig file).
+#[derive(Debug, Clone)]
+pub struct PipelineConfig {
+    /// Blob detection.
+    pub detector: DetectorConfig,
+    /// Half size of the detection window around each predicted marker, pixels. 24 px:
+    /// a marker of ≤ 10 px radius moving ≤ 1.4 m/s at 2.5 m and 100 Hz stays inside.
+    pub roi_half_size: u32,
+    /// Full-frame sweep every this many frame sets (to find new markers). 10: new
+    /// markers are found within 0.1 s at 100 Hz.
+    pub full_sweep_every: u32,
+    /// Cross-camera matching.
+    pub correspondence: CorrespondenceOptions,
+    /// Tracker.
+    pub tracker: TrackerConfig,
+    /// Rigid bodies.
+    pub rigid_bodies: Vec<RigidBodyConfig>,
+}
+
+impl Default for PipelineConfig {
+    fn default() -> Self {
+        PipelineConfig {
+            detector: DetectorConfig::default(),
+            roi_half_size: 24,
+            full_sweep_every: 10,
+            correspondence: CorrespondenceOptions::default(),
+            tracker: TrackerConfig::default(),
+            rigid_bodies: Vec::new(),
+        }
+    }
+}
+
+/// Why a frame set could not be fused.
+#[derive(Debug, thiserror::Error)]
+pub enum FusionError {
+    /// Detection refused a camera's frame.
+    #[error("camera '{camera}': detection failed: {source}")]
+    Detect {
+        /// Camera name.
+        camera: String,
+        /// Why.
+        source: DetectError,
+    },
+    /// Wrong number of frames or detection lists.
+    #[error("{given} frames/detection lists given for a rig of {cameras} cameras")]
+    CameraCount {
+        /// Given.
+        given: usize,
+        /// Cameras in the rig.
+        cameras: usize,
+    },
+    /// A frame's size differs from its camera's calibrated size.
+    #[error(
+        "camera '{camera}': frame is {width}x{height}, the calibration says \
+         {calib_width}x{calib_height}"
+    )]
+    FrameSize {
+        /// Camera name.
+        camera: String,
+        /// Frame width.
+        width: u32,
+        /// Frame height.
+        height: u32,
+        /// Calibrated width.
+        calib_width: u32,
+        /// Calibrated height.
+        calib_height: u32,
+    },
+    /// Correspondence refused the frame set.
+    #[error(transparent)]
+    Correspondence(#[from] CorrespondenceError),
+    /// The tracker refused the frame set.
+    #[error(transparent)]
+    Tracker(#[from] TrackerError),
+}
+
+/// What one [`FusionPipeline::detect`] call did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct DetectReport {
+    /// Whether the whole frame was scanned (else ROI windows).
+    pub full_frame: bool,
+    /// Detections per camera.
+    pub detections: [u16; crate::fusion::assembly::MAX_CAMERAS],
+}
+
+struct Worker {
+    detector: Detector,
+    detections: Detections,
+    windows: ArrayVec<[f64; 2], MAX_WINDOWS>,
+    result: Result<(), DetectError>,
+}
+
+/// The pipeline of one rig.
+pub struct FusionPipeline {
+    cameras: Vec<CameraModel>,
+    workers: Vec<Worker>,
+    points2d: Vec<Vec<Point2<f64>>>,
+    matcher: Matcher,
+    matched: Vec<MatchedPoint>,
+    tracker: Tracker,
+    out: TrackerOutput,
+    predictions: Predictions,
+    cfg: PipelineConfig,
+    sets: u64,
+    force_full: bool,
+}
+
+impl FusionPipeline {
+    /// A pipeline for `cameras` (the calibration's, in `cam_N` order).
+    pub fn new(cameras: &[CameraModel], cfg: PipelineConfig) -> Result<Self, FusionError> {
+        let mut workers = Vec::with_capacity(cameras.len());
+        for c in cameras {
+            let detector =
+                Detector::new(cfg.detector, c.size().0).map_err(|source| FusionError::Detect {
+                    camera: c.name().to_owned(),
+                    source,
+                })?;
+            workers.push(Worker {
+                detector,
+                detections: Detections::new(),
+                windows: ArrayVec::new(),
+                result: Ok(()),
+            });
+        }
+        let matcher = Matcher::new(cameras, cfg.correspondence)?;
+        let tracker = Tracker::new(cfg.tracker.clone(), &cfg.rigid_bodies)?;
+        Ok(FusionPipeline {
+            cameras: cameras.to_vec(),
+            workers,
+            points2d: vec![Vec::with_capacity(capture::detect::MAX_DETECTIONS); cameras.len()],
+            matcher,
+            matched: Vec::with_capacity(MAX_POINTS),
+            tracker,
+            out: TrackerOutput::default(),
+            predictions: Predictions::new(),
+            cfg,
+            sets: 0,
+            force_full: true,
+        })
+    }
+
+    /// The rig's cameras.
+    pub fn cameras(&self) -> &[CameraModel] {
+        &self.cameras
+    }
+
+    /// The detections of the last [`FusionPipeline::detect`], per camera, raw pixels.
+    pub fn detections(&self) -> &[Vec<Point2<f64>>] {
+        &self.points2d
+    }
+
+    /// The tracker's output for the last fused set.
+    pub fn tracker_output(&self) -> &TrackerOutput {
+        &self.out
+    }
+
+    /// The 3-D points of the last fused set, before tracking.
+    pub fn matched(&self) -> &[MatchedPoint] {
+        &self.matched
+    }
+
+    /// Detects markers in one frame set (`frames[c]` for camera `c`, `None` where
+    /// missing) taken at `t_ns`; the results are in [`FusionPipeline::detections`].
+    pub fn detect(
+        &mut self,
+        frames: &[Option<ImageView<'_>>],
+        t_ns: u64,
+    ) -> Result<DetectReport, FusionError> {
+        if frames.len() != self.cameras.len() {
+            return Err(FusionError::CameraCount {
+                given: frames.len(),
+                cameras: self.cameras.len(),
+            });
+        }
+        for (c, f) in frames.iter().enumerate() {
+            if let Some(img) = f {
+                let (w, h) = self.cameras[c].size();
+                if img.width() != w || img.height() != h {
+                    return Err(FusionError::FrameSize {
+                        camera: self.cameras[c].name().to_owned(),
+                        width: img.width(),
+                        height: img.height(),
+                        calib_width: w,
+                        calib_height: h,
+                    });
+                }
+            }
+        }
+        let full = self.force_full
+            || self.cfg.full_sweep_every <= 1
+            || self.sets % u64::from(self.cfg.full_sweep_every) == 0;
+        // Windows around the predictions, projected into each camera.
+        self.tracker.predict_at(t_ns, &mut self.predictions);
+        if !full {
+            let margin = f64::from(self.cfg.roi_half_size);
+            for (w, cam) in self.workers.iter_mut().zip(&self.cameras) {
+                w.windows.clear();
+                let (width, height) = cam.size();
+                for p in self.predictions.iter() {
+                    let Ok(px) = cam.project(&p.position) else {
+                        continue;
+                    };
+                    let inside = px.x > -margin
+                        && px.y > -margin
+                        && px.x < f64::from(width) + margin
+                        && px.y < f64::from(height) + margin;
+                    if inside && !w.windows.is_full() {
+                        w.windows.push([px.x, px.y]);
+                    }
+                }
+            }
+        }
+        let half = self.cfg.roi_half_size;
+        self.workers
+            .par_iter_mut()
+            .zip(frames.par_iter())
+            .for_each(|(w, f)| {
+                w.result = match f {
+                    None => {
+                        w.detections.clear();
+                        Ok(())
+                    }
+                    Some(img) if full => w.detector.detect(img, &mut w.detections),
+                    Some(img) => w
+                        .detector
+                        .detect_roi(img, &w.windows, half, &mut w.detections),
+                };
+            });
+        let mut report = DetectReport {
+            full_frame: full,
+            ..DetectReport::default()
+        };
+        for c in 0..self.workers.len() {
+            let r = std::mem::replace(&mut self.workers[c].result, Ok(()));
+            r.map_err(|source| FusionError::Detect {
+                camera: self.cameras[c].name().to_owned(),
+                source,
+            })?;
+            let pts = &mut self.points2d[c];
+            pts.clear();
+            pts.extend(
+                self.workers[c]
+                    .detections
+                    .iter()
+                    .map(|d| Point2::new(d.x, d.y)),
+            );
+            report.detections[c] = pts.len() as u16;
+        }
+        Ok(report)
+    }
+
+    /// Replaces the current detections with recorded ones (for replay).
+    pub fn set_detections<D: AsRef<[Point2<f64>]>>(
+        &mut self,
+        detections: &[D],
+    ) -> Result<(), FusionError> {
+        if detections.len() != self.cameras.len() {
+            return Err(FusionError::CameraCount {
+                given: detections.len(),
+                cameras: self.cameras.len(),
+            });
+        }
+        for (dst, src) in self.points2d.iter_mut().zip(detections) {
+            dst.clear();
+            dst.extend_from_slice(src.as_ref());
+        }
+        Ok(())
+    }
+
+    /// Matches, triangulates and tracks the current detections of the set taken at
+    /// `t_ns`, and writes the points and bodies into `msg` (stamps and frame index are the
+    /// caller's). `triangulated` is called between triangulation and tracking (the live
+    /// stage stamps it).
+    pub fn fuse(
+        &mut self,
+        t_ns: u64,
+        msg: &mut TracksMessage,
+        mut triangulated: impl FnMut(),
+    ) -> Result<(), FusionError> {
+        self.matcher.solve(&self.points2d, &mut self.matched)?;
+        triangulated();
+        let views = Views {
+            cameras: &self.cameras,
+            detections: &self.points2d,
+        };
+        self.tracker
+            .update_with_views(t_ns, &self.matched, &views, &mut self.out)?;
+        self.sets += 1;
+        // Re-acquire on the whole frame when a track is lost or nothing is tracked.
+        self.force_full = self.out.points.is_empty()
+            || self
+                .out
+                .points
+                .iter()
+                .any(|p| p.flags.contains(PointFlags::COASTING));
+        write_message(&self.out, msg);
+        Ok(())
+    }
+}
+
+/// Fills the points and bodies of `msg` from a tracker frame.
+pub fn write_message(out: &TrackerOutput, msg: &mut TracksMessage) {
+    let mut n = 0;
+    for p in out.points.iter().take(MAX_POINTS) {
+        let mut flags = 0;
+        if p.flags.contains(PointFlags::TENTATIVE) {
+            flags |= POINT_TENTATIVE;
+        }
+        if p.flags.contains(PointFlags::COASTING) {
+            flags |= POINT_COASTING;
+        }
+        if p.flags.contains(PointFlags::BODY_MEMBER) {
+            flags |= POINT_BODY_MEMBER;
+        }
+        msg.points[n] = TrackedPoint {
+            id: p.id,
+            flags,
+            camera_mask: p.camera_mask,
+            body_id: p.body.map_or(u32::MAX, |b| b.body_id),
+            position: [p.position.x, p.position.y, p.position.z],
+            error_px: p.error_px,
+            speed: p.velocity.norm(),
+            reserved: 0,
+        };
+        n += 1;
+    }
+    msg.points[n..].fill(TrackedPoint::default());
+    msg.n_points = n as u32;
+    let mut nb = 0;
+    for b in out.bodies.iter().take(MAX_BODIES) {
+        msg.bodies[nb] = RigidBodyPose {
+            id: b.id,
+            method: match b.source {
+                PoseSource::Kabsch => POSE_KABSCH,
+                PoseSource::RayFallback => POSE_RAYS,
+                PoseSource::Predicted => POSE_PREDICTED,
+                PoseSource::Lost => POSE_NONE,
+            },
+            markers: u32::from(b.markers_used),
+            reserved: 0,
+            position: [b.position.x, b.position.y, b.position.z],
+            quaternion: b.quaternion_wxyz(),
+            residual: b.residual,
+        };
+        nb += 1;
+    }
+    msg.bodies[nb..].fill(RigidBodyPose::default());
+    msg.n_bodies = nb as u32;
+}
