@@ -16,6 +16,66 @@ pub fn monotonic_ns() -> u64 {
     secs.saturating_mul(1_000_000_000).saturating_add(nanos)
 }
 
+/// A clock a source paces itself by: [`MonotonicClock`] in production, [`ManualClock`] in
+/// tests (time advances only when the source sleeps, so pacing logic is deterministic).
+pub trait Clock: Send {
+    /// Now, ns of CLOCK_MONOTONIC (or the mock's time).
+    fn now_ns(&self) -> u64;
+    /// Returns at or after `t_ns` (at once if it has passed).
+    fn sleep_until_ns(&mut self, t_ns: u64);
+}
+
+/// The machine's clock, [`monotonic_ns`], with a sleeping wait.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct MonotonicClock;
+
+impl Clock for MonotonicClock {
+    fn now_ns(&self) -> u64 {
+        monotonic_ns()
+    }
+
+    fn sleep_until_ns(&mut self, t_ns: u64) {
+        // `thread::sleep` retries after signals, so it never returns early; it may overshoot
+        // by the scheduler's wake-up latency (tens of µs on an idle machine).
+        loop {
+            let now = monotonic_ns();
+            if now >= t_ns {
+                return;
+            }
+            std::thread::sleep(std::time::Duration::from_nanos(t_ns - now));
+        }
+    }
+}
+
+/// A mock clock for tests: `now_ns` is whatever it was set to; sleeping jumps to the wake-up
+/// time; [`ManualClock::advance`] simulates work that takes time.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct ManualClock {
+    now_ns: u64,
+}
+
+impl ManualClock {
+    /// A clock reading `now_ns`.
+    pub fn new(now_ns: u64) -> Self {
+        ManualClock { now_ns }
+    }
+
+    /// Moves time forward by `dt_ns`.
+    pub fn advance(&mut self, dt_ns: u64) {
+        self.now_ns = self.now_ns.saturating_add(dt_ns);
+    }
+}
+
+impl Clock for ManualClock {
+    fn now_ns(&self) -> u64 {
+        self.now_ns
+    }
+
+    fn sleep_until_ns(&mut self, t_ns: u64) {
+        self.now_ns = self.now_ns.max(t_ns);
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -6,7 +6,10 @@
 pub mod clock;
 pub mod detect;
 pub mod image;
+pub mod recording;
+pub mod replay;
 pub mod source;
 pub mod synthetic;
+pub mod synthetic_source;
 pub mod transport;
 pub mod wire;

@@ -1,0 +1,244 @@
+//! [`ReplaySource`]: a [`FrameSource`] that plays a recording (`crate::recording`) back.
+//!
+//! * **Speed.** [`ReplaySpeed::Recorded`] reproduces the recorded timing: frame `i` is
+//!   delivered at `t₀ + (publish_i − publish₀)`, `t₀` being when the first frame was asked
+//!   for, so the inter-frame gaps (and any stalls) of the original run come back.
+//!   [`ReplaySpeed::Max`] delivers as fast as the file is read.
+//! * **Stamps.** [`ReplayStamps::Rebase`] adds `t₀ − publish₀` to every exposure stamp, so
+//!   that, at recorded speed, each frame's exposure-to-delivery latency is the recorded
+//!   one and the stamps are on today's clock (what a live fusion stage expects).
+//!   [`ReplayStamps::Keep`] publishes the recorded stamps unchanged (deterministic offline
+//!   replays: same recording → same stamps). At max speed with `Rebase` the stamps keep
+//!   their recorded spacing, so they run ahead of the wall clock.
+//! * **Sequence.** `FrameInfo::sequence` is the recorded header's sequence minus the
+//!   first one's: gaps of the original publisher come back; the trigger offset is kept.
+//!
+//! Pixels are read from the file straight into the caller's buffer (the loaned
+//! shared-memory sample in the capture process): no extra copy, no allocation per frame.
+//! The replay ends (`Ok(None)`) after the last complete frame.
+
+use std::path::Path;
+
+use crate::clock::{Clock, MonotonicClock};
+use crate::recording::{RecordingError, RecordingReader};
+use crate::source::{FrameInfo, FrameSource, SourceError};
+use crate::transport::FrameGeometry;
+
+/// How fast to replay.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum ReplaySpeed {
+    /// With the recorded inter-frame timing.
+    #[default]
+    Recorded,
+    /// As fast as possible.
+    Max,
+}
+
+/// What to do with the recorded stamps.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum ReplayStamps {
+    /// Shift them so the first frame is published now (see the module docs).
+    #[default]
+    Rebase,
+    /// Keep them as recorded.
+    Keep,
+}
+
+/// Replay settings.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct ReplayOptions {
+    /// Speed.
+    pub speed: ReplaySpeed,
+    /// Stamps.
+    pub stamps: ReplayStamps,
+}
+
+/// A recording played back as a camera.
+#[derive(Debug)]
+pub struct ReplaySource<C: Clock = MonotonicClock> {
+    reader: RecordingReader,
+    options: ReplayOptions,
+    clock: C,
+    /// `(t₀, publish₀, sequence₀)` once the first frame was read.
+    start: Option<(u64, u64, u64)>,
+}
+
+fn to_source_error(e: RecordingError) -> SourceError {
+    let path = match &e {
+        RecordingError::Io { path, .. }
+        | RecordingError::NotARecording { path, .. }
+        | RecordingError::Version { path, .. }
+        | RecordingError::BadHeader { path, .. }
+        | RecordingError::Corrupt { path, .. }
+        | RecordingError::Misuse { path, .. } => path.clone(),
+    };
+    SourceError::Recording {
+        path,
+        reason: e.to_string(),
+    }
+}
+
+impl ReplaySource<MonotonicClock> {
+    /// Opens the recording at `path` on the machine's clock.
+    pub fn open(path: impl AsRef<Path>, options: ReplayOptions) -> Result<Self, RecordingError> {
+        Ok(Self::with_clock(
+            RecordingReader::open(path)?,
+            options,
+            MonotonicClock,
+        ))
+    }
+}
+
+impl<C: Clock> ReplaySource<C> {
+    /// Plays `reader` paced by `clock`.
+    pub fn with_clock(reader: RecordingReader, options: ReplayOptions, clock: C) -> Self {
+        ReplaySource {
+            reader,
+            options,
+            clock,
+            start: None,
+        }
+    }
+
+    /// The recording.
+    pub fn reader(&self) -> &RecordingReader {
+        &self.reader
+    }
+
+    /// The clock.
+    pub fn clock_mut(&mut self) -> &mut C {
+        &mut self.clock
+    }
+}
+
+impl<C: Clock> FrameSource for ReplaySource<C> {
+    fn camera(&self) -> &str {
+        self.reader.camera()
+    }
+
+    fn geometry(&self) -> FrameGeometry {
+        self.reader.geometry()
+    }
+
+    fn next_frame(&mut self, out: &mut [u8]) -> Result<Option<FrameInfo>, SourceError> {
+        let needed = self.reader.geometry().payload_len();
+        if out.len() != needed {
+            return Err(SourceError::BufferSize {
+                camera: self.camera().to_owned(),
+                expected: needed,
+                got: out.len(),
+            });
+        }
+        let Some(h) = self.reader.next_frame(out).map_err(to_source_error)? else {
+            return Ok(None);
+        };
+        let (t0, publish0, seq0) =
+            *self
+                .start
+                .get_or_insert((self.clock.now_ns(), h.publish_ns, h.sequence));
+        if self.options.speed == ReplaySpeed::Recorded {
+            let due = t0.saturating_add(h.publish_ns.saturating_sub(publish0));
+            self.clock.sleep_until_ns(due);
+        }
+        let exposure_mid_ns = match self.options.stamps {
+            ReplayStamps::Keep => h.exposure_mid_ns,
+            ReplayStamps::Rebase => {
+                let shifted = i128::from(h.exposure_mid_ns) + i128::from(t0) - i128::from(publish0);
+                shifted.clamp(0, i128::from(u64::MAX)) as u64
+            }
+        };
+        Ok(Some(FrameInfo {
+            sequence: h.sequence.saturating_sub(seq0),
+            exposure_mid_ns,
+            trigger_offset_ns: h.trigger_offset_ns,
+        }))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::clock::ManualClock;
+    use crate::image::PixelFormat;
+    use crate::recording::RecordingWriter;
+    use crate::wire::FrameHeader;
+
+    fn record(path: &Path) {
+        let g = FrameGeometry::new(4, 2, PixelFormat::Gray8).unwrap();
+        let mut w = RecordingWriter::create(path, "cam_r", g).unwrap();
+        // Frames at 0, 10, 30 ms (a stall), exposed 3 ms before publish; sequence gap 1→3.
+        for (seq, publish) in [
+            (5u64, 1_000_000_000u64),
+            (6, 1_010_000_000),
+            (8, 1_030_000_000),
+        ] {
+            let h = FrameHeader {
+                sequence: seq,
+                width: 4,
+                height: 2,
+                stride: 4,
+                payload_len: 8,
+                pixel_format: PixelFormat::Gray8 as u32,
+                exposure_mid_ns: publish - 3_000_000,
+                publish_ns: publish,
+                trigger_offset_ns: 250_000,
+                ..FrameHeader::default()
+            };
+            w.write_frame(&h, &[seq as u8; 8]).unwrap();
+        }
+        w.finish().unwrap();
+    }
+
+    #[test]
+    fn recorded_speed_reproduces_timing_and_rebases_stamps() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("r.ocrec");
+        record(&path);
+        let reader = RecordingReader::open(&path).unwrap();
+        let mut s = ReplaySource::with_clock(
+            reader,
+            ReplayOptions::default(),
+            ManualClock::new(5_000_000_000),
+        );
+        let mut buf = [0u8; 8];
+        let mut got = Vec::new();
+        while let Some(info) = s.next_frame(&mut buf).unwrap() {
+            got.push((
+                info.sequence,
+                info.exposure_mid_ns,
+                s.clock_mut().now_ns(),
+                buf[0],
+            ));
+            assert_eq!(info.trigger_offset_ns, 250_000);
+        }
+        assert_eq!(
+            got,
+            vec![
+                (0, 4_997_000_000, 5_000_000_000, 5),
+                (1, 5_007_000_000, 5_010_000_000, 6),
+                (3, 5_027_000_000, 5_030_000_000, 8),
+            ]
+        );
+    }
+
+    #[test]
+    fn max_speed_keeps_stamps_when_asked() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("k.ocrec");
+        record(&path);
+        let reader = RecordingReader::open(&path).unwrap();
+        let options = ReplayOptions {
+            speed: ReplaySpeed::Max,
+            stamps: ReplayStamps::Keep,
+        };
+        let mut s = ReplaySource::with_clock(reader, options, ManualClock::new(7));
+        let mut buf = [0u8; 8];
+        let a = s.next_frame(&mut buf).unwrap().unwrap();
+        let b = s.next_frame(&mut buf).unwrap().unwrap();
+        assert_eq!(
+            (a.exposure_mid_ns, b.exposure_mid_ns),
+            (997_000_000, 1_007_000_000)
+        );
+        assert_eq!(s.clock_mut().now_ns(), 7);
+    }
+}
