@@ -5,6 +5,7 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
+use engine::capture_process;
 use engine::offline_triangulate::{self, TriangulateJob};
 use nalgebra::Point3;
 use triangulate::correspondence::TrackingVolume;
@@ -21,6 +22,25 @@ struct Cli {
 enum Command {
     /// The embedded default: synthetic rig, capture processes, fusion, report.
     Demo,
+    /// One capture process: publishes one camera's frames to its iceoryx2 service until
+    /// SIGINT/SIGTERM (spawned by `run`/`demo`, or by hand).
+    Capture {
+        /// The rig file (docs/RIG.md).
+        #[arg(long)]
+        rig: PathBuf,
+        /// The camera, as named in the rig file.
+        #[arg(long)]
+        camera: String,
+        /// Also write every frame to this recording (docs/RECORDING.md); must not exist.
+        #[arg(long)]
+        record: Option<PathBuf>,
+        /// iceoryx2 `global.prefix` (overrides the rig's `transport.prefix`).
+        #[arg(long)]
+        iox_prefix: Option<String>,
+        /// Stop after this many frames.
+        #[arg(long)]
+        frames: Option<u64>,
+    },
     /// Offline: 2-D observations (`frame,camera,x,y`) to 3-D points.
     Triangulate {
         /// anipose/aniposelib-format calibration.toml.
@@ -78,6 +98,40 @@ fn main() -> Result<()> {
             eprintln!(
                 "ocellus demo: not yet — the live pipeline lands with the fusion issue; \
                  try `ocellus triangulate --help` for the offline tool"
+            );
+            Ok(())
+        }
+        Command::Capture {
+            rig,
+            camera,
+            record,
+            iox_prefix,
+            frames,
+        } => {
+            let opts = capture_process::CaptureOptions {
+                rig,
+                camera,
+                record,
+                iox_prefix,
+                max_frames: frames,
+            };
+            let report = capture_process::run(&opts).with_context(|| {
+                format!(
+                    "ocellus capture --rig {} --camera {} failed",
+                    opts.rig.display(),
+                    opts.camera
+                )
+            })?;
+            eprintln!(
+                "camera {}: {} frames published, {} skipped by the source, \
+                 exposure→publish p50 {:.0} µs p99 {:.0} µs max {:.0} µs ({:?})",
+                opts.camera,
+                report.frames,
+                report.skipped,
+                report.latency_ns.value_at_quantile(0.5) as f64 / 1e3,
+                report.latency_ns.value_at_quantile(0.99) as f64 / 1e3,
+                report.latency_ns.max() as f64 / 1e3,
+                report.end
             );
             Ok(())
         }

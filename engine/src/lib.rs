@@ -3,4 +3,6 @@
 //! subcommands that the `ocellus` binary dispatches to.
 
 pub mod bench_ipc;
+pub mod capture_process;
 pub mod offline_triangulate;
+pub mod rig;

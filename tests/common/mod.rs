@@ -11,6 +11,8 @@ use std::io::Write as _;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
+pub mod capture;
+
 /// Set to `1` to make a missing Python peer a test failure instead of a skip.
 pub const REQUIRE_PYTHON_PEERS_ENV: &str = "OCELLUS_REQUIRE_PYTHON_PEERS";
 

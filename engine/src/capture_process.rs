@@ -1,0 +1,303 @@
+//! The capture process, `ocellus capture --rig RIG.toml --camera NAME`: one camera's
+//! source, published frame by frame to its iceoryx2 frame service.
+//!
+//! * The source writes each frame straight into the publisher's loaned shared-memory
+//!   buffer (zero copy from renderer or driver to the subscribers); the publisher's memory
+//!   is allocated once with the exact frame size ([`FramePublisher`]); nothing on the loop
+//!   allocates.
+//! * The frame service overflows safely: a slow subscriber loses its oldest frame, the
+//!   camera never waits for it.
+//! * Frames the source skipped (late synthetic frames, frames a driver dropped) show as gaps
+//!   in its sequence numbers; they are counted, with the exposure→publish latency in an
+//!   HdrHistogram, and reported at exit (per frame only at DEBUG).
+//! * SIGINT and SIGTERM end the loop after the current frame (iceoryx2's signal handler,
+//!   polled with `Node::wait(0)`); dropping the ports and the node removes every file the
+//!   process made. A process killed with SIGKILL leaves its resources behind; the next
+//!   start removes them ([`create_node`] cleans up dead nodes).
+//! * A source error (a camera that vanished) ends the process with that error; a source
+//!   that ends (a replay at its end) ends it normally.
+//! * `--record PATH` also writes every frame to a recording (`docs/RECORDING.md`): the
+//!   pixels are written from the loan before it is sent and the header after, which adds
+//!   the cost of one buffered file write per frame to the publish latency.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use capture::recording::{RecordingError, RecordingWriter};
+use capture::replay::{ReplayOptions, ReplaySource, ReplaySpeed, ReplayStamps};
+use capture::source::{FrameSource, SourceError};
+use capture::synthetic::{SynthError, SyntheticRenderer};
+use capture::synthetic_source::SyntheticSource;
+use capture::transport::{
+    FramePublisher, FrameStamps, TransportError, config_with_prefix, create_node,
+};
+use hdrhistogram::Histogram;
+use iceoryx2::config::Config;
+use iceoryx2::node::NodeWaitFailure;
+use iceoryx2::prelude::ipc;
+
+use crate::rig::{
+    ReplaySpeedSetting, ReplayStampsSetting, Rig, RigCamera, RigError, SourceSettings,
+};
+
+/// What to capture.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct CaptureOptions {
+    /// The rig file.
+    pub rig: PathBuf,
+    /// The camera (a name in the rig file).
+    pub camera: String,
+    /// Also write every frame to this recording.
+    pub record: Option<PathBuf>,
+    /// iceoryx2 `global.prefix`, overriding the rig's `transport.prefix`.
+    pub iox_prefix: Option<String>,
+    /// Stop after this many frames (default: run until a signal or the source ends).
+    pub max_frames: Option<u64>,
+}
+
+/// Why the capture loop ended (when it ended without an error).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CaptureEnd {
+    /// SIGINT or SIGTERM.
+    Signal,
+    /// The source has no more frames (a replay at its end).
+    SourceEnded,
+    /// `max_frames` were published.
+    MaxFrames,
+}
+
+/// What a capture process did.
+#[derive(Debug, Clone)]
+pub struct CaptureReport {
+    /// Frames published.
+    pub frames: u64,
+    /// Frames the source skipped (gaps in its sequence: late synthetic frames, frames a
+    /// driver dropped).
+    pub skipped: u64,
+    /// Exposure→publish latency of the published frames, ns.
+    pub latency_ns: Histogram<u64>,
+    /// Why it ended.
+    pub end: CaptureEnd,
+}
+
+/// Errors of the capture process; each names the camera.
+#[derive(Debug, thiserror::Error)]
+pub enum CaptureError {
+    /// The rig file is invalid or lacks the camera.
+    #[error(transparent)]
+    Rig(Box<RigError>),
+    /// The source could not be opened.
+    #[error("camera {camera:?}: cannot open its {kind} source: {reason}")]
+    OpenSource {
+        /// Camera name.
+        camera: String,
+        /// Source kind (`synthetic`, `replay`, `v4l2`).
+        kind: &'static str,
+        /// Why.
+        reason: String,
+    },
+    /// The source failed while running (the camera vanished).
+    #[error("camera {camera:?}: source failed after {frames} frames: {source}")]
+    Source {
+        /// Camera name.
+        camera: String,
+        /// Frames published before the failure.
+        frames: u64,
+        /// The source's error.
+        source: SourceError,
+    },
+    /// The iceoryx2 transport failed.
+    #[error(transparent)]
+    Transport(#[from] TransportError),
+    /// The recording could not be written.
+    #[error(transparent)]
+    Recording(#[from] RecordingError),
+}
+
+impl From<RigError> for CaptureError {
+    fn from(e: RigError) -> Self {
+        CaptureError::Rig(Box::new(e))
+    }
+}
+
+/// Highest latency the report's histogram tracks, ns (10 s; later frames saturate).
+const LATENCY_MAX_NS: u64 = 10_000_000_000;
+
+/// Opens the frame source of `camera` as the rig describes it.
+pub fn open_source(
+    rig: &Rig,
+    camera: &RigCamera<'_>,
+) -> Result<Box<dyn FrameSource>, CaptureError> {
+    let name = camera.model.name().to_owned();
+    match &camera.settings.source {
+        SourceSettings::Synthetic(s) => {
+            let synth_err = |e: SynthError| CaptureError::OpenSource {
+                camera: name.clone(),
+                kind: "synthetic",
+                reason: e.to_string(),
+            };
+            let render = camera.render_settings().unwrap_or_default();
+            let renderer =
+                SyntheticRenderer::new(camera.model.clone(), render).map_err(synth_err)?;
+            let scene = rig.file().scene.scene().map_err(synth_err)?;
+            let source = SyntheticSource::new(
+                renderer,
+                scene,
+                rig.schedule(camera),
+                u64::from(s.readout_latency_us) * 1000,
+            )
+            .map_err(|e| CaptureError::OpenSource {
+                camera: name.clone(),
+                kind: "synthetic",
+                reason: e.to_string(),
+            })?;
+            Ok(Box::new(source))
+        }
+        SourceSettings::Replay(r) => {
+            let options = ReplayOptions {
+                speed: match r.speed {
+                    ReplaySpeedSetting::Recorded => ReplaySpeed::Recorded,
+                    ReplaySpeedSetting::Max => ReplaySpeed::Max,
+                },
+                stamps: match r.stamps {
+                    ReplayStampsSetting::Rebase => ReplayStamps::Rebase,
+                    ReplayStampsSetting::Keep => ReplayStamps::Keep,
+                },
+            };
+            let source = ReplaySource::open(rig.resolve(&r.path), options).map_err(|e| {
+                CaptureError::OpenSource {
+                    camera: name.clone(),
+                    kind: "replay",
+                    reason: e.to_string(),
+                }
+            })?;
+            Ok(Box::new(source))
+        }
+        SourceSettings::V4l2(_) => Err(CaptureError::OpenSource {
+            camera: name,
+            kind: "v4l2",
+            reason: "the V4L2 source is not wired into the capture process yet".to_owned(),
+        }),
+    }
+}
+
+/// The iceoryx2 configuration of a rig: its `transport.prefix`, or `override_prefix`.
+pub fn rig_config(rig: &Rig, override_prefix: Option<&str>) -> Result<Config, CaptureError> {
+    match override_prefix.or(rig.file().transport.prefix.as_deref()) {
+        Some(prefix) => Ok(config_with_prefix(prefix)?),
+        None => Ok(Config::default()),
+    }
+}
+
+/// Runs one capture process until a signal, the end of the source or `max_frames`.
+pub fn run(opts: &CaptureOptions) -> Result<CaptureReport, CaptureError> {
+    let rig = Rig::load(&opts.rig)?;
+    let camera = rig.camera(&opts.camera)?;
+    let config = rig_config(&rig, opts.iox_prefix.as_deref())?;
+    let node = create_node::<ipc::Service>(&config)?;
+    // Installs iceoryx2's SIGINT/SIGTERM handler before anything that takes long.
+    let mut end = match node.wait(Duration::ZERO) {
+        Ok(()) => None,
+        Err(_) => Some(CaptureEnd::Signal),
+    };
+    let mut source = open_source(&rig, &camera)?;
+    let geometry = source.geometry();
+    let camera_index = u32::try_from(camera.index).unwrap_or(u32::MAX);
+    let mut publisher =
+        FramePublisher::create(&node, rig.name(), &opts.camera, camera_index, geometry)?;
+    let mut recorder = match &opts.record {
+        Some(path) => Some(RecordingWriter::create(path, &opts.camera, geometry)?),
+        None => None,
+    };
+    tracing::info!(
+        camera = %opts.camera,
+        rig = rig.name(),
+        %geometry,
+        record = ?opts.record,
+        "capture started"
+    );
+
+    // 3 significant digits over 1 ns..10 s: allocated once, here.
+    let mut latency_ns = Histogram::<u64>::new_with_bounds(1, LATENCY_MAX_NS, 3).map_err(|e| {
+        CaptureError::OpenSource {
+            camera: opts.camera.clone(),
+            kind: "histogram",
+            reason: e.to_string(),
+        }
+    })?;
+    let mut frames = 0u64;
+    let mut skipped = 0u64;
+    let mut last_sequence: Option<u64> = None;
+    while end.is_none() {
+        if opts.max_frames.is_some_and(|n| frames >= n) {
+            end = Some(CaptureEnd::MaxFrames);
+            break;
+        }
+        match node.wait(Duration::ZERO) {
+            Ok(()) => {}
+            Err(NodeWaitFailure::Interrupt | NodeWaitFailure::TerminationRequest) => {
+                end = Some(CaptureEnd::Signal);
+                break;
+            }
+        }
+        let mut loan = publisher.loan()?;
+        let info = match source.next_frame(loan.pixels_mut()) {
+            Ok(Some(info)) => info,
+            Ok(None) => {
+                end = Some(CaptureEnd::SourceEnded);
+                break;
+            }
+            Err(source) => {
+                return Err(CaptureError::Source {
+                    camera: opts.camera.clone(),
+                    frames,
+                    source,
+                });
+            }
+        };
+        if let Some(rec) = recorder.as_mut() {
+            rec.write_pixels(loan.pixels_mut())?;
+        }
+        let header = loan.send(FrameStamps {
+            exposure_mid_ns: info.exposure_mid_ns,
+            trigger_offset_ns: info.trigger_offset_ns,
+        })?;
+        if let Some(rec) = recorder.as_mut() {
+            rec.commit_header(&header)?;
+        }
+        if let Some(last) = last_sequence {
+            skipped += info.sequence.saturating_sub(last + 1);
+        }
+        last_sequence = Some(info.sequence);
+        frames += 1;
+        let latency = header.publish_ns.saturating_sub(header.exposure_mid_ns);
+        latency_ns.saturating_record(latency.max(1));
+        tracing::debug!(
+            sequence = header.sequence,
+            source_sequence = info.sequence,
+            exposure_mid_ns = header.exposure_mid_ns,
+            latency_us = latency / 1000,
+            "frame published"
+        );
+    }
+    if let Some(rec) = recorder.take() {
+        rec.finish()?;
+    }
+    let end = end.unwrap_or(CaptureEnd::Signal);
+    tracing::info!(
+        camera = %opts.camera,
+        frames,
+        skipped,
+        latency_p50_us = latency_ns.value_at_quantile(0.5) / 1000,
+        latency_p99_us = latency_ns.value_at_quantile(0.99) / 1000,
+        latency_max_us = latency_ns.max() / 1000,
+        ?end,
+        "capture ended"
+    );
+    Ok(CaptureReport {
+        frames,
+        skipped,
+        latency_ns,
+        end,
+    })
+}
