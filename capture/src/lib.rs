@@ -6,8 +6,11 @@
 pub mod clock;
 pub mod detect;
 pub mod image;
+pub mod recording;
+pub mod replay;
 pub mod source;
 pub mod synthetic;
+pub mod synthetic_source;
 pub mod transport;
 #[cfg(feature = "v4l")]
 pub mod v4l2;

@@ -3,9 +3,11 @@
 //! subcommands that the `ocellus` binary dispatches to.
 
 pub mod bench_ipc;
+pub mod capture_process;
 pub mod demo;
 pub mod fusion;
 pub mod metrics;
 pub mod offline_triangulate;
+pub mod rig;
 pub mod tracker;
 pub mod wire;
