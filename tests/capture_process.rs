@@ -37,7 +37,7 @@ fn rig_body() -> String {
 /// Receives `n` frames (headers only), waiting at most 30 s for each.
 fn receive(rig: &TestRig, n: usize) -> Vec<FrameHeader> {
     let node = create_node::<ipc::Service>(&rig.config()).unwrap();
-    let mut sub = FrameSubscriber::create(&node, &rig.name, "cam_b").unwrap();
+    let sub = FrameSubscriber::create(&node, &rig.name, "cam_b").unwrap();
     let mut out = Vec::new();
     while out.len() < n {
         let frame = sub
@@ -179,7 +179,7 @@ fn record_then_replay_reproduces_the_headers() {
     );
     let replay_rig = TestRig::new("replay", &body);
     let node = create_node::<ipc::Service>(&replay_rig.config()).unwrap();
-    let mut sub = FrameSubscriber::create(&node, &replay_rig.name, "cam_b").unwrap();
+    let sub = FrameSubscriber::create(&node, &replay_rig.name, "cam_b").unwrap();
     let child = replay_rig.spawn_capture("cam_b", &[]);
     let mut seen = Vec::new();
     while let Some(frame) = sub.wait_latest(Duration::from_secs(10)).unwrap() {

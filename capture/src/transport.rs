@@ -43,8 +43,9 @@ pub const FRAME_MAX_SUBSCRIBERS: usize = 4;
 /// Frames buffered per subscriber: the newest and the one before it (frame-set assembly may
 /// pair a camera's previous frame); older ones are overwritten (safe overflow).
 pub const FRAME_SUBSCRIBER_BUFFER: usize = 2;
-/// Frames a subscriber may hold at once: the one it works on and the newest.
-pub const FRAME_SUBSCRIBER_MAX_BORROWED: usize = 2;
+/// Frames a subscriber may hold at once: frame-set assembly holds a camera's frames of
+/// up to three pending sets while draining the newest.
+pub const FRAME_SUBSCRIBER_MAX_BORROWED: usize = 4;
 /// No history: a late subscriber does not want a stale frame.
 pub const FRAME_HISTORY: usize = 0;
 
@@ -621,8 +622,10 @@ pub struct FrameSubscriber<S: Service> {
     service: String,
     subscriber: Subscriber<S, [u8], FrameHeader>,
     listener: Listener<S>,
-    last_sequence: Option<u64>,
-    stats: SubscriberStats,
+    // Cells so that receiving takes `&self`: a `WaitSet` keeps the listener borrowed
+    // while the owner receives.
+    last_sequence: std::cell::Cell<Option<u64>>,
+    stats: std::cell::Cell<SubscriberStats>,
 }
 
 impl<S: Service> FrameSubscriber<S> {
@@ -649,8 +652,8 @@ impl<S: Service> FrameSubscriber<S> {
             service: services.name.clone(),
             subscriber,
             listener,
-            last_sequence: None,
-            stats: SubscriberStats::default(),
+            last_sequence: std::cell::Cell::new(None),
+            stats: std::cell::Cell::new(SubscriberStats::default()),
         })
     }
 
@@ -666,7 +669,7 @@ impl<S: Service> FrameSubscriber<S> {
 
     /// Counters so far.
     pub fn stats(&self) -> SubscriberStats {
-        self.stats
+        self.stats.get()
     }
 
     fn iox_err(
@@ -684,7 +687,7 @@ impl<S: Service> FrameSubscriber<S> {
     /// The newest buffered frame, releasing every older one; `Ok(None)` if nothing new has
     /// arrived. Holds at most one sample while draining, so a caller may keep its previous
     /// frame. Does not wait.
-    pub fn receive_latest(&mut self) -> Result<Option<Frame<S>>, TransportError> {
+    pub fn receive_latest(&self) -> Result<Option<Frame<S>>, TransportError> {
         let mut latest: Option<Sample<S, [u8], FrameHeader>> = None;
         let mut arrived = 0u64;
         while self
@@ -718,23 +721,25 @@ impl<S: Service> FrameSubscriber<S> {
             )));
         }
         let superseded = arrived.saturating_sub(1);
-        match self.last_sequence {
+        let mut stats = self.stats.get();
+        match self.last_sequence.get() {
             Some(last) if header.sequence > last => {
                 let gap = header.sequence - last - 1;
-                self.stats.dropped += gap;
-                self.stats.superseded += superseded.min(gap);
+                stats.dropped += gap;
+                stats.superseded += superseded.min(gap);
             }
             // First frame, or the publisher restarted its sequence: a new baseline.
             _ => {}
         }
-        self.last_sequence = Some(header.sequence);
-        self.stats.frames += 1;
+        self.last_sequence.set(Some(header.sequence));
+        stats.frames += 1;
+        self.stats.set(stats);
         Ok(Some(Frame { sample }))
     }
 
     /// Like [`receive_latest`](Self::receive_latest), but waits on the event service up to
     /// `timeout` for a frame to arrive. `Ok(None)` on timeout.
-    pub fn wait_latest(&mut self, timeout: Duration) -> Result<Option<Frame<S>>, TransportError> {
+    pub fn wait_latest(&self, timeout: Duration) -> Result<Option<Frame<S>>, TransportError> {
         let deadline = Instant::now() + timeout;
         loop {
             // Consume pending notifications first so the wait below sleeps until a new one.

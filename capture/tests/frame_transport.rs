@@ -44,7 +44,7 @@ fn service_names_follow_the_convention() {
 fn round_trip_carries_bytes_and_header() {
     let node = node("roundtrip").unwrap();
     let geometry = FrameGeometry::new(64, 48, PixelFormat::Rgb24).unwrap();
-    let mut subscriber = FrameSubscriber::create(&node, "rt", "cam1").unwrap();
+    let subscriber = FrameSubscriber::create(&node, "rt", "cam1").unwrap();
     let mut publisher = FramePublisher::create(&node, "rt", "cam1", 1, geometry).unwrap();
     let img = pattern(64, 48, PixelFormat::Rgb24, 7);
     let stamps = FrameStamps {
@@ -92,7 +92,7 @@ fn round_trip_carries_bytes_and_header() {
 fn slow_subscriber_gets_newest_and_counts_drops() {
     let node = node("overflow").unwrap();
     let geometry = FrameGeometry::new(32, 16, PixelFormat::Gray8).unwrap();
-    let mut subscriber = FrameSubscriber::create(&node, "of", "cam0").unwrap();
+    let subscriber = FrameSubscriber::create(&node, "of", "cam0").unwrap();
     let mut publisher = FramePublisher::create(&node, "of", "cam0", 0, geometry).unwrap();
 
     let img = pattern(32, 16, PixelFormat::Gray8, 0);

@@ -634,7 +634,7 @@ fn say(out: &mut dyn Write, line: &str) -> Result<(), BenchError> {
 pub fn run_peer(opts: &PeerOptions, out: &mut dyn Write) -> Result<(), BenchError> {
     let geometry = geometry(opts.width, opts.height, opts.channels)?;
     let node = create_node::<ipc::Service>(&config_with_prefix(BENCH_PREFIX)?)?;
-    let mut subscriber = FrameSubscriber::create(&node, &opts.rig, BENCH_CAMERA)?;
+    let subscriber = FrameSubscriber::create(&node, &opts.rig, BENCH_CAMERA)?;
     let mut stream = UnixStream::connect(&opts.socket)
         .map_err(io_err(format!("connecting to {}", opts.socket.display())))?;
     stream

@@ -139,7 +139,7 @@ pub fn open_source(
             let render = camera.render_settings().unwrap_or_default();
             let renderer =
                 SyntheticRenderer::new(camera.model.clone(), render).map_err(synth_err)?;
-            let scene = rig.file().scene.scene().map_err(synth_err)?;
+            let scene = rig.file().scene.provider().map_err(synth_err)?;
             let source = SyntheticSource::new(
                 renderer,
                 scene,

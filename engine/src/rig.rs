@@ -232,6 +232,9 @@ pub enum SceneSettings {
     /// 0.5 m cube around the origin. The default.
     #[default]
     Demo,
+    /// The `ocellus demo` world ([`crate::demo::scene::DemoScene`]): three free markers
+    /// and the demo rigid body, 12.5 mm markers in a ~2 m volume 1 m above the floor.
+    Mocap,
     /// Markers that do not move.
     Static {
         /// The markers.
@@ -269,10 +272,21 @@ pub enum MarkerColour {
 }
 
 impl SceneSettings {
+    /// The scene the synthetic cameras render.
+    pub fn provider(
+        &self,
+    ) -> Result<Box<dyn capture::synthetic::SceneProvider + Send>, capture::synthetic::SynthError>
+    {
+        match self {
+            SceneSettings::Mocap => Ok(Box::new(crate::demo::scene::DemoScene { epoch_ns: 0 })),
+            other => Ok(Box::new(other.scene()?)),
+        }
+    }
+
     /// The scene provider (validated by [`Rig::load`]).
     pub fn scene(&self) -> Result<TrajectoryScene, capture::synthetic::SynthError> {
         match self {
-            SceneSettings::Demo => Ok(TrajectoryScene::demo()),
+            SceneSettings::Demo | SceneSettings::Mocap => Ok(TrajectoryScene::demo()),
             SceneSettings::Static { markers } => TrajectoryScene::new(
                 markers
                     .iter()

@@ -81,6 +81,12 @@ pub trait SceneProvider {
     fn markers_at(&self, t_ns: u64, out: &mut Vec<Marker>);
 }
 
+impl<T: SceneProvider + ?Sized> SceneProvider for Box<T> {
+    fn markers_at(&self, t_ns: u64, out: &mut Vec<Marker>) {
+        (**self).markers_at(t_ns, out);
+    }
+}
+
 /// A scene given as a closure `Fn(t_ns, &mut Vec<Marker>)`.
 #[derive(Debug, Clone, Copy)]
 pub struct FnScene<F>(pub F);
