@@ -20,8 +20,22 @@ struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
-    /// The embedded default: synthetic rig, capture processes, fusion, report.
-    Demo,
+    /// The embedded default: synthetic four-camera rig, one capture process per camera,
+    /// fusion and tracking, then rates, latency and accuracy against ground truth.
+    Demo {
+        /// Seconds of tracking.
+        #[arg(long, default_value_t = 10.0)]
+        seconds: f64,
+        /// Number of cameras (2–4).
+        #[arg(long, default_value_t = 4)]
+        cameras: usize,
+        /// Write the summary as JSON to this file.
+        #[arg(long)]
+        summary: Option<PathBuf>,
+        /// Write the generated rig (calibration.toml, rig.toml) here and keep it.
+        #[arg(long)]
+        rig_dir: Option<PathBuf>,
+    },
     /// One capture process: publishes one camera's frames to its iceoryx2 service until
     /// SIGINT/SIGTERM (spawned by `run`/`demo`, or by hand).
     Capture {
@@ -94,11 +108,21 @@ fn main() -> Result<()> {
         .init();
     let cli = Cli::parse();
     match cli.command {
-        Command::Demo => {
-            eprintln!(
-                "ocellus demo: not yet — the live pipeline lands with the fusion issue; \
-                 try `ocellus triangulate --help` for the offline tool"
-            );
+        Command::Demo {
+            seconds,
+            cameras,
+            summary,
+            rig_dir,
+        } => {
+            let exe = std::env::current_exe().context("cannot find the ocellus executable")?;
+            engine::demo::run::run(&engine::demo::run::DemoOptions {
+                seconds,
+                cameras,
+                exe,
+                summary,
+                rig_dir,
+            })
+            .context("ocellus demo failed")?;
             Ok(())
         }
         Command::Capture {

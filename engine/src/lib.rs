@@ -9,5 +9,6 @@ pub mod fusion;
 pub mod metrics;
 pub mod offline_triangulate;
 pub mod rig;
+pub mod supervisor;
 pub mod tracker;
 pub mod wire;

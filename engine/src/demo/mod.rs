@@ -3,4 +3,5 @@
 
 pub mod accuracy;
 pub mod rig;
+pub mod run;
 pub mod scene;

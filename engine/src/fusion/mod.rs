@@ -3,3 +3,4 @@
 
 pub mod assembly;
 pub mod pipeline;
+pub mod stage;

@@ -1,0 +1,433 @@
+//! `ocellus demo`: writes the demo rig (calibration + rig file) to a temporary directory,
+//! starts one capture process per camera, runs the fusion stage for `--seconds`, and
+//! reports rates, latency and accuracy against the scene's ground truth.
+
+use std::cell::Cell;
+use std::io::{IsTerminal, Write as _};
+use std::path::{Path, PathBuf};
+
+use capture::clock::monotonic_ns;
+use serde::Serialize;
+use triangulate::calibration_file::Calibration;
+
+use crate::capture_process::rig_config;
+use crate::demo::accuracy::{Accuracy, AccuracyReport};
+use crate::demo::rig::demo_cameras;
+use crate::demo::scene::{BODY_ID, BODY_MARKERS_M, DemoScene};
+use crate::fusion::pipeline::PipelineConfig;
+use crate::fusion::stage::{self, StageConfig};
+use crate::metrics::{Interval, Percentiles};
+use crate::rig::Rig;
+use crate::supervisor::Supervisor;
+use crate::tracker::RigidBodyConfig;
+
+/// Trigger rate of the demo, Hz.
+pub const DEMO_RATE_HZ: f64 = 100.0;
+
+/// Frame sets at the start left out of the statistics (0.5 s: capture start-up, track
+/// confirmation).
+pub const WARMUP_SETS: u64 = 50;
+
+/// How long to wait for the first frame set before giving up.
+pub const FIRST_SET_TIMEOUT_NS: u64 = 20_000_000_000;
+
+/// What to run.
+#[derive(Debug, Clone)]
+pub struct DemoOptions {
+    /// Seconds of tracking after the first frame set.
+    pub seconds: f64,
+    /// Number of cameras (2–4).
+    pub cameras: usize,
+    /// The `ocellus` executable to start capture processes from.
+    pub exe: PathBuf,
+    /// Write the summary JSON here.
+    pub summary: Option<PathBuf>,
+    /// Keep the generated rig directory here instead of a temporary one.
+    pub rig_dir: Option<PathBuf>,
+}
+
+/// Errors of the demo.
+#[derive(Debug, thiserror::Error)]
+pub enum DemoError {
+    /// Bad options.
+    #[error("demo: {0}")]
+    Options(String),
+    /// Writing the rig failed.
+    #[error("demo rig in {dir}: {reason}")]
+    Rig {
+        /// The directory.
+        dir: PathBuf,
+        /// Why.
+        reason: String,
+    },
+    /// The capture processes could not be started.
+    #[error(transparent)]
+    Supervisor(#[from] crate::supervisor::SupervisorError),
+    /// The fusion stage failed.
+    #[error(transparent)]
+    Stage(#[from] stage::StageError),
+    /// No frame set arrived.
+    #[error(
+        "no frame set arrived within {0} s: the capture processes did not publish (run \
+         `ocellus capture --rig RIG --camera cam0` by hand to see why)"
+    )]
+    NoFrames(u64),
+    /// Writing the summary failed.
+    #[error("{path}: {reason}")]
+    Summary {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        reason: String,
+    },
+}
+
+/// Latency figures of the summary, µs.
+#[derive(Debug, Clone, Serialize)]
+pub struct LatencySummary {
+    /// Mid-exposure → tracks published.
+    pub exposure_to_tracks: Percentiles,
+    /// Frame set complete at the fusion stage → tracks published.
+    pub received_to_tracks: Percentiles,
+    /// Mid-exposure → frame published by the capture process.
+    pub exposure_to_published: Percentiles,
+    /// Mid-exposure → frame set complete at the fusion stage.
+    pub exposure_to_received: Percentiles,
+    /// Frame set complete → 2-D detection done.
+    pub received_to_detected: Percentiles,
+    /// Frame set complete → triangulation done.
+    pub received_to_triangulated: Percentiles,
+}
+
+/// The demo's summary (`--summary FILE.json`).
+#[derive(Debug, Clone, Serialize)]
+pub struct DemoSummary {
+    /// Cameras.
+    pub cameras: usize,
+    /// Trigger rate, Hz.
+    pub trigger_hz: f64,
+    /// Seconds measured (after the warm-up, to the last frame set).
+    pub seconds: f64,
+    /// Frame sets fused per second.
+    pub fused_hz: f64,
+    /// Frame sets with every camera.
+    pub frames_complete: u64,
+    /// Frame sets with some camera missing (fused from ≥ 2).
+    pub frames_partial: u64,
+    /// Frame sets dropped (< 2 cameras).
+    pub frames_dropped: u64,
+    /// Frames that arrived after their set was fused.
+    pub frames_late: u64,
+    /// Frames lost between capture and fusion, per camera (sequence gaps).
+    pub camera_frames_dropped: Vec<u64>,
+    /// Capture-process restarts, per camera.
+    pub capture_restarts: Vec<u32>,
+    /// Free-marker RMS 3-D error vs ground truth, mm.
+    pub rms_error_mm: f64,
+    /// Rigid-body RMS position error, mm.
+    pub rigid_body_rms_mm: f64,
+    /// Rigid-body RMS rotation error, degrees.
+    pub rigid_body_rms_deg: f64,
+    /// Free-marker ID switches.
+    pub id_switches: u64,
+    /// Full accuracy figures.
+    pub accuracy: AccuracyReport,
+    /// Latency, µs (HdrHistogram, coordinated-omission corrected at the frame period).
+    pub latency_us: LatencySummary,
+    /// Files of this run left in /dev/shm after shutdown (should be 0).
+    pub shm_leftovers: usize,
+}
+
+fn rig_toml(cameras: &[String]) -> String {
+    let mut s = String::from(
+        "# Generated by `ocellus demo`: four synthetic cameras around a ~2 m volume.\n\
+         name = \"demo\"\ncalibration = \"calibration.toml\"\n\n\
+         [trigger]\nrate_hz = 100.0\n\n[exposure]\nexposure_us = 1000\n\n\
+         [detection]\nmode = \"bright\"\nthreshold = 100\n\n[scene]\nkind = \"mocap\"\n\n\
+         [[rigid_bodies]]\nname = \"body\"\nmarkers_m = [",
+    );
+    for (i, m) in BODY_MARKERS_M.iter().enumerate() {
+        if i > 0 {
+            s.push_str(", ");
+        }
+        s.push_str(&format!("[{:?}, {:?}, {:?}]", m[0], m[1], m[2]));
+    }
+    s.push_str("]\n");
+    for (i, c) in cameras.iter().enumerate() {
+        // Small per-camera delays, as a hardware trigger with cable skew gives.
+        s.push_str(&format!(
+            "\n[[cameras]]\nname = \"{c}\"\noffset_us = {}\n[cameras.source]\nkind = \"synthetic\"\n\
+             readout_latency_us = 1000\n[cameras.source.render]\nseed = {}\nnoise_sigma = 2.0\n\
+             [cameras.source.render.distractors]\ncount = 1\n",
+            i * 100,
+            i + 1
+        ));
+    }
+    s
+}
+
+fn shm_files(prefix: &str) -> usize {
+    std::fs::read_dir("/dev/shm")
+        .map(|d| {
+            d.filter_map(Result::ok)
+                .filter(|e| e.file_name().to_string_lossy().starts_with(prefix))
+                .count()
+        })
+        .unwrap_or(0)
+}
+
+fn remove_global_mgmt(prefix: &str) {
+    if let Ok(d) = std::fs::read_dir("/dev/shm") {
+        for e in d.filter_map(Result::ok) {
+            let name = e.file_name().to_string_lossy().into_owned();
+            if name.starts_with(prefix) && name.ends_with(".global_mgmt") {
+                let _ = std::fs::remove_file(e.path());
+            }
+        }
+    }
+}
+
+fn write_rig(dir: &Path, n: usize) -> Result<(PathBuf, Vec<String>), DemoError> {
+    let err = |reason: String| DemoError::Rig {
+        dir: dir.to_owned(),
+        reason,
+    };
+    std::fs::create_dir_all(dir).map_err(|e| err(e.to_string()))?;
+    let cams = demo_cameras(n).map_err(|e| err(e.to_string()))?;
+    let names: Vec<String> = cams.iter().map(|c| c.name().to_owned()).collect();
+    Calibration {
+        cameras: cams,
+        metadata: Default::default(),
+    }
+    .save(dir.join("calibration.toml"))
+    .map_err(|e| err(e.to_string()))?;
+    let rig = dir.join("rig.toml");
+    std::fs::write(&rig, rig_toml(&names)).map_err(|e| err(e.to_string()))?;
+    Ok((rig, names))
+}
+
+/// Runs the demo and returns its summary (also printed, and written if asked).
+pub fn run(opts: &DemoOptions) -> Result<DemoSummary, DemoError> {
+    if !(2..=4).contains(&opts.cameras) {
+        return Err(DemoError::Options(format!(
+            "--cameras {} is out of range: the demo rig has 2 to 4 cameras",
+            opts.cameras
+        )));
+    }
+    if !(opts.seconds.is_finite() && opts.seconds > 0.0) {
+        return Err(DemoError::Options(format!(
+            "--seconds {} must be a positive number",
+            opts.seconds
+        )));
+    }
+    let pid = std::process::id();
+    let temp = opts.rig_dir.is_none();
+    let dir = opts
+        .rig_dir
+        .clone()
+        .unwrap_or_else(|| std::env::temp_dir().join(format!("ocellus-demo-{pid}")));
+    let (rig_path, names) = write_rig(&dir, opts.cameras)?;
+    let rig = Rig::load(&rig_path).map_err(|e| DemoError::Rig {
+        dir: dir.clone(),
+        reason: e.to_string(),
+    })?;
+    let prefix = format!("ocellus_demo_{pid}_");
+    let config = rig_config(&rig, Some(&prefix)).map_err(|e| DemoError::Rig {
+        dir: dir.clone(),
+        reason: e.to_string(),
+    })?;
+    let period_ns = rig.period_ns();
+    let stage_cfg = StageConfig {
+        rig: rig.name().to_owned(),
+        cameras: names.clone(),
+        period_ns,
+        tolerance_ns: period_ns / 5,
+        deadline_ns: period_ns * 8 / 10,
+        min_cameras: 2,
+        pipeline: PipelineConfig {
+            detector: rig.file().detection.detector_config(),
+            rigid_bodies: vec![RigidBodyConfig {
+                id: BODY_ID,
+                name: "body".into(),
+                markers: BODY_MARKERS_M.to_vec(),
+            }],
+            ..PipelineConfig::default()
+        },
+        warmup_sets: WARMUP_SETS,
+    };
+    let mut supervisor = Supervisor::start(&opts.exe, &rig_path, Some(&prefix), &names)?;
+    let scene = DemoScene { epoch_ns: 0 };
+    let mut accuracy = Accuracy::new(scene);
+    let first_set = Cell::new(None::<u64>);
+    let last_set = Cell::new(0u64);
+    let measured_from = Cell::new(0u64);
+    let seen = Cell::new(0u64);
+    let started = monotonic_ns();
+    let seconds_ns = (opts.seconds * 1e9) as u64;
+    let tty = std::io::stderr().is_terminal();
+    let mut restart_error = None;
+    let result = stage::run(
+        &config,
+        &stage_cfg,
+        rig.calibration().cameras.as_slice(),
+        |now: u64| match first_set.get() {
+            Some(t0) => now >= t0 + seconds_ns,
+            None => now >= started + FIRST_SET_TIMEOUT_NS,
+        },
+        |msg, _| {
+            let now = monotonic_ns();
+            if first_set.get().is_none() {
+                first_set.set(Some(now));
+            }
+            seen.set(seen.get() + 1);
+            if seen.get() == WARMUP_SETS {
+                measured_from.set(now);
+            }
+            if seen.get() > WARMUP_SETS {
+                last_set.set(now);
+                accuracy.record(msg, msg.stamps.exposure_ns);
+            }
+        },
+        |status| {
+            let line = status.to_string();
+            if tty {
+                eprint!("\r{line}\x1b[K");
+            } else {
+                eprintln!("{line}");
+            }
+            if let Err(e) = supervisor.restart_dead() {
+                restart_error = Some(e);
+            }
+        },
+    );
+    if tty {
+        eprintln!();
+    }
+    supervisor.shutdown();
+    let restarts = supervisor.restarts();
+    drop(supervisor);
+    let report = result?;
+    if let Some(e) = restart_error {
+        return Err(e.into());
+    }
+    if first_set.get().is_none() {
+        return Err(DemoError::NoFrames(FIRST_SET_TIMEOUT_NS / 1_000_000_000));
+    }
+    if seen.get() <= WARMUP_SETS {
+        return Err(DemoError::Options(format!(
+            "only {} frame sets in {} s: too short to measure (the first {WARMUP_SETS} are \
+             warm-up); give more --seconds",
+            seen.get(),
+            opts.seconds
+        )));
+    }
+    let t0 = measured_from.get();
+    // Let iceoryx2 finish removing the children's files, then look. iceoryx2 0.10 keeps
+    // one `*.global_mgmt` file per prefix after its last node is gone; the prefix is this
+    // run's own, so that file is removed here and only anything else counts as left over.
+    std::thread::sleep(std::time::Duration::from_millis(100));
+    remove_global_mgmt(&prefix);
+    let leftovers = shm_files(&prefix);
+    if temp {
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+    let span_s = (last_set.get().saturating_sub(t0)) as f64 * 1e-9;
+    let m = &report.metrics;
+    let acc = accuracy.report();
+    let summary = DemoSummary {
+        cameras: opts.cameras,
+        trigger_hz: 1e9 / period_ns as f64,
+        seconds: span_s,
+        fused_hz: if span_s > 0.0 {
+            (seen.get() - WARMUP_SETS - 1) as f64 / span_s
+        } else {
+            0.0
+        },
+        frames_complete: report.assembly.complete,
+        frames_partial: report.assembly.partial,
+        frames_dropped: report.assembly.dropped,
+        frames_late: report.assembly.late_frames,
+        camera_frames_dropped: report.camera_dropped.clone(),
+        capture_restarts: restarts,
+        rms_error_mm: acc.rms_error_mm,
+        rigid_body_rms_mm: acc.rigid_body_rms_mm,
+        rigid_body_rms_deg: acc.rigid_body_rms_deg,
+        id_switches: acc.id_switches,
+        accuracy: acc,
+        latency_us: LatencySummary {
+            exposure_to_tracks: m.percentiles(Interval::ExposureToTracks),
+            received_to_tracks: m.percentiles(Interval::ReceivedToTracks),
+            exposure_to_published: m.percentiles(Interval::ExposureToPublished),
+            exposure_to_received: m.percentiles(Interval::ExposureToReceived),
+            received_to_detected: m.percentiles(Interval::ReceivedToDetected),
+            received_to_triangulated: m.percentiles(Interval::ReceivedToTriangulated),
+        },
+        shm_leftovers: leftovers,
+    };
+    print_table(&summary);
+    if let Some(path) = &opts.summary {
+        let json = serde_json::to_string_pretty(&summary).map_err(|e| DemoError::Summary {
+            path: path.clone(),
+            reason: e.to_string(),
+        })?;
+        std::fs::write(path, json + "\n").map_err(|e| DemoError::Summary {
+            path: path.clone(),
+            reason: e.to_string(),
+        })?;
+    }
+    Ok(summary)
+}
+
+fn print_table(s: &DemoSummary) {
+    let mut out = std::io::stdout().lock();
+    let _ = writeln!(
+        out,
+        "\nocellus demo: {} cameras, {:.0} Hz trigger, {:.1} s tracked",
+        s.cameras, s.trigger_hz, s.seconds
+    );
+    let _ = writeln!(
+        out,
+        "  fused {:.1} Hz   sets complete {}  partial {}  dropped {}  late frames {}  camera drops {:?}  restarts {:?}",
+        s.fused_hz,
+        s.frames_complete,
+        s.frames_partial,
+        s.frames_dropped,
+        s.frames_late,
+        s.camera_frames_dropped,
+        s.capture_restarts
+    );
+    let _ = writeln!(
+        out,
+        "  {:<26} {:>9} {:>9} {:>9} {:>9}",
+        "latency (µs)", "p50", "p99", "p99.9", "max"
+    );
+    let l = &s.latency_us;
+    for (name, p) in [
+        ("exposure → published", &l.exposure_to_published),
+        ("exposure → received", &l.exposure_to_received),
+        ("received → detected", &l.received_to_detected),
+        ("received → triangulated", &l.received_to_triangulated),
+        ("received → tracks", &l.received_to_tracks),
+        ("exposure → tracks", &l.exposure_to_tracks),
+    ] {
+        let _ = writeln!(
+            out,
+            "  {name:<26} {:>9.0} {:>9.0} {:>9.0} {:>9.0}",
+            p.p50, p.p99, p.p999, p.max
+        );
+    }
+    let a = &s.accuracy;
+    let _ = writeln!(
+        out,
+        "  accuracy vs ground truth: free markers {:.3} mm RMS ({} samples, {} missed), {} ID switches",
+        a.rms_error_mm, a.free_samples, a.missed, a.id_switches
+    );
+    let _ = writeln!(
+        out,
+        "                            rigid body {:.3} mm / {:.3}° RMS ({} samples, {} without pose)",
+        a.rigid_body_rms_mm, a.rigid_body_rms_deg, a.rigid_body_samples, a.rigid_body_missed
+    );
+    if s.shm_leftovers > 0 {
+        let _ = writeln!(out, "  warning: {} files left in /dev/shm", s.shm_leftovers);
+    }
+}

@@ -1,0 +1,411 @@
+//! The live fusion stage: a WaitSet over every camera's frame events, frame-set assembly
+//! by exposure stamp, the [`FusionPipeline`], and the `tracks` publication with its
+//! paired event, plus the per-stage latency histograms and a once-a-second status.
+
+use std::time::Duration;
+
+use capture::clock::monotonic_ns;
+use capture::transport::{Frame, FrameSubscriber, TransportError, create_node};
+use iceoryx2::config::Config;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::prelude::*;
+use iceoryx2::waitset::WaitSetRunResult;
+
+use crate::fusion::assembly::{
+    AssemblyConfig, AssemblyError, AssemblyStats, FrameSet, FrameSetAssembler,
+};
+use crate::fusion::pipeline::{FusionError, FusionPipeline, PipelineConfig};
+use crate::metrics::{Interval, LatencyMetrics, Percentiles};
+use crate::wire::TracksMessage;
+
+/// Name of a rig's tracks service (pub-sub of [`TracksMessage`] plus an event service of
+/// the same name).
+pub fn tracks_service_name(rig: &str) -> String {
+    format!("ocellus/{rig}/tracks")
+}
+
+/// Subscribers a tracks service admits (viewers, recorders, servo, Python clients).
+pub const TRACKS_MAX_SUBSCRIBERS: usize = 8;
+
+/// Errors of the live stage.
+#[derive(Debug, thiserror::Error)]
+pub enum StageError {
+    /// Frame transport failed.
+    #[error(transparent)]
+    Transport(#[from] TransportError),
+    /// The tracks service or the WaitSet failed.
+    #[error("tracks service '{service}': {operation}: {reason}")]
+    Iceoryx {
+        /// Service name.
+        service: String,
+        /// What was attempted.
+        operation: &'static str,
+        /// The iceoryx2 error.
+        reason: String,
+    },
+    /// Settings out of range.
+    #[error(transparent)]
+    Assembly(#[from] AssemblyError),
+    /// The pipeline refused a frame set.
+    #[error(transparent)]
+    Fusion(#[from] FusionError),
+    /// A frame's header does not describe a valid image.
+    #[error("camera {camera}: {source}")]
+    Frame {
+        /// Camera index.
+        camera: usize,
+        /// Why.
+        source: capture::image::ImageError,
+    },
+    /// Histogram set-up failed.
+    #[error("latency histograms: {0}")]
+    Metrics(String),
+}
+
+/// Settings of one run of the stage.
+#[derive(Debug, Clone)]
+pub struct StageConfig {
+    /// The rig name (service names).
+    pub rig: String,
+    /// Camera names in `cam_N` order.
+    pub cameras: Vec<String>,
+    /// Trigger period, ns.
+    pub period_ns: u64,
+    /// Frame-set tolerance, ns.
+    pub tolerance_ns: u64,
+    /// Frame-set deadline after its first frame, ns.
+    pub deadline_ns: u64,
+    /// Fewest cameras a set needs.
+    pub min_cameras: usize,
+    /// Pipeline settings.
+    pub pipeline: PipelineConfig,
+    /// Frame sets processed before the statistics start (warm-up), counted as usual.
+    pub warmup_sets: u64,
+}
+
+/// One second of the status line.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Status {
+    /// Seconds since the stage started.
+    pub elapsed_s: f64,
+    /// Frames received per camera in the last interval, per second.
+    pub camera_fps: Vec<f64>,
+    /// Frames each camera's subscriber lost so far (sequence gaps).
+    pub camera_dropped: Vec<u64>,
+    /// Frame sets fused per second in the last interval.
+    pub fused_hz: f64,
+    /// Frame-set assembly counters so far.
+    pub assembly: AssemblyStats,
+    /// Points and bodies in the last message.
+    pub points: u32,
+    /// Rigid bodies with a pose in the last message.
+    pub bodies: u32,
+    /// `received_to_tracks` so far.
+    pub received_to_tracks: Percentiles,
+    /// `exposure_to_tracks` so far.
+    pub exposure_to_tracks: Percentiles,
+}
+
+impl std::fmt::Display for Status {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{:6.1} s  fps", self.elapsed_s)?;
+        for fps in &self.camera_fps {
+            write!(f, " {fps:5.1}")?;
+        }
+        let dropped: u64 = self.camera_dropped.iter().sum();
+        write!(
+            f,
+            "  drops {dropped}  fused {:5.1} Hz  sets {}/{} partial {} dropped {}  pts {} bodies {}  \
+             rx→tracks p50 {:.0} µs p99 {:.0} µs  exp→tracks p50 {:.1} ms p99 {:.1} ms",
+            self.fused_hz,
+            self.assembly.complete,
+            self.assembly.complete + self.assembly.partial + self.assembly.dropped,
+            self.assembly.partial,
+            self.assembly.dropped,
+            self.points,
+            self.bodies,
+            self.received_to_tracks.p50,
+            self.received_to_tracks.p99,
+            self.exposure_to_tracks.p50 / 1000.0,
+            self.exposure_to_tracks.p99 / 1000.0,
+        )
+    }
+}
+
+/// What a run of the stage did.
+#[derive(Debug, Clone)]
+pub struct StageReport {
+    /// Frame sets fused.
+    pub sets: u64,
+    /// Seconds the stage ran.
+    pub elapsed_s: f64,
+    /// Assembly counters after the warm-up.
+    pub assembly: AssemblyStats,
+    /// Frames each camera's subscriber received.
+    pub camera_frames: Vec<u64>,
+    /// Frames each camera's subscriber lost (sequence gaps).
+    pub camera_dropped: Vec<u64>,
+    /// Latency histograms (after warm-up).
+    pub metrics: LatencyMetrics,
+}
+
+/// Why the stage loop should stop.
+pub trait StopCondition {
+    /// Called at least once a second; `true` ends the run.
+    fn should_stop(&mut self, now_ns: u64) -> bool;
+}
+
+impl<F: FnMut(u64) -> bool> StopCondition for F {
+    fn should_stop(&mut self, now_ns: u64) -> bool {
+        self(now_ns)
+    }
+}
+
+struct TracksPort {
+    publisher: Publisher<ipc::Service, TracksMessage, ()>,
+    notifier: Notifier<ipc::Service>,
+}
+
+fn iox<E: std::fmt::Debug>(service: &str, operation: &'static str) -> impl FnOnce(E) -> StageError {
+    let service = service.to_owned();
+    move |e| StageError::Iceoryx {
+        service,
+        operation,
+        reason: format!("{e:?}"),
+    }
+}
+
+fn open_tracks(node: &Node<ipc::Service>, rig: &str) -> Result<TracksPort, StageError> {
+    let name = tracks_service_name(rig);
+    let service_name = ServiceName::new(&name).map_err(iox(&name, "service name"))?;
+    let service = node
+        .service_builder(&service_name)
+        .publish_subscribe::<TracksMessage>()
+        .enable_safe_overflow(true)
+        .max_publishers(1)
+        .max_subscribers(TRACKS_MAX_SUBSCRIBERS)
+        .subscriber_max_buffer_size(4)
+        .history_size(1)
+        .open_or_create()
+        .map_err(iox(&name, "open_or_create"))?;
+    let publisher = service
+        .publisher_builder()
+        .create()
+        .map_err(iox(&name, "create publisher"))?;
+    let events = node
+        .service_builder(&service_name)
+        .event()
+        .open_or_create()
+        .map_err(iox(&name, "open_or_create event"))?;
+    let notifier = events
+        .notifier_builder()
+        .create()
+        .map_err(iox(&name, "create notifier"))?;
+    Ok(TracksPort {
+        publisher,
+        notifier,
+    })
+}
+
+/// Runs the stage until `stop` says so or a termination signal arrives. `on_message` sees
+/// every published message (for accuracy against truth, recording); `on_status` is called
+/// once a second.
+pub fn run(
+    config: &Config,
+    stage: &StageConfig,
+    cameras: &[triangulate::camera::CameraModel],
+    mut stop: impl StopCondition,
+    mut on_message: impl FnMut(&TracksMessage, &FusionPipeline),
+    mut on_status: impl FnMut(&Status),
+) -> Result<StageReport, StageError> {
+    let node = create_node::<ipc::Service>(config)?;
+    let subscribers: Vec<FrameSubscriber<ipc::Service>> = stage
+        .cameras
+        .iter()
+        .map(|c| FrameSubscriber::create(&node, &stage.rig, c))
+        .collect::<Result<_, _>>()?;
+    let tracks = open_tracks(&node, &stage.rig)?;
+    let mut pipeline = FusionPipeline::new(cameras, stage.pipeline.clone())?;
+    let mut assembler: FrameSetAssembler<Frame<ipc::Service>> =
+        FrameSetAssembler::new(AssemblyConfig {
+            cameras: stage.cameras.len(),
+            tolerance_ns: stage.tolerance_ns,
+            deadline_ns: stage.deadline_ns,
+            min_cameras: stage.min_cameras,
+        })?;
+    let mut metrics =
+        LatencyMetrics::new(stage.period_ns).map_err(|e| StageError::Metrics(e.to_string()))?;
+    let waitset = WaitSetBuilder::new()
+        .create::<ipc::Service>()
+        .map_err(iox(&stage.rig, "create WaitSet"))?;
+    let guards = subscribers
+        .iter()
+        .map(|s| waitset.attach_notification(s.listener()))
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(iox(&stage.rig, "attach listener"))?;
+
+    let mut msg = TracksMessage::default();
+    let mut at_warmup = AssemblyStats::default();
+    let start_ns = monotonic_ns();
+    let mut sets = 0u64;
+    let n = stage.cameras.len();
+    let mut last_status_ns = start_ns;
+    let mut frames_at_status = vec![0u64; n];
+    let mut sets_at_status = 0u64;
+    let result = loop {
+        let now = monotonic_ns();
+        if stop.should_stop(now) {
+            break Ok(());
+        }
+        let wake = assembler
+            .next_deadline_ns()
+            .map_or(Duration::from_millis(100), |d| {
+                Duration::from_nanos(d.saturating_sub(now).clamp(50_000, 100_000_000))
+            });
+        let run = waitset
+            .wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, wake)
+            .map_err(iox(&stage.rig, "WaitSet wait"));
+        match run {
+            Ok(WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt) => break Ok(()),
+            Ok(_) => {}
+            Err(e) => break Err(e),
+        }
+        // Drain every camera: the notification only says "something arrived".
+        let mut failed = None;
+        for (c, s) in subscribers.iter().enumerate() {
+            if let Err(e) = s.listener().try_wait(|_| {}) {
+                failed = Some(iox(&stage.rig, "listener try_wait")(e));
+                break;
+            }
+            match s.receive_latest() {
+                Ok(Some(frame)) => {
+                    let exposure = frame.header().exposure_mid_ns;
+                    let _ = assembler.push(c, exposure, monotonic_ns(), frame)?;
+                }
+                Ok(None) => {}
+                Err(e) => {
+                    failed = Some(StageError::Transport(e));
+                    break;
+                }
+            }
+        }
+        if let Some(e) = failed {
+            break Err(e);
+        }
+        while let Some(set) = assembler.poll(monotonic_ns()) {
+            process_set(&set, &mut pipeline, &mut msg, sets, &tracks, &stage.rig)?;
+            if sets >= stage.warmup_sets {
+                metrics.record(&msg.stamps);
+            }
+            if sets + 1 == stage.warmup_sets {
+                at_warmup = assembler.stats();
+            }
+            sets += 1;
+            on_message(&msg, &pipeline);
+        }
+        let now = monotonic_ns();
+        if now.saturating_sub(last_status_ns) >= 1_000_000_000 {
+            let dt = (now - last_status_ns) as f64 * 1e-9;
+            let stats: Vec<_> = subscribers.iter().map(|s| s.stats()).collect();
+            let status = Status {
+                elapsed_s: (now - start_ns) as f64 * 1e-9,
+                camera_fps: stats
+                    .iter()
+                    .zip(&frames_at_status)
+                    .map(|(s, f0)| (s.frames - f0) as f64 / dt)
+                    .collect(),
+                camera_dropped: stats.iter().map(|s| s.dropped).collect(),
+                fused_hz: (sets - sets_at_status) as f64 / dt,
+                assembly: assembler.stats(),
+                points: msg.n_points,
+                bodies: msg
+                    .bodies()
+                    .iter()
+                    .filter(|b| b.method != crate::wire::POSE_NONE)
+                    .count() as u32,
+                received_to_tracks: metrics.percentiles(Interval::ReceivedToTracks),
+                exposure_to_tracks: metrics.percentiles(Interval::ExposureToTracks),
+            };
+            on_status(&status);
+            frames_at_status = stats.iter().map(|s| s.frames).collect();
+            sets_at_status = sets;
+            last_status_ns = now;
+        }
+    };
+    drop(guards);
+    result?;
+    let stats: Vec<_> = subscribers.iter().map(|s| s.stats()).collect();
+    let end = assembler.stats();
+    Ok(StageReport {
+        sets,
+        elapsed_s: (monotonic_ns() - start_ns) as f64 * 1e-9,
+        assembly: AssemblyStats {
+            complete: end.complete - at_warmup.complete,
+            partial: end.partial - at_warmup.partial,
+            dropped: end.dropped - at_warmup.dropped,
+            late_frames: end.late_frames - at_warmup.late_frames,
+            duplicate_frames: end.duplicate_frames - at_warmup.duplicate_frames,
+        },
+        camera_frames: stats.iter().map(|s| s.frames).collect(),
+        camera_dropped: stats.iter().map(|s| s.dropped).collect(),
+        metrics,
+    })
+}
+
+fn process_set(
+    set: &FrameSet<Frame<ipc::Service>>,
+    pipeline: &mut FusionPipeline,
+    msg: &mut TracksMessage,
+    index: u64,
+    tracks: &TracksPort,
+    rig: &str,
+) -> Result<(), StageError> {
+    let n = pipeline.cameras().len();
+    let mut views: arrayvec::ArrayVec<
+        Option<capture::image::ImageView<'_>>,
+        { crate::fusion::assembly::MAX_CAMERAS },
+    > = arrayvec::ArrayVec::new();
+    let (mut sum, mut count, mut published) = (0u128, 0u128, 0u64);
+    for c in 0..n {
+        match &set.frames[c] {
+            Some(f) => {
+                views.push(Some(
+                    f.image()
+                        .map_err(|source| StageError::Frame { camera: c, source })?,
+                ));
+                sum += u128::from(f.header().exposure_mid_ns);
+                count += 1;
+                published = published.max(f.header().publish_ns);
+            }
+            None => views.push(None),
+        }
+    }
+    // The instant the set's points describe: the mean of its cameras' mid-exposures.
+    let t = (sum / count.max(1)) as u64;
+    msg.frame_index = index;
+    msg.cameras_present = set.present;
+    msg.stamps.exposure_ns = t;
+    msg.stamps.published_ns = published;
+    msg.stamps.received_ns = set.last_arrival_ns;
+    pipeline.detect(&views, t)?;
+    msg.stamps.detected_ns = monotonic_ns();
+    let mut triangulated = 0;
+    pipeline.fuse(t, msg, || triangulated = monotonic_ns())?;
+    msg.stamps.triangulated_ns = triangulated;
+    msg.stamps.tracked_ns = monotonic_ns();
+    let sample = tracks
+        .publisher
+        .loan_uninit()
+        .map_err(iox(&tracks_service_name(rig), "loan"))?;
+    msg.stamps.sent_ns = monotonic_ns();
+    sample
+        .write_payload(*msg)
+        .send()
+        .map_err(iox(&tracks_service_name(rig), "send"))?;
+    tracks
+        .notifier
+        .notify()
+        .map_err(iox(&tracks_service_name(rig), "notify"))?;
+    Ok(())
+}

@@ -1,0 +1,163 @@
+//! The supervisor: one capture process per camera (the same executable), restarted when
+//! it dies, stopped with SIGINT (then SIGKILL after a grace period) at the end.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use rustix::process::{Pid, Signal, kill_process};
+
+/// How long a child may take to exit after SIGINT before it is killed.
+pub const SHUTDOWN_GRACE: Duration = Duration::from_secs(3);
+
+/// Errors of the supervisor.
+#[derive(Debug, thiserror::Error)]
+pub enum SupervisorError {
+    /// A child could not be started.
+    #[error("cannot start the capture process of camera '{camera}' ({exe}): {source}")]
+    Spawn {
+        /// Camera name.
+        camera: String,
+        /// The executable.
+        exe: PathBuf,
+        /// Why.
+        source: std::io::Error,
+    },
+}
+
+struct Slot {
+    camera: String,
+    child: Option<Child>,
+    restarts: u32,
+}
+
+/// Capture processes of one rig.
+pub struct Supervisor {
+    exe: PathBuf,
+    rig: PathBuf,
+    prefix: Option<String>,
+    slots: Vec<Slot>,
+}
+
+impl Supervisor {
+    /// Starts `ocellus capture --rig RIG --camera NAME` for every camera.
+    pub fn start(
+        exe: &Path,
+        rig: &Path,
+        prefix: Option<&str>,
+        cameras: &[String],
+    ) -> Result<Self, SupervisorError> {
+        let mut s = Supervisor {
+            exe: exe.to_owned(),
+            rig: rig.to_owned(),
+            prefix: prefix.map(str::to_owned),
+            slots: cameras
+                .iter()
+                .map(|c| Slot {
+                    camera: c.clone(),
+                    child: None,
+                    restarts: 0,
+                })
+                .collect(),
+        };
+        for i in 0..s.slots.len() {
+            s.spawn(i)?;
+        }
+        Ok(s)
+    }
+
+    fn spawn(&mut self, i: usize) -> Result<(), SupervisorError> {
+        let slot = &mut self.slots[i];
+        let mut cmd = Command::new(&self.exe);
+        cmd.arg("capture")
+            .arg("--rig")
+            .arg(&self.rig)
+            .arg("--camera")
+            .arg(&slot.camera)
+            .stdin(Stdio::null())
+            .stdout(Stdio::null());
+        if let Some(p) = &self.prefix {
+            cmd.arg("--iox-prefix").arg(p);
+        }
+        if std::env::var_os("RUST_LOG").is_none() {
+            cmd.env("RUST_LOG", "warn");
+        }
+        let child = cmd.spawn().map_err(|source| SupervisorError::Spawn {
+            camera: slot.camera.clone(),
+            exe: self.exe.clone(),
+            source,
+        })?;
+        tracing::debug!(camera = %slot.camera, pid = child.id(), "capture process started");
+        slot.child = Some(child);
+        Ok(())
+    }
+
+    /// Restarts every capture process that has exited; returns how many were restarted.
+    pub fn restart_dead(&mut self) -> Result<u32, SupervisorError> {
+        let mut restarted = 0;
+        for i in 0..self.slots.len() {
+            let exited = match self.slots[i].child.as_mut().map(Child::try_wait) {
+                Some(Ok(Some(status))) => Some(status.to_string()),
+                Some(Err(e)) => Some(e.to_string()),
+                _ => None,
+            };
+            if let Some(status) = exited {
+                tracing::warn!(camera = %self.slots[i].camera, %status, "capture process exited; restarting it");
+                self.slots[i].restarts += 1;
+                self.spawn(i)?;
+                restarted += 1;
+            }
+        }
+        Ok(restarted)
+    }
+
+    /// Restarts so far, per camera.
+    pub fn restarts(&self) -> Vec<u32> {
+        self.slots.iter().map(|s| s.restarts).collect()
+    }
+
+    /// The process ID of camera `i`'s capture process (for tests that kill one).
+    pub fn pid(&self, i: usize) -> Option<u32> {
+        self.slots.get(i)?.child.as_ref().map(Child::id)
+    }
+
+    /// SIGINT to every child, then SIGKILL to those still alive after the grace period.
+    pub fn shutdown(&mut self) {
+        for s in &self.slots {
+            if let Some(pid) = s.child.as_ref().and_then(|c| Pid::from_raw(c.id() as i32)) {
+                let _ = kill_process(pid, Signal::INT);
+            }
+        }
+        let deadline = Instant::now() + SHUTDOWN_GRACE;
+        for s in &mut self.slots {
+            let Some(mut child) = s.child.take() else {
+                continue;
+            };
+            loop {
+                match child.try_wait() {
+                    Ok(Some(status)) => {
+                        if !status.success() {
+                            tracing::warn!(camera = %s.camera, %status, "capture process ended with an error");
+                        }
+                        break;
+                    }
+                    Ok(None) if Instant::now() < deadline => {
+                        std::thread::sleep(Duration::from_millis(10));
+                    }
+                    _ => {
+                        tracing::warn!(camera = %s.camera, "capture process did not stop; killing it");
+                        let _ = child.kill();
+                        let _ = child.wait();
+                        break;
+                    }
+                }
+            }
+        }
+    }
+}
+
+impl Drop for Supervisor {
+    fn drop(&mut self) {
+        self.shutdown();
+    }
+}
