@@ -5,8 +5,8 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
-use engine::capture_process;
 use engine::offline_triangulate::{self, TriangulateJob};
+use engine::{bench_ipc, capture_process, detect_image};
 use nalgebra::Point3;
 use triangulate::correspondence::TrackingVolume;
 
@@ -41,6 +41,32 @@ enum Command {
         #[arg(long)]
         frames: Option<u64>,
     },
+    /// Offline: 2-D marker detection on one image (PNG, JPEG, PGM); writes `x,y,area`.
+    Detect {
+        /// The image file.
+        #[arg(long)]
+        image: PathBuf,
+        /// bright (grey image), red or white (colour image).
+        #[arg(long, default_value = "bright", value_parser = ["bright", "red", "white"])]
+        mode: String,
+        /// Bright mode: marker pixels are strictly above this grey level (1..=254).
+        #[arg(long, default_value_t = 100)]
+        threshold: u8,
+        /// Smallest blob, pixels.
+        #[arg(long, default_value_t = 4)]
+        min_area: u32,
+        /// Smallest roundness λmin/λmax, 0..=1 (0 keeps every shape).
+        #[arg(long, default_value_t = 0.2)]
+        min_roundness: f64,
+        /// Output CSV, header `x,y,area`.
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Benchmarks.
+    Bench {
+        #[command(subcommand)]
+        bench: BenchCommand,
+    },
     /// Offline: 2-D observations (`frame,camera,x,y`) to 3-D points.
     Triangulate {
         /// anipose/aniposelib-format calibration.toml.
@@ -63,6 +89,48 @@ enum Command {
         /// outside are dropped as ghosts.
         #[arg(long, value_parser = parse_volume)]
         volume: Option<TrackingVolume>,
+    },
+}
+
+#[derive(Debug, Subcommand)]
+enum BenchCommand {
+    /// Frame publish→receive latency and throughput: iceoryx2 against a Unix-socket copy
+    /// baseline, receiver in a child process.
+    Ipc {
+        /// Frame width, pixels.
+        #[arg(long, default_value_t = 640)]
+        width: u32,
+        /// Frame height, pixels.
+        #[arg(long, default_value_t = 480)]
+        height: u32,
+        /// Bytes per pixel: 1 (GRAY8), 2 (YUYV), 3 (RGB24).
+        #[arg(long, default_value_t = 1)]
+        channels: u32,
+        /// Paced frames measured per transport.
+        #[arg(long, default_value_t = 1000)]
+        frames: u64,
+        /// Paced warm-up frames, not measured.
+        #[arg(long, default_value_t = 100)]
+        warmup: u64,
+        /// Send rate of the latency phase, Hz.
+        #[arg(long, default_value_t = 100.0)]
+        rate: f64,
+        /// Unpaced frames of the throughput phase.
+        #[arg(long, default_value_t = 1000)]
+        throughput_frames: u64,
+        /// How the receiver waits: block (event listener / blocking read) or spin.
+        #[arg(long, default_value = "block")]
+        receive: engine::bench_ipc::ReceiveMode,
+        /// Print `{"iceoryx2": {...}, "uds": {...}}` instead of a table.
+        #[arg(long)]
+        json: bool,
+    },
+    /// The receiving peer of `bench ipc` (started by it).
+    #[command(hide = true)]
+    IpcPeer {
+        /// Options made by the parent.
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        args: Vec<std::ffi::OsString>,
     },
 }
 
@@ -133,6 +201,97 @@ fn main() -> Result<()> {
                 report.latency_ns.max() as f64 / 1e3,
                 report.end
             );
+            Ok(())
+        }
+        Command::Detect {
+            image,
+            mode,
+            threshold,
+            min_area,
+            min_roundness,
+            out,
+        } => {
+            let mode = match mode.as_str() {
+                "red" => detect_image::DetectMode::Red,
+                "white" => detect_image::DetectMode::White,
+                _ => detect_image::DetectMode::Bright,
+            };
+            let job = detect_image::DetectJob {
+                image,
+                mode,
+                threshold,
+                min_area,
+                min_roundness,
+                out,
+            };
+            let r = detect_image::run(&job).context("ocellus detect failed")?;
+            eprintln!(
+                "{}: {}x{}, {} detections written to {} ({} blobs rejected by the filters, {} over capacity)",
+                job.image.display(),
+                r.width,
+                r.height,
+                r.detections,
+                job.out.display(),
+                r.rejected,
+                r.overflow
+            );
+            Ok(())
+        }
+        Command::Bench {
+            bench:
+                BenchCommand::Ipc {
+                    width,
+                    height,
+                    channels,
+                    frames,
+                    warmup,
+                    rate,
+                    throughput_frames,
+                    receive,
+                    json,
+                },
+        } => {
+            let mut opts = bench_ipc::IpcBenchOptions::new(width, height, channels);
+            opts.frames = frames;
+            opts.warmup = warmup;
+            opts.rate_hz = rate;
+            opts.throughput_frames = throughput_frames;
+            opts.receive = receive;
+            opts.peer = bench_ipc::PeerLauncher::Process {
+                program: std::env::current_exe().context("locating the ocellus executable")?,
+                args: vec!["bench".into(), "ipc-peer".into()],
+            };
+            let report = bench_ipc::run(&opts).context("ocellus bench ipc failed")?;
+            if json {
+                println!("{}", report.to_json());
+            } else {
+                println!(
+                    "{width}x{height}x{channels}, {frames} frames at {rate} Hz, receiver {}",
+                    receive.name()
+                );
+                for (name, r) in [("iceoryx2", report.iceoryx2), ("uds", report.uds)] {
+                    println!(
+                        "{name:>9}: p50 {:8.1} us  p99 {:8.1} us  p99.9 {:8.1} us  max {:8.1} us  \
+                         {:8.0} frames/s  (dropped {} paced, {} unpaced)",
+                        r.p50_us,
+                        r.p99_us,
+                        r.p999_us,
+                        r.max_us,
+                        r.frames_per_s,
+                        r.dropped,
+                        r.throughput_dropped
+                    );
+                }
+                println!("uds p99 / iceoryx2 p99 = {:.1}x", report.p99_ratio());
+            }
+            Ok(())
+        }
+        Command::Bench {
+            bench: BenchCommand::IpcPeer { args },
+        } => {
+            let opts = bench_ipc::PeerOptions::from_args(args).context("ocellus bench ipc-peer")?;
+            bench_ipc::run_peer(&opts, &mut std::io::stdout().lock())
+                .context("ocellus bench ipc-peer failed")?;
             Ok(())
         }
         Command::Triangulate {

@@ -1,4 +1,4 @@
-//! Stand-alone `bench ipc` until the `ocellus` CLI wires it: measures iceoryx2 against the
+//! Stand-alone `bench ipc` (the same measurement as `ocellus bench ipc`, without the CLI):
 //! Unix-socket baseline with the receiver in a child process (this executable, `peer` role).
 //!
 //! ```text

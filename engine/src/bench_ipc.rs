@@ -20,6 +20,12 @@
 //!   socket, a late publisher) shows up as latency of every frame behind it. The first
 //!   `warmup` frames are not recorded. Percentiles come from an HdrHistogram (3 significant
 //!   digits).
+//! * **Receive mode** ([`ReceiveMode`]): `block` (default) sleeps in the event listener /
+//!   a blocking `read`, so the figures include the kernel's wake-up latency of the receiving
+//!   thread, which on a loaded machine dominates everything else; `spin` busy-polls both
+//!   transports (a non-blocking socket for the baseline), taking the wake-up out and leaving
+//!   the transport's own cost. Both burn the same CPU on both transports, so the ratio stays
+//!   fair; report which one was used.
 //! * **Throughput** (unpaced): the publisher copies a frame from a source buffer into the
 //!   transport as fast as it can (one copy into shared memory for iceoryx2; into the kernel
 //!   and out again for the socket), `throughput_frames` times; `frames_per_s` is
@@ -98,6 +104,44 @@ fn io_err(what: impl Into<String>) -> impl FnOnce(std::io::Error) -> BenchError 
     move |source| BenchError::Io { what, source }
 }
 
+/// How the receiver waits for the next frame.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum ReceiveMode {
+    /// Sleeps until woken: on the iceoryx2 event listener, in a blocking socket `read`. How
+    /// a real consumer that shares the machine waits; includes the scheduler's wake-up
+    /// latency.
+    #[default]
+    Block,
+    /// Busy-polls: `receive_latest` in a loop, a non-blocking socket read in a loop. Burns a
+    /// core; takes the wake-up latency out and leaves the transport's own cost.
+    Spin,
+}
+
+impl ReceiveMode {
+    /// `"block"` or `"spin"`.
+    pub fn name(self) -> &'static str {
+        match self {
+            ReceiveMode::Block => "block",
+            ReceiveMode::Spin => "spin",
+        }
+    }
+}
+
+impl std::str::FromStr for ReceiveMode {
+    type Err = BenchError;
+    fn from_str(s: &str) -> Result<Self, BenchError> {
+        match s {
+            "block" => Ok(ReceiveMode::Block),
+            "spin" => Ok(ReceiveMode::Spin),
+            _ => Err(BenchError::InvalidOption {
+                name: "--receive",
+                value: s.to_owned(),
+                reason: "must be block or spin",
+            }),
+        }
+    }
+}
+
 /// How the parent starts the receiving peer.
 #[derive(Debug, Clone)]
 pub enum PeerLauncher {
@@ -132,6 +176,8 @@ pub struct IpcBenchOptions {
     pub throughput_frames: u64,
     /// How to start the receiver.
     pub peer: PeerLauncher,
+    /// How the receiver waits.
+    pub receive: ReceiveMode,
 }
 
 impl IpcBenchOptions {
@@ -147,6 +193,7 @@ impl IpcBenchOptions {
             rate_hz: 100.0,
             throughput_frames: 1000,
             peer: PeerLauncher::Thread,
+            receive: ReceiveMode::Block,
         }
     }
 }
@@ -229,6 +276,8 @@ pub struct PeerOptions {
     pub rig: String,
     /// Path of the parent's Unix socket.
     pub socket: PathBuf,
+    /// How to wait for frames (optional on the command line; default block).
+    pub receive: ReceiveMode,
 }
 
 impl PeerOptions {
@@ -249,6 +298,8 @@ impl PeerOptions {
         }
         out.push("--socket".into());
         out.push(self.socket.clone().into_os_string());
+        out.push("--receive".into());
+        out.push(self.receive.name().into());
         out
     }
 
@@ -258,6 +309,7 @@ impl PeerOptions {
         let (mut width, mut height, mut channels) = (None, None, None);
         let (mut paced, mut warmup, mut unpaced) = (None, None, None);
         let (mut rig, mut socket) = (None, None);
+        let mut receive = ReceiveMode::Block;
         fn num<T: std::str::FromStr>(name: &'static str, v: &str) -> Result<T, BenchError> {
             v.parse().map_err(|_| BenchError::InvalidOption {
                 name,
@@ -282,6 +334,7 @@ impl PeerOptions {
                 "--unpaced" => unpaced = Some(num("--unpaced", &v)?),
                 "--rig" => rig = Some(v.into_owned()),
                 "--socket" => socket = Some(PathBuf::from(value)),
+                "--receive" => receive = v.parse()?,
                 _ => {
                     return Err(BenchError::InvalidOption {
                         name: "peer arguments",
@@ -305,6 +358,7 @@ impl PeerOptions {
             unpaced: unpaced.ok_or_else(|| missing("--unpaced"))?,
             rig: rig.ok_or_else(|| missing("--rig"))?,
             socket: socket.ok_or_else(|| missing("--socket"))?,
+            receive,
         })
     }
 }
@@ -395,6 +449,7 @@ pub fn run(opts: &IpcBenchOptions) -> Result<IpcBenchReport, BenchError> {
         unpaced: opts.throughput_frames,
         rig: format!("b{pid}_{run_id}"),
         socket: std::env::temp_dir().join(format!("ocellus-bench-{pid}-{run_id}.sock")),
+        receive: opts.receive,
     };
 
     let listener = UnixListener::bind(&peer_opts.socket)
@@ -643,10 +698,28 @@ pub fn run_peer(opts: &PeerOptions, out: &mut dyn Write) -> Result<(), BenchErro
     say(out, "ready")?;
 
     let mut iox = Recorder::new(opts)?;
-    while let Some(frame) = subscriber.wait_latest(IDLE_TIMEOUT)? {
-        let recv_ns = monotonic_ns();
-        if iox.record(frame.header(), recv_ns) {
-            break;
+    match opts.receive {
+        ReceiveMode::Block => {
+            while let Some(frame) = subscriber.wait_latest(IDLE_TIMEOUT)? {
+                let recv_ns = monotonic_ns();
+                if iox.record(frame.header(), recv_ns) {
+                    break;
+                }
+            }
+        }
+        ReceiveMode::Spin => {
+            let mut last = std::time::Instant::now();
+            while last.elapsed() < IDLE_TIMEOUT {
+                let Some(frame) = subscriber.receive_latest()? else {
+                    std::hint::spin_loop();
+                    continue;
+                };
+                let recv_ns = monotonic_ns();
+                last = std::time::Instant::now();
+                if iox.record(frame.header(), recv_ns) {
+                    break;
+                }
+            }
         }
     }
     drop(subscriber);
@@ -655,8 +728,18 @@ pub fn run_peer(opts: &PeerOptions, out: &mut dyn Write) -> Result<(), BenchErro
     let mut uds = Recorder::new(opts)?;
     let mut header_bytes = [0u8; FRAME_HEADER_SIZE];
     let mut pixels = vec![0u8; geometry.payload_len()];
+    if opts.receive == ReceiveMode::Spin {
+        stream
+            .set_nonblocking(true)
+            .map_err(io_err("making the socket non-blocking"))?;
+    }
     loop {
-        if let Err(e) = read_frame(&mut stream, &mut header_bytes, &mut pixels) {
+        let read = match opts.receive {
+            ReceiveMode::Block => read_frame(&mut stream, &mut header_bytes, &mut pixels),
+            ReceiveMode::Spin => read_spin(&mut stream, &mut header_bytes)
+                .and_then(|()| read_spin(&mut stream, &mut pixels)),
+        };
+        if let Err(e) = read {
             if e.kind() == std::io::ErrorKind::UnexpectedEof
                 || e.kind() == std::io::ErrorKind::WouldBlock
                 || e.kind() == std::io::ErrorKind::TimedOut
@@ -679,6 +762,31 @@ pub fn run_peer(opts: &PeerOptions, out: &mut dyn Write) -> Result<(), BenchErro
     let json = serde_json::to_string(&report)
         .map_err(|e| BenchError::Peer(format!("encoding the report: {e}")))?;
     say(out, &json)
+}
+
+/// Fills `buf` from a non-blocking socket, spinning while it has nothing; `TimedOut` after
+/// [`IDLE_TIMEOUT`] without a byte.
+fn read_spin(stream: &mut UnixStream, buf: &mut [u8]) -> std::io::Result<()> {
+    let mut at = 0;
+    let mut last = std::time::Instant::now();
+    while at < buf.len() {
+        match stream.read(&mut buf[at..]) {
+            Ok(0) => return Err(std::io::ErrorKind::UnexpectedEof.into()),
+            Ok(n) => {
+                at += n;
+                last = std::time::Instant::now();
+            }
+            Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
+                if last.elapsed() > IDLE_TIMEOUT {
+                    return Err(std::io::ErrorKind::TimedOut.into());
+                }
+                std::hint::spin_loop();
+            }
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+            Err(e) => return Err(e),
+        }
+    }
+    Ok(())
 }
 
 fn read_frame(

@@ -4,5 +4,6 @@
 
 pub mod bench_ipc;
 pub mod capture_process;
+pub mod detect_image;
 pub mod offline_triangulate;
 pub mod rig;

@@ -45,6 +45,7 @@ fn peer_options_round_trip_through_args() {
         unpaced: 500,
         rig: "b1_2".into(),
         socket: "/tmp/x.sock".into(),
+        receive: engine::bench_ipc::ReceiveMode::Spin,
     };
     assert_eq!(PeerOptions::from_args(opts.to_args()).unwrap(), opts);
     assert!(PeerOptions::from_args(["--width".into()]).is_err());
