@@ -84,8 +84,12 @@ fn check_on_schedule(headers: &[FrameHeader]) {
 #[test]
 fn frames_arrive_on_the_schedule_and_sigint_leaves_no_files() {
     let rig = TestRig::new("sched", &rig_body());
+    // A subscriber that never reads: it must not hold the camera up (safe overflow).
+    let idle_node = create_node::<ipc::Service>(&rig.config()).unwrap();
+    let idle = FrameSubscriber::create(&idle_node, &rig.name, "cam_b").unwrap();
     let child = rig.spawn_capture("cam_b", &[]);
     let headers = receive(&rig, 15);
+    drop((idle, idle_node));
     check_on_schedule(&headers);
     // Most frames are one period apart; the subscriber's newest-frame policy may skip some
     // on a loaded machine, so only check that the span is covered.

@@ -20,6 +20,10 @@
 //!   socket, a late publisher) shows up as latency of every frame behind it. The first
 //!   `warmup` frames are not recorded. Percentiles come from an HdrHistogram (3 significant
 //!   digits).
+//! * **Where the latency goes**: the receiver also records, per paced frame, the sender's
+//!   lateness (publish stamp − scheduled slot: the sending thread woke up late) and publish
+//!   stamp → receive (transport + the receiver's wake-up); their p99s are reported beside
+//!   the end-to-end figures (`send_late_p99_us`, `from_publish_p99_us`).
 //! * **Receive mode** ([`ReceiveMode`]): `block` (default) sleeps in the event listener /
 //!   a blocking `read`, so the figures include the kernel's wake-up latency of the receiving
 //!   thread, which on a loaded machine dominates everything else; `spin` busy-polls both
@@ -217,6 +221,12 @@ pub struct TransportReport {
     pub dropped: u64,
     /// Unpaced frames that never reached the receiver (overwritten while it was behind).
     pub throughput_dropped: u64,
+    /// 99th percentile of the sender's lateness, µs: the frame's publish stamp minus its
+    /// scheduled slot (how late the sending thread woke up; part of `p99_us`).
+    pub send_late_p99_us: f64,
+    /// 99th percentile of publish stamp → receive, µs: the latency without the sender's
+    /// lateness (transport plus the receiver's wake-up).
+    pub from_publish_p99_us: f64,
 }
 
 /// Result of a run: both transports, measured in the same run.
@@ -624,6 +634,8 @@ struct Recorder {
     warmup: u64,
     unpaced: u64,
     latency_ns: Histogram<u64>,
+    send_late_ns: Histogram<u64>,
+    from_publish_ns: Histogram<u64>,
     unpaced_received: u64,
     last_unpaced_ns: u64,
 }
@@ -637,6 +649,8 @@ impl Recorder {
             paced: opts.paced,
             warmup: opts.warmup,
             unpaced: opts.unpaced,
+            send_late_ns: latency_ns.clone(),
+            from_publish_ns: latency_ns.clone(),
             latency_ns,
             unpaced_received: 0,
             last_unpaced_ns: 0,
@@ -649,6 +663,10 @@ impl Recorder {
             if header.sequence >= self.warmup {
                 let latency = recv_ns.saturating_sub(header.exposure_mid_ns).max(1);
                 self.latency_ns.saturating_record(latency);
+                let late = header.publish_ns.saturating_sub(header.exposure_mid_ns);
+                self.send_late_ns.saturating_record(late.max(1));
+                let from_publish = recv_ns.saturating_sub(header.publish_ns);
+                self.from_publish_ns.saturating_record(from_publish.max(1));
             }
         } else {
             self.unpaced_received += 1;
@@ -669,6 +687,8 @@ impl Recorder {
             dropped: (self.paced - self.warmup.min(self.paced))
                 .saturating_sub(self.latency_ns.len()),
             throughput_dropped: self.unpaced.saturating_sub(self.unpaced_received),
+            send_late_p99_us: self.send_late_ns.value_at_quantile(0.99) as f64 / 1000.0,
+            from_publish_p99_us: self.from_publish_ns.value_at_quantile(0.99) as f64 / 1000.0,
         };
         PeerTransport {
             report,

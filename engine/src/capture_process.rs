@@ -13,7 +13,15 @@
 //! * SIGINT and SIGTERM end the loop after the current frame (iceoryx2's signal handler,
 //!   polled with `Node::wait(0)`); dropping the ports and the node removes every file the
 //!   process made. A process killed with SIGKILL leaves its resources behind; the next
-//!   start removes them ([`create_node`] cleans up dead nodes).
+//!   start removes them ([`create_node`] cleans up dead nodes). One file stays by
+//!   iceoryx2 0.10's design: the per-domain node counter
+//!   `/dev/shm/<prefix><hash>_node.0_10_0.global_mgmt` (a few bytes, shared by every node
+//!   of that prefix, never owned by one; removing it is only safe when no process of the
+//!   domain runs, which a capture process cannot know). The tests check that nothing else
+//!   is left.
+//! * Each loan arrives zeroed (iceoryx2's `loan_slice` default-initialises), a memset of
+//!   the frame per frame before the source overwrites it; the uninitialised loan would
+//!   need `unsafe` to hand to the renderer as `&mut [u8]`.
 //! * A source error (a camera that vanished) ends the process with that error; a source
 //!   that ends (a replay at its end) ends it normally.
 //! * `--record PATH` also writes every frame to a recording (`docs/RECORDING.md`): the
