@@ -72,10 +72,11 @@ fn to_source_error(e: RecordingError) -> SourceError {
         | RecordingError::Corrupt { path, .. }
         | RecordingError::Misuse { path, .. } => path.clone(),
     };
-    SourceError::Recording {
-        path,
-        reason: e.to_string(),
-    }
+    // The recording error's message starts with the path; `SourceError::Recording` adds it.
+    let message = e.to_string();
+    let prefix = format!("{}: ", path.display());
+    let reason = message.strip_prefix(&prefix).unwrap_or(&message).to_owned();
+    SourceError::Recording { path, reason }
 }
 
 impl ReplaySource<MonotonicClock> {
