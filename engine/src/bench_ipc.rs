@@ -20,6 +20,16 @@
 //!   socket, a late publisher) shows up as latency of every frame behind it. The first
 //!   `warmup` frames are not recorded. Percentiles come from an HdrHistogram (3 significant
 //!   digits).
+//! * **Where the latency goes**: the receiver also records, per paced frame, the sender's
+//!   lateness (publish stamp − scheduled slot: the sending thread woke up late) and publish
+//!   stamp → receive (transport + the receiver's wake-up); their p99s are reported beside
+//!   the end-to-end figures (`send_late_p99_us`, `from_publish_p99_us`).
+//! * **Receive mode** ([`ReceiveMode`]): `block` (default) sleeps in the event listener /
+//!   a blocking `read`, so the figures include the kernel's wake-up latency of the receiving
+//!   thread, which on a loaded machine dominates everything else; `spin` busy-polls both
+//!   transports (a non-blocking socket for the baseline), taking the wake-up out and leaving
+//!   the transport's own cost. Both burn the same CPU on both transports, so the ratio stays
+//!   fair; report which one was used.
 //! * **Throughput** (unpaced): the publisher copies a frame from a source buffer into the
 //!   transport as fast as it can (one copy into shared memory for iceoryx2; into the kernel
 //!   and out again for the socket), `throughput_frames` times; `frames_per_s` is
@@ -98,6 +108,44 @@ fn io_err(what: impl Into<String>) -> impl FnOnce(std::io::Error) -> BenchError 
     move |source| BenchError::Io { what, source }
 }
 
+/// How the receiver waits for the next frame.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum ReceiveMode {
+    /// Sleeps until woken: on the iceoryx2 event listener, in a blocking socket `read`. How
+    /// a real consumer that shares the machine waits; includes the scheduler's wake-up
+    /// latency.
+    #[default]
+    Block,
+    /// Busy-polls: `receive_latest` in a loop, a non-blocking socket read in a loop. Burns a
+    /// core; takes the wake-up latency out and leaves the transport's own cost.
+    Spin,
+}
+
+impl ReceiveMode {
+    /// `"block"` or `"spin"`.
+    pub fn name(self) -> &'static str {
+        match self {
+            ReceiveMode::Block => "block",
+            ReceiveMode::Spin => "spin",
+        }
+    }
+}
+
+impl std::str::FromStr for ReceiveMode {
+    type Err = BenchError;
+    fn from_str(s: &str) -> Result<Self, BenchError> {
+        match s {
+            "block" => Ok(ReceiveMode::Block),
+            "spin" => Ok(ReceiveMode::Spin),
+            _ => Err(BenchError::InvalidOption {
+                name: "--receive",
+                value: s.to_owned(),
+                reason: "must be block or spin",
+            }),
+        }
+    }
+}
+
 /// How the parent starts the receiving peer.
 #[derive(Debug, Clone)]
 pub enum PeerLauncher {
@@ -132,6 +180,8 @@ pub struct IpcBenchOptions {
     pub throughput_frames: u64,
     /// How to start the receiver.
     pub peer: PeerLauncher,
+    /// How the receiver waits.
+    pub receive: ReceiveMode,
 }
 
 impl IpcBenchOptions {
@@ -147,6 +197,7 @@ impl IpcBenchOptions {
             rate_hz: 100.0,
             throughput_frames: 1000,
             peer: PeerLauncher::Thread,
+            receive: ReceiveMode::Block,
         }
     }
 }
@@ -170,6 +221,12 @@ pub struct TransportReport {
     pub dropped: u64,
     /// Unpaced frames that never reached the receiver (overwritten while it was behind).
     pub throughput_dropped: u64,
+    /// 99th percentile of the sender's lateness, µs: the frame's publish stamp minus its
+    /// scheduled slot (how late the sending thread woke up; part of `p99_us`).
+    pub send_late_p99_us: f64,
+    /// 99th percentile of publish stamp → receive, µs: the latency without the sender's
+    /// lateness (transport plus the receiver's wake-up).
+    pub from_publish_p99_us: f64,
 }
 
 /// Result of a run: both transports, measured in the same run.
@@ -229,6 +286,8 @@ pub struct PeerOptions {
     pub rig: String,
     /// Path of the parent's Unix socket.
     pub socket: PathBuf,
+    /// How to wait for frames (optional on the command line; default block).
+    pub receive: ReceiveMode,
 }
 
 impl PeerOptions {
@@ -249,6 +308,8 @@ impl PeerOptions {
         }
         out.push("--socket".into());
         out.push(self.socket.clone().into_os_string());
+        out.push("--receive".into());
+        out.push(self.receive.name().into());
         out
     }
 
@@ -258,6 +319,7 @@ impl PeerOptions {
         let (mut width, mut height, mut channels) = (None, None, None);
         let (mut paced, mut warmup, mut unpaced) = (None, None, None);
         let (mut rig, mut socket) = (None, None);
+        let mut receive = ReceiveMode::Block;
         fn num<T: std::str::FromStr>(name: &'static str, v: &str) -> Result<T, BenchError> {
             v.parse().map_err(|_| BenchError::InvalidOption {
                 name,
@@ -282,6 +344,7 @@ impl PeerOptions {
                 "--unpaced" => unpaced = Some(num("--unpaced", &v)?),
                 "--rig" => rig = Some(v.into_owned()),
                 "--socket" => socket = Some(PathBuf::from(value)),
+                "--receive" => receive = v.parse()?,
                 _ => {
                     return Err(BenchError::InvalidOption {
                         name: "peer arguments",
@@ -305,6 +368,7 @@ impl PeerOptions {
             unpaced: unpaced.ok_or_else(|| missing("--unpaced"))?,
             rig: rig.ok_or_else(|| missing("--rig"))?,
             socket: socket.ok_or_else(|| missing("--socket"))?,
+            receive,
         })
     }
 }
@@ -395,6 +459,7 @@ pub fn run(opts: &IpcBenchOptions) -> Result<IpcBenchReport, BenchError> {
         unpaced: opts.throughput_frames,
         rig: format!("b{pid}_{run_id}"),
         socket: std::env::temp_dir().join(format!("ocellus-bench-{pid}-{run_id}.sock")),
+        receive: opts.receive,
     };
 
     let listener = UnixListener::bind(&peer_opts.socket)
@@ -569,6 +634,8 @@ struct Recorder {
     warmup: u64,
     unpaced: u64,
     latency_ns: Histogram<u64>,
+    send_late_ns: Histogram<u64>,
+    from_publish_ns: Histogram<u64>,
     unpaced_received: u64,
     last_unpaced_ns: u64,
 }
@@ -582,6 +649,8 @@ impl Recorder {
             paced: opts.paced,
             warmup: opts.warmup,
             unpaced: opts.unpaced,
+            send_late_ns: latency_ns.clone(),
+            from_publish_ns: latency_ns.clone(),
             latency_ns,
             unpaced_received: 0,
             last_unpaced_ns: 0,
@@ -594,6 +663,10 @@ impl Recorder {
             if header.sequence >= self.warmup {
                 let latency = recv_ns.saturating_sub(header.exposure_mid_ns).max(1);
                 self.latency_ns.saturating_record(latency);
+                let late = header.publish_ns.saturating_sub(header.exposure_mid_ns);
+                self.send_late_ns.saturating_record(late.max(1));
+                let from_publish = recv_ns.saturating_sub(header.publish_ns);
+                self.from_publish_ns.saturating_record(from_publish.max(1));
             }
         } else {
             self.unpaced_received += 1;
@@ -614,6 +687,8 @@ impl Recorder {
             dropped: (self.paced - self.warmup.min(self.paced))
                 .saturating_sub(self.latency_ns.len()),
             throughput_dropped: self.unpaced.saturating_sub(self.unpaced_received),
+            send_late_p99_us: self.send_late_ns.value_at_quantile(0.99) as f64 / 1000.0,
+            from_publish_p99_us: self.from_publish_ns.value_at_quantile(0.99) as f64 / 1000.0,
         };
         PeerTransport {
             report,
@@ -643,10 +718,28 @@ pub fn run_peer(opts: &PeerOptions, out: &mut dyn Write) -> Result<(), BenchErro
     say(out, "ready")?;
 
     let mut iox = Recorder::new(opts)?;
-    while let Some(frame) = subscriber.wait_latest(IDLE_TIMEOUT)? {
-        let recv_ns = monotonic_ns();
-        if iox.record(frame.header(), recv_ns) {
-            break;
+    match opts.receive {
+        ReceiveMode::Block => {
+            while let Some(frame) = subscriber.wait_latest(IDLE_TIMEOUT)? {
+                let recv_ns = monotonic_ns();
+                if iox.record(frame.header(), recv_ns) {
+                    break;
+                }
+            }
+        }
+        ReceiveMode::Spin => {
+            let mut last = std::time::Instant::now();
+            while last.elapsed() < IDLE_TIMEOUT {
+                let Some(frame) = subscriber.receive_latest()? else {
+                    std::hint::spin_loop();
+                    continue;
+                };
+                let recv_ns = monotonic_ns();
+                last = std::time::Instant::now();
+                if iox.record(frame.header(), recv_ns) {
+                    break;
+                }
+            }
         }
     }
     drop(subscriber);
@@ -655,8 +748,18 @@ pub fn run_peer(opts: &PeerOptions, out: &mut dyn Write) -> Result<(), BenchErro
     let mut uds = Recorder::new(opts)?;
     let mut header_bytes = [0u8; FRAME_HEADER_SIZE];
     let mut pixels = vec![0u8; geometry.payload_len()];
+    if opts.receive == ReceiveMode::Spin {
+        stream
+            .set_nonblocking(true)
+            .map_err(io_err("making the socket non-blocking"))?;
+    }
     loop {
-        if let Err(e) = read_frame(&mut stream, &mut header_bytes, &mut pixels) {
+        let read = match opts.receive {
+            ReceiveMode::Block => read_frame(&mut stream, &mut header_bytes, &mut pixels),
+            ReceiveMode::Spin => read_spin(&mut stream, &mut header_bytes)
+                .and_then(|()| read_spin(&mut stream, &mut pixels)),
+        };
+        if let Err(e) = read {
             if e.kind() == std::io::ErrorKind::UnexpectedEof
                 || e.kind() == std::io::ErrorKind::WouldBlock
                 || e.kind() == std::io::ErrorKind::TimedOut
@@ -679,6 +782,31 @@ pub fn run_peer(opts: &PeerOptions, out: &mut dyn Write) -> Result<(), BenchErro
     let json = serde_json::to_string(&report)
         .map_err(|e| BenchError::Peer(format!("encoding the report: {e}")))?;
     say(out, &json)
+}
+
+/// Fills `buf` from a non-blocking socket, spinning while it has nothing; `TimedOut` after
+/// [`IDLE_TIMEOUT`] without a byte.
+fn read_spin(stream: &mut UnixStream, buf: &mut [u8]) -> std::io::Result<()> {
+    let mut at = 0;
+    let mut last = std::time::Instant::now();
+    while at < buf.len() {
+        match stream.read(&mut buf[at..]) {
+            Ok(0) => return Err(std::io::ErrorKind::UnexpectedEof.into()),
+            Ok(n) => {
+                at += n;
+                last = std::time::Instant::now();
+            }
+            Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
+                if last.elapsed() > IDLE_TIMEOUT {
+                    return Err(std::io::ErrorKind::TimedOut.into());
+                }
+                std::hint::spin_loop();
+            }
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+            Err(e) => return Err(e),
+        }
+    }
+    Ok(())
 }
 
 fn read_frame(

@@ -5,6 +5,7 @@
 pub mod bench_ipc;
 pub mod capture_process;
 pub mod demo;
+pub mod detect_image;
 pub mod fusion;
 pub mod metrics;
 pub mod offline_triangulate;
