@@ -5,6 +5,7 @@
 pub mod bench_ipc;
 pub mod fusion;
 pub mod metrics;
+pub mod observations;
 pub mod offline_triangulate;
 pub mod tracker;
 pub mod wire;

@@ -11,18 +11,18 @@
 //! every input row has been processed, so a failure never leaves a half-written file (nor
 //! clobbers an older one).
 
-use std::collections::HashMap;
 use std::fs::File;
-use std::io::{BufReader, BufWriter, Write};
+use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 
-use nalgebra::Point2;
 use triangulate::calibration_file::{Calibration, CalibrationError};
 use triangulate::correspondence::{
     CorrespondenceError, CorrespondenceOptions, MatchedPoint, Matcher, TrackingVolume,
 };
 use triangulate::dlt::PixelObservation;
 use triangulate::refine::{self, RefineOptions};
+
+use crate::observations::{ObservationError, ObservationFrame, ObservationReader};
 
 /// Settings of one run.
 #[derive(Debug, Clone)]
@@ -119,10 +119,18 @@ pub enum TriangulateToolError {
     },
 }
 
-struct FrameBuffer {
-    frame: u64,
-    last_line: u64,
-    dets: Vec<Vec<Point2<f64>>>,
+impl From<ObservationError> for TriangulateToolError {
+    fn from(e: ObservationError) -> Self {
+        match e {
+            ObservationError::Io { path, source } => TriangulateToolError::Io { path, source },
+            ObservationError::Header { path, found } => {
+                TriangulateToolError::Header { path, found }
+            }
+            ObservationError::Row { path, line, reason } => {
+                TriangulateToolError::Row { path, line, reason }
+            }
+        }
+    }
 }
 
 /// Runs the tool. The output appears only if the whole input was processed.
@@ -151,21 +159,8 @@ pub fn run(job: &TriangulateJob) -> Result<TriangulateReport, TriangulateToolErr
             });
         }
     }
-    let names: HashMap<&str, usize> = calib
-        .cameras
-        .iter()
-        .enumerate()
-        .map(|(i, c)| (c.name(), i))
-        .collect();
-
-    let input = File::open(&job.points).map_err(|source| TriangulateToolError::Io {
-        path: job.points.clone(),
-        source,
-    })?;
-    let mut reader = csv::ReaderBuilder::new()
-        .has_headers(false)
-        .trim(csv::Trim::All)
-        .from_reader(BufReader::new(input));
+    let names: Vec<&str> = calib.cameras.iter().map(|c| c.name()).collect();
+    let mut reader = ObservationReader::open(&job.points, &job.calibration, &names)?;
 
     let tmp = temp_path(&job.out);
     let result = (|| {
@@ -174,7 +169,7 @@ pub fn run(job: &TriangulateJob) -> Result<TriangulateReport, TriangulateToolErr
             source,
         })?;
         let mut writer = BufWriter::new(file);
-        let report = process(job, &mut reader, &mut writer, &mut matcher, &names)?;
+        let report = process(job, &mut reader, &mut writer, &mut matcher)?;
         writer
             .flush()
             .and_then(|()| writer.get_ref().sync_all())
@@ -210,17 +205,10 @@ fn temp_path(out: &Path) -> PathBuf {
 
 fn process<R: std::io::Read, W: Write>(
     job: &TriangulateJob,
-    reader: &mut csv::Reader<R>,
+    reader: &mut ObservationReader<R>,
     writer: &mut W,
     matcher: &mut Matcher,
-    names: &HashMap<&str, usize>,
 ) -> Result<TriangulateReport, TriangulateToolError> {
-    let path = &job.points;
-    let row_err = |line: u64, reason: String| TriangulateToolError::Row {
-        path: path.clone(),
-        line,
-        reason,
-    };
     let io_err = |source: std::io::Error| TriangulateToolError::Io {
         path: job.out.clone(),
         source,
@@ -228,115 +216,25 @@ fn process<R: std::io::Read, W: Write>(
     writeln!(writer, "frame,point,x,y,z,error_px,cameras").map_err(io_err)?;
 
     let mut report = TriangulateReport::default();
-    let n_cams = matcher.cameras().len();
-    let mut buf = FrameBuffer {
-        frame: 0,
-        last_line: 0,
-        dets: vec![Vec::new(); n_cams],
-    };
-    let mut have_frame = false;
-    let mut done_frames: std::collections::HashSet<u64> = std::collections::HashSet::new();
+    let mut buf = ObservationFrame::new(matcher.cameras().len());
     let mut out = Vec::new();
-    let mut record = csv::StringRecord::new();
-    let mut line: u64 = 0;
-    let mut header_seen = false;
-    loop {
-        let more = reader
-            .read_record(&mut record)
-            .map_err(|e| row_err(line + 1, format!("cannot read CSV: {e}")))?;
-        if !more {
-            break;
-        }
-        line = record.position().map_or(line + 1, |p| p.line());
-        if !header_seen {
-            header_seen = true;
-            let fields: Vec<&str> = record.iter().collect();
-            if fields != ["frame", "camera", "x", "y"] {
-                return Err(TriangulateToolError::Header {
-                    path: path.clone(),
-                    found: fields.join(","),
-                });
-            }
-            continue;
-        }
-        if record.len() != 4 {
-            return Err(row_err(
-                line,
-                format!("expected 4 fields, found {}", record.len()),
-            ));
-        }
-        let frame: u64 = record[0].parse().map_err(|_| {
-            row_err(
-                line,
-                format!("frame `{}` is not a non-negative integer", &record[0]),
-            )
-        })?;
-        let camera = names.get(&record[1]).copied().ok_or_else(|| {
-            row_err(
-                line,
-                format!(
-                    "camera `{}` is not in {} (cameras: {})",
-                    &record[1],
-                    job.calibration.display(),
-                    matcher
-                        .cameras()
-                        .iter()
-                        .map(|c| c.name())
-                        .collect::<Vec<_>>()
-                        .join(", ")
-                ),
-            )
-        })?;
-        let coord = |k: usize, what: &str| -> Result<f64, TriangulateToolError> {
-            let v: f64 = record[k]
-                .parse()
-                .map_err(|_| row_err(line, format!("{what} `{}` is not a number", &record[k])))?;
-            if !v.is_finite() {
-                return Err(row_err(line, format!("{what} = {v} is not finite")));
-            }
-            Ok(v)
-        };
-        let px = Point2::new(coord(2, "x")?, coord(3, "y")?);
-        if !have_frame || frame != buf.frame {
-            if have_frame {
-                flush(job, matcher, &mut buf, &mut out, writer, &mut report)?;
-                done_frames.insert(buf.frame);
-            }
-            if done_frames.contains(&frame) {
-                return Err(row_err(
-                    line,
-                    format!("frame {frame} appeared earlier: rows of one frame must be contiguous"),
-                ));
-            }
-            buf.frame = frame;
-            have_frame = true;
-        }
-        buf.dets[camera].push(px);
-        buf.last_line = line;
-        report.observations += 1;
+    while reader.next_frame(&mut buf)? {
+        flush(job, matcher, &buf, &mut out, writer, &mut report)?;
     }
-    if !header_seen {
-        return Err(TriangulateToolError::Header {
-            path: path.clone(),
-            found: String::new(),
-        });
-    }
-    if have_frame {
-        flush(job, matcher, &mut buf, &mut out, writer, &mut report)?;
-    }
+    report.observations = reader.observations();
     Ok(report)
 }
 
 fn flush<W: Write>(
     job: &TriangulateJob,
     matcher: &mut Matcher,
-    buf: &mut FrameBuffer,
+    buf: &ObservationFrame,
     out: &mut Vec<MatchedPoint>,
     writer: &mut W,
     report: &mut TriangulateReport,
 ) -> Result<(), TriangulateToolError> {
     matcher
-        .solve(&buf.dets, out)
+        .solve(&buf.per_camera, out)
         .map_err(|source| TriangulateToolError::Frame {
             path: job.points.clone(),
             frame: buf.frame,
@@ -347,7 +245,7 @@ fn flush<W: Write>(
         path: job.out.clone(),
         source,
     };
-    let total: usize = buf.dets.iter().map(Vec::len).sum();
+    let total: usize = buf.per_camera.iter().map(Vec::len).sum();
     let mut used = 0;
     for (k, m) in out.iter().enumerate() {
         used += m.views.len();
@@ -358,7 +256,7 @@ fn flush<W: Write>(
                 .iter()
                 .map(|&(c, d)| PixelObservation {
                     camera: &matcher.cameras()[c as usize],
-                    pixel: buf.dets[c as usize][d as usize],
+                    pixel: buf.per_camera[c as usize][d as usize],
                     weight: 1.0,
                 })
                 .collect();
@@ -391,8 +289,5 @@ fn flush<W: Write>(
     }
     report.unmatched += (total - used) as u64;
     report.frames += 1;
-    for d in &mut buf.dets {
-        d.clear();
-    }
     Ok(())
 }
