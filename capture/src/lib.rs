@@ -3,6 +3,7 @@
 //!
 //! Depends only on the geometry crate (`triangulate`) for the camera model.
 
+pub mod chessboard;
 pub mod clock;
 pub mod detect;
 pub mod image;

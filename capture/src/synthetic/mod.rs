@@ -72,6 +72,7 @@ mod noise;
 mod renderer;
 mod scene;
 mod settings;
+pub mod target;
 
 pub use background::Distractor;
 pub use coverage::{disc_rect_area, pixel_coverage};
