@@ -21,6 +21,8 @@ struct Cli {
 enum Command {
     /// The embedded default: synthetic rig, capture processes, fusion, report.
     Demo,
+    /// Calibration: intrinsics, wand extrinsics, world frame.
+    Calibrate(engine::calibrate_cli::CalibrateArgs),
     /// Offline: 2-D observations (`frame,camera,x,y`) to 3-D points.
     Triangulate {
         /// anipose/aniposelib-format calibration.toml.
@@ -80,6 +82,9 @@ fn main() -> Result<()> {
                  try `ocellus triangulate --help` for the offline tool"
             );
             Ok(())
+        }
+        Command::Calibrate(args) => {
+            engine::calibrate_cli::run(&args).context("ocellus calibrate failed")
         }
         Command::Triangulate {
             calibration,

@@ -3,6 +3,7 @@
 //! subcommands that the `ocellus` binary dispatches to.
 
 pub mod bench_ipc;
+pub mod calibrate_cli;
 pub mod fusion;
 pub mod metrics;
 pub mod observations;

@@ -1,0 +1,111 @@
+//! The error of the `ocellus calibrate` commands: one variant per failing stage, each
+//! naming the file (and line, camera or view) at fault and saying what to do.
+
+use std::path::PathBuf;
+
+use triangulate::calibrate::intrinsics::IntrinsicsError;
+use triangulate::calibrate::wand::WandError;
+use triangulate::calibrate::world_frame::WorldFrameError;
+use triangulate::calibration_file::CalibrationError;
+use triangulate::camera::CameraError;
+
+use super::recording::RecordingError;
+
+/// Why a calibration command failed. Nothing is written when one is returned.
+#[derive(Debug, thiserror::Error)]
+pub enum CalibrateError {
+    /// A calibration file could not be read or written.
+    #[error(transparent)]
+    Calibration(#[from] Box<CalibrationError>),
+    /// The recording could not be read.
+    #[error(transparent)]
+    Recording(#[from] RecordingError),
+    /// The recording holds no frame.
+    #[error("{path}: the recording holds no observations; record the wand (or target) first")]
+    EmptyRecording {
+        /// The recording.
+        path: PathBuf,
+    },
+    /// The wand calibration failed.
+    #[error("{source}{hint}")]
+    Wand {
+        /// Why.
+        source: WandError,
+        /// Extra advice (empty or starting with a newline).
+        hint: String,
+    },
+    /// An image directory could not be listed or an image read.
+    #[error("{path}: {reason}")]
+    Image {
+        /// The directory or image.
+        path: PathBuf,
+        /// What is wrong.
+        reason: String,
+    },
+    /// Too few images showed the target.
+    #[error(
+        "{dir}: the target ({target}) was found in {found} of {images} image(s); at least \
+         {required} are needed — check --rows/--cols (inner corners for a chessboard, \
+         circles for a grid) and that the whole target is in view"
+    )]
+    TooFewTargetViews {
+        /// The image directory.
+        dir: PathBuf,
+        /// Target description.
+        target: String,
+        /// Views with the target.
+        found: usize,
+        /// Images read.
+        images: usize,
+        /// Minimum.
+        required: usize,
+    },
+    /// The intrinsic calibration failed.
+    #[error("intrinsic calibration of camera `{camera}`: {source}")]
+    Intrinsics {
+        /// The camera.
+        camera: String,
+        /// Why.
+        source: IntrinsicsError,
+    },
+    /// A command-line value is invalid.
+    #[error("--{flag} {value}: {reason}")]
+    Argument {
+        /// The flag.
+        flag: &'static str,
+        /// Its value.
+        value: String,
+        /// What is wrong.
+        reason: String,
+    },
+    /// The world frame could not be set.
+    #[error("{path}: {source}")]
+    World {
+        /// The recording.
+        path: PathBuf,
+        /// Why.
+        source: WorldFrameError,
+    },
+    /// The recording did not show what a world-frame method needs.
+    #[error("{path}: {reason}")]
+    WorldInput {
+        /// The recording.
+        path: PathBuf,
+        /// What is missing.
+        reason: String,
+    },
+    /// A camera model could not be built from the result.
+    #[error("camera `{camera}`: {source}")]
+    Camera {
+        /// The camera.
+        camera: String,
+        /// Why.
+        source: CameraError,
+    },
+}
+
+impl From<CalibrationError> for CalibrateError {
+    fn from(e: CalibrationError) -> Self {
+        CalibrateError::Calibration(Box::new(e))
+    }
+}

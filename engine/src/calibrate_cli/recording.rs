@@ -1,0 +1,97 @@
+//! Where calibration commands get their synchronised 2-D detections from.
+//!
+//! A [`DetectionRecording`] yields frames: per camera (in the calibration file's order)
+//! the raw pixels of what the detector found in that frame. The wand and world-frame
+//! commands consume only this trait, so every source plugs in the same way:
+//!
+//! - **now**: [`CsvRecording`], the `frame,camera,x,y` observation CSV of
+//!   `ocellus triangulate` (from Ocellus or any other tool), see
+//!   [`crate::observations`];
+//! - **next**: raw-frame recordings (`capture::recording`): an implementation that replays
+//!   each camera's frames, runs `capture::detect::Detector` on them and groups the
+//!   detections by frame-set, behind the same trait;
+//! - **live**: the capture processes' frame services, assembled into frame-sets by the
+//!   fusion stage's assembly and detected per camera, ending when the user stops the
+//!   collection (a progress callback sees every frame).
+//!
+//! [`open_recording`] picks the implementation from the path.
+
+use std::fs::File;
+use std::io::BufReader;
+use std::path::{Path, PathBuf};
+
+use crate::observations::{ObservationError, ObservationFrame, ObservationReader};
+
+/// Why a recording could not be read.
+#[derive(Debug, thiserror::Error)]
+pub enum RecordingError {
+    /// The observation CSV is malformed or unreadable.
+    #[error(transparent)]
+    Observations(#[from] ObservationError),
+    /// The path is not a recording format this build can read.
+    #[error(
+        "{path}: not a recording this build can read; give a `frame,camera,x,y` CSV \
+         (`.csv`) of 2-D detections"
+    )]
+    UnsupportedFormat {
+        /// The path.
+        path: PathBuf,
+    },
+}
+
+/// A source of synchronised 2-D detections, frame by frame.
+pub trait DetectionRecording {
+    /// What the recording is (a path), for messages.
+    fn source(&self) -> &Path;
+    /// Fills `frame` with the next frame (buffers reused); `Ok(false)` at the end.
+    fn next_frame(&mut self, frame: &mut ObservationFrame) -> Result<bool, RecordingError>;
+    /// `(done, total)` in recording-specific units, when known, for a progress bar.
+    fn progress(&self) -> Option<(u64, u64)>;
+}
+
+/// The `frame,camera,x,y` CSV as a recording.
+pub struct CsvRecording {
+    reader: ObservationReader<BufReader<File>>,
+}
+
+impl CsvRecording {
+    /// Opens `path`; `calibration` and `cameras` resolve the camera column.
+    pub fn open(path: &Path, calibration: &Path, cameras: &[&str]) -> Result<Self, RecordingError> {
+        Ok(CsvRecording {
+            reader: ObservationReader::open(path, calibration, cameras)?,
+        })
+    }
+}
+
+impl DetectionRecording for CsvRecording {
+    fn source(&self) -> &Path {
+        self.reader.path()
+    }
+
+    fn next_frame(&mut self, frame: &mut ObservationFrame) -> Result<bool, RecordingError> {
+        Ok(self.reader.next_frame(frame)?)
+    }
+
+    fn progress(&self) -> Option<(u64, u64)> {
+        self.reader.progress()
+    }
+}
+
+/// Opens the recording at `path` for the cameras of `calibration` (their names, in order).
+pub fn open_recording(
+    path: &Path,
+    calibration: &Path,
+    cameras: &[&str],
+) -> Result<Box<dyn DetectionRecording>, RecordingError> {
+    let is_csv = path
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("csv"));
+    if !is_csv && !path.is_file() {
+        return Err(RecordingError::UnsupportedFormat {
+            path: path.to_owned(),
+        });
+    }
+    // Anything that is a file is read as the observation CSV: its header check says
+    // clearly when it is not one.
+    Ok(Box::new(CsvRecording::open(path, calibration, cameras)?))
+}
