@@ -26,11 +26,12 @@ pub enum CalibrateError {
         /// The recording.
         path: PathBuf,
     },
-    /// The wand calibration failed.
-    #[error("{source}{hint}")]
+    /// The wand calibration failed. (`error` is not a `source`: the message is the wand
+    /// error's own plus advice, and a chain would print it twice.)
+    #[error("{error}{hint}")]
     Wand {
         /// Why.
-        source: WandError,
+        error: WandError,
         /// Extra advice (empty or starting with a newline).
         hint: String,
     },

@@ -280,9 +280,9 @@ pub fn calibrate(
     let mut opts = WandOptions::new(args.wand_length);
     opts.min_pair_samples = args.min_pair_samples;
     opts.bundle.refine_intrinsics = args.refine_intrinsics;
-    calibrate_wand(cameras, &c.samples, &opts).map_err(|source| {
-        let hint = hint(&source);
-        CalibrateError::Wand { source, hint }
+    calibrate_wand(cameras, &c.samples, &opts).map_err(|error| {
+        let hint = hint(&error);
+        CalibrateError::Wand { error, hint }
     })
 }
 
