@@ -81,6 +81,8 @@ enum Command {
         #[command(subcommand)]
         bench: BenchCommand,
     },
+    /// Calibration: intrinsics, wand extrinsics, world frame.
+    Calibrate(engine::calibrate_cli::CalibrateArgs),
     /// Offline: 2-D observations (`frame,camera,x,y`) to 3-D points.
     Triangulate {
         /// anipose/aniposelib-format calibration.toml.
@@ -320,6 +322,9 @@ fn main() -> Result<()> {
             bench_ipc::run_peer(&opts, &mut std::io::stdout().lock())
                 .context("ocellus bench ipc-peer failed")?;
             Ok(())
+        }
+        Command::Calibrate(args) => {
+            engine::calibrate_cli::run(&args).context("ocellus calibrate failed")
         }
         Command::Triangulate {
             calibration,

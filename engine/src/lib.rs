@@ -3,11 +3,13 @@
 //! subcommands that the `ocellus` binary dispatches to.
 
 pub mod bench_ipc;
+pub mod calibrate_cli;
 pub mod capture_process;
 pub mod demo;
 pub mod detect_image;
 pub mod fusion;
 pub mod metrics;
+pub mod observations;
 pub mod offline_triangulate;
 pub mod rig;
 pub mod supervisor;
