@@ -181,10 +181,32 @@ pub fn open_source(
             })?;
             Ok(Box::new(source))
         }
+        #[cfg(feature = "v4l")]
+        SourceSettings::V4l2(table) => {
+            let open_err = |reason: String| CaptureError::OpenSource {
+                camera: name.clone(),
+                kind: "v4l2",
+                reason,
+            };
+            let mut config: capture::v4l2::V4l2Config = table
+                .clone()
+                .try_into()
+                .map_err(|e: toml::de::Error| open_err(format!("cameras.source: {e}")))?;
+            config.validate(&name).map_err(open_err)?;
+            // Free-running cameras report their real stamps; the schedule only lets them
+            // report their offset from the rig's common trigger.
+            config.schedule = Some(rig.schedule(camera));
+            let source = capture::v4l2::V4l2Source::open(&name, config)
+                .map_err(|e| open_err(e.to_string()))?;
+            Ok(Box::new(source))
+        }
+        #[cfg(not(feature = "v4l"))]
         SourceSettings::V4l2(_) => Err(CaptureError::OpenSource {
             camera: name,
             kind: "v4l2",
-            reason: "the V4L2 source is not wired into the capture process yet".to_owned(),
+            reason: "this build has no V4L2 support: rebuild with `--features v4l` \
+                     (needs libclang-dev)"
+                .to_owned(),
         }),
     }
 }
