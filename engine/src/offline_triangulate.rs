@@ -68,24 +68,9 @@ pub enum TriangulateToolError {
         /// Why.
         source: std::io::Error,
     },
-    /// The header of the observations file is wrong.
-    #[error("{path}: line 1: header must be `frame,camera,x,y`, found `{found}`")]
-    Header {
-        /// The file.
-        path: PathBuf,
-        /// What the header was.
-        found: String,
-    },
-    /// A row could not be parsed.
-    #[error("{path}: line {line}: {reason}")]
-    Row {
-        /// The file.
-        path: PathBuf,
-        /// 1-based line number.
-        line: u64,
-        /// What is wrong.
-        reason: String,
-    },
+    /// The observations file is unreadable or has a bad header or row (named by line).
+    #[error(transparent)]
+    Observations(#[from] ObservationError),
     /// The settings are out of range.
     #[error("invalid triangulation settings: {source}")]
     Settings {
@@ -117,20 +102,6 @@ pub enum TriangulateToolError {
         /// Why.
         source: CorrespondenceError,
     },
-}
-
-impl From<ObservationError> for TriangulateToolError {
-    fn from(e: ObservationError) -> Self {
-        match e {
-            ObservationError::Io { path, source } => TriangulateToolError::Io { path, source },
-            ObservationError::Header { path, found } => {
-                TriangulateToolError::Header { path, found }
-            }
-            ObservationError::Row { path, line, reason } => {
-                TriangulateToolError::Row { path, line, reason }
-            }
-        }
-    }
 }
 
 /// Runs the tool. The output appears only if the whole input was processed.
