@@ -325,6 +325,20 @@ impl<S: Service> FrameServices<S> {
     }
 }
 
+/// Maps an iceoryx2 error of `operation` on `camera`'s `service` to a [`TransportError`].
+fn iox_error<'a>(
+    camera: &'a str,
+    service: &'a str,
+    operation: &'static str,
+) -> impl FnOnce(Box<dyn std::error::Error + Send + Sync>) -> TransportError + 'a {
+    move |source| TransportError::Iceoryx {
+        camera: camera.to_owned(),
+        service: service.to_owned(),
+        operation,
+        source,
+    }
+}
+
 /// Opens or creates the frame service of `camera` in `rig` and its paired event service, with
 /// the one set of settings of this module (the `FRAME_*` constants, safe overflow). Publishers
 /// and subscribers both come through here.
@@ -458,12 +472,7 @@ impl<S: Service> FramePublisher<S> {
         &self,
         operation: &'static str,
     ) -> impl FnOnce(Box<dyn std::error::Error + Send + Sync>) -> TransportError + '_ {
-        move |source| TransportError::Iceoryx {
-            camera: self.camera.clone(),
-            service: self.service.clone(),
-            operation,
-            source,
-        }
+        iox_error(&self.camera, &self.service, operation)
     }
 
     /// Copies `image` (one copy, straight into shared memory) and publishes it. The image
@@ -676,12 +685,7 @@ impl<S: Service> FrameSubscriber<S> {
         &self,
         operation: &'static str,
     ) -> impl FnOnce(Box<dyn std::error::Error + Send + Sync>) -> TransportError + '_ {
-        move |source| TransportError::Iceoryx {
-            camera: self.camera.clone(),
-            service: self.service.clone(),
-            operation,
-            source,
-        }
+        iox_error(&self.camera, &self.service, operation)
     }
 
     /// The newest buffered frame, releasing every older one; `Ok(None)` if nothing new has
