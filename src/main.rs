@@ -55,6 +55,19 @@ enum Command {
         #[arg(long)]
         frames: Option<u64>,
     },
+    /// The sim world (demo and tests): integrates the rig's `[sim]` entities and publishes
+    /// their markers for the synthetic cameras (docs/SIM.md); spawned by `servo`, or by hand.
+    Sim {
+        /// The rig file, with a `[sim]` section.
+        #[arg(long)]
+        rig: PathBuf,
+        /// iceoryx2 `global.prefix` (overrides the rig's `transport.prefix`).
+        #[arg(long)]
+        iox_prefix: Option<String>,
+        /// Stop after this many seconds (default: until SIGINT/SIGTERM).
+        #[arg(long)]
+        seconds: Option<f64>,
+    },
     /// Offline: 2-D marker detection on one image (PNG, JPEG, PGM); writes `x,y,area`.
     Detect {
         /// The image file.
@@ -193,6 +206,24 @@ fn main() -> Result<()> {
                 rig_dir,
             })
             .context("ocellus demo failed")?;
+            Ok(())
+        }
+        Command::Sim {
+            rig,
+            iox_prefix,
+            seconds,
+        } => {
+            let opts = engine::sim::world::SimOptions {
+                rig,
+                iox_prefix,
+                seconds,
+            };
+            let stats = engine::sim::world::run(&opts)
+                .with_context(|| format!("ocellus sim --rig {} failed", opts.rig.display()))?;
+            eprintln!(
+                "sim world: {} steps, {} commands ({} refused), {} late steps",
+                stats.steps, stats.commands, stats.rejected_commands, stats.late_steps
+            );
             Ok(())
         }
         Command::Capture {

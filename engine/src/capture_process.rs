@@ -135,6 +135,7 @@ const LATENCY_MAX_NS: u64 = 10_000_000_000;
 pub fn open_source(
     rig: &Rig,
     camera: &RigCamera<'_>,
+    config: &Config,
 ) -> Result<Box<dyn FrameSource>, CaptureError> {
     let name = camera.model.name().to_owned();
     match &camera.settings.source {
@@ -147,7 +148,18 @@ pub fn open_source(
             let render = camera.render_settings().unwrap_or_default();
             let renderer =
                 SyntheticRenderer::new(camera.model.clone(), render).map_err(synth_err)?;
-            let scene = rig.file().scene.provider().map_err(synth_err)?;
+            let scene: Box<dyn capture::synthetic::SceneProvider + Send> = match rig.file().scene {
+                crate::rig::SceneSettings::Sim => Box::new(
+                    crate::sim::scene::SimScene::connect(config, rig.name()).map_err(|e| {
+                        CaptureError::OpenSource {
+                            camera: name.clone(),
+                            kind: "synthetic",
+                            reason: e.to_string(),
+                        }
+                    })?,
+                ),
+                _ => rig.file().scene.provider().map_err(synth_err)?,
+            };
             let source = SyntheticSource::new(
                 renderer,
                 scene,
@@ -230,7 +242,7 @@ pub fn run(opts: &CaptureOptions) -> Result<CaptureReport, CaptureError> {
         Ok(()) => None,
         Err(_) => Some(CaptureEnd::Signal),
     };
-    let mut source = open_source(&rig, &camera)?;
+    let mut source = open_source(&rig, &camera, &config)?;
     let geometry = source.geometry();
     let camera_index = u32::try_from(camera.index).unwrap_or(u32::MAX);
     let mut publisher =

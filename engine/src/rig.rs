@@ -114,6 +114,9 @@ pub struct RigFile {
     /// Rigid bodies to track.
     #[serde(default)]
     pub rigid_bodies: Vec<RigidBodySettings>,
+    /// The sim world (`docs/SIM.md`); required by `scene.kind = "sim"`.
+    #[serde(default)]
+    pub sim: Option<crate::sim::settings::SimSettings>,
     /// The cameras, each named as in the calibration file.
     pub cameras: Vec<CameraSettings>,
 }
@@ -235,6 +238,9 @@ pub enum SceneSettings {
     /// The `ocellus demo` world ([`crate::demo::scene::DemoScene`]): three free markers
     /// and the demo rigid body, 12.5 mm markers in a ~2 m volume 1 m above the floor.
     Mocap,
+    /// The sim world (`[sim]`, `docs/SIM.md`): markers of simulated targets, gantries and
+    /// vehicles, published by `ocellus sim` over iceoryx2.
+    Sim,
     /// Markers that do not move.
     Static {
         /// The markers.
@@ -279,6 +285,14 @@ impl SceneSettings {
     {
         match self {
             SceneSettings::Mocap => Ok(Box::new(crate::demo::scene::DemoScene { epoch_ns: 0 })),
+            // Reached only by a caller that skipped `capture_process::open_source`, which
+            // subscribes to the sim world for this scene.
+            SceneSettings::Sim => Err(capture::synthetic::SynthError::InvalidSetting {
+                field: "scene.kind",
+                value: f64::NAN,
+                reason: "a sim scene needs the sim world's service (open it with \
+                         capture_process::open_source)",
+            }),
             other => Ok(Box::new(other.scene()?)),
         }
     }
@@ -286,7 +300,9 @@ impl SceneSettings {
     /// The scene provider (validated by [`Rig::load`]).
     pub fn scene(&self) -> Result<TrajectoryScene, capture::synthetic::SynthError> {
         match self {
-            SceneSettings::Demo | SceneSettings::Mocap => Ok(TrajectoryScene::demo()),
+            SceneSettings::Demo | SceneSettings::Mocap | SceneSettings::Sim => {
+                Ok(TrajectoryScene::demo())
+            }
             SceneSettings::Static { markers } => TrajectoryScene::new(
                 markers
                     .iter()
@@ -534,6 +550,21 @@ impl Rig {
         }
         if let Err(e) = f.scene.scene() {
             return Err(self.invalid("scene", "", e.to_string()));
+        }
+        match (&f.scene, &f.sim) {
+            (SceneSettings::Sim, None) => {
+                return Err(self.invalid(
+                    "scene.kind",
+                    "\"sim\"",
+                    "a sim scene needs a [sim] section with the world's entities",
+                ));
+            }
+            (_, Some(sim)) => {
+                if let Err((field, reason)) = sim.validate() {
+                    return Err(self.invalid(field, "", reason));
+                }
+            }
+            _ => {}
         }
         if f.fusion.min_cameras < 2 {
             return Err(self.invalid(

@@ -1,0 +1,47 @@
+//! The sim world (demo and tests only): integrates the plants and the scene on
+//! CLOCK_MONOTONIC and publishes the markers' world positions over iceoryx2; the
+//! synthetic cameras render them ([`scene::SimScene`]), so a servo loop is closed through
+//! the whole pipeline with its real latency. Commands reach the world's entities over the
+//! command service, as they would reach a robot controller or an autopilot over a link.
+//! See `docs/SIM.md`.
+
+pub mod link;
+pub mod scene;
+pub mod service;
+pub mod settings;
+pub mod wire;
+pub mod world;
+
+/// Errors of the sim world and its services.
+#[derive(Debug, thiserror::Error)]
+pub enum SimError {
+    /// An iceoryx2 operation failed.
+    #[error("sim service '{service}': {operation}: {reason}")]
+    Iceoryx {
+        /// Service name.
+        service: String,
+        /// What was attempted.
+        operation: &'static str,
+        /// The iceoryx2 error.
+        reason: String,
+    },
+    /// A `[sim]` setting is invalid.
+    #[error("rig [sim]: {field}: {reason}")]
+    Settings {
+        /// Dotted field path.
+        field: String,
+        /// Why.
+        reason: String,
+    },
+    /// A command was refused.
+    #[error("sim command to entity {entity}: {reason}")]
+    Command {
+        /// The addressed entity.
+        entity: u32,
+        /// Why.
+        reason: String,
+    },
+    /// The rig could not be used.
+    #[error("{0}")]
+    Rig(String),
+}
