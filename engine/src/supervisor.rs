@@ -121,6 +121,18 @@ impl Supervisor {
         self.slots.get(i)?.child.as_ref().map(Child::id)
     }
 
+    /// SIGKILLs camera `i`'s capture process and retires its slot: it is not restarted
+    /// (a camera lost for good, for experiments and tests). Returns whether one was running.
+    pub fn kill(&mut self, i: usize) -> bool {
+        let Some(mut child) = self.slots.get_mut(i).and_then(|s| s.child.take()) else {
+            return false;
+        };
+        tracing::warn!(camera = %self.slots[i].camera, pid = child.id(), "killing capture process (not restarted)");
+        let _ = child.kill();
+        let _ = child.wait();
+        true
+    }
+
     /// SIGINT to every child, then SIGKILL to those still alive after the grace period.
     pub fn shutdown(&mut self) {
         for s in &self.slots {

@@ -176,11 +176,22 @@ fn iox<E: std::fmt::Debug>(service: &str, operation: &'static str) -> impl FnOnc
     }
 }
 
-fn open_tracks(node: &Node<ipc::Service>, rig: &str) -> Result<TracksPort, StageError> {
+/// Opens (or creates) a rig's tracks pub-sub service with its one set of settings; every
+/// publisher and subscriber of it goes through here.
+pub fn open_tracks_service(
+    node: &Node<ipc::Service>,
+    rig: &str,
+) -> Result<
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<
+        ipc::Service,
+        TracksMessage,
+        (),
+    >,
+    StageError,
+> {
     let name = tracks_service_name(rig);
     let service_name = ServiceName::new(&name).map_err(iox(&name, "service name"))?;
-    let service = node
-        .service_builder(&service_name)
+    node.service_builder(&service_name)
         .publish_subscribe::<TracksMessage>()
         .enable_safe_overflow(true)
         .max_publishers(1)
@@ -188,7 +199,13 @@ fn open_tracks(node: &Node<ipc::Service>, rig: &str) -> Result<TracksPort, Stage
         .subscriber_max_buffer_size(4)
         .history_size(1)
         .open_or_create()
-        .map_err(iox(&name, "open_or_create"))?;
+        .map_err(iox(&name, "open_or_create"))
+}
+
+fn open_tracks(node: &Node<ipc::Service>, rig: &str) -> Result<TracksPort, StageError> {
+    let name = tracks_service_name(rig);
+    let service_name = ServiceName::new(&name).map_err(iox(&name, "service name"))?;
+    let service = open_tracks_service(node, rig)?;
     let publisher = service
         .publisher_builder()
         .create()
