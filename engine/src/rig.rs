@@ -246,6 +246,39 @@ pub enum SceneSettings {
         /// The markers.
         markers: Vec<StaticMarkerSettings>,
     },
+    /// A calibration wand waved through the volume ([`capture::synthetic::WandScene`]):
+    /// two white markers `length_m` apart, the midpoint within `centre_m ±
+    /// half_extent_m`, turning through every direction. For `ocellus calibrate wand --live`.
+    Wand {
+        /// Distance between the marker centres, metres. Default 0.5.
+        #[serde(default = "default_wand_length_m")]
+        length_m: f64,
+        /// Marker radius, metres. Default 0.0125.
+        #[serde(default = "default_wand_radius_m")]
+        radius_m: f64,
+        /// Centre of the waving volume, world frame, metres. Default [0, 0, 1].
+        #[serde(default = "default_wand_centre_m")]
+        centre_m: [f64; 3],
+        /// Half size of the waving volume per axis, metres. Default [0.4, 0.4, 0.25].
+        #[serde(default = "default_wand_half_extent_m")]
+        half_extent_m: [f64; 3],
+    },
+}
+
+fn default_wand_length_m() -> f64 {
+    0.5
+}
+
+fn default_wand_radius_m() -> f64 {
+    0.0125
+}
+
+fn default_wand_centre_m() -> [f64; 3] {
+    [0.0, 0.0, 1.0]
+}
+
+fn default_wand_half_extent_m() -> [f64; 3] {
+    [0.4, 0.4, 0.25]
 }
 
 /// A marker of a static scene.
@@ -293,6 +326,17 @@ impl SceneSettings {
                 reason: "a sim scene needs the sim world's service (open it with \
                          capture_process::open_source)",
             }),
+            SceneSettings::Wand {
+                length_m,
+                radius_m,
+                centre_m,
+                half_extent_m,
+            } => Ok(Box::new(capture::synthetic::WandScene::new(
+                Point3::from(*centre_m),
+                nalgebra::Vector3::from(*half_extent_m),
+                *length_m,
+                *radius_m,
+            )?)),
             other => Ok(Box::new(other.scene()?)),
         }
     }
@@ -303,6 +347,11 @@ impl SceneSettings {
             SceneSettings::Demo | SceneSettings::Mocap | SceneSettings::Sim => {
                 Ok(TrajectoryScene::demo())
             }
+            SceneSettings::Wand { .. } => Err(capture::synthetic::SynthError::InvalidSetting {
+                field: "scene.kind",
+                value: f64::NAN,
+                reason: "a wand scene is not made of trajectories (use `provider`)",
+            }),
             SceneSettings::Static { markers } => TrajectoryScene::new(
                 markers
                     .iter()
@@ -548,8 +597,11 @@ impl Rig {
                 ));
             }
         }
-        if let Err(e) = f.scene.scene() {
-            return Err(self.invalid("scene", "", e.to_string()));
+        // The sim scene's provider is the world's service, checked with `[sim]` below.
+        if !matches!(f.scene, SceneSettings::Sim) {
+            if let Err(e) = f.scene.provider() {
+                return Err(self.invalid("scene", "", e.to_string()));
+            }
         }
         match (&f.scene, &f.sim) {
             (SceneSettings::Sim, None) => {

@@ -173,3 +173,39 @@ impl Drop for Supervisor {
         self.shutdown();
     }
 }
+
+/// Files in `/dev/shm` whose names start with `prefix` (an iceoryx2 domain's resources).
+pub fn shm_files(prefix: &str) -> usize {
+    std::fs::read_dir("/dev/shm")
+        .map(|d| {
+            d.filter_map(Result::ok)
+                .filter(|e| e.file_name().to_string_lossy().starts_with(prefix))
+                .count()
+        })
+        .unwrap_or(0)
+}
+
+/// Removes iceoryx2 0.10's per-domain node counter (`<prefix>…_node.<version>.global_mgmt`,
+/// never owned by one node, so no process removes it) once nothing else of the domain is
+/// left in `/dev/shm`, i.e. no node of it runs. Returns whether it removed one.
+pub fn remove_idle_global_mgmt(prefix: &str) -> bool {
+    let Ok(dir) = std::fs::read_dir("/dev/shm") else {
+        return false;
+    };
+    let mut counters = Vec::new();
+    for e in dir.filter_map(Result::ok) {
+        let name = e.file_name().to_string_lossy().into_owned();
+        if !name.starts_with(prefix) {
+            continue;
+        }
+        if !name.ends_with(".global_mgmt") {
+            return false;
+        }
+        counters.push(e.path());
+    }
+    let mut removed = false;
+    for p in &counters {
+        removed |= std::fs::remove_file(p).is_ok();
+    }
+    removed
+}

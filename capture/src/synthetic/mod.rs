@@ -73,6 +73,7 @@ mod renderer;
 mod scene;
 mod settings;
 pub mod target;
+mod wand;
 
 pub use background::Distractor;
 pub use coverage::{disc_rect_area, pixel_coverage};
@@ -84,6 +85,7 @@ pub use settings::{
     BackgroundSettings, DistractorSettings, MAX_DISTRACTORS, MAX_NOISE_SIGMA, MAX_RADIANCE,
     MAX_SUB_SAMPLES, MotionBlurSettings, RenderSettings, SyntheticFormat,
 };
+pub use wand::WandScene;
 
 use crate::image::PixelFormat;
 

@@ -6,14 +6,17 @@
 //! - [`wand`]: every camera's extrinsics from a wand recording;
 //! - [`world`]: the world origin and axes from an L-frame or floor recording.
 //!
-//! Recordings come through [`recording::DetectionRecording`] (the `frame,camera,x,y` CSV
-//! today; raw-frame recordings and live capture plug in behind the same trait). Every
+//! Recordings come through [`recording::DetectionRecording`]: the `frame,camera,x,y` CSV,
+//! or a directory of per-camera raw-frame recordings (detected and synchronised here), or
+//! live from a rig's capture processes (`calibrate wand --live`). Every
 //! command writes its calibration file atomically and only on success, with its report in
 //! `[metadata]`; a failure is a [`CalibrateError`] naming what is wrong and what to do.
 
 pub mod coverage;
 pub mod error;
+pub mod frame_recordings;
 pub mod intrinsics;
+pub mod live;
 pub mod progress;
 pub mod recording;
 pub mod wand;

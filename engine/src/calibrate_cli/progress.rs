@@ -31,6 +31,11 @@ impl Progress {
         self.bar.set_position(done);
     }
 
+    /// Replaces the label (e.g. with a running tally).
+    pub fn message(&self, what: &str) {
+        self.bar.set_message(what.to_owned());
+    }
+
     /// Removes the bar.
     pub fn finish(&self) {
         self.bar.finish_and_clear();

@@ -7,12 +7,13 @@
 //! - **now**: [`CsvRecording`], the `frame,camera,x,y` observation CSV of
 //!   `ocellus triangulate` (from Ocellus or any other tool), see
 //!   [`crate::observations`];
-//! - **next**: raw-frame recordings (`capture::recording`): an implementation that replays
-//!   each camera's frames, runs `capture::detect::Detector` on them and groups the
-//!   detections by frame-set, behind the same trait;
-//! - **live**: the capture processes' frame services, assembled into frame-sets by the
-//!   fusion stage's assembly and detected per camera, ending when the user stops the
-//!   collection (a progress callback sees every frame).
+//! - a directory of raw-frame recordings, one per camera (`ocellus capture --record`):
+//!   [`super::frame_recordings::FrameRecordingSet`] replays each camera's frames, runs
+//!   `capture::detect::Detector` on them and groups the detections into frame sets by
+//!   exposure stamp;
+//! - **live** (`--live RIG.toml`): [`super::live::LiveRecording`] starts the rig's
+//!   capture processes; the fusion stage assembles their frames into frame sets and
+//!   detects markers per camera; collection ends after `--seconds` or on Ctrl-C.
 //!
 //! [`open_recording`] picks the implementation from the path.
 
@@ -28,10 +29,29 @@ pub enum RecordingError {
     /// The observation CSV is malformed or unreadable.
     #[error(transparent)]
     Observations(#[from] ObservationError),
+    /// A directory of frame recordings is unusable.
+    #[error("{path}: {reason}")]
+    FrameDirectory {
+        /// The directory.
+        path: PathBuf,
+        /// Why.
+        reason: String,
+    },
+    /// Reading or detecting a recorded frame failed.
+    #[error("{0}")]
+    Frames(String),
+    /// Live collection from the rig's capture processes failed.
+    #[error("live collection from {rig}: {reason}")]
+    Live {
+        /// The rig file.
+        rig: PathBuf,
+        /// Why.
+        reason: String,
+    },
     /// The path is not a recording format this build can read.
     #[error(
         "{path}: not a recording this build can read; give a `frame,camera,x,y` CSV \
-         (`.csv`) of 2-D detections"
+         (`.csv`) of 2-D detections or a directory of per-camera frame recordings"
     )]
     UnsupportedFormat {
         /// The path.
@@ -83,6 +103,30 @@ pub fn open_recording(
     calibration: &Path,
     cameras: &[&str],
 ) -> Result<Box<dyn DetectionRecording>, RecordingError> {
+    if path.is_dir() {
+        let calib = triangulate::calibration_file::Calibration::load(calibration).map_err(|e| {
+            RecordingError::FrameDirectory {
+                path: path.to_owned(),
+                reason: e.to_string(),
+            }
+        })?;
+        let sizes: Vec<(&str, (u32, u32))> = cameras
+            .iter()
+            .map(|n| {
+                let size = calib
+                    .cameras
+                    .iter()
+                    .find(|c| c.name() == *n)
+                    .map_or((0, 0), |c| c.size());
+                (*n, size)
+            })
+            .collect();
+        return Ok(Box::new(super::frame_recordings::FrameRecordingSet::open(
+            path,
+            &sizes,
+            capture::detect::DetectorConfig::default(),
+        )?));
+    }
     let is_csv = path
         .extension()
         .is_some_and(|e| e.eq_ignore_ascii_case("csv"));

@@ -22,6 +22,7 @@ use triangulate::camera::CameraModel;
 use super::WORLD_KEY;
 use super::coverage::{CoverageGrid, DEFAULT_GRID};
 use super::error::CalibrateError;
+use super::live::{LiveOptions, LiveRecording};
 use super::progress::Progress;
 use super::recording::{DetectionRecording, open_recording};
 use crate::observations::ObservationFrame;
@@ -36,9 +37,20 @@ pub struct WandArgs {
     /// output of `ocellus calibrate intrinsics` for every camera).
     #[arg(long)]
     pub calibration: PathBuf,
-    /// The wand recording: a `frame,camera,x,y` CSV of 2-D detections (raw pixels).
-    #[arg(long)]
-    pub recording: PathBuf,
+    /// The wand recording: a `frame,camera,x,y` CSV of 2-D detections (raw pixels), or a
+    /// directory of per-camera frame recordings (`ocellus capture --record`).
+    #[arg(long, required_unless_present = "live", conflicts_with = "live")]
+    pub recording: Option<PathBuf>,
+    /// Collect live instead: start this rig's capture processes and take the wand
+    /// samples from their frames for `--seconds` (Ctrl-C ends the collection early).
+    #[arg(long, value_name = "RIG.toml")]
+    pub live: Option<PathBuf>,
+    /// Live collection time, seconds, from the first frame set.
+    #[arg(long, default_value_t = 30.0, requires = "live")]
+    pub seconds: f64,
+    /// Live: iceoryx2 prefix override (default: the rig's).
+    #[arg(long, requires = "live")]
+    pub iox_prefix: Option<String>,
     /// Distance between the wand's two marker centres, in the calibration's unit (e.g.
     /// metres).
     #[arg(long)]
@@ -122,9 +134,34 @@ pub fn collect_samples(
             }
         }
         c.samples.push(sample);
+        if c.samples.len() % 25 == 0 {
+            progress.message(&live_counts(&c, cameras));
+        }
     }
     progress.finish();
     Ok(c)
+}
+
+/// The progress bar's running tally: samples per camera and the weakest camera pair.
+fn live_counts(c: &WandCollection, cameras: &[CameraModel]) -> String {
+    let mut s = format!("{} samples;", c.samples.len());
+    for (k, cam) in cameras.iter().enumerate() {
+        let _ = write!(s, " {} {}", cam.name(), c.per_camera[k]);
+    }
+    let n = cameras.len();
+    let weakest = (0..n)
+        .flat_map(|a| (a + 1..n).map(move |b| (a, b)))
+        .min_by_key(|&(a, b)| c.pair_common[a][b]);
+    if let Some((a, b)) = weakest {
+        let _ = write!(
+            s,
+            "; weakest pair {}-{} {}",
+            cameras[a].name(),
+            cameras[b].name(),
+            c.pair_common[a][b]
+        );
+    }
+    s
 }
 
 /// The collection summary: samples per camera and pair, crowded frames, coverage.
@@ -297,13 +334,44 @@ pub fn run(args: &WandArgs) -> Result<(), CalibrateError> {
     }
     let initial = Calibration::load(&args.calibration)?;
     let names: Vec<&str> = initial.cameras.iter().map(|c| c.name()).collect();
-    let mut recording = open_recording(&args.recording, &args.calibration, &names)?;
-    let progress = Progress::new("reading wand recording");
+    let (mut recording, source, what): (Box<dyn DetectionRecording>, PathBuf, &str) =
+        match (&args.recording, &args.live) {
+            (_, Some(rig)) => {
+                let opts = LiveOptions {
+                    rig: rig.clone(),
+                    seconds: args.seconds,
+                    iox_prefix: args.iox_prefix.clone(),
+                    exe: std::env::current_exe().map_err(|e| CalibrateError::Argument {
+                        flag: "live",
+                        value: rig.display().to_string(),
+                        reason: format!("cannot find the ocellus executable: {e}"),
+                    })?,
+                };
+                let live = LiveRecording::start(&opts, &names)?;
+                (
+                    Box::new(live),
+                    rig.clone(),
+                    "collecting wand samples (Ctrl-C ends)",
+                )
+            }
+            (Some(path), None) => (
+                open_recording(path, &args.calibration, &names)?,
+                path.clone(),
+                "reading wand recording",
+            ),
+            (None, None) => {
+                return Err(CalibrateError::Argument {
+                    flag: "recording",
+                    value: String::new(),
+                    reason: "give --recording FILE or --live RIG.toml".into(),
+                });
+            }
+        };
+    let progress = Progress::new(what);
     let collection = collect_samples(recording.as_mut(), &initial.cameras, &progress)?;
+    drop(recording);
     if collection.samples.is_empty() {
-        return Err(CalibrateError::EmptyRecording {
-            path: args.recording.clone(),
-        });
+        return Err(CalibrateError::EmptyRecording { path: source });
     }
     print!("{}", collection_summary(&collection, &initial.cameras));
     let result = calibrate(&initial.cameras, &collection, args)?;

@@ -166,27 +166,6 @@ fn rig_toml(cameras: &[String]) -> String {
     s
 }
 
-fn shm_files(prefix: &str) -> usize {
-    std::fs::read_dir("/dev/shm")
-        .map(|d| {
-            d.filter_map(Result::ok)
-                .filter(|e| e.file_name().to_string_lossy().starts_with(prefix))
-                .count()
-        })
-        .unwrap_or(0)
-}
-
-fn remove_global_mgmt(prefix: &str) {
-    if let Ok(d) = std::fs::read_dir("/dev/shm") {
-        for e in d.filter_map(Result::ok) {
-            let name = e.file_name().to_string_lossy().into_owned();
-            if name.starts_with(prefix) && name.ends_with(".global_mgmt") {
-                let _ = std::fs::remove_file(e.path());
-            }
-        }
-    }
-}
-
 fn write_rig(dir: &Path, n: usize) -> Result<(PathBuf, Vec<String>), DemoError> {
     let err = |reason: String| DemoError::Rig {
         dir: dir.to_owned(),
@@ -326,8 +305,8 @@ pub fn run(opts: &DemoOptions) -> Result<DemoSummary, DemoError> {
     // one `*.global_mgmt` file per prefix after its last node is gone; the prefix is this
     // run's own, so that file is removed here and only anything else counts as left over.
     std::thread::sleep(std::time::Duration::from_millis(100));
-    remove_global_mgmt(&prefix);
-    let leftovers = shm_files(&prefix);
+    crate::supervisor::remove_idle_global_mgmt(&prefix);
+    let leftovers = crate::supervisor::shm_files(&prefix);
     if temp {
         let _ = std::fs::remove_dir_all(&dir);
     }

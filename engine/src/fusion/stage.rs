@@ -84,6 +84,43 @@ pub struct StageConfig {
     pub warmup_sets: u64,
 }
 
+impl StageConfig {
+    /// The stage settings a rig file asks for: frame-set tolerance from `[fusion]
+    /// max_skew_us` (default half a trigger period), a deadline of 0.8 periods after a
+    /// set's first frame, `[fusion] min_cameras`, the rig's detector and its
+    /// `[[rigid_bodies]]` (IDs 1, 2, … in file order).
+    pub fn for_rig(rig: &crate::rig::Rig, warmup_sets: u64) -> StageConfig {
+        let file = rig.file();
+        let period_ns = rig.period_ns();
+        StageConfig {
+            rig: rig.name().to_owned(),
+            cameras: rig.camera_names().map(str::to_owned).collect(),
+            period_ns,
+            tolerance_ns: file
+                .fusion
+                .max_skew_us
+                .map_or(period_ns / 2, |us| u64::from(us) * 1000),
+            deadline_ns: period_ns * 8 / 10,
+            min_cameras: file.fusion.min_cameras,
+            pipeline: PipelineConfig {
+                detector: file.detection.detector_config(),
+                rigid_bodies: file
+                    .rigid_bodies
+                    .iter()
+                    .enumerate()
+                    .map(|(i, b)| crate::tracker::RigidBodyConfig {
+                        id: i as u32 + 1,
+                        name: b.name.clone(),
+                        markers: b.markers_m.clone(),
+                    })
+                    .collect(),
+                ..PipelineConfig::default()
+            },
+            warmup_sets,
+        }
+    }
+}
+
 /// One second of the status line.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Status {

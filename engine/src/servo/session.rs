@@ -192,27 +192,6 @@ fn rig_file(spec: &SessionSpec, names: &[String]) -> RigFile {
     }
 }
 
-fn shm_files(prefix: &str) -> usize {
-    std::fs::read_dir("/dev/shm")
-        .map(|d| {
-            d.filter_map(Result::ok)
-                .filter(|e| e.file_name().to_string_lossy().starts_with(prefix))
-                .count()
-        })
-        .unwrap_or(0)
-}
-
-fn remove_global_mgmt(prefix: &str) {
-    if let Ok(d) = std::fs::read_dir("/dev/shm") {
-        for e in d.filter_map(Result::ok) {
-            let name = e.file_name().to_string_lossy().into_owned();
-            if name.starts_with(prefix) && name.ends_with(".global_mgmt") {
-                let _ = std::fs::remove_file(e.path());
-            }
-        }
-    }
-}
-
 fn write_rig(dir: &Path, spec: &SessionSpec) -> Result<(PathBuf, Vec<String>), SessionError> {
     let err = |reason: String| SessionError::Rig {
         dir: dir.to_owned(),
@@ -482,14 +461,14 @@ impl Session {
         let temp = self.temp_dir.take();
         drop(self);
         std::thread::sleep(Duration::from_millis(100));
-        remove_global_mgmt(&prefix);
+        crate::supervisor::remove_idle_global_mgmt(&prefix);
         if let Some(dir) = temp {
             let _ = std::fs::remove_dir_all(dir);
         }
         Ok(SessionReport {
             fusion,
             capture_restarts: restarts,
-            shm_leftovers: shm_files(&prefix),
+            shm_leftovers: crate::supervisor::shm_files(&prefix),
         })
     }
 }

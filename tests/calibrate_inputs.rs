@@ -1,0 +1,220 @@
+//! Calibration inputs other than a detection CSV, as a user makes them:
+//! - raw-frame recordings: `ocellus capture --record` per camera into one directory, then
+//!   `ocellus calibrate world --recording DIR` (frames replayed, detected and grouped into
+//!   frame sets by exposure stamp);
+//! - live: `ocellus calibrate wand --live RIG.toml` starts the rig's capture processes
+//!   (synthetic cameras filming a waved wand) and calibrates from their frames.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
+#[path = "../triangulate/tests/common/wand_rig.rs"]
+mod wand_rig;
+
+use std::path::Path;
+use std::process::Command;
+
+use triangulate::calibration_file::Calibration;
+
+const CORNER: [f64; 3] = [0.1, -0.2, 0.9];
+
+/// A synthetic rig of `cams` filming `scene` (a TOML `[scene]` body).
+fn rig_with_scene(name: &str, cams: &[String], scene: &str) -> String {
+    let mut s = format!(
+        "name = \"{name}\"\ncalibration = \"calibration.toml\"\n[trigger]\nrate_hz = 50.0\n\
+         [scene]\n{scene}\n"
+    );
+    for (i, c) in cams.iter().enumerate() {
+        s.push_str(&format!(
+            "\n[[cameras]]\nname = \"{c}\"\n[cameras.source]\nkind = \"synthetic\"\n\
+             readout_latency_us = 1000\n[cameras.source.render]\nseed = {}\nnoise_sigma = 2.0\n\
+             [cameras.source.render.distractors]\ncount = 0\n",
+            i + 1
+        ));
+    }
+    s
+}
+
+/// The L-frame rig: three static markers, the corner at CORNER, legs along +x and +y.
+fn rig_text(cams: &[String]) -> String {
+    let [x, y, z] = CORNER;
+    let scene = format!(
+        "kind = \"static\"\nmarkers = [\n\
+         {{ position_m = [{x}, {y}, {z}], radius_m = 0.0125 }},\n\
+         {{ position_m = [{}, {y}, {z}], radius_m = 0.0125 }},\n\
+         {{ position_m = [{x}, {}, {z}], radius_m = 0.0125 }},\n]",
+        x + 0.5,
+        y + 0.35
+    );
+    rig_with_scene("calframes", cams, &scene)
+}
+
+/// Records every camera at once, as a user does (one capture process per camera, started
+/// together): their frames share the rig's trigger grid, so the stamps line up.
+fn record_all(exe: &Path, rig: &Path, cameras: &[String], dir: &Path, prefix: &str) {
+    let children: Vec<_> = cameras
+        .iter()
+        .map(|camera| {
+            let child = Command::new(exe)
+                .arg("capture")
+                .arg("--rig")
+                .arg(rig)
+                .args(["--camera", camera, "--frames", "25", "--iox-prefix", prefix])
+                .arg("--record")
+                .arg(dir.join(format!("{camera}.ocrec")))
+                .stdout(std::process::Stdio::null())
+                .stderr(std::process::Stdio::piped())
+                .spawn()
+                .unwrap();
+            (camera, child)
+        })
+        .collect();
+    for (camera, child) in children {
+        let o = child.wait_with_output().unwrap();
+        assert!(
+            o.status.success(),
+            "capture {camera}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+    }
+}
+
+#[test]
+fn world_frame_from_a_directory_of_frame_recordings() {
+    let dir = tempfile::tempdir().unwrap();
+    let truth = engine::demo::rig::demo_cameras(3).unwrap();
+    let names: Vec<String> = truth.iter().map(|c| c.name().to_owned()).collect();
+    let calib = dir.path().join("calibration.toml");
+    Calibration {
+        cameras: truth.clone(),
+        metadata: Default::default(),
+    }
+    .save(&calib)
+    .unwrap();
+    let rig = dir.path().join("rig.toml");
+    std::fs::write(&rig, rig_text(&names)).unwrap();
+    let exe = Path::new(env!("CARGO_BIN_EXE_ocellus"));
+    let prefix = format!("ocellus_calframes_{}_", std::process::id());
+    let frames = dir.path().join("frames");
+    std::fs::create_dir(&frames).unwrap();
+    record_all(exe, &rig, &names, &frames, &prefix);
+    // The third camera's recording is set aside first: the error must say which is missing.
+    let third = frames.join(format!("{}.ocrec", names[2]));
+    let aside = dir.path().join("aside.ocrec");
+    std::fs::rename(&third, &aside).unwrap();
+    std::fs::write(frames.join("README.txt"), "not a recording\n").unwrap();
+    let out = dir.path().join("world.toml");
+    let run = || {
+        Command::new(exe)
+            .arg("calibrate")
+            .arg("world")
+            .arg("--calibration")
+            .arg(&calib)
+            .arg("--recording")
+            .arg(&frames)
+            .arg("--out")
+            .arg(&out)
+            .output()
+            .unwrap()
+    };
+    let o = run();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success());
+    assert!(err.contains("cam2") && err.contains("--record"), "{err}");
+    assert!(!out.exists());
+
+    std::fs::rename(&aside, &third).unwrap();
+    let o = run();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let result = Calibration::load(&out).unwrap();
+    // The L-frame is axis-aligned at CORNER: the new world is the old one shifted by it.
+    let mut worst_c = 0.0f64;
+    let mut worst_r = 0.0f64;
+    for (r, t) in result.cameras.iter().zip(&truth) {
+        let expected = t.centre_world() - nalgebra::Vector3::from(CORNER);
+        worst_c = worst_c.max((r.centre_world() - expected).norm());
+        let dr = r.pose().rotation().rotation_to(t.pose().rotation());
+        worst_r = worst_r.max(dr.angle().to_degrees());
+    }
+    eprintln!(
+        "world from frame recordings: worst centre error {:.3} mm, rotation {:.4}°",
+        worst_c * 1e3,
+        worst_r
+    );
+    assert!(worst_c < 3e-3, "centre error {worst_c} m");
+    assert!(worst_r < 0.1, "rotation error {worst_r}°");
+}
+
+#[test]
+fn wand_calibration_live_from_the_capture_processes() {
+    let dir = tempfile::tempdir().unwrap();
+    let truth = engine::demo::rig::demo_cameras(4).unwrap();
+    let names: Vec<String> = truth.iter().map(|c| c.name().to_owned()).collect();
+    // The rig's own file (the fusion stage's start) is the truth; the calibration to refine
+    // knows only the intrinsics.
+    let save = |path: &Path, cameras: Vec<triangulate::camera::CameraModel>| {
+        Calibration {
+            cameras,
+            metadata: Default::default(),
+        }
+        .save(path)
+        .unwrap();
+    };
+    save(&dir.path().join("calibration.toml"), truth.clone());
+    let initial = dir.path().join("initial.toml");
+    save(
+        &initial,
+        truth
+            .iter()
+            .map(|c| c.with_pose(triangulate::camera::Pose::identity()))
+            .collect(),
+    );
+    let rig = dir.path().join("rig.toml");
+    std::fs::write(
+        &rig,
+        rig_with_scene("calwand", &names, "kind = \"wand\"\nlength_m = 0.5"),
+    )
+    .unwrap();
+    let out = dir.path().join("wand.toml");
+    let prefix = format!("ocellus_calwand_{}_", std::process::id());
+    let o = Command::new(env!("CARGO_BIN_EXE_ocellus"))
+        .arg("calibrate")
+        .arg("wand")
+        .arg("--calibration")
+        .arg(&initial)
+        .arg("--live")
+        .arg(&rig)
+        .args([
+            "--seconds",
+            "10",
+            "--wand-length",
+            "0.5",
+            "--iox-prefix",
+            &prefix,
+        ])
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    eprintln!("{stdout}\n{}", String::from_utf8_lossy(&o.stderr));
+    assert!(o.status.success());
+    assert!(stdout.contains("wand samples"), "{stdout}");
+    let result = Calibration::load(&out).unwrap();
+    let errors = wand_rig::pose_errors(&result.cameras, &wand_rig::in_camera0_frame(&truth));
+    let worst_c = errors.iter().map(|e| e.0).fold(0.0, f64::max);
+    let worst_r = errors.iter().map(|e| e.1).fold(0.0, f64::max);
+    eprintln!(
+        "live wand: worst centre error {:.3} mm, rotation {:.4}°",
+        worst_c * 1e3,
+        worst_r
+    );
+    // Loose: a few hundred samples from a loaded machine (dropped frames are fine).
+    assert!(worst_c < 5e-3, "centre error {worst_c} m");
+    assert!(worst_r < 0.1, "rotation error {worst_r}°");
+    // Nothing of the live session is left behind.
+    let leftovers: Vec<_> = std::fs::read_dir("/dev/shm")
+        .unwrap()
+        .filter_map(Result::ok)
+        .filter(|e| e.file_name().to_string_lossy().contains(&prefix))
+        .collect();
+    assert!(leftovers.is_empty(), "{leftovers:?}");
+}
