@@ -20,6 +20,23 @@ struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
+    /// The live system on a rig: one capture process per camera (restarted if it dies),
+    /// fusion and tracking publishing `tracks`, a status line, until --seconds or Ctrl-C;
+    /// then the rates and latency table.
+    Run {
+        /// The rig file (docs/RIG.md).
+        #[arg(long)]
+        rig: PathBuf,
+        /// Stop after this many seconds (default: run until Ctrl-C).
+        #[arg(long)]
+        seconds: Option<f64>,
+        /// Write the summary as JSON to this file.
+        #[arg(long)]
+        summary: Option<PathBuf>,
+        /// iceoryx2 `global.prefix` (overrides the rig's `transport.prefix`).
+        #[arg(long)]
+        iox_prefix: Option<String>,
+    },
     /// The embedded default: synthetic four-camera rig, one capture process per camera,
     /// fusion and tracking, then rates, latency and accuracy against ground truth.
     Demo {
@@ -191,6 +208,23 @@ fn main() -> Result<()> {
         .init();
     let cli = Cli::parse();
     match cli.command {
+        Command::Run {
+            rig,
+            seconds,
+            summary,
+            iox_prefix,
+        } => {
+            let exe = std::env::current_exe().context("cannot find the ocellus executable")?;
+            engine::run::run(&engine::run::RunOptions {
+                rig,
+                seconds,
+                summary,
+                iox_prefix,
+                exe,
+            })
+            .context("ocellus run failed")?;
+            Ok(())
+        }
         Command::Demo {
             seconds,
             cameras,

@@ -12,6 +12,7 @@ pub mod metrics;
 pub mod observations;
 pub mod offline_triangulate;
 pub mod rig;
+pub mod run;
 pub mod servo;
 pub mod sim;
 pub mod supervisor;

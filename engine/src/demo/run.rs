@@ -99,6 +99,44 @@ pub struct LatencySummary {
     pub received_to_triangulated: Percentiles,
 }
 
+impl LatencySummary {
+    /// The figures of a run's histograms.
+    pub fn from_metrics(m: &crate::metrics::LatencyMetrics) -> Self {
+        LatencySummary {
+            exposure_to_tracks: m.percentiles(Interval::ExposureToTracks),
+            received_to_tracks: m.percentiles(Interval::ReceivedToTracks),
+            exposure_to_published: m.percentiles(Interval::ExposureToPublished),
+            exposure_to_received: m.percentiles(Interval::ExposureToReceived),
+            received_to_detected: m.percentiles(Interval::ReceivedToDetected),
+            received_to_triangulated: m.percentiles(Interval::ReceivedToTriangulated),
+        }
+    }
+
+    /// The latency table of the exit report, stage by stage.
+    pub fn write_table(&self, out: &mut impl std::io::Write) -> std::io::Result<()> {
+        writeln!(
+            out,
+            "  {:<26} {:>9} {:>9} {:>9} {:>9}",
+            "latency (µs)", "p50", "p99", "p99.9", "max"
+        )?;
+        for (name, p) in [
+            ("exposure → published", &self.exposure_to_published),
+            ("exposure → received", &self.exposure_to_received),
+            ("received → detected", &self.received_to_detected),
+            ("received → triangulated", &self.received_to_triangulated),
+            ("received → tracks", &self.received_to_tracks),
+            ("exposure → tracks", &self.exposure_to_tracks),
+        ] {
+            writeln!(
+                out,
+                "  {name:<26} {:>9.0} {:>9.0} {:>9.0} {:>9.0}",
+                p.p50, p.p99, p.p999, p.max
+            )?;
+        }
+        Ok(())
+    }
+}
+
 /// The demo's summary (`--summary FILE.json`).
 #[derive(Debug, Clone, Serialize)]
 pub struct DemoSummary {
@@ -166,7 +204,9 @@ fn rig_toml(cameras: &[String]) -> String {
     s
 }
 
-fn write_rig(dir: &Path, n: usize) -> Result<(PathBuf, Vec<String>), DemoError> {
+/// Writes the demo rig of `n` cameras (calibration.toml, rig.toml) into `dir`; returns the
+/// rig file and the camera names. Also a ready-made rig for `ocellus run`.
+pub fn write_rig(dir: &Path, n: usize) -> Result<(PathBuf, Vec<String>), DemoError> {
     let err = |reason: String| DemoError::Rig {
         dir: dir.to_owned(),
         reason,
@@ -333,14 +373,7 @@ pub fn run(opts: &DemoOptions) -> Result<DemoSummary, DemoError> {
         rigid_body_rms_deg: acc.rigid_body_rms_deg,
         id_switches: acc.id_switches,
         accuracy: acc,
-        latency_us: LatencySummary {
-            exposure_to_tracks: m.percentiles(Interval::ExposureToTracks),
-            received_to_tracks: m.percentiles(Interval::ReceivedToTracks),
-            exposure_to_published: m.percentiles(Interval::ExposureToPublished),
-            exposure_to_received: m.percentiles(Interval::ExposureToReceived),
-            received_to_detected: m.percentiles(Interval::ReceivedToDetected),
-            received_to_triangulated: m.percentiles(Interval::ReceivedToTriangulated),
-        },
+        latency_us: LatencySummary::from_metrics(m),
         shm_leftovers: leftovers,
     };
     print_table(&summary);
@@ -375,26 +408,7 @@ fn print_table(s: &DemoSummary) {
         s.camera_frames_dropped,
         s.capture_restarts
     );
-    let _ = writeln!(
-        out,
-        "  {:<26} {:>9} {:>9} {:>9} {:>9}",
-        "latency (µs)", "p50", "p99", "p99.9", "max"
-    );
-    let l = &s.latency_us;
-    for (name, p) in [
-        ("exposure → published", &l.exposure_to_published),
-        ("exposure → received", &l.exposure_to_received),
-        ("received → detected", &l.received_to_detected),
-        ("received → triangulated", &l.received_to_triangulated),
-        ("received → tracks", &l.received_to_tracks),
-        ("exposure → tracks", &l.exposure_to_tracks),
-    ] {
-        let _ = writeln!(
-            out,
-            "  {name:<26} {:>9.0} {:>9.0} {:>9.0} {:>9.0}",
-            p.p50, p.p99, p.p999, p.max
-        );
-    }
+    let _ = s.latency_us.write_table(&mut out);
     let a = &s.accuracy;
     let _ = writeln!(
         out,

@@ -1,0 +1,221 @@
+//! `ocellus run --rig RIG.toml`: the live system on a user's rig. One capture process per
+//! camera of the rig (the same executable), restarted when it dies; the fusion stage
+//! (frame-set assembly with the rig's `[fusion]` tolerance and camera minimum, detection,
+//! correspondence, DLT, tracking, the rig's rigid bodies) publishing the `tracks` service;
+//! a status line once a second; until `--seconds` or Ctrl-C, then a clean shutdown (no
+//! files of the run left in `/dev/shm`) and the exit table (`--summary FILE.json`).
+
+use std::io::{IsTerminal, Write as _};
+use std::path::PathBuf;
+
+use serde::Serialize;
+
+use crate::capture_process::rig_config;
+use crate::demo::run::LatencySummary;
+use crate::fusion::stage::{self, StageConfig};
+use crate::rig::Rig;
+use crate::supervisor::{Supervisor, remove_idle_global_mgmt, shm_files};
+
+/// Frame sets at the start left out of the latency statistics (capture start-up).
+pub const WARMUP_SETS: u64 = 50;
+
+/// What to run.
+#[derive(Debug, Clone)]
+pub struct RunOptions {
+    /// The rig file (docs/RIG.md).
+    pub rig: PathBuf,
+    /// Stop after this many seconds (default: on Ctrl-C / SIGTERM).
+    pub seconds: Option<f64>,
+    /// Write the summary JSON here.
+    pub summary: Option<PathBuf>,
+    /// iceoryx2 prefix override (default: the rig's `transport.prefix`).
+    pub iox_prefix: Option<String>,
+    /// The `ocellus` executable to start capture processes from.
+    pub exe: PathBuf,
+}
+
+/// Errors of `ocellus run`.
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    /// Bad options.
+    #[error("run: {0}")]
+    Options(String),
+    /// The rig file is unusable.
+    #[error(transparent)]
+    Rig(#[from] crate::rig::RigError),
+    /// The iceoryx2 configuration of the rig is unusable.
+    #[error(transparent)]
+    Capture(#[from] crate::capture_process::CaptureError),
+    /// The capture processes could not be started or restarted.
+    #[error(transparent)]
+    Supervisor(#[from] crate::supervisor::SupervisorError),
+    /// The fusion stage failed.
+    #[error(transparent)]
+    Stage(#[from] stage::StageError),
+    /// Writing the summary failed.
+    #[error("{path}: {reason}")]
+    Summary {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        reason: String,
+    },
+}
+
+/// The exit report of a run (`--summary FILE.json`).
+#[derive(Debug, Clone, Serialize)]
+pub struct RunSummary {
+    /// The rig's name.
+    pub rig: String,
+    /// Camera names, in `cam_N` order.
+    pub cameras: Vec<String>,
+    /// Trigger rate, Hz.
+    pub trigger_hz: f64,
+    /// Seconds the fusion stage ran.
+    pub seconds: f64,
+    /// Frame sets fused per second over the run.
+    pub fused_hz: f64,
+    /// Frame sets fused.
+    pub frame_sets: u64,
+    /// Frame sets with every camera (after the warm-up).
+    pub frames_complete: u64,
+    /// Frame sets with some camera missing, fused from at least `[fusion] min_cameras`.
+    pub frames_partial: u64,
+    /// Frame sets dropped (too few cameras).
+    pub frames_dropped: u64,
+    /// Frames that arrived after their set was fused.
+    pub frames_late: u64,
+    /// Frames each camera's subscriber received.
+    pub camera_frames: Vec<u64>,
+    /// Frames lost between capture and fusion, per camera (sequence gaps).
+    pub camera_frames_dropped: Vec<u64>,
+    /// Capture-process restarts, per camera.
+    pub capture_restarts: Vec<u32>,
+    /// Latency, µs (HdrHistogram, coordinated-omission corrected at the frame period).
+    pub latency_us: LatencySummary,
+    /// Files of this run's iceoryx2 domain left in /dev/shm after shutdown (should be 0).
+    pub shm_leftovers: usize,
+}
+
+/// Runs the rig until `--seconds` or a termination signal; returns (and prints, and writes
+/// if asked) the summary.
+pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
+    if let Some(s) = opts.seconds {
+        if !(s.is_finite() && s > 0.0) {
+            return Err(RunError::Options(format!(
+                "--seconds {s} must be a positive number"
+            )));
+        }
+    }
+    let rig = Rig::load(&opts.rig)?;
+    let config = rig_config(&rig, opts.iox_prefix.as_deref())?;
+    let prefix = config.global.prefix.to_string();
+    let stage_cfg = StageConfig::for_rig(&rig, WARMUP_SETS);
+    let names = stage_cfg.cameras.clone();
+    let mut supervisor =
+        Supervisor::start(&opts.exe, &opts.rig, opts.iox_prefix.as_deref(), &names)?;
+    let started = capture::clock::monotonic_ns();
+    let stop_ns = opts.seconds.map(|s| started + (s * 1e9) as u64);
+    let tty = std::io::stderr().is_terminal();
+    let mut restart_error = None;
+    let result = stage::run(
+        &config,
+        &stage_cfg,
+        rig.calibration().cameras.as_slice(),
+        |now: u64| stop_ns.is_some_and(|t| now >= t),
+        |_, _| {},
+        |status| {
+            let line = status.to_string();
+            if tty {
+                eprint!("\r{line}\x1b[K");
+            } else {
+                eprintln!("{line}");
+            }
+            match supervisor.restart_dead() {
+                Ok(0) => {}
+                Ok(n) => tracing::warn!(restarted = n, "capture process(es) restarted"),
+                Err(e) => restart_error = Some(e),
+            }
+        },
+    );
+    if tty {
+        eprintln!();
+    }
+    supervisor.shutdown();
+    let restarts = supervisor.restarts();
+    drop(supervisor);
+    let report = result?;
+    if let Some(e) = restart_error {
+        return Err(e.into());
+    }
+    // The children's and the stage's nodes are gone: give iceoryx2 a moment, then drop
+    // the domain's node counter if nothing else of it is left.
+    std::thread::sleep(std::time::Duration::from_millis(100));
+    remove_idle_global_mgmt(&prefix);
+    let summary = RunSummary {
+        rig: rig.name().to_owned(),
+        cameras: names,
+        trigger_hz: 1e9 / rig.period_ns() as f64,
+        seconds: report.elapsed_s,
+        fused_hz: if report.elapsed_s > 0.0 {
+            report.sets as f64 / report.elapsed_s
+        } else {
+            0.0
+        },
+        frame_sets: report.sets,
+        frames_complete: report.assembly.complete,
+        frames_partial: report.assembly.partial,
+        frames_dropped: report.assembly.dropped,
+        frames_late: report.assembly.late_frames,
+        camera_frames: report.camera_frames.clone(),
+        camera_frames_dropped: report.camera_dropped.clone(),
+        capture_restarts: restarts,
+        latency_us: LatencySummary::from_metrics(&report.metrics),
+        shm_leftovers: shm_files(&prefix),
+    };
+    print_table(&summary);
+    if let Some(path) = &opts.summary {
+        let err = |reason: String| RunError::Summary {
+            path: path.clone(),
+            reason,
+        };
+        let json = serde_json::to_string_pretty(&summary).map_err(|e| err(e.to_string()))?;
+        std::fs::write(path, json + "\n").map_err(|e| err(e.to_string()))?;
+    }
+    Ok(summary)
+}
+
+fn print_table(s: &RunSummary) {
+    let mut out = std::io::stdout().lock();
+    let _ = writeln!(
+        out,
+        "\nocellus run {}: {} cameras, {:.0} Hz trigger, {:.1} s",
+        s.rig,
+        s.cameras.len(),
+        s.trigger_hz,
+        s.seconds
+    );
+    let _ = writeln!(
+        out,
+        "  fused {:.1} Hz ({} sets)   complete {}  partial {}  dropped {}  late frames {}",
+        s.fused_hz,
+        s.frame_sets,
+        s.frames_complete,
+        s.frames_partial,
+        s.frames_dropped,
+        s.frames_late
+    );
+    for (i, name) in s.cameras.iter().enumerate() {
+        let _ = writeln!(
+            out,
+            "  {name}: {} frames received, {} lost, {} restarts",
+            s.camera_frames.get(i).copied().unwrap_or(0),
+            s.camera_frames_dropped.get(i).copied().unwrap_or(0),
+            s.capture_restarts.get(i).copied().unwrap_or(0)
+        );
+    }
+    let _ = s.latency_us.write_table(&mut out);
+    if s.shm_leftovers > 0 {
+        let _ = writeln!(out, "  warning: {} files left in /dev/shm", s.shm_leftovers);
+    }
+}
