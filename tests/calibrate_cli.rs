@@ -11,7 +11,7 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-use capture::synthetic::target::{PlanarTarget, render_target};
+use capture::synthetic::target::{PlanarTarget, TargetRender, render_target};
 use nalgebra::{Point2, Point3, Rotation3, Vector3};
 use triangulate::calibrate::wand::WandSample;
 use triangulate::calibration_file::Calibration;
@@ -485,7 +485,11 @@ fn render_views(dir: &Path, cam: &CameraModel, target: &PlanarTarget, poses: &[P
                 Point2::new(p.x, p.y)
             })
         };
-        let img = render_target(target, 640, 480, &map, 3, 1.5, k as u64).unwrap();
+        let how = TargetRender {
+            seed: k as u64,
+            ..TargetRender::default()
+        };
+        let img = render_target(target, 640, 480, &map, &how).unwrap();
         image::GrayImage::from_raw(640, 480, img.data().to_vec())
             .unwrap()
             .save(dir.join(format!("view{k:02}.png")))

@@ -458,21 +458,27 @@ pub fn find_chessboard(
     let Some(ordered) = ordered else {
         return Ok(None);
     };
-    // The smallest lattice step bounds the sub-pixel window.
-    let mut step = f64::INFINITY;
-    for r in 0..rows {
-        for c in 0..cols {
-            let p = ordered[r * cols + c];
-            if c + 1 < cols {
-                step = step.min((ordered[r * cols + c + 1] - p).norm());
-            }
-            if r + 1 < rows {
-                step = step.min((ordered[(r + 1) * cols + c] - p).norm());
-            }
+    // Each corner's window is bounded by its own nearest lattice neighbour (0.4 of that
+    // step keeps the other corners out): on a tilted board the near side's big squares
+    // get big windows (less noise) while the far side's small ones stay clean.
+    let local_step = |r: usize, c: usize| -> f64 {
+        let p = ordered[r * cols + c];
+        let mut step = f64::INFINITY;
+        let mut near = |q: Point2<f64>| step = step.min((q - p).norm());
+        if c + 1 < cols {
+            near(ordered[r * cols + c + 1]);
         }
-    }
-    let mut sp = opts.subpix;
-    sp.half_window = sp.half_window.min((0.4 * step).floor().max(2.0) as usize);
+        if c > 0 {
+            near(ordered[r * cols + c - 1]);
+        }
+        if r + 1 < rows {
+            near(ordered[(r + 1) * cols + c]);
+        }
+        if r > 0 {
+            near(ordered[(r - 1) * cols + c]);
+        }
+        step
+    };
     let Ok(gray) = GrayImage::new(
         image.data(),
         image.width() as usize,
@@ -482,7 +488,10 @@ pub fn find_chessboard(
         return Ok(None);
     };
     let mut refined = Vec::with_capacity(ordered.len());
-    for p in ordered {
+    for (k, &p) in ordered.iter().enumerate() {
+        let mut sp = opts.subpix;
+        let step = local_step(k / cols, k % cols);
+        sp.half_window = sp.half_window.min((0.4 * step).floor().max(2.0) as usize);
         match corner_subpix(&gray, p, &sp) {
             Ok(Some(q)) => refined.push(q),
             _ => return Ok(None),
@@ -494,7 +503,7 @@ pub fn find_chessboard(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::synthetic::target::{PlanarTarget, render_target};
+    use crate::synthetic::target::{PlanarTarget, TargetRender, render_target};
     use nalgebra::Matrix3;
 
     /// Board → image homography of a tilted board.
@@ -534,9 +543,12 @@ mod tests {
                 let q = hinv * nalgebra::Vector3::new(u, v, 1.0);
                 (q.z > 0.0).then(|| Point2::new(q.x / q.z, q.y / q.z))
             },
-            4,
-            noise,
-            seed,
+            &TargetRender {
+                supersample: 4,
+                blur_sigma_px: 0.8,
+                noise_sigma: noise,
+                seed,
+            },
         )
         .unwrap()
     }

@@ -5,8 +5,10 @@
 //! (`pixel_to_board(u, v) -> Option<(X, Y)>`, `None` where the ray misses the board, e.g.
 //! behind the camera): a homography for a pinhole view, or undistort + ray/plane
 //! intersection for a lens with distortion. Each pixel is the mean of `supersample²`
-//! samples of the pattern at sub-pixel positions (area anti-aliasing), plus Gaussian noise.
-//! Pixel (0, 0)'s centre is at (0.0, 0.0).
+//! samples of the pattern at sub-pixel positions (area anti-aliasing), then the lens's
+//! blur (a Gaussian point-spread function of `blur_sigma_px`; a real lens never images an
+//! edge as a one-pixel step, and corner refinement on such steps locks onto the pixel
+//! grid), then Gaussian sensor noise. Pixel (0, 0)'s centre is at (0.0, 0.0).
 //!
 //! Board geometry matches `triangulate::calibrate::circle_grid::grid_board_points`:
 //! target point `(c, r)` (inner corner or circle centre) is at `(c · s, r · s)`.
@@ -90,21 +92,45 @@ impl PlanarTarget {
     }
 }
 
+/// How [`render_target`] images a target.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TargetRender {
+    /// Samples per pixel along each axis (area anti-aliasing), ≥ 1.
+    pub supersample: u32,
+    /// Standard deviation of the lens's Gaussian point-spread function, pixels (0: none).
+    pub blur_sigma_px: f64,
+    /// Sensor noise, grey levels (σ).
+    pub noise_sigma: f64,
+    /// Noise seed.
+    pub seed: u64,
+}
+
+impl Default for TargetRender {
+    /// 4×4 samples, a 0.8 px lens blur, noise σ 1.5, seed 1.
+    fn default() -> Self {
+        TargetRender {
+            supersample: 4,
+            blur_sigma_px: 0.8,
+            noise_sigma: 1.5,
+            seed: 1,
+        }
+    }
+}
+
 /// Renders `target` into a `width × height` GRAY8 image (see the module docs).
 pub fn render_target(
     target: &PlanarTarget,
     width: u32,
     height: u32,
     pixel_to_board: &dyn Fn(f64, f64) -> Option<Point2<f64>>,
-    supersample: u32,
-    noise_sigma: f64,
-    seed: u64,
+    how: &TargetRender,
 ) -> Result<ImageBuf, ImageError> {
     let mut img = ImageBuf::new(width, height, PixelFormat::Gray8)?;
-    let k = supersample.max(1);
-    let mut rng = SplitMix64::new(seed);
-    let w = width as usize;
-    for y in 0..height as usize {
+    let k = how.supersample.max(1);
+    let mut rng = SplitMix64::new(how.seed);
+    let (w, h) = (width as usize, height as usize);
+    let mut plane = vec![0.0f64; w * h];
+    for y in 0..h {
         for x in 0..w {
             let mut sum = 0.0;
             for sy in 0..k {
@@ -114,12 +140,46 @@ pub fn render_target(
                     sum += pixel_to_board(u, v).map_or(BACKGROUND, |b| target.shade(b.x, b.y));
                 }
             }
-            let mean = sum / f64::from(k * k);
-            // Box–Muller.
-            let (a, b) = (rng.next_f64().max(1e-300), rng.next_f64());
-            let n = (-2.0 * a.ln()).sqrt() * (std::f64::consts::TAU * b).cos();
-            img.data_mut()[y * w + x] = (mean + noise_sigma * n).round().clamp(0.0, 255.0) as u8;
+            plane[y * w + x] = sum / f64::from(k * k);
         }
     }
+    if how.blur_sigma_px > 0.0 && how.blur_sigma_px.is_finite() {
+        gaussian_blur(&mut plane, w, h, how.blur_sigma_px);
+    }
+    for (px, v) in img.data_mut().iter_mut().zip(&plane) {
+        // Box–Muller.
+        let (a, b) = (rng.next_f64().max(1e-300), rng.next_f64());
+        let n = (-2.0 * a.ln()).sqrt() * (std::f64::consts::TAU * b).cos();
+        *px = (v + how.noise_sigma * n).round().clamp(0.0, 255.0) as u8;
+    }
     Ok(img)
+}
+
+/// Separable Gaussian blur of a `w × h` plane, edges clamped.
+fn gaussian_blur(plane: &mut [f64], w: usize, h: usize, sigma: f64) {
+    let r = (3.0 * sigma).ceil() as isize;
+    let kernel: Vec<f64> = (-r..=r)
+        .map(|i| (-(i * i) as f64 / (2.0 * sigma * sigma)).exp())
+        .collect();
+    let norm: f64 = kernel.iter().sum();
+    let mut tmp = vec![0.0f64; w * h];
+    let clamp = |i: isize, n: usize| i.clamp(0, n as isize - 1) as usize;
+    for y in 0..h {
+        for x in 0..w {
+            let mut acc = 0.0;
+            for (j, kv) in kernel.iter().enumerate() {
+                acc += kv * plane[y * w + clamp(x as isize + j as isize - r, w)];
+            }
+            tmp[y * w + x] = acc / norm;
+        }
+    }
+    for y in 0..h {
+        for x in 0..w {
+            let mut acc = 0.0;
+            for (j, kv) in kernel.iter().enumerate() {
+                acc += kv * tmp[clamp(y as isize + j as isize - r, h) * w + x];
+            }
+            plane[y * w + x] = acc / norm;
+        }
+    }
 }
