@@ -40,6 +40,8 @@ fn default_rate_hz() -> f64 {
 pub enum EntitySettings {
     /// A single marker moving on a prescribed path (the servo's target).
     Target(TargetSettings),
+    /// A Cartesian gantry with its own encoder servo and a tool plate of markers.
+    Gantry(crate::sim::gantry::GantrySettings),
 }
 
 /// A target marker.
@@ -196,6 +198,9 @@ impl SimSettings {
                         .motion()
                         .map_err(|e| (format!("sim.entities[{i}].motion"), e))?;
                 }
+                EntitySettings::Gantry(g) => g
+                    .validate()
+                    .map_err(|(field, reason)| (format!("sim.entities[{i}].{field}"), reason))?,
             }
         }
         Ok(())
