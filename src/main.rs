@@ -68,6 +68,12 @@ enum Command {
         #[arg(long)]
         seconds: Option<f64>,
     },
+    /// Servo experiments in the sim world, closed through the whole pipeline
+    /// (docs/SERVO.md).
+    Servo {
+        #[command(subcommand)]
+        servo: ServoCommand,
+    },
     /// Offline: 2-D marker detection on one image (PNG, JPEG, PGM); writes `x,y,area`.
     Detect {
         /// The image file.
@@ -118,6 +124,57 @@ enum Command {
         /// outside are dropped as ghosts.
         #[arg(long, value_parser = parse_volume)]
         volume: Option<TrackingVolume>,
+    },
+}
+
+#[derive(Debug, Subcommand)]
+enum ServoCommand {
+    /// A Cartesian gantry's tip tracks a target: guided registration, then the 50 Hz loop
+    /// with vision giving the reference (open) or being the sensor (closed).
+    Cartesian {
+        /// open: vision gives the reference, the encoders close the loop; closed: a PI on
+        /// the vision error target − tip corrects the reference.
+        #[arg(long, value_enum)]
+        mode: engine::servo::cartesian::Mode,
+        /// static target, or a 0.1 m circle of 10 s.
+        #[arg(long, value_enum)]
+        target: engine::servo::cartesian::TargetKind,
+        /// Seconds of the loop (after registration).
+        #[arg(long, default_value_t = 20.0)]
+        seconds: f64,
+        /// Number of cameras (2–4).
+        #[arg(long, default_value_t = 4)]
+        cameras: usize,
+        /// Camera trigger rate, Hz (the watchdog's age bound is 3 frame periods).
+        #[arg(long, default_value_t = 100.0)]
+        camera_rate_hz: f64,
+        /// Deliberate registration rotation error, degrees.
+        #[arg(long, default_value_t = 0.0)]
+        registration_error_deg: f64,
+        /// Deliberate registration translation error, mm.
+        #[arg(long, default_value_t = 0.0)]
+        registration_error_mm: f64,
+        /// Registration points (box corners), 6–8.
+        #[arg(long, default_value_t = 8)]
+        registration_points: usize,
+        /// The RMS tracking error counts from this many seconds into the loop.
+        #[arg(long, default_value_t = 3.0)]
+        settle_window_s: f64,
+        /// Settling band, mm.
+        #[arg(long, default_value_t = 1.0)]
+        settle_band_mm: f64,
+        /// Fault injection: SIGKILL every camera this many seconds into the loop.
+        #[arg(long)]
+        kill_cameras_at_s: Option<f64>,
+        /// Write the summary as JSON to this file.
+        #[arg(long)]
+        summary: Option<PathBuf>,
+        /// Write the plot (target and tip x, y; error magnitude) as SVG to this file.
+        #[arg(long)]
+        svg: Option<PathBuf>,
+        /// Write the generated rig (calibration.toml, rig.toml) here and keep it.
+        #[arg(long)]
+        rig_dir: Option<PathBuf>,
     },
 }
 
@@ -206,6 +263,93 @@ fn main() -> Result<()> {
                 rig_dir,
             })
             .context("ocellus demo failed")?;
+            Ok(())
+        }
+        Command::Servo {
+            servo:
+                ServoCommand::Cartesian {
+                    mode,
+                    target,
+                    seconds,
+                    cameras,
+                    camera_rate_hz,
+                    registration_error_deg,
+                    registration_error_mm,
+                    registration_points,
+                    settle_window_s,
+                    settle_band_mm,
+                    kill_cameras_at_s,
+                    summary,
+                    svg,
+                    rig_dir,
+                },
+        } => {
+            let exe = std::env::current_exe().context("cannot find the ocellus executable")?;
+            let mut opts = engine::servo::cartesian::CartesianOptions::new(mode, target, exe);
+            opts.seconds = seconds;
+            opts.cameras = cameras;
+            opts.camera_rate_hz = camera_rate_hz;
+            opts.registration_error_deg = registration_error_deg;
+            opts.registration_error_mm = registration_error_mm;
+            opts.registration_points = registration_points;
+            opts.settle_window_s = settle_window_s;
+            opts.settle_band_mm = settle_band_mm;
+            opts.kill_cameras_at_s = kill_cameras_at_s;
+            opts.summary = summary;
+            opts.svg = svg;
+            opts.rig_dir = rig_dir;
+            let s = engine::servo::cartesian::run_cartesian(&opts)
+                .context("ocellus servo cartesian failed")?;
+            let settling = s
+                .settling_time_s
+                .map_or_else(|| "never".to_owned(), |t| format!("{t:.2} s"));
+            println!(
+                "servo cartesian: {} loop, {} target, {} s, {} cameras at {} Hz",
+                mode.name(),
+                match target {
+                    engine::servo::cartesian::TargetKind::Static => "static",
+                    engine::servo::cartesian::TargetKind::Circle => "circle",
+                },
+                s.seconds,
+                s.cameras,
+                s.camera_rate_hz
+            );
+            println!(
+                "  registration: {} points, residual {:.3} mm RMS; in use: {:.2}° / {:.2} mm off \
+                 at the workspace centre (applied {}° / {} mm)",
+                s.registration.points,
+                s.registration_residual_mm,
+                s.registration.used_rotation_error_deg,
+                s.registration.used_error_at_centre_mm,
+                s.registration.applied_rotation_deg,
+                s.registration.applied_translation_mm
+            );
+            println!(
+                "  tracking (truth, after {} s): RMS {:.3} mm, max {:.3} mm; steady state \
+                 {:.3} mm; settling ({} mm) {settling}",
+                s.settle_window_s,
+                s.rms_tracking_error_mm,
+                s.max_tracking_error_mm,
+                s.steady_state_error_mm,
+                s.settle_band_mm
+            );
+            println!(
+                "  vision-measured error: RMS {:.3} mm, p95 {:.3} mm",
+                s.vision_error_mm.rms_mm, s.vision_error_mm.p95_mm
+            );
+            println!(
+                "  loop {:.2} Hz, jitter p99 {:.0} µs; exposure → command p50 {:.1} ms p99 \
+                 {:.1} ms; safety events {} ({} hold ticks, {} speed-limited, {} \
+                 workspace-limited)",
+                s.loop_hz,
+                s.loop_jitter_us_p99,
+                s.latency_exposure_to_command_us.p50 / 1e3,
+                s.latency_exposure_to_command_us.p99 / 1e3,
+                s.safety_events,
+                s.safety.hold_ticks,
+                s.safety.speed_limited,
+                s.safety.workspace_limited
+            );
             Ok(())
         }
         Command::Sim {

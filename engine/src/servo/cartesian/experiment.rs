@@ -1,0 +1,618 @@
+//! The live experiment: session, registration, target acquisition, the 50 Hz loop,
+//! shutdown, summary. The steps are in [`super`]'s docs; the loop body allocates nothing
+//! (the sample buffer is reserved for the whole run).
+
+use control::clock::Clock;
+use control::loop_runner::{LoopConfig, LoopRunner};
+use control::trajectory::Reference;
+use control::watchdog::RawMeasurement;
+use hdrhistogram::Histogram;
+use nalgebra::Vector3;
+use serde::Serialize;
+
+use super::controller::{Action, CartesianController, ControllerConfig, SafetyReport};
+use super::estimator::TargetEstimator;
+use super::report::{self, ErrorStats, Sample};
+use super::vision::VisionReader;
+use super::{
+    CartesianError, CartesianOptions, GANTRY_ENTITY, LOOP_RATE_HZ, Layout, MAX_AGE_FRAMES, Mode,
+    RIG_NAME, TARGET_ENTITY, TargetKind, perturbation_directions, write_json,
+};
+use crate::metrics::Percentiles;
+use crate::servo::registration::{
+    self, RegistrationError, RegistrationPair, RegistrationPlan, RegistrationRig, RigTick,
+    RobotFromWorld,
+};
+use crate::servo::session::{Session, SessionSpec};
+use crate::sim::gantry::{EXTRA_COMMANDS, EXTRA_ENCODER_M, EXTRA_HOLDING, EXTRA_LINK_TIMEOUTS};
+use crate::sim::link::SimLink;
+use crate::sim::wire::SimWorldMessage;
+use control::actuator::Actuator;
+
+/// Longest wait for the target and the tool after registration, s.
+pub const ACQUIRE_TIMEOUT_S: f64 = 5.0;
+
+/// Grey-level noise of the synthetic cameras (the sim-world test's setting).
+pub const CAMERA_NOISE_SIGMA: f64 = 1.0;
+
+/// CLOCK_MONOTONIC as a [`control::clock::Clock`], so the loop's deadlines and the
+/// watchdog's ages are on the same clock as the exposure stamps.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct SystemClock;
+
+impl Clock for SystemClock {
+    fn now_ns(&self) -> u64 {
+        capture::clock::monotonic_ns()
+    }
+
+    fn sleep_until_ns(&self, deadline_ns: u64) {
+        loop {
+            let now = capture::clock::monotonic_ns();
+            if now >= deadline_ns {
+                return;
+            }
+            std::thread::sleep(std::time::Duration::from_nanos(deadline_ns - now));
+        }
+    }
+}
+
+/// How the registration went, and how wrong the estimate in use is.
+#[derive(Debug, Clone, Serialize)]
+pub struct RegistrationSummary {
+    /// Points visited.
+    pub points: usize,
+    /// RMS residual of the fit, mm.
+    pub residual_rms_mm: f64,
+    /// Time the routine took, s.
+    pub duration_s: f64,
+    /// The fitted estimate against the sim's true placement: rotation, degrees.
+    pub estimate_rotation_error_deg: f64,
+    /// … and the distance it misplaces the workspace centre by, mm.
+    pub estimate_error_at_centre_mm: f64,
+    /// Deliberate rotation error applied, degrees.
+    pub applied_rotation_deg: f64,
+    /// Deliberate translation error applied (at the registration centroid), mm.
+    pub applied_translation_mm: f64,
+    /// Axis of the applied rotation, robot frame.
+    pub applied_axis: [f64; 3],
+    /// The estimate in use against the truth: rotation, degrees.
+    pub used_rotation_error_deg: f64,
+    /// … and its error at the workspace centre, mm.
+    pub used_error_at_centre_mm: f64,
+    /// The recorded pairs.
+    pub pairs: Vec<RegistrationPair>,
+}
+
+/// The gantry controller's own counters at the end.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct GantryReport {
+    /// Tip references it received.
+    pub commands_received: u64,
+    /// Holds for lack of commands.
+    pub link_timeouts: u64,
+    /// Holding at the end.
+    pub holding_at_end: bool,
+}
+
+/// What happened after every camera was killed (`--kill-cameras-at-s`).
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct VisionLossReport {
+    /// When, s into the loop.
+    pub at_s: f64,
+    /// Loop ticks after it on which the controller held.
+    pub hold_ticks: u64,
+    /// Ticks after it, for comparison.
+    pub ticks: u64,
+    /// Commands computed from measurements later than the age bound after the loss
+    /// (there can be none: no camera is left to expose one).
+    pub commands_after_age_bound: u64,
+    /// Largest true tip displacement from where it was 0.5 s after the loss, mm.
+    pub tip_drift_mm: f64,
+}
+
+/// Fusion counters of the session.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct FusionCounters {
+    /// Frame sets fused.
+    pub sets: u64,
+    /// Sets with every camera.
+    pub complete: u64,
+    /// Sets with some camera missing.
+    pub partial: u64,
+    /// Sets dropped (< 2 cameras).
+    pub dropped: u64,
+}
+
+/// The experiment's summary (`--summary FILE.json`; keys in `docs/SERVO.md`).
+#[derive(Debug, Clone, Serialize)]
+pub struct CartesianSummary {
+    /// `open` or `closed`.
+    pub mode: Mode,
+    /// `static` or `circle`.
+    pub target: TargetKind,
+    /// Seconds of the loop.
+    pub seconds: f64,
+    /// Cameras.
+    pub cameras: usize,
+    /// Camera trigger rate, Hz.
+    pub camera_rate_hz: f64,
+    /// RMS true tracking error after the settling window, mm.
+    pub rms_tracking_error_mm: f64,
+    /// Largest true tracking error after the settling window, mm.
+    pub max_tracking_error_mm: f64,
+    /// Mean true tracking error over the last 2 s, mm.
+    pub steady_state_error_mm: f64,
+    /// First time from which the true error stays within the band, s (null: never).
+    pub settling_time_s: Option<f64>,
+    /// The settling window, s.
+    pub settle_window_s: f64,
+    /// The settling band, mm.
+    pub settle_band_mm: f64,
+    /// True tracking error statistics after the settling window.
+    pub tracking_error_mm: ErrorStats,
+    /// Vision-measured `|target − tip|` after the settling window.
+    pub vision_error_mm: ErrorStats,
+    /// Loop ticks per second.
+    pub loop_hz: f64,
+    /// 99th percentile of the loop's wake-up lateness, µs.
+    pub loop_jitter_us_p99: f64,
+    /// Largest wake-up lateness, µs.
+    pub loop_jitter_us_max: f64,
+    /// Loop ticks run.
+    pub loop_ticks: u64,
+    /// Ticks skipped by overruns.
+    pub loop_skipped_ticks: u64,
+    /// Hold ticks plus ticks on which a command limit bit.
+    pub safety_events: u64,
+    /// The safety breakdown.
+    pub safety: SafetyReport,
+    /// RMS residual of the registration fit, mm.
+    pub registration_residual_mm: f64,
+    /// The registration.
+    pub registration: RegistrationSummary,
+    /// Mid-exposure of the measurement → command sent, µs.
+    pub latency_exposure_to_command_us: Percentiles,
+    /// References computed from fresh measurements and sent.
+    pub commands_sent: u64,
+    /// Hold references sent.
+    pub holds_sent: u64,
+    /// The gantry controller's counters.
+    pub gantry: GantryReport,
+    /// After the injected vision loss, if any.
+    pub vision_loss: Option<VisionLossReport>,
+    /// Fusion counters.
+    pub fusion: FusionCounters,
+    /// Capture-process restarts per camera.
+    pub capture_restarts: Vec<u32>,
+    /// Files of the session left in /dev/shm.
+    pub shm_leftovers: usize,
+    /// The per-tick record (for the plot; not serialised).
+    #[serde(skip)]
+    pub samples: Vec<Sample>,
+}
+
+/// The live rig the registration routine drives.
+struct LiveRig<'a> {
+    session: &'a mut Session,
+    link: &'a mut SimLink<Reference>,
+    runner: &'a mut LoopRunner<SystemClock>,
+    reader: &'a mut VisionReader,
+    world: &'a mut SimWorldMessage,
+    tool_offset_m: Vector3<f64>,
+    encoder_tip: Option<Vector3<f64>>,
+}
+
+impl LiveRig<'_> {
+    /// The gantry's reported encoder-FK tip from the newest world state. The sim has no
+    /// separate robot-status channel; these are the controller's encoder readings (counts
+    /// × resolution), never the true axis positions.
+    fn refresh_encoders(&mut self) -> Result<(), crate::sim::SimError> {
+        if self.session.world().latest(self.world)? {
+            if let Some(g) = self.world.entities().get(GANTRY_ENTITY as usize) {
+                let e = &g.extra[EXTRA_ENCODER_M..EXTRA_ENCODER_M + 3];
+                self.encoder_tip = Some(Vector3::new(e[0], e[1], e[2]) + self.tool_offset_m);
+            }
+        }
+        Ok(())
+    }
+}
+
+impl RegistrationRig for LiveRig<'_> {
+    fn tick(&mut self, reference: &Reference) -> Result<RigTick, RegistrationError> {
+        let rig = |e: &dyn std::fmt::Display| RegistrationError::Rig(e.to_string());
+        let t = self.runner.wait_next();
+        self.session.poll().map_err(|e| rig(&e))?;
+        self.link.send(reference).map_err(|e| rig(&e))?;
+        let vision = match self.session.tracks().latest().map_err(|e| rig(&e))? {
+            Some(msg) => {
+                let s = self.reader.read(&msg);
+                s.tip.map(|p| (s.exposure_ns, p))
+            }
+            None => None,
+        };
+        self.refresh_encoders().map_err(|e| rig(&e))?;
+        Ok(RigTick {
+            now_ns: t.now_ns,
+            vision_tip_world: vision,
+            encoder_tip_robot: self.encoder_tip,
+        })
+    }
+}
+
+fn percentiles(h: &Histogram<u64>) -> Percentiles {
+    if h.is_empty() {
+        return Percentiles::default();
+    }
+    Percentiles {
+        p50: h.value_at_quantile(0.5) as f64,
+        p99: h.value_at_quantile(0.99) as f64,
+        p999: h.value_at_quantile(0.999) as f64,
+        max: h.max() as f64,
+        count: h.len(),
+    }
+}
+
+/// Everything measured inside the session (the session is shut down by the caller).
+struct Measured {
+    registration: RegistrationSummary,
+    samples: Vec<Sample>,
+    safety: SafetyReport,
+    loop_hz: f64,
+    jitter_p99_us: f64,
+    jitter_max_us: f64,
+    ticks: u64,
+    skipped: u64,
+    latency: Percentiles,
+    commands: u64,
+    holds: u64,
+    gantry: GantryReport,
+    vision_loss: Option<VisionLossReport>,
+}
+
+fn experiment(
+    session: &mut Session,
+    opts: &CartesianOptions,
+    layout: &Layout,
+) -> Result<Measured, CartesianError> {
+    let mut link = SimLink::<Reference>::create(session.node(), session.rig_name(), GANTRY_ENTITY)?;
+    let mut runner = LoopRunner::new(
+        SystemClock,
+        LoopConfig {
+            rate_hz: LOOP_RATE_HZ,
+        },
+    )?;
+    let period_s = runner.period_s();
+    let mut reader = VisionReader::new(layout.tool_model());
+    let mut world = Box::<SimWorldMessage>::default();
+    let tool_offset = Vector3::from(layout.gantry.tool_offset_m);
+
+    // 1. Registration.
+    let plan = RegistrationPlan {
+        points: opts.registration_points,
+        ..RegistrationPlan::around(layout.centre_robot_m())
+    };
+    let mut rig = LiveRig {
+        session,
+        link: &mut link,
+        runner: &mut runner,
+        reader: &mut reader,
+        world: &mut world,
+        tool_offset_m: tool_offset,
+        encoder_tip: None,
+    };
+    let reg = registration::run(&mut rig, &plan, period_s)?;
+    let truth = layout.true_robot_from_world();
+    let centre_world = truth.world_point(&layout.centre_robot_m());
+    let (axis, dir) = perturbation_directions();
+    let used: RobotFromWorld =
+        if opts.registration_error_deg > 0.0 || opts.registration_error_mm > 0.0 {
+            reg.transform.perturbed(
+                &axis,
+                opts.registration_error_deg.to_radians(),
+                &(dir * opts.registration_error_mm * 1e-3),
+                &reg.centroid_world_m,
+            )
+        } else {
+            reg.transform
+        };
+    let registration = RegistrationSummary {
+        points: reg.pairs.len(),
+        residual_rms_mm: reg.rms_m * 1e3,
+        duration_s: reg.duration_s,
+        estimate_rotation_error_deg: reg.transform.rotation_error_rad(&truth).to_degrees(),
+        estimate_error_at_centre_mm: reg.transform.error_at_m(&truth, &centre_world) * 1e3,
+        applied_rotation_deg: opts.registration_error_deg,
+        applied_translation_mm: opts.registration_error_mm,
+        applied_axis: [axis.x, axis.y, axis.z],
+        used_rotation_error_deg: used.rotation_error_rad(&truth).to_degrees(),
+        used_error_at_centre_mm: used.error_at_m(&truth, &centre_world) * 1e3,
+        pairs: reg.pairs.clone(),
+    };
+    tracing::info!(
+        residual_mm = registration.residual_rms_mm,
+        rotation_error_deg = registration.estimate_rotation_error_deg,
+        used_error_at_centre_mm = registration.used_error_at_centre_mm,
+        "registration done"
+    );
+    let hold_at = Reference {
+        position_m: plan
+            .targets_robot_m()
+            .last()
+            .copied()
+            .unwrap_or_else(|| layout.centre_robot_m()),
+        velocity_m_s: Vector3::zeros(),
+    };
+
+    // 2. Acquire target and tool while holding at the last registration point.
+    let mut estimator = TargetEstimator::new();
+    let mut tip: Option<RawMeasurement> = None;
+    let acquire_ticks = (ACQUIRE_TIMEOUT_S / period_s).ceil() as u64;
+    let mut acquired = false;
+    for _ in 0..acquire_ticks {
+        runner.wait_next();
+        session.poll()?;
+        link.send(&hold_at)?;
+        if let Some(msg) = session.tracks().latest()? {
+            let s = reader.read(&msg);
+            if let Some((_, p)) = s.target {
+                estimator.push(s.exposure_ns, p);
+            }
+            if let Some(p) = s.tip {
+                tip = Some(measurement(s.exposure_ns, p));
+            }
+        }
+        if estimator.estimate().is_some() && tip.is_some() {
+            acquired = true;
+            break;
+        }
+    }
+    if !acquired {
+        return Err(CartesianError::NotAcquired {
+            target: estimator.estimate().is_some(),
+            tool: tip.is_some(),
+            timeout_s: ACQUIRE_TIMEOUT_S,
+        });
+    }
+
+    // 3. The loop.
+    let max_age_ns = MAX_AGE_FRAMES * session.period_ns();
+    let (lo, hi) = layout.workspace_robot_m();
+    let mut controller =
+        CartesianController::new(ControllerConfig::new(opts.mode, lo, hi, max_age_ns), used)?;
+    controller.set_last_reference(hold_at);
+    let ticks = (opts.seconds * LOOP_RATE_HZ).round() as u64;
+    let mut samples = Vec::with_capacity(ticks as usize + 1);
+    let mut latency = Histogram::<u64>::new_with_bounds(1, 10_000_000, 3).map_err(|e| {
+        CartesianError::Output {
+            path: "(latency histogram)".into(),
+            reason: e.to_string(),
+        }
+    })?;
+    let mut runner = LoopRunner::new(
+        SystemClock,
+        LoopConfig {
+            rate_hz: LOOP_RATE_HZ,
+        },
+    )?;
+    let (mut commands, mut holds) = (0u64, 0u64);
+    let mut killed_at_ns = None;
+    let mut commands_after_bound = 0u64;
+    let mut first_ns = None;
+    let mut truth_target = Vector3::repeat(f64::NAN);
+    let mut truth_tip = Vector3::repeat(f64::NAN);
+    let mut last_ns = 0;
+    for _ in 0..ticks {
+        let t = runner.wait_next();
+        let start = *first_ns.get_or_insert(t.now_ns);
+        last_ns = t.now_ns;
+        let t_s = (t.now_ns - start) as f64 * 1e-9;
+        session.poll()?;
+        if let Some(at) = opts.kill_cameras_at_s {
+            if killed_at_ns.is_none() && t_s >= at {
+                for i in 0..opts.cameras {
+                    session.kill_camera(i)?;
+                }
+                killed_at_ns = Some(t.now_ns);
+                tracing::warn!(at_s = t_s, "fault injection: every camera killed");
+            }
+        }
+        let mut vision_error = f64::NAN;
+        if let Some(msg) = session.tracks().latest()? {
+            let s = reader.read(&msg);
+            if let Some((_, p)) = s.target {
+                estimator.push(s.exposure_ns, p);
+            }
+            if let Some(p) = s.tip {
+                tip = Some(measurement(s.exposure_ns, p));
+            }
+            if let (Some((_, p)), Some(q)) = (s.target, s.tip) {
+                vision_error = (p - q).norm();
+            }
+        }
+        let now = capture::clock::monotonic_ns();
+        let dt = period_s * (1 + t.skipped) as f64;
+        let target = estimator.estimate();
+        let out = controller.step(now, dt, target.as_ref(), tip.as_ref());
+        match out.action {
+            Action::Command(r) => {
+                link.send(&r)?;
+                commands += 1;
+                let sent = capture::clock::monotonic_ns();
+                if let Some(stamp) = out.measurement_stamp_ns {
+                    let _ =
+                        latency.record((sent.saturating_sub(stamp) / 1000).clamp(1, 10_000_000));
+                }
+                if killed_at_ns.is_some_and(|k| now > k + max_age_ns) {
+                    commands_after_bound += 1;
+                }
+            }
+            Action::Hold(r) => {
+                link.send(&r)?;
+                holds += 1;
+            }
+            Action::Idle => {}
+        }
+        if session.world().latest(&mut world)? {
+            let e = world.entities();
+            if let (Some(a), Some(b)) =
+                (e.get(TARGET_ENTITY as usize), e.get(GANTRY_ENTITY as usize))
+            {
+                truth_target = Vector3::from(a.position_m);
+                truth_tip = Vector3::from(b.position_m);
+            }
+        }
+        samples.push(Sample {
+            t_s,
+            target_m: truth_target,
+            tip_m: truth_tip,
+            vision_error_m: vision_error,
+            held: matches!(out.action, Action::Hold(_) | Action::Idle),
+        });
+    }
+    let elapsed_s = last_ns.saturating_sub(first_ns.unwrap_or(last_ns)) as f64 * 1e-9;
+    let stats = runner.stats();
+    let g = world
+        .entities()
+        .get(GANTRY_ENTITY as usize)
+        .map(|g| g.extra)
+        .unwrap_or_default();
+    let vision_loss = killed_at_ns.zip(first_ns).map(|(k, start)| {
+        let at_s = (k - start) as f64 * 1e-9;
+        let after: Vec<&Sample> = samples.iter().filter(|s| s.t_s >= at_s).collect();
+        let settle = samples
+            .iter()
+            .find(|s| s.t_s >= at_s + 0.5)
+            .map(|s| s.tip_m);
+        let drift = settle.map_or(f64::NAN, |p0| {
+            samples
+                .iter()
+                .filter(|s| s.t_s >= at_s + 0.5)
+                .map(|s| (s.tip_m - p0).norm())
+                .fold(0.0, f64::max)
+        });
+        VisionLossReport {
+            at_s,
+            hold_ticks: after.iter().filter(|s| s.held).count() as u64,
+            ticks: after.len() as u64,
+            commands_after_age_bound: commands_after_bound,
+            tip_drift_mm: drift * 1e3,
+        }
+    });
+    Ok(Measured {
+        registration,
+        safety: controller.safety(),
+        loop_hz: if elapsed_s > 0.0 {
+            (samples.len().saturating_sub(1)) as f64 / elapsed_s
+        } else {
+            0.0
+        },
+        jitter_p99_us: stats.lateness_quantile_ns(0.99) as f64 * 1e-3,
+        jitter_max_us: stats.max_lateness_ns() as f64 * 1e-3,
+        ticks: stats.ticks(),
+        skipped: stats.skipped(),
+        samples,
+        latency: percentiles(&latency),
+        commands,
+        holds,
+        gantry: GantryReport {
+            commands_received: g[EXTRA_COMMANDS] as u64,
+            link_timeouts: g[EXTRA_LINK_TIMEOUTS] as u64,
+            holding_at_end: g[EXTRA_HOLDING] != 0.0,
+        },
+        vision_loss,
+    })
+}
+
+fn measurement(stamp_ns: u64, p: Vector3<f64>) -> RawMeasurement {
+    RawMeasurement {
+        stamp_ns,
+        position_m: p,
+        velocity_m_s: Vector3::zeros(),
+        yaw_rad: 0.0,
+    }
+}
+
+/// Runs the experiment (see [`super`]): starts the session, registers, runs the loop,
+/// shuts everything down, writes `--summary`/`--svg` if asked and returns the summary.
+pub fn run_cartesian(opts: &CartesianOptions) -> Result<CartesianSummary, CartesianError> {
+    opts.validate()?;
+    let layout = Layout::new(opts.target);
+    let spec = SessionSpec {
+        name: RIG_NAME.into(),
+        cameras: opts.cameras,
+        rate_hz: opts.camera_rate_hz,
+        sim: layout.sim(),
+        rigid_bodies: vec![layout.tool_body()],
+        exe: opts.exe.clone(),
+        rig_dir: opts.rig_dir.clone(),
+        noise_sigma: CAMERA_NOISE_SIGMA,
+        distractors: 0,
+    };
+    let mut session = Session::start(&spec)?;
+    let measured = experiment(&mut session, opts, &layout);
+    // Shut down whatever happened; the experiment's error comes first.
+    let report = session.shutdown();
+    let m = measured?;
+    let report = report?;
+    let f = report::figures(&m.samples, opts.settle_window_s, opts.settle_band_mm * 1e-3);
+    let summary = CartesianSummary {
+        mode: opts.mode,
+        target: opts.target,
+        seconds: opts.seconds,
+        cameras: opts.cameras,
+        camera_rate_hz: opts.camera_rate_hz,
+        rms_tracking_error_mm: f.after_window.rms_mm,
+        max_tracking_error_mm: f.after_window.max_mm,
+        steady_state_error_mm: f.steady_state_error_mm,
+        settling_time_s: f.settling_time_s,
+        settle_window_s: opts.settle_window_s,
+        settle_band_mm: opts.settle_band_mm,
+        tracking_error_mm: f.after_window,
+        vision_error_mm: f.vision_after_window,
+        loop_hz: m.loop_hz,
+        loop_jitter_us_p99: m.jitter_p99_us,
+        loop_jitter_us_max: m.jitter_max_us,
+        loop_ticks: m.ticks,
+        loop_skipped_ticks: m.skipped,
+        safety_events: m.safety.events(),
+        safety: m.safety,
+        registration_residual_mm: m.registration.residual_rms_mm,
+        registration: m.registration,
+        latency_exposure_to_command_us: m.latency,
+        commands_sent: m.commands,
+        holds_sent: m.holds,
+        gantry: m.gantry,
+        vision_loss: m.vision_loss,
+        fusion: FusionCounters {
+            sets: report.fusion.sets,
+            complete: report.fusion.assembly.complete,
+            partial: report.fusion.assembly.partial,
+            dropped: report.fusion.assembly.dropped,
+        },
+        capture_restarts: report.capture_restarts,
+        shm_leftovers: report.shm_leftovers,
+        samples: m.samples,
+    };
+    if let Some(path) = &opts.summary {
+        write_json(path, &summary)?;
+    }
+    if let Some(path) = &opts.svg {
+        let title = format!(
+            "ocellus servo cartesian: {} loop, {} target, registration error {}° / {} mm",
+            opts.mode.name(),
+            match opts.target {
+                TargetKind::Static => "static",
+                TargetKind::Circle => "circle",
+            },
+            opts.registration_error_deg,
+            opts.registration_error_mm
+        );
+        report::figure(&title, &summary.samples)
+            .save(path)
+            .map_err(|e| CartesianError::Output {
+                path: e.path,
+                reason: e.reason,
+            })?;
+    }
+    Ok(summary)
+}

@@ -1,0 +1,221 @@
+//! The experiment's figures from its time series: tracking error against the sim
+//! world's truth, settling, steady state, the vision-measured error, and the SVG plot.
+//!
+//! Definitions (also in `docs/SERVO.md`):
+//! - **tracking error** `|tip − target|` of the world's truth, both from the same world
+//!   state (the instant the loop tick read it);
+//! - **RMS tracking error**: over the samples at or after the settling window
+//!   (`settle_window_s` from the loop's start, the same for both modes);
+//! - **steady-state error**: mean tracking error over the last [`STEADY_STATE_S`];
+//! - **settling time**: the first time from which the tracking error stays within the
+//!   band (`settle_band_mm`) to the end of the run; `None` if it never does.
+
+use nalgebra::Vector3;
+use serde::Serialize;
+
+use crate::servo::plot::{Figure, Line, Panel};
+
+/// The steady-state window at the end of a run, s.
+pub const STEADY_STATE_S: f64 = 2.0;
+
+/// One loop tick's record.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Sample {
+    /// Seconds since the loop started.
+    pub t_s: f64,
+    /// True target, world, m (NaN before the world was heard).
+    pub target_m: Vector3<f64>,
+    /// True tip, world, m.
+    pub tip_m: Vector3<f64>,
+    /// Vision-measured `|target − tip|`, m (NaN when either was not measured).
+    pub vision_error_m: f64,
+    /// Whether the controller held (watchdog) this tick.
+    pub held: bool,
+}
+
+impl Sample {
+    /// The true tracking error, m.
+    pub fn error_m(&self) -> f64 {
+        (self.tip_m - self.target_m).norm()
+    }
+}
+
+/// Error statistics, mm.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
+pub struct ErrorStats {
+    /// RMS.
+    pub rms_mm: f64,
+    /// Mean.
+    pub mean_mm: f64,
+    /// 95th percentile.
+    pub p95_mm: f64,
+    /// Largest.
+    pub max_mm: f64,
+    /// Samples.
+    pub samples: usize,
+}
+
+impl ErrorStats {
+    /// Statistics of the finite values in `errors_m`.
+    pub fn of(errors_m: impl Iterator<Item = f64>) -> Self {
+        let mut v: Vec<f64> = errors_m
+            .filter(|e| e.is_finite())
+            .map(|e| e * 1e3)
+            .collect();
+        if v.is_empty() {
+            return ErrorStats::default();
+        }
+        v.sort_by(f64::total_cmp);
+        let n = v.len();
+        let p95 = v[((0.95 * n as f64).ceil() as usize).clamp(1, n) - 1];
+        ErrorStats {
+            rms_mm: (v.iter().map(|e| e * e).sum::<f64>() / n as f64).sqrt(),
+            mean_mm: v.iter().sum::<f64>() / n as f64,
+            p95_mm: p95,
+            max_mm: v[n - 1],
+            samples: n,
+        }
+    }
+}
+
+/// The tracking figures of a run.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct TrackingFigures {
+    /// True tracking error after the settling window.
+    pub after_window: ErrorStats,
+    /// Mean true tracking error over the last [`STEADY_STATE_S`], mm.
+    pub steady_state_error_mm: f64,
+    /// Settling time, s (see the module docs).
+    pub settling_time_s: Option<f64>,
+    /// Vision-measured error after the settling window.
+    pub vision_after_window: ErrorStats,
+}
+
+/// Computes the figures (see the module docs for the definitions).
+pub fn figures(samples: &[Sample], settle_window_s: f64, settle_band_m: f64) -> TrackingFigures {
+    let valid = |s: &&Sample| s.error_m().is_finite();
+    let after = || {
+        samples
+            .iter()
+            .filter(valid)
+            .filter(|s| s.t_s >= settle_window_s)
+    };
+    let end = samples
+        .iter()
+        .filter(valid)
+        .map(|s| s.t_s)
+        .fold(f64::NAN, f64::max);
+    let steady = ErrorStats::of(
+        samples
+            .iter()
+            .filter(valid)
+            .filter(|s| s.t_s >= end - STEADY_STATE_S)
+            .map(Sample::error_m),
+    );
+    // Walk back from the end while within the band (a run that ends outside it never
+    // settled).
+    let mut settling = None;
+    for s in samples.iter().filter(valid).rev() {
+        if s.error_m() > settle_band_m {
+            break;
+        }
+        settling = Some(s.t_s);
+    }
+    TrackingFigures {
+        after_window: ErrorStats::of(after().map(Sample::error_m)),
+        steady_state_error_mm: steady.mean_mm,
+        settling_time_s: settling,
+        vision_after_window: ErrorStats::of(after().map(|s| s.vision_error_m)),
+    }
+}
+
+/// The plot: target and tip x and y (world, mm) and the error magnitudes against time.
+pub fn figure(title: &str, samples: &[Sample]) -> Figure {
+    let series = |f: &dyn Fn(&Sample) -> f64| -> Vec<(f64, f64)> {
+        samples.iter().map(|s| (s.t_s, f(s))).collect()
+    };
+    let axis = |k: usize, name: &str| Panel {
+        title: String::new(),
+        y_label: format!("{name} (world)"),
+        y_unit: "mm".into(),
+        lines: vec![
+            Line::new("target (truth)", series(&|s| s.target_m[k] * 1e3)),
+            Line::new("tip (truth)", series(&|s| s.tip_m[k] * 1e3)),
+        ],
+    };
+    Figure {
+        title: title.to_owned(),
+        x_label: "time".into(),
+        x_unit: "s".into(),
+        panels: vec![
+            axis(0, "x"),
+            axis(1, "y"),
+            Panel {
+                title: String::new(),
+                y_label: "|tip − target|".into(),
+                y_unit: "mm".into(),
+                lines: vec![
+                    Line::new("truth", series(&|s| s.error_m() * 1e3)),
+                    Line::new("vision", series(&|s| s.vision_error_m * 1e3)),
+                ],
+            },
+        ],
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sample(t_s: f64, err_m: f64) -> Sample {
+        Sample {
+            t_s,
+            target_m: Vector3::new(0.0, 0.0, 1.0),
+            tip_m: Vector3::new(err_m, 0.0, 1.0),
+            vision_error_m: err_m + 1e-4,
+            held: false,
+        }
+    }
+
+    #[test]
+    fn hand_computed_figures() {
+        // 10 s at 1 Hz: error 10 mm for t < 3, then 3 mm at t = 3, then 0.5 mm; a 2 mm
+        // blip at t = 5.
+        let s: Vec<Sample> = (0..=10)
+            .map(|i| {
+                let t = i as f64;
+                let e = match i {
+                    0..=2 => 0.010,
+                    3 => 0.003,
+                    5 => 0.002,
+                    _ => 0.0005,
+                };
+                sample(t, e)
+            })
+            .collect();
+        let f = figures(&s, 4.0, 0.001);
+        assert_eq!(f.settling_time_s, Some(6.0));
+        // After t ≥ 4: 4 → 0.5, 5 → 2, 6..10 → 0.5 (7 samples).
+        assert_eq!(f.after_window.samples, 7);
+        let rms = ((6.0 * 0.25 + 4.0) / 7.0f64).sqrt();
+        assert!((f.after_window.rms_mm - rms).abs() < 1e-9);
+        assert!((f.after_window.max_mm - 2.0).abs() < 1e-9);
+        // Last 2 s: t = 8, 9, 10.
+        assert!((f.steady_state_error_mm - 0.5).abs() < 1e-9);
+        assert!((f.vision_after_window.mean_mm - (f.after_window.mean_mm + 0.1)).abs() < 1e-9);
+    }
+
+    #[test]
+    fn never_settling_and_gaps() {
+        let mut s: Vec<Sample> = (0..10).map(|i| sample(i as f64, 0.004)).collect();
+        s[3].target_m.x = f64::NAN;
+        let f = figures(&s, 0.0, 0.001);
+        assert_eq!(f.settling_time_s, None);
+        assert_eq!(f.after_window.samples, 9);
+        assert!((f.after_window.rms_mm - 4.0).abs() < 1e-9);
+        let e = ErrorStats::of([f64::NAN].into_iter());
+        assert_eq!(e.samples, 0);
+        let svg = figure("t", &s).to_svg();
+        assert!(svg.contains("target (truth)") && svg.contains("vision"));
+    }
+}
