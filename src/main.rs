@@ -169,9 +169,10 @@ enum ServoCommand {
         /// Write the summary as JSON to this file.
         #[arg(long)]
         summary: Option<PathBuf>,
-        /// Write the plot (target and tip x, y; error magnitude) as SVG to this file.
+        /// Write the SVG plots here (`{mode}_{target}_error.svg`: target and tip x, y and
+        /// the error against time; `{mode}_{target}_paths.svg`: the paths from above).
         #[arg(long)]
-        svg: Option<PathBuf>,
+        plots: Option<PathBuf>,
         /// Write the generated rig (calibration.toml, rig.toml) here and keep it.
         #[arg(long)]
         rig_dir: Option<PathBuf>,
@@ -280,7 +281,7 @@ fn main() -> Result<()> {
                     settle_band_mm,
                     kill_cameras_at_s,
                     summary,
-                    svg,
+                    plots,
                     rig_dir,
                 },
         } => {
@@ -296,7 +297,7 @@ fn main() -> Result<()> {
             opts.settle_band_mm = settle_band_mm;
             opts.kill_cameras_at_s = kill_cameras_at_s;
             opts.summary = summary;
-            opts.svg = svg;
+            opts.plots = plots;
             opts.rig_dir = rig_dir;
             let s = engine::servo::cartesian::run_cartesian(&opts)
                 .context("ocellus servo cartesian failed")?;
@@ -306,10 +307,7 @@ fn main() -> Result<()> {
             println!(
                 "servo cartesian: {} loop, {} target, {} s, {} cameras at {} Hz",
                 mode.name(),
-                match target {
-                    engine::servo::cartesian::TargetKind::Static => "static",
-                    engine::servo::cartesian::TargetKind::Circle => "circle",
-                },
+                target.name(),
                 s.seconds,
                 s.cameras,
                 s.camera_rate_hz

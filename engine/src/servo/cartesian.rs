@@ -74,6 +74,16 @@ pub enum TargetKind {
     Circle,
 }
 
+impl TargetKind {
+    /// `"static"` or `"circle"`.
+    pub fn name(self) -> &'static str {
+        match self {
+            TargetKind::Static => "static",
+            TargetKind::Circle => "circle",
+        }
+    }
+}
+
 /// What to run.
 #[derive(Debug, Clone)]
 pub struct CartesianOptions {
@@ -101,8 +111,9 @@ pub struct CartesianOptions {
     pub kill_cameras_at_s: Option<f64>,
     /// Write the summary JSON here.
     pub summary: Option<PathBuf>,
-    /// Write the SVG plot here.
-    pub svg: Option<PathBuf>,
+    /// Write the SVG plots into this directory (`{mode}_{target}_error.svg`,
+    /// `{mode}_{target}_paths.svg`); created if missing.
+    pub plots: Option<PathBuf>,
     /// The `ocellus` executable.
     pub exe: PathBuf,
     /// Keep the generated rig here.
@@ -126,7 +137,7 @@ impl CartesianOptions {
             settle_band_mm: 1.0,
             kill_cameras_at_s: None,
             summary: None,
-            svg: None,
+            plots: None,
             exe,
             rig_dir: None,
         }

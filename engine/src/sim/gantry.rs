@@ -69,20 +69,23 @@ pub const EXTRA_LINK_TIMEOUTS: usize = 10;
 pub const EXTRA_HOLDING: usize = 11;
 
 /// The default tool plate, plate frame, m: four markers on posts of different heights
-/// (2.3–5 cm), 6.1–9.9 cm apart, no two triangles of them alike within 4.4 mm (the
+/// (5.8–12.5 cm), 15–25 cm apart, no two triangles of them alike within 11 mm (the
 /// tracker's distance tolerance is 3 mm), so a partial view is still labelled
-/// unambiguously.
+/// unambiguously. The size is set by the cameras: at the demo rig's ~2.9 m a 12.5 mm
+/// marker is a ~4.5 px blob, and a plate 2.5× smaller put pairs of markers 2–4 px apart
+/// in some views, where their blobs merged and the plate was never posed; at this size
+/// at least two cameras see every marker of plate and target ≥ 6.7 px apart anywhere in
+/// the reach.
 pub const DEFAULT_PLATE_MARKERS_M: [[f64; 3]; 4] = [
-    [-0.031, -0.039, 0.050],
-    [0.027, 0.036, 0.023],
-    [0.040, -0.023, 0.027],
-    [-0.037, 0.024, 0.043],
+    [-0.0775, -0.0975, 0.125],
+    [0.0675, 0.090, 0.0575],
+    [0.100, -0.0575, 0.0675],
+    [-0.0925, 0.060, 0.1075],
 ];
 
-/// The default tip in the plate frame, m: a 10 cm pointer below the plate, so a target
-/// marker the tip touches stays ≥ 12 cm from every plate marker (further than any two
-/// plate markers are apart: the target cannot be mistaken for one).
-pub const DEFAULT_TIP_IN_PLATE_M: [f64; 3] = [0.0, 0.0, -0.10];
+/// The default tip in the plate frame, m: a 12 cm pointer below the plate, so a target
+/// marker the tip touches stays ≥ 21 cm from every plate marker.
+pub const DEFAULT_TIP_IN_PLATE_M: [f64; 3] = [0.0, 0.0, -0.12];
 
 /// A gantry in the sim world (`[[sim.entities]] kind = "gantry"`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

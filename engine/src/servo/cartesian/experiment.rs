@@ -533,7 +533,7 @@ fn measurement(stamp_ns: u64, p: Vector3<f64>) -> RawMeasurement {
 }
 
 /// Runs the experiment (see [`super`]): starts the session, registers, runs the loop,
-/// shuts everything down, writes `--summary`/`--svg` if asked and returns the summary.
+/// shuts everything down, writes `--summary`/`--plots` if asked and returns the summary.
 pub fn run_cartesian(opts: &CartesianOptions) -> Result<CartesianSummary, CartesianError> {
     opts.validate()?;
     let layout = Layout::new(opts.target);
@@ -596,23 +596,25 @@ pub fn run_cartesian(opts: &CartesianOptions) -> Result<CartesianSummary, Cartes
     if let Some(path) = &opts.summary {
         write_json(path, &summary)?;
     }
-    if let Some(path) = &opts.svg {
+    if let Some(dir) = &opts.plots {
+        let out =
+            |path: std::path::PathBuf, reason: String| CartesianError::Output { path, reason };
+        std::fs::create_dir_all(dir).map_err(|e| out(dir.clone(), e.to_string()))?;
         let title = format!(
             "ocellus servo cartesian: {} loop, {} target, registration error {}° / {} mm",
             opts.mode.name(),
-            match opts.target {
-                TargetKind::Static => "static",
-                TargetKind::Circle => "circle",
-            },
+            opts.target.name(),
             opts.registration_error_deg,
             opts.registration_error_mm
         );
-        report::figure(&title, &summary.samples)
-            .save(path)
-            .map_err(|e| CartesianError::Output {
-                path: e.path,
-                reason: e.reason,
-            })?;
+        let stem = format!("{}_{}", opts.mode.name(), opts.target.name());
+        for (name, fig) in [
+            ("error", report::figure(&title, &summary.samples)),
+            ("paths", report::paths_figure(&title, &summary.samples)),
+        ] {
+            fig.save(&dir.join(format!("{stem}_{name}.svg")))
+                .map_err(|e| out(e.path, e.reason))?;
+        }
     }
     Ok(summary)
 }

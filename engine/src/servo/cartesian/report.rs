@@ -163,6 +163,33 @@ pub fn figure(title: &str, samples: &[Sample]) -> Figure {
     }
 }
 
+/// The paths seen from above: target and tip, world y against world x, mm.
+pub fn paths_figure(title: &str, samples: &[Sample]) -> Figure {
+    let path = |f: &dyn Fn(&Sample) -> Vector3<f64>| -> Vec<(f64, f64)> {
+        samples
+            .iter()
+            .map(|s| {
+                let p = f(s);
+                (p.x * 1e3, p.y * 1e3)
+            })
+            .collect()
+    };
+    Figure {
+        title: title.to_owned(),
+        x_label: "x (world)".into(),
+        x_unit: "mm".into(),
+        panels: vec![Panel {
+            title: "paths seen from above".into(),
+            y_label: "y (world)".into(),
+            y_unit: "mm".into(),
+            lines: vec![
+                Line::new("target (truth)", path(&|s| s.target_m)),
+                Line::new("tip (truth)", path(&|s| s.tip_m)),
+            ],
+        }],
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -217,5 +244,7 @@ mod tests {
         assert_eq!(e.samples, 0);
         let svg = figure("t", &s).to_svg();
         assert!(svg.contains("target (truth)") && svg.contains("vision"));
+        let paths = paths_figure("p", &s).to_svg();
+        assert!(paths.contains("x (world) [mm]") && paths.contains("tip (truth)"));
     }
 }
