@@ -1,0 +1,94 @@
+//! `ocellus servo cartesian` through the real pipeline (sim world → capture processes →
+//! fusion → servo → gantry): short open- and closed-loop runs on a static target with a
+//! deliberately wrong registration (1° and 5 mm). Closed loop must remove most of the
+//! registration error, open loop keeps it. Thresholds are loose (a loaded 2-core VM);
+//! the measured figures are in `docs/SERVO.md`.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
+use std::process::Command;
+
+fn run(mode: &str, dir: &std::path::Path) -> serde_json::Value {
+    let summary = dir.join(format!("{mode}.json"));
+    let out = Command::new(env!("CARGO_BIN_EXE_ocellus"))
+        .args([
+            "servo",
+            "cartesian",
+            "--mode",
+            mode,
+            "--target",
+            "static",
+            "--seconds",
+            "8",
+            "--cameras",
+            "3",
+            "--camera-rate-hz",
+            "50",
+            "--registration-error-deg",
+            "1",
+            "--registration-error-mm",
+            "5",
+            "--summary",
+        ])
+        .arg(&summary)
+        .arg("--plots")
+        .arg(dir.join("plots"))
+        .env("RUST_LOG", "warn")
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{mode}: {}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let s: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&summary).unwrap()).unwrap();
+    for key in [
+        "rms_tracking_error_mm",
+        "steady_state_error_mm",
+        "settling_time_s",
+        "loop_hz",
+        "loop_jitter_us_p99",
+        "safety_events",
+    ] {
+        assert!(s.get(key).is_some(), "{mode}: summary lacks {key}: {s}");
+    }
+    for plot in ["error", "paths"] {
+        let svg =
+            std::fs::read_to_string(dir.join(format!("plots/{mode}_static_{plot}.svg"))).unwrap();
+        assert!(svg.contains("<polyline"), "{mode} {plot} plot has no line");
+    }
+    assert_eq!(s["shm_leftovers"], 0, "{mode}: {s}");
+    s
+}
+
+#[test]
+fn closed_loop_removes_the_registration_error_that_open_loop_keeps() {
+    let dir = tempfile::tempdir().unwrap();
+    let open = run("open", dir.path());
+    let closed = run("closed", dir.path());
+    let f = |s: &serde_json::Value, k: &str| s[k].as_f64().unwrap();
+    // The registration in use is ~5 mm off at the target: open loop inherits it.
+    let reg = f(&open["registration"], "used_error_at_centre_mm");
+    assert!(
+        (4.0..7.0).contains(&reg),
+        "registration error in use {reg} mm"
+    );
+    let (o, c) = (
+        f(&open, "steady_state_error_mm"),
+        f(&closed, "steady_state_error_mm"),
+    );
+    assert!(
+        o > 3.0,
+        "open-loop steady state {o} mm (the registration error is ~5 mm)"
+    );
+    // The goal is ≤ 1 mm; 2 mm leaves room for a loaded machine.
+    assert!(c < 2.0, "closed-loop steady state {c} mm");
+    assert!(c < 0.5 * o, "closed {c} mm vs open {o} mm");
+    for s in [&open, &closed] {
+        let hz = f(s, "loop_hz");
+        assert!((40.0..60.0).contains(&hz), "loop {hz} Hz");
+        // Every command came from fresh data: after the run the gantry took commands.
+        assert!(s["commands_sent"].as_u64().unwrap() > 100, "{s}");
+    }
+}
