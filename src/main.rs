@@ -146,7 +146,7 @@ enum ServoCommand {
         #[arg(long, default_value_t = 4)]
         cameras: usize,
         /// Camera trigger rate, Hz (the watchdog's age bound is 3 frame periods).
-        #[arg(long, default_value_t = 100.0)]
+        #[arg(long, default_value_t = 50.0)]
         camera_rate_hz: f64,
         /// Deliberate registration rotation error, degrees.
         #[arg(long, default_value_t = 0.0)]

@@ -121,7 +121,7 @@ pub struct CartesianOptions {
 }
 
 impl CartesianOptions {
-    /// The defaults for `mode` and `target`: 20 s, 4 cameras at 100 Hz, no registration
+    /// The defaults for `mode` and `target`: 20 s, 4 cameras at 50 Hz (the servo rate; see docs/SERVO.md), no registration
     /// error, 8 points, 3 s settling window, 1 mm band.
     pub fn new(mode: Mode, target: TargetKind, exe: PathBuf) -> Self {
         CartesianOptions {
@@ -129,7 +129,7 @@ impl CartesianOptions {
             target,
             seconds: 20.0,
             cameras: 4,
-            camera_rate_hz: 100.0,
+            camera_rate_hz: 50.0,
             registration_error_deg: 0.0,
             registration_error_mm: 0.0,
             registration_points: crate::servo::registration::MAX_POINTS,
