@@ -6,6 +6,7 @@
 //! See `docs/SIM.md`.
 
 pub mod link;
+pub mod quadrotor;
 pub mod scene;
 pub mod service;
 pub mod settings;

@@ -40,6 +40,8 @@ fn default_rate_hz() -> f64 {
 pub enum EntitySettings {
     /// A single marker moving on a prescribed path (the servo's target).
     Target(TargetSettings),
+    /// A quadrotor with its autopilot (`engine::sim::quadrotor`).
+    Quadrotor(crate::sim::quadrotor::QuadrotorSettings),
 }
 
 /// A target marker.
@@ -196,6 +198,9 @@ impl SimSettings {
                         .motion()
                         .map_err(|e| (format!("sim.entities[{i}].motion"), e))?;
                 }
+                EntitySettings::Quadrotor(q) => q
+                    .validate()
+                    .map_err(|(f, r)| (format!("sim.entities[{i}].{f}"), r))?,
             }
         }
         Ok(())

@@ -112,6 +112,9 @@ impl SimEntity for TargetEntity {
 pub fn build_entity(s: &EntitySettings, start_ns: u64) -> Result<Box<dyn SimEntity>, SimError> {
     match s {
         EntitySettings::Target(t) => Ok(Box::new(TargetEntity::new(t, start_ns)?)),
+        EntitySettings::Quadrotor(q) => Ok(Box::new(crate::sim::quadrotor::QuadrotorEntity::new(
+            q, start_ns,
+        )?)),
     }
 }
 
