@@ -68,6 +68,12 @@ enum Command {
         #[arg(long)]
         seconds: Option<f64>,
     },
+    /// Servo experiments in the sim world, closed through the whole pipeline
+    /// (docs/SERVO.md, docs/QUADROTOR.md).
+    Servo {
+        #[command(subcommand)]
+        servo: ServoCommand,
+    },
     /// Offline: 2-D marker detection on one image (PNG, JPEG, PGM); writes `x,y,area`.
     Detect {
         /// The image file.
@@ -118,6 +124,54 @@ enum Command {
         /// outside are dropped as ghosts.
         #[arg(long, value_parser = parse_volume)]
         volume: Option<TrackingVolume>,
+    },
+}
+
+#[derive(Debug, Subcommand)]
+enum ServoCommand {
+    /// One or two quadrotors take off from the ground, optionally fly a waypoint tour,
+    /// then hover at 1 m, flown by PX4-style position cascades on the tracked rigid-body
+    /// poses (docs/QUADROTOR.md).
+    Quadrotor {
+        /// Number of cameras (2–4).
+        #[arg(long, default_value_t = 4)]
+        cameras: usize,
+        /// Number of vehicles (1 or 2; vehicle 1 flies stiffer gains than vehicle 0).
+        #[arg(long, default_value_t = 1)]
+        vehicles: usize,
+        /// Seconds of the loop (take-off 3 s + 2 s settling come first).
+        #[arg(long, default_value_t = 20.0)]
+        seconds: f64,
+        /// Camera trigger rate, Hz (the watchdog's age bound is 3 frame periods).
+        #[arg(long, default_value_t = 50.0)]
+        camera_rate_hz: f64,
+        /// A gust of N newtons along +x for 0.5 s on every vehicle.
+        #[arg(long, value_name = "N")]
+        gust: Option<f64>,
+        /// Gust start, seconds of flight (default: 2 s into the hover).
+        #[arg(long)]
+        gust_at_s: Option<f64>,
+        /// Fly a waypoint tour (±0.3 m in y, +0.3 m in z, 0.5 m/s) before hovering.
+        #[arg(long)]
+        waypoints: bool,
+        /// Fault injection: SIGKILL camera 0 this many seconds into the loop.
+        #[arg(long)]
+        kill_camera_at_s: Option<f64>,
+        /// Fault injection: SIGKILL every camera this many seconds into the loop.
+        #[arg(long)]
+        lose_cameras_at_s: Option<f64>,
+        /// Without fresh poses: hover on the last estimate this long, then land, s.
+        #[arg(long, default_value_t = engine::servo::quadrotor::servo::DEFAULT_LAND_AFTER_S)]
+        land_after_s: f64,
+        /// Write the summary as JSON to this file.
+        #[arg(long)]
+        summary: Option<PathBuf>,
+        /// Write the SVG plots (quadrotor_position.svg, quadrotor_error.svg) here.
+        #[arg(long)]
+        plots: Option<PathBuf>,
+        /// Write the generated rig (calibration.toml, rig.toml) here and keep it.
+        #[arg(long)]
+        rig_dir: Option<PathBuf>,
     },
 }
 
@@ -206,6 +260,44 @@ fn main() -> Result<()> {
                 rig_dir,
             })
             .context("ocellus demo failed")?;
+            Ok(())
+        }
+        Command::Servo {
+            servo:
+                ServoCommand::Quadrotor {
+                    cameras,
+                    vehicles,
+                    seconds,
+                    camera_rate_hz,
+                    gust,
+                    gust_at_s,
+                    waypoints,
+                    kill_camera_at_s,
+                    lose_cameras_at_s,
+                    land_after_s,
+                    summary,
+                    plots,
+                    rig_dir,
+                },
+        } => {
+            let exe = std::env::current_exe().context("cannot find the ocellus executable")?;
+            let mut opts = engine::servo::quadrotor::experiment::QuadrotorOptions::new(exe);
+            opts.cameras = cameras;
+            opts.vehicles = vehicles;
+            opts.seconds = seconds;
+            opts.camera_rate_hz = camera_rate_hz;
+            opts.gust_n = gust;
+            opts.gust_at_s = gust_at_s;
+            opts.waypoints = waypoints;
+            opts.kill_camera_at_s = kill_camera_at_s;
+            opts.lose_cameras_at_s = lose_cameras_at_s;
+            opts.land_after_s = land_after_s;
+            opts.summary = summary;
+            opts.plots = plots;
+            opts.rig_dir = rig_dir;
+            let s = engine::servo::quadrotor::experiment::run_quadrotor(&opts)
+                .context("ocellus servo quadrotor failed")?;
+            print_quadrotor_summary(&s);
             Ok(())
         }
         Command::Sim {
@@ -384,5 +476,67 @@ fn main() -> Result<()> {
             );
             Ok(())
         }
+    }
+}
+
+fn print_quadrotor_summary(s: &engine::servo::quadrotor::experiment::QuadrotorSummary) {
+    println!(
+        "servo quadrotor: {} vehicle(s), {} cameras at {} Hz, {} s; loop {:.2} Hz, \
+         jitter p99 {:.0} µs, {} skipped; age bound {:.0} ms",
+        s.vehicles.len(),
+        s.cameras,
+        s.camera_rate_hz,
+        s.seconds,
+        s.loop_hz,
+        s.loop_jitter_us_p99,
+        s.loop_skipped,
+        s.max_age_ms
+    );
+    let opt =
+        |v: Option<f64>, unit: &str| v.map_or_else(|| "-".to_owned(), |v| format!("{v:.2} {unit}"));
+    for v in &s.vehicles {
+        println!(
+            "  vehicle {} ({}): hover RMS {:.2} mm (x {:.2} y {:.2} z {:.2}; max {:.1} mm; \
+             vision sees {:.2} mm; estimate error {:.2} mm RMS) over {} ticks",
+            v.vehicle,
+            v.gains,
+            v.hover_rms_mm,
+            v.hover_rms_xyz_mm[0],
+            v.hover_rms_xyz_mm[1],
+            v.hover_rms_xyz_mm[2],
+            v.hover_max_mm,
+            v.vision_hover_rms_mm,
+            v.estimate_error_rms_mm,
+            v.hover_samples
+        );
+        println!(
+            "    gust: recovery {}, peak {}; tour RMS {}; exposure → command p50 {:.1} ms \
+             p99 {:.1} ms",
+            opt(v.gust_recovery_s, "s"),
+            opt(v.gust_peak_mm, "mm"),
+            opt(v.tour_rms_mm, "mm"),
+            v.latency_exposure_to_command_us.p50 / 1e3,
+            v.latency_exposure_to_command_us.p99 / 1e3
+        );
+        if let Some(k) = &v.kill_camera {
+            println!(
+                "    camera 0 killed at {:.1} s: error RMS {:.2} mm before, {:.2} mm after \
+                 (max {:.1} mm, {} ticks without a fresh command)",
+                k.at_s, k.rms_before_mm, k.rms_after_mm, k.max_after_mm, k.uncommanded_ticks_after
+            );
+        }
+        println!(
+            "    safety events {} (safe entries {}, landings {}, limited {}, autopilot \
+             failsafes {}); landing released at {}; landed {} ({} touchdowns, {:.2} m/s)",
+            v.safety_events,
+            v.safety.safe_entries,
+            v.safety.landings,
+            v.safety.commands_limited,
+            v.safety.autopilot_failsafes,
+            opt(v.released_at_s, "s"),
+            v.landed,
+            v.touchdowns,
+            v.touchdown_speed_m_s
+        );
     }
 }

@@ -1,0 +1,43 @@
+//! The quadrotor experiment (`ocellus servo quadrotor`, `docs/QUADROTOR.md`): one or two
+//! simulated vehicles in the sim world, their marker patterns tracked by the cameras and
+//! fusion as rigid bodies, each flown by its own PX4-style position cascade from the
+//! `control` crate that sends (roll, pitch, yaw rate, thrust) over a [`SimLink`], as the
+//! source experiment's ground computer did over its serial link.
+//!
+//! - [`estimator`]: rigid-body pose → position, velocity, yaw (fresh or not).
+//! - [`plan`]: take-off, optional waypoint tour, hover.
+//! - [`servo`]: one vehicle's loop tick: estimator → watchdog → cascade or safe action.
+//! - [`experiment`]: the session, the 50 Hz loop over all vehicles, fault injection,
+//!   the summary and the plots.
+//!
+//! [`SimLink`]: crate::sim::link::SimLink
+
+pub mod estimator;
+pub mod experiment;
+pub mod plan;
+pub mod servo;
+
+/// Errors of the quadrotor experiment.
+#[derive(Debug, thiserror::Error)]
+pub enum QuadrotorError {
+    /// A bad option or configuration (names the field).
+    #[error("servo quadrotor: {0}")]
+    Config(String),
+    /// A controller or watchdog refused its configuration.
+    #[error("servo quadrotor: {0}")]
+    Control(#[from] control::ControlError),
+    /// The session (sim world, cameras, fusion) failed.
+    #[error(transparent)]
+    Session(#[from] crate::servo::session::SessionError),
+    /// The sim link or world failed.
+    #[error(transparent)]
+    Sim(#[from] crate::sim::SimError),
+    /// Writing the summary or a plot failed.
+    #[error("{path}: {reason}")]
+    Output {
+        /// The file.
+        path: std::path::PathBuf,
+        /// Why.
+        reason: String,
+    },
+}
