@@ -580,6 +580,8 @@ pub fn run_quadrotor(opts: &QuadrotorOptions) -> Result<QuadrotorSummary, Quadro
             start_ns,
         ));
     }
+    // The links' publishers keep the command service open: close them first.
+    drop(links);
     let report = session.shutdown()?;
     let summary = QuadrotorSummary {
         cameras: opts.cameras,
