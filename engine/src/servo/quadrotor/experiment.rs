@@ -835,7 +835,43 @@ fn write_plots(
             },
         ],
     };
-    save(&fig, "quadrotor_error.svg")
+    save(&fig, "quadrotor_error.svg")?;
+    write_samples(&dir.join("quadrotor_samples.csv"), samples)
+}
+
+/// Every loop tick of every vehicle as CSV (truth, estimate, reference; m).
+fn write_samples(path: &Path, samples: &[Vec<Sample>]) -> Result<(), QuadrotorError> {
+    let mut text = String::from(
+        "t_s,vehicle,phase,commanded,truth_x,truth_y,truth_z,est_x,est_y,est_z,ref_x,ref_y,ref_z\n",
+    );
+    for (i, s) in samples.iter().enumerate() {
+        for x in s {
+            let phase = match x.phase {
+                Phase::Takeoff => "takeoff",
+                Phase::Settle => "settle",
+                Phase::Waypoints => "waypoints",
+                Phase::Hover => "hover",
+            };
+            text.push_str(&format!(
+                "{:.4},{i},{phase},{},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5}\n",
+                x.t_s,
+                u8::from(x.commanded),
+                x.truth.x,
+                x.truth.y,
+                x.truth.z,
+                x.estimate.x,
+                x.estimate.y,
+                x.estimate.z,
+                x.reference.x,
+                x.reference.y,
+                x.reference.z
+            ));
+        }
+    }
+    std::fs::write(path, text).map_err(|e| QuadrotorError::Output {
+        path: path.to_owned(),
+        reason: e.to_string(),
+    })
 }
 
 #[cfg(test)]
