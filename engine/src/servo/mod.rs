@@ -3,6 +3,30 @@
 
 pub mod cartesian;
 pub mod plot;
+pub mod quadrotor;
 pub mod registration;
 pub mod session;
 pub mod tracks;
+
+use control::clock::Clock;
+
+/// CLOCK_MONOTONIC as a [`control::clock::Clock`], so the loop's deadlines and the
+/// watchdog's ages are on the same clock as the exposure stamps.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct SystemClock;
+
+impl Clock for SystemClock {
+    fn now_ns(&self) -> u64 {
+        capture::clock::monotonic_ns()
+    }
+
+    fn sleep_until_ns(&self, deadline_ns: u64) {
+        loop {
+            let now = capture::clock::monotonic_ns();
+            if now >= deadline_ns {
+                return;
+            }
+            std::thread::sleep(std::time::Duration::from_nanos(deadline_ns - now));
+        }
+    }
+}

@@ -42,6 +42,8 @@ pub enum EntitySettings {
     Target(TargetSettings),
     /// A Cartesian gantry with its own encoder servo and a tool plate of markers.
     Gantry(crate::sim::gantry::GantrySettings),
+    /// A quadrotor with its autopilot (`engine::sim::quadrotor`).
+    Quadrotor(crate::sim::quadrotor::QuadrotorSettings),
 }
 
 /// A target marker.
@@ -201,6 +203,9 @@ impl SimSettings {
                 EntitySettings::Gantry(g) => g
                     .validate()
                     .map_err(|(field, reason)| (format!("sim.entities[{i}].{field}"), reason))?,
+                EntitySettings::Quadrotor(q) => q
+                    .validate()
+                    .map_err(|(f, r)| (format!("sim.entities[{i}].{f}"), r))?,
             }
         }
         Ok(())

@@ -115,6 +115,9 @@ pub fn build_entity(s: &EntitySettings, start_ns: u64) -> Result<Box<dyn SimEnti
         EntitySettings::Gantry(g) => Ok(Box::new(crate::sim::gantry::GantryEntity::new(
             g, start_ns,
         )?)),
+        EntitySettings::Quadrotor(q) => Ok(Box::new(crate::sim::quadrotor::QuadrotorEntity::new(
+            q, start_ns,
+        )?)),
     }
 }
 

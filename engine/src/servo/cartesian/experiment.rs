@@ -2,7 +2,7 @@
 //! shutdown, summary. The steps are in [`super`]'s docs; the loop body allocates nothing
 //! (the sample buffer is reserved for the whole run).
 
-use control::clock::Clock;
+pub use crate::servo::SystemClock;
 use control::loop_runner::{LoopConfig, LoopRunner};
 use control::trajectory::Reference;
 use control::watchdog::RawMeasurement;
@@ -34,27 +34,6 @@ pub const ACQUIRE_TIMEOUT_S: f64 = 5.0;
 
 /// Grey-level noise of the synthetic cameras (the sim-world test's setting).
 pub const CAMERA_NOISE_SIGMA: f64 = 1.0;
-
-/// CLOCK_MONOTONIC as a [`control::clock::Clock`], so the loop's deadlines and the
-/// watchdog's ages are on the same clock as the exposure stamps.
-#[derive(Debug, Clone, Copy, Default)]
-pub struct SystemClock;
-
-impl Clock for SystemClock {
-    fn now_ns(&self) -> u64 {
-        capture::clock::monotonic_ns()
-    }
-
-    fn sleep_until_ns(&self, deadline_ns: u64) {
-        loop {
-            let now = capture::clock::monotonic_ns();
-            if now >= deadline_ns {
-                return;
-            }
-            std::thread::sleep(std::time::Duration::from_nanos(deadline_ns - now));
-        }
-    }
-}
 
 /// How the registration went, and how wrong the estimate in use is.
 #[derive(Debug, Clone, Serialize)]
