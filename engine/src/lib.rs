@@ -11,6 +11,7 @@ pub mod fusion;
 pub mod metrics;
 pub mod observations;
 pub mod offline_triangulate;
+pub mod recorder;
 pub mod rig;
 pub mod servo;
 pub mod sim;
