@@ -35,6 +35,46 @@ enum Command {
         /// Write the generated rig (calibration.toml, rig.toml) here and keep it.
         #[arg(long)]
         rig_dir: Option<PathBuf>,
+        /// Record the session into this directory (docs/RECORDING.md); it must not hold a
+        /// recording yet.
+        #[arg(long)]
+        record: Option<PathBuf>,
+    },
+    /// Replays a session recording (`demo --record`) through the fusion pipeline and
+    /// writes the tracks; bit-identical run after run.
+    Replay {
+        /// The session directory.
+        recording: PathBuf,
+        /// Tracks CSV `frame,time_s,id,x_mm,y_mm,z_mm,error_px,cameras,flags,body_id`
+        /// (must not exist).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Rigid-body CSV (must not exist).
+        #[arg(long)]
+        bodies: Option<PathBuf>,
+        /// Write the summary (sets, differences from the live run, speed) as JSON here.
+        #[arg(long)]
+        summary: Option<PathBuf>,
+        /// Length unit of the recording's calibration: m or mm.
+        #[arg(long, default_value = "m")]
+        unit: engine::recorder::export::LengthUnit,
+    },
+    /// Exports the tracks of a session recording as CSV or C3D (positions in mm).
+    Export {
+        /// The session directory.
+        recording: PathBuf,
+        /// csv or c3d.
+        #[arg(long)]
+        format: engine::recorder::commands::ExportFormat,
+        /// The output file (must not exist).
+        #[arg(long)]
+        out: PathBuf,
+        /// CSV only: also write the rigid bodies to this CSV.
+        #[arg(long)]
+        bodies: Option<PathBuf>,
+        /// Length unit of the recording's calibration: m or mm.
+        #[arg(long, default_value = "m")]
+        unit: engine::recorder::export::LengthUnit,
     },
     /// One capture process: publishes one camera's frames to its iceoryx2 service until
     /// SIGINT/SIGTERM (spawned by `run`/`demo`, or by hand).
@@ -196,6 +236,7 @@ fn main() -> Result<()> {
             cameras,
             summary,
             rig_dir,
+            record,
         } => {
             let exe = std::env::current_exe().context("cannot find the ocellus executable")?;
             engine::demo::run::run(&engine::demo::run::DemoOptions {
@@ -204,8 +245,63 @@ fn main() -> Result<()> {
                 exe,
                 summary,
                 rig_dir,
+                record,
             })
             .context("ocellus demo failed")?;
+            Ok(())
+        }
+        Command::Replay {
+            recording,
+            out,
+            bodies,
+            summary,
+            unit,
+        } => {
+            let job = engine::recorder::commands::ReplayJob {
+                recording,
+                out,
+                bodies,
+                summary,
+                unit,
+            };
+            let s = engine::recorder::commands::replay(&job).context("ocellus replay failed")?;
+            eprintln!(
+                "{}: replayed {} frame sets ({:.1} s recorded) in {:.3} s, {:.0}x real time;                  {} differ from the live run (max {:.3e} mm); {}",
+                job.recording.display(),
+                s.sets,
+                s.recorded_seconds,
+                s.replay_seconds,
+                s.speed_vs_real_time,
+                s.differing_sets,
+                s.max_position_diff_mm,
+                s.tail
+            );
+            Ok(())
+        }
+        Command::Export {
+            recording,
+            format,
+            out,
+            bodies,
+            unit,
+        } => {
+            let job = engine::recorder::commands::ExportJob {
+                recording,
+                format,
+                out,
+                bodies,
+                unit,
+            };
+            let r = engine::recorder::commands::export(&job).context("ocellus export failed")?;
+            eprintln!(
+                "{}: {} frame sets → {} ({} frames, {} points; {})",
+                job.recording.display(),
+                r.sets,
+                job.out.display(),
+                r.frames,
+                r.points,
+                r.tail
+            );
             Ok(())
         }
         Command::Sim {

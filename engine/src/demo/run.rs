@@ -17,6 +17,7 @@ use crate::demo::scene::{BODY_ID, BODY_MARKERS_M, DemoScene};
 use crate::fusion::pipeline::PipelineConfig;
 use crate::fusion::stage::{self, StageConfig};
 use crate::metrics::{Interval, Percentiles};
+use crate::recorder::SessionRecorder;
 use crate::rig::Rig;
 use crate::supervisor::Supervisor;
 use crate::tracker::RigidBodyConfig;
@@ -44,6 +45,9 @@ pub struct DemoOptions {
     pub summary: Option<PathBuf>,
     /// Keep the generated rig directory here instead of a temporary one.
     pub rig_dir: Option<PathBuf>,
+    /// Record the session (detections, tracks, settings, calibration) into this
+    /// directory (`docs/RECORDING.md`); it must not hold a recording yet.
+    pub record: Option<PathBuf>,
 }
 
 /// Errors of the demo.
@@ -72,6 +76,9 @@ pub enum DemoError {
          `ocellus capture --rig RIG --camera cam0` by hand to see why)"
     )]
     NoFrames(u64),
+    /// The session recording failed.
+    #[error(transparent)]
+    Record(#[from] crate::recorder::SessionError),
     /// Writing the summary failed.
     #[error("{path}: {reason}")]
     Summary {
@@ -136,6 +143,26 @@ pub struct DemoSummary {
     pub latency_us: LatencySummary,
     /// Files of this run left in /dev/shm after shutdown (should be 0).
     pub shm_leftovers: usize,
+    /// The session recording, with `--record`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub recording: Option<RecordingSummary>,
+}
+
+/// What `--record` wrote.
+#[derive(Debug, Clone, Serialize)]
+pub struct RecordingSummary {
+    /// The session directory.
+    pub dir: PathBuf,
+    /// Frame sets recorded (all of them, warm-up included).
+    pub records: u64,
+    /// Frame sets the recorder dropped (its queue was full).
+    pub dropped: u64,
+    /// Size of the detections file, bytes.
+    pub bytes: u64,
+    /// Median time of one `record` call on the fusion thread, ns.
+    pub record_call_p50_ns: u64,
+    /// Its 99th percentile, ns.
+    pub record_call_p99_ns: u64,
 }
 
 fn rig_toml(cameras: &[String]) -> String {
@@ -255,6 +282,13 @@ pub fn run(opts: &DemoOptions) -> Result<DemoSummary, DemoError> {
         },
         warmup_sets: WARMUP_SETS,
     };
+    let mut recorder = match &opts.record {
+        Some(d) => Some(SessionRecorder::create(d, rig.calibration(), &stage_cfg)?),
+        None => None,
+    };
+    // Cost of `record` on the fusion thread, ns (preallocated, no allocation per set).
+    let mut record_ns = hdrhistogram::Histogram::<u64>::new_with_bounds(1, 1_000_000_000, 3)
+        .map_err(|e| DemoError::Options(format!("histogram: {e}")))?;
     let mut supervisor = Supervisor::start(&opts.exe, &rig_path, Some(&prefix), &names)?;
     let scene = DemoScene { epoch_ns: 0 };
     let mut accuracy = Accuracy::new(scene);
@@ -274,7 +308,12 @@ pub fn run(opts: &DemoOptions) -> Result<DemoSummary, DemoError> {
             Some(t0) => now >= t0 + seconds_ns,
             None => now >= started + FIRST_SET_TIMEOUT_NS,
         },
-        |msg, _| {
+        |msg, pipeline| {
+            if let Some(r) = recorder.as_mut() {
+                let t = monotonic_ns();
+                r.record(msg, pipeline);
+                let _ = record_ns.record(monotonic_ns().saturating_sub(t).max(1));
+            }
             let now = monotonic_ns();
             if first_set.get().is_none() {
                 first_set.set(Some(now));
@@ -306,7 +345,25 @@ pub fn run(opts: &DemoOptions) -> Result<DemoSummary, DemoError> {
     supervisor.shutdown();
     let restarts = supervisor.restarts();
     drop(supervisor);
+    let recording = recorder.take().map(SessionRecorder::finish).transpose();
     let report = result?;
+    let recording = recording?.map(|r| {
+        eprintln!(
+            "recorded {} frame sets ({} dropped, {} bytes) to {}",
+            r.records,
+            r.dropped,
+            r.bytes,
+            r.dir.display()
+        );
+        RecordingSummary {
+            dir: r.dir,
+            records: r.records,
+            dropped: r.dropped,
+            bytes: r.bytes,
+            record_call_p50_ns: record_ns.value_at_quantile(0.5),
+            record_call_p99_ns: record_ns.value_at_quantile(0.99),
+        }
+    });
     if let Some(e) = restart_error {
         return Err(e.into());
     }
@@ -363,6 +420,7 @@ pub fn run(opts: &DemoOptions) -> Result<DemoSummary, DemoError> {
             received_to_triangulated: m.percentiles(Interval::ReceivedToTriangulated),
         },
         shm_leftovers: leftovers,
+        recording,
     };
     print_table(&summary);
     if let Some(path) = &opts.summary {
