@@ -325,8 +325,8 @@ fn slot(t_ns: u64, t0: u64, period_ns: u64) -> u64 {
 }
 
 /// Writes the recorded (live) tracks of `rec` as a C3D file (Intel, float data): one
-/// point channel per track ID (labelled `M<id>`, or `B<body>_M<id>` for a rigid body's
-/// marker), positions in mm, one frame per trigger period since the first set (a frame
+/// point channel per track ID (labelled `M<id>`, or `B<body>_M<id>` for a track that is
+/// ever a rigid body's marker, the first body it joins), positions in mm, one frame per trigger period since the first set (a frame
 /// with no set, or an ID absent from it, is an invalid sample), the trigger rate as
 /// `POINT:RATE`. `out` must not exist.
 pub fn export_c3d(
@@ -349,8 +349,11 @@ pub fn export_c3d(
         last_slot = last_slot.max(slot(s.live.stamps.exposure_ns, t0, period_ns));
         sets += 1;
         for p in s.live.points() {
-            if let Err(i) = ids.binary_search_by_key(&p.id, |&(id, _)| id) {
-                ids.insert(i, (p.id, p.body_id));
+            match ids.binary_search_by_key(&p.id, |&(id, _)| id) {
+                Err(i) => ids.insert(i, (p.id, p.body_id)),
+                // A track that joins a body later is labelled as that body's marker.
+                Ok(i) if ids[i].1 == u32::MAX => ids[i].1 = p.body_id,
+                Ok(_) => {}
             }
         }
         Ok(())
