@@ -266,7 +266,8 @@ fn main() -> Result<()> {
             };
             let s = engine::recorder::commands::replay(&job).context("ocellus replay failed")?;
             eprintln!(
-                "{}: replayed {} frame sets ({:.1} s recorded) in {:.3} s, {:.0}x real time;                  {} differ from the live run (max {:.3e} mm); {}",
+                "{}: replayed {} frame sets ({:.1} s recorded) in {:.3} s, {:.0}x real time; \
+                 {} differ from the live run (max {:.3e} mm); {}",
                 job.recording.display(),
                 s.sets,
                 s.recorded_seconds,
