@@ -14,6 +14,7 @@ pub mod clock;
 pub mod error;
 pub mod frames;
 pub mod loop_runner;
+pub mod mavlink_link;
 pub mod mixer;
 pub mod noise;
 pub mod pid;
