@@ -1,7 +1,7 @@
 //! `MavlinkAttitude`: the [`Actuator`] that sends an [`AttitudeCommand`] to PX4 or
 //! ArduPilot as SET_ATTITUDE_TARGET (#82).
 //!
-//! Conversion (see docs/MAVLINK.md for a worked example):
+//! Conversion (see docs/INTERFACES.md for a worked example):
 //!
 //! * attitude: `q_enu_flu = Rz(ψ_enu)·Ry(θ_flu)·Rx(φ)` from the commanded roll and pitch
 //!   and the vehicle's *current* yaw, then `q_ned_frd = q_ned_enu · q_enu_flu · q_flu_frd`

@@ -5,7 +5,7 @@
 //! MAVLink 2, `common` dialect (the `mavlink` crate's generated types), unsigned frames,
 //! over UDP (`udpout:`/`udpin:`) or a serial port ([`Endpoint`]). Our ids default to
 //! a GCS (255/190, `MAV_TYPE_GCS`); on a companion computer use the vehicle's system id
-//! with component 191 and [`OurType::OnboardController`]. See docs/MAVLINK.md for the
+//! with component 191 and [`OurType::OnboardController`]. See docs/INTERFACES.md for the
 //! message mapping, the frame conversions with a worked example, and autopilot settings.
 //!
 //! ```no_run
