@@ -13,6 +13,7 @@ pub mod cartesian;
 pub mod clock;
 pub mod error;
 pub mod frames;
+pub mod grbl;
 pub mod loop_runner;
 pub mod mavlink_link;
 pub mod mixer;

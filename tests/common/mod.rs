@@ -94,3 +94,19 @@ pub fn python_script(name: &str) -> PathBuf {
         .join("python")
         .join(name)
 }
+
+impl PythonPeer {
+    /// Starts `tests/python/<script>` with `args`, stdin and stdout piped (for peers that
+    /// run beside the test, like a fake device). Kill or drop its stdin to end it.
+    pub fn spawn(&self, script: &str, args: &[&str]) -> std::process::Child {
+        let path = python_script(script);
+        Command::new(&self.interpreter)
+            .arg(&path)
+            .args(args)
+            .stdin(std::process::Stdio::piped())
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::inherit())
+            .spawn()
+            .unwrap_or_else(|e| panic!("cannot start {}: {e}", path.display()))
+    }
+}
