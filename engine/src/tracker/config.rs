@@ -40,10 +40,23 @@ pub struct TrackerConfig {
     /// `N` of the M-of-N confirmation (≤ 8). A tentative track not confirmed within `N`
     /// frames is dropped.
     pub confirm_window: u8,
-    /// How long a confirmed track coasts on its prediction without a measurement before it
-    /// is deleted, ns. A point that reappears within this time inside the (growing) gate
-    /// keeps its ID. 100 ms: a marker passing behind a limb or a rotor arm.
+    /// Longest a confirmed track coasts on its prediction without a measurement before it
+    /// is deleted, ns, however few frames arrived meanwhile. A point that reappears within
+    /// this time (and [`Self::max_coast_frames`]) inside the (growing) gate keeps its ID.
+    /// 250 ms: a marker passing behind a limb or a rotor arm while the frame sets also
+    /// stall (live runs see 20–90 ms without a frame set).
     pub max_coast_ns: u64,
+    /// Most frames in a row a confirmed track may miss before it is deleted. Counted in
+    /// frames that arrived, so a stall of the frame-set stream (no frames at all) does not
+    /// use it up. 10: 100 ms of frames at 100 Hz.
+    pub max_coast_frames: u32,
+    /// Closest two distinct markers can be, unit (centre to centre; physical markers are
+    /// at least this big). A point within it of a confirmed track that got no point in the
+    /// gate is that track's (biased) measurement, fused into its position with the
+    /// variance inflated to the gate; a point within it of another track is a duplicate and starts no track; a
+    /// coasting track within it of a measured track is merged into it, the older ID
+    /// surviving. 10 mm.
+    pub min_marker_separation: f64,
     /// Report tentative tracks (ID 0, flagged [`super::PointFlags::TENTATIVE`]).
     pub report_tentative: bool,
     /// Rigid-body settings.
@@ -60,7 +73,9 @@ impl Default for TrackerConfig {
             gate_chi2: 16.27,
             confirm_hits: 2,
             confirm_window: 3,
-            max_coast_ns: 100_000_000,
+            max_coast_ns: 250_000_000,
+            max_coast_frames: 10,
+            min_marker_separation: 1e-2,
             report_tentative: false,
             bodies: BodySettings::default(),
         }
@@ -210,6 +225,13 @@ impl TrackerConfig {
                 reason: "must be positive",
             });
         }
+        in_range(
+            "max_coast_frames",
+            f64::from(self.max_coast_frames),
+            1.0,
+            1e6,
+        )?;
+        positive("min_marker_separation", self.min_marker_separation)?;
         let b = &self.bodies;
         positive("bodies.acceleration_psd", b.acceleration_psd)?;
         positive("bodies.distance_tolerance", b.distance_tolerance)?;

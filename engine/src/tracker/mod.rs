@@ -401,12 +401,15 @@ fn track_body<D: AsRef<[Point2<f64>]>>(
         let r = (sigma2 + f.rms * f.rms) / n as f64;
         state.update(&f.r_world_body, &f.t_world_body, r, dt, v_var, bs);
         state.fixed_last_frame = true;
+        state.missed = 0;
         let mask = claim(&labels, s);
         return body_output(model, state, f.rms, n as u8, mask, PoseSource::Kabsch);
     }
 
     // 3. Ray fallback from the prediction.
-    let recent = state.active && frame_t - state.last_fix_ns <= cfg.max_coast_ns;
+    let recent = state.active
+        && frame_t - state.last_fix_ns <= cfg.max_coast_ns
+        && state.missed < cfg.max_coast_frames;
     if let (true, true, Some(v)) = (recent, bs.fallback.enabled, views) {
         let (r_pred, t_pred) = state.pose();
         let prior = PosePrior {
@@ -469,6 +472,7 @@ fn track_body<D: AsRef<[Point2<f64>]>>(
                 bs,
             );
             state.fixed_last_frame = true;
+            state.missed = 0;
             let mask = claim(&seeded, s) | ray_mask;
             return body_output(
                 model,
@@ -481,6 +485,7 @@ fn track_body<D: AsRef<[Point2<f64>]>>(
         }
     }
     state.fixed_last_frame = false;
+    state.missed = state.missed.saturating_add(1);
     if recent {
         return body_output(model, state, 0.0, 0, 0, PoseSource::Predicted);
     }

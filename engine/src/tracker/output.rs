@@ -121,6 +121,12 @@ pub struct FrameStats {
     pub deleted: u32,
     /// Points not tracked because all [`MAX_TRACKS`] slots were in use.
     pub dropped: u32,
+    /// Points that started no track because they lie within
+    /// [`super::TrackerConfig::min_marker_separation`] of a track (duplicates).
+    pub duplicates: u32,
+    /// Points outside every gate taken (robustly, position only) by a confirmed track
+    /// within [`super::TrackerConfig::min_marker_separation`] (biased measurements).
+    pub claimed: u32,
 }
 
 /// A tracker frame: points sorted by ID (tentative last), then one entry per configured

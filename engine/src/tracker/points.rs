@@ -12,8 +12,24 @@
 //! - **Confirmed**: IDs are `u32` from 1, increasing, never reused within a session.
 //! - **Coasting**: a confirmed track without a measurement keeps predicting; its gate
 //!   grows with the prediction's covariance, so a marker that reappears within
-//!   `max_coast_ns` near its predicted path is re-identified: it keeps its ID.
-//! - **Deleted** when it has coasted longer than `max_coast_ns`.
+//!   `max_coast_frames` frames and `max_coast_ns` near its predicted path is
+//!   re-identified: it keeps its ID.
+//! - **Deleted** when it has missed more than `max_coast_frames` frames in a row, or
+//!   coasted longer than `max_coast_ns`. Frames count as they arrive: a stall of the
+//!   frame-set stream costs no track its ID.
+//!
+//! Live points are not all clean (issue #4): a marker whose blob merged with another in
+//! one camera triangulates a few mm off for a few frames with a sub-pixel reprojection
+//! error, and a stray correspondence can put a duplicate point next to a marker. Both
+//! used to start tracks of their own that took IDs. So, with `min_marker_separation`
+//! (the closest two real markers can be):
+//! - a confirmed track left without a point by the gated assignment takes the nearest
+//!   free point within the separation, fused into its position only, with the variance
+//!   inflated to the gate (a Huber-like robust update that leaves the velocity alone);
+//! - an unassigned point within the separation of a track starts no track;
+//! - a coasting confirmed track within the separation of a measured track is merged with
+//!   it (re-identification by merge): the older ID survives — if the coasting track is
+//!   the older, it takes the newcomer's point (position only) and keeps its velocity.
 
 use arrayvec::ArrayVec;
 use triangulate::correspondence::MatchedPoint;
@@ -23,6 +39,9 @@ use super::config::TrackerConfig;
 use super::kalman::CvFilter;
 use super::output::{BodyMarker, FrameStats, PointFlags, PointOutput, PredictedPoint, Predictions};
 use super::{MAX_POINTS, MAX_TRACKS};
+
+/// A coasting track is merged into a measured one only within this many missed frames.
+const MERGE_MAX_MISSED: u32 = 3;
 
 /// "No track" in the point → track map.
 pub(crate) const NO_TRACK: u16 = u16::MAX;
@@ -36,6 +55,10 @@ pub(crate) struct Track {
     /// Stamp of `filter`'s state.
     pub t_ns: u64,
     pub last_hit_ns: u64,
+    /// Frames missed in a row (0 when measured this frame).
+    pub missed: u32,
+    /// Merged into another track this frame; removed with the deleted ones.
+    pub merged: bool,
     /// Hit history, newest in bit 0.
     pub history: u8,
     /// Frames since the track started (saturating).
@@ -127,34 +150,143 @@ impl PointTracker {
         self.assignment
             .solve(n_tracks, n_points, gate, &mut self.row_to_col);
         let mut point_taken = [false; MAX_POINTS];
+        for &j in self.row_to_col.iter().take(n_tracks) {
+            if j != UNASSIGNED {
+                point_taken[j as usize] = true;
+            }
+        }
+        // Second pass: confirmed tracks without a point take the nearest free point within
+        // the marker separation (a biased measurement of the same marker), nearest pair
+        // first.
+        let sep2 = self.cfg.min_marker_separation * self.cfg.min_marker_separation;
+        loop {
+            let mut best: Option<(usize, usize, f64)> = None;
+            for (i, tr) in self.tracks.iter().enumerate() {
+                if !tr.confirmed() || self.row_to_col[i] != UNASSIGNED {
+                    continue;
+                }
+                for (j, p) in points.iter().take(n_points).enumerate() {
+                    if point_taken[j] {
+                        continue;
+                    }
+                    let d2 = (p.triangulation.point - tr.filter.position).norm_squared();
+                    if d2 <= sep2 && best.is_none_or(|(_, _, b)| d2 < b) {
+                        best = Some((i, j, d2));
+                    }
+                }
+            }
+            let Some((i, j, _)) = best else { break };
+            self.row_to_col[i] = j as u16;
+            point_taken[j] = true;
+        }
         let (m, n) = (self.cfg.confirm_hits, self.cfg.confirm_window);
         let window = if n >= 8 { u8::MAX } else { (1u8 << n) - 1 };
         for (i, tr) in self.tracks.iter_mut().enumerate() {
             let j = self.row_to_col[i];
             tr.history <<= 1;
             tr.age = tr.age.saturating_add(1);
-            if j != UNASSIGNED {
-                let p = &points[j as usize];
-                let r = measurement_variance(&self.cfg, p);
-                tr.filter.update(&p.triangulation.point, r);
-                tr.history |= 1;
-                tr.last_hit_ns = t_ns;
-                tr.measured = Some((p.triangulation.rms_px, camera_mask(p)));
-                tr.point = j;
-                point_taken[j as usize] = true;
-                stats.assigned += 1;
+            let p = (j != UNASSIGNED).then(|| &points[j as usize]);
+            let r = p.map_or(0.0, |p| measurement_variance(&self.cfg, p));
+            match p {
+                // In the gate: a measurement.
+                Some(p) if tr.filter.mahalanobis2(&p.triangulation.point, r) <= gate => {
+                    tr.filter.update(&p.triangulation.point, r);
+                    tr.history |= 1;
+                    tr.last_hit_ns = t_ns;
+                    tr.missed = 0;
+                    tr.measured = Some((p.triangulation.rms_px, camera_mask(p)));
+                    tr.point = j;
+                    stats.assigned += 1;
+                }
+                // A second-pass point (a biased measurement of this marker): fused with
+                // its variance inflated so that the innovation sits at the gate, and into
+                // the position only — a ghost or a merged blob must not drag the
+                // velocity, which is what carries the track through the next frames.
+                Some(p) => {
+                    let z = p.triangulation.point;
+                    let d2 = tr.filter.mahalanobis2(&z, r);
+                    let velocity = tr.filter.velocity;
+                    tr.filter.update(&z, r * d2 / gate);
+                    tr.filter.velocity = velocity;
+                    tr.history |= 1;
+                    tr.last_hit_ns = t_ns;
+                    tr.missed = 0;
+                    tr.measured = Some((p.triangulation.rms_px, camera_mask(p)));
+                    tr.point = j;
+                    stats.claimed += 1;
+                }
+                None => tr.missed = tr.missed.saturating_add(1),
             }
-            if !tr.confirmed() && (tr.history & window).count_ones() >= u32::from(m) {
-                tr.id = self.next_id;
+        }
+        // Confirmation, except for a duplicate sitting within the separation of a measured
+        // confirmed track (it stays tentative and dies).
+        for i in 0..self.tracks.len() {
+            let tr = self.tracks[i];
+            if tr.confirmed() || (tr.history & window).count_ones() < u32::from(m) {
+                continue;
+            }
+            let duplicate = self.tracks.iter().any(|o| {
+                o.confirmed()
+                    && o.measured.is_some()
+                    && (o.filter.position - tr.filter.position).norm_squared() <= sep2
+            });
+            if !duplicate {
+                self.tracks[i].id = self.next_id;
                 self.next_id = self.next_id.saturating_add(1);
                 stats.confirmed += 1;
             }
         }
+        // Merge: a coasting confirmed track on top of a measured one is the same marker;
+        // the measured track goes on with the older ID.
+        for c in 0..self.tracks.len() {
+            let tc = self.tracks[c];
+            // Only a track that just lost its point: one that coasted longer has drifted
+            // with its prediction and may pass a different marker (or a ghost).
+            if !tc.confirmed() || tc.merged || tc.measured.is_some() || tc.missed > MERGE_MAX_MISSED
+            {
+                continue;
+            }
+            let near = self.tracks.iter().enumerate().position(|(k, tn)| {
+                k != c
+                    && !tn.merged
+                    && tn.measured.is_some()
+                    && (tn.filter.position - tc.filter.position).norm_squared() <= 4.0 * sep2
+            });
+            if let Some(n) = near {
+                let tn = self.tracks[n];
+                if tn.confirmed() && tn.id < tc.id {
+                    // The coasting one is the younger duplicate: drop it.
+                    self.tracks[c].merged = true;
+                } else {
+                    // The measured one is the newcomer (it caught the point while the
+                    // older track coasted): the older track takes its point — fused into
+                    // the position only, its own velocity being the better one — and
+                    // goes on; the newcomer is dropped.
+                    let p = &points[tn.point as usize];
+                    let r = measurement_variance(&self.cfg, p);
+                    let tr = &mut self.tracks[c];
+                    let d2 = tr.filter.mahalanobis2(&p.triangulation.point, r);
+                    let velocity = tr.filter.velocity;
+                    tr.filter
+                        .update(&p.triangulation.point, r * (d2 / gate).max(1.0));
+                    tr.filter.velocity = velocity;
+                    tr.history |= 1;
+                    tr.last_hit_ns = t_ns;
+                    tr.missed = 0;
+                    tr.measured = tn.measured;
+                    tr.point = tn.point;
+                    self.tracks[n].merged = true;
+                }
+            }
+        }
         let max_coast = self.cfg.max_coast_ns;
+        let max_missed = self.cfg.max_coast_frames;
         let before = self.tracks.len();
         self.tracks.retain(|tr| {
-            if tr.confirmed() {
-                t_ns - tr.last_hit_ns <= max_coast
+            if tr.merged {
+                false
+            } else if tr.confirmed() {
+                t_ns - tr.last_hit_ns <= max_coast && tr.missed <= max_missed
             } else {
                 tr.age < n && t_ns - tr.last_hit_ns <= max_coast
             }
@@ -164,6 +296,16 @@ impl PointTracker {
         let v_var = self.cfg.initial_velocity_sigma * self.cfg.initial_velocity_sigma;
         for (j, p) in points.iter().take(n_points).enumerate() {
             if point_taken[j] {
+                continue;
+            }
+            // A duplicate of a marker already tracked (or born this frame) starts nothing.
+            let z = p.triangulation.point;
+            if self
+                .tracks
+                .iter()
+                .any(|tr| (tr.filter.position - z).norm_squared() <= sep2)
+            {
+                stats.duplicates += 1;
                 continue;
             }
             if self.tracks.is_full() {
@@ -176,6 +318,8 @@ impl PointTracker {
                 filter: CvFilter::new(p.triangulation.point, r, v_var),
                 t_ns,
                 last_hit_ns: t_ns,
+                missed: 0,
+                merged: false,
                 history: 1,
                 age: 1,
                 measured: Some((p.triangulation.rms_px, camera_mask(p))),

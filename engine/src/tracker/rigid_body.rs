@@ -251,6 +251,8 @@ pub struct BodyState {
     pub last_fix_ns: u64,
     /// Whether the previous frame had a measured pose (enables seeded labelling).
     pub fixed_last_frame: bool,
+    /// Frames in a row without a pose fix.
+    pub missed: u32,
 }
 
 impl Default for BodyState {
@@ -263,6 +265,7 @@ impl Default for BodyState {
             t_ns: 0,
             last_fix_ns: 0,
             fixed_last_frame: false,
+            missed: 0,
         }
     }
 }

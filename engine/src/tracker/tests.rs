@@ -341,6 +341,301 @@ fn predictions_lead_the_track() {
     assert!(e < 4.0 * SIGMA && pred[0].sigma > 0.0, "{e}");
 }
 
+// ---------------------------------------------------------------- live-pipeline faults
+
+/// The faults of the live pipeline, as seen in `ocellus demo` runs (issue #4): frame-set
+/// stalls, markers missing from a frame, and — the one that cost IDs — points that are
+/// off by a few millimetres for a few frames in a row while their reprojection error
+/// stays under a pixel (a marker's blob merged with another blob in one camera pulls
+/// that view's centroid), plus the odd duplicate point next to a marker.
+#[derive(Debug, Clone, Copy)]
+struct Faults {
+    /// Chance per frame of a stall: the next 2–9 frames never arrive (20–90 ms).
+    stall: f64,
+    /// Chance per marker and frame that it is missing for 1–3 frames.
+    miss: f64,
+    /// Chance per marker and frame of a burst of 1–4 biased points, 2–5 mm off.
+    outlier: f64,
+    /// Chance per marker and frame of a second point 3–8 mm away for 1–5 frames.
+    duplicate: f64,
+}
+
+const LIVE_FAULTS: Faults = Faults {
+    stall: 0.015,
+    miss: 0.02,
+    outlier: 0.01,
+    duplicate: 0.005,
+};
+
+const NO_FAULTS: Faults = Faults {
+    stall: 0.0,
+    miss: 0.0,
+    outlier: 0.0,
+    duplicate: 0.0,
+};
+
+/// A hand-made 3-D point with the given triangulation RMS.
+fn mp_rms(p: Point3<f64>, rms_px: f64) -> MatchedPoint {
+    let mut m = mp(p);
+    m.triangulation.rms_px = rms_px;
+    for e in &mut m.triangulation.errors_px {
+        *e = rms_px;
+    }
+    m
+}
+
+/// Per-marker fault state.
+#[derive(Debug, Clone, Copy, Default)]
+struct MarkerFault {
+    missing: usize,
+    biased: usize,
+    bias: Vector3<f64>,
+    rms_px: f64,
+    duplicated: usize,
+    offset: Vector3<f64>,
+}
+
+/// Unit vector in a random direction.
+fn direction(rng: &mut Rng) -> Vector3<f64> {
+    loop {
+        let v = rng.noise(1.0);
+        if v.norm() > 0.1 {
+            return v.normalize();
+        }
+    }
+}
+
+/// Draws this frame's faults for one marker and returns its points (none, one, or one
+/// plus a duplicate).
+fn faulty_points(
+    rng: &mut Rng,
+    f: &mut MarkerFault,
+    faults: &Faults,
+    p: Point3<f64>,
+    out: &mut Vec<MatchedPoint>,
+) {
+    if f.missing == 0 && rng.uniform() < faults.miss {
+        f.missing = 1 + (rng.uniform() * 3.0) as usize;
+    }
+    if f.biased == 0 && rng.uniform() < faults.outlier {
+        f.biased = 1 + (rng.uniform() * 4.0) as usize;
+        f.bias = direction(rng) * (2e-3 + 3e-3 * rng.uniform());
+        f.rms_px = 0.5 + 0.5 * rng.uniform();
+    }
+    if f.duplicated == 0 && rng.uniform() < faults.duplicate {
+        f.duplicated = 1 + (rng.uniform() * 5.0) as usize;
+        f.offset = direction(rng) * (3e-3 + 5e-3 * rng.uniform());
+    }
+    if f.missing > 0 {
+        f.missing -= 1;
+        f.biased = f.biased.saturating_sub(1);
+        f.duplicated = f.duplicated.saturating_sub(1);
+        return;
+    }
+    let z = p + rng.noise(SIGMA);
+    if f.biased > 0 {
+        f.biased -= 1;
+        // A merge drifts a little from frame to frame.
+        f.bias += rng.noise(3e-4);
+        out.push(mp_rms(z + f.bias, f.rms_px));
+    } else {
+        out.push(mp(z));
+    }
+    if f.duplicated > 0 {
+        f.duplicated -= 1;
+        out.push(mp_rms(p + f.offset + rng.noise(SIGMA), 0.3));
+    }
+}
+
+/// The demo's free-marker paths: Lissajous curves of 0.3–0.5 m amplitude, up to
+/// ~0.6 m/s.
+fn lissajous(k: usize, t: f64) -> Point3<f64> {
+    let tau = std::f64::consts::TAU;
+    match k {
+        0 => Point3::new(
+            0.45 * (tau * 0.11 * t).sin(),
+            0.35 * (tau * 0.17 * t + 0.5).sin(),
+            1.0 + 0.3 * (tau * 0.13 * t).sin(),
+        ),
+        1 => Point3::new(
+            -0.3 + 0.3 * (tau * 0.23 * t + 1.0).cos(),
+            0.3 * (tau * 0.19 * t).sin(),
+            0.8 + 0.25 * (tau * 0.29 * t + 2.0).sin(),
+        ),
+        _ => Point3::new(
+            0.35 * (tau * 0.07 * t + 2.0).cos(),
+            -0.25 + 0.35 * (tau * 0.13 * t + 1.0).cos(),
+            1.2 + 0.3 * (tau * 0.09 * t).cos(),
+        ),
+    }
+}
+
+/// What a faulty run gave.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+struct FaultyRun {
+    /// Free-marker ID switches, counted as `demo::accuracy` counts them: the nearest
+    /// confirmed, non-body track within 20 mm changed ID.
+    switches: usize,
+    /// Frames in which a free marker had no such track.
+    misses: usize,
+    /// Body-marker point IDs that changed (the track labelled as marker `k` of the body
+    /// had a different ID than the last time marker `k` was labelled).
+    body_switches: usize,
+    /// Frames fused.
+    frames: usize,
+}
+
+/// Three free markers on the demo's paths for `frames` frame periods with `faults`;
+/// with `body`, also the wand moving randomly nearby. Deterministic in `seed`.
+fn run_faulty(seed: u64, frames: usize, faults: Faults, body: bool) -> FaultyRun {
+    let wand = wand();
+    let model = markers(&wand);
+    let bodies = if body { vec![wand] } else { vec![] };
+    let mut tracker = Tracker::new(config(), &bodies).unwrap();
+    let mut out = TrackerOutput::default();
+    let mut rng = Rng(seed);
+    let mut motion = Motion::new(seed ^ 0x5eed);
+    let n_free = 3;
+    let n_all = n_free + if body { model.len() } else { 0 };
+    let mut state = vec![MarkerFault::default(); n_all];
+    let mut ids: Vec<Option<u32>> = vec![None; n_free];
+    let mut body_ids: Vec<Option<u32>> = vec![None; model.len()];
+    let mut run = FaultyRun::default();
+    let mut stalled = 0usize;
+    let mut pts = Vec::new();
+    // Start far into the scene, as a live run does (CLOCK_MONOTONIC since boot).
+    let t_start = 3_000.0 + 97.0 * (seed % 100) as f64;
+    for k in 0..frames {
+        motion.step(0.01);
+        if stalled > 0 {
+            stalled -= 1;
+            continue;
+        }
+        if rng.uniform() < faults.stall {
+            stalled = 1 + (rng.uniform() * 8.0) as usize;
+        }
+        let t = t_start + k as f64 * 0.01;
+        let stamp = (t * 1e9) as u64;
+        let mut truth: Vec<Point3<f64>> = (0..n_free).map(|i| lissajous(i, t)).collect();
+        if body {
+            // The body wanders around a point of its own, ≥ 25 cm from the free markers'
+            // volume centre so that the two only meet by chance.
+            truth.extend(
+                model
+                    .iter()
+                    .map(|m| motion.r * m + motion.t + Vector3::new(0.3, 0.3, 0.0)),
+            );
+        }
+        pts.clear();
+        for (i, p) in truth.iter().enumerate() {
+            faulty_points(&mut rng, &mut state[i], &faults, *p, &mut pts);
+        }
+        rng.shuffle(&mut pts);
+        tracker.update(stamp, &pts, &mut out).unwrap();
+        run.frames += 1;
+        if k < 50 {
+            continue;
+        }
+        for (i, p) in truth.iter().take(n_free).enumerate() {
+            let best = out
+                .points
+                .iter()
+                .filter(|o| o.id != 0 && !o.flags.contains(PointFlags::BODY_MEMBER))
+                .map(|o| (o.id, (o.position - p).norm()))
+                .min_by(|a, b| a.1.total_cmp(&b.1));
+            match best {
+                Some((id, d)) if d <= 0.02 => {
+                    if ids[i].is_some_and(|old| old != id) {
+                        run.switches += 1;
+                    }
+                    ids[i] = Some(id);
+                }
+                _ => run.misses += 1,
+            }
+        }
+        for o in out.points.iter().filter(|o| o.id != 0) {
+            if let Some(m) = o.body {
+                let slot = &mut body_ids[m.marker as usize];
+                if slot.is_some_and(|old| old != o.id) {
+                    run.body_switches += 1;
+                }
+                *slot = Some(o.id);
+            }
+        }
+    }
+    run
+}
+
+#[test]
+fn without_faults_the_demo_paths_keep_their_ids() {
+    let r = run_faulty(40, 3000, NO_FAULTS, true);
+    eprintln!("no faults: {r:?}");
+    assert_eq!((r.switches, r.misses, r.body_switches), (0, 0, 0), "{r:?}");
+}
+
+#[test]
+fn biased_points_for_a_few_frames_do_not_cost_free_markers_their_ids() {
+    // Only the outliers of the live pipeline: 2–5 mm off for 1–4 frames, rms < 1 px.
+    let faults = Faults {
+        outlier: 0.02,
+        ..NO_FAULTS
+    };
+    let mut total = FaultyRun::default();
+    for seed in 0..5 {
+        let r = run_faulty(50 + seed, 2000, faults, false);
+        total.switches += r.switches;
+        total.misses += r.misses;
+    }
+    eprintln!("outliers only, 5 × 20 s: {total:?}");
+    assert_eq!((total.switches, total.misses), (0, 0), "{total:?}");
+}
+
+#[test]
+fn stalls_missed_markers_outliers_and_duplicates_keep_every_id() {
+    // Everything the live demo showed at once, free markers and a rigid body, 5 × 30 s.
+    let mut total = FaultyRun::default();
+    for seed in 0..5 {
+        let r = run_faulty(60 + seed, 3000, LIVE_FAULTS, true);
+        eprintln!("live faults, seed {}: {r:?}", 60 + seed);
+        total.switches += r.switches;
+        total.misses += r.misses;
+        total.body_switches += r.body_switches;
+        total.frames += r.frames;
+    }
+    eprintln!("live faults, 5 × 30 s: {total:?}");
+    assert_eq!((total.switches, total.body_switches), (0, 0), "{total:?}");
+    // A marker is missed only while it has no point at all for longer than the tracks
+    // coast (it never is here: bursts of ≤ 3 frames plus stalls ≤ 90 ms).
+    assert_eq!(total.misses, 0, "{total:?}");
+}
+
+#[test]
+fn a_duplicate_point_next_to_a_marker_never_gets_an_id() {
+    // A second point 5 mm from a marker in every frame (a persistent ghost of it).
+    let mut tracker = Tracker::new(config(), &[]).unwrap();
+    let mut out = TrackerOutput::default();
+    let mut rng = Rng(70);
+    for k in 0..200u64 {
+        let t = k as f64 * 0.01;
+        let p = curve(t);
+        let mut pts = vec![mp(p + rng.noise(SIGMA))];
+        if k >= 20 {
+            pts.push(mp_rms(
+                p + Vector3::new(0.0, 0.005, 0.0) + rng.noise(SIGMA),
+                0.3,
+            ));
+        }
+        rng.shuffle(&mut pts);
+        tracker
+            .update(1_000_000_000 + k * PERIOD_NS, &pts, &mut out)
+            .unwrap();
+        if k >= 2 {
+            let ids: Vec<u32> = out.points.iter().map(|p| p.id).collect();
+            assert_eq!(ids, [1], "frame {k}");
+        }
+    }
+}
+
 // ---------------------------------------------------------------- rigid bodies
 
 fn wand() -> RigidBodyConfig {
