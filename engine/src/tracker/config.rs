@@ -53,9 +53,10 @@ pub struct TrackerConfig {
     /// Closest two distinct markers can be, unit (centre to centre; physical markers are
     /// at least this big). A point within it of a confirmed track that got no point in the
     /// gate is that track's (biased) measurement, fused into its position with the
-    /// variance inflated to the gate; a point within it of another track is a duplicate and starts no track; a
-    /// coasting track within it of a measured track is merged into it, the older ID
-    /// surviving. 10 mm.
+    /// variance inflated to the gate; a point within it of another track is a duplicate
+    /// and starts no track, and a tentative track within it of a measured confirmed one
+    /// is not confirmed; a track that just lost its point (≤ 3 frames) within twice it of
+    /// a measured track is merged with it, the older ID surviving. 10 mm.
     pub min_marker_separation: f64,
     /// Report tentative tracks (ID 0, flagged [`super::PointFlags::TENTATIVE`]).
     pub report_tentative: bool,
