@@ -190,6 +190,10 @@ pub struct TrackerFile {
     pub confirm_window: u8,
     /// See [`TrackerConfig::max_coast_ns`].
     pub max_coast_ns: u64,
+    /// See [`TrackerConfig::max_coast_frames`].
+    pub max_coast_frames: u32,
+    /// See [`TrackerConfig::min_marker_separation`].
+    pub min_marker_separation: f64,
     /// See [`TrackerConfig::report_tentative`].
     pub report_tentative: bool,
     /// See [`BodySettings`].
@@ -510,6 +514,8 @@ impl From<&TrackerConfig> for TrackerFile {
             confirm_hits,
             confirm_window,
             max_coast_ns,
+            max_coast_frames,
+            min_marker_separation,
             report_tentative,
             bodies,
         } = t;
@@ -541,6 +547,8 @@ impl From<&TrackerConfig> for TrackerFile {
             confirm_hits: *confirm_hits,
             confirm_window: *confirm_window,
             max_coast_ns: *max_coast_ns,
+            max_coast_frames: *max_coast_frames,
+            min_marker_separation: *min_marker_separation,
             report_tentative: *report_tentative,
             bodies: BodiesFile {
                 acceleration_psd: *body_psd,
@@ -577,6 +585,8 @@ impl TrackerFile {
             confirm_hits: self.confirm_hits,
             confirm_window: self.confirm_window,
             max_coast_ns: self.max_coast_ns,
+            max_coast_frames: self.max_coast_frames,
+            min_marker_separation: self.min_marker_separation,
             report_tentative: self.report_tentative,
             bodies: BodySettings {
                 acceleration_psd: b.acceleration_psd,
