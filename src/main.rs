@@ -36,6 +36,10 @@ enum Command {
         /// iceoryx2 `global.prefix` (overrides the rig's `transport.prefix`).
         #[arg(long)]
         iox_prefix: Option<String>,
+        /// Record the session into this new directory (docs/RECORDING.md); replay it
+        /// with `ocellus replay`, export it with `ocellus export`, calibrate from it.
+        #[arg(long)]
+        record: Option<PathBuf>,
     },
     /// The embedded default: synthetic four-camera rig, one capture process per camera,
     /// fusion and tracking, then rates, latency and accuracy against ground truth.
@@ -355,6 +359,7 @@ fn main() -> Result<()> {
             seconds,
             summary,
             iox_prefix,
+            record,
         } => {
             let exe = std::env::current_exe().context("cannot find the ocellus executable")?;
             engine::run::run(&engine::run::RunOptions {
@@ -362,6 +367,7 @@ fn main() -> Result<()> {
                 seconds,
                 summary,
                 iox_prefix,
+                record,
                 exe,
             })
             .context("ocellus run failed")?;

@@ -9,10 +9,11 @@
 #[path = "../triangulate/tests/common/wand_rig.rs"]
 mod wand_rig;
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use triangulate::calibration_file::Calibration;
+use triangulate::camera::CameraModel;
 
 const CORNER: [f64; 3] = [0.1, -0.2, 0.9];
 
@@ -143,14 +144,13 @@ fn world_frame_from_a_directory_of_frame_recordings() {
     assert!(worst_r < 0.1, "rotation error {worst_r}°");
 }
 
-#[test]
-fn wand_calibration_live_from_the_capture_processes() {
-    let dir = tempfile::tempdir().unwrap();
+/// A 4-camera synthetic rig filming a waved 0.5 m wand: (rig file, intrinsics-only
+/// calibration to refine, the true cameras). The rig's own calibration (the fusion
+/// stage's start) is the truth.
+fn wand_rig(dir: &Path, name: &str) -> (PathBuf, PathBuf, Vec<CameraModel>) {
     let truth = engine::demo::rig::demo_cameras(4).unwrap();
     let names: Vec<String> = truth.iter().map(|c| c.name().to_owned()).collect();
-    // The rig's own file (the fusion stage's start) is the truth; the calibration to refine
-    // knows only the intrinsics.
-    let save = |path: &Path, cameras: Vec<triangulate::camera::CameraModel>| {
+    let save = |path: &Path, cameras: Vec<CameraModel>| {
         Calibration {
             cameras,
             metadata: Default::default(),
@@ -158,8 +158,8 @@ fn wand_calibration_live_from_the_capture_processes() {
         .save(path)
         .unwrap();
     };
-    save(&dir.path().join("calibration.toml"), truth.clone());
-    let initial = dir.path().join("initial.toml");
+    save(&dir.join("calibration.toml"), truth.clone());
+    let initial = dir.join("initial.toml");
     save(
         &initial,
         truth
@@ -167,54 +167,115 @@ fn wand_calibration_live_from_the_capture_processes() {
             .map(|c| c.with_pose(triangulate::camera::Pose::identity()))
             .collect(),
     );
-    let rig = dir.path().join("rig.toml");
+    let rig = dir.join("rig.toml");
     std::fs::write(
         &rig,
-        rig_with_scene("calwand", &names, "kind = \"wand\"\nlength_m = 0.5"),
+        rig_with_scene(name, &names, "kind = \"wand\"\nlength_m = 0.5"),
     )
     .unwrap();
-    let out = dir.path().join("wand.toml");
-    let prefix = format!("ocellus_calwand_{}_", std::process::id());
+    (rig, initial, truth)
+}
+
+/// Runs `ocellus calibrate wand` with `source` args and checks the result against `truth`.
+fn calibrate_wand_and_check(
+    initial: &Path,
+    source: &[&std::ffi::OsStr],
+    out: &Path,
+    truth: &[CameraModel],
+    what: &str,
+) {
     let o = Command::new(env!("CARGO_BIN_EXE_ocellus"))
         .arg("calibrate")
         .arg("wand")
         .arg("--calibration")
-        .arg(&initial)
-        .arg("--live")
-        .arg(&rig)
-        .args([
-            "--seconds",
-            "10",
-            "--wand-length",
-            "0.5",
-            "--iox-prefix",
-            &prefix,
-        ])
+        .arg(initial)
+        .args(source)
+        .args(["--wand-length", "0.5"])
         .arg("--out")
-        .arg(&out)
+        .arg(out)
         .output()
         .unwrap();
     let stdout = String::from_utf8_lossy(&o.stdout);
     eprintln!("{stdout}\n{}", String::from_utf8_lossy(&o.stderr));
     assert!(o.status.success());
     assert!(stdout.contains("wand samples"), "{stdout}");
-    let result = Calibration::load(&out).unwrap();
-    let errors = wand_rig::pose_errors(&result.cameras, &wand_rig::in_camera0_frame(&truth));
+    let result = Calibration::load(out).unwrap();
+    let errors = wand_rig::pose_errors(&result.cameras, &wand_rig::in_camera0_frame(truth));
     let worst_c = errors.iter().map(|e| e.0).fold(0.0, f64::max);
     let worst_r = errors.iter().map(|e| e.1).fold(0.0, f64::max);
     eprintln!(
-        "live wand: worst centre error {:.3} mm, rotation {:.4}°",
+        "{what}: worst centre error {:.3} mm, rotation {:.4}°",
         worst_c * 1e3,
         worst_r
     );
     // Loose: a few hundred samples from a loaded machine (dropped frames are fine).
-    assert!(worst_c < 5e-3, "centre error {worst_c} m");
-    assert!(worst_r < 0.1, "rotation error {worst_r}°");
-    // Nothing of the live session is left behind.
-    let leftovers: Vec<_> = std::fs::read_dir("/dev/shm")
+    assert!(worst_c < 5e-3, "{what}: centre error {worst_c} m");
+    assert!(worst_r < 0.1, "{what}: rotation error {worst_r}°");
+}
+
+fn shm_leftovers(prefix: &str) -> Vec<std::fs::DirEntry> {
+    std::fs::read_dir("/dev/shm")
         .unwrap()
         .filter_map(Result::ok)
-        .filter(|e| e.file_name().to_string_lossy().contains(&prefix))
-        .collect();
-    assert!(leftovers.is_empty(), "{leftovers:?}");
+        .filter(|e| e.file_name().to_string_lossy().contains(prefix))
+        .collect()
+}
+
+#[test]
+fn wand_calibration_live_from_the_capture_processes() {
+    let dir = tempfile::tempdir().unwrap();
+    let (rig, initial, truth) = wand_rig(dir.path(), "calwand");
+    let prefix = format!("ocellus_calwand_{}_", std::process::id());
+    let source: Vec<std::ffi::OsString> = vec![
+        "--live".into(),
+        rig.into(),
+        "--seconds".into(),
+        "10".into(),
+        "--iox-prefix".into(),
+        prefix.clone().into(),
+    ];
+    let source: Vec<&std::ffi::OsStr> = source.iter().map(|s| s.as_os_str()).collect();
+    calibrate_wand_and_check(
+        &initial,
+        &source,
+        &dir.path().join("wand.toml"),
+        &truth,
+        "live wand",
+    );
+    // Nothing of the live session is left behind.
+    let left = shm_leftovers(&prefix);
+    assert!(left.is_empty(), "{left:?}");
+}
+
+#[test]
+fn wand_calibration_from_a_session_recording_of_ocellus_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let (rig, initial, truth) = wand_rig(dir.path(), "calsession");
+    let prefix = format!("ocellus_calsession_{}_", std::process::id());
+    let session = dir.path().join("session");
+    let o = Command::new(env!("CARGO_BIN_EXE_ocellus"))
+        .arg("run")
+        .arg("--rig")
+        .arg(&rig)
+        .args(["--seconds", "10", "--iox-prefix", &prefix])
+        .arg("--record")
+        .arg(&session)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        o.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(stdout.contains("recorded"), "{stdout}");
+    calibrate_wand_and_check(
+        &initial,
+        &["--recording".as_ref(), session.as_os_str()],
+        &dir.path().join("wand.toml"),
+        &truth,
+        "wand from a session recording",
+    );
+    let left = shm_leftovers(&prefix);
+    assert!(left.is_empty(), "{left:?}");
 }

@@ -13,6 +13,7 @@ use serde::Serialize;
 use crate::capture_process::rig_config;
 use crate::demo::run::LatencySummary;
 use crate::fusion::stage::{self, StageConfig};
+use crate::recorder::SessionRecorder;
 use crate::rig::Rig;
 use crate::supervisor::{Supervisor, remove_idle_global_mgmt, shm_files};
 
@@ -30,6 +31,9 @@ pub struct RunOptions {
     pub summary: Option<PathBuf>,
     /// iceoryx2 prefix override (default: the rig's `transport.prefix`).
     pub iox_prefix: Option<String>,
+    /// Record the session (detections, tracks, settings, calibration) into this new
+    /// directory (docs/RECORDING.md).
+    pub record: Option<PathBuf>,
     /// The `ocellus` executable to start capture processes from.
     pub exe: PathBuf,
 }
@@ -52,6 +56,9 @@ pub enum RunError {
     /// The fusion stage failed.
     #[error(transparent)]
     Stage(#[from] stage::StageError),
+    /// The session recording failed.
+    #[error(transparent)]
+    Record(#[from] crate::recorder::SessionError),
     /// Writing the summary failed.
     #[error("{path}: {reason}")]
     Summary {
@@ -95,6 +102,9 @@ pub struct RunSummary {
     pub latency_us: LatencySummary,
     /// Files of this run's iceoryx2 domain left in /dev/shm after shutdown (should be 0).
     pub shm_leftovers: usize,
+    /// With `--record`: frame sets recorded, and dropped by the recorder.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub recording: Option<crate::recorder::RecordingReport>,
 }
 
 /// Runs the rig until `--seconds` or a termination signal; returns (and prints, and writes
@@ -112,6 +122,10 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
     let prefix = config.global.prefix.to_string();
     let stage_cfg = StageConfig::for_rig(&rig, WARMUP_SETS);
     let names = stage_cfg.cameras.clone();
+    let mut recorder = match &opts.record {
+        Some(d) => Some(SessionRecorder::create(d, rig.calibration(), &stage_cfg)?),
+        None => None,
+    };
     let mut supervisor =
         Supervisor::start(&opts.exe, &opts.rig, opts.iox_prefix.as_deref(), &names)?;
     let started = capture::clock::monotonic_ns();
@@ -123,7 +137,11 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
         &stage_cfg,
         rig.calibration().cameras.as_slice(),
         |now: u64| stop_ns.is_some_and(|t| now >= t),
-        |_, _| {},
+        |msg, pipeline| {
+            if let Some(r) = recorder.as_mut() {
+                r.record(msg, pipeline);
+            }
+        },
         |status| {
             let line = status.to_string();
             if tty {
@@ -144,7 +162,10 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
     supervisor.shutdown();
     let restarts = supervisor.restarts();
     drop(supervisor);
+    // Finish the recording first: what was recorded is kept even if the stage failed.
+    let recording = recorder.take().map(SessionRecorder::finish).transpose();
     let report = result?;
+    let recording = recording?;
     if let Some(e) = restart_error {
         return Err(e.into());
     }
@@ -172,6 +193,7 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
         capture_restarts: restarts,
         latency_us: LatencySummary::from_metrics(&report.metrics),
         shm_leftovers: shm_files(&prefix),
+        recording,
     };
     print_table(&summary);
     if let Some(path) = &opts.summary {
@@ -215,6 +237,16 @@ fn print_table(s: &RunSummary) {
         );
     }
     let _ = s.latency_us.write_table(&mut out);
+    if let Some(r) = &s.recording {
+        let _ = writeln!(
+            out,
+            "  recorded {} frame sets ({} dropped, {} bytes) to {}",
+            r.records,
+            r.dropped,
+            r.bytes,
+            r.dir.display()
+        );
+    }
     if s.shm_leftovers > 0 {
         let _ = writeln!(out, "  warning: {} files left in /dev/shm", s.shm_leftovers);
     }

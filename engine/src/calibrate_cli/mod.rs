@@ -19,6 +19,7 @@ pub mod intrinsics;
 pub mod live;
 pub mod progress;
 pub mod recording;
+pub mod session_recording;
 pub mod wand;
 pub mod world;
 

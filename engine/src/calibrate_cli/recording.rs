@@ -11,6 +11,9 @@
 //!   [`super::frame_recordings::FrameRecordingSet`] replays each camera's frames, runs
 //!   `capture::detect::Detector` on them and groups the detections into frame sets by
 //!   exposure stamp;
+//! - a session recording (`ocellus demo|run --record DIR`, a directory with
+//!   `session.toml`): [`super::session_recording::SessionDetections`] yields its recorded
+//!   frame sets' detections;
 //! - **live** (`--live RIG.toml`): [`super::live::LiveRecording`] starts the rig's
 //!   capture processes; the fusion stage assembles their frames into frame sets and
 //!   detects markers per camera; collection ends after `--seconds` or on Ctrl-C.
@@ -51,7 +54,8 @@ pub enum RecordingError {
     /// The path is not a recording format this build can read.
     #[error(
         "{path}: not a recording this build can read; give a `frame,camera,x,y` CSV \
-         (`.csv`) of 2-D detections or a directory of per-camera frame recordings"
+         (`.csv`) of 2-D detections, a session recording directory (`--record`) or a \
+         directory of per-camera frame recordings"
     )]
     UnsupportedFormat {
         /// The path.
@@ -103,6 +107,11 @@ pub fn open_recording(
     calibration: &Path,
     cameras: &[&str],
 ) -> Result<Box<dyn DetectionRecording>, RecordingError> {
+    if path.is_dir() && super::session_recording::is_session(path) {
+        return Ok(Box::new(super::session_recording::SessionDetections::open(
+            path, cameras,
+        )?));
+    }
     if path.is_dir() {
         let calib = triangulate::calibration_file::Calibration::load(calibration).map_err(|e| {
             RecordingError::FrameDirectory {

@@ -342,6 +342,11 @@ impl RecordReader {
         })
     }
 
+    /// `(bytes read, file size)`, for a progress bar.
+    pub fn position(&self) -> (u64, u64) {
+        (self.offset, self.len)
+    }
+
     /// The detections file.
     pub fn path(&self) -> &Path {
         &self.path

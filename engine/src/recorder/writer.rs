@@ -70,7 +70,7 @@ pub enum RecordOutcome {
 }
 
 /// What a recording holds, from [`SessionRecorder::finish`].
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize)]
 pub struct RecordingReport {
     /// The session directory.
     pub dir: PathBuf,
