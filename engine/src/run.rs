@@ -169,9 +169,7 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
     if let Some(e) = restart_error {
         return Err(e.into());
     }
-    // The children's and the stage's nodes are gone: give iceoryx2 a moment, then drop
-    // the domain's node counter if nothing else of it is left.
-    std::thread::sleep(std::time::Duration::from_millis(100));
+    // The children's and the stage's nodes are gone: drop the domain's node counter.
     remove_idle_global_mgmt(&prefix);
     let summary = RunSummary {
         rig: rig.name().to_owned(),

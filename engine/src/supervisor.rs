@@ -185,13 +185,34 @@ pub fn shm_files(prefix: &str) -> usize {
         .unwrap_or(0)
 }
 
+/// How long [`remove_idle_global_mgmt`] waits for the domain's last nodes to remove
+/// their files (a stopped process's node goes a moment after it exits).
+const IDLE_GRACE: std::time::Duration = std::time::Duration::from_millis(100);
+
 /// Removes iceoryx2 0.10's per-domain node counter (`<prefix>…_node.<version>.global_mgmt`,
 /// never owned by one node, so no process removes it) once nothing else of the domain is
-/// left in `/dev/shm`, i.e. no node of it runs. Returns whether it removed one.
+/// left in `/dev/shm`, i.e. no node of it runs; waits up to 100 ms for the last nodes of a
+/// shutdown to go. Returns whether it removed one.
 pub fn remove_idle_global_mgmt(prefix: &str) -> bool {
-    let Ok(dir) = std::fs::read_dir("/dev/shm") else {
-        return false;
-    };
+    let started = std::time::Instant::now();
+    loop {
+        match domain_counters_if_idle(prefix) {
+            Some(counters) => {
+                let mut removed = false;
+                for p in &counters {
+                    removed |= std::fs::remove_file(p).is_ok();
+                }
+                return removed;
+            }
+            None if started.elapsed() >= IDLE_GRACE => return false,
+            None => std::thread::sleep(std::time::Duration::from_millis(10)),
+        }
+    }
+}
+
+/// The domain's `*.global_mgmt` files when they are all that is left of it, else `None`.
+fn domain_counters_if_idle(prefix: &str) -> Option<Vec<PathBuf>> {
+    let dir = std::fs::read_dir("/dev/shm").ok()?;
     let mut counters = Vec::new();
     for e in dir.filter_map(Result::ok) {
         let name = e.file_name().to_string_lossy().into_owned();
@@ -199,13 +220,9 @@ pub fn remove_idle_global_mgmt(prefix: &str) -> bool {
             continue;
         }
         if !name.ends_with(".global_mgmt") {
-            return false;
+            return None;
         }
         counters.push(e.path());
     }
-    let mut removed = false;
-    for p in &counters {
-        removed |= std::fs::remove_file(p).is_ok();
-    }
-    removed
+    Some(counters)
 }

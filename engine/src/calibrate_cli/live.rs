@@ -144,8 +144,7 @@ impl LiveRecording {
                 );
                 supervisor.shutdown();
                 // The stage's node is gone with `stage::run`, the children with the
-                // shutdown: give iceoryx2 a moment, then drop the domain's node counter.
-                std::thread::sleep(std::time::Duration::from_millis(100));
+                // shutdown: drop the domain's node counter.
                 crate::supervisor::remove_idle_global_mgmt(&prefix);
                 if let Some(e) = restart_error {
                     return Err(RecordingError::Live {

@@ -398,10 +398,9 @@ pub fn run(opts: &DemoOptions) -> Result<DemoSummary, DemoError> {
         )));
     }
     let t0 = measured_from.get();
-    // Let iceoryx2 finish removing the children's files, then look. iceoryx2 0.10 keeps
-    // one `*.global_mgmt` file per prefix after its last node is gone; the prefix is this
-    // run's own, so that file is removed here and only anything else counts as left over.
-    std::thread::sleep(std::time::Duration::from_millis(100));
+    // iceoryx2 0.10 keeps one `*.global_mgmt` file per prefix after its last node is
+    // gone; the prefix is this run's own, so that file is removed here (once the
+    // children's files are gone) and only anything else counts as left over.
     crate::supervisor::remove_idle_global_mgmt(&prefix);
     let leftovers = crate::supervisor::shm_files(&prefix);
     if temp {

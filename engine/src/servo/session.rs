@@ -460,7 +460,6 @@ impl Session {
         let prefix = self.prefix.clone();
         let temp = self.temp_dir.take();
         drop(self);
-        std::thread::sleep(Duration::from_millis(100));
         crate::supervisor::remove_idle_global_mgmt(&prefix);
         if let Some(dir) = temp {
             let _ = std::fs::remove_dir_all(dir);

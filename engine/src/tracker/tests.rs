@@ -447,29 +447,6 @@ fn faulty_points(
     }
 }
 
-/// The demo's free-marker paths: Lissajous curves of 0.3–0.5 m amplitude, up to
-/// ~0.6 m/s.
-fn lissajous(k: usize, t: f64) -> Point3<f64> {
-    let tau = std::f64::consts::TAU;
-    match k {
-        0 => Point3::new(
-            0.45 * (tau * 0.11 * t).sin(),
-            0.35 * (tau * 0.17 * t + 0.5).sin(),
-            1.0 + 0.3 * (tau * 0.13 * t).sin(),
-        ),
-        1 => Point3::new(
-            -0.3 + 0.3 * (tau * 0.23 * t + 1.0).cos(),
-            0.3 * (tau * 0.19 * t).sin(),
-            0.8 + 0.25 * (tau * 0.29 * t + 2.0).sin(),
-        ),
-        _ => Point3::new(
-            0.35 * (tau * 0.07 * t + 2.0).cos(),
-            -0.25 + 0.35 * (tau * 0.13 * t + 1.0).cos(),
-            1.2 + 0.3 * (tau * 0.09 * t).cos(),
-        ),
-    }
-}
-
 /// What a faulty run gave.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 struct FaultyRun {
@@ -516,7 +493,9 @@ fn run_faulty(seed: u64, frames: usize, faults: Faults, body: bool) -> FaultyRun
         }
         let t = t_start + k as f64 * 0.01;
         let stamp = (t * 1e9) as u64;
-        let mut truth: Vec<Point3<f64>> = (0..n_free).map(|i| lissajous(i, t)).collect();
+        // The demo's free-marker paths.
+        let demo = crate::demo::scene::DemoScene { epoch_ns: 0 };
+        let mut truth: Vec<Point3<f64>> = (0..n_free).map(|i| demo.free_marker(i, stamp)).collect();
         if body {
             // The body wanders around a point of its own, ≥ 25 cm from the free markers'
             // volume centre so that the two only meet by chance.
