@@ -260,7 +260,7 @@ enum ServoCommand {
         /// Gust start, seconds of flight (default: 2 s into the hover).
         #[arg(long)]
         gust_at_s: Option<f64>,
-        /// Fly a waypoint tour (±0.3 m in y, +0.3 m in z, 0.5 m/s) before hovering.
+        /// Fly a waypoint tour (±0.3 m in y, +0.3 m in z; stopping at each, ≤ 0.5 m/s, 1 m/s², 4 m/s³) before hovering.
         #[arg(long)]
         waypoints: bool,
         /// Fault injection: SIGKILL camera 0 this many seconds into the loop.

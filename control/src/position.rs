@@ -170,6 +170,22 @@ impl PositionController {
         m: &Measurement,
         dt_s: f64,
     ) -> AttitudeCommand {
+        self.step_with_accel(reference, &Vector3::zeros(), yaw_sp_rad, m, dt_s)
+    }
+
+    /// [`step`](Self::step) with an acceleration feed-forward (world, m/s²; PX4's
+    /// `acceleration_sp` from its trajectory generator), added to the velocity loop's
+    /// output before the tilt and thrust limits. Without it the velocity loop needs an
+    /// error of `a / vel_p` to accelerate, so the vehicle lags a moving reference.
+    /// A non-finite feed-forward is ignored (treated as zero).
+    pub fn step_with_accel(
+        &mut self,
+        reference: &Reference,
+        accel_ff_m_s2: &Vector3<f64>,
+        yaw_sp_rad: f64,
+        m: &Measurement,
+        dt_s: f64,
+    ) -> AttitudeCommand {
         let c = &self.cfg;
         let p = m.position_m();
         let v = m.velocity_m_s();
@@ -185,6 +201,9 @@ impl PositionController {
         let mut a_sp = Vector3::zeros();
         for i in 0..3 {
             a_sp[i] = self.vel[i].step(v_sp[i], v[i], dt_s);
+        }
+        if accel_ff_m_s2.iter().all(|x| x.is_finite()) {
+            a_sp += accel_ff_m_s2;
         }
         let yaw = m.yaw_rad();
         let yaw_rate = if yaw_sp_rad.is_finite() {

@@ -10,7 +10,7 @@ use control::noise::GaussianNoise;
 use control::plant::Plant;
 use control::position::{PositionConfig, PositionController};
 use control::quadrotor::{Disturbance, QuadrotorParams, QuadrotorState};
-use control::trajectory::{Step, Trajectory};
+use control::trajectory::{MotionLimits, Reference, Step, Trajectory, Waypoints};
 use control::vehicle::SimQuadrotor;
 use control::watchdog::{RawMeasurement, SafetyPolicy, Verdict, Watchdog, WatchdogConfig};
 use nalgebra::Vector3;
@@ -41,6 +41,11 @@ struct Outcome {
 }
 
 fn fly(s: &Scenario, traj: &dyn Trajectory) -> Outcome {
+    fly_ff(s, traj, &|_| Vector3::zeros())
+}
+
+/// [`fly`] with an acceleration feed-forward `accel(t)`.
+fn fly_ff(s: &Scenario, traj: &dyn Trajectory, accel: &dyn Fn(f64) -> Vector3<f64>) -> Outcome {
     let params = QuadrotorParams::pelican();
     let vehicle = SimQuadrotor::new(
         params,
@@ -74,7 +79,7 @@ fn fly(s: &Scenario, traj: &dyn Trajectory) -> Outcome {
         });
         let r = traj.sample(t);
         let cmd = match wd.check(tick.now_ns, raw.as_ref()) {
-            Verdict::Fresh(m) => pos.step(&r, 0.0, &m, dt),
+            Verdict::Fresh(m) => pos.step_with_accel(&r, &accel(t), 0.0, &m, dt),
             Verdict::Safe(a) => pos.safe_command(&a),
         };
         act.send(&cmd).unwrap();
@@ -233,4 +238,57 @@ fn same_seed_same_flight() {
     let c = fly(&s(8), &waypoint());
     assert!(a.log.iter().zip(&b.log).all(|(x, y)| x.true_m == y.true_m));
     assert!(a.log.iter().zip(&c.log).any(|(x, y)| x.true_m != y.true_m));
+}
+
+/// Hover at the tour's first point until `t0_s`, then fly the tour.
+struct TourAfter {
+    t0_s: f64,
+    tour: Waypoints,
+}
+
+impl Trajectory for TourAfter {
+    fn sample(&self, t_s: f64) -> Reference {
+        self.tour.sample(t_s - self.t0_s)
+    }
+}
+
+#[test]
+fn acceleration_feed_forward_follows_a_jerk_limited_tour() {
+    let hover = Vector3::new(0.0, 0.0, 1.0);
+    let pts = vec![
+        hover,
+        hover + Vector3::new(0.0, 0.3, 0.0),
+        hover + Vector3::new(0.0, 0.3, 0.3),
+        hover + Vector3::new(0.0, -0.3, 0.3),
+        hover,
+    ];
+    let limits = MotionLimits {
+        max_speed_m_s: 0.5,
+        max_accel_m_s2: 1.0,
+        max_jerk_m_s3: 4.0,
+    };
+    let t = TourAfter {
+        t0_s: 8.0,
+        tour: Waypoints::with_limits(pts, &limits).unwrap(),
+    };
+    let end = t.t0_s + t.tour.duration_s();
+    let s = Scenario {
+        seed: 11,
+        seconds: end + 1.0,
+        gust: None,
+        blackout_from_s: None,
+    };
+    let without = fly(&s, &t);
+    let with = fly_ff(&s, &t, &|time| t.tour.acceleration_m_s2(time - t.t0_s));
+    let rms_without = rms_between(&without.log, t.t0_s, end);
+    let rms_with = rms_between(&with.log, t.t0_s, end);
+    println!(
+        "tour {:.2} s: RMS to reference {:.1} mm without, {:.1} mm with acceleration feed-forward",
+        end - t.t0_s,
+        rms_without * 1e3,
+        rms_with * 1e3
+    );
+    // The velocity loop alone needs an error of a / vel_p to accelerate: it lags.
+    assert!(rms_with < 0.6 * rms_without, "{rms_with} vs {rms_without}");
+    assert!(rms_with < 0.05, "{rms_with}");
 }

@@ -14,6 +14,7 @@ use control::loop_runner::{LoopConfig, LoopRunner};
 use control::pid::PidConfig;
 use control::position::PositionConfig;
 use control::quadrotor::QuadrotorParams;
+use control::trajectory::MotionLimits;
 use hdrhistogram::Histogram;
 use nalgebra::Vector3;
 use serde::Serialize;
@@ -49,8 +50,13 @@ pub const GUST_BAND_M: f64 = 0.02;
 /// Seconds after a gust's start that the hover figures leave out (and the recovery
 /// must happen in).
 pub const GUST_WINDOW_S: f64 = 8.0;
-/// Waypoint tour speed, m/s.
-pub const TOUR_SPEED_M_S: f64 = 0.5;
+/// Waypoint tour limits: 0.5 m/s, 1 m/s² (a 6° tilt), and PX4's default auto-mode jerk
+/// limit `MPC_JERK_AUTO` of 4 m/s³; the vehicle stops at every waypoint.
+pub const TOUR_LIMITS: MotionLimits = MotionLimits {
+    max_speed_m_s: 0.5,
+    max_accel_m_s2: 1.0,
+    max_jerk_m_s3: 4.0,
+};
 /// Grey-level noise of the synthetic cameras.
 pub const CAMERA_NOISE_SIGMA: f64 = 1.0;
 
@@ -386,7 +392,7 @@ pub fn run_quadrotor(opts: &QuadrotorOptions) -> Result<QuadrotorSummary, Quadro
         let (start, hover) = start_and_hover(i, n);
         let mut plan = FlightPlan::new(start, hover, TAKEOFF_S)?;
         if opts.waypoints {
-            plan = plan.with_tour(&tour(), TOUR_SPEED_M_S)?;
+            plan = plan.with_tour(&tour(), &TOUR_LIMITS)?;
         }
         plans.push(plan);
         bodies.push(RigidBodySettings {

@@ -6,11 +6,12 @@
 //! ```
 //!
 //! The take-off is a constant-velocity ramp from the start position to the hover point
-//! (with its velocity as feed-forward); the optional waypoint tour is flown at a constant
-//! speed and ends back at the hover point. The *settle* phases are the time after a
+//! (with its velocity as feed-forward); the optional waypoint tour stops at every
+//! waypoint on a jerk-limited S-curve per leg (like PX4's auto mode with its jerk-limited
+//! trajectory generator) and ends back at the hover point. The *settle* phases are the time after a
 //! manoeuvre that the hover figures leave out.
 
-use control::trajectory::{Ramp, Reference, Trajectory, Waypoints};
+use control::trajectory::{MotionLimits, Ramp, Reference, Trajectory, Waypoints};
 use nalgebra::Vector3;
 
 use crate::servo::quadrotor::QuadrotorError;
@@ -65,18 +66,19 @@ impl FlightPlan {
         })
     }
 
-    /// Adds a tour through `points` (relative to the hover point, m) at `speed_m_s`,
-    /// starting after the take-off has settled and ending back at the hover point.
+    /// Adds a tour through `points` (relative to the hover point, m) under `limits`
+    /// (speed, acceleration, jerk), stopping at each, starting after the take-off has
+    /// settled and ending back at the hover point.
     pub fn with_tour(
         mut self,
         points_rel_m: &[Vector3<f64>],
-        speed_m_s: f64,
+        limits: &MotionLimits,
     ) -> Result<Self, QuadrotorError> {
         let mut pts = Vec::with_capacity(points_rel_m.len() + 2);
         pts.push(self.hover_m);
         pts.extend(points_rel_m.iter().map(|p| self.hover_m + p));
         pts.push(self.hover_m);
-        let w = Waypoints::new(pts, speed_m_s)
+        let w = Waypoints::with_limits(pts, limits)
             .map_err(|e| QuadrotorError::Config(format!("waypoints: {e}")))?;
         self.tour = Some((self.takeoff_s + SETTLE_S, w));
         Ok(self)
@@ -98,6 +100,15 @@ impl FlightPlan {
     /// The tour's time span, if there is one.
     pub fn tour_span_s(&self) -> Option<(f64, f64)> {
         self.tour.as_ref().map(|(t0, w)| (*t0, t0 + w.duration_s()))
+    }
+
+    /// Acceleration feed-forward at flight time `t_s`, m/s² (non-zero only on the tour's
+    /// S-curves).
+    pub fn acceleration_m_s2(&self, t_s: f64) -> Vector3<f64> {
+        match &self.tour {
+            Some((t0, w)) if t_s >= *t0 => w.acceleration_m_s2(t_s - t0),
+            _ => Vector3::zeros(),
+        }
     }
 
     /// Reference and phase at flight time `t_s`.
@@ -125,22 +136,33 @@ mod tests {
 
     #[test]
     fn phases_in_order_with_the_ramp_feed_forward() {
+        // Each 0.5 m leg at ≤ 0.5 m/s, ≤ 50 m/s², ≤ 5000 m/s³ takes
+        // D/v + v/a + a/j = 1 + 0.01 + 0.01 = 1.02 s, stopping at the far point.
+        let limits = MotionLimits {
+            max_speed_m_s: 0.5,
+            max_accel_m_s2: 50.0,
+            max_jerk_m_s3: 5000.0,
+        };
         let p = FlightPlan::new(Vector3::zeros(), Vector3::new(0.0, 0.0, 1.0), 2.0)
             .unwrap()
-            .with_tour(&[Vector3::new(0.5, 0.0, 0.0)], 0.5)
+            .with_tour(&[Vector3::new(0.5, 0.0, 0.0)], &limits)
             .unwrap();
         let (r, ph) = p.reference(1.0);
         assert_eq!(ph, Phase::Takeoff);
         assert!((r.position_m.z - 0.5).abs() < 1e-12 && (r.velocity_m_s.z - 0.5).abs() < 1e-12);
         assert_eq!(p.reference(3.0).1, Phase::Settle);
-        // Tour from 4 s: out 0.5 m at 0.5 m/s (1 s), back (1 s).
-        let (r, ph) = p.reference(4.5);
+        // Tour from 4 s: out (1.02 s), at rest at the far point, back (1.02 s).
+        let (r, ph) = p.reference(4.51);
         assert_eq!(ph, Phase::Waypoints);
-        assert!((r.position_m.x - 0.25).abs() < 1e-12 && (r.velocity_m_s.x - 0.5).abs() < 1e-12);
-        assert_eq!(p.tour_span_s(), Some((4.0, 6.0)));
+        assert!((r.position_m.x - 0.25).abs() < 1e-9 && (r.velocity_m_s.x - 0.5).abs() < 1e-9);
+        let (r, _) = p.reference(5.02);
+        assert!((r.position_m.x - 0.5).abs() < 1e-9 && r.velocity_m_s.norm() < 1e-9);
+        let (t0, t1) = p.tour_span_s().unwrap();
+        assert!((t0 - 4.0).abs() < 1e-12 && (t1 - 6.04).abs() < 1e-9);
         assert_eq!(p.reference(7.0).1, Phase::Settle);
-        assert!((p.hover_from_s() - 8.0).abs() < 1e-12);
-        let (r, ph) = p.reference(8.0);
+        assert!((p.hover_from_s() - 8.04).abs() < 1e-9);
+        assert_eq!(p.reference(8.0).1, Phase::Settle);
+        let (r, ph) = p.reference(8.1);
         assert_eq!(ph, Phase::Hover);
         assert_eq!(r.position_m, Vector3::new(0.0, 0.0, 1.0));
     }
@@ -151,8 +173,15 @@ mod tests {
         assert!(FlightPlan::new(Vector3::zeros(), Vector3::new(0.0, 0.0, 1.0), 0.0).is_err());
         let p = FlightPlan::new(Vector3::zeros(), Vector3::new(0.0, 0.0, 1.0), 2.0).unwrap();
         assert!(
-            p.with_tour(&[Vector3::new(f64::NAN, 0.0, 0.0)], 0.5)
-                .is_err()
+            p.with_tour(
+                &[Vector3::new(f64::NAN, 0.0, 0.0)],
+                &MotionLimits {
+                    max_speed_m_s: 0.5,
+                    max_accel_m_s2: 1.0,
+                    max_jerk_m_s3: 4.0
+                }
+            )
+            .is_err()
         );
     }
 }

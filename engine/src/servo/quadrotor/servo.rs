@@ -155,7 +155,10 @@ impl VehicleServo {
                 let yaw_sp = *self.yaw_sp_rad.get_or_insert(m.yaw_rad());
                 let t_s = now_ns.saturating_sub(armed) as f64 * 1e-9;
                 let (reference, phase) = self.plan.reference(t_s);
-                let command = self.controller.step(&reference, yaw_sp, &m, dt_s);
+                let accel_ff = self.plan.acceleration_m_s2(t_s);
+                let command = self
+                    .controller
+                    .step_with_accel(&reference, &accel_ff, yaw_sp, &m, dt_s);
                 if self.controller.last_step_limited() {
                     self.watchdog.record_command_limited();
                 }
