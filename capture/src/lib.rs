@@ -6,6 +6,8 @@
 pub mod chessboard;
 pub mod clock;
 pub mod detect;
+pub mod frame_dir;
+pub mod frame_recorder;
 pub mod image;
 pub mod recording;
 pub mod replay;

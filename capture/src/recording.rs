@@ -86,6 +86,15 @@ pub enum RecordingError {
         /// What is wrong.
         reason: String,
     },
+    /// Recordings that should be segments of one camera's stream are not (another camera
+    /// or geometry, or overlapping in time); see [`crate::frame_dir`].
+    #[error("{path}: {reason}")]
+    Segment {
+        /// The later segment.
+        path: PathBuf,
+        /// What is wrong.
+        reason: String,
+    },
     /// The writer was handed a frame of another geometry, or calls out of order.
     #[error("{path}: {reason}")]
     Misuse {

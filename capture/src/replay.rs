@@ -70,6 +70,7 @@ fn to_source_error(e: RecordingError) -> SourceError {
         | RecordingError::Version { path, .. }
         | RecordingError::BadHeader { path, .. }
         | RecordingError::Corrupt { path, .. }
+        | RecordingError::Segment { path, .. }
         | RecordingError::Misuse { path, .. } => path.clone(),
     };
     // The recording error's message starts with the path; `SourceError::Recording` adds it.
