@@ -40,6 +40,10 @@ enum Command {
         /// with `ocellus replay`, export it with `ocellus export`, calibrate from it.
         #[arg(long)]
         record: Option<PathBuf>,
+        /// With --record: also record every camera's raw frames into DIR/frames (one
+        /// file per camera, a new segment per capture-process restart; docs/RECORDING.md).
+        #[arg(long, requires = "record")]
+        record_frames: bool,
     },
     /// The embedded default: synthetic four-camera rig, one capture process per camera,
     /// fusion and tracking, then rates, latency and accuracy against ground truth.
@@ -60,6 +64,10 @@ enum Command {
         /// recording yet.
         #[arg(long)]
         record: Option<PathBuf>,
+        /// With --record: also record every camera's raw frames into DIR/frames (one
+        /// file per camera, a new segment per capture-process restart; docs/RECORDING.md).
+        #[arg(long, requires = "record")]
+        record_frames: bool,
     },
     /// Replays a session recording (`demo --record`) through the fusion pipeline and
     /// writes the tracks; bit-identical run after run.
@@ -109,6 +117,11 @@ enum Command {
         /// Also write every frame to this recording (docs/RECORDING.md); must not exist.
         #[arg(long)]
         record: Option<PathBuf>,
+        /// Frames the recording may hold back while the disk is behind (allocated once);
+        /// beyond that frames are dropped from the recording (not from the stream) and
+        /// counted.
+        #[arg(long, default_value_t = capture_process::RECORD_POOL_FRAMES)]
+        record_pool: usize,
         /// iceoryx2 `global.prefix` (overrides the rig's `transport.prefix`).
         #[arg(long)]
         iox_prefix: Option<String>,
@@ -360,6 +373,7 @@ fn main() -> Result<()> {
             summary,
             iox_prefix,
             record,
+            record_frames,
         } => {
             let exe = std::env::current_exe().context("cannot find the ocellus executable")?;
             engine::run::run(&engine::run::RunOptions {
@@ -368,6 +382,7 @@ fn main() -> Result<()> {
                 summary,
                 iox_prefix,
                 record,
+                record_frames,
                 exe,
             })
             .context("ocellus run failed")?;
@@ -379,6 +394,7 @@ fn main() -> Result<()> {
             summary,
             rig_dir,
             record,
+            record_frames,
         } => {
             let exe = std::env::current_exe().context("cannot find the ocellus executable")?;
             engine::demo::run::run(&engine::demo::run::DemoOptions {
@@ -388,6 +404,7 @@ fn main() -> Result<()> {
                 summary,
                 rig_dir,
                 record,
+                record_frames,
             })
             .context("ocellus demo failed")?;
             Ok(())
@@ -591,6 +608,7 @@ fn main() -> Result<()> {
             rig,
             camera,
             record,
+            record_pool,
             iox_prefix,
             frames,
         } => {
@@ -598,6 +616,7 @@ fn main() -> Result<()> {
                 rig,
                 camera,
                 record,
+                record_pool_frames: record_pool,
                 iox_prefix,
                 max_frames: frames,
             };
@@ -619,6 +638,17 @@ fn main() -> Result<()> {
                 report.latency_ns.max() as f64 / 1e3,
                 report.end
             );
+            if let (Some(r), Some(path)) = (&report.recording, &opts.record) {
+                eprintln!(
+                    "camera {}: recorded {} frames to {} ({} dropped because the disk fell \
+                     behind, {} after a write error)",
+                    opts.camera,
+                    r.written,
+                    path.display(),
+                    r.dropped_queue_full,
+                    r.dropped_writer_stopped
+                );
+            }
             Ok(())
         }
         Command::Detect {

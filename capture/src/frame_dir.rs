@@ -53,15 +53,12 @@ pub struct FrameStream {
 }
 
 /// The exposure stamps of the first and last frame of `r`, or `None` when it has none.
-fn stamp_range(
-    r: &RecordingReader,
-    buffer: &mut [u8],
-) -> Result<Option<(u64, u64)>, RecordingError> {
+fn stamp_range(r: &RecordingReader) -> Result<Option<(u64, u64)>, RecordingError> {
     if r.frames() == 0 {
         return Ok(None);
     }
-    let first = r.read_frame(0, buffer)?;
-    let last = r.read_frame(r.frames() - 1, buffer)?;
+    let first = r.read_header(0)?;
+    let last = r.read_header(r.frames() - 1)?;
     Ok(first
         .zip(last)
         .map(|(a, b)| (a.exposure_mid_ns, b.exposure_mid_ns)))
@@ -79,7 +76,6 @@ impl FrameStream {
             });
         };
         let (camera, geometry) = (first.camera().to_owned(), first.geometry());
-        let mut buffer = vec![0u8; geometry.payload_len()];
         let mut previous: Option<(&Path, u64)> = None;
         let mut starts = Vec::with_capacity(segments.len() + 1);
         let mut total = 0u64;
@@ -96,7 +92,7 @@ impl FrameStream {
                     ),
                 });
             }
-            if let Some((start, end)) = stamp_range(s, &mut buffer)? {
+            if let Some((start, end)) = stamp_range(s)? {
                 if let Some((prev_path, prev_end)) = previous {
                     if start <= prev_end {
                         return Err(RecordingError::Segment {
@@ -171,6 +167,15 @@ impl FrameStream {
             return Ok(None);
         }
         self.segments[i - 1].read_frame(index - self.starts[i - 1], out)
+    }
+
+    /// Reads only the header of frame `index` of the whole stream; `Ok(None)` past the end.
+    pub fn read_header(&self, index: u64) -> Result<Option<FrameHeader>, RecordingError> {
+        let i = self.starts.partition_point(|&s| s <= index);
+        if i == 0 || i > self.segments.len() {
+            return Ok(None);
+        }
+        self.segments[i - 1].read_header(index - self.starts[i - 1])
     }
 
     /// Reads the next frame, moving on to the next segment at the end of one.

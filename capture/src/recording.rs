@@ -432,34 +432,28 @@ impl RecordingReader {
         self.next = index;
     }
 
-    /// Reads frame `index` into `out` (`stride · height` bytes) and returns its header;
-    /// `Ok(None)` past the last complete frame.
-    pub fn read_frame(
-        &self,
-        index: u64,
-        out: &mut [u8],
-    ) -> Result<Option<FrameHeader>, RecordingError> {
+    /// Reads only the header of frame `index` (checked like [`read_frame`](Self::read_frame)
+    /// checks it); `Ok(None)` past the last complete frame.
+    pub fn read_header(&self, index: u64) -> Result<Option<FrameHeader>, RecordingError> {
         if index >= self.frames {
             return Ok(None);
         }
-        let g = self.header.geometry;
-        if out.len() != g.payload_len() {
-            return Err(RecordingError::Misuse {
-                path: self.path.clone(),
-                reason: format!(
-                    "buffer has {} bytes, a frame has {}",
-                    out.len(),
-                    g.payload_len()
-                ),
-            });
-        }
-        let at =
-            RECORDING_HEADER_SIZE as u64 + index * (FRAME_HEADER_SIZE + g.payload_len()) as u64;
+        let at = self.record_offset(index);
         let mut raw = [0u8; FRAME_HEADER_SIZE];
         self.file
             .read_exact_at(&mut raw, at)
             .map_err(io(&self.path, "read a frame header"))?;
-        let h = FrameHeader::from_le_bytes(&raw);
+        self.check_header(index, FrameHeader::from_le_bytes(&raw))
+            .map(Some)
+    }
+
+    fn record_offset(&self, index: u64) -> u64 {
+        RECORDING_HEADER_SIZE as u64
+            + index * (FRAME_HEADER_SIZE + self.header.geometry.payload_len()) as u64
+    }
+
+    fn check_header(&self, index: u64, h: FrameHeader) -> Result<FrameHeader, RecordingError> {
+        let g = self.header.geometry;
         let corrupt = |reason: String| RecordingError::Corrupt {
             path: self.path.clone(),
             frame: index,
@@ -488,6 +482,36 @@ impl RecordingReader {
                 "frame header {h:?} disagrees with the file's {g}"
             )));
         }
+        Ok(h)
+    }
+
+    /// Reads frame `index` into `out` (`stride · height` bytes) and returns its header;
+    /// `Ok(None)` past the last complete frame.
+    pub fn read_frame(
+        &self,
+        index: u64,
+        out: &mut [u8],
+    ) -> Result<Option<FrameHeader>, RecordingError> {
+        if index >= self.frames {
+            return Ok(None);
+        }
+        let g = self.header.geometry;
+        if out.len() != g.payload_len() {
+            return Err(RecordingError::Misuse {
+                path: self.path.clone(),
+                reason: format!(
+                    "buffer has {} bytes, a frame has {}",
+                    out.len(),
+                    g.payload_len()
+                ),
+            });
+        }
+        let at = self.record_offset(index);
+        let mut raw = [0u8; FRAME_HEADER_SIZE];
+        self.file
+            .read_exact_at(&mut raw, at)
+            .map_err(io(&self.path, "read a frame header"))?;
+        let h = self.check_header(index, FrameHeader::from_le_bytes(&raw))?;
         self.file
             .read_exact_at(out, at + FRAME_HEADER_SIZE as u64)
             .map_err(io(&self.path, "read frame pixels"))?;

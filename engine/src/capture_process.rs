@@ -24,14 +24,18 @@
 //!   need `unsafe` to hand to the renderer as `&mut [u8]`.
 //! * A source error (a camera that vanished) ends the process with that error; a source
 //!   that ends (a replay at its end) ends it normally.
-//! * `--record PATH` also writes every frame to a recording (`docs/RECORDING.md`): the
-//!   pixels are written from the loan before it is sent and the header after, which adds
-//!   the cost of one buffered file write per frame to the publish latency.
+//! * `--record PATH` also writes every frame to a recording (`docs/RECORDING.md`) through a
+//!   [`FrameRecorder`]: the pixels are copied from the loan into a buffer of a fixed pool
+//!   before it is sent, the header added after, and a background thread writes them. The
+//!   camera loop never waits for the disk: when the pool is full the frame is dropped from
+//!   the recording and counted (reported at exit; in the file it is a missing publisher
+//!   sequence number). Cost per frame on the camera loop: one copy of the frame.
 
 use std::path::PathBuf;
 use std::time::Duration;
 
-use capture::recording::{RecordingError, RecordingWriter};
+use capture::frame_recorder::{DEFAULT_POOL_FRAMES, FrameRecorder, FrameRecorderReport};
+use capture::recording::RecordingError;
 use capture::replay::{ReplayOptions, ReplaySource, ReplaySpeed, ReplayStamps};
 use capture::source::{FrameSource, SourceError};
 use capture::synthetic::{SynthError, SyntheticRenderer};
@@ -57,6 +61,9 @@ pub struct CaptureOptions {
     pub camera: String,
     /// Also write every frame to this recording.
     pub record: Option<PathBuf>,
+    /// Frames the recording may hold back while the disk is behind (the recorder's pool,
+    /// allocated once); more are dropped from the recording and counted.
+    pub record_pool_frames: usize,
     /// iceoryx2 `global.prefix`, overriding the rig's `transport.prefix`.
     pub iox_prefix: Option<String>,
     /// Stop after this many frames (default: run until a signal or the source ends).
@@ -86,6 +93,8 @@ pub struct CaptureReport {
     pub latency_ns: Histogram<u64>,
     /// Why it ended.
     pub end: CaptureEnd,
+    /// With `--record`: frames written, and dropped because the disk fell behind.
+    pub recording: Option<FrameRecorderReport>,
 }
 
 /// Errors of the capture process; each names the camera.
@@ -248,7 +257,12 @@ pub fn run(opts: &CaptureOptions) -> Result<CaptureReport, CaptureError> {
     let mut publisher =
         FramePublisher::create(&node, rig.name(), &opts.camera, camera_index, geometry)?;
     let mut recorder = match &opts.record {
-        Some(path) => Some(RecordingWriter::create(path, &opts.camera, geometry)?),
+        Some(path) => Some(FrameRecorder::create(
+            path,
+            &opts.camera,
+            geometry,
+            opts.record_pool_frames,
+        )?),
         None => None,
     };
     tracing::info!(
@@ -298,14 +312,14 @@ pub fn run(opts: &CaptureOptions) -> Result<CaptureReport, CaptureError> {
             }
         };
         if let Some(rec) = recorder.as_mut() {
-            rec.write_pixels(loan.pixels_mut())?;
+            rec.stage(loan.pixels_mut());
         }
         let header = loan.send(FrameStamps {
             exposure_mid_ns: info.exposure_mid_ns,
             trigger_offset_ns: info.trigger_offset_ns,
         })?;
         if let Some(rec) = recorder.as_mut() {
-            rec.commit_header(&header)?;
+            rec.commit(&header);
         }
         if let Some(last) = last_sequence {
             skipped += info.sequence.saturating_sub(last + 1);
@@ -322,8 +336,16 @@ pub fn run(opts: &CaptureOptions) -> Result<CaptureReport, CaptureError> {
             "frame published"
         );
     }
-    if let Some(rec) = recorder.take() {
-        rec.finish()?;
+    let recording = recorder.take().map(FrameRecorder::finish).transpose()?;
+    if let Some(r) = &recording {
+        if r.dropped() > 0 {
+            tracing::warn!(
+                camera = %opts.camera,
+                written = r.written,
+                dropped = r.dropped(),
+                "frame recording: frames dropped because the disk fell behind"
+            );
+        }
     }
     let end = end.unwrap_or(CaptureEnd::Signal);
     tracing::info!(
@@ -341,5 +363,9 @@ pub fn run(opts: &CaptureOptions) -> Result<CaptureReport, CaptureError> {
         skipped,
         latency_ns,
         end,
+        recording,
     })
 }
+
+/// Default of [`CaptureOptions::record_pool_frames`].
+pub const RECORD_POOL_FRAMES: usize = DEFAULT_POOL_FRAMES;

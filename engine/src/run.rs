@@ -6,14 +6,14 @@
 //! files of the run left in `/dev/shm`) and the exit table (`--summary FILE.json`).
 
 use std::io::{IsTerminal, Write as _};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use serde::Serialize;
 
 use crate::capture_process::rig_config;
 use crate::demo::run::LatencySummary;
 use crate::fusion::stage::{self, StageConfig};
-use crate::recorder::SessionRecorder;
+use crate::recorder::{RecorderOptions, SessionRecorder};
 use crate::rig::Rig;
 use crate::supervisor::{Supervisor, remove_idle_global_mgmt, shm_files};
 
@@ -34,6 +34,9 @@ pub struct RunOptions {
     /// Record the session (detections, tracks, settings, calibration) into this new
     /// directory (docs/RECORDING.md).
     pub record: Option<PathBuf>,
+    /// With `record`: also record every camera's raw frames into `DIR/frames`
+    /// (docs/RECORDING.md, "Raw frames of a session").
+    pub record_frames: bool,
     /// The `ocellus` executable to start capture processes from.
     pub exe: PathBuf,
 }
@@ -105,6 +108,9 @@ pub struct RunSummary {
     /// With `--record`: frame sets recorded, and dropped by the recorder.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub recording: Option<crate::recorder::RecordingReport>,
+    /// With `--record-frames`: what each camera's frame files hold.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub frames: Option<crate::recorder::frames::FramesReport>,
 }
 
 /// Runs the rig until `--seconds` or a termination signal; returns (and prints, and writes
@@ -117,17 +123,38 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
             )));
         }
     }
+    if opts.record_frames && opts.record.is_none() {
+        return Err(RunError::Options(
+            "--record-frames records into the session directory: give --record DIR too".into(),
+        ));
+    }
     let rig = Rig::load(&opts.rig)?;
     let config = rig_config(&rig, opts.iox_prefix.as_deref())?;
     let prefix = config.global.prefix.to_string();
     let stage_cfg = StageConfig::for_rig(&rig, WARMUP_SETS);
     let names = stage_cfg.cameras.clone();
     let mut recorder = match &opts.record {
-        Some(d) => Some(SessionRecorder::create(d, rig.calibration(), &stage_cfg)?),
+        Some(d) => Some(SessionRecorder::create_with(
+            d,
+            rig.calibration(),
+            &stage_cfg,
+            RecorderOptions {
+                frames: opts.record_frames,
+                ..RecorderOptions::default()
+            },
+        )?),
         None => None,
     };
-    let mut supervisor =
-        Supervisor::start(&opts.exe, &opts.rig, opts.iox_prefix.as_deref(), &names)?;
+    let frames_dir = recorder
+        .as_ref()
+        .and_then(|r| r.frames_dir().map(Path::to_owned));
+    let mut supervisor = Supervisor::start_recording(
+        &opts.exe,
+        &opts.rig,
+        opts.iox_prefix.as_deref(),
+        &names,
+        frames_dir.as_deref(),
+    )?;
     let started = capture::clock::monotonic_ns();
     let stop_ns = opts.seconds.map(|s| started + (s * 1e9) as u64);
     let tty = std::io::stderr().is_terminal();
@@ -166,6 +193,10 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
     let recording = recorder.take().map(SessionRecorder::finish).transpose();
     let report = result?;
     let recording = recording?;
+    let frames = frames_dir
+        .as_deref()
+        .map(crate::recorder::frames::summarize)
+        .transpose()?;
     if let Some(e) = restart_error {
         return Err(e.into());
     }
@@ -192,6 +223,7 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
         latency_us: LatencySummary::from_metrics(&report.metrics),
         shm_leftovers: shm_files(&prefix),
         recording,
+        frames,
     };
     print_table(&summary);
     if let Some(path) = &opts.summary {
@@ -245,7 +277,31 @@ fn print_table(s: &RunSummary) {
             r.dir.display()
         );
     }
+    if let Some(f) = &s.frames {
+        let _ = write_frames_line(&mut out, f);
+    }
     if s.shm_leftovers > 0 {
         let _ = writeln!(out, "  warning: {} files left in /dev/shm", s.shm_leftovers);
     }
+}
+
+/// The exit table's line about the raw frames of `--record-frames`.
+pub fn write_frames_line(
+    out: &mut impl std::io::Write,
+    f: &crate::recorder::frames::FramesReport,
+) -> std::io::Result<()> {
+    write!(
+        out,
+        "  recorded raw frames ({} MB) to {}:",
+        f.bytes / 1_000_000,
+        f.dir.display()
+    )?;
+    for c in &f.cameras {
+        write!(
+            out,
+            " {} {} frames ({} missing, {} files)",
+            c.camera, c.frames, c.missing, c.segments
+        )?;
+    }
+    writeln!(out)
 }

@@ -1,5 +1,11 @@
 //! The supervisor: one capture process per camera (the same executable), restarted when
 //! it dies, stopped with SIGINT (then SIGKILL after a grace period) at the end.
+//!
+//! With a frames directory ([`Supervisor::start_recording`]) every capture process also
+//! records its raw frames there: the first start of a camera's process writes
+//! `<camera>.ocrec`, each restart the next segment `<camera>.1.ocrec`, `<camera>.2.ocrec`, …
+//! (a recording is never overwritten; `capture::frame_dir` reads the segments as one
+//! stream).
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -29,6 +35,8 @@ struct Slot {
     camera: String,
     child: Option<Child>,
     restarts: u32,
+    /// The frame recordings its processes were started with, in order.
+    segments: Vec<PathBuf>,
 }
 
 /// Capture processes of one rig.
@@ -36,6 +44,7 @@ pub struct Supervisor {
     exe: PathBuf,
     rig: PathBuf,
     prefix: Option<String>,
+    frames_dir: Option<PathBuf>,
     slots: Vec<Slot>,
 }
 
@@ -47,16 +56,30 @@ impl Supervisor {
         prefix: Option<&str>,
         cameras: &[String],
     ) -> Result<Self, SupervisorError> {
+        Self::start_recording(exe, rig, prefix, cameras, None)
+    }
+
+    /// [`Supervisor::start`], each capture process also recording its frames into
+    /// `frames_dir` (an existing directory), one segment file per start (module docs).
+    pub fn start_recording(
+        exe: &Path,
+        rig: &Path,
+        prefix: Option<&str>,
+        cameras: &[String],
+        frames_dir: Option<&Path>,
+    ) -> Result<Self, SupervisorError> {
         let mut s = Supervisor {
             exe: exe.to_owned(),
             rig: rig.to_owned(),
             prefix: prefix.map(str::to_owned),
+            frames_dir: frames_dir.map(Path::to_owned),
             slots: cameras
                 .iter()
                 .map(|c| Slot {
                     camera: c.clone(),
                     child: None,
                     restarts: 0,
+                    segments: Vec::new(),
                 })
                 .collect(),
         };
@@ -78,6 +101,11 @@ impl Supervisor {
             .stdout(Stdio::null());
         if let Some(p) = &self.prefix {
             cmd.arg("--iox-prefix").arg(p);
+        }
+        if let Some(dir) = &self.frames_dir {
+            let (_, path) = capture::frame_dir::next_segment_path(dir, &slot.camera);
+            cmd.arg("--record").arg(&path);
+            slot.segments.push(path);
         }
         if std::env::var_os("RUST_LOG").is_none() {
             cmd.env("RUST_LOG", "warn");
@@ -114,6 +142,12 @@ impl Supervisor {
     /// Restarts so far, per camera.
     pub fn restarts(&self) -> Vec<u32> {
         self.slots.iter().map(|s| s.restarts).collect()
+    }
+
+    /// The frame recordings camera `i`'s capture processes were started with (empty
+    /// without a frames directory), in order.
+    pub fn segments(&self, i: usize) -> &[PathBuf] {
+        self.slots.get(i).map_or(&[], |s| s.segments.as_slice())
     }
 
     /// The process ID of camera `i`'s capture process (for tests that kill one).

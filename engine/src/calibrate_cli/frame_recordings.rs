@@ -1,5 +1,8 @@
-//! Raw-frame recordings as a calibration input: a directory holding one frame recording
-//! per camera (`ocellus capture --record DIR/<camera>.ocrec`, docs/RECORDING.md). Each
+//! Raw-frame recordings as a calibration input: a directory holding each camera's frame
+//! recording (`ocellus capture --record DIR/<camera>.ocrec`, or the `frames/` directory of
+//! a session recorded with `ocellus run --record DIR --record-frames`, docs/RECORDING.md);
+//! a camera's segments (`<camera>.1.ocrec`, … after restarts of its capture process) are
+//! read in order as one stream (`capture::frame_dir`). Each
 //! camera's frames are replayed and detected (`capture::detect`, bright blobs by default),
 //! and frames of different cameras are grouped into frame sets by exposure stamp — the
 //! same synchronisation the live fusion stage does — before the calibration sees them.
@@ -7,8 +10,8 @@
 use std::path::{Path, PathBuf};
 
 use capture::detect::{Detections, Detector, DetectorConfig};
+use capture::frame_dir::FrameStream;
 use capture::image::ImageView;
-use capture::recording::RecordingReader;
 use capture::wire::FrameHeader;
 use nalgebra::Point2;
 
@@ -16,7 +19,7 @@ use super::recording::{DetectionRecording, RecordingError};
 use crate::observations::ObservationFrame;
 
 struct CameraStream {
-    reader: RecordingReader,
+    reader: FrameStream,
     buffer: Vec<u8>,
     head: Option<FrameHeader>,
 }
@@ -44,15 +47,12 @@ pub struct FrameRecordingSet {
 }
 
 /// Median spacing of the first frames' stamps, ns.
-fn frame_interval_ns(
-    reader: &RecordingReader,
-    buffer: &mut [u8],
-) -> Result<Option<u64>, RecordingError> {
+fn frame_interval_ns(reader: &FrameStream) -> Result<Option<u64>, RecordingError> {
     let n = reader.frames().min(12);
     let mut stamps = Vec::with_capacity(n as usize);
     for i in 0..n {
         if let Some(h) = reader
-            .read_frame(i, buffer)
+            .read_header(i)
             .map_err(|e| RecordingError::Frames(e.to_string()))?
         {
             stamps.push(h.exposure_mid_ns);
@@ -68,8 +68,8 @@ fn frame_interval_ns(
 
 impl FrameRecordingSet {
     /// Opens the recordings in `dir` for `cameras` (names in calibration order, with their
-    /// image sizes). Every camera needs exactly one recording; files that are not frame
-    /// recordings are ignored.
+    /// image sizes). Every camera needs a recording (one file, or its segments); files that
+    /// are not frame recordings are ignored.
     pub fn open(
         dir: &Path,
         cameras: &[(&str, (u32, u32))],
@@ -79,33 +79,11 @@ impl FrameRecordingSet {
             path: dir.to_owned(),
             reason,
         };
-        let entries = std::fs::read_dir(dir).map_err(|e| bad(e.to_string()))?;
-        let mut found: Vec<(String, RecordingReader)> = Vec::new();
-        let mut paths: Vec<PathBuf> = entries
-            .filter_map(Result::ok)
-            .map(|e| e.path())
-            .filter(|p| p.is_file())
+        let mut found: Vec<(String, FrameStream)> = capture::frame_dir::open_dir(dir)
+            .map_err(|e| bad(e.to_string()))?
+            .into_iter()
+            .map(|s| (s.camera().to_owned(), s))
             .collect();
-        paths.sort();
-        for p in paths {
-            match RecordingReader::open(&p) {
-                Ok(r) => {
-                    let name = r.camera().to_owned();
-                    if found.iter().any(|(n, _)| *n == name) {
-                        return Err(bad(format!(
-                            "two recordings of camera {name:?} (one is {})",
-                            p.display()
-                        )));
-                    }
-                    found.push((name, r));
-                }
-                // Other files (notes, a rig file) and files too short to be a recording.
-                Err(capture::recording::RecordingError::NotARecording { .. }) => {}
-                Err(capture::recording::RecordingError::Io { source, .. })
-                    if source.kind() == std::io::ErrorKind::UnexpectedEof => {}
-                Err(e) => return Err(bad(e.to_string())),
-            }
-        }
         let missing: Vec<&str> = cameras
             .iter()
             .map(|(n, _)| *n)
@@ -145,8 +123,8 @@ impl FrameRecordingSet {
                 )));
             }
             max_width = max_width.max(g.width());
-            let mut buffer = vec![0u8; g.payload_len()];
-            if let Some(d) = frame_interval_ns(&reader, &mut buffer)? {
+            let buffer = vec![0u8; g.payload_len()];
+            if let Some(d) = frame_interval_ns(&reader)? {
                 interval = Some(interval.map_or(d, |i: u64| i.min(d)));
             }
             streams.push(CameraStream {

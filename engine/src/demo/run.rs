@@ -48,6 +48,9 @@ pub struct DemoOptions {
     /// Record the session (detections, tracks, settings, calibration) into this
     /// directory (`docs/RECORDING.md`); it must not hold a recording yet.
     pub record: Option<PathBuf>,
+    /// With `record`: also record every camera's raw frames into `DIR/frames`
+    /// (`docs/RECORDING.md`, "Raw frames of a session").
+    pub record_frames: bool,
 }
 
 /// Errors of the demo.
@@ -184,6 +187,9 @@ pub struct DemoSummary {
     /// The session recording, with `--record`.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub recording: Option<RecordingSummary>,
+    /// With `--record-frames`: what each camera's frame files hold.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub frames: Option<crate::recorder::frames::FramesReport>,
 }
 
 /// What `--record` wrote.
@@ -266,6 +272,11 @@ pub fn run(opts: &DemoOptions) -> Result<DemoSummary, DemoError> {
             opts.seconds
         )));
     }
+    if opts.record_frames && opts.record.is_none() {
+        return Err(DemoError::Options(
+            "--record-frames records into the session directory: give --record DIR too".into(),
+        ));
+    }
     let pid = std::process::id();
     let temp = opts.rig_dir.is_none();
     let dir = opts
@@ -302,13 +313,30 @@ pub fn run(opts: &DemoOptions) -> Result<DemoSummary, DemoError> {
         warmup_sets: WARMUP_SETS,
     };
     let mut recorder = match &opts.record {
-        Some(d) => Some(SessionRecorder::create(d, rig.calibration(), &stage_cfg)?),
+        Some(d) => Some(SessionRecorder::create_with(
+            d,
+            rig.calibration(),
+            &stage_cfg,
+            crate::recorder::RecorderOptions {
+                frames: opts.record_frames,
+                ..crate::recorder::RecorderOptions::default()
+            },
+        )?),
         None => None,
     };
+    let frames_dir = recorder
+        .as_ref()
+        .and_then(|r| r.frames_dir().map(Path::to_owned));
     // Cost of `record` on the fusion thread, ns (preallocated, no allocation per set).
     let mut record_ns = hdrhistogram::Histogram::<u64>::new_with_bounds(1, 1_000_000_000, 3)
         .map_err(|e| DemoError::Options(format!("histogram: {e}")))?;
-    let mut supervisor = Supervisor::start(&opts.exe, &rig_path, Some(&prefix), &names)?;
+    let mut supervisor = Supervisor::start_recording(
+        &opts.exe,
+        &rig_path,
+        Some(&prefix),
+        &names,
+        frames_dir.as_deref(),
+    )?;
     let scene = DemoScene { epoch_ns: 0 };
     let mut accuracy = Accuracy::new(scene);
     let first_set = Cell::new(None::<u64>);
@@ -383,6 +411,10 @@ pub fn run(opts: &DemoOptions) -> Result<DemoSummary, DemoError> {
             record_call_p99_ns: record_ns.value_at_quantile(0.99),
         }
     });
+    let frames = frames_dir
+        .as_deref()
+        .map(crate::recorder::frames::summarize)
+        .transpose()?;
     if let Some(e) = restart_error {
         return Err(e.into());
     }
@@ -432,6 +464,7 @@ pub fn run(opts: &DemoOptions) -> Result<DemoSummary, DemoError> {
         latency_us: LatencySummary::from_metrics(m),
         shm_leftovers: leftovers,
         recording,
+        frames,
     };
     print_table(&summary);
     if let Some(path) = &opts.summary {
@@ -477,6 +510,9 @@ fn print_table(s: &DemoSummary) {
         "                            rigid body {:.3} mm / {:.3}° RMS ({} samples, {} without pose)",
         a.rigid_body_rms_mm, a.rigid_body_rms_deg, a.rigid_body_samples, a.rigid_body_missed
     );
+    if let Some(f) = &s.frames {
+        let _ = crate::run::write_frames_line(&mut out, f);
+    }
     if s.shm_leftovers > 0 {
         let _ = writeln!(out, "  warning: {} files left in /dev/shm", s.shm_leftovers);
     }

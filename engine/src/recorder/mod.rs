@@ -10,6 +10,8 @@
 //! detections.ocdet   one checksummed record per fused frame set: its stamp, every
 //!                    camera's raw-pixel detections (f64 bits) and the published
 //!                    TracksMessage, see [`format`]
+//! frames/            with --record-frames: each camera's raw frames, written by its
+//!                    capture process, see [`frames`]
 //! ```
 //!
 //! **Writing** ([`SessionRecorder`]): the fusion thread calls
@@ -28,6 +30,7 @@
 pub mod commands;
 pub mod export;
 pub mod format;
+pub mod frames;
 mod reader;
 pub mod replay;
 pub mod settings;
@@ -151,6 +154,9 @@ pub enum SessionError {
         /// Why.
         source: crate::fusion::pipeline::FusionError,
     },
+    /// A raw-frame recording of the session is unreadable (the message names the file).
+    #[error("{0}")]
+    Frames(String),
     /// The writer thread failed or stopped.
     #[error("{path}: the recording's writer thread failed: {reason}")]
     Writer {

@@ -37,6 +37,23 @@ pub struct SessionFile {
     pub stage: StageFile,
     /// The pipeline settings.
     pub pipeline: PipelineFile,
+    /// With `--record-frames`: where the raw frames of the session are (absent when only
+    /// detections were recorded).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub frames: Option<FramesFile>,
+}
+
+/// `[frames]` of `session.toml`: the session's raw frames (docs/RECORDING.md).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FramesFile {
+    /// The directory of frame recordings, relative to the session directory.
+    pub dir: String,
+    /// File layout: `ocrec-segments` (`<camera>.ocrec`, then `<camera>.N.ocrec` per
+    /// restart of its capture process).
+    pub layout: String,
+    /// The cameras whose frames were recorded, in `cam_N` order.
+    pub cameras: Vec<String>,
 }
 
 /// [`StageConfig`] without its pipeline.
@@ -282,6 +299,7 @@ impl SessionFile {
                 warmup_sets: *warmup_sets,
             },
             pipeline: PipelineFile::from(pipeline),
+            frames: None,
         }
     }
 

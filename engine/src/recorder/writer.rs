@@ -30,6 +30,10 @@ pub struct RecorderOptions {
     /// ([`DropReason::Oversized`]). Default [`capture::detect::MAX_DETECTIONS`], the most
     /// the detector reports.
     pub max_detections_per_camera: usize,
+    /// Also record raw frames: creates the session's frames directory
+    /// ([`super::frames::FRAMES_DIR`]) and says so in `session.toml`; the capture
+    /// processes write into it ([`SessionRecorder::frames_dir`]).
+    pub frames: bool,
     /// Test hook: the writer thread waits for this channel before its first record.
     #[cfg(test)]
     pub(crate) gate: Option<Receiver<()>>,
@@ -40,6 +44,7 @@ impl Default for RecorderOptions {
         RecorderOptions {
             capacity: 256,
             max_detections_per_camera: capture::detect::MAX_DETECTIONS,
+            frames: false,
             #[cfg(test)]
             gate: None,
         }
@@ -131,6 +136,7 @@ struct WriterStats {
 /// ```
 pub struct SessionRecorder {
     dir: PathBuf,
+    frames_dir: Option<PathBuf>,
     path: PathBuf,
     cameras: usize,
     max_per_camera: usize,
@@ -256,8 +262,23 @@ impl SessionRecorder {
             );
         }
         write_atomically(&dir.join(CALIBRATION_FILE), cal_text.as_bytes())?;
+        let frames_dir = if options.frames {
+            let d = dir.join(super::frames::FRAMES_DIR);
+            std::fs::create_dir(&d).map_err(io(
+                &d,
+                "create the frames directory (the session directory must not hold one yet)",
+            ))?;
+            Some(d)
+        } else {
+            None
+        };
         let created_ns = monotonic_ns();
-        let session = SessionFile::new(stage, created_ns);
+        let mut session = SessionFile::new(stage, created_ns);
+        session.frames = options.frames.then(|| super::settings::FramesFile {
+            dir: super::frames::FRAMES_DIR.to_owned(),
+            layout: super::frames::FRAMES_LAYOUT.to_owned(),
+            cameras: stage.cameras.clone(),
+        });
         let text = toml::to_string(&session).map_err(|e| SessionError::Settings {
             path: dir.join(SESSION_FILE),
             message: e.to_string(),
@@ -307,6 +328,7 @@ impl SessionRecorder {
             .map_err(io(&path, "start the writer thread"))?;
         Ok(SessionRecorder {
             dir,
+            frames_dir,
             path,
             cameras: n,
             max_per_camera,
@@ -321,6 +343,12 @@ impl SessionRecorder {
     /// The session directory.
     pub fn dir(&self) -> &Path {
         &self.dir
+    }
+
+    /// The directory the capture processes record raw frames into, when
+    /// [`RecorderOptions::frames`] was set.
+    pub fn frames_dir(&self) -> Option<&Path> {
+        self.frames_dir.as_deref()
     }
 
     /// Frame sets dropped so far.
