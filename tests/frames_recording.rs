@@ -205,13 +205,16 @@ fn run_records_raw_frames_per_camera_and_chains_a_restarted_cameras_segments() {
     assert_eq!(done, total);
     assert_eq!(total, frame_counts.iter().sum::<u64>());
     eprintln!("calibration reader: {grouped} sets, {with_markers} with markers in ≥ 2 cameras");
+    // Frames of one trigger group into one set; a camera's frames without partners (its
+    // start before the others', the others' while one was down) make sets of their own.
+    let most = *frame_counts.iter().max().unwrap();
     assert!(
-        (grouped as f64) >= 0.9 * sets as f64 && (grouped as f64) <= 1.1 * sets as f64 + 60.0,
-        "{grouped} vs {sets}"
+        grouped >= most && (grouped as f64) <= 1.3 * most as f64,
+        "{grouped} sets from {frame_counts:?} frames"
     );
     assert!(
-        with_markers as f64 >= 0.8 * grouped as f64,
-        "{with_markers} of {grouped}"
+        with_markers as f64 >= 0.8 * sets as f64,
+        "{with_markers} sets with markers, {sets} fused"
     );
 }
 
