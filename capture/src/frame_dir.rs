@@ -119,9 +119,15 @@ impl FrameStream {
         })
     }
 
+    /// The segment the last frame [`next_frame`](Self::next_frame) returned came from
+    /// (index into [`segments`](Self::segments)).
+    pub fn current_segment(&self) -> usize {
+        self.current.min(self.segments.len() - 1)
+    }
+
     /// A stream of the one recording at `path`.
     pub fn open(path: impl AsRef<Path>) -> Result<Self, RecordingError> {
-        Self::new(vec![RecordingReader::open(path)?])
+        Ok(RecordingReader::open(path)?.into())
     }
 
     /// Camera name.
@@ -188,6 +194,32 @@ impl FrameStream {
         }
         Ok(None)
     }
+}
+
+impl From<RecordingReader> for FrameStream {
+    /// The stream of one recording.
+    fn from(reader: RecordingReader) -> Self {
+        let frames = reader.frames();
+        FrameStream {
+            segments: vec![reader],
+            starts: vec![0, frames],
+            current: 0,
+        }
+    }
+}
+
+/// The frames of `camera` in the directory `dir` (its segments chained), or an error
+/// naming the directory and the cameras it has.
+pub fn open_camera(dir: &Path, camera: &str) -> Result<FrameStream, RecordingError> {
+    let streams = open_dir(dir)?;
+    let have: Vec<String> = streams.iter().map(|s| s.camera().to_owned()).collect();
+    streams
+        .into_iter()
+        .find(|s| s.camera() == camera)
+        .ok_or_else(|| RecordingError::Segment {
+            path: dir.to_owned(),
+            reason: format!("no frame recording of camera {camera:?} (it has {have:?})"),
+        })
 }
 
 /// Opens every frame recording in `dir` and chains each camera's segments into one

@@ -12,7 +12,10 @@
 //!
 //! The writer writes each frame with [`RecordingWriter::write_frame`] (pixels, then
 //! header), straight to the file (no user-space buffer), so a crash of the process loses at
-//! most the frames still in the pool and leaves at most one incomplete record.
+//! most the frames still in the pool and leaves at most one incomplete record. It runs at
+//! niceness 10 (the camera loop first) and releases the page cache of what it wrote every
+//! 16 MB ([`RecordingWriter::release_cache`]), so a long recording (123 MB/s for four
+//! 640×480 cameras at 100 Hz) streams to disk instead of filling memory with dirty pages.
 
 use std::path::{Path, PathBuf};
 use std::sync::mpsc::{Receiver, SyncSender, TryRecvError, TrySendError, sync_channel};
@@ -235,12 +238,22 @@ impl Drop for FrameRecorder {
     }
 }
 
+/// The writer releases the page cache of what it wrote in steps of this many bytes.
+const CACHE_CHUNK: u64 = 16 << 20;
+
+/// Niceness of the writer thread: the camera loop (and on a small machine the fusion
+/// stage) comes first; the kernel's share of each write is charged to this thread too.
+const WRITER_NICE: i32 = 10;
+
 fn writer_loop(
     path: &Path,
     mut writer: RecordingWriter,
     jobs: &Receiver<Job>,
     free: &SyncSender<Vec<u8>>,
 ) -> Result<u64, RecordingError> {
+    // Only this thread (its tid); failure (no permission) leaves it at the process's.
+    let _ = rustix::process::setpriority_process(Some(rustix::thread::gettid()), WRITER_NICE);
+    let mut released_to = 0u64;
     while let Ok(job) = jobs.recv() {
         if let Err(e) = writer.write_frame(&job.header, &job.pixels) {
             tracing::error!(path = %path.display(), "frame recording stopped: {e}");
@@ -248,6 +261,15 @@ fn writer_loop(
         }
         // Cannot fail while the recorder lives: the pool channel holds every buffer.
         let _ = free.try_send(job.pixels);
+        // Each chunk is advised three times as it ages (the first starts its writeback,
+        // the later ones drop its pages once clean): the recording streams to disk at the
+        // rate it is written instead of piling up dirty pages for one large writeback.
+        let written = writer.len();
+        if written >= released_to + 2 * CACHE_CHUNK {
+            let end = written - CACHE_CHUNK;
+            writer.release_cache(end.saturating_sub(3 * CACHE_CHUNK), end);
+            released_to = end;
+        }
     }
     writer.finish()
 }

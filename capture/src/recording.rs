@@ -258,6 +258,26 @@ impl RecordingWriter {
         self.frames
     }
 
+    /// Bytes of the file up to the end of the last committed frame.
+    pub fn len(&self) -> u64 {
+        self.offset
+    }
+
+    /// Whether no frame was committed yet (the file holds only its header).
+    pub fn is_empty(&self) -> bool {
+        self.frames == 0
+    }
+
+    /// Tells the kernel the bytes `start..end` of the file (already written) are not needed
+    /// in the page cache: it starts writing them back if dirty and drops them once clean.
+    /// A long recording thus streams to disk instead of filling memory. Only advice: an
+    /// error is ignored.
+    pub fn release_cache(&self, start: u64, end: u64) {
+        if let Some(len) = std::num::NonZeroU64::new(end.saturating_sub(start)) {
+            let _ = rustix::fs::fadvise(&self.file, start, Some(len), rustix::fs::Advice::DontNeed);
+        }
+    }
+
     /// Writes the pixels of the next frame (`stride · height` bytes). The frame does not
     /// exist for a reader until [`commit_header`](Self::commit_header).
     pub fn write_pixels(&mut self, pixels: &[u8]) -> Result<(), RecordingError> {

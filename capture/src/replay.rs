@@ -12,6 +12,12 @@
 //!   their recorded spacing, so they run ahead of the wall clock.
 //! * **Sequence.** `FrameInfo::sequence` is the recorded header's sequence minus the
 //!   first one's: gaps of the original publisher come back; the trigger offset is kept.
+//! * **Segments.** A replay of a directory ([`ReplaySource::open_camera`], a rig's replay
+//!   `path` naming a directory such as a session's `frames/`) plays the camera's segments
+//!   (`<camera>.ocrec`, `<camera>.1.ocrec`, … after restarts of its capture process) in
+//!   order, the restart's pause included at recorded speed; each segment's publisher
+//!   numbered its frames from 0, so the sequence goes on across a segment boundary with
+//!   the frames of the pause counted as a gap (the exposure gap over the frame interval).
 //!
 //! Pixels are read from the file straight into the caller's buffer (the loaned
 //! shared-memory sample in the capture process): no extra copy, no allocation per frame.
@@ -20,7 +26,8 @@
 use std::path::Path;
 
 use crate::clock::{Clock, MonotonicClock};
-use crate::recording::{RecordingError, RecordingReader};
+use crate::frame_dir::FrameStream;
+use crate::recording::RecordingError;
 use crate::source::{FrameInfo, FrameSource, SourceError};
 use crate::transport::FrameGeometry;
 
@@ -56,11 +63,15 @@ pub struct ReplayOptions {
 /// A recording played back as a camera.
 #[derive(Debug)]
 pub struct ReplaySource<C: Clock = MonotonicClock> {
-    reader: RecordingReader,
+    reader: FrameStream,
     options: ReplayOptions,
     clock: C,
-    /// `(t₀, publish₀, sequence₀)` once the first frame was read.
-    start: Option<(u64, u64, u64)>,
+    /// `(t₀, publish₀)` once the first frame was read.
+    start: Option<(u64, u64)>,
+    /// `(segment, its first recorded sequence, the output sequence it maps to)`.
+    segment: Option<(usize, u64, u64)>,
+    /// `(output sequence, exposure)` of the last frame, and the exposure spacing before it.
+    last: Option<(u64, u64, u64)>,
 }
 
 fn to_source_error(e: RecordingError) -> SourceError {
@@ -84,7 +95,20 @@ impl ReplaySource<MonotonicClock> {
     /// Opens the recording at `path` on the machine's clock.
     pub fn open(path: impl AsRef<Path>, options: ReplayOptions) -> Result<Self, RecordingError> {
         Ok(Self::with_clock(
-            RecordingReader::open(path)?,
+            FrameStream::open(path)?,
+            options,
+            MonotonicClock,
+        ))
+    }
+
+    /// Opens `camera`'s frames in the directory `dir`, its segments chained.
+    pub fn open_camera(
+        dir: impl AsRef<Path>,
+        camera: &str,
+        options: ReplayOptions,
+    ) -> Result<Self, RecordingError> {
+        Ok(Self::with_clock(
+            crate::frame_dir::open_camera(dir.as_ref(), camera)?,
             options,
             MonotonicClock,
         ))
@@ -92,18 +116,20 @@ impl ReplaySource<MonotonicClock> {
 }
 
 impl<C: Clock> ReplaySource<C> {
-    /// Plays `reader` paced by `clock`.
-    pub fn with_clock(reader: RecordingReader, options: ReplayOptions, clock: C) -> Self {
+    /// Plays `reader` (a recording or a [`FrameStream`] of segments) paced by `clock`.
+    pub fn with_clock(reader: impl Into<FrameStream>, options: ReplayOptions, clock: C) -> Self {
         ReplaySource {
-            reader,
+            reader: reader.into(),
             options,
             clock,
             start: None,
+            segment: None,
+            last: None,
         }
     }
 
     /// The recording.
-    pub fn reader(&self) -> &RecordingReader {
+    pub fn reader(&self) -> &FrameStream {
         &self.reader
     }
 
@@ -134,10 +160,37 @@ impl<C: Clock> FrameSource for ReplaySource<C> {
         let Some(h) = self.reader.next_frame(out).map_err(to_source_error)? else {
             return Ok(None);
         };
-        let (t0, publish0, seq0) =
-            *self
-                .start
-                .get_or_insert((self.clock.now_ns(), h.publish_ns, h.sequence));
+        let (t0, publish0) = *self
+            .start
+            .get_or_insert((self.clock.now_ns(), h.publish_ns));
+        let segment = self.reader.current_segment();
+        let (_, seg_seq0, seg_out0) = match self.segment {
+            Some(s) if s.0 == segment => s,
+            _ => {
+                // A new segment: go on after the last frame, the pause counted as a gap.
+                let out0 = match self.last {
+                    None => 0,
+                    Some((seq, exposure, interval)) => {
+                        let gap = h.exposure_mid_ns.saturating_sub(exposure);
+                        let skipped = (gap + interval / 2)
+                            .checked_div(interval)
+                            .map_or(0, |n| n.saturating_sub(1));
+                        seq + 1 + skipped
+                    }
+                };
+                *self.segment.insert((segment, h.sequence, out0))
+            }
+        };
+        let sequence = seg_out0 + h.sequence.saturating_sub(seg_seq0);
+        let interval = match self.last {
+            Some((_, e, i)) if h.exposure_mid_ns > e => {
+                let d = h.exposure_mid_ns - e;
+                if i == 0 { d } else { i.min(d) }
+            }
+            Some((_, _, i)) => i,
+            None => 0,
+        };
+        self.last = Some((sequence, h.exposure_mid_ns, interval));
         if self.options.speed == ReplaySpeed::Recorded {
             let due = t0.saturating_add(h.publish_ns.saturating_sub(publish0));
             self.clock.sleep_until_ns(due);
@@ -150,7 +203,7 @@ impl<C: Clock> FrameSource for ReplaySource<C> {
             }
         };
         Ok(Some(FrameInfo {
-            sequence: h.sequence.saturating_sub(seq0),
+            sequence,
             exposure_mid_ns,
             trigger_offset_ns: h.trigger_offset_ns,
         }))
@@ -162,7 +215,7 @@ mod tests {
     use super::*;
     use crate::clock::ManualClock;
     use crate::image::PixelFormat;
-    use crate::recording::RecordingWriter;
+    use crate::recording::{RecordingReader, RecordingWriter};
     use crate::wire::FrameHeader;
 
     fn record(path: &Path) {
@@ -242,5 +295,67 @@ mod tests {
             (997_000_000, 1_007_000_000)
         );
         assert_eq!(s.clock_mut().now_ns(), 7);
+    }
+
+    #[test]
+    fn a_directory_of_segments_replays_as_one_camera() {
+        let dir = tempfile::tempdir().unwrap();
+        let g = FrameGeometry::new(4, 2, PixelFormat::Gray8).unwrap();
+        // cam_r's first process: frames 0..3 every 10 ms; killed, restarted 50 ms later
+        // (4 triggers missed), numbering from 0 again.
+        for (segment, start, n) in [(0u32, 1_000_000_000u64, 3u64), (1, 1_070_000_000, 2)] {
+            let path = dir
+                .path()
+                .join(crate::frame_dir::segment_file_name("cam_r", segment));
+            let mut w = RecordingWriter::create(&path, "cam_r", g).unwrap();
+            for i in 0..n {
+                let t = start + i * 10_000_000;
+                let h = FrameHeader {
+                    sequence: i,
+                    width: 4,
+                    height: 2,
+                    stride: 4,
+                    payload_len: 8,
+                    pixel_format: PixelFormat::Gray8 as u32,
+                    exposure_mid_ns: t,
+                    publish_ns: t + 1_000_000,
+                    ..FrameHeader::default()
+                };
+                w.write_frame(&h, &[segment as u8; 8]).unwrap();
+            }
+            w.finish().unwrap();
+        }
+        let options = ReplayOptions {
+            speed: ReplaySpeed::Recorded,
+            stamps: ReplayStamps::Keep,
+        };
+        let stream = crate::frame_dir::open_camera(dir.path(), "cam_r").unwrap();
+        let mut s = ReplaySource::with_clock(stream, options, ManualClock::new(0));
+        let mut buf = [0u8; 8];
+        let mut got = Vec::new();
+        while let Some(info) = s.next_frame(&mut buf).unwrap() {
+            got.push((
+                info.sequence,
+                info.exposure_mid_ns,
+                s.clock_mut().now_ns(),
+                buf[0],
+            ));
+        }
+        assert_eq!(
+            got,
+            vec![
+                (0, 1_000_000_000, 0, 0),
+                (1, 1_010_000_000, 10_000_000, 0),
+                (2, 1_020_000_000, 20_000_000, 0),
+                // The restart's pause at recorded speed, its 4 missed triggers a gap.
+                (7, 1_070_000_000, 70_000_000, 1),
+                (8, 1_080_000_000, 80_000_000, 1),
+            ]
+        );
+        let e = crate::frame_dir::open_camera(dir.path(), "cam_x").unwrap_err();
+        assert!(
+            e.to_string().contains("cam_x") && e.to_string().contains("cam_r"),
+            "{e}"
+        );
     }
 }

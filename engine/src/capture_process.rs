@@ -193,12 +193,17 @@ pub fn open_source(
                     ReplayStampsSetting::Keep => ReplayStamps::Keep,
                 },
             };
-            let source = ReplaySource::open(rig.resolve(&r.path), options).map_err(|e| {
-                CaptureError::OpenSource {
-                    camera: name.clone(),
-                    kind: "replay",
-                    reason: e.to_string(),
-                }
+            let path = rig.resolve(&r.path);
+            // A directory (a session's `frames/`): this camera's segments, chained.
+            let opened = if path.is_dir() {
+                ReplaySource::open_camera(&path, &name, options)
+            } else {
+                ReplaySource::open(&path, options)
+            };
+            let source = opened.map_err(|e| CaptureError::OpenSource {
+                camera: name.clone(),
+                kind: "replay",
+                reason: e.to_string(),
             })?;
             Ok(Box::new(source))
         }
