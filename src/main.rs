@@ -641,12 +641,13 @@ fn main() -> Result<()> {
             if let (Some(r), Some(path)) = (&report.recording, &opts.record) {
                 eprintln!(
                     "camera {}: recorded {} frames to {} ({} dropped because the disk fell \
-                     behind, {} after a write error)",
+                     behind, {} after a write error, {} of the wrong size)",
                     opts.camera,
                     r.written,
                     path.display(),
                     r.dropped_queue_full,
-                    r.dropped_writer_stopped
+                    r.dropped_writer_stopped,
+                    r.dropped_wrong_size
                 );
             }
             Ok(())

@@ -39,12 +39,14 @@ pub struct FrameRecorderReport {
     /// Frames dropped because the writer thread had stopped (an I/O error, returned by
     /// [`FrameRecorder::finish`]).
     pub dropped_writer_stopped: u64,
+    /// Frames not recorded because they had the wrong size (a caller bug, logged).
+    pub dropped_wrong_size: u64,
 }
 
 impl FrameRecorderReport {
     /// Frames dropped, all reasons.
     pub fn dropped(&self) -> u64 {
-        self.dropped_queue_full + self.dropped_writer_stopped
+        self.dropped_queue_full + self.dropped_writer_stopped + self.dropped_wrong_size
     }
 }
 
@@ -65,6 +67,7 @@ pub struct FrameRecorder {
     staged: Option<Vec<u8>>,
     dropped_queue_full: u64,
     dropped_writer_stopped: u64,
+    dropped_wrong_size: u64,
 }
 
 impl std::fmt::Debug for FrameRecorder {
@@ -130,6 +133,7 @@ impl FrameRecorder {
             staged: None,
             dropped_queue_full: 0,
             dropped_writer_stopped: 0,
+            dropped_wrong_size: 0,
         })
     }
 
@@ -140,7 +144,7 @@ impl FrameRecorder {
 
     /// Frames dropped so far.
     pub fn dropped(&self) -> u64 {
-        self.dropped_queue_full + self.dropped_writer_stopped
+        self.dropped_queue_full + self.dropped_writer_stopped + self.dropped_wrong_size
     }
 
     /// Copies the pixels of the next frame into a pool buffer; returns `false` (and counts
@@ -148,7 +152,7 @@ impl FrameRecorder {
     pub fn stage(&mut self, pixels: &[u8]) -> bool {
         if pixels.len() != self.payload_len {
             // A frame of another size is a caller bug; it is not recorded, and counted.
-            self.dropped_writer_stopped += 1;
+            self.dropped_wrong_size += 1;
             tracing::error!(
                 path = %self.path.display(),
                 got = pixels.len(),
@@ -222,6 +226,7 @@ impl FrameRecorder {
             written,
             dropped_queue_full: self.dropped_queue_full,
             dropped_writer_stopped: self.dropped_writer_stopped,
+            dropped_wrong_size: self.dropped_wrong_size,
         })
     }
 }
@@ -353,7 +358,8 @@ mod tests {
             FrameRecorderReport {
                 written: 3,
                 dropped_queue_full: 7,
-                dropped_writer_stopped: 0
+                dropped_writer_stopped: 0,
+                dropped_wrong_size: 0
             }
         );
         let mut reader = RecordingReader::open(&path).unwrap();
@@ -371,6 +377,6 @@ mod tests {
         assert!(!r.stage(&[0; 7]));
         r.commit(&header(0));
         let report = r.finish().unwrap();
-        assert_eq!((report.written, report.dropped_writer_stopped), (0, 1));
+        assert_eq!((report.written, report.dropped_wrong_size), (0, 1));
     }
 }
