@@ -639,15 +639,21 @@ fn main() -> Result<()> {
                 report.end
             );
             if let (Some(r), Some(path)) = (&report.recording, &opts.record) {
+                let (p50, p99) = report.record_call_ns.as_ref().map_or((0, 0), |h| {
+                    (h.value_at_quantile(0.5), h.value_at_quantile(0.99))
+                });
                 eprintln!(
                     "camera {}: recorded {} frames to {} ({} dropped because the disk fell \
-                     behind, {} after a write error, {} of the wrong size)",
+                     behind, {} after a write error, {} of the wrong size); hand-off to the \
+                     recorder p50 {:.1} µs p99 {:.1} µs",
                     opts.camera,
                     r.written,
                     path.display(),
                     r.dropped_queue_full,
                     r.dropped_writer_stopped,
-                    r.dropped_wrong_size
+                    r.dropped_wrong_size,
+                    p50 as f64 / 1e3,
+                    p99 as f64 / 1e3
                 );
             }
             Ok(())

@@ -107,7 +107,9 @@ impl FrameRecorder {
         let (free_tx, free) = sync_channel(pool_frames);
         for _ in 0..pool_frames {
             // Cannot fail: the channel holds `pool_frames` and its receiver is alive.
-            let _ = free_tx.try_send(vec![0u8; geometry.payload_len()]);
+            // Filled with a non-zero byte so every page is mapped now: a zeroed allocation
+            // would be mapped lazily, page-faulting in the camera loop's first copies.
+            let _ = free_tx.try_send(vec![0x5au8; geometry.payload_len()]);
         }
         let (to_writer, jobs) = sync_channel::<Job>(pool_frames);
         let thread_path = path.clone();

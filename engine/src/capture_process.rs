@@ -95,6 +95,9 @@ pub struct CaptureReport {
     pub end: CaptureEnd,
     /// With `--record`: frames written, and dropped because the disk fell behind.
     pub recording: Option<FrameRecorderReport>,
+    /// With `--record`: time the camera loop spent handing each frame to the recorder
+    /// (copy into the pool, hand-off), ns.
+    pub record_call_ns: Option<Histogram<u64>>,
 }
 
 /// Errors of the capture process; each names the camera.
@@ -286,6 +289,18 @@ pub fn run(opts: &CaptureOptions) -> Result<CaptureReport, CaptureError> {
             reason: e.to_string(),
         }
     })?;
+    let mut record_call_ns = match &recorder {
+        Some(_) => Some(
+            Histogram::<u64>::new_with_bounds(1, LATENCY_MAX_NS, 3).map_err(|e| {
+                CaptureError::OpenSource {
+                    camera: opts.camera.clone(),
+                    kind: "histogram",
+                    reason: e.to_string(),
+                }
+            })?,
+        ),
+        None => None,
+    };
     let mut frames = 0u64;
     let mut skipped = 0u64;
     let mut last_sequence: Option<u64> = None;
@@ -316,15 +331,23 @@ pub fn run(opts: &CaptureOptions) -> Result<CaptureReport, CaptureError> {
                 });
             }
         };
+        let mut record_ns = 0u64;
         if let Some(rec) = recorder.as_mut() {
+            let t = capture::clock::monotonic_ns();
             rec.stage(loan.pixels_mut());
+            record_ns = capture::clock::monotonic_ns().saturating_sub(t);
         }
         let header = loan.send(FrameStamps {
             exposure_mid_ns: info.exposure_mid_ns,
             trigger_offset_ns: info.trigger_offset_ns,
         })?;
         if let Some(rec) = recorder.as_mut() {
+            let t = capture::clock::monotonic_ns();
             rec.commit(&header);
+            record_ns += capture::clock::monotonic_ns().saturating_sub(t);
+        }
+        if let Some(h) = record_call_ns.as_mut() {
+            h.saturating_record(record_ns.max(1));
         }
         if let Some(last) = last_sequence {
             skipped += info.sequence.saturating_sub(last + 1);
@@ -369,6 +392,7 @@ pub fn run(opts: &CaptureOptions) -> Result<CaptureReport, CaptureError> {
         latency_ns,
         end,
         recording,
+        record_call_ns,
     })
 }
 
