@@ -1,7 +1,8 @@
 //! `ocellus run --record DIR --record-frames` (#4): every camera's raw frames land in
 //! `DIR/frames`, their stamps are the ones the session's frame sets were fused from, a
 //! capture process killed mid-run comes back writing a `.1` segment that readers chain, and
-//! the calibration reader of frame directories takes the session's frames directory.
+//! the calibration reader of frame directories and a replay camera take the session's frames
+//! directory.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 use std::collections::HashMap;
@@ -215,6 +216,44 @@ fn run_records_raw_frames_per_camera_and_chains_a_restarted_cameras_segments() {
     assert!(
         with_markers as f64 >= 0.8 * sets as f64,
         "{with_markers} sets with markers, {sets} fused"
+    );
+
+    // A rig camera replaying the frames directory plays the killed camera's two segments
+    // as one camera: every recorded frame is published, then the process ends normally.
+    let killed_frames = streams
+        .iter()
+        .find(|s| s.camera() == killed)
+        .unwrap()
+        .frames();
+    let replay_rig = dir.path().join("replay.toml");
+    let replay_prefix = format!("{prefix}replay_");
+    std::fs::write(
+        &replay_rig,
+        format!(
+            "name = \"replay\"\ncalibration = \"{}\"\n[trigger]\nrate_hz = 100.0\n\
+             [[cameras]]\nname = \"{killed}\"\n[cameras.source]\nkind = \"replay\"\n\
+             path = \"{}\"\nspeed = \"max\"\nstamps = \"keep\"\n",
+            calibration.display(),
+            frames.display()
+        ),
+    )
+    .unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_ocellus"))
+        .arg("capture")
+        .arg("--rig")
+        .arg(&replay_rig)
+        .args(["--camera", &killed, "--iox-prefix", &replay_prefix])
+        .output()
+        .unwrap();
+    // iceoryx2 0.10 leaves the domain's node counter; nothing else of it may be left.
+    engine::supervisor::remove_idle_global_mgmt(&replay_prefix);
+    assert_eq!(engine::supervisor::shm_files(&replay_prefix), 0);
+    assert_eq!(engine::supervisor::shm_files(&prefix), 0);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    assert!(
+        err.contains(&format!("{killed_frames} frames published")) && err.contains("SourceEnded"),
+        "{killed_frames} frames expected:\n{err}"
     );
 }
 
