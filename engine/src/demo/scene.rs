@@ -8,6 +8,11 @@
 use capture::synthetic::{Colour, Marker, SceneProvider};
 use nalgebra::{Point3, Translation3, UnitQuaternion, Vector3};
 
+use crate::sim::SimError;
+use crate::sim::settings::MocapSettings;
+use crate::sim::wire::{EntityTruth, SIM_COLOUR_WHITE, SimCommandMessage, SimMarker};
+use crate::sim::world::{ENTITY_MOCAP, SimEntity};
+
 /// Radius of every demo marker, metres: 12.5 mm (25 mm balls, the usual size for a
 /// 2–3 m volume; ~2 px in a 640×480 camera 3 m away).
 pub const MARKER_RADIUS_M: f64 = 0.0125;
@@ -24,6 +29,9 @@ pub const BODY_MARKERS_M: [[f64; 3]; 4] = [
 
 /// ID of the demo rigid body.
 pub const BODY_ID: u32 = 1;
+
+/// Markers of the scene: the free ones, then the body's.
+pub const SCENE_MARKERS: usize = 3 + BODY_MARKERS_M.len();
 
 /// The demo scene.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -84,21 +92,23 @@ impl DemoScene {
         let m = BODY_MARKERS_M[k.min(BODY_MARKERS_M.len() - 1)];
         t * (r * Point3::new(m[0], m[1], m[2]))
     }
+
+    /// Scene marker `k` (0..[`SCENE_MARKERS`]): the free markers, then the body's.
+    pub fn marker(&self, k: usize, t_ns: u64) -> Point3<f64> {
+        if k < 3 {
+            self.free_marker(k, t_ns)
+        } else {
+            self.body_marker(k - 3, t_ns)
+        }
+    }
 }
 
 impl SceneProvider for DemoScene {
     fn markers_at(&self, t_ns: u64, out: &mut Vec<Marker>) {
         out.clear();
-        for k in 0..3 {
+        for k in 0..SCENE_MARKERS {
             out.push(Marker {
-                position_world_m: self.free_marker(k, t_ns),
-                radius_m: MARKER_RADIUS_M,
-                colour: Colour::WHITE,
-            });
-        }
-        for k in 0..BODY_MARKERS_M.len() {
-            out.push(Marker {
-                position_world_m: self.body_marker(k, t_ns),
+                position_world_m: self.marker(k, t_ns),
                 radius_m: MARKER_RADIUS_M,
                 colour: Colour::WHITE,
             });
@@ -106,9 +116,112 @@ impl SceneProvider for DemoScene {
     }
 }
 
+/// The demo scene as a sim-world entity (`[[sim.entities]] kind = "mocap"`): publishes
+/// the same markers, in the same order, as [`DemoScene`]'s analytic rendering, at the
+/// world's absolute CLOCK_MONOTONIC time, so the accuracy report's ground truth is the
+/// scene itself and not the world's (interpolated) copy of it.
+///
+/// Truth: the body's pose (`position_m`, `quaternion_wxyz`), its velocity (central
+/// difference over ±1 ms) and, in `extra[0..9]`, the three free markers' positions.
+#[derive(Debug, Clone, Copy)]
+pub struct MocapEntity {
+    scene: DemoScene,
+    t_ns: u64,
+}
+
+impl MocapEntity {
+    /// The entity of `s`.
+    pub fn new(s: &MocapSettings) -> Self {
+        MocapEntity {
+            scene: DemoScene {
+                epoch_ns: s.epoch_ns,
+            },
+            t_ns: 0,
+        }
+    }
+}
+
+impl SimEntity for MocapEntity {
+    fn kind(&self) -> u32 {
+        ENTITY_MOCAP
+    }
+
+    fn apply(&mut self, _now_ns: u64, command: &SimCommandMessage) -> Result<(), SimError> {
+        Err(SimError::Command {
+            entity: command.entity,
+            reason: format!(
+                "the demo's scripted markers take no commands (kind {})",
+                command.kind
+            ),
+        })
+    }
+
+    fn step(&mut self, t_ns: u64, _dt_s: f64) {
+        self.t_ns = t_ns;
+    }
+
+    fn markers(&self, index: u32, out: &mut dyn FnMut(SimMarker)) {
+        for k in 0..SCENE_MARKERS {
+            out(SimMarker {
+                position_m: self.scene.marker(k, self.t_ns).coords.into(),
+                radius_m: MARKER_RADIUS_M,
+                entity: index,
+                colour: SIM_COLOUR_WHITE,
+            });
+        }
+    }
+
+    fn truth(&self, out: &mut EntityTruth) {
+        let (r, t) = self.scene.body_pose(self.t_ns);
+        let h = 1_000_000;
+        let before = self.scene.body_pose(self.t_ns.saturating_sub(h)).1.vector;
+        let after = self.scene.body_pose(self.t_ns + h).1.vector;
+        let dt = (self.t_ns + h - self.t_ns.saturating_sub(h)) as f64 * 1e-9;
+        out.kind = ENTITY_MOCAP;
+        out.position_m = t.vector.into();
+        out.quaternion_wxyz = [r.w, r.i, r.j, r.k];
+        out.velocity_m_s = ((after - before) / dt).into();
+        for k in 0..3 {
+            let p = self.scene.free_marker(k, self.t_ns);
+            out.extra[3 * k..3 * k + 3].copy_from_slice(&[p.x, p.y, p.z]);
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_mocap_entity_publishes_the_scene_itself() {
+        let settings = crate::sim::settings::SimSettings {
+            rate_hz: 1000.0,
+            entities: vec![crate::sim::settings::EntitySettings::Mocap(MocapSettings {
+                epoch_ns: 2_000_000_000,
+            })],
+        };
+        let mut w = crate::sim::world::SimWorld::from_settings(&settings, 5_000_000_000).unwrap();
+        let scene = DemoScene {
+            epoch_ns: 2_000_000_000,
+        };
+        let mut expected = Vec::new();
+        for t in [5_000_000_000u64, 5_123_456_789, 9_000_000_000] {
+            let m = *w.advance_to(t).unwrap();
+            scene.markers_at(t, &mut expected);
+            assert_eq!(m.markers().len(), expected.len());
+            for (a, b) in m.markers().iter().zip(&expected) {
+                assert_eq!(Point3::from(a.position_m), b.position_world_m);
+                assert_eq!(a.radius_m, b.radius_m);
+                assert_eq!(a.colour, SIM_COLOUR_WHITE);
+            }
+            let e = m.entities()[0];
+            assert_eq!(e.kind, ENTITY_MOCAP);
+            assert_eq!(Vector3::from(e.position_m), scene.body_pose(t).1.vector);
+            assert_eq!(e.extra[3], scene.free_marker(1, t).x);
+        }
+        let c = SimCommandMessage::default();
+        assert!(w.apply(0, &c).is_err());
+    }
 
     #[test]
     fn body_distances_are_distinct_and_the_scene_stays_in_the_volume() {

@@ -21,6 +21,7 @@ pub mod controller;
 pub mod estimator;
 pub mod experiment;
 pub mod report;
+pub mod servo_loop;
 pub mod vision;
 
 use std::path::PathBuf;
@@ -32,6 +33,7 @@ pub use controller::Mode;
 pub use experiment::run_cartesian;
 
 use crate::rig::RigidBodySettings;
+use crate::servo::registration::RobotFromWorld;
 use crate::sim::gantry::GantrySettings;
 use crate::sim::settings::{EntitySettings, MotionSettings, SimSettings, TargetSettings};
 
@@ -239,12 +241,6 @@ impl Layout {
     /// The layout for `target`: the gantry placed by [`GANTRY_ROTATION_WORLD_ROBOT`] with
     /// the middle of its reach at [`WORKSPACE_CENTRE_WORLD_M`].
     pub fn new(target: TargetKind) -> Self {
-        let r = Rotation3::new(Vector3::from(GANTRY_ROTATION_WORLD_ROBOT));
-        let mut gantry = GantrySettings::new(GANTRY_ROTATION_WORLD_ROBOT, [0.0; 3]);
-        let centre_robot =
-            Vector3::from(gantry.start_axes_m()) + Vector3::from(gantry.tool_offset_m);
-        gantry.t_world_robot_m =
-            (Vector3::from(WORKSPACE_CENTRE_WORLD_M) - r * centre_robot).into();
         let motion = match target {
             TargetKind::Static => MotionSettings::Static {
                 position_m: STATIC_TARGET_WORLD_M,
@@ -256,6 +252,17 @@ impl Layout {
                 phase_rad: 0.0,
             },
         };
+        Self::placed(WORKSPACE_CENTRE_WORLD_M, motion)
+    }
+
+    /// The gantry placed by [`GANTRY_ROTATION_WORLD_ROBOT`] with the middle of its reach at
+    /// `centre_world_m`, and a 12.5 mm white target moving by `motion`.
+    pub fn placed(centre_world_m: [f64; 3], motion: MotionSettings) -> Self {
+        let r = Rotation3::new(Vector3::from(GANTRY_ROTATION_WORLD_ROBOT));
+        let mut gantry = GantrySettings::new(GANTRY_ROTATION_WORLD_ROBOT, [0.0; 3]);
+        let centre_robot =
+            Vector3::from(gantry.start_axes_m()) + Vector3::from(gantry.tool_offset_m);
+        gantry.t_world_robot_m = (Vector3::from(centre_world_m) - r * centre_robot).into();
         Layout {
             gantry,
             target: TargetSettings {
@@ -285,10 +292,15 @@ impl Layout {
         }
     }
 
-    /// The tool as the servo reads it.
+    /// The tool as the servo reads it, tracked as body [`TOOL_BODY_ID`].
     pub fn tool_model(&self) -> vision::ToolModel {
+        self.tool_model_as(TOOL_BODY_ID)
+    }
+
+    /// The tool as the servo reads it, tracked as body `body_id`.
+    pub fn tool_model_as(&self, body_id: u32) -> vision::ToolModel {
         vision::ToolModel {
-            body_id: TOOL_BODY_ID,
+            body_id,
             tip_in_plate_m: Vector3::from(self.gantry.tip_in_plate_m),
             markers_m: self
                 .gantry
@@ -305,6 +317,26 @@ impl Layout {
             self.gantry.r_world_robot(),
             Vector3::from(self.gantry.t_world_robot_m),
         )
+    }
+
+    /// The reach as a target region, through the registration estimate `estimate`.
+    pub fn target_region(&self, estimate: RobotFromWorld) -> vision::TargetRegion {
+        let (min_m, max_m) = self.workspace_robot_m();
+        vision::TargetRegion {
+            robot_from_world: estimate,
+            min_m,
+            max_m,
+        }
+    }
+
+    /// The true placement spoilt on purpose by `deg` about [`PERTURBATION_AXIS`] and `mm`
+    /// along [`PERTURBATION_SHIFT_DIR`] (pivot: the middle of the reach): the "nominal
+    /// mounting" a servo starts from when it skips the guided registration.
+    pub fn nominal_mounting(&self, deg: f64, mm: f64) -> RobotFromWorld {
+        let truth = self.true_robot_from_world();
+        let (axis, dir) = perturbation_directions();
+        let centre = truth.world_point(&self.centre_robot_m());
+        truth.perturbed(&axis, deg.to_radians(), &(dir * mm * 1e-3), &centre)
     }
 
     /// The middle of the reach, robot frame (tip), m.

@@ -4,7 +4,6 @@
 //! unique iceoryx2 prefix, so the servo loop closes through the whole pipeline.
 
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::thread::JoinHandle;
@@ -12,7 +11,6 @@ use std::time::Duration;
 
 use capture::synthetic::RenderSettings;
 use iceoryx2::prelude::*;
-use rustix::process::{Pid, Signal, kill_process};
 use triangulate::calibration_file::Calibration;
 
 use crate::capture_process::rig_config;
@@ -24,6 +22,7 @@ use crate::rig::{
     SceneSettings, SourceSettings, SyntheticSourceSettings, TransportSettings, TriggerSettings,
 };
 use crate::servo::tracks::TracksClient;
+use crate::sim::process::SimProcess;
 use crate::sim::service::WorldSubscriber;
 use crate::sim::settings::SimSettings;
 use crate::supervisor::{Supervisor, SupervisorError};
@@ -137,7 +136,7 @@ pub struct Session {
     tracks: TracksClient,
     world: WorldSubscriber<ipc::Service>,
     supervisor: Option<Supervisor>,
-    sim: Option<Child>,
+    sim: Option<SimProcess>,
     stop: Arc<AtomicBool>,
     fusion: Option<JoinHandle<Result<StageReport, StageError>>>,
     period_ns: u64,
@@ -251,21 +250,7 @@ impl Session {
         let tracks = TracksClient::create(&node, rig.name())?;
         let world = WorldSubscriber::create(&node, rig.name())?;
 
-        let mut sim_cmd = Command::new(&spec.exe);
-        sim_cmd
-            .arg("sim")
-            .arg("--rig")
-            .arg(&rig_path)
-            .arg("--iox-prefix")
-            .arg(&prefix)
-            .stdin(Stdio::null())
-            .stdout(Stdio::null());
-        if std::env::var_os("RUST_LOG").is_none() {
-            sim_cmd.env("RUST_LOG", "warn");
-        }
-        let sim = sim_cmd
-            .spawn()
-            .map_err(|e| SessionError::Sim(format!("{}: {e}", spec.exe.display())))?;
+        let sim = SimProcess::spawn(&spec.exe, &rig_path, &prefix).map_err(SessionError::Sim)?;
         let mut session = Session {
             period_ns: rig.period_ns(),
             rig,
@@ -383,10 +368,7 @@ impl Session {
             s.restart_dead()?;
         }
         if let Some(sim) = self.sim.as_mut() {
-            if let Ok(Some(status)) = sim.try_wait() {
-                self.sim = None;
-                return Err(SessionError::Sim(format!("exited early: {status}")));
-            }
+            sim.check().map_err(SessionError::Sim)?;
         }
         if self.fusion.as_ref().is_some_and(JoinHandle::is_finished) {
             let why = match self.fusion.take().map(JoinHandle::join) {
@@ -424,23 +406,7 @@ impl Session {
             s.shutdown();
         }
         if let Some(mut sim) = self.sim.take() {
-            if let Some(pid) = Pid::from_raw(sim.id() as i32) {
-                let _ = kill_process(pid, Signal::TERM);
-            }
-            let deadline = std::time::Instant::now() + Duration::from_secs(3);
-            loop {
-                match sim.try_wait() {
-                    Ok(Some(_)) => break,
-                    Ok(None) if std::time::Instant::now() < deadline => {
-                        std::thread::sleep(Duration::from_millis(10));
-                    }
-                    _ => {
-                        let _ = sim.kill();
-                        let _ = sim.wait();
-                        break;
-                    }
-                }
-            }
+            sim.stop();
         }
     }
 

@@ -7,6 +7,7 @@
 
 pub mod gantry;
 pub mod link;
+pub mod process;
 pub mod quadrotor;
 pub mod scene;
 pub mod service;

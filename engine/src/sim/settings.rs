@@ -44,6 +44,19 @@ pub enum EntitySettings {
     Gantry(crate::sim::gantry::GantrySettings),
     /// A quadrotor with its autopilot (`engine::sim::quadrotor`).
     Quadrotor(crate::sim::quadrotor::QuadrotorSettings),
+    /// The `ocellus demo` world's scripted mocap markers (three free markers and the demo
+    /// rigid body, [`crate::demo::scene::DemoScene`]) at absolute CLOCK_MONOTONIC time.
+    Mocap(MocapSettings),
+}
+
+/// The demo's scripted markers (`kind = "mocap"`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MocapSettings {
+    /// The scene's time zero, ns of CLOCK_MONOTONIC (not the world's start: every process
+    /// of a demo run, and its accuracy report, use the same absolute clock). Default 0.
+    #[serde(default)]
+    pub epoch_ns: u64,
 }
 
 /// A target marker.
@@ -206,6 +219,7 @@ impl SimSettings {
                 EntitySettings::Quadrotor(q) => q
                     .validate()
                     .map_err(|(f, r)| (format!("sim.entities[{i}].{f}"), r))?,
+                EntitySettings::Mocap(_) => {}
             }
         }
         Ok(())

@@ -19,6 +19,9 @@ pub const ENTITY_TARGET: u32 = 1;
 pub const ENTITY_GANTRY: u32 = 2;
 /// `EntityTruth::kind`: a quadrotor.
 pub const ENTITY_QUADROTOR: u32 = 3;
+/// `EntityTruth::kind`: the demo's scripted mocap markers
+/// ([`crate::demo::scene::MocapEntity`]).
+pub const ENTITY_MOCAP: u32 = 4;
 
 /// Longest integration sub-step, s: a stalled world catches up in steps no longer than
 /// this, so plant dynamics stay stable.
@@ -118,6 +121,7 @@ pub fn build_entity(s: &EntitySettings, start_ns: u64) -> Result<Box<dyn SimEnti
         EntitySettings::Quadrotor(q) => Ok(Box::new(crate::sim::quadrotor::QuadrotorEntity::new(
             q, start_ns,
         )?)),
+        EntitySettings::Mocap(m) => Ok(Box::new(crate::demo::scene::MocapEntity::new(m))),
     }
 }
 

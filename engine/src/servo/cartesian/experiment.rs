@@ -1,18 +1,17 @@
-//! The live experiment: session, registration, target acquisition, the 50 Hz loop,
-//! shutdown, summary. The steps are in [`super`]'s docs; the loop body allocates nothing
-//! (the sample buffer is reserved for the whole run).
+//! The live experiment: session, registration, target acquisition and the 50 Hz loop
+//! ([`super::servo_loop`], shared with `ocellus demo`), shutdown, summary. The steps are
+//! in [`super`]'s docs.
 
 pub use crate::servo::SystemClock;
 use control::loop_runner::{LoopConfig, LoopRunner};
 use control::trajectory::Reference;
-use control::watchdog::RawMeasurement;
-use hdrhistogram::Histogram;
+use iceoryx2::prelude::ipc;
 use nalgebra::Vector3;
 use serde::Serialize;
 
-use super::controller::{Action, CartesianController, ControllerConfig, SafetyReport};
-use super::estimator::TargetEstimator;
+use super::controller::{ControllerConfig, SafetyReport};
 use super::report::{self, ErrorStats, Sample};
+use super::servo_loop::{LoopHost, LoopSetup, ServoLoop};
 use super::vision::VisionReader;
 use super::{
     CartesianError, CartesianOptions, GANTRY_ENTITY, LOOP_RATE_HZ, Layout, MAX_AGE_FRAMES, Mode,
@@ -24,8 +23,10 @@ use crate::servo::registration::{
     RobotFromWorld,
 };
 use crate::servo::session::{Session, SessionSpec};
-use crate::sim::gantry::{EXTRA_COMMANDS, EXTRA_ENCODER_M, EXTRA_HOLDING, EXTRA_LINK_TIMEOUTS};
+use crate::servo::tracks::TracksClient;
+use crate::sim::gantry::EXTRA_ENCODER_M;
 use crate::sim::link::SimLink;
+use crate::sim::service::WorldSubscriber;
 use crate::sim::wire::SimWorldMessage;
 use control::actuator::Actuator;
 
@@ -218,16 +219,37 @@ impl RegistrationRig for LiveRig<'_> {
     }
 }
 
-fn percentiles(h: &Histogram<u64>) -> Percentiles {
-    if h.is_empty() {
-        return Percentiles::default();
+/// The experiment's session as the loop's host: its children are checked every tick, and
+/// `--kill-cameras-at-s` SIGKILLs every camera once.
+struct ExperimentHost<'a> {
+    session: &'a mut Session,
+    kill_at_s: Option<f64>,
+    cameras: usize,
+    killed: bool,
+}
+
+impl LoopHost for ExperimentHost<'_> {
+    fn poll(&mut self, _now_ns: u64, loop_t_s: Option<f64>) -> Result<bool, CartesianError> {
+        self.session.poll()?;
+        match (self.kill_at_s, loop_t_s) {
+            (Some(at), Some(t_s)) if !self.killed && t_s >= at => {
+                for i in 0..self.cameras {
+                    self.session.kill_camera(i)?;
+                }
+                self.killed = true;
+                tracing::warn!(at_s = t_s, "fault injection: every camera killed");
+                Ok(true)
+            }
+            _ => Ok(false),
+        }
     }
-    Percentiles {
-        p50: h.value_at_quantile(0.5) as f64,
-        p99: h.value_at_quantile(0.99) as f64,
-        p999: h.value_at_quantile(0.999) as f64,
-        max: h.max() as f64,
-        count: h.len(),
+
+    fn tracks(&self) -> &TracksClient {
+        self.session.tracks()
+    }
+
+    fn world(&self) -> &WorldSubscriber<ipc::Service> {
+        self.session.world()
     }
 }
 
@@ -322,141 +344,33 @@ fn experiment(
         velocity_m_s: Vector3::zeros(),
     };
 
-    // 2. Acquire target and tool while holding at the last registration point.
-    let mut estimator = TargetEstimator::new();
-    let mut tip: Option<RawMeasurement> = None;
-    let acquire_ticks = (ACQUIRE_TIMEOUT_S / period_s).ceil() as u64;
-    let mut acquired = false;
-    for _ in 0..acquire_ticks {
-        runner.wait_next();
-        session.poll()?;
-        link.send(&hold_at)?;
-        if let Some(msg) = session.tracks().latest()? {
-            let s = reader.read(&msg);
-            if let Some((_, p)) = s.target {
-                estimator.push(s.exposure_ns, p);
-            }
-            if let Some(p) = s.tip {
-                tip = Some(measurement(s.exposure_ns, p));
-            }
-        }
-        if estimator.estimate().is_some() && tip.is_some() {
-            acquired = true;
-            break;
-        }
-    }
-    if !acquired {
-        return Err(CartesianError::NotAcquired {
-            target: estimator.estimate().is_some(),
-            tool: tip.is_some(),
-            timeout_s: ACQUIRE_TIMEOUT_S,
-        });
-    }
-
-    // 3. The loop.
-    let max_age_ns = MAX_AGE_FRAMES * session.period_ns();
+    // 2. Acquire target and tool while holding at the last registration point; 3. the loop.
     let (lo, hi) = layout.workspace_robot_m();
-    let mut controller =
-        CartesianController::new(ControllerConfig::new(opts.mode, lo, hi, max_age_ns), used)?;
-    controller.set_last_reference(hold_at);
-    let ticks = (opts.seconds * LOOP_RATE_HZ).round() as u64;
-    let mut samples = Vec::with_capacity(ticks as usize + 1);
-    let mut latency = Histogram::<u64>::new_with_bounds(1, 10_000_000, 3).map_err(|e| {
-        CartesianError::Output {
-            path: "(latency histogram)".into(),
-            reason: e.to_string(),
-        }
-    })?;
-    let mut runner = LoopRunner::new(
-        SystemClock,
-        LoopConfig {
-            rate_hz: LOOP_RATE_HZ,
+    let ticks = (opts.seconds * LOOP_RATE_HZ).round() as usize;
+    let mut lp = ServoLoop::new(
+        LoopSetup {
+            config: ControllerConfig::new(opts.mode, lo, hi, MAX_AGE_FRAMES * session.period_ns()),
+            transform: used,
+            hold_at,
+            target_entity: TARGET_ENTITY,
+            gantry_entity: GANTRY_ENTITY,
+            max_ticks: ticks,
         },
+        reader,
     )?;
-    let (mut commands, mut holds) = (0u64, 0u64);
-    let mut killed_at_ns = None;
-    let mut commands_after_bound = 0u64;
-    let mut first_ns = None;
-    let mut truth_target = Vector3::repeat(f64::NAN);
-    let mut truth_tip = Vector3::repeat(f64::NAN);
-    let mut last_ns = 0;
+    let mut host = ExperimentHost {
+        session,
+        kill_at_s: opts.kill_cameras_at_s,
+        cameras: opts.cameras,
+        killed: false,
+    };
+    lp.acquire(&mut host, &mut link, ACQUIRE_TIMEOUT_S)?;
     for _ in 0..ticks {
-        let t = runner.wait_next();
-        let start = *first_ns.get_or_insert(t.now_ns);
-        last_ns = t.now_ns;
-        let t_s = (t.now_ns - start) as f64 * 1e-9;
-        session.poll()?;
-        if let Some(at) = opts.kill_cameras_at_s {
-            if killed_at_ns.is_none() && t_s >= at {
-                for i in 0..opts.cameras {
-                    session.kill_camera(i)?;
-                }
-                killed_at_ns = Some(t.now_ns);
-                tracing::warn!(at_s = t_s, "fault injection: every camera killed");
-            }
-        }
-        let mut vision_error = f64::NAN;
-        if let Some(msg) = session.tracks().latest()? {
-            let s = reader.read(&msg);
-            if let Some((_, p)) = s.target {
-                estimator.push(s.exposure_ns, p);
-            }
-            if let Some(p) = s.tip {
-                tip = Some(measurement(s.exposure_ns, p));
-            }
-            if let (Some((_, p)), Some(q)) = (s.target, s.tip) {
-                vision_error = (p - q).norm();
-            }
-        }
-        let now = capture::clock::monotonic_ns();
-        let dt = period_s * (1 + t.skipped) as f64;
-        let target = estimator.estimate();
-        let out = controller.step(now, dt, target.as_ref(), tip.as_ref());
-        match out.action {
-            Action::Command(r) => {
-                link.send(&r)?;
-                commands += 1;
-                let sent = capture::clock::monotonic_ns();
-                if let Some(stamp) = out.measurement_stamp_ns {
-                    let _ =
-                        latency.record((sent.saturating_sub(stamp) / 1000).clamp(1, 10_000_000));
-                }
-                if killed_at_ns.is_some_and(|k| now > k + max_age_ns) {
-                    commands_after_bound += 1;
-                }
-            }
-            Action::Hold(r) => {
-                link.send(&r)?;
-                holds += 1;
-            }
-            Action::Idle => {}
-        }
-        if session.world().latest(&mut world)? {
-            let e = world.entities();
-            if let (Some(a), Some(b)) =
-                (e.get(TARGET_ENTITY as usize), e.get(GANTRY_ENTITY as usize))
-            {
-                truth_target = Vector3::from(a.position_m);
-                truth_tip = Vector3::from(b.position_m);
-            }
-        }
-        samples.push(Sample {
-            t_s,
-            target_m: truth_target,
-            tip_m: truth_tip,
-            vision_error_m: vision_error,
-            held: matches!(out.action, Action::Hold(_) | Action::Idle),
-        });
+        lp.tick(&mut host, &mut link)?;
     }
-    let elapsed_s = last_ns.saturating_sub(first_ns.unwrap_or(last_ns)) as f64 * 1e-9;
-    let stats = runner.stats();
-    let g = world
-        .entities()
-        .get(GANTRY_ENTITY as usize)
-        .map(|g| g.extra)
-        .unwrap_or_default();
-    let vision_loss = killed_at_ns.zip(first_ns).map(|(k, start)| {
-        let at_s = (k - start) as f64 * 1e-9;
+    let o = lp.finish();
+    let samples = o.samples;
+    let vision_loss = o.vision_cut_at_s.map(|at_s| {
         let after: Vec<&Sample> = samples.iter().filter(|s| s.t_s >= at_s).collect();
         let settle = samples
             .iter()
@@ -473,42 +387,25 @@ fn experiment(
             at_s,
             hold_ticks: after.iter().filter(|s| s.held).count() as u64,
             ticks: after.len() as u64,
-            commands_after_age_bound: commands_after_bound,
+            commands_after_age_bound: o.commands_after_age_bound,
             tip_drift_mm: drift * 1e3,
         }
     });
     Ok(Measured {
         registration,
-        safety: controller.safety(),
-        loop_hz: if elapsed_s > 0.0 {
-            (samples.len().saturating_sub(1)) as f64 / elapsed_s
-        } else {
-            0.0
-        },
-        jitter_p99_us: stats.lateness_quantile_ns(0.99) as f64 * 1e-3,
-        jitter_max_us: stats.max_lateness_ns() as f64 * 1e-3,
-        ticks: stats.ticks(),
-        skipped: stats.skipped(),
+        safety: o.safety,
+        loop_hz: o.loop_hz,
+        jitter_p99_us: o.jitter_p99_us,
+        jitter_max_us: o.jitter_max_us,
+        ticks: o.ticks,
+        skipped: o.skipped,
         samples,
-        latency: percentiles(&latency),
-        commands,
-        holds,
-        gantry: GantryReport {
-            commands_received: g[EXTRA_COMMANDS] as u64,
-            link_timeouts: g[EXTRA_LINK_TIMEOUTS] as u64,
-            holding_at_end: g[EXTRA_HOLDING] != 0.0,
-        },
+        latency: o.latency,
+        commands: o.commands,
+        holds: o.holds,
+        gantry: o.gantry,
         vision_loss,
     })
-}
-
-fn measurement(stamp_ns: u64, p: Vector3<f64>) -> RawMeasurement {
-    RawMeasurement {
-        stamp_ns,
-        position_m: p,
-        velocity_m_s: Vector3::zeros(),
-        yaw_rad: 0.0,
-    }
 }
 
 /// Runs the experiment (see [`super`]): starts the session, registers, runs the loop,

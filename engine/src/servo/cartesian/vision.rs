@@ -10,10 +10,16 @@
 //!   is the candidate nearest its last position within [`TARGET_GATE_M`]; before that,
 //!   or after [`REACQUIRE_NS`] without it, the candidate with the lowest track ID (the
 //!   oldest confirmed one).
+//! - **Region** (optional, [`VisionReader::with_region`]): only a point inside the
+//!   gantry's workspace (a box in the robot frame, mapped through the registration
+//!   estimate) is a candidate, so other markers in the volume (the demo's free markers)
+//!   are never taken for the target.
 //!
 //! Non-finite values are passed on, not dropped, so the watchdog counts them.
 
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
+
+use crate::servo::registration::RobotFromWorld;
 
 use crate::wire::{
     POINT_BODY_MEMBER, POINT_COASTING, POINT_TENTATIVE, POSE_KABSCH, POSE_RAYS, TracksMessage,
@@ -38,6 +44,26 @@ pub struct ToolModel {
     pub markers_m: Vec<Vector3<f64>>,
 }
 
+/// Where the target may be: a box in the robot frame, through the registration estimate
+/// (what the servo knows of where its robot stands).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TargetRegion {
+    /// The registration estimate.
+    pub robot_from_world: RobotFromWorld,
+    /// Lower corner, robot frame, m.
+    pub min_m: Vector3<f64>,
+    /// Upper corner, robot frame, m.
+    pub max_m: Vector3<f64>,
+}
+
+impl TargetRegion {
+    /// Whether the world point `p` is inside (a non-finite point is not).
+    pub fn contains(&self, p_world: &Vector3<f64>) -> bool {
+        let p = self.robot_from_world.point(p_world);
+        (0..3).all(|i| p[i] >= self.min_m[i] && p[i] <= self.max_m[i])
+    }
+}
+
 /// One message's measurements.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct VisionSample {
@@ -55,16 +81,30 @@ pub struct VisionSample {
 #[derive(Debug, Clone)]
 pub struct VisionReader {
     tool: ToolModel,
+    region: Option<TargetRegion>,
     last_target: Option<(u64, Vector3<f64>)>,
 }
 
 impl VisionReader {
-    /// A reader for `tool`.
+    /// A reader for `tool`; every free point may be the target.
     pub fn new(tool: ToolModel) -> Self {
         VisionReader {
             tool,
+            region: None,
             last_target: None,
         }
+    }
+
+    /// Only finite points inside `region` are target candidates (non-finite ones are still
+    /// passed on, for the watchdog to count).
+    pub fn with_region(mut self, region: TargetRegion) -> Self {
+        self.region = Some(region);
+        self
+    }
+
+    /// The target region, if any.
+    pub fn region(&self) -> Option<&TargetRegion> {
+        self.region.as_ref()
     }
 
     /// The tool.
@@ -103,7 +143,8 @@ impl VisionReader {
             }
             let x = Vector3::from(p.position);
             if x.iter().all(|v| v.is_finite())
-                && plate.iter().any(|m| (m - x).norm() < PLATE_MARKER_GATE_M)
+                && (plate.iter().any(|m| (m - x).norm() < PLATE_MARKER_GATE_M)
+                    || self.region.as_ref().is_some_and(|r| !r.contains(&x)))
             {
                 continue;
             }
@@ -210,6 +251,48 @@ mod tests {
         assert_eq!(s.target.map(|t| t.0), Some(9));
         let pts = [point(2, 0, [-0.5, 0.3, 1.2])];
         assert!(r.read(&message(&pts, POSE_KABSCH)).target.is_none());
+    }
+
+    #[test]
+    fn a_region_keeps_markers_outside_the_workspace_from_being_the_target() {
+        // Robot frame = world shifted by (0, 0, −1): the box is world z 0.9..1.1 around
+        // x, y ∈ [0, 0.3].
+        let region = TargetRegion {
+            robot_from_world: RobotFromWorld::new(
+                nalgebra::Rotation3::identity(),
+                Vector3::new(0.0, 0.0, -1.0),
+            ),
+            min_m: Vector3::new(0.0, 0.0, -0.1),
+            max_m: Vector3::new(0.3, 0.3, 0.1),
+        };
+        assert!(region.contains(&Vector3::new(0.1, 0.2, 1.0)));
+        assert!(!region.contains(&Vector3::new(0.1, 0.2, 1.2)));
+        assert!(!region.contains(&Vector3::new(f64::NAN, 0.2, 1.0)));
+        // Without the region the oldest free point (ID 2, a demo marker outside) wins.
+        let pts = [
+            point(2, 0, [-0.5, 0.3, 1.2]),
+            point(9, 0, [0.25, 0.05, 1.05]),
+        ];
+        let mut plain = VisionReader::new(tool());
+        assert_eq!(
+            plain.read(&message(&pts, POSE_KABSCH)).target.map(|t| t.0),
+            Some(2)
+        );
+        let mut r = VisionReader::new(tool()).with_region(region);
+        assert!(r.region().is_some());
+        let s = r.read(&message(&pts, POSE_KABSCH));
+        assert_eq!(s.target.map(|t| t.0), Some(9));
+        assert_eq!(s.candidates, 1);
+        // Only the outside marker left: no target, even after the reacquire delay.
+        let only_outside = [point(2, 0, [-0.5, 0.3, 1.2])];
+        let mut m = message(&only_outside, POSE_KABSCH);
+        m.stamps.exposure_ns += 2 * REACQUIRE_NS;
+        assert!(r.read(&m).target.is_none());
+        // A non-finite point is still passed on (the watchdog counts it).
+        let nan = [point(4, 0, [f64::NAN, 0.0, 1.0])];
+        let mut m = message(&nan, POSE_KABSCH);
+        m.stamps.exposure_ns += 4 * REACQUIRE_NS;
+        assert!(r.read(&m).target.unwrap().1.x.is_nan());
     }
 
     #[test]

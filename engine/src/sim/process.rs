@@ -1,0 +1,86 @@
+//! [`SimProcess`]: an `ocellus sim --rig RIG --iox-prefix PREFIX` child process, as the
+//! servo experiments' sessions and `ocellus demo` start it: spawned, watched, and stopped
+//! with SIGTERM (SIGKILL after [`STOP_GRACE`]) when dropped.
+
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use rustix::process::{Pid, Signal, kill_process};
+
+/// How long a stopping sim world has after SIGTERM before it is killed.
+pub const STOP_GRACE: Duration = Duration::from_secs(3);
+
+/// A running sim world process (see the module docs).
+#[derive(Debug)]
+pub struct SimProcess {
+    child: Option<Child>,
+}
+
+impl SimProcess {
+    /// Starts `exe sim --rig rig --iox-prefix prefix` (stdout discarded; `RUST_LOG=warn`
+    /// unless the caller set one). The error says what could not be started.
+    pub fn spawn(exe: &Path, rig: &Path, prefix: &str) -> Result<Self, String> {
+        let mut cmd = Command::new(exe);
+        cmd.arg("sim")
+            .arg("--rig")
+            .arg(rig)
+            .arg("--iox-prefix")
+            .arg(prefix)
+            .stdin(Stdio::null())
+            .stdout(Stdio::null());
+        if std::env::var_os("RUST_LOG").is_none() {
+            cmd.env("RUST_LOG", "warn");
+        }
+        let child = cmd
+            .spawn()
+            .map_err(|e| format!("{} sim: {e}", exe.display()))?;
+        Ok(SimProcess { child: Some(child) })
+    }
+
+    /// An error if the process has exited (it should run until [`SimProcess::stop`]).
+    pub fn check(&mut self) -> Result<(), String> {
+        if let Some(c) = self.child.as_mut() {
+            if let Ok(Some(status)) = c.try_wait() {
+                self.child = None;
+                return Err(format!("exited early: {status}"));
+            }
+        }
+        Ok(())
+    }
+
+    /// PID of the process, while it runs.
+    pub fn pid(&self) -> Option<u32> {
+        self.child.as_ref().map(Child::id)
+    }
+
+    /// SIGTERM, then SIGKILL after [`STOP_GRACE`]; waits for the process. Idempotent.
+    pub fn stop(&mut self) {
+        let Some(mut c) = self.child.take() else {
+            return;
+        };
+        if let Some(pid) = Pid::from_raw(c.id() as i32) {
+            let _ = kill_process(pid, Signal::TERM);
+        }
+        let deadline = Instant::now() + STOP_GRACE;
+        loop {
+            match c.try_wait() {
+                Ok(Some(_)) => return,
+                Ok(None) if Instant::now() < deadline => {
+                    std::thread::sleep(Duration::from_millis(10));
+                }
+                _ => {
+                    let _ = c.kill();
+                    let _ = c.wait();
+                    return;
+                }
+            }
+        }
+    }
+}
+
+impl Drop for SimProcess {
+    fn drop(&mut self) {
+        self.stop();
+    }
+}
