@@ -60,6 +60,10 @@ enum Command {
         /// recording yet.
         #[arg(long)]
         record: Option<PathBuf>,
+        /// Leave out the gantry and its closed loop (docs/SERVO.md), e.g. to compare
+        /// latency.
+        #[arg(long)]
+        no_servo: bool,
     },
     /// Replays a session recording (`demo --record`) through the fusion pipeline and
     /// writes the tracks; bit-identical run after run.
@@ -379,6 +383,7 @@ fn main() -> Result<()> {
             summary,
             rig_dir,
             record,
+            no_servo,
         } => {
             let exe = std::env::current_exe().context("cannot find the ocellus executable")?;
             engine::demo::run::run(&engine::demo::run::DemoOptions {
@@ -388,6 +393,7 @@ fn main() -> Result<()> {
                 summary,
                 rig_dir,
                 record,
+                servo: !no_servo,
             })
             .context("ocellus demo failed")?;
             Ok(())

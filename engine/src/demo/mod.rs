@@ -5,3 +5,4 @@ pub mod accuracy;
 pub mod rig;
 pub mod run;
 pub mod scene;
+pub mod servo;
