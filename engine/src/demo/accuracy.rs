@@ -6,6 +6,12 @@
 //! no track nearby counts as missed, and a truth marker whose nearest track ID changes
 //! counts as an ID switch. The rigid body's pose is compared in position (mm) and in
 //! rotation angle (degrees).
+//!
+//! The gantry's tool plate (rigid body 2) and its target are not demo markers: plate
+//! markers are body members (not candidates) and the target and any unlabelled plate
+//! marker stay ≥ 9 cm from every demo marker (`crate::demo::servo`), far outside the
+//! match radius, so they add no samples, misses or ID switches; the rigid-body figures
+//! are those of [`BODY_ID`] only.
 
 use arrayvec::ArrayVec;
 use nalgebra::{Point3, Quaternion, UnitQuaternion};

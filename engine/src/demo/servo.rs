@@ -126,7 +126,9 @@ pub struct DemoServoSummary {
     pub loop_jitter_us_max: f64,
     /// Ticks skipped by overruns.
     pub loop_skipped_ticks: u64,
-    /// Hold ticks plus ticks on which a command limit bit.
+    /// Ticks on which a command limit bit (speed or workspace). Unlike the experiment's
+    /// `safety_events`, watchdog holds are not in it: they are `holds_sent` (and
+    /// `safety.hold_ticks`), a measure of the vision stream's freshness on the machine.
     pub safety_events: u64,
     /// The safety breakdown.
     pub safety: SafetyReport,
@@ -159,7 +161,7 @@ impl DemoServoSummary {
             loop_jitter_us_p99: o.jitter_p99_us,
             loop_jitter_us_max: o.jitter_max_us,
             loop_skipped_ticks: o.skipped,
-            safety_events: o.safety.events(),
+            safety_events: o.safety.speed_limited + o.safety.workspace_limited,
             safety: o.safety,
             commands_sent: o.commands,
             holds_sent: o.holds,
