@@ -130,13 +130,13 @@ pub struct MocapEntity {
 }
 
 impl MocapEntity {
-    /// The entity of `s`.
-    pub fn new(s: &MocapSettings) -> Self {
+    /// The entity of `s` in a world that starts at `start_ns`.
+    pub fn new(s: &MocapSettings, start_ns: u64) -> Self {
         MocapEntity {
             scene: DemoScene {
                 epoch_ns: s.epoch_ns,
             },
-            t_ns: 0,
+            t_ns: start_ns,
         }
     }
 }
@@ -205,6 +205,12 @@ mod tests {
             epoch_ns: 2_000_000_000,
         };
         let mut expected = Vec::new();
+        // The state before the first step is at the world's start too.
+        scene.markers_at(5_000_000_000, &mut expected);
+        assert_eq!(
+            Point3::from(w.message().markers()[0].position_m),
+            expected[0].position_world_m
+        );
         for t in [5_000_000_000u64, 5_123_456_789, 9_000_000_000] {
             let m = *w.advance_to(t).unwrap();
             scene.markers_at(t, &mut expected);

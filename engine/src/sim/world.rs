@@ -121,7 +121,7 @@ pub fn build_entity(s: &EntitySettings, start_ns: u64) -> Result<Box<dyn SimEnti
         EntitySettings::Quadrotor(q) => Ok(Box::new(crate::sim::quadrotor::QuadrotorEntity::new(
             q, start_ns,
         )?)),
-        EntitySettings::Mocap(m) => Ok(Box::new(crate::demo::scene::MocapEntity::new(m))),
+        EntitySettings::Mocap(m) => Ok(Box::new(crate::demo::scene::MocapEntity::new(m, start_ns))),
     }
 }
 
