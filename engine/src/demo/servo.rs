@@ -171,14 +171,19 @@ impl DemoServoSummary {
     }
 }
 
-/// The servo thread's view of the demo: its own subscriptions; a stop flag ends the loop.
-struct DemoHost {
+/// The servo thread's view of the demo: its own subscriptions; the stop flag ends the
+/// loop (between ticks) or the acquisition.
+struct DemoHost<'a> {
     tracks: TracksClient,
     world: WorldSubscriber<ipc::Service>,
+    stop: &'a AtomicBool,
 }
 
-impl LoopHost for DemoHost {
-    fn poll(&mut self, _now_ns: u64, _loop_t_s: Option<f64>) -> Result<bool, CartesianError> {
+impl LoopHost for DemoHost<'_> {
+    fn poll(&mut self, _now_ns: u64, loop_t_s: Option<f64>) -> Result<bool, CartesianError> {
+        if loop_t_s.is_none() && self.stop.load(Ordering::Relaxed) {
+            return Err(CartesianError::Stopped);
+        }
         Ok(false)
     }
 
@@ -219,6 +224,7 @@ fn servo_thread(
     let mut host = DemoHost {
         tracks: TracksClient::create(&node, rig)?,
         world: WorldSubscriber::create(&node, rig)?,
+        stop,
     };
     let mut link = SimLink::<Reference>::create(&node, rig, GANTRY_ENTITY)?;
     let layout = layout();
@@ -258,7 +264,10 @@ fn servo_thread(
         }
         std::thread::sleep(Duration::from_millis(10));
     }
-    lp.acquire(&mut host, &mut link, ACQUIRE_TIMEOUT_S)?;
+    match lp.acquire(&mut host, &mut link, ACQUIRE_TIMEOUT_S) {
+        Err(CartesianError::Stopped) => return Ok(None),
+        r => r?,
+    }
     tracing::info!("demo servo: target and tool acquired, closed loop running");
     while !stop.load(Ordering::Relaxed) && !lp.is_full() {
         lp.tick(&mut host, &mut link)?;

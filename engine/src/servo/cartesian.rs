@@ -404,6 +404,9 @@ pub enum CartesianError {
     /// A controller setting was refused.
     #[error("servo cartesian: {0}")]
     Control(#[from] control::ControlError),
+    /// The host asked the loop to stop before it started (the demo ended first).
+    #[error("servo: stopped before target and tool were acquired")]
+    Stopped,
     /// Writing an output failed.
     #[error("{path}: {reason}")]
     Output {
