@@ -68,6 +68,10 @@ enum Command {
         /// file per camera, a new segment per capture-process restart; docs/RECORDING.md).
         #[arg(long, requires = "record")]
         record_frames: bool,
+        /// Leave out the gantry and its closed loop (docs/SERVO.md), e.g. to compare
+        /// latency.
+        #[arg(long)]
+        no_servo: bool,
     },
     /// Replays a session recording (`demo --record`) through the fusion pipeline and
     /// writes the tracks; bit-identical run after run.
@@ -395,6 +399,7 @@ fn main() -> Result<()> {
             rig_dir,
             record,
             record_frames,
+            no_servo,
         } => {
             let exe = std::env::current_exe().context("cannot find the ocellus executable")?;
             engine::demo::run::run(&engine::demo::run::DemoOptions {
@@ -405,6 +410,7 @@ fn main() -> Result<()> {
                 rig_dir,
                 record,
                 record_frames,
+                servo: !no_servo,
             })
             .context("ocellus demo failed")?;
             Ok(())
