@@ -11,9 +11,11 @@
 //!   [`FrameHeader`] followed by the pixel bytes.
 //! * **Latency** (paced): frames are sent on a fixed schedule (`rate_hz`, default 100 Hz, the
 //!   camera rates Ocellus runs at). The frame is made ready before its slot — written into
-//!   the loaned shared-memory buffer for iceoryx2 (as a source that renders or DMAs in place
-//!   would), held in a user buffer for the socket — and handed to the transport at the slot
-//!   time (spin-waited for the last 200 µs). The receiver wakes on the event service
+//!   the loaned shared-memory buffer for iceoryx2 2 ms before its slot (as a source that
+//!   renders or DMAs in place would; not right after the previous send, where a large
+//!   frame's write would compete with the receiver's wake-up), held in a user buffer for the
+//!   socket — and handed to the transport at the slot
+//!   time (spin-waited for the last 1 ms). The receiver wakes on the event service
 //!   (iceoryx2) or a blocking read of the whole frame (socket) and records
 //!   `receive stamp − scheduled send stamp` (CLOCK_MONOTONIC in both processes). Measuring
 //!   from the *scheduled* time is coordinated-omission-aware: a send that was held up (a full
@@ -67,8 +69,13 @@ const BENCH_CAMERA: &str = "cam0";
 const PEER_LINE: &str = "ocellus-ipc-peer ";
 /// The receiver gives up on a phase after this long without a frame.
 const IDLE_TIMEOUT: Duration = Duration::from_secs(5);
-/// Spin instead of sleeping for the last 200 µs before a send slot (timer slack is ~50 µs).
-const SPIN_NS: u64 = 200_000;
+/// Spin instead of sleeping for the last 1 ms before a send slot: timer slack is ~50 µs, but
+/// on a VM a sleeping thread wakes up late by up to a few hundred µs at p99, which would be
+/// counted as latency of both transports.
+const SPIN_NS: u64 = 1_000_000;
+/// The paced iceoryx2 frame is loaned and written this long before its slot (at most half
+/// a period).
+const PREPARE_NS: u64 = 2_000_000;
 
 /// Why a benchmark run failed.
 #[derive(Debug, thiserror::Error)]
@@ -544,10 +551,15 @@ fn drive<R: Read>(
         *b = (i % 251) as u8;
     }
 
-    // iceoryx2, paced: the frame is written in place before its slot, sent at the slot.
+    // iceoryx2, paced: the frame is written in place shortly before its slot (as a camera's
+    // frame lands shortly before it is published), sent at the slot. Not right after the
+    // previous send: the loan's zero-fill and write of a large frame would then compete
+    // with the receiver's wake-up (often on the same CPU) and show up as latency growing
+    // with the frame size.
     let start = monotonic_ns() + 20_000_000;
     for i in 0..paced {
         let slot = start + i * period_ns;
+        sleep_until(slot.saturating_sub(PREPARE_NS.min(period_ns / 2)));
         let mut loan = publisher.loan()?;
         loan.pixels_mut()[0] = i as u8;
         sleep_until(slot);
