@@ -28,6 +28,9 @@ pub const POINT_TENTATIVE: u32 = 1;
 pub const POINT_COASTING: u32 = 1 << 1;
 /// `TrackedPoint::flags`: the point is a marker of a rigid body (see `body_id`).
 pub const POINT_BODY_MEMBER: u32 = 1 << 2;
+/// `TrackedPoint::flags`: measured by one camera's ray only this frame (no 3-D point):
+/// the position across the ray is measured, the depth along it is predicted.
+pub const POINT_RAYS: u32 = 1 << 3;
 
 /// `RigidBodyPose::method`: no pose this frame.
 pub const POSE_NONE: u32 = 0;

@@ -27,8 +27,8 @@ use crate::tracker::{
     TrackerOutput, Views,
 };
 use crate::wire::{
-    MAX_BODIES, MAX_POINTS, POINT_BODY_MEMBER, POINT_COASTING, POINT_TENTATIVE, POSE_KABSCH,
-    POSE_NONE, POSE_PREDICTED, POSE_RAYS, RigidBodyPose, TrackedPoint, TracksMessage,
+    MAX_BODIES, MAX_POINTS, POINT_BODY_MEMBER, POINT_COASTING, POINT_RAYS, POINT_TENTATIVE,
+    POSE_KABSCH, POSE_NONE, POSE_PREDICTED, POSE_RAYS, RigidBodyPose, TrackedPoint, TracksMessage,
 };
 
 /// Settings of the pipeline (from the rig file).
@@ -344,6 +344,9 @@ pub fn write_message(out: &TrackerOutput, msg: &mut TracksMessage) {
         }
         if p.flags.contains(PointFlags::BODY_MEMBER) {
             flags |= POINT_BODY_MEMBER;
+        }
+        if p.flags.contains(PointFlags::RAYS) {
+            flags |= POINT_RAYS;
         }
         msg.points[n] = TrackedPoint {
             id: p.id,

@@ -211,10 +211,36 @@ pub struct TrackerFile {
     pub max_coast_frames: u32,
     /// See [`TrackerConfig::min_marker_separation`].
     pub min_marker_separation: f64,
+    /// See [`TrackerConfig::ray_gate_chi2`]; recordings made before single-view support
+    /// lack it (then the default).
+    #[serde(default = "default_ray_gate_chi2")]
+    pub ray_gate_chi2: f64,
+    /// See [`TrackerConfig::ray_sigma_px`] (default when absent).
+    #[serde(default = "default_ray_sigma_px")]
+    pub ray_sigma_px: f64,
+    /// See [`TrackerConfig::ray_exclusion_px`] (default when absent).
+    #[serde(default = "default_ray_exclusion_px")]
+    pub ray_exclusion_px: f64,
+    /// See [`TrackerConfig::max_single_view_frames`]; absent in recordings made before
+    /// single-view support, which replay without it (0), as they ran.
+    #[serde(default)]
+    pub max_single_view_frames: u32,
     /// See [`TrackerConfig::report_tentative`].
     pub report_tentative: bool,
     /// See [`BodySettings`].
     pub bodies: BodiesFile,
+}
+
+fn default_ray_gate_chi2() -> f64 {
+    TrackerConfig::default().ray_gate_chi2
+}
+
+fn default_ray_sigma_px() -> f64 {
+    TrackerConfig::default().ray_sigma_px
+}
+
+fn default_ray_exclusion_px() -> f64 {
+    TrackerConfig::default().ray_exclusion_px
 }
 
 /// [`BodySettings`].
@@ -534,6 +560,10 @@ impl From<&TrackerConfig> for TrackerFile {
             max_coast_ns,
             max_coast_frames,
             min_marker_separation,
+            ray_gate_chi2,
+            ray_sigma_px,
+            ray_exclusion_px,
+            max_single_view_frames,
             report_tentative,
             bodies,
         } = t;
@@ -567,6 +597,10 @@ impl From<&TrackerConfig> for TrackerFile {
             max_coast_ns: *max_coast_ns,
             max_coast_frames: *max_coast_frames,
             min_marker_separation: *min_marker_separation,
+            ray_gate_chi2: *ray_gate_chi2,
+            ray_sigma_px: *ray_sigma_px,
+            ray_exclusion_px: *ray_exclusion_px,
+            max_single_view_frames: *max_single_view_frames,
             report_tentative: *report_tentative,
             bodies: BodiesFile {
                 acceleration_psd: *body_psd,
@@ -605,6 +639,10 @@ impl TrackerFile {
             max_coast_ns: self.max_coast_ns,
             max_coast_frames: self.max_coast_frames,
             min_marker_separation: self.min_marker_separation,
+            ray_gate_chi2: self.ray_gate_chi2,
+            ray_sigma_px: self.ray_sigma_px,
+            ray_exclusion_px: self.ray_exclusion_px,
+            max_single_view_frames: self.max_single_view_frames,
             report_tentative: self.report_tentative,
             bodies: BodySettings {
                 acceleration_psd: b.acceleration_psd,

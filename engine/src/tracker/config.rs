@@ -58,6 +58,24 @@ pub struct TrackerConfig {
     /// is not confirmed; a track that just lost its point (≤ 3 frames) within twice it of
     /// a measured track is merged with it, the older ID surviving. 10 mm.
     pub min_marker_separation: f64,
+    /// Gate on the squared Mahalanobis distance (2 degrees of freedom) between a confirmed
+    /// track's prediction and the ray of a detection no 3-D point used, for single-view
+    /// support (the track got no point this frame). 13.82: the χ²₂ 99.9 % quantile.
+    pub ray_gate_chi2: f64,
+    /// Detector noise for single-view (ray) updates, pixels: the variance across a ray
+    /// is `(ray_sigma_px · depth / f)²`. 0.5 px: a blob centroid's noise plus the bias of
+    /// a blob half-merged with another.
+    pub ray_sigma_px: f64,
+    /// A detection within this many pixels of another track's predicted projection gives
+    /// no single-view ray: it may be the merged blob of both markers, whose ray passes
+    /// between them. 8 px: two blobs of a few pixels' radius merge closer than that.
+    pub ray_exclusion_px: f64,
+    /// Most frames in a row a confirmed track may be measured by rays alone (one camera,
+    /// or cameras whose views made no 3-D point) before it is deleted; 0 disables
+    /// single-view support. Along the ray its depth is only predicted, so this bounds the
+    /// depth drift. 50: 0.5 s at 100 Hz — a marker hidden by another in one of two
+    /// cameras keeps its ID through the crossing.
+    pub max_single_view_frames: u32,
     /// Report tentative tracks (ID 0, flagged [`super::PointFlags::TENTATIVE`]).
     pub report_tentative: bool,
     /// Rigid-body settings.
@@ -77,6 +95,10 @@ impl Default for TrackerConfig {
             max_coast_ns: 250_000_000,
             max_coast_frames: 10,
             min_marker_separation: 1e-2,
+            ray_gate_chi2: 13.82,
+            ray_sigma_px: 0.5,
+            ray_exclusion_px: 8.0,
+            max_single_view_frames: 50,
             report_tentative: false,
             bodies: BodySettings::default(),
         }
@@ -233,6 +255,15 @@ impl TrackerConfig {
             1e6,
         )?;
         positive("min_marker_separation", self.min_marker_separation)?;
+        positive("ray_gate_chi2", self.ray_gate_chi2)?;
+        positive("ray_sigma_px", self.ray_sigma_px)?;
+        positive("ray_exclusion_px", self.ray_exclusion_px)?;
+        in_range(
+            "max_single_view_frames",
+            f64::from(self.max_single_view_frames),
+            0.0,
+            1e6,
+        )?;
         let b = &self.bodies;
         positive("bodies.acceleration_psd", b.acceleration_psd)?;
         positive("bodies.distance_tolerance", b.distance_tolerance)?;

@@ -290,14 +290,7 @@ impl Tracker {
         out.t_ns = t_ns;
         out.stats = FrameStats::default();
         out.bodies.clear();
-        self.points.step(t_ns, points, &mut out.stats);
-
         let s = &mut *self.scratch;
-        s.positions.clear();
-        s.positions
-            .extend(points.iter().map(|p| p.triangulation.point));
-        s.claimed.fill(false);
-        s.membership.fill(None);
         if let Some(v) = views {
             s.used[..v.cameras.len() * USED_WORDS].fill(0);
             for p in points {
@@ -309,6 +302,23 @@ impl Tracker {
                 }
             }
         }
+        {
+            let used = &s.used;
+            let is_used =
+                |c: usize, i: usize| used[c * USED_WORDS + i / 64] & (1u64 << (i % 64)) != 0;
+            self.points.step(
+                t_ns,
+                points,
+                views.map(|v| (v, &is_used as _)),
+                &mut out.stats,
+            );
+        }
+
+        s.positions.clear();
+        s.positions
+            .extend(points.iter().map(|p| p.triangulation.point));
+        s.claimed.fill(false);
+        s.membership.fill(None);
         for body in &mut self.bodies {
             let o = track_body(&self.config, body, t_ns, dt, points, views, s);
             out.bodies.push(o);
@@ -415,7 +425,7 @@ fn track_body<D: AsRef<[Point2<f64>]>>(
         let prior = PosePrior {
             r_world_body: r_pred,
             t_world_body: t_pred,
-            sigma_t: state.filter.pxx.sqrt().max(cfg.measurement_sigma),
+            sigma_t: state.filter.variance().sqrt().max(cfg.measurement_sigma),
             sigma_rad: bs.fallback.prior_sigma_rad,
         };
         s.markers_3d.clear();

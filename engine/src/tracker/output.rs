@@ -17,6 +17,9 @@ impl PointFlags {
     pub const COASTING: PointFlags = PointFlags(2);
     /// Labelled as a marker of a rigid body this frame (see [`PointOutput::body`]).
     pub const BODY_MEMBER: PointFlags = PointFlags(4);
+    /// Measured this frame by single-camera rays only (no 3-D point): the position is
+    /// measured across the rays, the depth along them is the prediction's.
+    pub const RAYS: PointFlags = PointFlags(8);
 
     /// Whether every bit of `other` is set.
     pub fn contains(self, other: PointFlags) -> bool {
@@ -127,6 +130,8 @@ pub struct FrameStats {
     /// Points outside every gate taken (robustly, position only) by a confirmed track
     /// within [`super::TrackerConfig::min_marker_separation`] (biased measurements).
     pub claimed: u32,
+    /// Confirmed tracks without a 3-D point measured by single-camera rays.
+    pub single_view: u32,
 }
 
 /// A tracker frame: points sorted by ID (tentative last), then one entry per configured

@@ -30,15 +30,53 @@
 //! - a coasting confirmed track within the separation of a measured track is merged with
 //!   it (re-identification by merge): the older ID survives — if the coasting track is
 //!   the older, it takes the newcomer's point (position only) and keeps its velocity.
+//!
+//! **Single-view support** (issue #4, two- and three-camera rigs): a marker hidden in all
+//! cameras but one — most often merged into another marker's blob in the second camera —
+//! makes no 3-D point, and with two cameras that lasts long enough (> 100 ms) to cost a
+//! track its ID. So a confirmed track left without a point takes, in each camera, the
+//! nearest detection no 3-D point used whose ray passes within the gate of its
+//! prediction ([`TrackerConfig::ray_gate_chi2`], 2 degrees of freedom), and is updated
+//! with the ray ([`CvFilter::update_ray`]): across the ray it is measured, along it the
+//! depth stays predicted (and uncertain). A detection claimed by two tracks goes to the
+//! closer. Such a track is flagged [`PointFlags::RAYS`] and lives at most
+//! [`TrackerConfig::max_single_view_frames`] frames in a row on rays alone. Tracks
+//! labelled as rigid-body markers get none: the body's own ray fallback measures them.
+//! A detection near another track's projection ([`TrackerConfig::ray_exclusion_px`]) is
+//! nobody's ray: when two markers cross, their merged blob's ray passes between them.
 
 use arrayvec::ArrayVec;
+use nalgebra::{Point2, Point3, Vector3};
 use triangulate::correspondence::MatchedPoint;
+use triangulate::dlt::MAX_VIEWS;
 
 use super::assignment::{Assignment, MAX_DIM, UNASSIGNED};
 use super::config::TrackerConfig;
 use super::kalman::CvFilter;
 use super::output::{BodyMarker, FrameStats, PointFlags, PointOutput, PredictedPoint, Predictions};
-use super::{MAX_POINTS, MAX_TRACKS};
+use super::{MAX_POINTS, MAX_TRACKS, Views};
+
+/// Detections farther than this from a track's predicted projection are not tried as
+/// its ray, pixels (a cheap pre-filter; the gate is the Mahalanobis test).
+const RAY_SEARCH_PX: f64 = 40.0;
+
+/// Most single-view (ray) measurements per frame.
+const MAX_RAY_UPDATES: usize = 2 * MAX_TRACKS;
+
+/// Whether a 3-D point used detection `i` of camera `c`: `used(c, i)`.
+pub(crate) type UsedFn<'a> = dyn Fn(usize, usize) -> bool + 'a;
+
+/// One camera's ray for one track.
+#[derive(Debug, Clone, Copy)]
+struct RayUpdate {
+    track: u16,
+    camera: u16,
+    detection: u16,
+    d2: f64,
+    origin: Point3<f64>,
+    direction: Vector3<f64>,
+    r: f64,
+}
 
 /// A coasting track is merged into a measured one only within this many missed frames.
 const MERGE_MAX_MISSED: u32 = 3;
@@ -69,6 +107,14 @@ pub(crate) struct Track {
     pub body: Option<BodyMarker>,
     /// Index of this frame's point, [`NO_TRACK`] when coasting.
     pub point: u16,
+    /// Frames in a row measured by rays alone (no 3-D point).
+    pub single_view: u32,
+    /// Measured by rays alone this frame.
+    pub rays: bool,
+    /// Labelled as a rigid-body marker in some frame (the body's own ray fallback
+    /// measures those, also in the frames where they lost their label; they get no
+    /// single-view support of their own).
+    pub was_body: bool,
 }
 
 impl Track {
@@ -94,6 +140,8 @@ pub(crate) struct PointTracker {
     row_to_col: [u16; MAX_DIM],
     /// Point index → track slot after [`PointTracker::step`].
     point_track: [u16; MAX_POINTS],
+    /// This frame's ray measurements.
+    rays: ArrayVec<RayUpdate, MAX_RAY_UPDATES>,
 }
 
 /// Measurement variance of a point (per axis): `measurement_sigma`, inflated by the
@@ -123,18 +171,29 @@ impl PointTracker {
             assignment: Assignment::new(),
             row_to_col: [UNASSIGNED; MAX_DIM],
             point_track: [NO_TRACK; MAX_POINTS],
+            rays: ArrayVec::new(),
         }
     }
 
-    /// One frame; `points` were validated by the caller.
-    pub fn step(&mut self, t_ns: u64, points: &[MatchedPoint], stats: &mut FrameStats) {
+    /// One frame; `points` were validated by the caller. With `views` (the cameras, their
+    /// raw detections and whether a 3-D point used detection `i` of camera `c`), confirmed
+    /// tracks without a point may be measured by single-camera rays.
+    pub fn step<D: AsRef<[Point2<f64>]>>(
+        &mut self,
+        t_ns: u64,
+        points: &[MatchedPoint],
+        views: Option<(&Views<'_, D>, &UsedFn<'_>)>,
+        stats: &mut FrameStats,
+    ) {
         let q = self.cfg.acceleration_psd;
         for tr in &mut self.tracks {
             tr.filter.predict(dt_s(tr.t_ns, t_ns), q);
             tr.t_ns = t_ns;
             tr.measured = None;
+            tr.was_body |= tr.body.is_some();
             tr.body = None;
             tr.point = NO_TRACK;
+            tr.rays = false;
         }
         let n_tracks = self.tracks.len();
         let n_points = points.len().min(MAX_POINTS);
@@ -179,6 +238,13 @@ impl PointTracker {
             self.row_to_col[i] = j as u16;
             point_taken[j] = true;
         }
+        // Third pass: confirmed tracks still without a point take single-camera rays.
+        self.rays.clear();
+        if let Some((v, used)) = views {
+            if self.cfg.max_single_view_frames > 0 {
+                self.find_rays(v, used);
+            }
+        }
         let (m, n) = (self.cfg.confirm_hits, self.cfg.confirm_window);
         let window = if n >= 8 { u8::MAX } else { (1u8 << n) - 1 };
         for (i, tr) in self.tracks.iter_mut().enumerate() {
@@ -217,6 +283,25 @@ impl PointTracker {
                 }
                 None => tr.missed = tr.missed.saturating_add(1),
             }
+            if p.is_some() {
+                tr.single_view = 0;
+            }
+        }
+        // Single-view measurements of the tracks the points left.
+        for u in &self.rays {
+            let tr = &mut self.tracks[usize::from(u.track)];
+            tr.filter.update_ray(&u.origin, &u.direction, u.r);
+            if !tr.rays {
+                tr.rays = true;
+                tr.history |= 1;
+                tr.last_hit_ns = t_ns;
+                tr.missed = 0;
+                tr.single_view = tr.single_view.saturating_add(1);
+                stats.single_view += 1;
+            }
+            let mask =
+                tr.measured.map_or(0, |m| m.1) | 1u32.checked_shl(u32::from(u.camera)).unwrap_or(0);
+            tr.measured = Some((0.0, mask));
         }
         // Confirmation, except for a duplicate sitting within the separation of a measured
         // confirmed track (it stays tentative and dies).
@@ -249,7 +334,7 @@ impl PointTracker {
             let near = self.tracks.iter().enumerate().position(|(k, tn)| {
                 k != c
                     && !tn.merged
-                    && tn.measured.is_some()
+                    && tn.point != NO_TRACK
                     && (tn.filter.position - tc.filter.position).norm_squared() <= 4.0 * sep2
             });
             if let Some(n) = near {
@@ -281,12 +366,15 @@ impl PointTracker {
         }
         let max_coast = self.cfg.max_coast_ns;
         let max_missed = self.cfg.max_coast_frames;
+        let max_single = self.cfg.max_single_view_frames;
         let before = self.tracks.len();
         self.tracks.retain(|tr| {
             if tr.merged {
                 false
             } else if tr.confirmed() {
-                t_ns - tr.last_hit_ns <= max_coast && tr.missed <= max_missed
+                t_ns - tr.last_hit_ns <= max_coast
+                    && tr.missed <= max_missed
+                    && tr.single_view <= max_single
             } else {
                 tr.age < n && t_ns - tr.last_hit_ns <= max_coast
             }
@@ -325,6 +413,9 @@ impl PointTracker {
                 measured: Some((p.triangulation.rms_px, camera_mask(p))),
                 body: None,
                 point: j as u16,
+                single_view: 0,
+                rays: false,
+                was_body: false,
             };
             if m <= 1 {
                 tr.id = self.next_id;
@@ -341,6 +432,94 @@ impl PointTracker {
                 *p = slot as u16;
             }
         }
+    }
+
+    /// Fills `self.rays`: for each confirmed track without a point (`row_to_col`), per
+    /// camera, the nearest unused detection whose ray passes the gate; a detection two
+    /// tracks want goes to the one it fits better.
+    fn find_rays<D: AsRef<[Point2<f64>]>>(&mut self, views: &Views<'_, D>, used: &UsedFn<'_>) {
+        let gate = self.cfg.ray_gate_chi2;
+        let sigma_px = self.cfg.ray_sigma_px;
+        let excl_px = self.cfg.ray_exclusion_px;
+        for (i, tr) in self.tracks.iter().enumerate() {
+            if !tr.confirmed() || tr.was_body || self.row_to_col[i] != UNASSIGNED {
+                continue;
+            }
+            for (c, (cam, dets)) in views
+                .cameras
+                .iter()
+                .zip(views.detections)
+                .enumerate()
+                .take(MAX_VIEWS)
+            {
+                let Ok(px) = cam.project(&tr.filter.position) else {
+                    continue;
+                };
+                if !cam.in_image(px) {
+                    continue;
+                }
+                let f = cam.intrinsics().fx().max(cam.intrinsics().fy());
+                let mut best: Option<RayUpdate> = None;
+                for (k, d) in dets.as_ref().iter().enumerate() {
+                    if (d - px).norm_squared() > RAY_SEARCH_PX * RAY_SEARCH_PX || used(c, k) {
+                        continue;
+                    }
+                    // A detection near another track's projection may be both markers'
+                    // merged blob, whose ray passes between them: it is nobody's ray.
+                    let crowded = self.tracks.iter().enumerate().any(|(o, other)| {
+                        o != i
+                            && cam
+                                .project(&other.filter.position)
+                                .is_ok_and(|q| (q - d).norm_squared() <= excl_px * excl_px)
+                    });
+                    if crowded {
+                        continue;
+                    }
+                    let Ok(ray) = cam.ray(*d) else { continue };
+                    let depth = (tr.filter.position - ray.origin).dot(&ray.direction);
+                    if !(depth > 0.0) {
+                        continue;
+                    }
+                    let s = sigma_px * depth / f;
+                    let r = s * s;
+                    let d2 = tr.filter.ray_mahalanobis2(&ray.origin, &ray.direction, r);
+                    if d2 <= gate && best.is_none_or(|b| d2 < b.d2) {
+                        best = Some(RayUpdate {
+                            track: i as u16,
+                            camera: c as u16,
+                            detection: k as u16,
+                            d2,
+                            origin: ray.origin,
+                            direction: ray.direction.into_inner(),
+                            r,
+                        });
+                    }
+                }
+                if let Some(b) = best {
+                    if self.rays.is_full() {
+                        return;
+                    }
+                    self.rays.push(b);
+                }
+            }
+        }
+        // A detection claimed by two tracks: the better fit keeps it (ties: lower slot).
+        let n = self.rays.len();
+        let mut keep = [true; MAX_RAY_UPDATES];
+        for (a, k) in keep.iter_mut().enumerate().take(n) {
+            let x = &self.rays[a];
+            *k = !self.rays.iter().enumerate().any(|(b, y)| {
+                a != b
+                    && x.camera == y.camera
+                    && x.detection == y.detection
+                    && (y.d2, y.track) < (x.d2, x.track)
+            });
+        }
+        let mut k = 0;
+        self.rays.retain(|_| {
+            k += 1;
+            keep[k - 1]
+        });
     }
 
     /// The track slot that took point `j` this frame.
@@ -375,12 +554,15 @@ impl PointTracker {
             if tr.body.is_some() {
                 flags.insert(PointFlags::BODY_MEMBER);
             }
+            if tr.rays {
+                flags.insert(PointFlags::RAYS);
+            }
             let (error_px, camera_mask) = tr.measured.unwrap_or((0.0, 0));
             out.push(PointOutput {
                 id: tr.id,
                 position: tr.filter.position,
                 velocity: tr.filter.velocity,
-                sigma: tr.filter.pxx.sqrt(),
+                sigma: tr.filter.variance().sqrt(),
                 error_px,
                 camera_mask,
                 flags,

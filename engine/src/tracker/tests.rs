@@ -1140,3 +1140,115 @@ fn config_is_validated_and_rejects_unknown_fields() {
         Err(TrackerError::TooManyBodies { .. })
     ));
 }
+
+// ---------------------------------------------------------------- single-view support
+
+/// Two cameras 90° apart, two free markers; marker A is hidden in camera 1 (merged into
+/// another blob, or behind something) for frames 20..60 — 0.4 s, four times the coast
+/// limit — while camera 0 still sees it. Returns, per frame after warm-up, A's confirmed
+/// ID, its position error and the part of it across camera 0's ray (mm); and how many
+/// frames were flagged RAYS.
+fn run_hidden_in_one_camera(
+    config: TrackerConfig,
+) -> (Vec<Option<u32>>, Vec<f64>, Vec<f64>, usize) {
+    let cams: Vec<CameraModel> = rig().into_iter().take(2).collect();
+    let mut matcher = Matcher::new(&cams, CorrespondenceOptions::default()).unwrap();
+    let mut tracker = Tracker::new(config, &[]).unwrap();
+    let mut out = TrackerOutput::default();
+    let mut rng = Rng(77);
+    let mut points = Vec::new();
+    let mut dets: Vec<Vec<Point2<f64>>> = vec![Vec::new(); 2];
+    let (mut ids, mut errors, mut across, mut rays) = (Vec::new(), Vec::new(), Vec::new(), 0);
+    for k in 0..100usize {
+        let t = k as f64 * 0.01;
+        // A curves (the prediction alone would drift), B goes straight.
+        let a = Point3::new(
+            0.2 * (2.0 * t).sin(),
+            -0.1 + 0.3 * t,
+            1.0 + 0.1 * (3.0 * t).cos(),
+        );
+        let b = Point3::new(-0.25 + 0.2 * t, 0.2, 1.1);
+        for (c, cam) in cams.iter().enumerate() {
+            dets[c].clear();
+            for (m, p) in [a, b].iter().enumerate() {
+                if m == 0 && c == 1 && (20..60).contains(&k) {
+                    continue;
+                }
+                let px = cam.project(p).unwrap();
+                dets[c].push(px + nalgebra::Vector2::new(rng.gauss(), rng.gauss()) * 0.2);
+            }
+            rng.shuffle(&mut dets[c]);
+        }
+        matcher.solve(&dets, &mut points).unwrap();
+        let views = Views {
+            cameras: &cams,
+            detections: &dets,
+        };
+        tracker
+            .update_with_views(
+                1_000_000_000 + k as u64 * PERIOD_NS,
+                &points,
+                &views,
+                &mut out,
+            )
+            .unwrap();
+        // B is 0.35 m away: anything within 0.2 m of A is A's track.
+        let near = nearest(&out, &a, 0.2);
+        if k >= 5 {
+            ids.push(near.map(|p| p.id));
+            let e = near.map_or(Vector3::repeat(f64::INFINITY), |p| p.position - a);
+            let ray = (a - cams[0].centre_world()).normalize();
+            errors.push(e.norm() * 1e3);
+            across.push((e - ray * e.dot(&ray)).norm() * 1e3);
+        }
+        if near.is_some_and(|p| p.flags.contains(PointFlags::RAYS)) {
+            rays += 1;
+        }
+    }
+    (ids, errors, across, rays)
+}
+
+#[test]
+fn a_marker_seen_by_one_of_two_cameras_keeps_its_id_on_rays() {
+    let (ids, errors, across, rays) = run_hidden_in_one_camera(config());
+    let first = ids[0];
+    assert!(first.is_some());
+    assert!(ids.iter().all(|&i| i == first), "{ids:?}");
+    // Every hidden frame is measured by camera 0's ray: across it the track stays within
+    // a few mm. Along it the depth is only predicted (with the agile motion model's
+    // velocity uncertainty it drifts by centimetres over 0.4 s), and the honest
+    // covariance there is what lets the marker's 3-D point back into the gate.
+    assert_eq!(rays, 40);
+    let worst = across.iter().copied().fold(0.0, f64::max);
+    assert!(worst < 3.0, "{across:?}");
+    // Back in both cameras (frame 60 = index 55), the track is as accurate as before.
+    assert!(errors[57..].iter().all(|&e| e < 2.0), "{:?}", &errors[57..]);
+}
+
+#[test]
+fn without_single_view_support_the_hidden_marker_loses_its_id() {
+    let off = TrackerConfig {
+        max_single_view_frames: 0,
+        ..config()
+    };
+    let (ids, _, _, rays) = run_hidden_in_one_camera(off);
+    assert_eq!(rays, 0);
+    let first = ids[0];
+    let last = ids[ids.len() - 1];
+    assert!(
+        first.is_some() && last.is_some() && first != last,
+        "{ids:?}"
+    );
+}
+
+#[test]
+fn a_single_view_track_is_deleted_after_max_single_view_frames() {
+    let short = TrackerConfig {
+        max_single_view_frames: 15,
+        ..config()
+    };
+    let (ids, _, _, rays) = run_hidden_in_one_camera(short);
+    // 15 frames on rays, then coasting (10 frames), then deleted: a new ID afterwards.
+    assert_eq!(rays, 15);
+    assert_ne!(ids[0], ids[ids.len() - 1], "{ids:?}");
+}
