@@ -151,6 +151,9 @@ fn fusion_tracks_what_the_sim_world_publishes() {
     let sim_out = sim.wait_with_output().unwrap();
     let sim_err = String::from_utf8_lossy(&sim_out.stderr);
     let report = report.unwrap();
+    drop(world);
+    drop(node);
+    engine::supervisor::remove_idle_global_mgmt(&prefix);
     assert!(sim_out.status.success(), "sim world failed: {sim_err}");
     assert!(sim_err.contains("sim world:"), "{sim_err}");
     let errors = errors.into_inner();

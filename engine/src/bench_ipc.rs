@@ -473,6 +473,9 @@ pub fn run(opts: &IpcBenchOptions) -> Result<IpcBenchReport, BenchError> {
         .map_err(io_err(format!("binding {}", peer_opts.socket.display())))?;
     let result = run_parent(opts, geometry, &peer_opts, &listener);
     let _ = std::fs::remove_file(&peer_opts.socket);
+    // The prefix's iceoryx2 domain counter stays in /dev/shm after the last node; remove it
+    // when no other benchmark run is using the prefix.
+    crate::supervisor::remove_idle_global_mgmt(BENCH_PREFIX);
     result
 }
 
