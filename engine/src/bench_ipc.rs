@@ -59,10 +59,15 @@ use hdrhistogram::Histogram;
 use iceoryx2::prelude::ipc;
 use serde::{Deserialize, Serialize};
 
-/// iceoryx2 `global.prefix` of every benchmark run: keeps them apart from production
-/// services. One fixed prefix, since iceoryx2 keeps a small management file per prefix in
-/// `/dev/shm`; runs are kept apart by a run-unique rig name instead.
+/// Start of the iceoryx2 `global.prefix` of a benchmark run: keeps them apart from
+/// production services. Each run has its own prefix ([`bench_prefix`]), so that removing
+/// its domain counter from `/dev/shm` at the end cannot race with another run starting.
 const BENCH_PREFIX: &str = "ocellus_bench_";
+
+/// The iceoryx2 prefix of the run whose frame service is named `rig`.
+fn bench_prefix(rig: &str) -> String {
+    format!("{BENCH_PREFIX}{rig}_")
+}
 /// Camera name of the benchmark's frame service.
 const BENCH_CAMERA: &str = "cam0";
 /// Prefix of every line of the peer's protocol on its stdout (other lines are ignored).
@@ -396,15 +401,21 @@ fn geometry(width: u32, height: u32, channels: u32) -> Result<FrameGeometry, Ben
     Ok(FrameGeometry::new(width, height, format)?)
 }
 
+/// Sleeps until `t_ns`, spinning the last [`SPIN_NS`] (a send slot).
 fn sleep_until(t_ns: u64) {
+    sleep_until_spinning(t_ns, SPIN_NS);
+}
+
+/// Sleeps until `t_ns`, spinning the last `spin_ns`.
+fn sleep_until_spinning(t_ns: u64, spin_ns: u64) {
     loop {
         let now = monotonic_ns();
         if now >= t_ns {
             return;
         }
         let left = t_ns - now;
-        if left > SPIN_NS {
-            std::thread::sleep(Duration::from_nanos(left - SPIN_NS));
+        if left > spin_ns {
+            std::thread::sleep(Duration::from_nanos(left - spin_ns));
         } else {
             std::hint::spin_loop();
         }
@@ -473,9 +484,8 @@ pub fn run(opts: &IpcBenchOptions) -> Result<IpcBenchReport, BenchError> {
         .map_err(io_err(format!("binding {}", peer_opts.socket.display())))?;
     let result = run_parent(opts, geometry, &peer_opts, &listener);
     let _ = std::fs::remove_file(&peer_opts.socket);
-    // The prefix's iceoryx2 domain counter stays in /dev/shm after the last node; remove it
-    // when no other benchmark run is using the prefix.
-    crate::supervisor::remove_idle_global_mgmt(BENCH_PREFIX);
+    // The run's iceoryx2 domain counter stays in /dev/shm after its last node: remove it.
+    crate::supervisor::remove_idle_global_mgmt(&bench_prefix(&peer_opts.rig));
     result
 }
 
@@ -485,7 +495,7 @@ fn run_parent(
     peer_opts: &PeerOptions,
     listener: &UnixListener,
 ) -> Result<IpcBenchReport, BenchError> {
-    let node = create_node::<ipc::Service>(&config_with_prefix(BENCH_PREFIX)?)?;
+    let node = create_node::<ipc::Service>(&config_with_prefix(&bench_prefix(&peer_opts.rig))?)?;
     let mut publisher = FramePublisher::create(&node, &peer_opts.rig, BENCH_CAMERA, 0, geometry)?;
 
     match &opts.peer {
@@ -562,7 +572,9 @@ fn drive<R: Read>(
     let start = monotonic_ns() + 20_000_000;
     for i in 0..paced {
         let slot = start + i * period_ns;
-        sleep_until(slot.saturating_sub(PREPARE_NS.min(period_ns / 2)));
+        // A plain sleep (timer slack only): spinning here would take the CPU the receiver
+        // of the previous frame may still need.
+        sleep_until_spinning(slot.saturating_sub(PREPARE_NS.min(period_ns / 2)), 0);
         let mut loan = publisher.loan()?;
         loan.pixels_mut()[0] = i as u8;
         sleep_until(slot);
@@ -723,7 +735,7 @@ fn say(out: &mut dyn Write, line: &str) -> Result<(), BenchError> {
 /// the socket phase and writes the report as one JSON line.
 pub fn run_peer(opts: &PeerOptions, out: &mut dyn Write) -> Result<(), BenchError> {
     let geometry = geometry(opts.width, opts.height, opts.channels)?;
-    let node = create_node::<ipc::Service>(&config_with_prefix(BENCH_PREFIX)?)?;
+    let node = create_node::<ipc::Service>(&config_with_prefix(&bench_prefix(&opts.rig))?)?;
     let subscriber = FrameSubscriber::create(&node, &opts.rig, BENCH_CAMERA)?;
     let mut stream = UnixStream::connect(&opts.socket)
         .map_err(io_err(format!("connecting to {}", opts.socket.display())))?;

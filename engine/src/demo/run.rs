@@ -58,6 +58,31 @@ pub struct DemoOptions {
     pub servo: bool,
 }
 
+/// Removes the run's iceoryx2 domain counter and its temporary rig directory when the demo
+/// ends early with an error (the success path does it itself, to count what is left).
+struct Cleanup {
+    prefix: String,
+    temp_dir: Option<PathBuf>,
+}
+
+impl Cleanup {
+    fn disarm(&mut self) {
+        self.prefix.clear();
+        self.temp_dir = None;
+    }
+}
+
+impl Drop for Cleanup {
+    fn drop(&mut self) {
+        if !self.prefix.is_empty() {
+            crate::supervisor::remove_idle_global_mgmt(&self.prefix);
+        }
+        if let Some(d) = self.temp_dir.take() {
+            let _ = std::fs::remove_dir_all(d);
+        }
+    }
+}
+
 /// Errors of the demo.
 #[derive(Debug, thiserror::Error)]
 pub enum DemoError {
@@ -354,6 +379,11 @@ pub fn run(opts: &DemoOptions) -> Result<DemoSummary, DemoError> {
         reason: e.to_string(),
     })?;
     let prefix = format!("ocellus_demo_{pid}_");
+    // On every way out, after the children (declared later, dropped first) are gone.
+    let mut cleanup = Cleanup {
+        prefix: prefix.clone(),
+        temp_dir: temp.then(|| dir.clone()),
+    };
     let config = rig_config(&rig, Some(&prefix)).map_err(|e| DemoError::Rig {
         dir: dir.clone(),
         reason: e.to_string(),
@@ -500,16 +530,17 @@ pub fn run(opts: &DemoOptions) -> Result<DemoSummary, DemoError> {
             record_call_p99_ns: record_ns.value_at_quantile(0.99),
         }
     });
-    let frames = frames_dir
-        .as_deref()
-        .map(crate::recorder::frames::summarize)
-        .transpose()?;
+    // A crashed child explains a damaged frames directory: report it first.
     if let Some(e) = restart_error {
         return Err(e.into());
     }
     if let Some(e) = sim_error {
         return Err(DemoError::Sim(e));
     }
+    let frames = frames_dir
+        .as_deref()
+        .map(crate::recorder::frames::summarize)
+        .transpose()?;
     let servo = servo?.flatten();
     if first_set.get().is_none() {
         return Err(DemoError::NoFrames(FIRST_SET_TIMEOUT_NS / 1_000_000_000));
@@ -531,6 +562,7 @@ pub fn run(opts: &DemoOptions) -> Result<DemoSummary, DemoError> {
     if temp {
         let _ = std::fs::remove_dir_all(&dir);
     }
+    cleanup.disarm();
     let span_s = (last_set.get().saturating_sub(t0)) as f64 * 1e-9;
     let m = &report.metrics;
     let acc = accuracy.report();

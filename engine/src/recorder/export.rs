@@ -10,7 +10,7 @@ use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 
 use super::{RecordedSet, SessionError, SessionRecording, io};
-use crate::wire::{POINT_COASTING, TracksMessage};
+use crate::wire::{POINT_COASTING, POINT_RAYS, TracksMessage};
 
 /// The unit of a calibration (and so of every recorded position).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -538,9 +538,10 @@ pub fn export_c3d(
             if !finite {
                 continue;
             }
-            // Residual byte: 0 = not measured (coasting, C3D's "interpolated"), else the
-            // reprojection error in 0.1 px, at least 1. Camera byte: the camera mask.
-            let residual = if p.flags & POINT_COASTING != 0 {
+            // Residual byte: 0 = not measured (coasting, or measured by one camera's ray
+            // with its depth predicted: C3D's "interpolated"), else the reprojection error
+            // in 0.1 px, at least 1. Camera byte: the camera mask.
+            let residual = if p.flags & (POINT_COASTING | POINT_RAYS) != 0 {
                 0
             } else {
                 ((p.error_px / f64::from(-C3D_SCALE)).round() as i64).clamp(1, 255) as u32

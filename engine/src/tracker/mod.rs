@@ -313,6 +313,14 @@ impl Tracker {
                 &mut out.stats,
             );
         }
+        // A detection a free track took as its ray is not a rigid body's ray as well.
+        if views.is_some() {
+            for (c, i) in self.points.ray_detections() {
+                if i < MAX_DETECTIONS_PER_CAMERA {
+                    s.used[c * USED_WORDS + i / 64] |= 1u64 << (i % 64);
+                }
+            }
+        }
 
         s.positions.clear();
         s.positions

@@ -47,6 +47,7 @@
 
 use arrayvec::ArrayVec;
 use nalgebra::{Point2, Point3, Vector3};
+use triangulate::camera::CameraModel;
 use triangulate::correspondence::MatchedPoint;
 use triangulate::dlt::MAX_VIEWS;
 
@@ -62,6 +63,19 @@ const RAY_SEARCH_PX: f64 = 40.0;
 
 /// Most single-view (ray) measurements per frame.
 const MAX_RAY_UPDATES: usize = 2 * MAX_TRACKS;
+
+/// `cam.project(p)` without building the error (which allocates) for a point behind the
+/// camera or non-finite.
+fn project_quiet(cam: &CameraModel, p: &Point3<f64>) -> Option<Point2<f64>> {
+    if !p.coords.iter().all(|v| v.is_finite()) {
+        return None;
+    }
+    let pc = cam.pose().to_camera(p);
+    if !(pc.z > 0.0) {
+        return None;
+    }
+    cam.project_camera_frame(&pc).ok()
+}
 
 /// Whether a 3-D point used detection `i` of camera `c`: `used(c, i)`.
 pub(crate) type UsedFn<'a> = dyn Fn(usize, usize) -> bool + 'a;
@@ -142,6 +156,9 @@ pub(crate) struct PointTracker {
     point_track: [u16; MAX_POINTS],
     /// This frame's ray measurements.
     rays: ArrayVec<RayUpdate, MAX_RAY_UPDATES>,
+    /// Scratch of [`PointTracker::find_rays`]: every track's predicted projection per
+    /// camera (`None` behind the camera), computed once per frame that needs rays.
+    projections: Box<[[Option<Point2<f64>>; MAX_TRACKS]; MAX_VIEWS]>,
 }
 
 /// Measurement variance of a point (per axis): `measurement_sigma`, inflated by the
@@ -172,6 +189,7 @@ impl PointTracker {
             row_to_col: [UNASSIGNED; MAX_DIM],
             point_track: [NO_TRACK; MAX_POINTS],
             rays: ArrayVec::new(),
+            projections: Box::new([[None; MAX_TRACKS]; MAX_VIEWS]),
         }
     }
 
@@ -301,7 +319,9 @@ impl PointTracker {
             }
             let mask =
                 tr.measured.map_or(0, |m| m.1) | 1u32.checked_shl(u32::from(u.camera)).unwrap_or(0);
-            tr.measured = Some((0.0, mask));
+            // No reprojection residual exists for a ray (the point is put on it): report
+            // the assumed detector noise rather than a perfect 0.
+            tr.measured = Some((self.cfg.ray_sigma_px, mask));
         }
         // Confirmation, except for a duplicate sitting within the separation of a measured
         // confirmed track (it stays tentative and dies).
@@ -360,6 +380,9 @@ impl PointTracker {
                     tr.missed = 0;
                     tr.measured = tn.measured;
                     tr.point = tn.point;
+                    // Measured by a 3-D point now, not by rays.
+                    tr.single_view = 0;
+                    tr.rays = false;
                     self.tracks[n].merged = true;
                 }
             }
@@ -441,8 +464,25 @@ impl PointTracker {
         let gate = self.cfg.ray_gate_chi2;
         let sigma_px = self.cfg.ray_sigma_px;
         let excl_px = self.cfg.ray_exclusion_px;
-        for (i, tr) in self.tracks.iter().enumerate() {
-            if !tr.confirmed() || tr.was_body || self.row_to_col[i] != UNASSIGNED {
+        let wants_rays = |i: usize, tr: &Track| {
+            tr.confirmed() && !tr.was_body && self.row_to_col[i] == UNASSIGNED
+        };
+        if !self
+            .tracks
+            .iter()
+            .enumerate()
+            .any(|(i, tr)| wants_rays(i, tr))
+        {
+            return;
+        }
+        let n_cams = views.cameras.len().min(MAX_VIEWS);
+        for (c, cam) in views.cameras.iter().enumerate().take(n_cams) {
+            for (k, tr) in self.tracks.iter().enumerate() {
+                self.projections[c][k] = project_quiet(cam, &tr.filter.position);
+            }
+        }
+        'tracks: for (i, tr) in self.tracks.iter().enumerate() {
+            if !wants_rays(i, tr) {
                 continue;
             }
             for (c, (cam, dets)) in views
@@ -452,7 +492,7 @@ impl PointTracker {
                 .enumerate()
                 .take(MAX_VIEWS)
             {
-                let Ok(px) = cam.project(&tr.filter.position) else {
+                let Some(px) = self.projections[c][i] else {
                     continue;
                 };
                 if !cam.in_image(px) {
@@ -466,12 +506,12 @@ impl PointTracker {
                     }
                     // A detection near another track's projection may be both markers'
                     // merged blob, whose ray passes between them: it is nobody's ray.
-                    let crowded = self.tracks.iter().enumerate().any(|(o, other)| {
-                        o != i
-                            && cam
-                                .project(&other.filter.position)
-                                .is_ok_and(|q| (q - d).norm_squared() <= excl_px * excl_px)
-                    });
+                    let crowded = self.projections[c][..self.tracks.len()]
+                        .iter()
+                        .enumerate()
+                        .any(|(o, q)| {
+                            o != i && q.is_some_and(|q| (q - d).norm_squared() <= excl_px * excl_px)
+                        });
                     if crowded {
                         continue;
                     }
@@ -497,7 +537,8 @@ impl PointTracker {
                 }
                 if let Some(b) = best {
                     if self.rays.is_full() {
-                        return;
+                        // Still resolve the conflicts among the rays found.
+                        break 'tracks;
                     }
                     self.rays.push(b);
                 }
@@ -520,6 +561,13 @@ impl PointTracker {
             k += 1;
             keep[k - 1]
         });
+    }
+
+    /// `(camera, detection)` of every single-view ray taken this frame.
+    pub fn ray_detections(&self) -> impl Iterator<Item = (usize, usize)> + '_ {
+        self.rays
+            .iter()
+            .map(|u| (usize::from(u.camera), usize::from(u.detection)))
     }
 
     /// The track slot that took point `j` this frame.

@@ -22,7 +22,8 @@ use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 use crate::servo::registration::RobotFromWorld;
 
 use crate::wire::{
-    POINT_BODY_MEMBER, POINT_COASTING, POINT_TENTATIVE, POSE_KABSCH, POSE_RAYS, TracksMessage,
+    POINT_BODY_MEMBER, POINT_COASTING, POINT_RAYS, POINT_TENTATIVE, POSE_KABSCH, POSE_RAYS,
+    TracksMessage,
 };
 
 /// A free point this close to a plate marker's posed position is that marker, unlabelled
@@ -138,7 +139,8 @@ impl VisionReader {
         let mut best: Option<(u32, Vector3<f64>, f64)> = None;
         let mut candidates = 0;
         for p in msg.points() {
-            if p.flags & (POINT_TENTATIVE | POINT_COASTING | POINT_BODY_MEMBER) != 0 {
+            // A ray-only point's depth is predicted, not measured: no target.
+            if p.flags & (POINT_TENTATIVE | POINT_COASTING | POINT_BODY_MEMBER | POINT_RAYS) != 0 {
                 continue;
             }
             let x = Vector3::from(p.position);
@@ -301,6 +303,9 @@ mod tests {
         let pts = [point(4, POINT_COASTING, [0.0, 0.0, 1.0])];
         let s = r.read(&message(&pts, POSE_PREDICTED));
         assert!(s.target.is_none() && s.tip.is_none());
+        // Nor is a point measured by one camera's ray only (its depth is predicted).
+        let pts = [point(4, POINT_RAYS, [0.0, 0.0, 1.0])];
+        assert!(r.read(&message(&pts, POSE_PREDICTED)).target.is_none());
         let pts = [point(4, 0, [f64::NAN, 0.0, 1.0])];
         let mut m = message(&pts, POSE_RAYS);
         m.bodies[0].position[2] = f64::INFINITY;
