@@ -97,6 +97,8 @@ fn world_frame_from_a_directory_of_frame_recordings() {
     let frames = dir.path().join("frames");
     std::fs::create_dir(&frames).unwrap();
     record_all(exe, &rig, &names, &frames, &prefix);
+    // The capture processes are gone: the prefix's iceoryx2 domain counter goes too.
+    engine::supervisor::remove_idle_global_mgmt(&prefix);
     // The third camera's recording is set aside first: the error must say which is missing.
     let third = frames.join(format!("{}.ocrec", names[2]));
     let aside = dir.path().join("aside.ocrec");
