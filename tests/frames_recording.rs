@@ -7,29 +7,14 @@
 
 use std::collections::HashMap;
 use std::process::{Command, Stdio};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use capture::frame_dir;
 use engine::observations::ObservationFrame;
 use engine::recorder::{RecordedSet, SessionRecording};
 use rustix::process::{Pid, Signal, kill_process};
 
-/// The capture processes a run started, waiting up to 20 s for `n` of them.
-fn children(pid: u32, n: usize) -> Vec<i32> {
-    let path = format!("/proc/{pid}/task/{pid}/children");
-    let deadline = Instant::now() + Duration::from_secs(20);
-    loop {
-        let pids: Vec<i32> = std::fs::read_to_string(&path)
-            .unwrap_or_default()
-            .split_whitespace()
-            .map(|p| p.parse().unwrap())
-            .collect();
-        if pids.len() >= n || Instant::now() > deadline {
-            return pids;
-        }
-        std::thread::sleep(Duration::from_millis(50));
-    }
-}
+mod common;
 
 /// The `--camera` argument of process `pid`.
 fn camera_of(pid: i32) -> String {
@@ -62,7 +47,7 @@ fn run_records_raw_frames_per_camera_and_chains_a_restarted_cameras_segments() {
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    let pids = children(run.id(), names.len());
+    let pids = common::child_pids(run.id(), names.len());
     assert_eq!(pids.len(), names.len(), "capture processes: {pids:?}");
     // Let every camera record a while, then kill one; the supervisor restarts it.
     std::thread::sleep(Duration::from_millis(2000));

@@ -5,7 +5,7 @@
 
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use rustix::process::{Pid, Signal, kill_process};
 
@@ -25,23 +25,7 @@ fn start(rig: &Path, summary: &Path, prefix: &str, seconds: Option<f64>) -> Chil
     cmd.spawn().unwrap()
 }
 
-/// The capture processes `ocellus run` started (children of its main thread), waiting up to
-/// 20 s for `n` of them.
-fn children(run: &Child, n: usize) -> Vec<i32> {
-    let path = format!("/proc/{0}/task/{0}/children", run.id());
-    let deadline = Instant::now() + Duration::from_secs(20);
-    loop {
-        let pids: Vec<i32> = std::fs::read_to_string(&path)
-            .unwrap_or_default()
-            .split_whitespace()
-            .map(|p| p.parse().unwrap())
-            .collect();
-        if pids.len() >= n || Instant::now() > deadline {
-            return pids;
-        }
-        std::thread::sleep(Duration::from_millis(100));
-    }
-}
+mod common;
 
 fn finish(run: Child, summary: &Path) -> serde_json::Value {
     let out = run.wait_with_output().unwrap();
@@ -71,7 +55,7 @@ fn a_killed_capture_process_is_restarted_and_tracking_goes_on() {
     let summary = dir.path().join("summary.json");
     let prefix = format!("ocellus_runkill_{}_", std::process::id());
     let run = start(&rig, &summary, &prefix, Some(8.0));
-    let pids = children(&run, names.len());
+    let pids = common::child_pids(run.id(), names.len());
     assert_eq!(pids.len(), names.len(), "capture processes: {pids:?}");
     std::thread::sleep(Duration::from_secs(3));
     kill_process(Pid::from_raw(pids[0]).unwrap(), Signal::KILL).unwrap();
@@ -102,7 +86,7 @@ fn sigint_ends_a_run_cleanly() {
     let summary = dir.path().join("summary.json");
     let prefix = format!("ocellus_runint_{}_", std::process::id());
     let run = start(&rig, &summary, &prefix, None);
-    let pids = children(&run, names.len());
+    let pids = common::child_pids(run.id(), names.len());
     assert_eq!(pids.len(), names.len(), "capture processes: {pids:?}");
     std::thread::sleep(Duration::from_secs(3));
     kill_process(Pid::from_child(&run), Signal::INT).unwrap();

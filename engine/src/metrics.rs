@@ -83,6 +83,22 @@ pub struct Percentiles {
     pub count: u64,
 }
 
+impl Percentiles {
+    /// The percentiles of `h`, in its unit (all zero when it is empty).
+    pub fn of(h: &Histogram<u64>) -> Self {
+        if h.is_empty() {
+            return Percentiles::default();
+        }
+        Percentiles {
+            p50: h.value_at_quantile(0.5) as f64,
+            p99: h.value_at_quantile(0.99) as f64,
+            p999: h.value_at_quantile(0.999) as f64,
+            max: h.max() as f64,
+            count: h.len(),
+        }
+    }
+}
+
 /// One histogram per [`Interval`].
 #[derive(Debug, Clone)]
 pub struct LatencyMetrics {
@@ -119,17 +135,7 @@ impl LatencyMetrics {
             .iter()
             .position(|&i| i == interval)
             .unwrap_or(0);
-        let h = &self.hists[idx];
-        if h.is_empty() {
-            return Percentiles::default();
-        }
-        Percentiles {
-            p50: h.value_at_quantile(0.5) as f64,
-            p99: h.value_at_quantile(0.99) as f64,
-            p999: h.value_at_quantile(0.999) as f64,
-            max: h.max() as f64,
-            count: h.len(),
-        }
+        Percentiles::of(&self.hists[idx])
     }
 
     /// Clears every histogram (e.g. after warm-up).

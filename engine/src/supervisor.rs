@@ -179,24 +179,35 @@ impl Supervisor {
             let Some(mut child) = s.child.take() else {
                 continue;
             };
-            loop {
-                match child.try_wait() {
-                    Ok(Some(status)) => {
-                        if !status.success() {
-                            tracing::warn!(camera = %s.camera, %status, "capture process ended with an error");
-                        }
-                        break;
-                    }
-                    Ok(None) if Instant::now() < deadline => {
-                        std::thread::sleep(Duration::from_millis(10));
-                    }
-                    _ => {
-                        tracing::warn!(camera = %s.camera, "capture process did not stop; killing it");
-                        let _ = child.kill();
-                        let _ = child.wait();
-                        break;
-                    }
+            match wait_or_kill(&mut child, deadline) {
+                Some(status) if !status.success() => {
+                    tracing::warn!(camera = %s.camera, %status, "capture process ended with an error");
                 }
+                Some(_) => {}
+                None => {
+                    tracing::warn!(camera = %s.camera, "capture process did not stop; killed it");
+                }
+            }
+        }
+    }
+}
+
+/// Waits for `child` until `deadline`, then SIGKILLs and reaps it: its exit status if it
+/// ended by itself, `None` if it had to be killed.
+pub(crate) fn wait_or_kill(
+    child: &mut Child,
+    deadline: Instant,
+) -> Option<std::process::ExitStatus> {
+    loop {
+        match child.try_wait() {
+            Ok(Some(status)) => return Some(status),
+            Ok(None) if Instant::now() < deadline => {
+                std::thread::sleep(Duration::from_millis(10));
+            }
+            _ => {
+                let _ = child.kill();
+                let _ = child.wait();
+                return None;
             }
         }
     }

@@ -13,6 +13,24 @@ use std::process::Command;
 
 pub mod capture;
 
+/// The child processes of process `pid`'s main thread (the capture processes a `run`
+/// started), waiting up to 20 s for `n` of them.
+pub fn child_pids(pid: u32, n: usize) -> Vec<i32> {
+    let path = format!("/proc/{pid}/task/{pid}/children");
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(20);
+    loop {
+        let pids: Vec<i32> = std::fs::read_to_string(&path)
+            .unwrap_or_default()
+            .split_whitespace()
+            .map(|p| p.parse().unwrap())
+            .collect();
+        if pids.len() >= n || std::time::Instant::now() > deadline {
+            return pids;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+}
+
 /// Set to `1` to make a missing Python peer a test failure instead of a skip.
 pub const REQUIRE_PYTHON_PEERS_ENV: &str = "OCELLUS_REQUIRE_PYTHON_PEERS";
 

@@ -58,28 +58,29 @@ pub struct DemoOptions {
     pub servo: bool,
 }
 
-/// Removes the run's iceoryx2 domain counter and its temporary rig directory when the demo
-/// ends early with an error (the success path does it itself, to count what is left).
+/// Removes the run's iceoryx2 domain counter and its temporary rig directory: on the way
+/// out of an error, or explicitly on success (before counting what is left).
 struct Cleanup {
     prefix: String,
     temp_dir: Option<PathBuf>,
 }
 
 impl Cleanup {
-    fn disarm(&mut self) {
-        self.prefix.clear();
-        self.temp_dir = None;
+    /// Does it now (once): after the children are gone.
+    fn run(&mut self) {
+        if !self.prefix.is_empty() {
+            crate::supervisor::remove_idle_global_mgmt(&self.prefix);
+            self.prefix.clear();
+        }
+        if let Some(d) = self.temp_dir.take() {
+            let _ = std::fs::remove_dir_all(d);
+        }
     }
 }
 
 impl Drop for Cleanup {
     fn drop(&mut self) {
-        if !self.prefix.is_empty() {
-            crate::supervisor::remove_idle_global_mgmt(&self.prefix);
-        }
-        if let Some(d) = self.temp_dir.take() {
-            let _ = std::fs::remove_dir_all(d);
-        }
+        self.run();
     }
 }
 
@@ -557,12 +558,8 @@ pub fn run(opts: &DemoOptions) -> Result<DemoSummary, DemoError> {
     // iceoryx2 0.10 keeps one `*.global_mgmt` file per prefix after its last node is
     // gone; the prefix is this run's own, so that file is removed here (once the
     // children's files are gone) and only anything else counts as left over.
-    crate::supervisor::remove_idle_global_mgmt(&prefix);
+    cleanup.run();
     let leftovers = crate::supervisor::shm_files(&prefix);
-    if temp {
-        let _ = std::fs::remove_dir_all(&dir);
-    }
-    cleanup.disarm();
     let span_s = (last_set.get().saturating_sub(t0)) as f64 * 1e-9;
     let m = &report.metrics;
     let acc = accuracy.report();

@@ -62,20 +62,7 @@ impl SimProcess {
         if let Some(pid) = Pid::from_raw(c.id() as i32) {
             let _ = kill_process(pid, Signal::TERM);
         }
-        let deadline = Instant::now() + STOP_GRACE;
-        loop {
-            match c.try_wait() {
-                Ok(Some(_)) => return,
-                Ok(None) if Instant::now() < deadline => {
-                    std::thread::sleep(Duration::from_millis(10));
-                }
-                _ => {
-                    let _ = c.kill();
-                    let _ = c.wait();
-                    return;
-                }
-            }
-        }
+        let _ = crate::supervisor::wait_or_kill(&mut c, Instant::now() + STOP_GRACE);
     }
 }
 

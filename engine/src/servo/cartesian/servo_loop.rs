@@ -141,19 +141,6 @@ fn measurement(stamp_ns: u64, p: Vector3<f64>) -> RawMeasurement {
     }
 }
 
-fn percentiles(h: &Histogram<u64>) -> Percentiles {
-    if h.is_empty() {
-        return Percentiles::default();
-    }
-    Percentiles {
-        p50: h.value_at_quantile(0.5) as f64,
-        p99: h.value_at_quantile(0.99) as f64,
-        p999: h.value_at_quantile(0.999) as f64,
-        max: h.max() as f64,
-        count: h.len(),
-    }
-}
-
 impl ServoLoop {
     /// A loop reading vision through `reader` (allocates the sample buffer).
     pub fn new(setup: LoopSetup, reader: VisionReader) -> Result<Self, CartesianError> {
@@ -323,7 +310,7 @@ impl ServoLoop {
             jitter_max_us: stats.max_lateness_ns() as f64 * 1e-3,
             ticks: stats.ticks(),
             skipped: stats.skipped(),
-            latency: percentiles(&self.latency),
+            latency: Percentiles::of(&self.latency),
             commands: self.commands,
             holds: self.holds,
             gantry: GantryReport {
