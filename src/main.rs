@@ -254,6 +254,10 @@ enum ServoCommand {
         /// Write the generated rig (calibration.toml, rig.toml) here and keep it.
         #[arg(long)]
         rig_dir: Option<PathBuf>,
+        /// Write the fitted registration (before any deliberate error) to this file, in
+        /// the format a rig's `[servo] registration` reads (docs/SERVO.md).
+        #[arg(long)]
+        save_registration: Option<PathBuf>,
     },
     /// One or two quadrotors take off from the ground, optionally fly a waypoint tour,
     /// then hover at 1 m, flown by PX4-style position cascades on the tracked rigid-body
@@ -432,10 +436,12 @@ fn main() -> Result<()> {
                     summary,
                     plots,
                     rig_dir,
+                    save_registration,
                 },
         } => {
             let exe = std::env::current_exe().context("cannot find the ocellus executable")?;
             let mut opts = engine::servo::cartesian::CartesianOptions::new(mode, target, exe);
+            opts.save_registration = save_registration;
             opts.seconds = seconds;
             opts.cameras = cameras;
             opts.camera_rate_hz = camera_rate_hz;

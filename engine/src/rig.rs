@@ -117,6 +117,10 @@ pub struct RigFile {
     /// The sim world (`docs/SIM.md`); required by `scene.kind = "sim"`.
     #[serde(default)]
     pub sim: Option<crate::sim::settings::SimSettings>,
+    /// The servo `ocellus run` closes on the tracks (`docs/SERVO.md`, "The servo on your
+    /// rig"); none by default.
+    #[serde(default)]
+    pub servo: Option<crate::servo::live::ServoSettings>,
     /// The cameras, each named as in the calibration file.
     pub cameras: Vec<CameraSettings>,
 }
@@ -640,6 +644,11 @@ impl Rig {
                     format!("{:?}", body.markers_m),
                     "needs at least 3 markers with finite coordinates",
                 ));
+            }
+        }
+        if let Some(servo) = &f.servo {
+            if let Err((field, value, reason)) = servo.validate(f) {
+                return Err(self.invalid(field, value, reason));
             }
         }
         if f.cameras.is_empty() {

@@ -4,6 +4,12 @@
 //! correspondence, DLT, tracking, the rig's rigid bodies) publishing the `tracks` service;
 //! a status line once a second; until `--seconds` or Ctrl-C, then a clean shutdown (no
 //! files of the run left in `/dev/shm`) and the exit table (`--summary FILE.json`).
+//!
+//! A rig whose scene is the sim world (`scene.kind = "sim"`) gets its `ocellus sim`
+//! process too, started before the cameras. A rig with a `[servo]` section gets the servo
+//! thread ([`crate::servo::live`]), started once the cameras run and stopped first at the
+//! end (a Grbl jog still running is cancelled); a servo that fails ends the run with its
+//! error, after the same clean shutdown.
 
 use std::io::{IsTerminal, Write as _};
 use std::path::{Path, PathBuf};
@@ -14,7 +20,9 @@ use crate::capture_process::rig_config;
 use crate::demo::run::LatencySummary;
 use crate::fusion::stage::{self, StageConfig};
 use crate::recorder::{RecorderOptions, SessionRecorder};
-use crate::rig::Rig;
+use crate::rig::{Rig, SceneSettings};
+use crate::servo::live::{LivePlan, LiveServo, LiveServoSummary};
+use crate::sim::process::SimProcess;
 use crate::supervisor::{Supervisor, remove_idle_global_mgmt, shm_files};
 
 /// Frame sets at the start left out of the latency statistics (capture start-up).
@@ -62,6 +70,17 @@ pub enum RunError {
     /// The session recording failed.
     #[error(transparent)]
     Record(#[from] crate::recorder::SessionError),
+    /// The rig's `[servo]` could not start, or failed while running.
+    #[error("servo: {0}")]
+    Servo(String),
+    /// The rig's sim world process could not start, or died.
+    #[error("sim world (ocellus sim --rig {rig}): {reason}")]
+    Sim {
+        /// The rig file.
+        rig: PathBuf,
+        /// Why.
+        reason: String,
+    },
     /// Writing the summary failed.
     #[error("{path}: {reason}")]
     Summary {
@@ -111,6 +130,9 @@ pub struct RunSummary {
     /// With `--record-frames`: what each camera's frame files hold.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub frames: Option<crate::recorder::frames::FramesReport>,
+    /// With a `[servo]` section: what the servo did and what vision measured of it.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub servo: Option<LiveServoSummary>,
 }
 
 /// Runs the rig until `--seconds` or a termination signal; returns (and prints, and writes
@@ -131,6 +153,14 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
     let rig = Rig::load(&opts.rig)?;
     let config = rig_config(&rig, opts.iox_prefix.as_deref())?;
     let prefix = config.global.prefix.to_string();
+    // The registration file is read now: a bad one fails before anything starts.
+    let plan = match &rig.file().servo {
+        Some(s) => Some(
+            LivePlan::new(s, rig.file(), &opts.rig, rig.period_ns())
+                .map_err(|e| RunError::Servo(e.to_string()))?,
+        ),
+        None => None,
+    };
     let stage_cfg = StageConfig::for_rig(&rig, WARMUP_SETS);
     let names = stage_cfg.cameras.clone();
     let mut recorder = match &opts.record {
@@ -148,6 +178,17 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
     let frames_dir = recorder
         .as_ref()
         .and_then(|r| r.frames_dir().map(Path::to_owned));
+    // The world first, so the cameras render it from their first frame on.
+    let sim_err = |reason: String| RunError::Sim {
+        rig: opts.rig.clone(),
+        reason,
+    };
+    let mut sim = match rig.file().scene {
+        SceneSettings::Sim => {
+            Some(SimProcess::spawn(&opts.exe, &opts.rig, &prefix).map_err(sim_err)?)
+        }
+        _ => None,
+    };
     let mut supervisor = Supervisor::start_recording(
         &opts.exe,
         &opts.rig,
@@ -155,15 +196,28 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
         &names,
         frames_dir.as_deref(),
     )?;
+    let servo = match plan {
+        Some(p) => Some(
+            LiveServo::start(config.clone(), rig.name().to_owned(), p, opts.seconds)
+                .map_err(|e| RunError::Servo(e.to_string()))?,
+        ),
+        None => None,
+    };
     let started = capture::clock::monotonic_ns();
     let stop_ns = opts.seconds.map(|s| started + (s * 1e9) as u64);
     let tty = std::io::stderr().is_terminal();
     let mut restart_error = None;
+    let mut sim_error = None;
+    let failed = std::cell::Cell::new(false);
     let result = stage::run(
         &config,
         &stage_cfg,
         rig.calibration().cameras.as_slice(),
-        |now: u64| stop_ns.is_some_and(|t| now >= t),
+        |now: u64| {
+            failed.get()
+                || servo.as_ref().is_some_and(LiveServo::ended)
+                || stop_ns.is_some_and(|t| now >= t)
+        },
         |msg, pipeline| {
             if let Some(r) = recorder.as_mut() {
                 r.record(msg, pipeline);
@@ -179,14 +233,26 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
             match supervisor.restart_dead() {
                 Ok(0) => {}
                 Ok(n) => tracing::warn!(restarted = n, "capture process(es) restarted"),
-                Err(e) => restart_error = Some(e),
+                Err(e) => {
+                    restart_error = Some(e);
+                    failed.set(true);
+                }
+            }
+            if let Some(Err(e)) = sim.as_mut().map(SimProcess::check) {
+                sim_error = Some(e);
+                failed.set(true);
             }
         },
     );
     if tty {
         eprintln!();
     }
+    // The servo first: the robot holds (or a jog is cancelled) while vision still runs.
+    let servo = servo.map(LiveServo::finish);
     supervisor.shutdown();
+    if let Some(s) = sim.as_mut() {
+        s.stop();
+    }
     let restarts = supervisor.restarts();
     drop(supervisor);
     // Finish the recording first: what was recorded is kept even if the stage failed.
@@ -200,6 +266,12 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
     if let Some(e) = restart_error {
         return Err(e.into());
     }
+    if let Some(e) = sim_error {
+        return Err(sim_err(e));
+    }
+    let servo = servo
+        .transpose()
+        .map_err(|e| RunError::Servo(e.to_string()))?;
     // The children's and the stage's nodes are gone: drop the domain's node counter.
     remove_idle_global_mgmt(&prefix);
     let summary = RunSummary {
@@ -224,6 +296,7 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
         shm_leftovers: shm_files(&prefix),
         recording,
         frames,
+        servo,
     };
     print_table(&summary);
     if let Some(path) = &opts.summary {
@@ -280,6 +353,9 @@ fn print_table(s: &RunSummary) {
     if let Some(f) = &s.frames {
         let _ = write_frames_line(&mut out, f);
     }
+    if let Some(v) = &s.servo {
+        let _ = write_servo_line(&mut out, v);
+    }
     if s.shm_leftovers > 0 {
         let _ = writeln!(out, "  warning: {} files left in /dev/shm", s.shm_leftovers);
     }
@@ -301,6 +377,43 @@ pub fn write_frames_line(
             out,
             " {} {} frames ({} missing, {} files)",
             c.camera, c.frames, c.missing, c.segments
+        )?;
+    }
+    writeln!(out)
+}
+
+/// The exit table's lines about the servo.
+fn write_servo_line(out: &mut impl std::io::Write, v: &LiveServoSummary) -> std::io::Result<()> {
+    write!(
+        out,
+        "  servo {} loop on {}, {:.1} s:",
+        v.mode.name(),
+        v.actuator,
+        v.seconds
+    )?;
+    if v.vision_error_mm.samples > 0 {
+        write!(
+            out,
+            " vision |target - tip| RMS {:.3} mm, max {:.3} mm ({} samples);",
+            v.vision_error_mm.rms_mm, v.vision_error_mm.max_mm, v.vision_error_mm.samples
+        )?;
+    }
+    if let Some(c) = &v.continuous {
+        write!(
+            out,
+            " {:.1} Hz, {} commands, {} holds, exposure->command p50/p99 {:.0}/{:.0} us",
+            c.loop_hz,
+            c.commands_sent,
+            c.holds_sent,
+            c.latency_exposure_to_command_us.p50,
+            c.latency_exposure_to_command_us.p99
+        )?;
+    }
+    if let Some(l) = &v.look_and_move {
+        write!(
+            out,
+            " {} moves, {} converged looks, move p50 {:.0} ms, last error {:.3} mm",
+            l.moves, l.converged_looks, l.move_time_ms.p50, l.last_error_mm
         )?;
     }
     writeln!(out)

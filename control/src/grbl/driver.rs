@@ -25,7 +25,7 @@ const MAX_PENDING: usize = 48;
 
 /// Settings of [`Grbl`].
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct GrblConfig {
     /// Baud rate. Default 115200 (Grbl 1.1's).
     pub baud: u32,

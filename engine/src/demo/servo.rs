@@ -191,8 +191,8 @@ impl LoopHost for DemoHost<'_> {
         &self.tracks
     }
 
-    fn world(&self) -> &WorldSubscriber<ipc::Service> {
-        &self.world
+    fn world(&self) -> Option<&WorldSubscriber<ipc::Service>> {
+        Some(&self.world)
     }
 }
 

@@ -20,6 +20,7 @@
 pub mod controller;
 pub mod estimator;
 pub mod experiment;
+pub mod look_and_move;
 pub mod report;
 pub mod servo_loop;
 pub mod vision;
@@ -120,6 +121,8 @@ pub struct CartesianOptions {
     pub exe: PathBuf,
     /// Keep the generated rig here.
     pub rig_dir: Option<PathBuf>,
+    /// Write the fitted registration here (`crate::servo::registration_file`).
+    pub save_registration: Option<PathBuf>,
 }
 
 impl CartesianOptions {
@@ -142,6 +145,7 @@ impl CartesianOptions {
             plots: None,
             exe,
             rig_dir: None,
+            save_registration: None,
         }
     }
 
@@ -407,6 +411,14 @@ pub enum CartesianError {
     /// The host asked the loop to stop before it started (the demo ended first).
     #[error("servo: stopped before target and tool were acquired")]
     Stopped,
+    /// The robot's link failed (an alarm, a vanished serial port, a move that never ended).
+    #[error("servo: {actuator}: {reason}")]
+    Actuator {
+        /// Which actuator (e.g. `grbl /dev/ttyUSB0`).
+        actuator: String,
+        /// Why.
+        reason: String,
+    },
     /// Writing an output failed.
     #[error("{path}: {reason}")]
     Output {

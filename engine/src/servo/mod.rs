@@ -2,9 +2,11 @@
 //! tracks client, and the experiments (`ocellus servo …`, `docs/SERVO.md`).
 
 pub mod cartesian;
+pub mod live;
 pub mod plot;
 pub mod quadrotor;
 pub mod registration;
+pub mod registration_file;
 pub mod session;
 pub mod tracks;
 

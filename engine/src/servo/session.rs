@@ -187,6 +187,7 @@ fn rig_file(spec: &SessionSpec, names: &[String]) -> RigFile {
         fusion: Default::default(),
         rigid_bodies: spec.rigid_bodies.clone(),
         sim: Some(spec.sim.clone()),
+        servo: None,
         cameras,
     }
 }

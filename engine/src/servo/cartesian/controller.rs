@@ -35,7 +35,7 @@ use serde::Serialize;
 use crate::servo::registration::RobotFromWorld;
 
 /// Where the reference comes from.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, serde::Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum Mode {
     /// Vision gives the reference; the encoders close the loop.

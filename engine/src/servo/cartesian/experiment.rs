@@ -248,8 +248,8 @@ impl LoopHost for ExperimentHost<'_> {
         self.session.tracks()
     }
 
-    fn world(&self) -> &WorldSubscriber<ipc::Service> {
-        self.session.world()
+    fn world(&self) -> Option<&WorldSubscriber<ipc::Service>> {
+        Some(self.session.world())
     }
 }
 
@@ -302,6 +302,18 @@ fn experiment(
         encoder_tip: None,
     };
     let reg = registration::run(&mut rig, &plan, period_s)?;
+    if let Some(path) = &opts.save_registration {
+        crate::servo::registration_file::RegistrationFile::of(
+            &reg.transform,
+            Some(reg.rms_m * 1e3),
+            Some(reg.pairs.len() as u32),
+        )
+        .save(path)
+        .map_err(|e| CartesianError::Output {
+            path: path.clone(),
+            reason: e.to_string(),
+        })?;
+    }
     let truth = layout.true_robot_from_world();
     let centre_world = truth.world_point(&layout.centre_robot_m());
     let (axis, dir) = perturbation_directions();

@@ -27,7 +27,6 @@ use crate::metrics::Percentiles;
 use crate::servo::registration::RobotFromWorld;
 use crate::servo::tracks::TracksClient;
 use crate::sim::gantry::{EXTRA_COMMANDS, EXTRA_HOLDING, EXTRA_LINK_TIMEOUTS};
-use crate::sim::link::SimLink;
 use crate::sim::service::WorldSubscriber;
 use crate::sim::wire::SimWorldMessage;
 
@@ -40,8 +39,10 @@ pub trait LoopHost {
     fn poll(&mut self, now_ns: u64, loop_t_s: Option<f64>) -> Result<bool, CartesianError>;
     /// The fusion stage's tracks.
     fn tracks(&self) -> &TracksClient;
-    /// The sim world's states (ground truth for the report; never for control).
-    fn world(&self) -> &WorldSubscriber<ipc::Service>;
+    /// The sim world's states (ground truth for the report; never for control), when the
+    /// loop runs in a sim world whose truth may be read (`None` on a user's rig: the
+    /// samples' truth stays NaN and only the vision error is reported).
+    fn world(&self) -> Option<&WorldSubscriber<ipc::Service>>;
 }
 
 /// How the loop is set up.
@@ -175,12 +176,16 @@ impl ServoLoop {
 
     /// Holds the robot at the setup's `hold_at` until both the target and the tip are
     /// measured (then the loop's clock starts afresh), or fails after `timeout_s`.
-    pub fn acquire<H: LoopHost>(
+    pub fn acquire<H: LoopHost, A>(
         &mut self,
         host: &mut H,
-        link: &mut SimLink<Reference>,
+        link: &mut A,
         timeout_s: f64,
-    ) -> Result<(), CartesianError> {
+    ) -> Result<(), CartesianError>
+    where
+        A: Actuator<Command = Reference>,
+        CartesianError: From<A::Error>,
+    {
         let ticks = (timeout_s * LOOP_RATE_HZ).ceil() as u64;
         for _ in 0..ticks {
             let t = self.runner.wait_next();
@@ -224,11 +229,11 @@ impl ServoLoop {
     }
 
     /// One tick: wait for its deadline, housekeeping, vision, controller, send, truth.
-    pub fn tick<H: LoopHost>(
-        &mut self,
-        host: &mut H,
-        link: &mut SimLink<Reference>,
-    ) -> Result<(), CartesianError> {
+    pub fn tick<H: LoopHost, A>(&mut self, host: &mut H, link: &mut A) -> Result<(), CartesianError>
+    where
+        A: Actuator<Command = Reference>,
+        CartesianError: From<A::Error>,
+    {
         let t = self.runner.wait_next();
         let start = *self.first_ns.get_or_insert(t.now_ns);
         self.last_ns = t.now_ns;
@@ -264,7 +269,9 @@ impl ServoLoop {
             }
             Action::Idle => {}
         }
-        if host.world().latest(&mut self.world)? {
+        if let Some(world) = host.world()
+            && world.latest(&mut self.world)?
+        {
             let e = self.world.entities();
             if let (Some(a), Some(b)) = (
                 e.get(self.setup.target_entity as usize),

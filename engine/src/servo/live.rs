@@ -1,0 +1,898 @@
+//! The servo of `ocellus run`: a rig file's `[servo]` section (`docs/RIG.md`,
+//! `docs/SERVO.md` "The servo on your rig") makes the run close a Cartesian loop on the
+//! `tracks` it publishes, in a thread of the run process, with the controllers of
+//! `ocellus servo cartesian` and no ground truth.
+//!
+//! - `actuator.kind = "sim"`: a gantry of the rig's `[sim]` world (the run starts the
+//!   world), commanded over the sim link by the continuous 50 Hz loop of
+//!   [`crate::servo::cartesian::servo_loop`] (watchdog, PI in closed loop, workspace and
+//!   speed limits). Until target and tool are tracked it holds the tip at `hold_at_m`.
+//! - `actuator.kind = "grbl"`: a Grbl 1.1 gantry on a serial port, servoed look-and-move
+//!   ([`crate::servo::cartesian::look_and_move`]): Grbl's planner does not take a
+//!   continuous set-point stream. Nothing is sent until the target is seen; the run's end
+//!   cancels a jog still running.
+//!
+//! The registration (world → robot) comes from the file `registration` names
+//! ([`crate::servo::registration_file`]); the tool is one of the rig's rigid bodies with
+//! the tip at `tip_in_body_m` in its frame. What the summary can say without truth is what
+//! vision measured: the `|target − tip|` error (closed loop), the commands, holds, limits,
+//! rates and the exposure → command latency.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use control::grbl::{Grbl, GrblConfig};
+use control::loop_runner::{LoopConfig, LoopRunner};
+use control::trajectory::Reference;
+use iceoryx2::prelude::ipc;
+use nalgebra::Vector3;
+use serde::{Deserialize, Serialize};
+
+use crate::metrics::Percentiles;
+use crate::rig::RigFile;
+use crate::servo::SystemClock;
+use crate::servo::cartesian::controller::{ControllerConfig, Mode, SafetyReport};
+use crate::servo::cartesian::look_and_move::{LookAndMove, LookAndMoveConfig, LookAndMoveReport};
+use crate::servo::cartesian::report::ErrorStats;
+use crate::servo::cartesian::servo_loop::{LoopHost, LoopSetup, ServoLoop};
+use crate::servo::cartesian::vision::{TargetRegion, ToolModel, VisionReader};
+use crate::servo::cartesian::{CartesianError, LOOP_RATE_HZ};
+use crate::servo::registration::RobotFromWorld;
+use crate::servo::registration_file::RegistrationFile;
+use crate::servo::tracks::TracksClient;
+use crate::sim::link::SimLink;
+use crate::sim::service::WorldSubscriber;
+use crate::sim::settings::EntitySettings;
+
+/// The continuous loop's vision error counts from this long after acquisition, s.
+pub const SETTLE_WINDOW_S: f64 = 2.0;
+/// The continuous loop keeps this many ticks for the summary (one hour at 50 Hz); a longer
+/// run goes on, its statistics cover the first hour.
+pub const MAX_TICKS_KEPT: usize = 180_000;
+
+fn yes() -> bool {
+    true
+}
+fn three() -> u64 {
+    3
+}
+
+/// `[servo]` of a rig file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ServoSettings {
+    /// `open`: vision gives the reference; `closed`: vision measures target and tip.
+    pub mode: Mode,
+    /// The registration file (world → robot), relative to the rig file's directory.
+    pub registration: PathBuf,
+    /// The tool's rigid body (a `[[rigid_bodies]]` name); required in closed loop.
+    #[serde(default)]
+    pub tool_body: Option<String>,
+    /// The tip in the tool body's frame, m. Default the body's origin.
+    #[serde(default)]
+    pub tip_in_body_m: [f64; 3],
+    /// The tip's box, robot frame, m: no reference or jog goes outside it.
+    pub workspace_min_m: [f64; 3],
+    /// Its upper corner, m.
+    pub workspace_max_m: [f64; 3],
+    /// Only a point inside the workspace (through the registration) is taken for the
+    /// target. Default true: other markers in the volume are never the target.
+    #[serde(default = "yes")]
+    pub target_in_workspace: bool,
+    /// Sim actuator: where the tip is held until target and tool are tracked, robot
+    /// frame, m. Default the workspace's middle.
+    #[serde(default)]
+    pub hold_at_m: Option<[f64; 3]>,
+    /// Oldest measurement used, in trigger periods. Default 3.
+    #[serde(default = "three")]
+    pub max_age_frames: u64,
+    /// The continuous loop's gains and speed limit.
+    #[serde(default)]
+    pub gains: GainSettings,
+    /// What moves the tip.
+    pub actuator: ActuatorSettings,
+}
+
+/// Gains of the continuous loop (`[servo.gains]`; `ocellus servo cartesian`'s defaults).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct GainSettings {
+    /// Closed loop: proportional gain. Default 0.5.
+    pub kp: f64,
+    /// Closed loop: integral gain, 1/s. Default 4.
+    pub ki_per_s: f64,
+    /// Closed loop: largest correction, m. Default 0.03.
+    pub correction_limit_m: f64,
+    /// Closed loop: the integral accumulates within this error, m. Default 0.01.
+    pub integral_zone_m: f64,
+    /// Largest tip-reference speed, m/s. Default 0.25.
+    pub max_tip_speed_m_s: f64,
+}
+
+impl Default for GainSettings {
+    fn default() -> Self {
+        let c = ControllerConfig::new(Mode::Closed, Vector3::zeros(), Vector3::zeros(), 0);
+        GainSettings {
+            kp: c.kp,
+            ki_per_s: c.ki_per_s,
+            correction_limit_m: c.correction_limit_m,
+            integral_zone_m: c.integral_zone_m,
+            max_tip_speed_m_s: c.max_tip_speed_m_s,
+        }
+    }
+}
+
+/// `[servo.actuator]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "lowercase")]
+pub enum ActuatorSettings {
+    /// A gantry of the rig's `[sim]` world.
+    Sim(SimActuatorSettings),
+    /// A Grbl gantry on a serial port.
+    Grbl(GrblActuatorSettings),
+}
+
+/// `[servo.actuator]` with `kind = "sim"`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SimActuatorSettings {
+    /// Index of the gantry in `[sim].entities`.
+    pub entity: u32,
+}
+
+fn feed() -> f64 {
+    600.0
+}
+fn tolerance() -> f64 {
+    0.2
+}
+fn gain() -> f64 {
+    0.8
+}
+fn samples() -> u32 {
+    5
+}
+fn max_step() -> f64 {
+    20.0
+}
+fn move_timeout() -> f64 {
+    30.0
+}
+
+/// `[servo.actuator]` with `kind = "grbl"` (look-and-move).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GrblActuatorSettings {
+    /// The serial port, e.g. `/dev/ttyUSB0`.
+    pub port: String,
+    /// Jog feed, mm/min. Default 600.
+    #[serde(default = "feed")]
+    pub feed_mm_min: f64,
+    /// A step this short is no move, mm. Default 0.2.
+    #[serde(default = "tolerance")]
+    pub tolerance_mm: f64,
+    /// Closed loop: fraction of the seen error each move removes, (0, 1]. Default 0.8.
+    #[serde(default = "gain")]
+    pub gain: f64,
+    /// Measurements averaged per look, 1..=100. Default 5.
+    #[serde(default = "samples")]
+    pub samples: u32,
+    /// Longest jog, mm. Default 20.
+    #[serde(default = "max_step")]
+    pub max_step_mm: f64,
+    /// Longest move (jog → Idle), s. Default 30.
+    #[serde(default = "move_timeout")]
+    pub move_timeout_s: f64,
+    /// The serial link (`[servo.actuator.link]`: baud, buffer, timeouts; `GrblConfig`).
+    #[serde(default)]
+    pub link: GrblConfig,
+}
+
+/// A refused `[servo]` setting: (field, value, reason).
+pub type SettingError = (String, String, String);
+
+fn bad(field: &str, value: impl std::fmt::Debug, reason: &str) -> SettingError {
+    (
+        format!("servo.{field}"),
+        format!("{value:?}"),
+        reason.to_owned(),
+    )
+}
+
+impl ServoSettings {
+    /// Checks the section against the rest of the rig file (not the registration file,
+    /// which [`LivePlan::new`] reads).
+    pub fn validate(&self, rig: &RigFile) -> Result<(), SettingError> {
+        let finite = |v: &[f64; 3]| v.iter().all(|x| x.is_finite());
+        if !finite(&self.tip_in_body_m) {
+            return Err(bad("tip_in_body_m", self.tip_in_body_m, "must be finite"));
+        }
+        let (lo, hi) = (self.workspace_min_m, self.workspace_max_m);
+        if !(finite(&lo) && finite(&hi) && (0..3).all(|i| lo[i] < hi[i])) {
+            return Err(bad(
+                "workspace_max_m",
+                hi,
+                &format!("must be finite and above workspace_min_m {lo:?} on every axis"),
+            ));
+        }
+        if let Some(h) = self.hold_at_m {
+            if !(finite(&h) && (0..3).all(|i| lo[i] <= h[i] && h[i] <= hi[i])) {
+                return Err(bad("hold_at_m", h, "must be inside the workspace box"));
+            }
+        }
+        if !(1..=100).contains(&self.max_age_frames) {
+            return Err(bad(
+                "max_age_frames",
+                self.max_age_frames,
+                "must be 1..=100",
+            ));
+        }
+        let g = &self.gains;
+        for (name, v) in [
+            ("gains.kp", g.kp),
+            ("gains.ki_per_s", g.ki_per_s),
+            ("gains.correction_limit_m", g.correction_limit_m),
+            ("gains.integral_zone_m", g.integral_zone_m),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(bad(name, v, "must be finite and ≥ 0"));
+            }
+        }
+        if !(g.max_tip_speed_m_s.is_finite() && g.max_tip_speed_m_s > 0.0) {
+            return Err(bad(
+                "gains.max_tip_speed_m_s",
+                g.max_tip_speed_m_s,
+                "must be > 0",
+            ));
+        }
+        match &self.tool_body {
+            Some(name) if !rig.rigid_bodies.iter().any(|b| &b.name == name) => {
+                let names: Vec<&str> = rig.rigid_bodies.iter().map(|b| b.name.as_str()).collect();
+                return Err(bad(
+                    "tool_body",
+                    name,
+                    &format!("not a [[rigid_bodies]] name (the rig has: {names:?})"),
+                ));
+            }
+            Some(_) => {}
+            None if self.mode == Mode::Closed => {
+                return Err(bad(
+                    "tool_body",
+                    "(none)",
+                    "the closed loop measures the tip: name the tool's rigid body",
+                ));
+            }
+            None => {}
+        }
+        match &self.actuator {
+            ActuatorSettings::Sim(s) => {
+                let entity = rig
+                    .sim
+                    .as_ref()
+                    .and_then(|w| w.entities.get(s.entity as usize));
+                if !matches!(entity, Some(EntitySettings::Gantry(_))) {
+                    return Err(bad(
+                        "actuator.entity",
+                        s.entity,
+                        "a sim actuator is a gantry of the rig's [sim] world: \
+                         its index in [sim].entities",
+                    ));
+                }
+            }
+            ActuatorSettings::Grbl(s) => {
+                if s.port.is_empty() {
+                    return Err(bad("actuator.port", &s.port, "name the serial port"));
+                }
+                if let Err(e) = s.link.validate() {
+                    return Err(bad("actuator.link", s.link, &e.to_string()));
+                }
+                if !(s.feed_mm_min.is_finite()
+                    && s.feed_mm_min > 0.0
+                    && s.feed_mm_min <= s.link.max_feed_mm_min)
+                {
+                    return Err(bad(
+                        "actuator.feed_mm_min",
+                        s.feed_mm_min,
+                        &format!(
+                            "must be in (0, link.max_feed_mm_min = {}]",
+                            s.link.max_feed_mm_min
+                        ),
+                    ));
+                }
+                if !(s.tolerance_mm.is_finite() && s.tolerance_mm >= 0.001) {
+                    return Err(bad(
+                        "actuator.tolerance_mm",
+                        s.tolerance_mm,
+                        "must be ≥ 0.001 (Grbl's resolution)",
+                    ));
+                }
+                if !(s.gain.is_finite() && s.gain > 0.0 && s.gain <= 1.0) {
+                    return Err(bad("actuator.gain", s.gain, "must be in (0, 1]"));
+                }
+                if !(1..=100).contains(&s.samples) {
+                    return Err(bad("actuator.samples", s.samples, "must be 1..=100"));
+                }
+                if !(s.max_step_mm.is_finite()
+                    && s.max_step_mm > s.tolerance_mm
+                    && s.max_step_mm <= s.link.max_jog_mm)
+                {
+                    return Err(bad(
+                        "actuator.max_step_mm",
+                        s.max_step_mm,
+                        &format!(
+                            "must be above tolerance_mm and at most link.max_jog_mm = {}",
+                            s.link.max_jog_mm
+                        ),
+                    ));
+                }
+                if !(s.move_timeout_s.is_finite()
+                    && s.move_timeout_s > 0.0
+                    && s.move_timeout_s <= 3600.0)
+                {
+                    return Err(bad(
+                        "actuator.move_timeout_s",
+                        s.move_timeout_s,
+                        "must be in (0, 3600] s",
+                    ));
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+/// A `[servo]` section resolved against its rig: what the servo thread runs.
+#[derive(Debug, Clone)]
+pub struct LivePlan {
+    /// The section.
+    pub settings: ServoSettings,
+    /// The registration file's path (resolved).
+    pub registration_path: PathBuf,
+    /// Its transform.
+    pub transform: RobotFromWorld,
+    /// The tool (body ID = its position in `[[rigid_bodies]]` + 1, as fusion numbers them).
+    pub tool: ToolModel,
+    /// The trigger period, ns (the age bound is counted in it).
+    pub period_ns: u64,
+}
+
+impl LivePlan {
+    /// Resolves `settings` of the rig file `rig` (at `rig_path`): reads the registration.
+    pub fn new(
+        settings: &ServoSettings,
+        rig: &RigFile,
+        rig_path: &Path,
+        period_ns: u64,
+    ) -> Result<Self, crate::servo::registration_file::RegistrationFileError> {
+        let dir = match rig_path.parent() {
+            Some(p) if !p.as_os_str().is_empty() => p,
+            _ => Path::new("."),
+        };
+        let registration_path = dir.join(&settings.registration);
+        let transform = RegistrationFile::load(&registration_path)?;
+        let tool = match settings
+            .tool_body
+            .as_ref()
+            .and_then(|n| rig.rigid_bodies.iter().position(|b| &b.name == n))
+        {
+            Some(i) => ToolModel {
+                body_id: i as u32 + 1,
+                tip_in_plate_m: Vector3::from(settings.tip_in_body_m),
+                markers_m: rig.rigid_bodies[i]
+                    .markers_m
+                    .iter()
+                    .map(|m| Vector3::from(*m))
+                    .collect(),
+            },
+            // Open loop without a tool: no body has this ID, so no tip is ever read.
+            None => ToolModel {
+                body_id: u32::MAX,
+                tip_in_plate_m: Vector3::zeros(),
+                markers_m: Vec::new(),
+            },
+        };
+        Ok(LivePlan {
+            settings: settings.clone(),
+            registration_path,
+            transform,
+            tool,
+            period_ns,
+        })
+    }
+
+    fn workspace(&self) -> (Vector3<f64>, Vector3<f64>) {
+        (
+            Vector3::from(self.settings.workspace_min_m),
+            Vector3::from(self.settings.workspace_max_m),
+        )
+    }
+
+    fn reader(&self) -> VisionReader {
+        let reader = VisionReader::new(self.tool.clone());
+        if self.settings.target_in_workspace {
+            let (min_m, max_m) = self.workspace();
+            reader.with_region(TargetRegion {
+                robot_from_world: self.transform,
+                min_m,
+                max_m,
+            })
+        } else {
+            reader
+        }
+    }
+
+    fn max_age_ns(&self) -> u64 {
+        self.settings.max_age_frames * self.period_ns
+    }
+
+    /// How the actuator is named in the summary and in errors.
+    pub fn actuator_name(&self) -> String {
+        match &self.settings.actuator {
+            ActuatorSettings::Sim(s) => format!("sim gantry (entity {})", s.entity),
+            ActuatorSettings::Grbl(g) => format!("grbl {}", g.port),
+        }
+    }
+}
+
+/// The continuous loop's figures (sim actuator).
+#[derive(Debug, Clone, Serialize)]
+pub struct ContinuousReport {
+    /// Seconds from the servo's start until target and tool were tracked.
+    pub acquired_after_s: Option<f64>,
+    /// Loop ticks per second.
+    pub loop_hz: f64,
+    /// 99th percentile of the wake-up lateness, µs.
+    pub loop_jitter_us_p99: f64,
+    /// Ticks skipped by overruns.
+    pub loop_skipped_ticks: u64,
+    /// References computed from fresh measurements and sent.
+    pub commands_sent: u64,
+    /// Hold references sent (the watchdog refused the measurements).
+    pub holds_sent: u64,
+    /// The safety breakdown (holds and the reasons, limits that bit).
+    pub safety: SafetyReport,
+    /// Mid-exposure of the measurement → command sent, µs.
+    pub latency_exposure_to_command_us: Percentiles,
+}
+
+/// The servo part of the run summary (`servo` in `--summary`).
+#[derive(Debug, Clone, Serialize)]
+pub struct LiveServoSummary {
+    /// Open or closed loop.
+    pub mode: Mode,
+    /// The actuator, e.g. `grbl /dev/ttyUSB0`.
+    pub actuator: String,
+    /// The registration file used.
+    pub registration: PathBuf,
+    /// Seconds the servo ran (after acquisition, for the continuous loop).
+    pub seconds: f64,
+    /// What vision measured of `|target − tip|` (closed loop; with the continuous loop
+    /// from [`SETTLE_WINDOW_S`] on, per tick; with look-and-move, per look from the first
+    /// converged look on). Open loop: the same where the tool is tracked too; with
+    /// look-and-move and no tool, `|T̂(target) − machine position|`.
+    pub vision_error_mm: ErrorStats,
+    /// The continuous loop (sim actuator).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub continuous: Option<ContinuousReport>,
+    /// Look-and-move (grbl actuator).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub look_and_move: Option<LookAndMoveReport>,
+}
+
+struct LiveHost<'a> {
+    tracks: TracksClient,
+    stop: &'a AtomicBool,
+}
+
+impl LoopHost for LiveHost<'_> {
+    fn poll(&mut self, _now_ns: u64, loop_t_s: Option<f64>) -> Result<bool, CartesianError> {
+        if loop_t_s.is_none() && self.stop.load(Ordering::Relaxed) {
+            return Err(CartesianError::Stopped);
+        }
+        Ok(false)
+    }
+
+    fn tracks(&self) -> &TracksClient {
+        &self.tracks
+    }
+
+    fn world(&self) -> Option<&WorldSubscriber<ipc::Service>> {
+        None
+    }
+}
+
+/// The running servo thread of `ocellus run`.
+#[derive(Debug)]
+pub struct LiveServo {
+    stop: Arc<AtomicBool>,
+    thread: Option<JoinHandle<Result<LiveServoSummary, CartesianError>>>,
+}
+
+fn iox(rig: &str, operation: &'static str, e: impl std::fmt::Display) -> CartesianError {
+    CartesianError::Session(crate::servo::session::SessionError::Iceoryx {
+        service: rig.to_owned(),
+        operation,
+        reason: e.to_string(),
+    })
+}
+
+fn continuous(
+    config: &iceoryx2::config::Config,
+    rig: &str,
+    plan: &LivePlan,
+    entity: u32,
+    max_ticks: usize,
+    stop: &AtomicBool,
+) -> Result<LiveServoSummary, CartesianError> {
+    let node = capture::transport::create_node::<ipc::Service>(config)
+        .map_err(|e| iox(rig, "create node", e))?;
+    let mut host = LiveHost {
+        tracks: TracksClient::create(&node, rig)?,
+        stop,
+    };
+    let mut link = SimLink::<Reference>::create(&node, rig, entity)?;
+    let (lo, hi) = plan.workspace();
+    let s = &plan.settings;
+    let mut cfg = ControllerConfig::new(s.mode, lo, hi, plan.max_age_ns());
+    cfg.kp = s.gains.kp;
+    cfg.ki_per_s = s.gains.ki_per_s;
+    cfg.correction_limit_m = s.gains.correction_limit_m;
+    cfg.integral_zone_m = s.gains.integral_zone_m;
+    cfg.max_tip_speed_m_s = s.gains.max_tip_speed_m_s;
+    let hold = s.hold_at_m.map_or((lo + hi) / 2.0, Vector3::from);
+    let mut lp = ServoLoop::new(
+        LoopSetup {
+            config: cfg,
+            transform: plan.transform,
+            hold_at: Reference {
+                position_m: hold,
+                velocity_m_s: Vector3::zeros(),
+            },
+            target_entity: u32::MAX,
+            gantry_entity: u32::MAX,
+            max_ticks,
+        },
+        plan.reader(),
+    )?;
+    let started = Instant::now();
+    let mut logged = false;
+    loop {
+        match lp.acquire(&mut host, &mut link, 1.0) {
+            Ok(()) => break,
+            Err(CartesianError::Stopped) => {
+                return Ok(summary(plan, 0.0, ErrorStats::default(), None, None));
+            }
+            Err(CartesianError::NotAcquired { target, tool, .. }) => {
+                if !logged {
+                    tracing::warn!(
+                        target_tracked = target,
+                        tool_tracked = tool,
+                        "servo: waiting for the target and the tool (holding the tip)"
+                    );
+                    logged = true;
+                }
+            }
+            Err(e) => return Err(e),
+        }
+    }
+    let acquired_after_s = started.elapsed().as_secs_f64();
+    tracing::info!(
+        acquired_after_s,
+        "servo: target and tool tracked, loop running"
+    );
+    while !stop.load(Ordering::Relaxed) {
+        lp.tick(&mut host, &mut link)?;
+    }
+    let o = lp.finish();
+    let errors = ErrorStats::of(
+        o.samples
+            .iter()
+            .filter(|s| s.t_s >= SETTLE_WINDOW_S)
+            .map(|s| s.vision_error_m),
+    );
+    let seconds = o.samples.last().map_or(0.0, |s| s.t_s);
+    Ok(summary(
+        plan,
+        seconds,
+        errors,
+        Some(ContinuousReport {
+            acquired_after_s: Some(acquired_after_s),
+            loop_hz: o.loop_hz,
+            loop_jitter_us_p99: o.jitter_p99_us,
+            loop_skipped_ticks: o.skipped,
+            commands_sent: o.commands,
+            holds_sent: o.holds,
+            safety: o.safety,
+            latency_exposure_to_command_us: o.latency,
+        }),
+        None,
+    ))
+}
+
+fn summary(
+    plan: &LivePlan,
+    seconds: f64,
+    vision_error_mm: ErrorStats,
+    continuous: Option<ContinuousReport>,
+    look_and_move: Option<LookAndMoveReport>,
+) -> LiveServoSummary {
+    LiveServoSummary {
+        mode: plan.settings.mode,
+        actuator: plan.actuator_name(),
+        registration: plan.registration_path.clone(),
+        seconds,
+        vision_error_mm,
+        continuous,
+        look_and_move,
+    }
+}
+
+fn look_and_move(
+    config: &iceoryx2::config::Config,
+    rig: &str,
+    plan: &LivePlan,
+    g: &GrblActuatorSettings,
+    grbl: &mut Grbl,
+    stop: &AtomicBool,
+) -> Result<LiveServoSummary, CartesianError> {
+    let node = capture::transport::create_node::<ipc::Service>(config)
+        .map_err(|e| iox(rig, "create node", e))?;
+    let tracks = TracksClient::create(&node, rig)?;
+    let mut reader = plan.reader();
+    let (lo, hi) = plan.workspace();
+    let mut lam = LookAndMove::new(LookAndMoveConfig {
+        mode: plan.settings.mode,
+        transform: plan.transform,
+        workspace_min_m: lo,
+        workspace_max_m: hi,
+        feed_m_s: g.feed_mm_min / 60_000.0,
+        tolerance_m: g.tolerance_mm * 1e-3,
+        gain: g.gain,
+        samples: g.samples,
+        max_step_m: g.max_step_mm * 1e-3,
+        max_age_ns: plan.max_age_ns(),
+        status_interval_ns: g.link.status_interval_ms * 1_000_000,
+        move_timeout_ns: (g.move_timeout_s * 1e9) as u64,
+    })
+    .map_err(|e| CartesianError::Output {
+        path: "(look-and-move histograms)".into(),
+        reason: e.to_string(),
+    })?;
+    let mut runner = LoopRunner::new(
+        SystemClock,
+        LoopConfig {
+            rate_hz: LOOP_RATE_HZ,
+        },
+    )?;
+    let started = Instant::now();
+    let actuator_err = |e: &dyn std::fmt::Display| CartesianError::Actuator {
+        actuator: plan.actuator_name(),
+        reason: e.to_string(),
+    };
+    let mut result = Ok(());
+    while !stop.load(Ordering::Relaxed) {
+        let t = runner.wait_next();
+        let sample = match tracks.latest() {
+            Ok(m) => m.map(|m| reader.read(&m)),
+            Err(e) => {
+                result = Err(e.into());
+                break;
+            }
+        };
+        if let Err(e) = lam.tick(t.now_ns, sample.as_ref(), grbl) {
+            result = Err(actuator_err(&e));
+            break;
+        }
+    }
+    // Whatever ended the loop: a jog still running is cancelled (Grbl decelerates).
+    let stopped = lam.stop(grbl);
+    result?;
+    stopped.map_err(|e| actuator_err(&e))?;
+    let errors = ErrorStats::of(lam.converged_errors_m().iter().copied());
+    Ok(summary(
+        plan,
+        started.elapsed().as_secs_f64(),
+        errors,
+        None,
+        Some(lam.report()),
+    ))
+}
+
+impl LiveServo {
+    /// Starts the servo of `plan` on rig `rig`'s services (iceoryx2 `config`). A Grbl
+    /// actuator's port is opened here, so a wrong port fails the start; the thread then
+    /// runs until [`LiveServo::finish`] (at most `max_seconds` of samples are kept).
+    pub fn start(
+        config: iceoryx2::config::Config,
+        rig: String,
+        plan: LivePlan,
+        max_seconds: Option<f64>,
+    ) -> Result<Self, CartesianError> {
+        let stop = Arc::new(AtomicBool::new(false));
+        let flag = stop.clone();
+        let max_ticks = max_seconds
+            .map_or(MAX_TICKS_KEPT, |s| (s * LOOP_RATE_HZ).ceil() as usize + 1)
+            .min(MAX_TICKS_KEPT);
+        let body: Box<dyn FnOnce() -> Result<LiveServoSummary, CartesianError> + Send> =
+            match plan.settings.actuator.clone() {
+                ActuatorSettings::Sim(s) => {
+                    Box::new(move || continuous(&config, &rig, &plan, s.entity, max_ticks, &flag))
+                }
+                ActuatorSettings::Grbl(g) => {
+                    let mut grbl =
+                        Grbl::open(&g.port, g.link).map_err(|e| CartesianError::Actuator {
+                            actuator: plan.actuator_name(),
+                            reason: e.to_string(),
+                        })?;
+                    tracing::info!(
+                        port = %g.port,
+                        version = grbl.version().unwrap_or("?"),
+                        "servo: Grbl connected (look-and-move)"
+                    );
+                    Box::new(move || look_and_move(&config, &rig, &plan, &g, &mut grbl, &flag))
+                }
+            };
+        let thread = std::thread::Builder::new()
+            .name("servo".into())
+            .spawn(body)
+            .map_err(|e| CartesianError::Output {
+                path: "(servo thread)".into(),
+                reason: e.to_string(),
+            })?;
+        Ok(LiveServo {
+            stop,
+            thread: Some(thread),
+        })
+    }
+
+    /// Whether the thread has ended (on its own: an error, which [`LiveServo::finish`]
+    /// returns).
+    pub fn ended(&self) -> bool {
+        self.thread.as_ref().is_none_or(JoinHandle::is_finished)
+    }
+
+    /// Stops the servo and returns its figures or its error.
+    pub fn finish(mut self) -> Result<LiveServoSummary, CartesianError> {
+        self.stop.store(true, Ordering::Relaxed);
+        let deadline = Instant::now() + Duration::from_secs(10);
+        while !self.ended() && Instant::now() < deadline {
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        match self.thread.take().map(JoinHandle::join) {
+            Some(Ok(r)) => r,
+            _ => Err(CartesianError::Output {
+                path: "(servo thread)".into(),
+                reason: "it panicked".into(),
+            }),
+        }
+    }
+}
+
+impl Drop for LiveServo {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn rig_file(servo: &str) -> Result<RigFile, String> {
+        let text = format!(
+            "name = \"r\"\ncalibration = \"c.toml\"\n\
+             [[rigid_bodies]]\nname = \"tool\"\nmarkers_m = [[0.0, 0.0, 0.0], [0.05, 0.0, 0.0], [0.0, 0.04, 0.0]]\n\
+             [[cameras]]\nname = \"a\"\n[cameras.source]\nkind = \"synthetic\"\n\
+             [servo]\n{servo}"
+        );
+        toml::from_str::<RigFile>(&text).map_err(|e| e.to_string())
+    }
+
+    const BASE: &str = "mode = \"closed\"\nregistration = \"reg.toml\"\ntool_body = \"tool\"\n\
+                        workspace_min_m = [0.0, 0.0, 0.0]\nworkspace_max_m = [0.3, 0.3, 0.2]\n";
+
+    fn check(servo: &str) -> Result<(), String> {
+        let f = rig_file(servo)?;
+        f.servo
+            .as_ref()
+            .ok_or("no servo")?
+            .validate(&f)
+            .map_err(|(field, value, reason)| format!("{field} = {value}: {reason}"))
+    }
+
+    #[test]
+    fn a_grbl_section_parses_with_its_defaults_and_checks() {
+        let ok = format!("{BASE}[servo.actuator]\nkind = \"grbl\"\nport = \"/dev/ttyUSB0\"\n");
+        check(&ok).unwrap();
+        let f = rig_file(&ok).unwrap();
+        let ActuatorSettings::Grbl(g) = &f.servo.as_ref().unwrap().actuator else {
+            panic!("not grbl");
+        };
+        assert_eq!(g.feed_mm_min, 600.0);
+        assert_eq!(g.link, GrblConfig::default());
+        let with_link = format!("{ok}[servo.actuator.link]\nbaud = 250000\n");
+        let f = rig_file(&with_link).unwrap();
+        let ActuatorSettings::Grbl(g) = &f.servo.as_ref().unwrap().actuator else {
+            panic!("not grbl");
+        };
+        assert_eq!(g.link.baud, 250_000);
+        assert_eq!(g.link.rx_buffer_bytes, 128);
+    }
+
+    #[test]
+    fn bad_sections_name_the_field() {
+        let grbl = "[servo.actuator]\nkind = \"grbl\"\nport = \"/dev/ttyUSB0\"\n";
+        let cases = [
+            (
+                BASE.replace("tool_body = \"tool\"\n", "") + grbl,
+                "servo.tool_body",
+            ),
+            (
+                BASE.replace("\"tool\"", "\"wand\"") + grbl,
+                "servo.tool_body = \"wand\"",
+            ),
+            (
+                BASE.replace("0.3, 0.3, 0.2", "0.3, -0.3, 0.2") + grbl,
+                "servo.workspace_max_m",
+            ),
+            (
+                format!("{BASE}hold_at_m = [1.0, 0.1, 0.1]\n{grbl}"),
+                "servo.hold_at_m",
+            ),
+            (
+                format!("{BASE}{grbl}gain = 1.5\n"),
+                "servo.actuator.gain = 1.5",
+            ),
+            (
+                format!("{BASE}{grbl}feed_mm_min = 5000.0\n"),
+                "servo.actuator.feed_mm_min",
+            ),
+            (
+                format!("{BASE}{grbl}samples = 0\n"),
+                "servo.actuator.samples",
+            ),
+            (
+                format!("{BASE}{grbl}max_step_mm = 500.0\n"),
+                "servo.actuator.max_step_mm",
+            ),
+            (
+                format!("{BASE}{grbl}[servo.actuator.link]\nbaud = 0\n"),
+                "servo.actuator.link",
+            ),
+            (
+                format!("{BASE}[servo.actuator]\nkind = \"sim\"\nentity = 1\n"),
+                "servo.actuator.entity",
+            ),
+            (
+                format!("{BASE}[servo.gains]\nkp = -1.0\n{grbl}"),
+                "servo.gains.kp",
+            ),
+        ];
+        for (text, needle) in cases {
+            let e = check(&text).unwrap_err();
+            assert!(e.contains(needle), "{needle:?} not in {e:?}");
+        }
+        // Unknown keys are refused by the parser, in the actuator as elsewhere.
+        for text in [
+            format!("{BASE}{grbl}speed = 3\n"),
+            format!("{BASE}colour = 1\n{grbl}"),
+            format!("{BASE}[servo.actuator]\nkind = \"mavlink\"\n"),
+        ] {
+            assert!(rig_file(&text).is_err(), "{text}");
+        }
+        // Open loop needs no tool.
+        check(
+            &(BASE
+                .replace("closed", "open")
+                .replace("tool_body = \"tool\"\n", "")
+                + grbl),
+        )
+        .unwrap();
+    }
+}

@@ -1,0 +1,247 @@
+//! `ocellus run` with a rig's `[servo]` section, as a user runs it:
+//!
+//! - the sim actuator: the demo's sim world (gantry, target, tool plate) with the servo
+//!   starting from a registration file that is off by 1° and 5 mm; the closed loop
+//!   measures the error away, the open loop keeps it (vision-measured `|target − tip|`,
+//!   no ground truth is read by the run);
+//! - the Grbl actuator: a static target and the fake Grbl on a pseudo-terminal
+//!   (`tests/python/fake_grbl.py`, an independent implementation of Grbl's protocol):
+//!   look-and-move in open loop ends with the fake's machine position on the target mapped
+//!   through the registration;
+//! - a malformed registration file stops the run before anything starts, naming the file
+//!   and the field.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
+mod common;
+
+use std::io::{BufRead, BufReader};
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::sync::mpsc;
+use std::time::Duration;
+
+use engine::servo::registration::RobotFromWorld;
+use engine::servo::registration_file::RegistrationFile;
+use nalgebra::{Rotation3, Vector3};
+
+fn run(rig: &Path, summary: &Path, prefix: &str, seconds: f64) -> (bool, String, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_ocellus"))
+        .arg("run")
+        .arg("--rig")
+        .arg(rig)
+        .arg("--summary")
+        .arg(summary)
+        .args(["--iox-prefix", prefix])
+        .args(["--seconds", &seconds.to_string()])
+        .stdin(Stdio::null())
+        .output()
+        .unwrap();
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+fn summary_of(path: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
+}
+
+fn leftovers(prefix: &str) -> Vec<String> {
+    std::fs::read_dir("/dev/shm")
+        .unwrap()
+        .filter_map(Result::ok)
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with(prefix))
+        .collect()
+}
+
+fn v3(v: Vector3<f64>) -> String {
+    format!("[{:?}, {:?}, {:?}]", v.x, v.y, v.z)
+}
+
+#[test]
+fn the_sim_gantry_closed_loop_removes_the_registration_error_and_open_loop_keeps_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let (rig, _) = engine::demo::run::write_sim_rig(dir.path(), 3, true).unwrap();
+    let layout = engine::demo::servo::layout();
+    let wrong = layout.nominal_mounting(1.0, 5.0);
+    RegistrationFile::of(&wrong, None, None)
+        .save(&dir.path().join("registration.toml"))
+        .unwrap();
+    let (lo, hi) = layout.workspace_robot_m();
+    let base = std::fs::read_to_string(&rig).unwrap();
+    let with_servo = |mode: &str, registration: &str| {
+        format!(
+            "{base}\n[servo]\nmode = \"{mode}\"\nregistration = \"{registration}\"\n\
+             tool_body = \"tool\"\ntip_in_body_m = {}\nworkspace_min_m = {}\nworkspace_max_m = {}\n\
+             [servo.actuator]\nkind = \"sim\"\nentity = {}\n",
+            v3(Vector3::from(layout.gantry.tip_in_plate_m)),
+            v3(lo),
+            v3(hi),
+            engine::demo::servo::GANTRY_ENTITY,
+        )
+    };
+    let summary = dir.path().join("summary.json");
+    let prefix = format!("ocellus_runservo_{}_", std::process::id());
+
+    // A broken registration file: refused at start-up, naming the file and the field.
+    std::fs::write(
+        dir.path().join("broken.toml"),
+        "format = \"ocellus-registration\"\nversion = 1\n\
+         rotation = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]\n\
+         translation_m = [0.0, nan, 0.0]\n",
+    )
+    .unwrap();
+    std::fs::write(&rig, with_servo("closed", "broken.toml")).unwrap();
+    let (ok, _, stderr) = run(&rig, &summary, &prefix, 5.0);
+    assert!(!ok);
+    assert!(
+        stderr.contains("broken.toml") && stderr.contains("translation_m[1] = NaN"),
+        "{stderr}"
+    );
+    assert!(!summary.exists());
+
+    let mut rms = Vec::new();
+    for mode in ["closed", "open"] {
+        std::fs::write(&rig, with_servo(mode, "registration.toml")).unwrap();
+        let (ok, stdout, stderr) = run(&rig, &summary, &prefix, 10.0);
+        assert!(ok, "{mode}: run failed:\n{stdout}\n{stderr}");
+        assert!(
+            stdout.contains(&format!("servo {mode} loop on sim gantry")),
+            "{stdout}"
+        );
+        let s = summary_of(&summary);
+        eprintln!("{mode}: {}", s["servo"]);
+        let servo = &s["servo"];
+        let c = &servo["continuous"];
+        // ~8 s of the loop at 50 Hz after acquisition.
+        assert!(c["commands_sent"].as_u64().unwrap() > 250, "{servo}");
+        assert!(
+            c["holds_sent"].as_u64().unwrap() < c["commands_sent"].as_u64().unwrap() / 5,
+            "{servo}"
+        );
+        assert!(
+            (c["loop_hz"].as_f64().unwrap() - 50.0).abs() < 2.0,
+            "{servo}"
+        );
+        assert!(
+            servo["vision_error_mm"]["samples"].as_u64().unwrap() > 200,
+            "{servo}"
+        );
+        rms.push(servo["vision_error_mm"]["rms_mm"].as_f64().unwrap());
+        assert_eq!(s["shm_leftovers"], 0, "{s}");
+        assert!(leftovers(&prefix).is_empty(), "{:?}", leftovers(&prefix));
+    }
+    // Closed loop: the tip on the target to vision's noise; open loop: the registration's
+    // ~5 mm stay.
+    assert!(rms[0] < 1.5, "closed loop {} mm", rms[0]);
+    assert!(rms[1] > 3.0, "open loop {} mm", rms[1]);
+}
+
+#[test]
+fn grbl_look_and_move_puts_the_machine_on_the_mapped_target() {
+    let Some(python) = common::python_peer(
+        "grbl_look_and_move_puts_the_machine_on_the_mapped_target",
+        &["pty", "tty"],
+    ) else {
+        return;
+    };
+    let mut fake = python.spawn("fake_grbl.py", &["--lifetime", "120"]);
+    let stdout = fake.stdout.take().unwrap();
+    let (tx_pty, rx_pty) = mpsc::channel();
+    let (tx, events) = mpsc::channel();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stdout).lines() {
+            let line = line.unwrap();
+            if let Some(p) = line.strip_prefix("PTY ") {
+                tx_pty.send(p.to_owned()).unwrap();
+            } else if tx
+                .send(serde_json::from_str::<serde_json::Value>(&line).unwrap())
+                .is_err()
+            {
+                break;
+            }
+        }
+    });
+    let pty: String = rx_pty.recv_timeout(Duration::from_secs(30)).unwrap();
+
+    let dir = tempfile::tempdir().unwrap();
+    let (rig, _) = engine::demo::run::write_rig(dir.path(), 3).unwrap();
+    // A static target in the middle of the volume.
+    let target_world = Vector3::new(0.05, -0.03, 0.9);
+    // The machine frame: turned 30° about z; the target is at (12, −8, 5) mm in it.
+    let goal_robot = Vector3::new(0.012, -0.008, 0.005);
+    let r = Rotation3::from_axis_angle(&Vector3::z_axis(), 30f64.to_radians());
+    let t = RobotFromWorld::new(r, goal_robot - r * target_world);
+    RegistrationFile::of(&t, Some(0.3), Some(8))
+        .save(&dir.path().join("registration.toml"))
+        .unwrap();
+    let text = std::fs::read_to_string(&rig).unwrap().replace(
+        "[scene]\nkind = \"mocap\"\n",
+        &format!(
+            "[scene]\nkind = \"static\"\nmarkers = [ {{ position_m = {}, radius_m = 0.007, \
+             colour = \"white\" }} ]\n",
+            v3(target_world)
+        ),
+    );
+    assert!(text.contains("kind = \"static\""));
+    std::fs::write(
+        &rig,
+        format!(
+            "{text}\n[servo]\nmode = \"open\"\nregistration = \"registration.toml\"\n\
+             workspace_min_m = [-0.05, -0.05, -0.05]\nworkspace_max_m = [0.05, 0.05, 0.05]\n\
+             [servo.actuator]\nkind = \"grbl\"\nport = \"{pty}\"\nfeed_mm_min = 1200.0\n"
+        ),
+    )
+    .unwrap();
+    let summary = dir.path().join("summary.json");
+    let prefix = format!("ocellus_rungrbl_{}_", std::process::id());
+    let (ok, stdout, stderr) = run(&rig, &summary, &prefix, 8.0);
+    drop(fake.stdin.take());
+    assert!(fake.wait().unwrap().success());
+    let events: Vec<serde_json::Value> = events.try_iter().collect();
+    assert!(ok, "run failed:\n{stdout}\n{stderr}");
+    let s = summary_of(&summary);
+    eprintln!("{}", s["servo"]);
+    let lam = &s["servo"]["look_and_move"];
+    assert!(lam["moves"].as_u64().unwrap() >= 1, "{lam}");
+    assert!(lam["converged_looks"].as_u64().unwrap() >= 1, "{lam}");
+    // Every line the fake received was a well-formed jog (after the reset), none lost.
+    let jogs: Vec<&str> = events.iter().filter_map(|e| e["line"].as_str()).collect();
+    assert!(!jogs.is_empty(), "{events:?}");
+    for j in &jogs {
+        assert!(j.starts_with("$J=G91 G21 ") && j.contains(" F1200"), "{j}");
+    }
+    assert!(events.iter().all(|e| e["overflow"].is_null()), "{events:?}");
+    // Where the fake's machine ended: on the target through the registration, to the
+    // triangulation's noise (averaged over 5 frames) and Grbl's 1 µm.
+    let end = events.iter().rev().find(|e| !e["mpos"].is_null()).unwrap();
+    let mpos: Vec<f64> = end["mpos"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    // The servo's own last look saw the machine within its tolerance (0.2 mm) of the
+    // mapped target; the target's triangulated position itself carries the rig's error
+    // (the demo rig's static points: a few tenths of a mm).
+    assert!(lam["last_error_mm"].as_f64().unwrap() < 0.2, "{lam}");
+    let err_mm = (Vector3::new(mpos[0], mpos[1], mpos[2]) * 1e-3 - goal_robot).norm() * 1e3;
+    assert!(
+        err_mm < 1.0,
+        "machine at {mpos:?} mm, goal {goal_robot}: {err_mm} mm"
+    );
+    let last: Vec<f64> = lam["last_position_mm"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    assert_eq!(
+        last, mpos,
+        "the servo's last status and the fake's position"
+    );
+    assert_eq!(s["shm_leftovers"], 0, "{s}");
+    assert!(leftovers(&prefix).is_empty(), "{:?}", leftovers(&prefix));
+}
