@@ -895,7 +895,19 @@ source = { kind = "synthetic" }
         let end = start + doc[start..].find("```").unwrap();
         let rig = rig_from(&doc[start..end]).unwrap();
         assert_eq!(rig.camera_names().count(), 3);
-        assert_eq!(rig.file().rigid_bodies.len(), 1);
+        assert_eq!(rig.file().rigid_bodies.len(), 2);
+        // The [servo] example spells out the defaults.
+        let servo = rig.file().servo.as_ref().unwrap();
+        assert_eq!(servo.gains, crate::servo::live::GainSettings::default());
+        assert!(servo.target_in_workspace);
+        assert_eq!(servo.max_age_frames, 3);
+        let crate::servo::live::ActuatorSettings::Grbl(g) = &servo.actuator else {
+            panic!("the example's actuator is grbl");
+        };
+        assert_eq!(g.link, control::grbl::GrblConfig::default());
+        let defaults: crate::servo::live::GrblActuatorSettings =
+            toml::from_str("port = \"/dev/ttyUSB0\"").unwrap();
+        assert_eq!(g, &defaults);
         assert_eq!(
             rig.file().detection.detector_config(),
             DetectorConfig::default()
