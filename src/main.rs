@@ -44,6 +44,11 @@ enum Command {
         /// file per camera, a new segment per capture-process restart; docs/RECORDING.md).
         #[arg(long, requires = "record")]
         record_frames: bool,
+        /// With a [servo] section: first run the guided registration on the robot (the
+        /// tip through 8 corners of a box in its workspace, seen by the cameras), write
+        /// the result to the section's `registration` file, then servo with it.
+        #[arg(long)]
+        register: bool,
     },
     /// The embedded default: synthetic four-camera rig, one capture process per camera,
     /// fusion and tracking, then rates, latency and accuracy against ground truth.
@@ -382,6 +387,7 @@ fn main() -> Result<()> {
             iox_prefix,
             record,
             record_frames,
+            register,
         } => {
             let exe = std::env::current_exe().context("cannot find the ocellus executable")?;
             engine::run::run(&engine::run::RunOptions {
@@ -391,6 +397,7 @@ fn main() -> Result<()> {
                 iox_prefix,
                 record,
                 record_frames,
+                register,
                 exe,
             })
             .context("ocellus run failed")?;

@@ -102,6 +102,21 @@ fn the_sim_gantry_closed_loop_removes_the_registration_error_and_open_loop_keeps
     );
     assert!(!summary.exists());
 
+    // A Grbl port that is not there: the run stops with the port in the message, and
+    // leaves nothing behind (the cameras and the sim world had started).
+    std::fs::write(
+        &rig,
+        with_servo("closed", "registration.toml").replace(
+            "kind = \"sim\"\nentity = 1\n",
+            "kind = \"grbl\"\nport = \"/nonexistent/ttyOCELLUS\"\n",
+        ),
+    )
+    .unwrap();
+    let (ok, _, stderr) = run(&rig, &summary, &prefix, 5.0);
+    assert!(!ok);
+    assert!(stderr.contains("/nonexistent/ttyOCELLUS"), "{stderr}");
+    assert!(leftovers(&prefix).is_empty(), "{:?}", leftovers(&prefix));
+
     let mut rms = Vec::new();
     for mode in ["closed", "open"] {
         std::fs::write(&rig, with_servo(mode, "registration.toml")).unwrap();
@@ -137,6 +152,49 @@ fn the_sim_gantry_closed_loop_removes_the_registration_error_and_open_loop_keeps
     // ~5 mm stay.
     assert!(rms[0] < 1.5, "closed loop {} mm", rms[0]);
     assert!(rms[1] > 3.0, "open loop {} mm", rms[1]);
+
+    // --register: the guided registration on the sim gantry writes a new file, and the
+    // servo runs on it.
+    std::fs::write(&rig, with_servo("open", "measured.toml")).unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_ocellus"))
+        .args([
+            "run",
+            "--register",
+            "--seconds",
+            "40",
+            "--iox-prefix",
+            &prefix,
+        ])
+        .arg("--rig")
+        .arg(&rig)
+        .arg("--summary")
+        .arg(&summary)
+        .stdin(Stdio::null())
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let s = summary_of(&summary);
+    eprintln!("register: {}", s["servo"]);
+    let fit = &s["servo"]["registered"];
+    assert_eq!(fit["points"], 8, "{fit}");
+    assert!(fit["rms_mm"].as_f64().unwrap() < 1.0, "{fit}");
+    let measured = RegistrationFile::load(&dir.path().join("measured.toml")).unwrap();
+    let truth = layout.true_robot_from_world();
+    let centre = truth.world_point(&layout.centre_robot_m());
+    let off_mm = measured.error_at_m(&truth, &centre) * 1e3;
+    let off_deg = measured.rotation_error_rad(&truth).to_degrees();
+    eprintln!("measured registration vs truth: {off_mm:.3} mm at the centre, {off_deg:.3} deg");
+    assert!(off_mm < 1.0 && off_deg < 0.2, "{off_mm} mm, {off_deg} deg");
+    // Open loop on the measured registration: the tip within ~1 mm of the target, where
+    // the 1°/5 mm file left 5 mm.
+    let open_measured = s["servo"]["vision_error_mm"]["rms_mm"].as_f64().unwrap();
+    assert!(open_measured < 2.0, "{open_measured} mm");
+    assert!(leftovers(&prefix).is_empty(), "{:?}", leftovers(&prefix));
 }
 
 #[test]
@@ -197,6 +255,23 @@ fn grbl_look_and_move_puts_the_machine_on_the_mapped_target() {
     .unwrap();
     let summary = dir.path().join("summary.json");
     let prefix = format!("ocellus_rungrbl_{}_", std::process::id());
+    // A run that ends while its jog still runs (30 mm/min: the 15 mm take 30 s) cancels
+    // the jog (0x85) before it closes the port.
+    let text = std::fs::read_to_string(&rig).unwrap();
+    std::fs::write(
+        &rig,
+        text.replace("feed_mm_min = 1200.0", "feed_mm_min = 30.0"),
+    )
+    .unwrap();
+    let (ok, stdout, stderr) = run(&rig, &summary, &prefix, 4.0);
+    assert!(ok, "run failed:\n{stdout}\n{stderr}");
+    let slow = summary_of(&summary);
+    assert_eq!(
+        slow["servo"]["look_and_move"]["moves"], 1,
+        "{}",
+        slow["servo"]
+    );
+    std::fs::write(&rig, text).unwrap();
     let (ok, stdout, stderr) = run(&rig, &summary, &prefix, 8.0);
     drop(fake.stdin.take());
     assert!(fake.wait().unwrap().success());
@@ -211,8 +286,16 @@ fn grbl_look_and_move_puts_the_machine_on_the_mapped_target() {
     let jogs: Vec<&str> = events.iter().filter_map(|e| e["line"].as_str()).collect();
     assert!(!jogs.is_empty(), "{events:?}");
     for j in &jogs {
-        assert!(j.starts_with("$J=G91 G21 ") && j.contains(" F1200"), "{j}");
+        assert!(
+            j.starts_with("$J=G91 G21 ")
+                && (j.trim_end().ends_with(" F1200") || j.trim_end().ends_with(" F30")),
+            "{j}"
+        );
     }
+    // The first run's cancel, the soft resets of both opens.
+    let rt: Vec<u64> = events.iter().filter_map(|e| e["rt"].as_u64()).collect();
+    assert!(rt.contains(&0x85), "no jog cancel: {rt:?}");
+    assert!(rt.iter().filter(|b| **b == 0x18).count() >= 2, "{rt:?}");
     assert!(events.iter().all(|e| e["overflow"].is_null()), "{events:?}");
     // Where the fake's machine ended: on the target through the registration, to the
     // triangulation's noise (averaged over 5 frames) and Grbl's 1 µm.
@@ -238,10 +321,13 @@ fn grbl_look_and_move_puts_the_machine_on_the_mapped_target() {
         .iter()
         .map(|v| v.as_f64().unwrap())
         .collect();
-    assert_eq!(
-        last, mpos,
-        "the servo's last status and the fake's position"
-    );
+    // (Grbl reports 3 decimals.)
+    for (a, b) in last.iter().zip(&mpos) {
+        assert!(
+            (a - b).abs() < 0.0011,
+            "last status {last:?} vs the fake's {mpos:?}"
+        );
+    }
     assert_eq!(s["shm_leftovers"], 0, "{s}");
     assert!(leftovers(&prefix).is_empty(), "{:?}", leftovers(&prefix));
 }

@@ -45,6 +45,9 @@ pub struct RunOptions {
     /// With `record`: also record every camera's raw frames into `DIR/frames`
     /// (docs/RECORDING.md, "Raw frames of a session").
     pub record_frames: bool,
+    /// Run the servo's guided registration first and write the `[servo] registration`
+    /// file (docs/SERVO.md), then servo with it.
+    pub register: bool,
     /// The `ocellus` executable to start capture processes from.
     pub exe: PathBuf,
 }
@@ -133,6 +136,10 @@ pub struct RunSummary {
     /// With a `[servo]` section: what the servo did and what vision measured of it.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub servo: Option<LiveServoSummary>,
+    /// Why the run failed (a capture process that could not be restarted, the sim world,
+    /// the servo); the run then exits with this error after writing the summary.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub error: Option<String>,
 }
 
 /// Runs the rig until `--seconds` or a termination signal; returns (and prints, and writes
@@ -156,9 +163,15 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
     // The registration file is read now: a bad one fails before anything starts.
     let plan = match &rig.file().servo {
         Some(s) => Some(
-            LivePlan::new(s, rig.file(), &opts.rig, rig.period_ns())
+            LivePlan::new(s, rig.file(), &opts.rig, rig.period_ns(), opts.register)
                 .map_err(|e| RunError::Servo(e.to_string()))?,
         ),
+        None if opts.register => {
+            return Err(RunError::Options(format!(
+                "--register registers the rig's robot: {} has no [servo] section",
+                opts.rig.display()
+            )));
+        }
         None => None,
     };
     let stage_cfg = StageConfig::for_rig(&rig, WARMUP_SETS);
@@ -178,6 +191,9 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
     let frames_dir = recorder
         .as_ref()
         .and_then(|r| r.frames_dir().map(Path::to_owned));
+    // On every way out, after the children (declared later, dropped first) are gone: the
+    // domain's node counter.
+    let _domain = DomainCleanup(prefix.clone());
     // The world first, so the cameras render it from their first frame on.
     let sim_err = |reason: String| RunError::Sim {
         rig: opts.rig.clone(),
@@ -257,23 +273,33 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
     drop(supervisor);
     // Finish the recording first: what was recorded is kept even if the stage failed.
     let recording = recorder.take().map(SessionRecorder::finish).transpose();
-    let report = result?;
+    // The children's and the stage's nodes are gone: drop the domain's node counter.
+    remove_idle_global_mgmt(&prefix);
+    let report = match result {
+        Ok(r) => r,
+        Err(e) => {
+            if let Some(Err(s)) = &servo {
+                tracing::error!(error = %s, "the servo failed too");
+            }
+            return Err(e.into());
+        }
+    };
     let recording = recording?;
     let frames = frames_dir
         .as_deref()
         .map(crate::recorder::frames::summarize)
         .transpose()?;
-    if let Some(e) = restart_error {
-        return Err(e.into());
-    }
-    if let Some(e) = sim_error {
-        return Err(sim_err(e));
-    }
-    let servo = servo
-        .transpose()
-        .map_err(|e| RunError::Servo(e.to_string()))?;
-    // The children's and the stage's nodes are gone: drop the domain's node counter.
-    remove_idle_global_mgmt(&prefix);
+    // A failure of a part ends the run with its error, after the summary is written (with
+    // the error in it): what the servo did until then is what one wants to look at.
+    let (servo, servo_error) = match servo {
+        Some(Ok(s)) => (Some(s), None),
+        Some(Err(e)) => (None, Some(RunError::Servo(e.to_string()))),
+        None => (None, None),
+    };
+    let failure = restart_error
+        .map(RunError::from)
+        .or(sim_error.map(sim_err))
+        .or(servo_error);
     let summary = RunSummary {
         rig: rig.name().to_owned(),
         cameras: names,
@@ -297,6 +323,7 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
         recording,
         frames,
         servo,
+        error: failure.as_ref().map(ToString::to_string),
     };
     print_table(&summary);
     if let Some(path) = &opts.summary {
@@ -307,7 +334,20 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
         let json = serde_json::to_string_pretty(&summary).map_err(|e| err(e.to_string()))?;
         std::fs::write(path, json + "\n").map_err(|e| err(e.to_string()))?;
     }
-    Ok(summary)
+    match failure {
+        Some(e) => Err(e),
+        None => Ok(summary),
+    }
+}
+
+/// Removes the run's iceoryx2 domain counter when dropped (every way out of [`run`]),
+/// once the children and the stage are gone.
+struct DomainCleanup(String);
+
+impl Drop for DomainCleanup {
+    fn drop(&mut self) {
+        remove_idle_global_mgmt(&self.0);
+    }
 }
 
 fn print_table(s: &RunSummary) {
@@ -355,6 +395,9 @@ fn print_table(s: &RunSummary) {
     }
     if let Some(v) = &s.servo {
         let _ = write_servo_line(&mut out, v);
+    }
+    if let Some(e) = &s.error {
+        let _ = writeln!(out, "  FAILED: {e}");
     }
     if s.shm_leftovers > 0 {
         let _ = writeln!(out, "  warning: {} files left in /dev/shm", s.shm_leftovers);

@@ -35,17 +35,22 @@ use crate::metrics::Percentiles;
 use crate::rig::RigFile;
 use crate::servo::SystemClock;
 use crate::servo::cartesian::controller::{ControllerConfig, Mode, SafetyReport};
-use crate::servo::cartesian::look_and_move::{LookAndMove, LookAndMoveConfig, LookAndMoveReport};
+use crate::servo::cartesian::look_and_move::{
+    JogMachine, LookAndMove, LookAndMoveConfig, LookAndMoveReport,
+};
 use crate::servo::cartesian::report::ErrorStats;
 use crate::servo::cartesian::servo_loop::{LoopHost, LoopSetup, ServoLoop};
 use crate::servo::cartesian::vision::{TargetRegion, ToolModel, VisionReader};
 use crate::servo::cartesian::{CartesianError, LOOP_RATE_HZ};
+use crate::servo::registration;
 use crate::servo::registration::RobotFromWorld;
 use crate::servo::registration_file::RegistrationFile;
+use crate::servo::rig_registration::{JogRegistrationRig, SimRegistrationRig, plan_for};
 use crate::servo::tracks::TracksClient;
 use crate::sim::link::SimLink;
 use crate::sim::service::WorldSubscriber;
 use crate::sim::settings::EntitySettings;
+use crate::sim::wire::SimWorldMessage;
 
 /// The continuous loop's vision error counts from this long after acquisition, s.
 pub const SETTLE_WINDOW_S: f64 = 2.0;
@@ -211,7 +216,10 @@ impl ServoSettings {
             return Err(bad("tip_in_body_m", self.tip_in_body_m, "must be finite"));
         }
         let (lo, hi) = (self.workspace_min_m, self.workspace_max_m);
-        if !(finite(&lo) && finite(&hi) && (0..3).all(|i| lo[i] < hi[i])) {
+        if !finite(&lo) {
+            return Err(bad("workspace_min_m", lo, "must be finite"));
+        }
+        if !(finite(&hi) && (0..3).all(|i| lo[i] < hi[i])) {
             return Err(bad(
                 "workspace_max_m",
                 hi,
@@ -231,22 +239,19 @@ impl ServoSettings {
             ));
         }
         let g = &self.gains;
-        for (name, v) in [
-            ("gains.kp", g.kp),
-            ("gains.ki_per_s", g.ki_per_s),
-            ("gains.correction_limit_m", g.correction_limit_m),
-            ("gains.integral_zone_m", g.integral_zone_m),
-        ] {
+        for (name, v) in [("gains.kp", g.kp), ("gains.ki_per_s", g.ki_per_s)] {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(bad(name, v, "must be finite and ≥ 0"));
             }
         }
-        if !(g.max_tip_speed_m_s.is_finite() && g.max_tip_speed_m_s > 0.0) {
-            return Err(bad(
-                "gains.max_tip_speed_m_s",
-                g.max_tip_speed_m_s,
-                "must be > 0",
-            ));
+        for (name, v) in [
+            ("gains.correction_limit_m", g.correction_limit_m),
+            ("gains.integral_zone_m", g.integral_zone_m),
+            ("gains.max_tip_speed_m_s", g.max_tip_speed_m_s),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(bad(name, v, "must be finite and > 0"));
+            }
         }
         match &self.tool_body {
             Some(name) if !rig.rigid_bodies.iter().any(|b| &b.name == name) => {
@@ -269,6 +274,14 @@ impl ServoSettings {
         }
         match &self.actuator {
             ActuatorSettings::Sim(s) => {
+                if !matches!(rig.scene, crate::rig::SceneSettings::Sim) {
+                    return Err(bad(
+                        "actuator.kind",
+                        "sim",
+                        "a sim gantry is only seen by the cameras of a sim scene: \
+                         set [scene] kind = \"sim\"",
+                    ));
+                }
                 let entity = rig
                     .sim
                     .as_ref()
@@ -357,22 +370,65 @@ pub struct LivePlan {
     pub tool: ToolModel,
     /// The trigger period, ns (the age bound is counted in it).
     pub period_ns: u64,
+    /// Run the guided registration first and write the registration file
+    /// (`ocellus run --register`); `transform` is then a placeholder until it is done.
+    pub register: bool,
+    /// Sim actuator: the gantry's tool offset (tip = axes + offset), m.
+    pub sim_tool_offset_m: Vector3<f64>,
+    /// The longest exposure of the rig's cameras, ns.
+    pub max_exposure_ns: u64,
+}
+
+/// A refused `--register`/registration file.
+#[derive(Debug, thiserror::Error)]
+pub enum PlanError {
+    /// The registration file.
+    #[error(transparent)]
+    File(#[from] crate::servo::registration_file::RegistrationFileError),
+    /// `--register` without a tool to see.
+    #[error("--register needs the tool: set [servo] tool_body (and tip_in_body_m) in {rig}")]
+    NoTool {
+        /// The rig file.
+        rig: PathBuf,
+    },
 }
 
 impl LivePlan {
-    /// Resolves `settings` of the rig file `rig` (at `rig_path`): reads the registration.
+    /// Resolves `settings` of the rig file `rig` (at `rig_path`): reads the registration
+    /// (unless `register`: the run is to measure and write it).
     pub fn new(
         settings: &ServoSettings,
         rig: &RigFile,
         rig_path: &Path,
         period_ns: u64,
-    ) -> Result<Self, crate::servo::registration_file::RegistrationFileError> {
+        register: bool,
+    ) -> Result<Self, PlanError> {
         let dir = match rig_path.parent() {
             Some(p) if !p.as_os_str().is_empty() => p,
             _ => Path::new("."),
         };
         let registration_path = dir.join(&settings.registration);
-        let transform = RegistrationFile::load(&registration_path)?;
+        if register && settings.tool_body.is_none() {
+            return Err(PlanError::NoTool {
+                rig: rig_path.to_owned(),
+            });
+        }
+        let transform = if register {
+            RobotFromWorld::new(nalgebra::Rotation3::identity(), Vector3::zeros())
+        } else {
+            RegistrationFile::load(&registration_path)?
+        };
+        let sim_tool_offset_m = match &settings.actuator {
+            ActuatorSettings::Sim(s) => match rig
+                .sim
+                .as_ref()
+                .and_then(|w| w.entities.get(s.entity as usize))
+            {
+                Some(EntitySettings::Gantry(g)) => Vector3::from(g.tool_offset_m),
+                _ => Vector3::zeros(),
+            },
+            ActuatorSettings::Grbl(_) => Vector3::zeros(),
+        };
         let tool = match settings
             .tool_body
             .as_ref()
@@ -400,6 +456,14 @@ impl LivePlan {
             transform,
             tool,
             period_ns,
+            register,
+            sim_tool_offset_m,
+            max_exposure_ns: rig
+                .cameras
+                .iter()
+                .map(|c| c.exposure_us.unwrap_or(rig.exposure.exposure_us))
+                .max()
+                .map_or(0, |us| u64::from(us) * 1000),
         })
     }
 
@@ -458,6 +522,19 @@ pub struct ContinuousReport {
     pub latency_exposure_to_command_us: Percentiles,
 }
 
+/// What `--register` measured.
+#[derive(Debug, Clone, Serialize)]
+pub struct RegistrationFit {
+    /// Points visited.
+    pub points: usize,
+    /// RMS residual of the fit, mm.
+    pub rms_mm: f64,
+    /// Seconds the routine took.
+    pub duration_s: f64,
+    /// The pairs (vision world, robot), with their residuals.
+    pub pairs: Vec<crate::servo::registration::RegistrationPair>,
+}
+
 /// The servo part of the run summary (`servo` in `--summary`).
 #[derive(Debug, Clone, Serialize)]
 pub struct LiveServoSummary {
@@ -465,8 +542,11 @@ pub struct LiveServoSummary {
     pub mode: Mode,
     /// The actuator, e.g. `grbl /dev/ttyUSB0`.
     pub actuator: String,
-    /// The registration file used.
+    /// The registration file used (and, with `--register`, written).
     pub registration: PathBuf,
+    /// With `--register`: the guided registration's fit.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub registered: Option<RegistrationFit>,
     /// Seconds the servo ran (after acquisition, for the continuous loop).
     pub seconds: f64,
     /// What vision measured of `|target − tip|` (closed loop; with the continuous loop
@@ -504,6 +584,9 @@ impl LoopHost for LiveHost<'_> {
     }
 }
 
+/// Longest wait for the servo thread to stop at the end of a run.
+pub const STOP_TIMEOUT: Duration = Duration::from_secs(10);
+
 /// The running servo thread of `ocellus run`.
 #[derive(Debug)]
 pub struct LiveServo {
@@ -535,6 +618,43 @@ fn continuous(
     };
     let mut link = SimLink::<Reference>::create(&node, rig, entity)?;
     let (lo, hi) = plan.workspace();
+    let registered_plan;
+    let (plan, registered) = if plan.register {
+        if !wait_for_tracks(&host.tracks, stop)? {
+            return Ok(summary(plan, None, 0.0, ErrorStats::default(), None, None));
+        }
+        let world = WorldSubscriber::create(&node, rig)?;
+        let mut buffer = Box::<SimWorldMessage>::default();
+        let mut runner = loop_runner()?;
+        let mut reader = VisionReader::new(plan.tool.clone());
+        let routine = plan_for(&lo, &hi, SIM_REACH_TIMEOUT_S);
+        let period_s = runner.period_s();
+        let mut r = SimRegistrationRig {
+            runner: &mut runner,
+            link: &mut link,
+            tracks: &host.tracks,
+            reader: &mut reader,
+            world: &world,
+            buffer: &mut buffer,
+            entity: entity as usize,
+            tool_offset_m: plan.sim_tool_offset_m,
+            encoder_tip: None,
+            stop,
+        };
+        match registration::run(&mut r, &routine, period_s) {
+            Ok(reg) => {
+                let (p, fit) = registered_with(plan, &reg)?;
+                registered_plan = p;
+                (&registered_plan, Some(fit))
+            }
+            Err(_) if stop.load(Ordering::Relaxed) => {
+                return Ok(summary(plan, None, 0.0, ErrorStats::default(), None, None));
+            }
+            Err(e) => return Err(e.into()),
+        }
+    } else {
+        (plan, None)
+    };
     let s = &plan.settings;
     let mut cfg = ControllerConfig::new(s.mode, lo, hi, plan.max_age_ns());
     cfg.kp = s.gains.kp;
@@ -563,7 +683,14 @@ fn continuous(
         match lp.acquire(&mut host, &mut link, 1.0) {
             Ok(()) => break,
             Err(CartesianError::Stopped) => {
-                return Ok(summary(plan, 0.0, ErrorStats::default(), None, None));
+                return Ok(summary(
+                    plan,
+                    registered,
+                    0.0,
+                    ErrorStats::default(),
+                    None,
+                    None,
+                ));
             }
             Err(CartesianError::NotAcquired { target, tool, .. }) => {
                 if !logged {
@@ -593,9 +720,10 @@ fn continuous(
             .filter(|s| s.t_s >= SETTLE_WINDOW_S)
             .map(|s| s.vision_error_m),
     );
-    let seconds = o.samples.last().map_or(0.0, |s| s.t_s);
+    let seconds = o.elapsed_s;
     Ok(summary(
         plan,
+        registered,
         seconds,
         errors,
         Some(ContinuousReport {
@@ -612,8 +740,73 @@ fn continuous(
     ))
 }
 
+/// Look-and-move: frames exposed this long after an Idle report are the first used (the
+/// status round trip and the mechanics settling; half the longest exposure is added), ns.
+pub const SETTLE_AFTER_IDLE_NS: u64 = 30_000_000;
+/// Look-and-move: the machine's status is checked this often while looking, ns.
+pub const WATCH_INTERVAL_NS: u64 = 500_000_000;
+
+/// Sim actuator: time to reach one registration corner, s.
+pub const SIM_REACH_TIMEOUT_S: f64 = 10.0;
+
+fn loop_runner() -> Result<LoopRunner<SystemClock>, CartesianError> {
+    Ok(LoopRunner::new(
+        SystemClock,
+        LoopConfig {
+            rate_hz: LOOP_RATE_HZ,
+        },
+    )?)
+}
+
+/// Waits until the first tracks message arrives; `false` if the run ended first.
+fn wait_for_tracks(tracks: &TracksClient, stop: &AtomicBool) -> Result<bool, CartesianError> {
+    while !stop.load(Ordering::Relaxed) {
+        if tracks.latest()?.is_some() {
+            return Ok(true);
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    Ok(false)
+}
+
+/// Writes the fitted registration to the plan's file and returns the plan using it.
+fn registered_with(
+    plan: &LivePlan,
+    reg: &crate::servo::registration::Registration,
+) -> Result<(LivePlan, RegistrationFit), CartesianError> {
+    RegistrationFile::of(
+        &reg.transform,
+        Some(reg.rms_m * 1e3),
+        Some(reg.pairs.len() as u32),
+    )
+    .save(&plan.registration_path)
+    .map_err(|e| CartesianError::Output {
+        path: plan.registration_path.clone(),
+        reason: e.to_string(),
+    })?;
+    tracing::info!(
+        points = reg.pairs.len(),
+        rms_mm = reg.rms_m * 1e3,
+        file = %plan.registration_path.display(),
+        "servo: registration measured and written"
+    );
+    let mut p = plan.clone();
+    p.transform = reg.transform;
+    p.register = false;
+    Ok((
+        p,
+        RegistrationFit {
+            points: reg.pairs.len(),
+            rms_mm: reg.rms_m * 1e3,
+            duration_s: reg.duration_s,
+            pairs: reg.pairs.clone(),
+        },
+    ))
+}
+
 fn summary(
     plan: &LivePlan,
+    registered: Option<RegistrationFit>,
     seconds: f64,
     vision_error_mm: ErrorStats,
     continuous: Option<ContinuousReport>,
@@ -623,6 +816,7 @@ fn summary(
         mode: plan.settings.mode,
         actuator: plan.actuator_name(),
         registration: plan.registration_path.clone(),
+        registered,
         seconds,
         vision_error_mm,
         continuous,
@@ -641,8 +835,54 @@ fn look_and_move(
     let node = capture::transport::create_node::<ipc::Service>(config)
         .map_err(|e| iox(rig, "create node", e))?;
     let tracks = TracksClient::create(&node, rig)?;
-    let mut reader = plan.reader();
     let (lo, hi) = plan.workspace();
+    let actuator_err = |e: &dyn std::fmt::Display| CartesianError::Actuator {
+        actuator: plan.actuator_name(),
+        reason: e.to_string(),
+    };
+    let registered_plan;
+    let (plan, registered) = if plan.register {
+        if !wait_for_tracks(&tracks, stop)? {
+            return Ok(summary(plan, None, 0.0, ErrorStats::default(), None, None));
+        }
+        let mut runner = loop_runner()?;
+        let mut reader = VisionReader::new(plan.tool.clone());
+        let vision = || -> Result<Option<(u64, Vector3<f64>)>, String> {
+            Ok(tracks.latest().map_err(|e| e.to_string())?.and_then(|m| {
+                let s = reader.read(&m);
+                s.tip.map(|p| (s.exposure_ns, p))
+            }))
+        };
+        let routine = plan_for(&lo, &hi, g.move_timeout_s);
+        let period_s = runner.period_s();
+        let mut r = JogRegistrationRig::new(
+            &mut runner,
+            grbl,
+            vision,
+            g.feed_mm_min / 60_000.0,
+            g.max_step_mm * 1e-3,
+            g.link.status_interval_ms * 1_000_000,
+            stop,
+        );
+        let result = registration::run(&mut r, &routine, period_s);
+        if r.moving() {
+            let _ = grbl.stop();
+        }
+        match result {
+            Ok(reg) => {
+                let (p, fit) = registered_with(plan, &reg)?;
+                registered_plan = p;
+                (&registered_plan, Some(fit))
+            }
+            Err(_) if stop.load(Ordering::Relaxed) => {
+                return Ok(summary(plan, None, 0.0, ErrorStats::default(), None, None));
+            }
+            Err(e) => return Err(actuator_err(&e)),
+        }
+    } else {
+        (plan, None)
+    };
+    let mut reader = plan.reader();
     let mut lam = LookAndMove::new(LookAndMoveConfig {
         mode: plan.settings.mode,
         transform: plan.transform,
@@ -656,22 +896,19 @@ fn look_and_move(
         max_age_ns: plan.max_age_ns(),
         status_interval_ns: g.link.status_interval_ms * 1_000_000,
         move_timeout_ns: (g.move_timeout_s * 1e9) as u64,
+        settle_ns: SETTLE_AFTER_IDLE_NS + plan.max_exposure_ns / 2,
+        // One sample per servo tick at most (the newest tracks), so a look spans
+        // `samples` ticks or camera frames, whichever is slower, plus one.
+        max_look_ns: plan.max_age_ns()
+            + (u64::from(g.samples) + 1) * plan.period_ns.max((1e9 / LOOP_RATE_HZ) as u64),
+        watch_interval_ns: WATCH_INTERVAL_NS,
     })
     .map_err(|e| CartesianError::Output {
         path: "(look-and-move histograms)".into(),
         reason: e.to_string(),
     })?;
-    let mut runner = LoopRunner::new(
-        SystemClock,
-        LoopConfig {
-            rate_hz: LOOP_RATE_HZ,
-        },
-    )?;
+    let mut runner = loop_runner()?;
     let started = Instant::now();
-    let actuator_err = |e: &dyn std::fmt::Display| CartesianError::Actuator {
-        actuator: plan.actuator_name(),
-        reason: e.to_string(),
-    };
     let mut result = Ok(());
     while !stop.load(Ordering::Relaxed) {
         let t = runner.wait_next();
@@ -687,13 +924,22 @@ fn look_and_move(
             break;
         }
     }
-    // Whatever ended the loop: a jog still running is cancelled (Grbl decelerates).
-    let stopped = lam.stop(grbl);
+    // Whatever ended the loop: a jog still running is cancelled (Grbl decelerates and
+    // drops the queue); then the final position is asked for.
+    let was_moving = lam.moving();
+    let stopped = lam.stop(grbl).and_then(|()| {
+        if was_moving {
+            grbl.wait_idle(Duration::from_secs(5))?;
+        }
+        Ok(())
+    });
+    let _ = lam.refresh(grbl);
     result?;
     stopped.map_err(|e| actuator_err(&e))?;
     let errors = ErrorStats::of(lam.converged_errors_m().iter().copied());
     Ok(summary(
         plan,
+        registered,
         started.elapsed().as_secs_f64(),
         errors,
         None,
@@ -757,9 +1003,18 @@ impl LiveServo {
     /// Stops the servo and returns its figures or its error.
     pub fn finish(mut self) -> Result<LiveServoSummary, CartesianError> {
         self.stop.store(true, Ordering::Relaxed);
-        let deadline = Instant::now() + Duration::from_secs(10);
+        let deadline = Instant::now() + STOP_TIMEOUT;
         while !self.ended() && Instant::now() < deadline {
             std::thread::sleep(Duration::from_millis(5));
+        }
+        if !self.ended() {
+            // Blocked on the robot's link (a serial port that stopped answering): the
+            // run ends without it; the process exit closes the port.
+            self.thread = None;
+            return Err(CartesianError::Output {
+                path: "(servo thread)".into(),
+                reason: format!("did not stop within {} s", STOP_TIMEOUT.as_secs()),
+            });
         }
         match self.thread.take().map(JoinHandle::join) {
             Some(Ok(r)) => r,
@@ -775,7 +1030,9 @@ impl Drop for LiveServo {
     fn drop(&mut self) {
         self.stop.store(true, Ordering::Relaxed);
         if let Some(t) = self.thread.take() {
-            let _ = t.join();
+            if t.is_finished() {
+                let _ = t.join();
+            }
         }
     }
 }
@@ -867,7 +1124,18 @@ mod tests {
             ),
             (
                 format!("{BASE}[servo.actuator]\nkind = \"sim\"\nentity = 1\n"),
-                "servo.actuator.entity",
+                "servo.actuator.kind = \"sim\": a sim gantry is only seen",
+            ),
+            (
+                format!("{BASE}[servo.gains]\ncorrection_limit_m = 0.0\n{grbl}"),
+                "servo.gains.correction_limit_m = 0.0",
+            ),
+            (
+                BASE.replace(
+                    "workspace_min_m = [0.0, 0.0, 0.0]",
+                    "workspace_min_m = [0.0, nan, 0.0]",
+                ) + grbl,
+                "servo.workspace_min_m",
             ),
             (
                 format!("{BASE}[servo.gains]\nkp = -1.0\n{grbl}"),

@@ -7,6 +7,7 @@ pub mod plot;
 pub mod quadrotor;
 pub mod registration;
 pub mod registration_file;
+pub mod rig_registration;
 pub mod session;
 pub mod tracks;
 

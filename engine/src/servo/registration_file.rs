@@ -6,7 +6,7 @@
 //! # p_robot = rotation · p_world + translation_m
 //! format = "ocellus-registration"
 //! version = 1
-//! rotation = [[0.94, 0.34, 0.0], [-0.34, 0.94, 0.0], [0.0, 0.0, 1.0]]   # world → robot, rows
+//! rotation = [[0.8, 0.6, 0.0], [-0.6, 0.8, 0.0], [0.0, 0.0, 1.0]]   # world → robot, rows
 //! translation_m = [0.31, -0.12, -0.75]
 //! rms_mm = 0.31          # optional: the fit's residual
 //! points = 8             # optional: pairs it was fitted from
@@ -101,7 +101,9 @@ impl RegistrationFile {
         }
     }
 
-    /// Writes it (with a comment saying what it is).
+    /// Writes it (with a comment saying what it is), atomically: into `<path>.tmp`, then
+    /// renamed over `path`, so a reader never sees half a file and a failed write leaves
+    /// the previous registration in place.
     pub fn save(&self, path: &Path) -> Result<(), RegistrationFileError> {
         let io = |reason: String| RegistrationFileError::Io {
             path: path.to_owned(),
@@ -112,7 +114,14 @@ impl RegistrationFile {
             "# Ocellus camera-to-robot registration (docs/SERVO.md):\n\
              # p_robot = rotation · p_world + translation_m (metres; rotation row by row)\n{body}"
         );
-        std::fs::write(path, text).map_err(|e| io(e.to_string()))
+        let mut tmp = path.as_os_str().to_owned();
+        tmp.push(".tmp");
+        let tmp = PathBuf::from(tmp);
+        std::fs::write(&tmp, text).map_err(|e| io(e.to_string()))?;
+        std::fs::rename(&tmp, path).map_err(|e| {
+            let _ = std::fs::remove_file(&tmp);
+            io(e.to_string())
+        })
     }
 
     /// Reads and checks `path` (see the module docs).

@@ -130,6 +130,13 @@ pub struct LookAndMoveConfig {
     pub status_interval_ns: u64,
     /// Longest move (jog → Idle), ns.
     pub move_timeout_ns: u64,
+    /// Frames exposed before this long after the Idle report are refused, ns: the status
+    /// round trip, the mechanics settling, and half the longest exposure.
+    pub settle_ns: u64,
+    /// The oldest frame of a look may be at most this old when the step is computed, ns.
+    pub max_look_ns: u64,
+    /// While looking, the status is checked every this many ns (and right before a jog).
+    pub watch_interval_ns: u64,
 }
 
 /// Why look-and-move stopped.
@@ -167,6 +174,11 @@ pub struct LookAndMoveReport {
     pub workspace_limited: u64,
     /// Moves the step limit shortened.
     pub step_limited: u64,
+    /// Looks started again because their first frame grew too old.
+    pub looks_restarted: u64,
+    /// Times the machine moved, or was busy, without a jog of ours (a pendant, a reset, a
+    /// feed hold): the servo waited for Idle again.
+    pub external_moves: u64,
     /// Jog → Idle, ms.
     pub move_time_ms: Percentiles,
     /// Newest exposure of a look → its jog sent, µs.
@@ -184,13 +196,17 @@ enum Phase {
     Start,
     /// A jog is out since `sent_ns`; last status query at `queried_ns`.
     Moving { sent_ns: u64, queried_ns: u64 },
-    /// Standing still since `idle_ns`: averaging measurements exposed after it.
+    /// Standing still: averaging measurements exposed from `valid_from_ns` on, taken
+    /// with the machine at `at_m`; its status last checked at `watched_ns`.
     Looking {
-        idle_ns: u64,
+        valid_from_ns: u64,
+        watched_ns: u64,
         n: u32,
         target: Vector3<f64>,
         tip: Vector3<f64>,
+        oldest_ns: u64,
         newest_ns: u64,
+        at_m: Option<Vector3<f64>>,
     },
 }
 
@@ -228,6 +244,8 @@ impl LookAndMove {
                 refused_missing: 0,
                 workspace_limited: 0,
                 step_limited: 0,
+                looks_restarted: 0,
+                external_moves: 0,
                 move_time_ms: Percentiles::default(),
                 exposure_to_command_us: Percentiles::default(),
                 last_error_mm: f64::NAN,
@@ -303,7 +321,15 @@ impl LookAndMove {
                     }
                 }
             }
-            Phase::Looking { .. } => {
+            Phase::Looking { watched_ns, .. } => {
+                // While looking, the machine is watched too: an alarm ends the run (the
+                // status errs), a move nobody here commanded (a jog from a pendant, a
+                // reset) restarts from waiting for Idle.
+                if now_ns.saturating_sub(watched_ns) >= self.cfg.watch_interval_ns
+                    && !self.still(now_ns, machine)?
+                {
+                    return Ok(());
+                }
                 if let Some(v) = vision {
                     self.look(now_ns, v, machine)?;
                 }
@@ -312,14 +338,49 @@ impl LookAndMove {
         Ok(())
     }
 
+    /// A look that may use frames exposed from `settle_ns` after the Idle seen at
+    /// `idle_ns` (a tick's start, before the status round trip) on.
     fn looking(&self, idle_ns: u64) -> Phase {
         Phase::Looking {
-            idle_ns,
+            valid_from_ns: idle_ns.saturating_add(self.cfg.settle_ns),
+            watched_ns: idle_ns,
             n: 0,
             target: Vector3::zeros(),
             tip: Vector3::zeros(),
+            oldest_ns: 0,
             newest_ns: 0,
+            at_m: self.position_m,
         }
+    }
+
+    /// Asks whether the machine still stands where the look started; if not, the phase
+    /// goes back to waiting for Idle (`false`).
+    fn still<M: JogMachine>(
+        &mut self,
+        now_ns: u64,
+        machine: &mut M,
+    ) -> Result<bool, LookAndMoveError<M::Error>> {
+        let Phase::Looking { at_m, .. } = self.phase else {
+            return Ok(false);
+        };
+        let st = self.query(machine)?;
+        let moved = at_m.is_none_or(|a| (st.position_m - a).norm() > self.cfg.tolerance_m / 2.0);
+        if st.idle && !moved {
+            if let Phase::Looking { watched_ns, .. } = &mut self.phase {
+                *watched_ns = now_ns;
+            }
+            return Ok(true);
+        }
+        self.report.external_moves += 1;
+        tracing::warn!(
+            idle = st.idle,
+            "servo: the machine moved or is busy without a jog of ours; waiting for Idle"
+        );
+        self.phase = Phase::Moving {
+            sent_ns: now_ns,
+            queried_ns: now_ns,
+        };
+        Ok(false)
     }
 
     fn query<M: JogMachine>(
@@ -339,11 +400,14 @@ impl LookAndMove {
         machine: &mut M,
     ) -> Result<(), LookAndMoveError<M::Error>> {
         let Phase::Looking {
-            idle_ns,
+            valid_from_ns,
+            watched_ns,
             mut n,
             mut target,
             mut tip,
+            mut oldest_ns,
             newest_ns,
+            at_m,
         } = self.phase
         else {
             return Ok(());
@@ -360,7 +424,7 @@ impl LookAndMove {
             self.report.refused_missing += 1;
             return Ok(());
         };
-        if v.exposure_ns <= idle_ns {
+        if v.exposure_ns < valid_from_ns {
             self.report.refused_moving += 1;
             return Ok(());
         }
@@ -372,23 +436,46 @@ impl LookAndMove {
             self.report.refused_non_finite += 1;
             return Ok(());
         }
+        // A look is made of frames close together: when the first of them has grown too
+        // old (the target seen only now and then), it starts again from this frame.
+        if n > 0 && now_ns.saturating_sub(oldest_ns) > self.cfg.max_look_ns {
+            self.report.looks_restarted += 1;
+            n = 0;
+            target = Vector3::zeros();
+            tip = Vector3::zeros();
+        }
+        if n == 0 {
+            oldest_ns = v.exposure_ns;
+        }
         n += 1;
         target += t;
         tip += q;
         let newest_ns = newest_ns.max(v.exposure_ns);
         if n < self.cfg.samples {
             self.phase = Phase::Looking {
-                idle_ns,
+                valid_from_ns,
+                watched_ns,
                 n,
                 target,
                 tip,
+                oldest_ns,
                 newest_ns,
+                at_m,
             };
             return Ok(());
         }
         // Looked: start the next look afresh whatever happens now.
-        self.phase = self.looking(idle_ns);
-        let Some(position) = self.position_m else {
+        self.phase = Phase::Looking {
+            valid_from_ns,
+            watched_ns,
+            n: 0,
+            target: Vector3::zeros(),
+            tip: Vector3::zeros(),
+            oldest_ns: 0,
+            newest_ns: 0,
+            at_m,
+        };
+        let Some(position) = at_m else {
             return Ok(());
         };
         let target = target / f64::from(n);
@@ -414,13 +501,11 @@ impl LookAndMove {
             &self.cfg.workspace_max_m,
             |g, lo, hi| g.clamp(lo, hi),
         );
-        if clamped != goal {
-            self.report.workspace_limited += 1;
-        }
+        let limited = clamped != goal;
         let mut step = clamped - position;
-        if step.norm() > self.cfg.max_step_m {
+        let shortened = step.norm() > self.cfg.max_step_m;
+        if shortened {
             step *= self.cfg.max_step_m / step.norm();
-            self.report.step_limited += 1;
         }
         if step.norm() <= self.cfg.tolerance_m {
             self.report.converged_looks += 1;
@@ -429,6 +514,13 @@ impl LookAndMove {
             }
             return Ok(());
         }
+        // The step is from where the machine stood during the look: check it still
+        // stands there, idle, right before moving.
+        if !self.still(now_ns, machine)? {
+            return Ok(());
+        }
+        self.report.workspace_limited += u64::from(limited);
+        self.report.step_limited += u64::from(shortened);
         machine
             .jog(&step, self.cfg.feed_m_s)
             .map_err(LookAndMoveError::Machine)?;
@@ -449,6 +541,14 @@ impl LookAndMove {
         if self.moving() {
             machine.stop()?;
         }
+        Ok(())
+    }
+
+    /// Asks the machine for its status once more (the final position of a run).
+    pub fn refresh<M: JogMachine>(&mut self, machine: &mut M) -> Result<(), M::Error> {
+        let st = machine.status()?;
+        self.report.status_queries += 1;
+        self.position_m = Some(st.position_m);
         Ok(())
     }
 
@@ -535,17 +635,22 @@ mod tests {
             max_age_ns: 30_000_000,
             status_interval_ns: 50_000_000,
             move_timeout_ns: 30_000_000_000,
+            settle_ns: 20_000_000,
+            max_look_ns: 130_000_000,
+            watch_interval_ns: 500_000_000,
         }
     }
 
-    /// Runs `seconds` at 50 Hz with a 100 Hz camera seeing the target and the true tip
-    /// with `noise_m` (deterministic pseudo-noise); returns the machine.
-    fn run(
+    /// Runs `seconds` at 50 Hz with a camera seeing the target and the true tip with
+    /// `noise_m` (deterministic pseudo-noise), 8 ms latency; `bump` moves the machine by
+    /// hand at that time (s, robot-frame displacement). Returns the machine and the report.
+    fn run_with(
         cfg: LookAndMoveConfig,
         target_world: Vector3<f64>,
         noise_m: f64,
         seconds: f64,
-    ) -> FakeMachine {
+        bump: Option<(f64, Vector3<f64>)>,
+    ) -> (FakeMachine, LookAndMoveReport) {
         let t = truth();
         let mut m = FakeMachine {
             position: Vector3::new(0.25, 0.25, 0.25),
@@ -557,9 +662,17 @@ mod tests {
         let mut lam = LookAndMove::new(cfg).unwrap();
         let mut k = 0u64;
         let jitter = |i: u64| noise_m * ((i as f64 * 12.9898).sin() * 43758.545).fract();
+        let mut bumped = false;
         for tick in 0..(seconds * 50.0) as u64 {
             let now = 1_000_000_000 + tick * 20_000_000;
             m.now_ns = now;
+            if let Some((at_s, d)) = bump {
+                if !bumped && tick as f64 * 0.02 >= at_s {
+                    m.goal += d;
+                    m.position = m.goal;
+                    bumped = true;
+                }
+            }
             // The camera exposed 8 ms ago; the tip is seen where the machine is at that
             // instant (at rest: its position; moving: somewhere on the way).
             let exposure = now - 8_000_000;
@@ -578,7 +691,16 @@ mod tests {
             };
             lam.tick(now, Some(&v), &mut m).unwrap();
         }
-        m
+        (m, lam.report())
+    }
+
+    fn run(
+        cfg: LookAndMoveConfig,
+        target_world: Vector3<f64>,
+        noise_m: f64,
+        seconds: f64,
+    ) -> FakeMachine {
+        run_with(cfg, target_world, noise_m, seconds, None).0
     }
 
     #[test]
@@ -606,7 +728,11 @@ mod tests {
         let goal = Vector3::new(0.31, 0.22, 0.18);
         let target = t.world_point(&goal);
         let open = run(config(Mode::Open, wrong), target, 0.0001, 30.0);
-        let closed = run(config(Mode::Closed, wrong), target, 0.0001, 30.0);
+        let (closed, report) = run_with(config(Mode::Closed, wrong), target, 0.0001, 30.0, None);
+        // The frame right after each Idle report (exposed within the settle time) was
+        // refused, never used.
+        assert!(report.refused_moving >= report.moves, "{report:?}");
+        assert!(report.converged_looks > 10, "{report:?}");
         let open_err = (open.goal - goal).norm();
         let closed_err = (closed.goal - goal).norm();
         assert!(
@@ -614,6 +740,22 @@ mod tests {
             "open loop keeps the registration error: {open_err}"
         );
         assert!(closed_err < 0.0005, "closed loop: {closed_err}");
+    }
+
+    #[test]
+    fn a_machine_moved_by_hand_is_noticed_and_brought_back() {
+        let goal = Vector3::new(0.31, 0.22, 0.18);
+        let target = truth().world_point(&goal);
+        let (m, report) = run_with(
+            config(Mode::Open, truth()),
+            target,
+            0.0,
+            20.0,
+            Some((10.0, Vector3::new(0.004, 0.0, 0.0))),
+        );
+        assert!(report.external_moves >= 1, "{report:?}");
+        assert!((m.goal - goal).norm() < 0.0003, "{}", m.goal);
+        assert!(report.moves >= 2, "{report:?}");
     }
 
     #[test]

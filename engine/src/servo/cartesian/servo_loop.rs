@@ -77,6 +77,8 @@ pub struct LoopOutcome {
     pub jitter_max_us: f64,
     /// Ticks run.
     pub ticks: u64,
+    /// Seconds from the first tick to the last.
+    pub elapsed_s: f64,
     /// Ticks skipped by overruns.
     pub skipped: u64,
     /// Mid-exposure of the measurement → command sent, µs.
@@ -192,7 +194,9 @@ impl ServoLoop {
             host.poll(t.now_ns, None)?;
             link.send(&self.setup.hold_at)?;
             self.read_vision(host)?;
-            if self.estimator.estimate().is_some() && self.tip.is_some() {
+            // Open loop never uses the tip: the target alone starts it.
+            let tip = self.tip.is_some() || self.setup.config.mode == super::controller::Mode::Open;
+            if self.estimator.estimate().is_some() && tip {
                 self.runner = runner()?;
                 return Ok(());
             }
@@ -308,11 +312,13 @@ impl ServoLoop {
             .unwrap_or_default();
         LoopOutcome {
             safety: self.controller.safety(),
+            // From the runner's count: the sample buffer stops growing when it is full.
             loop_hz: if elapsed_s > 0.0 {
-                (self.samples.len().saturating_sub(1)) as f64 / elapsed_s
+                stats.ticks().saturating_sub(1) as f64 / elapsed_s
             } else {
                 0.0
             },
+            elapsed_s,
             jitter_p99_us: stats.lateness_quantile_ns(0.99) as f64 * 1e-3,
             jitter_max_us: stats.max_lateness_ns() as f64 * 1e-3,
             ticks: stats.ticks(),
