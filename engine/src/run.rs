@@ -240,7 +240,11 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
             }
         },
         |status| {
-            let line = status.to_string();
+            let mut line = status.to_string();
+            if let Some(s) = &servo {
+                line.push_str("  ");
+                line.push_str(&s.status_line());
+            }
             if tty {
                 eprint!("\r{line}\x1b[K");
             } else {

@@ -20,7 +20,7 @@
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU8, AtomicU64, Ordering};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
@@ -45,7 +45,9 @@ use crate::servo::cartesian::{CartesianError, LOOP_RATE_HZ};
 use crate::servo::registration;
 use crate::servo::registration::RobotFromWorld;
 use crate::servo::registration_file::RegistrationFile;
-use crate::servo::rig_registration::{JogRegistrationRig, SimRegistrationRig, plan_for};
+use crate::servo::rig_registration::{
+    BOX_FRACTION, JogRegistrationRig, SimRegistrationRig, plan_for,
+};
 use crate::servo::tracks::TracksClient;
 use crate::sim::link::SimLink;
 use crate::sim::service::WorldSubscriber;
@@ -328,16 +330,18 @@ impl ServoSettings {
                 if !(1..=100).contains(&s.samples) {
                     return Err(bad("actuator.samples", s.samples, "must be 1..=100"));
                 }
+                // Below the driver's limit with a margin: a step scaled to the limit can
+                // round above it.
                 if !(s.max_step_mm.is_finite()
                     && s.max_step_mm > s.tolerance_mm
-                    && s.max_step_mm <= s.link.max_jog_mm)
+                    && s.max_step_mm <= 0.99 * s.link.max_jog_mm)
                 {
                     return Err(bad(
                         "actuator.max_step_mm",
                         s.max_step_mm,
                         &format!(
-                            "must be above tolerance_mm and at most link.max_jog_mm = {}",
-                            s.link.max_jog_mm
+                            "must be above tolerance_mm and at most 0.99 × link.max_jog_mm = {}",
+                            0.99 * s.link.max_jog_mm
                         ),
                     ));
                 }
@@ -584,13 +588,89 @@ impl LoopHost for LiveHost<'_> {
     }
 }
 
-/// Longest wait for the servo thread to stop at the end of a run.
+/// What the servo is doing, shared with the run's status line (atomics: the servo thread
+/// writes once per tick without allocating or locking).
+#[derive(Debug)]
+pub struct ServoStatus {
+    phase: AtomicU8,
+    commands: AtomicU64,
+    holds: AtomicU64,
+    error_um: AtomicU64,
+}
+
+const PHASE_STARTING: u8 = 0;
+const PHASE_REGISTERING: u8 = 1;
+const PHASE_ACQUIRING: u8 = 2;
+const PHASE_RUNNING: u8 = 3;
+
+impl Default for ServoStatus {
+    fn default() -> Self {
+        ServoStatus {
+            phase: AtomicU8::new(PHASE_STARTING),
+            commands: AtomicU64::new(0),
+            holds: AtomicU64::new(0),
+            error_um: AtomicU64::new(u64::MAX),
+        }
+    }
+}
+
+impl ServoStatus {
+    fn set_phase(&self, phase: u8) {
+        self.phase.store(phase, Ordering::Relaxed);
+    }
+
+    /// `commands` sent (jogs, for look-and-move), `holds` (converged looks), and the
+    /// newest vision error, m (NaN: none).
+    fn update(&self, (commands, holds, error_m): (u64, u64, f64)) {
+        self.commands.store(commands, Ordering::Relaxed);
+        self.holds.store(holds, Ordering::Relaxed);
+        let um = if error_m.is_finite() {
+            (error_m * 1e6).round().clamp(0.0, 1e12) as u64
+        } else {
+            u64::MAX
+        };
+        self.error_um.store(um, Ordering::Relaxed);
+    }
+
+    /// The status line's part, e.g. `servo closed: 412 cmd, 0 hold, |e| 0.37 mm`.
+    pub fn line(&self, mode: Mode, look_and_move: bool) -> String {
+        let phase = match self.phase.load(Ordering::Relaxed) {
+            PHASE_STARTING => return format!("servo {}: waiting for tracks", mode.name()),
+            PHASE_REGISTERING => return format!("servo {}: registering", mode.name()),
+            PHASE_ACQUIRING => "waiting for target/tool, ",
+            _ => "",
+        };
+        let (c, h) = (
+            self.commands.load(Ordering::Relaxed),
+            self.holds.load(Ordering::Relaxed),
+        );
+        let e = match self.error_um.load(Ordering::Relaxed) {
+            u64::MAX => "-".to_owned(),
+            um => format!("{:.2} mm", um as f64 * 1e-3),
+        };
+        if look_and_move {
+            format!(
+                "servo {}: {phase}{c} moves, {h} converged, |e| {e}",
+                mode.name()
+            )
+        } else {
+            format!("servo {}: {phase}{c} cmd, {h} hold, |e| {e}", mode.name())
+        }
+    }
+}
+
+/// Longest wait for the servo thread to stop at the end of a run (a Grbl link's own
+/// timeouts are added).
 pub const STOP_TIMEOUT: Duration = Duration::from_secs(10);
 
 /// The running servo thread of `ocellus run`.
 #[derive(Debug)]
 pub struct LiveServo {
     stop: Arc<AtomicBool>,
+    status: Arc<ServoStatus>,
+    mode: Mode,
+    look_and_move: bool,
+    stop_timeout: Duration,
     thread: Option<JoinHandle<Result<LiveServoSummary, CartesianError>>>,
 }
 
@@ -609,6 +689,7 @@ fn continuous(
     entity: u32,
     max_ticks: usize,
     stop: &AtomicBool,
+    status: &ServoStatus,
 ) -> Result<LiveServoSummary, CartesianError> {
     let node = capture::transport::create_node::<ipc::Service>(config)
         .map_err(|e| iox(rig, "create node", e))?;
@@ -623,6 +704,7 @@ fn continuous(
         if !wait_for_tracks(&host.tracks, stop)? {
             return Ok(summary(plan, None, 0.0, ErrorStats::default(), None, None));
         }
+        status.set_phase(PHASE_REGISTERING);
         let world = WorldSubscriber::create(&node, rig)?;
         let mut buffer = Box::<SimWorldMessage>::default();
         let mut runner = loop_runner()?;
@@ -647,9 +729,7 @@ fn continuous(
                 registered_plan = p;
                 (&registered_plan, Some(fit))
             }
-            Err(_) if stop.load(Ordering::Relaxed) => {
-                return Ok(summary(plan, None, 0.0, ErrorStats::default(), None, None));
-            }
+            Err(_) if stop.load(Ordering::Relaxed) => return Err(incomplete(plan)),
             Err(e) => return Err(e.into()),
         }
     } else {
@@ -679,6 +759,7 @@ fn continuous(
     )?;
     let started = Instant::now();
     let mut logged = false;
+    status.set_phase(PHASE_ACQUIRING);
     loop {
         match lp.acquire(&mut host, &mut link, 1.0) {
             Ok(()) => break,
@@ -710,8 +791,10 @@ fn continuous(
         acquired_after_s,
         "servo: target and tool tracked, loop running"
     );
+    status.set_phase(PHASE_RUNNING);
     while !stop.load(Ordering::Relaxed) {
         lp.tick(&mut host, &mut link)?;
+        status.update(lp.progress());
     }
     let o = lp.finish();
     let errors = ErrorStats::of(
@@ -769,11 +852,66 @@ fn wait_for_tracks(tracks: &TracksClient, stop: &AtomicBool) -> Result<bool, Car
     Ok(false)
 }
 
-/// Writes the fitted registration to the plan's file and returns the plan using it.
+/// The run ended during `--register`: nothing was written.
+fn incomplete(plan: &LivePlan) -> CartesianError {
+    CartesianError::Output {
+        path: plan.registration_path.clone(),
+        reason: "the run ended before the registration finished; nothing was written \
+                 (give --register more --seconds, or none)"
+            .into(),
+    }
+}
+
+/// Largest RMS residual of a registration that is written, m: the tip seen by vision
+/// and the robot's own position disagree by more only when the tool is not the robot's
+/// (a wrong `tool_body`, a plate that slipped) or the cameras are off.
+pub const MAX_REGISTRATION_RMS_M: f64 = 0.002;
+/// Largest scale error of a similarity fit to the same pairs (both sides are metres: a
+/// scale off 1 means a wrong camera calibration or robot steps/mm).
+pub const MAX_REGISTRATION_SCALE_ERROR: f64 = 0.01;
+
+/// Writes the fitted registration to the plan's file and returns the plan using it;
+/// refuses a fit that is no registration (residual or scale off: nothing is written).
 fn registered_with(
     plan: &LivePlan,
     reg: &crate::servo::registration::Registration,
 ) -> Result<(LivePlan, RegistrationFit), CartesianError> {
+    let refuse = |reason: String| CartesianError::Output {
+        path: plan.registration_path.clone(),
+        reason,
+    };
+    if !(reg.rms_m <= MAX_REGISTRATION_RMS_M) {
+        return Err(refuse(format!(
+            "registration refused, nothing written: residual {:.2} mm RMS over {} points \
+             (> {:.1} mm): is [servo] tool_body the robot's tool, fixed to it, and the \
+             tip offset right?",
+            reg.rms_m * 1e3,
+            reg.pairs.len(),
+            MAX_REGISTRATION_RMS_M * 1e3
+        )));
+    }
+    let src: Vec<nalgebra::Point3<f64>> = reg
+        .pairs
+        .iter()
+        .map(|p| nalgebra::Point3::from(p.vision_world_m))
+        .collect();
+    let dst: Vec<nalgebra::Point3<f64>> = reg
+        .pairs
+        .iter()
+        .map(|p| nalgebra::Point3::from(p.encoder_robot_m))
+        .collect();
+    let scale = triangulate::registration::umeyama(&src, &dst, true)
+        .map(|f| f.scale)
+        .map_err(|e| refuse(format!("registration refused: {e}")))?;
+    if !((scale - 1.0).abs() <= MAX_REGISTRATION_SCALE_ERROR) {
+        return Err(refuse(format!(
+            "registration refused, nothing written: robot and cameras disagree on scale \
+             by {:+.2} % (> {:.0} %): check the calibration's units and the robot's \
+             steps per mm",
+            (scale - 1.0) * 100.0,
+            MAX_REGISTRATION_SCALE_ERROR * 100.0
+        )));
+    }
     RegistrationFile::of(
         &reg.transform,
         Some(reg.rms_m * 1e3),
@@ -831,6 +969,7 @@ fn look_and_move(
     g: &GrblActuatorSettings,
     grbl: &mut Grbl,
     stop: &AtomicBool,
+    status: &ServoStatus,
 ) -> Result<LiveServoSummary, CartesianError> {
     let node = capture::transport::create_node::<ipc::Service>(config)
         .map_err(|e| iox(rig, "create node", e))?;
@@ -845,6 +984,7 @@ fn look_and_move(
         if !wait_for_tracks(&tracks, stop)? {
             return Ok(summary(plan, None, 0.0, ErrorStats::default(), None, None));
         }
+        status.set_phase(PHASE_REGISTERING);
         let mut runner = loop_runner()?;
         let mut reader = VisionReader::new(plan.tool.clone());
         let vision = || -> Result<Option<(u64, Vector3<f64>)>, String> {
@@ -853,20 +993,26 @@ fn look_and_move(
                 s.tip.map(|p| (s.exposure_ns, p))
             }))
         };
-        let routine = plan_for(&lo, &hi, g.move_timeout_s);
+        // A corner takes several jogs: each may take `move_timeout_s`, the whole edge
+        // half as long again as its length at the feed.
+        let feed_m_s = g.feed_mm_min / 60_000.0;
+        let edge_m = (hi - lo).max() * BOX_FRACTION;
+        let reach_s = g.move_timeout_s + 1.5 * edge_m / feed_m_s;
+        let routine = plan_for(&lo, &hi, reach_s);
         let period_s = runner.period_s();
         let mut r = JogRegistrationRig::new(
             &mut runner,
             grbl,
             vision,
-            g.feed_mm_min / 60_000.0,
+            feed_m_s,
             g.max_step_mm * 1e-3,
+            routine.settle_tolerance_m / 2.0,
             g.link.status_interval_ms * 1_000_000,
             stop,
         );
         let result = registration::run(&mut r, &routine, period_s);
-        if r.moving() {
-            let _ = grbl.stop();
+        if r.moving() && grbl.stop().is_ok() {
+            let _ = grbl.wait_idle(Duration::from_secs(5));
         }
         match result {
             Ok(reg) => {
@@ -874,9 +1020,7 @@ fn look_and_move(
                 registered_plan = p;
                 (&registered_plan, Some(fit))
             }
-            Err(_) if stop.load(Ordering::Relaxed) => {
-                return Ok(summary(plan, None, 0.0, ErrorStats::default(), None, None));
-            }
+            Err(_) if stop.load(Ordering::Relaxed) => return Err(incomplete(plan)),
             Err(e) => return Err(actuator_err(&e)),
         }
     } else {
@@ -910,6 +1054,7 @@ fn look_and_move(
     let mut runner = loop_runner()?;
     let started = Instant::now();
     let mut result = Ok(());
+    status.set_phase(PHASE_RUNNING);
     while !stop.load(Ordering::Relaxed) {
         let t = runner.wait_next();
         let sample = match tracks.latest() {
@@ -923,7 +1068,12 @@ fn look_and_move(
             result = Err(actuator_err(&e));
             break;
         }
+        status.update(lam.progress());
     }
+    // The iceoryx2 ports go first: if the robot's link hangs in what follows, the run
+    // still ends with nothing of this thread left in /dev/shm.
+    drop(tracks);
+    drop(node);
     // Whatever ended the loop: a jog still running is cancelled (Grbl decelerates and
     // drops the queue); then the final position is asked for.
     let was_moving = lam.moving();
@@ -959,14 +1109,25 @@ impl LiveServo {
     ) -> Result<Self, CartesianError> {
         let stop = Arc::new(AtomicBool::new(false));
         let flag = stop.clone();
+        let status = Arc::new(ServoStatus::default());
+        let shared = status.clone();
+        let mode = plan.settings.mode;
+        let look_and_move_kind = matches!(plan.settings.actuator, ActuatorSettings::Grbl(_));
+        // Grbl's end of a run: a jog cancel, up to 5 s for Idle, a few answers.
+        let stop_timeout = match &plan.settings.actuator {
+            ActuatorSettings::Grbl(g) => {
+                STOP_TIMEOUT + Duration::from_millis(5_000 + 4 * g.link.response_timeout_ms)
+            }
+            ActuatorSettings::Sim(_) => STOP_TIMEOUT,
+        };
         let max_ticks = max_seconds
             .map_or(MAX_TICKS_KEPT, |s| (s * LOOP_RATE_HZ).ceil() as usize + 1)
             .min(MAX_TICKS_KEPT);
         let body: Box<dyn FnOnce() -> Result<LiveServoSummary, CartesianError> + Send> =
             match plan.settings.actuator.clone() {
-                ActuatorSettings::Sim(s) => {
-                    Box::new(move || continuous(&config, &rig, &plan, s.entity, max_ticks, &flag))
-                }
+                ActuatorSettings::Sim(s) => Box::new(move || {
+                    continuous(&config, &rig, &plan, s.entity, max_ticks, &flag, &shared)
+                }),
                 ActuatorSettings::Grbl(g) => {
                     let mut grbl =
                         Grbl::open(&g.port, g.link).map_err(|e| CartesianError::Actuator {
@@ -978,7 +1139,9 @@ impl LiveServo {
                         version = grbl.version().unwrap_or("?"),
                         "servo: Grbl connected (look-and-move)"
                     );
-                    Box::new(move || look_and_move(&config, &rig, &plan, &g, &mut grbl, &flag))
+                    Box::new(move || {
+                        look_and_move(&config, &rig, &plan, &g, &mut grbl, &flag, &shared)
+                    })
                 }
             };
         let thread = std::thread::Builder::new()
@@ -990,8 +1153,17 @@ impl LiveServo {
             })?;
         Ok(LiveServo {
             stop,
+            status,
+            mode,
+            look_and_move: look_and_move_kind,
+            stop_timeout,
             thread: Some(thread),
         })
+    }
+
+    /// The live status line's part for the servo.
+    pub fn status_line(&self) -> String {
+        self.status.line(self.mode, self.look_and_move)
     }
 
     /// Whether the thread has ended (on its own: an error, which [`LiveServo::finish`]
@@ -1003,7 +1175,7 @@ impl LiveServo {
     /// Stops the servo and returns its figures or its error.
     pub fn finish(mut self) -> Result<LiveServoSummary, CartesianError> {
         self.stop.store(true, Ordering::Relaxed);
-        let deadline = Instant::now() + STOP_TIMEOUT;
+        let deadline = Instant::now() + self.stop_timeout;
         while !self.ended() && Instant::now() < deadline {
             std::thread::sleep(Duration::from_millis(5));
         }
@@ -1013,7 +1185,7 @@ impl LiveServo {
             self.thread = None;
             return Err(CartesianError::Output {
                 path: "(servo thread)".into(),
-                reason: format!("did not stop within {} s", STOP_TIMEOUT.as_secs()),
+                reason: format!("did not stop within {} s", self.stop_timeout.as_secs()),
             });
         }
         match self.thread.take().map(JoinHandle::join) {
@@ -1080,6 +1252,93 @@ mod tests {
         };
         assert_eq!(g.link.baud, 250_000);
         assert_eq!(g.link.rx_buffer_bytes, 128);
+    }
+
+    fn plan_in(dir: &Path) -> LivePlan {
+        let f = rig_file(&format!(
+            "{BASE}[servo.actuator]\nkind = \"grbl\"\nport = \"/dev/ttyUSB0\"\n"
+        ))
+        .unwrap();
+        LivePlan {
+            settings: f.servo.unwrap(),
+            registration_path: dir.join("reg.toml"),
+            transform: RobotFromWorld::new(nalgebra::Rotation3::identity(), Vector3::zeros()),
+            tool: ToolModel {
+                body_id: 1,
+                tip_in_plate_m: Vector3::zeros(),
+                markers_m: Vec::new(),
+            },
+            period_ns: 10_000_000,
+            register: true,
+            sim_tool_offset_m: Vector3::zeros(),
+            max_exposure_ns: 1_000_000,
+        }
+    }
+
+    /// A registration from the 8 corners of a ±`half` m box, the vision side scaled by
+    /// `scale` and shifted by `noise` on one corner.
+    fn registration_of(half: f64, scale: f64, noise: f64) -> registration::Registration {
+        let truth = RobotFromWorld::new(
+            nalgebra::Rotation3::from_axis_angle(&Vector3::z_axis(), 0.3),
+            Vector3::new(0.1, 0.2, -0.5),
+        );
+        let mut vision = Vec::new();
+        let mut robot = Vec::new();
+        for i in 0..8 {
+            let r = Vector3::new(
+                if i & 1 == 0 { -half } else { half },
+                if i & 2 == 0 { -half } else { half },
+                if i & 4 == 0 { -half } else { half },
+            ) + Vector3::new(0.15, 0.15, -0.05);
+            let mut w = truth.world_point(&r) * scale;
+            if i == 3 {
+                w.x += noise;
+            }
+            vision.push(w);
+            robot.push(r);
+        }
+        let (transform, rms_m, residuals) = registration::fit(&vision, &robot).unwrap();
+        registration::Registration {
+            transform,
+            rms_m,
+            pairs: vision
+                .iter()
+                .zip(&robot)
+                .zip(&residuals)
+                .map(|((v, e), r)| registration::RegistrationPair {
+                    vision_world_m: (*v).into(),
+                    encoder_robot_m: (*e).into(),
+                    residual_mm: r * 1e3,
+                    vision_spread_mm: 0.0,
+                })
+                .collect(),
+            centroid_world_m: Vector3::zeros(),
+            duration_s: 1.0,
+        }
+    }
+
+    #[test]
+    fn a_good_registration_is_written_and_a_bad_one_is_refused_and_not() {
+        let dir = tempfile::tempdir().unwrap();
+        let plan = plan_in(dir.path());
+        let path = dir.path().join("reg.toml");
+        // Noise of a tool that is not the robot's: 30 mm on one corner.
+        let e = registered_with(&plan, &registration_of(0.06, 1.0, 0.03)).unwrap_err();
+        assert!(e.to_string().contains("residual"), "{e}");
+        assert!(!path.exists());
+        // Vision 3 % larger than the robot (a calibration in the wrong units would be
+        // far more): the rigid residual is small, the scale is not.
+        let reg = registration_of(0.01, 1.03, 0.0);
+        assert!(reg.rms_m < MAX_REGISTRATION_RMS_M, "{}", reg.rms_m);
+        let e = registered_with(&plan, &reg).unwrap_err();
+        assert!(e.to_string().contains("scale"), "{e}");
+        assert!(!path.exists());
+        // A good one is written, and read back the same.
+        let good = registration_of(0.06, 1.0, 0.0002);
+        let (p, fit) = registered_with(&plan, &good).unwrap();
+        assert!(!p.register && fit.points == 8);
+        let back = RegistrationFile::load(&path).unwrap();
+        assert!(back.rotation_error_rad(&good.transform) < 1e-9);
     }
 
     #[test]

@@ -396,13 +396,18 @@ pub fn run(
             let t = rig.tick(&reference)?;
             started_ns.get_or_insert(t.now_ns);
             last_ns = t.now_ns;
-            if let Some(e) = t.encoder_tip_robot {
-                distance = (e - p).norm();
-                within = if distance <= plan.settle_tolerance_m {
-                    within + 1
-                } else {
-                    0
-                };
+            // No position this tick (a rig that reports none while the robot moves)
+            // restarts the count: only consecutive reports at the point settle it.
+            match t.encoder_tip_robot {
+                Some(e) => {
+                    distance = (e - p).norm();
+                    within = if distance <= plan.settle_tolerance_m {
+                        within + 1
+                    } else {
+                        0
+                    };
+                }
+                None => within = 0,
             }
             if within >= plan.settle_ticks {
                 settled_ns = Some(t.now_ns);
@@ -429,10 +434,13 @@ pub fn run(
             }
             let t = rig.tick(&reference)?;
             last_ns = t.now_ns;
-            if let Some(e) = t.encoder_tip_robot {
-                enc_sum += e;
-                enc_n += 1;
-            }
+            let Some(e) = t.encoder_tip_robot else {
+                // The robot reports no position (it moves): neither its position nor the
+                // frames of this tick are averaged.
+                continue;
+            };
+            enc_sum += e;
+            enc_n += 1;
             if let Some((stamp, v)) = t.vision_tip_world {
                 if stamp >= settled_ns && stamp > last_stamp && v.iter().all(|x| x.is_finite()) {
                     last_stamp = stamp;

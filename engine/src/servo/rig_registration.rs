@@ -111,6 +111,7 @@ pub struct JogRegistrationRig<'a, C: Clock, M: JogMachine, V> {
     vision: V,
     feed_m_s: f64,
     max_step_m: f64,
+    tolerance_m: f64,
     status_interval_ns: u64,
     stop: &'a AtomicBool,
     position: Option<Vector3<f64>>,
@@ -119,21 +120,21 @@ pub struct JogRegistrationRig<'a, C: Clock, M: JogMachine, V> {
     jogs: u64,
 }
 
-/// Jogs shorter than this are not sent (Grbl's resolution), m.
-const RESOLUTION_M: f64 = 1e-6;
-
 impl<'a, C: Clock, M: JogMachine, V> JogRegistrationRig<'a, C, M, V>
 where
     V: FnMut() -> Result<Option<(u64, Vector3<f64>)>, String>,
 {
-    /// The rig: jogs at `feed_m_s`, at most `max_step_m` each, status every
-    /// `status_interval_ns`.
+    /// The rig: jogs at `feed_m_s`, at most `max_step_m` each, none once within
+    /// `tolerance_m` of the point (a stepper stops a step short or long: without it, the
+    /// rig would jog a few µm at every status), status every `status_interval_ns`.
+    #[allow(clippy::too_many_arguments)]
     pub fn new(
         runner: &'a mut LoopRunner<C>,
         machine: &'a mut M,
         vision: V,
         feed_m_s: f64,
         max_step_m: f64,
+        tolerance_m: f64,
         status_interval_ns: u64,
         stop: &'a AtomicBool,
     ) -> Self {
@@ -143,6 +144,7 @@ where
             vision,
             feed_m_s,
             max_step_m,
+            tolerance_m,
             status_interval_ns,
             stop,
             position: None,
@@ -183,7 +185,7 @@ where
         // From standing still, towards the reference: one jog of at most `max_step`.
         if let (false, Some(p)) = (self.moving, self.position) {
             let mut step = reference.position_m - p;
-            if step.iter().all(|d| d.abs() < RESOLUTION_M / 2.0) {
+            if step.norm() <= self.tolerance_m {
                 step = Vector3::zeros();
             }
             if step.norm() > self.max_step_m {
@@ -258,6 +260,7 @@ mod tests {
             Ok(MachineStatus {
                 position_m: self.at(now),
                 idle: now >= self.end_ns,
+                at_ns: None,
             })
         }
         fn jog(&mut self, d: &Vector3<f64>, feed: f64) -> Result<(), Never> {
@@ -303,8 +306,16 @@ mod tests {
         let hi = Vector3::new(0.3, 0.3, 0.0);
         let plan = plan_for(&lo, &hi, 30.0);
         let mut m = MachineRef(&machine);
-        let mut rig =
-            JogRegistrationRig::new(&mut runner, &mut m, vision, 0.02, 0.02, 50_000_000, &stop);
+        let mut rig = JogRegistrationRig::new(
+            &mut runner,
+            &mut m,
+            vision,
+            0.02,
+            0.02,
+            5e-5,
+            50_000_000,
+            &stop,
+        );
         let reg = registration::run(&mut rig, &plan, 0.02).unwrap();
         // Jogs of at most 20 mm: the 120 mm edges take several.
         assert!(rig.jogs() > 8, "{} jogs", rig.jogs());

@@ -42,6 +42,8 @@ pub struct MachineStatus {
     pub position_m: Vector3<f64>,
     /// Standing still with nothing queued (Grbl: Idle, every line answered).
     pub idle: bool,
+    /// When the answer arrived, CLOCK_MONOTONIC ns (`None`: at the tick's time).
+    pub at_ns: Option<u64>,
 }
 
 /// A machine that moves by incremental jogs.
@@ -83,6 +85,7 @@ impl JogMachine for control::grbl::Grbl {
         Ok(MachineStatus {
             position_m: Vector3::from(mpos) * 1e-3,
             idle: answered && st.state == control::grbl::MachineState::Idle,
+            at_ns: Some(capture::clock::monotonic_ns()),
         })
     }
 
@@ -263,6 +266,16 @@ impl LookAndMove {
         &self.cfg
     }
 
+    /// Jogs sent, converged looks, and the last look's error, m (NaN before the first):
+    /// for a live status line.
+    pub fn progress(&self) -> (u64, u64, f64) {
+        (
+            self.report.moves,
+            self.report.converged_looks,
+            self.report.last_error_mm * 1e-3,
+        )
+    }
+
     /// Whether a jog is out (the machine may be moving).
     pub fn moving(&self) -> bool {
         matches!(self.phase, Phase::Moving { .. })
@@ -291,7 +304,7 @@ impl LookAndMove {
             Phase::Start => {
                 let st = self.query(machine)?;
                 self.phase = if st.idle {
-                    self.looking(now_ns)
+                    self.looking(st.at_ns.unwrap_or(now_ns).max(now_ns))
                 } else {
                     Phase::Moving {
                         sent_ns: now_ns,
@@ -308,7 +321,8 @@ impl LookAndMove {
                     if st.idle {
                         let ms = now_ns.saturating_sub(sent_ns) / 1_000_000;
                         let _ = self.move_ms.record(ms.max(1));
-                        self.phase = self.looking(now_ns);
+                        // The settle time counts from the answer, not from the question.
+                        self.phase = self.looking(st.at_ns.unwrap_or(now_ns).max(now_ns));
                     } else if now_ns.saturating_sub(sent_ns) > self.cfg.move_timeout_ns {
                         return Err(LookAndMoveError::MoveTimeout {
                             timeout_s: self.cfg.move_timeout_ns as f64 * 1e-9,
@@ -338,8 +352,8 @@ impl LookAndMove {
         Ok(())
     }
 
-    /// A look that may use frames exposed from `settle_ns` after the Idle seen at
-    /// `idle_ns` (a tick's start, before the status round trip) on.
+    /// A look that may use frames exposed from `settle_ns` after the Idle answer that
+    /// arrived at `idle_ns` on.
     fn looking(&self, idle_ns: u64) -> Phase {
         Phase::Looking {
             valid_from_ns: idle_ns.saturating_add(self.cfg.settle_ns),
@@ -600,6 +614,7 @@ mod tests {
             Ok(MachineStatus {
                 position_m: self.position,
                 idle,
+                at_ns: None,
             })
         }
         fn jog(&mut self, d: &Vector3<f64>, feed: f64) -> Result<(), Never> {

@@ -227,6 +227,16 @@ impl ServoLoop {
         Ok(vision_error)
     }
 
+    /// Commands and holds sent so far, and the newest tick's vision `|target − tip|`, m
+    /// (NaN when not measured): for a live status line.
+    pub fn progress(&self) -> (u64, u64, f64) {
+        (
+            self.commands,
+            self.holds,
+            self.samples.last().map_or(f64::NAN, |s| s.vision_error_m),
+        )
+    }
+
     /// Whether the sample buffer is full (a loop without a fixed length stops here).
     pub fn is_full(&self) -> bool {
         self.samples.len() >= self.setup.max_ticks
