@@ -11,53 +11,14 @@
 
 mod common;
 
-use std::io::{BufRead, BufReader};
-use std::process::Child;
-use std::sync::mpsc;
+use common::grbl::FakeGrbl as Fake;
+
 use std::time::Duration;
 
 use control::actuator::Actuator;
 use control::grbl::{Grbl, GrblConfig, GrblError, GrblJog, MachineState};
 use nalgebra::Vector3;
 use serde_json::Value;
-
-struct Fake {
-    child: Child,
-    pty: String,
-    events: mpsc::Receiver<Value>,
-}
-
-impl Fake {
-    fn start(test: &str, args: &[&str]) -> Option<Fake> {
-        let python = common::python_peer(test, &["pty", "tty"])?;
-        let mut child = python.spawn("fake_grbl.py", args);
-        let stdout = child.stdout.take().unwrap();
-        let (tx_pty, rx_pty) = mpsc::channel();
-        let (tx, events) = mpsc::channel();
-        std::thread::spawn(move || {
-            for line in BufReader::new(stdout).lines() {
-                let line = line.unwrap();
-                if let Some(p) = line.strip_prefix("PTY ") {
-                    tx_pty.send(p.to_owned()).unwrap();
-                } else if tx.send(serde_json::from_str(&line).unwrap()).is_err() {
-                    break;
-                }
-            }
-        });
-        let pty = rx_pty
-            .recv_timeout(Duration::from_secs(30))
-            .expect("fake Grbl did not print its pty");
-        Some(Fake { child, pty, events })
-    }
-
-    /// Ends the fake and returns everything it logged.
-    fn finish(mut self) -> Vec<Value> {
-        drop(self.child.stdin.take());
-        let status = self.child.wait().unwrap();
-        assert!(status.success(), "fake Grbl: {status}");
-        self.events.try_iter().collect()
-    }
-}
 
 fn lines(events: &[Value]) -> Vec<&str> {
     events.iter().filter_map(|e| e["line"].as_str()).collect()

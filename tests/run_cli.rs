@@ -39,15 +39,6 @@ fn finish(run: Child, summary: &Path) -> serde_json::Value {
     s
 }
 
-fn leftovers(prefix: &str) -> Vec<String> {
-    std::fs::read_dir("/dev/shm")
-        .unwrap()
-        .filter_map(Result::ok)
-        .map(|e| e.file_name().to_string_lossy().into_owned())
-        .filter(|n| n.starts_with(prefix))
-        .collect()
-}
-
 #[test]
 fn a_killed_capture_process_is_restarted_and_tracking_goes_on() {
     let dir = tempfile::tempdir().unwrap();
@@ -76,7 +67,11 @@ fn a_killed_capture_process_is_restarted_and_tracking_goes_on() {
         assert!(f.as_u64().unwrap() > 100, "camera {i}: {s}");
     }
     assert_eq!(s["shm_leftovers"], 0, "{s}");
-    assert!(leftovers(&prefix).is_empty(), "{:?}", leftovers(&prefix));
+    assert!(
+        common::shm_leftovers(&prefix).is_empty(),
+        "{:?}",
+        common::shm_leftovers(&prefix)
+    );
 }
 
 #[test]
@@ -93,7 +88,11 @@ fn sigint_ends_a_run_cleanly() {
     let s = finish(run, &summary);
     assert!(s["frame_sets"].as_u64().unwrap() > 0, "{s}");
     assert_eq!(s["shm_leftovers"], 0, "{s}");
-    assert!(leftovers(&prefix).is_empty(), "{:?}", leftovers(&prefix));
+    assert!(
+        common::shm_leftovers(&prefix).is_empty(),
+        "{:?}",
+        common::shm_leftovers(&prefix)
+    );
     for pid in pids {
         assert!(
             !Path::new(&format!("/proc/{pid}")).exists(),

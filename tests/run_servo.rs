@@ -14,11 +14,8 @@
 
 mod common;
 
-use std::io::{BufRead, BufReader};
 use std::path::Path;
 use std::process::{Command, Stdio};
-use std::sync::mpsc;
-use std::time::Duration;
 
 use engine::servo::registration::RobotFromWorld;
 use engine::servo::registration_file::RegistrationFile;
@@ -45,15 +42,6 @@ fn run(rig: &Path, summary: &Path, prefix: &str, seconds: f64) -> (bool, String,
 
 fn summary_of(path: &Path) -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
-}
-
-fn leftovers(prefix: &str) -> Vec<String> {
-    std::fs::read_dir("/dev/shm")
-        .unwrap()
-        .filter_map(Result::ok)
-        .map(|e| e.file_name().to_string_lossy().into_owned())
-        .filter(|n| n.starts_with(prefix))
-        .collect()
 }
 
 fn v3(v: Vector3<f64>) -> String {
@@ -115,7 +103,11 @@ fn the_sim_gantry_closed_loop_removes_the_registration_error_and_open_loop_keeps
     let (ok, _, stderr) = run(&rig, &summary, &prefix, 5.0);
     assert!(!ok);
     assert!(stderr.contains("/nonexistent/ttyOCELLUS"), "{stderr}");
-    assert!(leftovers(&prefix).is_empty(), "{:?}", leftovers(&prefix));
+    assert!(
+        common::shm_leftovers(&prefix).is_empty(),
+        "{:?}",
+        common::shm_leftovers(&prefix)
+    );
 
     let mut rms = Vec::new();
     for mode in ["closed", "open"] {
@@ -146,7 +138,11 @@ fn the_sim_gantry_closed_loop_removes_the_registration_error_and_open_loop_keeps
         );
         rms.push(servo["vision_error_mm"]["rms_mm"].as_f64().unwrap());
         assert_eq!(s["shm_leftovers"], 0, "{s}");
-        assert!(leftovers(&prefix).is_empty(), "{:?}", leftovers(&prefix));
+        assert!(
+            common::shm_leftovers(&prefix).is_empty(),
+            "{:?}",
+            common::shm_leftovers(&prefix)
+        );
     }
     // Closed loop: the tip on the target to vision's noise; open loop: the registration's
     // ~5 mm stay.
@@ -194,35 +190,22 @@ fn the_sim_gantry_closed_loop_removes_the_registration_error_and_open_loop_keeps
     // the 1°/5 mm file left 5 mm.
     let open_measured = s["servo"]["vision_error_mm"]["rms_mm"].as_f64().unwrap();
     assert!(open_measured < 2.0, "{open_measured} mm");
-    assert!(leftovers(&prefix).is_empty(), "{:?}", leftovers(&prefix));
+    assert!(
+        common::shm_leftovers(&prefix).is_empty(),
+        "{:?}",
+        common::shm_leftovers(&prefix)
+    );
 }
 
 #[test]
 fn grbl_look_and_move_puts_the_machine_on_the_mapped_target() {
-    let Some(python) = common::python_peer(
+    let Some(fake) = common::grbl::FakeGrbl::start(
         "grbl_look_and_move_puts_the_machine_on_the_mapped_target",
-        &["pty", "tty"],
+        &["--lifetime", "120"],
     ) else {
         return;
     };
-    let mut fake = python.spawn("fake_grbl.py", &["--lifetime", "120"]);
-    let stdout = fake.stdout.take().unwrap();
-    let (tx_pty, rx_pty) = mpsc::channel();
-    let (tx, events) = mpsc::channel();
-    std::thread::spawn(move || {
-        for line in BufReader::new(stdout).lines() {
-            let line = line.unwrap();
-            if let Some(p) = line.strip_prefix("PTY ") {
-                tx_pty.send(p.to_owned()).unwrap();
-            } else if tx
-                .send(serde_json::from_str::<serde_json::Value>(&line).unwrap())
-                .is_err()
-            {
-                break;
-            }
-        }
-    });
-    let pty: String = rx_pty.recv_timeout(Duration::from_secs(30)).unwrap();
+    let pty = fake.pty.clone();
 
     let dir = tempfile::tempdir().unwrap();
     let (rig, _) = engine::demo::run::write_rig(dir.path(), 3).unwrap();
@@ -273,9 +256,7 @@ fn grbl_look_and_move_puts_the_machine_on_the_mapped_target() {
     );
     std::fs::write(&rig, text).unwrap();
     let (ok, stdout, stderr) = run(&rig, &summary, &prefix, 8.0);
-    drop(fake.stdin.take());
-    assert!(fake.wait().unwrap().success());
-    let events: Vec<serde_json::Value> = events.try_iter().collect();
+    let events = fake.finish();
     assert!(ok, "run failed:\n{stdout}\n{stderr}");
     let s = summary_of(&summary);
     eprintln!("{}", s["servo"]);
@@ -329,5 +310,9 @@ fn grbl_look_and_move_puts_the_machine_on_the_mapped_target() {
         );
     }
     assert_eq!(s["shm_leftovers"], 0, "{s}");
-    assert!(leftovers(&prefix).is_empty(), "{:?}", leftovers(&prefix));
+    assert!(
+        common::shm_leftovers(&prefix).is_empty(),
+        "{:?}",
+        common::shm_leftovers(&prefix)
+    );
 }

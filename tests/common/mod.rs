@@ -12,6 +12,18 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 pub mod capture;
+pub mod grbl;
+
+/// This process's files in /dev/shm whose names start with `prefix` (an iceoryx2
+/// domain's).
+pub fn shm_leftovers(prefix: &str) -> Vec<String> {
+    std::fs::read_dir("/dev/shm")
+        .unwrap()
+        .filter_map(Result::ok)
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with(prefix))
+        .collect()
+}
 
 /// The child processes of process `pid`'s main thread (the capture processes a `run`
 /// started), waiting up to 20 s for `n` of them.

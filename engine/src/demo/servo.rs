@@ -29,7 +29,7 @@ use serde::Serialize;
 use crate::servo::cartesian::controller::{ControllerConfig, SafetyReport};
 use crate::servo::cartesian::experiment::GantryReport;
 use crate::servo::cartesian::report::{self, ErrorStats};
-use crate::servo::cartesian::servo_loop::{LoopHost, LoopOutcome, LoopSetup, ServoLoop};
+use crate::servo::cartesian::servo_loop::{LoopOutcome, LoopSetup, ServoLoop, ThreadHost};
 use crate::servo::cartesian::vision::VisionReader;
 use crate::servo::cartesian::{CartesianError, LOOP_RATE_HZ, Layout, MAX_AGE_FRAMES, Mode};
 use crate::servo::tracks::TracksClient;
@@ -171,31 +171,6 @@ impl DemoServoSummary {
     }
 }
 
-/// The servo thread's view of the demo: its own subscriptions; the stop flag ends the
-/// loop (between ticks) or the acquisition.
-struct DemoHost<'a> {
-    tracks: TracksClient,
-    world: WorldSubscriber<ipc::Service>,
-    stop: &'a AtomicBool,
-}
-
-impl LoopHost for DemoHost<'_> {
-    fn poll(&mut self, _now_ns: u64, loop_t_s: Option<f64>) -> Result<bool, CartesianError> {
-        if loop_t_s.is_none() && self.stop.load(Ordering::Relaxed) {
-            return Err(CartesianError::Stopped);
-        }
-        Ok(false)
-    }
-
-    fn tracks(&self) -> &TracksClient {
-        &self.tracks
-    }
-
-    fn world(&self) -> Option<&WorldSubscriber<ipc::Service>> {
-        Some(&self.world)
-    }
-}
-
 /// The running servo thread.
 #[derive(Debug)]
 pub struct DemoServo {
@@ -221,9 +196,9 @@ fn servo_thread(
     };
     let node = capture::transport::create_node::<ipc::Service>(config)
         .map_err(|e| io("create node")(&e))?;
-    let mut host = DemoHost {
+    let mut host = ThreadHost {
         tracks: TracksClient::create(&node, rig)?,
-        world: WorldSubscriber::create(&node, rig)?,
+        world: Some(WorldSubscriber::create(&node, rig)?),
         stop,
     };
     let mut link = SimLink::<Reference>::create(&node, rig, GANTRY_ENTITY)?;

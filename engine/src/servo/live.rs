@@ -39,7 +39,7 @@ use crate::servo::cartesian::look_and_move::{
     JogMachine, LookAndMove, LookAndMoveConfig, LookAndMoveReport,
 };
 use crate::servo::cartesian::report::ErrorStats;
-use crate::servo::cartesian::servo_loop::{LoopHost, LoopSetup, ServoLoop};
+use crate::servo::cartesian::servo_loop::{LoopSetup, ServoLoop, ThreadHost};
 use crate::servo::cartesian::vision::{TargetRegion, ToolModel, VisionReader};
 use crate::servo::cartesian::{CartesianError, LOOP_RATE_HZ};
 use crate::servo::registration;
@@ -566,28 +566,6 @@ pub struct LiveServoSummary {
     pub look_and_move: Option<LookAndMoveReport>,
 }
 
-struct LiveHost<'a> {
-    tracks: TracksClient,
-    stop: &'a AtomicBool,
-}
-
-impl LoopHost for LiveHost<'_> {
-    fn poll(&mut self, _now_ns: u64, loop_t_s: Option<f64>) -> Result<bool, CartesianError> {
-        if loop_t_s.is_none() && self.stop.load(Ordering::Relaxed) {
-            return Err(CartesianError::Stopped);
-        }
-        Ok(false)
-    }
-
-    fn tracks(&self) -> &TracksClient {
-        &self.tracks
-    }
-
-    fn world(&self) -> Option<&WorldSubscriber<ipc::Service>> {
-        None
-    }
-}
-
 /// What the servo is doing, shared with the run's status line (atomics: the servo thread
 /// writes once per tick without allocating or locking).
 #[derive(Debug)]
@@ -693,8 +671,10 @@ fn continuous(
 ) -> Result<LiveServoSummary, CartesianError> {
     let node = capture::transport::create_node::<ipc::Service>(config)
         .map_err(|e| iox(rig, "create node", e))?;
-    let mut host = LiveHost {
+    // No truth is read on a user's rig.
+    let mut host = ThreadHost {
         tracks: TracksClient::create(&node, rig)?,
+        world: None,
         stop,
     };
     let mut link = SimLink::<Reference>::create(&node, rig, entity)?;

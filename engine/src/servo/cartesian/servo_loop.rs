@@ -45,6 +45,35 @@ pub trait LoopHost {
     fn world(&self) -> Option<&WorldSubscriber<ipc::Service>>;
 }
 
+/// A servo thread's own subscriptions as the loop's host (the demo's and `ocellus run`'s):
+/// the stop flag ends the acquisition (the caller ends the loop between ticks); no
+/// housekeeping.
+pub struct ThreadHost<'a> {
+    /// The fusion stage's tracks.
+    pub tracks: TracksClient,
+    /// The sim world, where its truth may be read for the report (the demo).
+    pub world: Option<WorldSubscriber<ipc::Service>>,
+    /// Set when the thread is to stop.
+    pub stop: &'a std::sync::atomic::AtomicBool,
+}
+
+impl LoopHost for ThreadHost<'_> {
+    fn poll(&mut self, _now_ns: u64, loop_t_s: Option<f64>) -> Result<bool, CartesianError> {
+        if loop_t_s.is_none() && self.stop.load(std::sync::atomic::Ordering::Relaxed) {
+            return Err(CartesianError::Stopped);
+        }
+        Ok(false)
+    }
+
+    fn tracks(&self) -> &TracksClient {
+        &self.tracks
+    }
+
+    fn world(&self) -> Option<&WorldSubscriber<ipc::Service>> {
+        self.world.as_ref()
+    }
+}
+
 /// How the loop is set up.
 #[derive(Debug, Clone, Copy)]
 pub struct LoopSetup {
