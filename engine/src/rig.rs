@@ -887,6 +887,31 @@ source = { kind = "synthetic" }
     }
 
     #[test]
+    fn the_sim_gantry_example_loads_and_asks_for_its_registration() {
+        let path =
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples/rigs/sim_gantry/rig.toml");
+        let rig = Rig::load(&path).unwrap();
+        let servo = rig.file().servo.as_ref().unwrap();
+        assert_eq!(rig.camera_names().count(), 3);
+        // Without the file (it is measured, not shipped): the error says how to get it.
+        let dir = tempfile::tempdir().unwrap();
+        let copy = dir.path().join("rig.toml");
+        std::fs::copy(&path, &copy).unwrap();
+        let e = crate::servo::live::LivePlan::new(servo, rig.file(), &copy, rig.period_ns(), false)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("registration.toml") && e.contains("--register"),
+            "{e}"
+        );
+        let plan =
+            crate::servo::live::LivePlan::new(servo, rig.file(), &copy, rig.period_ns(), true)
+                .unwrap();
+        assert_eq!(plan.tool.body_id, 2);
+        assert_eq!(plan.registration_path, dir.path().join("registration.toml"));
+    }
+
+    #[test]
     fn the_complete_example_of_docs_rig_md_is_valid() {
         let doc =
             std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("../docs/RIG.md"))

@@ -389,6 +389,15 @@ pub enum PlanError {
     /// The registration file.
     #[error(transparent)]
     File(#[from] crate::servo::registration_file::RegistrationFileError),
+    /// No registration file yet.
+    #[error(
+        "{path}: no registration file yet; measure it with `ocellus run --register` \
+         (or write one, docs/SERVO.md)"
+    )]
+    Missing {
+        /// The file `[servo] registration` names.
+        path: PathBuf,
+    },
     /// `--register` without a tool to see.
     #[error("--register needs the tool: set [servo] tool_body (and tip_in_body_m) in {rig}")]
     NoTool {
@@ -419,6 +428,10 @@ impl LivePlan {
         }
         let transform = if register {
             RobotFromWorld::new(nalgebra::Rotation3::identity(), Vector3::zeros())
+        } else if !registration_path.exists() {
+            return Err(PlanError::Missing {
+                path: registration_path,
+            });
         } else {
             RegistrationFile::load(&registration_path)?
         };
