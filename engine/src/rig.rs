@@ -890,23 +890,26 @@ source = { kind = "synthetic" }
     fn the_sim_gantry_example_loads_and_asks_for_its_registration() {
         let path =
             Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples/rigs/sim_gantry/rig.toml");
-        let rig = Rig::load(&path).unwrap();
-        let servo = rig.file().servo.as_ref().unwrap();
-        assert_eq!(rig.camera_names().count(), 3);
+        assert_eq!(Rig::load(&path).unwrap().camera_names().count(), 3);
         // Without the file (it is measured, not shipped): the error says how to get it.
         let dir = tempfile::tempdir().unwrap();
         let copy = dir.path().join("rig.toml");
         std::fs::copy(&path, &copy).unwrap();
-        let e = crate::servo::live::LivePlan::new(servo, rig.file(), &copy, rig.period_ns(), false)
+        std::fs::copy(
+            path.with_file_name("calibration.toml"),
+            dir.path().join("calibration.toml"),
+        )
+        .unwrap();
+        let rig = Rig::load(&copy).unwrap();
+        let servo = rig.file().servo.as_ref().unwrap();
+        let e = crate::servo::live::LivePlan::new(servo, &rig, false)
             .unwrap_err()
             .to_string();
         assert!(
             e.contains("registration.toml") && e.contains("--register"),
             "{e}"
         );
-        let plan =
-            crate::servo::live::LivePlan::new(servo, rig.file(), &copy, rig.period_ns(), true)
-                .unwrap();
+        let plan = crate::servo::live::LivePlan::new(servo, &rig, true).unwrap();
         assert_eq!(plan.tool.body_id, 2);
         assert_eq!(plan.registration_path, dir.path().join("registration.toml"));
     }

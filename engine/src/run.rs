@@ -163,8 +163,7 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
     // The registration file is read now: a bad one fails before anything starts.
     let plan = match &rig.file().servo {
         Some(s) => Some(
-            LivePlan::new(s, rig.file(), &opts.rig, rig.period_ns(), opts.register)
-                .map_err(|e| RunError::Servo(e.to_string()))?,
+            LivePlan::new(s, &rig, opts.register).map_err(|e| RunError::Servo(e.to_string()))?,
         ),
         None if opts.register => {
             return Err(RunError::Options(format!(

@@ -601,6 +601,20 @@ impl Grbl {
         Ok(())
     }
 
+    /// The error for a machine in its Alarm state: the alarm's code if one was reported,
+    /// else the lock.
+    pub fn alarm_error(&self) -> GrblError {
+        match self.alarm {
+            Some(code) => GrblError::Alarm {
+                port: self.name.clone(),
+                code,
+            },
+            None => GrblError::Locked {
+                port: self.name.clone(),
+            },
+        }
+    }
+
     /// Jog cancel (0x85): Grbl decelerates to a stop and drops the queued jogs.
     pub fn cancel_jog(&mut self) -> Result<(), GrblError> {
         self.write_raw(&[JOG_CANCEL], "writing a jog cancel")?;
@@ -680,15 +694,7 @@ impl Grbl {
         loop {
             let st = self.query_status()?;
             if st.state == MachineState::Alarm {
-                return Err(match self.alarm {
-                    Some(code) => GrblError::Alarm {
-                        port: self.name.clone(),
-                        code,
-                    },
-                    None => GrblError::Locked {
-                        port: self.name.clone(),
-                    },
-                });
+                return Err(self.alarm_error());
             }
             if st.state == MachineState::Idle {
                 return Ok(st);

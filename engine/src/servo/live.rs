@@ -18,28 +18,26 @@
 //! vision measured: the `|target − tip|` error (closed loop), the commands, holds, limits,
 //! rates and the exposure → command latency.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU8, AtomicU64, Ordering};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use control::grbl::{Grbl, GrblConfig};
-use control::loop_runner::{LoopConfig, LoopRunner};
 use control::trajectory::Reference;
 use iceoryx2::prelude::ipc;
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
 use crate::metrics::Percentiles;
-use crate::rig::RigFile;
-use crate::servo::SystemClock;
+use crate::rig::{Rig, RigFile};
 use crate::servo::cartesian::controller::{ControllerConfig, Mode, SafetyReport};
 use crate::servo::cartesian::look_and_move::{
     JogMachine, LookAndMove, LookAndMoveConfig, LookAndMoveReport,
 };
 use crate::servo::cartesian::report::ErrorStats;
-use crate::servo::cartesian::servo_loop::{LoopSetup, ServoLoop, ThreadHost};
+use crate::servo::cartesian::servo_loop::{self, LoopSetup, ServoLoop, ThreadHost};
 use crate::servo::cartesian::vision::{TargetRegion, ToolModel, VisionReader};
 use crate::servo::cartesian::{CartesianError, LOOP_RATE_HZ};
 use crate::servo::registration;
@@ -407,23 +405,19 @@ pub enum PlanError {
 }
 
 impl LivePlan {
-    /// Resolves `settings` of the rig file `rig` (at `rig_path`): reads the registration
-    /// (unless `register`: the run is to measure and write it).
+    /// Resolves `settings` (the `[servo]` of `rig_file`) against its rig: reads the
+    /// registration (unless `register`: the run is to measure and write it).
     pub fn new(
         settings: &ServoSettings,
-        rig: &RigFile,
-        rig_path: &Path,
-        period_ns: u64,
+        rig_file: &Rig,
         register: bool,
     ) -> Result<Self, PlanError> {
-        let dir = match rig_path.parent() {
-            Some(p) if !p.as_os_str().is_empty() => p,
-            _ => Path::new("."),
-        };
-        let registration_path = dir.join(&settings.registration);
+        let registration_path = rig_file.resolve(&settings.registration);
+        let period_ns = rig_file.period_ns();
+        let rig = rig_file.file();
         if register && settings.tool_body.is_none() {
             return Err(PlanError::NoTool {
-                rig: rig_path.to_owned(),
+                rig: rig_file.path().to_owned(),
             });
         }
         let transform = if register {
@@ -700,7 +694,7 @@ fn continuous(
         status.set_phase(PHASE_REGISTERING);
         let world = WorldSubscriber::create(&node, rig)?;
         let mut buffer = Box::<SimWorldMessage>::default();
-        let mut runner = loop_runner()?;
+        let mut runner = servo_loop::runner()?;
         let mut reader = VisionReader::new(plan.tool.clone());
         let routine = plan_for(&lo, &hi, SIM_REACH_TIMEOUT_S);
         let period_s = runner.period_s();
@@ -716,15 +710,10 @@ fn continuous(
             encoder_tip: None,
             stop,
         };
-        match registration::run(&mut r, &routine, period_s) {
-            Ok(reg) => {
-                let (p, fit) = registered_with(plan, &reg)?;
-                registered_plan = p;
-                (&registered_plan, Some(fit))
-            }
-            Err(_) if stop.load(Ordering::Relaxed) => return Err(incomplete(plan)),
-            Err(e) => return Err(e.into()),
-        }
+        let result = registration::run(&mut r, &routine, period_s);
+        let (p, fit) = registered_with(plan, result, stop, CartesianError::from)?;
+        registered_plan = p;
+        (&registered_plan, Some(fit))
     } else {
         (plan, None)
     };
@@ -825,15 +814,6 @@ pub const WATCH_INTERVAL_NS: u64 = 500_000_000;
 /// Sim actuator: time to reach one registration corner, s.
 pub const SIM_REACH_TIMEOUT_S: f64 = 10.0;
 
-fn loop_runner() -> Result<LoopRunner<SystemClock>, CartesianError> {
-    Ok(LoopRunner::new(
-        SystemClock,
-        LoopConfig {
-            rate_hz: LOOP_RATE_HZ,
-        },
-    )?)
-}
-
 /// Waits until the first tracks message arrives; `false` if the run ended first.
 fn wait_for_tracks(tracks: &TracksClient, stop: &AtomicBool) -> Result<bool, CartesianError> {
     while !stop.load(Ordering::Relaxed) {
@@ -863,12 +843,21 @@ pub const MAX_REGISTRATION_RMS_M: f64 = 0.002;
 /// scale off 1 means a wrong camera calibration or robot steps/mm).
 pub const MAX_REGISTRATION_SCALE_ERROR: f64 = 0.01;
 
-/// Writes the fitted registration to the plan's file and returns the plan using it;
-/// refuses a fit that is no registration (residual or scale off: nothing is written).
+/// Takes the routine's `result`: writes the fitted registration to the plan's file and
+/// returns the plan using it. Refuses a fit that is no registration (residual or scale
+/// off) and a routine the run's end (`stop`) cut short; a failed routine's error goes
+/// through `routine_err`. Nothing is written unless it is accepted.
 fn registered_with(
     plan: &LivePlan,
-    reg: &crate::servo::registration::Registration,
+    result: Result<registration::Registration, registration::RegistrationError>,
+    stop: &AtomicBool,
+    routine_err: impl FnOnce(registration::RegistrationError) -> CartesianError,
 ) -> Result<(LivePlan, RegistrationFit), CartesianError> {
+    let reg = match result {
+        Ok(reg) => reg,
+        Err(_) if stop.load(Ordering::Relaxed) => return Err(incomplete(plan)),
+        Err(e) => return Err(routine_err(e)),
+    };
     let refuse = |reason: String| CartesianError::Output {
         path: plan.registration_path.clone(),
         reason,
@@ -978,7 +967,7 @@ fn look_and_move(
             return Ok(summary(plan, None, 0.0, ErrorStats::default(), None, None));
         }
         status.set_phase(PHASE_REGISTERING);
-        let mut runner = loop_runner()?;
+        let mut runner = servo_loop::runner()?;
         let mut reader = VisionReader::new(plan.tool.clone());
         let vision = || -> Result<Option<(u64, Vector3<f64>)>, String> {
             Ok(tracks.latest().map_err(|e| e.to_string())?.and_then(|m| {
@@ -1007,15 +996,9 @@ fn look_and_move(
         if r.moving() && grbl.stop().is_ok() {
             let _ = grbl.wait_idle(Duration::from_secs(5));
         }
-        match result {
-            Ok(reg) => {
-                let (p, fit) = registered_with(plan, &reg)?;
-                registered_plan = p;
-                (&registered_plan, Some(fit))
-            }
-            Err(_) if stop.load(Ordering::Relaxed) => return Err(incomplete(plan)),
-            Err(e) => return Err(actuator_err(&e)),
-        }
+        let (p, fit) = registered_with(plan, result, stop, |e| actuator_err(&e))?;
+        registered_plan = p;
+        (&registered_plan, Some(fit))
     } else {
         (plan, None)
     };
@@ -1044,7 +1027,7 @@ fn look_and_move(
         path: "(look-and-move histograms)".into(),
         reason: e.to_string(),
     })?;
-    let mut runner = loop_runner()?;
+    let mut runner = servo_loop::runner()?;
     let started = Instant::now();
     let mut result = Ok(());
     status.set_phase(PHASE_RUNNING);
@@ -1205,6 +1188,7 @@ impl Drop for LiveServo {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::path::Path;
 
     fn rig_file(servo: &str) -> Result<RigFile, String> {
         let text = format!(
@@ -1310,25 +1294,38 @@ mod tests {
         }
     }
 
+    /// `registered_with` for a routine that finished while the run went on.
+    fn accept(
+        plan: &LivePlan,
+        reg: &registration::Registration,
+    ) -> Result<(LivePlan, RegistrationFit), CartesianError> {
+        registered_with(
+            plan,
+            Ok(reg.clone()),
+            &AtomicBool::new(false),
+            CartesianError::from,
+        )
+    }
+
     #[test]
     fn a_good_registration_is_written_and_a_bad_one_is_refused_and_not() {
         let dir = tempfile::tempdir().unwrap();
         let plan = plan_in(dir.path());
         let path = dir.path().join("reg.toml");
         // Noise of a tool that is not the robot's: 30 mm on one corner.
-        let e = registered_with(&plan, &registration_of(0.06, 1.0, 0.03)).unwrap_err();
+        let e = accept(&plan, &registration_of(0.06, 1.0, 0.03)).unwrap_err();
         assert!(e.to_string().contains("residual"), "{e}");
         assert!(!path.exists());
         // Vision 3 % larger than the robot (a calibration in the wrong units would be
         // far more): the rigid residual is small, the scale is not.
         let reg = registration_of(0.01, 1.03, 0.0);
         assert!(reg.rms_m < MAX_REGISTRATION_RMS_M, "{}", reg.rms_m);
-        let e = registered_with(&plan, &reg).unwrap_err();
+        let e = accept(&plan, &reg).unwrap_err();
         assert!(e.to_string().contains("scale"), "{e}");
         assert!(!path.exists());
         // A good one is written, and read back the same.
         let good = registration_of(0.06, 1.0, 0.0002);
-        let (p, fit) = registered_with(&plan, &good).unwrap();
+        let (p, fit) = accept(&plan, &good).unwrap();
         assert!(!p.register && fit.points == 8);
         let back = RegistrationFile::load(&path).unwrap();
         assert!(back.rotation_error_rad(&good.transform) < 1e-9);

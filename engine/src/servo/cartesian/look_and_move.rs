@@ -25,7 +25,6 @@
 //!    that bites is counted. A step within `tolerance_m` is no move: the cycle counts as
 //!    converged and looks again (a moving target is followed move by move).
 
-use control::trajectory::Reference;
 use hdrhistogram::Histogram;
 use nalgebra::Vector3;
 use serde::Serialize;
@@ -68,15 +67,7 @@ impl JogMachine for control::grbl::Grbl {
         let answered = self.pending_lines() == 0;
         let st = self.query_status()?;
         if st.state == control::grbl::MachineState::Alarm {
-            return Err(match self.alarm() {
-                Some(code) => control::grbl::GrblError::Alarm {
-                    port: self.port_name().to_owned(),
-                    code,
-                },
-                None => control::grbl::GrblError::Locked {
-                    port: self.port_name().to_owned(),
-                },
-            });
+            return Err(self.alarm_error());
         }
         let mpos = st.mpos_mm.ok_or(control::grbl::GrblError::Malformed {
             line: String::new(),
@@ -279,11 +270,6 @@ impl LookAndMove {
     /// Whether a jog is out (the machine may be moving).
     pub fn moving(&self) -> bool {
         matches!(self.phase, Phase::Moving { .. })
-    }
-
-    /// The errors of the looks so far, m (see [`LookAndMoveReport::last_error_mm`]).
-    pub fn look_errors_m(&self) -> &[f64] {
-        &self.errors_m
     }
 
     /// The errors of the looks from the first converged one on (the approach left out),
@@ -559,11 +545,11 @@ impl LookAndMove {
     }
 
     /// Asks the machine for its status once more (the final position of a run).
-    pub fn refresh<M: JogMachine>(&mut self, machine: &mut M) -> Result<(), M::Error> {
-        let st = machine.status()?;
-        self.report.status_queries += 1;
-        self.position_m = Some(st.position_m);
-        Ok(())
+    pub fn refresh<M: JogMachine>(
+        &mut self,
+        machine: &mut M,
+    ) -> Result<(), LookAndMoveError<M::Error>> {
+        self.query(machine).map(|_| ())
     }
 
     /// The figures so far.
@@ -574,15 +560,6 @@ impl LookAndMove {
             last_position_mm: self.position_m.map(|p| (p * 1e3).into()),
             ..self.report
         }
-    }
-
-    /// The reference the machine was last sent towards, for logging (`None` before the
-    /// first status).
-    pub fn position(&self) -> Option<Reference> {
-        self.position_m.map(|p| Reference {
-            position_m: p,
-            velocity_m_s: Vector3::zeros(),
-        })
     }
 }
 

@@ -155,7 +155,8 @@ impl std::fmt::Debug for ServoLoop {
     }
 }
 
-fn runner() -> Result<LoopRunner<SystemClock>, CartesianError> {
+/// The servo's 50 Hz loop runner on CLOCK_MONOTONIC.
+pub(crate) fn runner() -> Result<LoopRunner<SystemClock>, CartesianError> {
     Ok(LoopRunner::new(
         SystemClock,
         LoopConfig {
