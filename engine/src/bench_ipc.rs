@@ -14,24 +14,26 @@
 //!   the loaned shared-memory buffer for iceoryx2 2 ms before its slot (as a source that
 //!   renders or DMAs in place would; not right after the previous send, where a large
 //!   frame's write would compete with the receiver's wake-up), held in a user buffer for the
-//!   socket — and handed to the transport at the slot
-//!   time (spin-waited for the last 1 ms). The receiver wakes on the event service
-//!   (iceoryx2) or a blocking read of the whole frame (socket) and records
-//!   `receive stamp − scheduled send stamp` (CLOCK_MONOTONIC in both processes). Measuring
-//!   from the *scheduled* time is coordinated-omission-aware: a send that was held up (a full
-//!   socket, a late publisher) shows up as latency of every frame behind it. The first
-//!   `warmup` frames are not recorded. Percentiles come from an HdrHistogram (3 significant
-//!   digits).
-//! * **Where the latency goes**: the receiver also records, per paced frame, the sender's
-//!   lateness (publish stamp − scheduled slot: the sending thread woke up late) and publish
-//!   stamp → receive (transport + the receiver's wake-up); their p99s are reported beside
-//!   the end-to-end figures (`send_late_p99_us`, `from_publish_p99_us`).
+//!   socket — and handed to the transport at the slot time (spin-waited for the last 1 ms).
+//!   The receiver records `receive stamp − origin` (CLOCK_MONOTONIC in both processes), where
+//!   the origin is the frame's **publish stamp** (taken as the frame is handed to the
+//!   transport), or its **scheduled slot** if the transport still held the sender at the
+//!   slot (the socket's previous write had not returned; `held` counts these). That is
+//!   publish → receive latency without coordinated omission: a transport that holds up the
+//!   sender is charged for every frame behind the holdup, while the sending thread's own
+//!   wake-up lateness — the machine's scheduling, the same for any transport — is not. The
+//!   frame carries its slot in `exposure_mid_ns` and when the sender was ready, relative to
+//!   the slot, in `trigger_offset_ns`. The first `warmup` frames are not recorded.
+//!   Percentiles come from an HdrHistogram (3 significant digits).
+//! * **Beside it**: per paced frame, the sender's lateness (publish stamp − slot,
+//!   `send_late_p99_us`) and slot → receive (`from_slot_p99_us`: the latency plus the sending
+//!   thread's wake-up, the end-to-end figure of a source that must send at its slot).
 //! * **Receive mode** ([`ReceiveMode`]): `block` (default) sleeps in the event listener /
 //!   a blocking `read`, so the figures include the kernel's wake-up latency of the receiving
-//!   thread, which on a loaded machine dominates everything else; `spin` busy-polls both
+//!   thread, which on a VM is most of the iceoryx2 figure; `spin` busy-polls both
 //!   transports (a non-blocking socket for the baseline), taking the wake-up out and leaving
-//!   the transport's own cost. Both burn the same CPU on both transports, so the ratio stays
-//!   fair; report which one was used.
+//!   the transport's own cost. Both treat the two transports alike, so the ratio stays fair;
+//!   report which one was used.
 //! * **Throughput** (unpaced): the publisher copies a frame from a source buffer into the
 //!   transport as fast as it can (one copy into shared memory for iceoryx2; into the kernel
 //!   and out again for the socket), `throughput_frames` times; `frames_per_s` is
@@ -214,7 +216,8 @@ impl IpcBenchOptions {
     }
 }
 
-/// Figures of one transport.
+/// Figures of one transport. The latency percentiles are publish → receive, counted from the
+/// slot instead when the transport still held the sender at the slot (see the module doc).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct TransportReport {
     /// Median latency, µs.
@@ -233,12 +236,16 @@ pub struct TransportReport {
     pub dropped: u64,
     /// Unpaced frames that never reached the receiver (overwritten while it was behind).
     pub throughput_dropped: u64,
+    /// Measured paced frames whose sender was still held by the transport (the previous
+    /// frame's send) at the frame's slot; their latency counts from the slot.
+    pub held: u64,
     /// 99th percentile of the sender's lateness, µs: the frame's publish stamp minus its
-    /// scheduled slot (how late the sending thread woke up; part of `p99_us`).
+    /// scheduled slot (held by the transport, or the sending thread woke up late).
     pub send_late_p99_us: f64,
-    /// 99th percentile of publish stamp → receive, µs: the latency without the sender's
-    /// lateness (transport plus the receiver's wake-up).
-    pub from_publish_p99_us: f64,
+    /// 99th percentile of scheduled slot → receive, µs: the latency plus the sending thread's
+    /// own lateness (its wake-up from the sleep before the slot, which is the machine's
+    /// scheduling and the same for any transport).
+    pub from_slot_p99_us: f64,
 }
 
 /// Result of a run: both transports, measured in the same run.
@@ -577,10 +584,11 @@ fn drive<R: Read>(
         sleep_until_spinning(slot.saturating_sub(PREPARE_NS.min(period_ns / 2)), 0);
         let mut loan = publisher.loan()?;
         loan.pixels_mut()[0] = i as u8;
+        let ready_ns = monotonic_ns();
         sleep_until(slot);
         loan.send(FrameStamps {
             exposure_mid_ns: slot,
-            trigger_offset_ns: 0,
+            trigger_offset_ns: ready_ns as i64 - slot as i64,
         })?;
     }
     // iceoryx2, unpaced: one copy from the source buffer per frame.
@@ -616,11 +624,14 @@ fn drive<R: Read>(
     let pixels = source.data();
     let start = monotonic_ns() + 20_000_000;
     let mut uds_first_ns = 0;
+    // When the previous frame's write returned: the sender is free from then on.
+    let mut ready_ns = 0u64;
     for i in 0..paced + peer_opts.unpaced {
         let now = if i < paced {
             let slot = start + i * period_ns;
             sleep_until(slot);
             header.exposure_mid_ns = slot;
+            header.trigger_offset_ns = ready_ns as i64 - slot as i64;
             monotonic_ns()
         } else {
             let now = monotonic_ns();
@@ -636,6 +647,7 @@ fn drive<R: Read>(
             .write_all(&header.to_le_bytes())
             .and_then(|()| stream.write_all(pixels))
             .map_err(io_err("writing a frame to the socket"))?;
+        ready_ns = monotonic_ns();
     }
 
     let json = lines.next("report")?;
@@ -662,7 +674,8 @@ struct Recorder {
     unpaced: u64,
     latency_ns: Histogram<u64>,
     send_late_ns: Histogram<u64>,
-    from_publish_ns: Histogram<u64>,
+    from_slot_ns: Histogram<u64>,
+    held: u64,
     unpaced_received: u64,
     last_unpaced_ns: u64,
 }
@@ -677,7 +690,8 @@ impl Recorder {
             warmup: opts.warmup,
             unpaced: opts.unpaced,
             send_late_ns: latency_ns.clone(),
-            from_publish_ns: latency_ns.clone(),
+            from_slot_ns: latency_ns.clone(),
+            held: 0,
             latency_ns,
             unpaced_received: 0,
             last_unpaced_ns: 0,
@@ -688,12 +702,22 @@ impl Recorder {
     fn record(&mut self, header: &FrameHeader, recv_ns: u64) -> bool {
         if header.sequence < self.paced {
             if header.sequence >= self.warmup {
-                let latency = recv_ns.saturating_sub(header.exposure_mid_ns).max(1);
+                // The slot is in `exposure_mid_ns`; `trigger_offset_ns` carries when the
+                // sender was ready for the frame, relative to its slot.
+                let slot = header.exposure_mid_ns;
+                let held = header.trigger_offset_ns > 0;
+                self.held += u64::from(held);
+                let origin = if held {
+                    slot
+                } else {
+                    header.publish_ns.max(slot)
+                };
+                let latency = recv_ns.saturating_sub(origin).max(1);
                 self.latency_ns.saturating_record(latency);
-                let late = header.publish_ns.saturating_sub(header.exposure_mid_ns);
+                let late = header.publish_ns.saturating_sub(slot);
                 self.send_late_ns.saturating_record(late.max(1));
-                let from_publish = recv_ns.saturating_sub(header.publish_ns);
-                self.from_publish_ns.saturating_record(from_publish.max(1));
+                let from_slot = recv_ns.saturating_sub(slot);
+                self.from_slot_ns.saturating_record(from_slot.max(1));
             }
         } else {
             self.unpaced_received += 1;
@@ -714,8 +738,9 @@ impl Recorder {
             dropped: (self.paced - self.warmup.min(self.paced))
                 .saturating_sub(self.latency_ns.len()),
             throughput_dropped: self.unpaced.saturating_sub(self.unpaced_received),
+            held: self.held,
             send_late_p99_us: self.send_late_ns.value_at_quantile(0.99) as f64 / 1000.0,
-            from_publish_p99_us: self.from_publish_ns.value_at_quantile(0.99) as f64 / 1000.0,
+            from_slot_p99_us: self.from_slot_ns.value_at_quantile(0.99) as f64 / 1000.0,
         };
         PeerTransport {
             report,
@@ -843,4 +868,56 @@ fn read_frame(
 ) -> std::io::Result<()> {
     stream.read_exact(header)?;
     stream.read_exact(pixels)
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+
+    fn header(sequence: u64, slot: u64, ready: u64, publish: u64) -> FrameHeader {
+        FrameHeader {
+            sequence,
+            exposure_mid_ns: slot,
+            trigger_offset_ns: ready as i64 - slot as i64,
+            publish_ns: publish,
+            ..FrameHeader::default()
+        }
+    }
+
+    /// A frame whose sender was free before its slot counts from its publish stamp; one the
+    /// transport still held at its slot counts from the slot (no coordinated omission).
+    #[test]
+    fn latency_counts_from_publish_unless_the_transport_held_the_sender() {
+        let opts = PeerOptions {
+            width: 8,
+            height: 8,
+            channels: 1,
+            paced: 2,
+            warmup: 0,
+            unpaced: 0,
+            rig: "t".into(),
+            socket: "/tmp/unused.sock".into(),
+            receive: ReceiveMode::Block,
+        };
+        let ms = 1_000_000;
+        // Ready 1 ms before its slot, woke up 300 µs late, received 50 µs after publishing.
+        let mut free = Recorder::new(&opts).unwrap();
+        free.record(
+            &header(0, 10 * ms, 9 * ms, 10 * ms + 300_000),
+            10 * ms + 350_000,
+        );
+        let r = free.report().report;
+        assert_eq!(r.held, 0);
+        assert!((r.p50_us - 50.0).abs() < 0.1, "{r:?}");
+        assert!((r.from_slot_p99_us - 350.0).abs() < 0.5, "{r:?}");
+        assert!((r.send_late_p99_us - 300.0).abs() < 0.5, "{r:?}");
+        // The previous write returned 2 ms after the slot: 2.05 ms from the slot.
+        let mut held = Recorder::new(&opts).unwrap();
+        held.record(&header(0, 10 * ms, 12 * ms, 12 * ms), 12 * ms + 50_000);
+        let r = held.report().report;
+        assert_eq!(r.held, 1);
+        assert!((r.p50_us - 2050.0).abs() < 2.0, "{r:?}");
+        assert!((r.from_slot_p99_us - r.p50_us).abs() < 2.0, "{r:?}");
+    }
 }

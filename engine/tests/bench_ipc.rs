@@ -19,13 +19,26 @@ fn thread_peer_run_reports_both_transports() {
             "{r:?}"
         );
         assert!(r.frames_per_s > 0.0, "{r:?}");
+        // Slot → receive is never shorter than the latency (whose origin is at or after the
+        // slot), and the held frames are among the measured ones.
+        assert!(r.from_slot_p99_us >= r.p99_us, "{r:?}");
+        assert!(r.held <= r.frames, "{r:?}");
     }
     // The socket blocks instead of dropping.
     assert_eq!(report.uds.dropped + report.uds.throughput_dropped, 0);
 
     let json: serde_json::Value = serde_json::from_str(&report.to_json()).unwrap();
     for transport in ["iceoryx2", "uds"] {
-        for key in ["p50_us", "p99_us", "p999_us", "max_us", "frames_per_s"] {
+        for key in [
+            "p50_us",
+            "p99_us",
+            "p999_us",
+            "max_us",
+            "frames_per_s",
+            "held",
+            "send_late_p99_us",
+            "from_slot_p99_us",
+        ] {
             assert!(
                 json[transport][key].is_number(),
                 "{transport}.{key} in {json}"
