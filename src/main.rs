@@ -336,8 +336,9 @@ enum BenchCommand {
         /// Unpaced frames of the throughput phase.
         #[arg(long, default_value_t = 1000)]
         throughput_frames: u64,
-        /// How the receiver waits: block (event listener / blocking read) or spin.
-        #[arg(long, default_value = "block")]
+        /// How the receiver waits: spin (busy-poll: the transport's own latency) or block
+        /// (event listener / blocking read: adds the kernel's wake-up of the receiver).
+        #[arg(long, default_value = "spin")]
         receive: engine::bench_ipc::ReceiveMode,
         /// Print `{"iceoryx2": {...}, "uds": {...}}` instead of a table.
         #[arg(long)]

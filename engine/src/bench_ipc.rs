@@ -28,11 +28,11 @@
 //! * **Beside it**: per paced frame, the sender's lateness (publish stamp − slot,
 //!   `send_late_p99_us`) and slot → receive (`from_slot_p99_us`: the latency plus the sending
 //!   thread's wake-up, the end-to-end figure of a source that must send at its slot).
-//! * **Receive mode** ([`ReceiveMode`]): `block` (default) sleeps in the event listener /
-//!   a blocking `read`, so the figures include the kernel's wake-up latency of the receiving
-//!   thread, which on a VM is most of the iceoryx2 figure; `spin` busy-polls both
-//!   transports (a non-blocking socket for the baseline), taking the wake-up out and leaving
-//!   the transport's own cost. Both treat the two transports alike, so the ratio stays fair;
+//! * **Receive mode** ([`ReceiveMode`]): `spin` (default, as iceoryx2's own benchmark
+//!   does) busy-polls both transports (a non-blocking socket for the baseline), taking the
+//!   receiver's wake-up out and leaving the transport's own cost; `block` sleeps in the event
+//!   listener / a blocking `read`, so the figures include the kernel's wake-up latency of the
+//!   receiving thread, which on a VM is most of the iceoryx2 figure. Both treat the two transports alike, so the ratio stays fair;
 //!   report which one was used.
 //! * **Throughput** (unpaced): the publisher copies a frame from a source buffer into the
 //!   transport as fast as it can (one copy into shared memory for iceoryx2; into the kernel
@@ -128,10 +128,11 @@ pub enum ReceiveMode {
     /// Sleeps until woken: on the iceoryx2 event listener, in a blocking socket `read`. How
     /// a real consumer that shares the machine waits; includes the scheduler's wake-up
     /// latency.
-    #[default]
     Block,
     /// Busy-polls: `receive_latest` in a loop, a non-blocking socket read in a loop. Burns a
-    /// core; takes the wake-up latency out and leaves the transport's own cost.
+    /// core; takes the wake-up latency out and leaves the transport's own cost. The default,
+    /// as in iceoryx2's own publish-subscribe benchmark: it measures the transport.
+    #[default]
     Spin,
 }
 
@@ -200,7 +201,7 @@ pub struct IpcBenchOptions {
 
 impl IpcBenchOptions {
     /// Defaults for a size: 1000 frames at 100 Hz after 100 warm-up frames, 1000 throughput
-    /// frames, receiver in a thread.
+    /// frames, receiver in a thread, spinning.
     pub fn new(width: u32, height: u32, channels: u32) -> Self {
         Self {
             width,
@@ -211,7 +212,7 @@ impl IpcBenchOptions {
             rate_hz: 100.0,
             throughput_frames: 1000,
             peer: PeerLauncher::Thread,
-            receive: ReceiveMode::Block,
+            receive: ReceiveMode::default(),
         }
     }
 }
@@ -305,7 +306,7 @@ pub struct PeerOptions {
     pub rig: String,
     /// Path of the parent's Unix socket.
     pub socket: PathBuf,
-    /// How to wait for frames (optional on the command line; default block).
+    /// How to wait for frames (optional on the command line; default spin).
     pub receive: ReceiveMode,
 }
 
@@ -338,7 +339,7 @@ impl PeerOptions {
         let (mut width, mut height, mut channels) = (None, None, None);
         let (mut paced, mut warmup, mut unpaced) = (None, None, None);
         let (mut rig, mut socket) = (None, None);
-        let mut receive = ReceiveMode::Block;
+        let mut receive = ReceiveMode::default();
         fn num<T: std::str::FromStr>(name: &'static str, v: &str) -> Result<T, BenchError> {
             v.parse().map_err(|_| BenchError::InvalidOption {
                 name,

@@ -2,11 +2,20 @@
 //! is the `bench_ipc` example and `ocellus bench ipc`). Checks the protocol and the report,
 //! not speed.
 
-use engine::bench_ipc::{IpcBenchOptions, PeerOptions, run};
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
+use engine::bench_ipc::{IpcBenchOptions, PeerOptions, ReceiveMode, run};
 
 #[test]
 fn thread_peer_run_reports_both_transports() {
+    for receive in [ReceiveMode::Spin, ReceiveMode::Block] {
+        thread_peer_run(receive);
+    }
+}
+
+fn thread_peer_run(receive: ReceiveMode) {
     let mut opts = IpcBenchOptions::new(64, 48, 3);
+    opts.receive = receive;
     opts.frames = 40;
     opts.warmup = 5;
     opts.rate_hz = 500.0;
@@ -58,7 +67,7 @@ fn peer_options_round_trip_through_args() {
         unpaced: 500,
         rig: "b1_2".into(),
         socket: "/tmp/x.sock".into(),
-        receive: engine::bench_ipc::ReceiveMode::Spin,
+        receive: ReceiveMode::Block,
     };
     assert_eq!(PeerOptions::from_args(opts.to_args()).unwrap(), opts);
     assert!(PeerOptions::from_args(["--width".into()]).is_err());
