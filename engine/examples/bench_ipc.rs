@@ -3,7 +3,7 @@
 //!
 //! ```text
 //! cargo run --release -p ocellus-engine --example bench_ipc -- \
-//!     --width 1280 --height 720 --channels 3 [--frames N] [--rate HZ] [--json]
+//!     --width 1280 --height 720 --channels 3 [--frames N] [--rate HZ] [--receive spin|block] [--json]
 //! ```
 
 use std::ffi::OsString;
@@ -47,6 +47,7 @@ fn real_main() -> Result<(), Box<dyn std::error::Error>> {
             "--frames" => opts.frames = value.parse()?,
             "--rate" => opts.rate_hz = value.parse()?,
             "--throughput-frames" => opts.throughput_frames = value.parse()?,
+            "--receive" => opts.receive = value.parse()?,
             _ => return Err(format!("unknown option {key}").into()),
         }
     }
@@ -55,19 +56,26 @@ fn real_main() -> Result<(), Box<dyn std::error::Error>> {
         println!("{}", report.to_json());
     } else {
         println!(
-            "{}x{}x{}, {} frames at {} Hz",
-            opts.width, opts.height, opts.channels, opts.frames, opts.rate_hz
+            "{}x{}x{}, {} frames at {} Hz, receiver {}",
+            opts.width,
+            opts.height,
+            opts.channels,
+            opts.frames,
+            opts.rate_hz,
+            opts.receive.name()
         );
         for (name, r) in [("iceoryx2", report.iceoryx2), ("uds", report.uds)] {
             println!(
-                "{name:>9}: p50 {:8.1} us  p99 {:8.1} us  p99.9 {:8.1} us  max {:8.1} us  {:8.0} frames/s  (dropped {} paced, {} unpaced)",
+                "{name:>9}: p50 {:8.1} us  p99 {:8.1} us  p99.9 {:8.1} us  max {:8.1} us  {:8.0} frames/s  (dropped {} paced, {} unpaced; {} held; p99 slot→receive {:.1} us)",
                 r.p50_us,
                 r.p99_us,
                 r.p999_us,
                 r.max_us,
                 r.frames_per_s,
                 r.dropped,
-                r.throughput_dropped
+                r.throughput_dropped,
+                r.held,
+                r.from_slot_p99_us
             );
         }
         println!("uds p99 / iceoryx2 p99 = {:.1}x", report.p99_ratio());

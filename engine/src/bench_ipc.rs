@@ -17,14 +17,18 @@
 //!   socket — and handed to the transport at the slot time (spin-waited for the last 1 ms).
 //!   The receiver records `receive stamp − origin` (CLOCK_MONOTONIC in both processes), where
 //!   the origin is the frame's **publish stamp** (taken as the frame is handed to the
-//!   transport), or its **scheduled slot** if the transport still held the sender at the
-//!   slot (the socket's previous write had not returned; `held` counts these). That is
-//!   publish → receive latency without coordinated omission: a transport that holds up the
-//!   sender is charged for every frame behind the holdup, while the sending thread's own
-//!   wake-up lateness — the machine's scheduling, the same for any transport — is not. The
-//!   frame carries its slot in `exposure_mid_ns` and when the sender was ready, relative to
-//!   the slot, in `trigger_offset_ns`. The first `warmup` frames are not recorded.
-//!   Percentiles come from an HdrHistogram (3 significant digits).
+//!   transport), unless the transport's own work for the sender ran past the slot (`held`
+//!   counts these; [`held_origin`]): the socket's previous write had not returned by the
+//!   slot, then the origin is the slot; iceoryx2's loan of the frame (with its zero-fill)
+//!   had not returned by the slot, then the origin is the later of the slot and the moment
+//!   the sender woke up to loan. That is publish → receive latency without coordinated
+//!   omission: a transport that holds up the sender is charged for every frame behind the
+//!   holdup, while the sending thread's own wake-up lateness — the machine's scheduling, the
+//!   same for any transport — is not. The frame carries its slot in `exposure_mid_ns` and,
+//!   for a held frame, its origin − slot (≥ 0) in `trigger_offset_ns` (−1 if not held). The
+//!   first `warmup` frames are not recorded. Percentiles come from an HdrHistogram (3
+//!   significant digits). iceoryx2 hands the receiver the newest frame only: a frame
+//!   overwritten while the receiver was behind is counted in `dropped`, not as latency.
 //! * **Beside it**: per paced frame, the sender's lateness (publish stamp − slot,
 //!   `send_late_p99_us`) and slot → receive (`from_slot_p99_us`: the latency plus the sending
 //!   thread's wake-up, the end-to-end figure of a source that must send at its slot).
@@ -32,8 +36,8 @@
 //!   does) busy-polls both transports (a non-blocking socket for the baseline), taking the
 //!   receiver's wake-up out and leaving the transport's own cost; `block` sleeps in the event
 //!   listener / a blocking `read`, so the figures include the kernel's wake-up latency of the
-//!   receiving thread, which on a VM is most of the iceoryx2 figure. Both treat the two transports alike, so the ratio stays fair;
-//!   report which one was used.
+//!   receiving thread, which on a VM is most of the iceoryx2 figure. Both modes treat the two
+//!   transports alike, so the ratio stays fair; report which one was used.
 //! * **Throughput** (unpaced): the publisher copies a frame from a source buffer into the
 //!   transport as fast as it can (one copy into shared memory for iceoryx2; into the kernel
 //!   and out again for the socket), `throughput_frames` times; `frames_per_s` is
@@ -237,8 +241,9 @@ pub struct TransportReport {
     pub dropped: u64,
     /// Unpaced frames that never reached the receiver (overwritten while it was behind).
     pub throughput_dropped: u64,
-    /// Measured paced frames whose sender was still held by the transport (the previous
-    /// frame's send) at the frame's slot; their latency counts from the slot.
+    /// Measured paced frames whose sender the transport still held at the frame's slot (the
+    /// socket: the previous frame's write; iceoryx2: this frame's loan); their latency counts
+    /// from the slot, or from when the sender woke up to loan if that was later.
     pub held: u64,
     /// 99th percentile of the sender's lateness, µs: the frame's publish stamp minus its
     /// scheduled slot (held by the transport, or the sending thread woke up late).
@@ -583,13 +588,14 @@ fn drive<R: Read>(
         // A plain sleep (timer slack only): spinning here would take the CPU the receiver
         // of the previous frame may still need.
         sleep_until_spinning(slot.saturating_sub(PREPARE_NS.min(period_ns / 2)), 0);
+        let woke_ns = monotonic_ns();
         let mut loan = publisher.loan()?;
         loan.pixels_mut()[0] = i as u8;
         let ready_ns = monotonic_ns();
         sleep_until(slot);
         loan.send(FrameStamps {
             exposure_mid_ns: slot,
-            trigger_offset_ns: ready_ns as i64 - slot as i64,
+            trigger_offset_ns: held_origin(slot, woke_ns, ready_ns),
         })?;
     }
     // iceoryx2, unpaced: one copy from the source buffer per frame.
@@ -601,7 +607,7 @@ fn drive<R: Read>(
             &source.view(),
             FrameStamps {
                 exposure_mid_ns: now,
-                trigger_offset_ns: 0,
+                trigger_offset_ns: -1,
             },
         )?;
     }
@@ -625,14 +631,15 @@ fn drive<R: Read>(
     let pixels = source.data();
     let start = monotonic_ns() + 20_000_000;
     let mut uds_first_ns = 0;
-    // When the previous frame's write returned: the sender is free from then on.
+    // When the previous frame's write returned: the sender is free from then on. It was
+    // busy in the transport since before the slot, so a held frame counts from its slot.
     let mut ready_ns = 0u64;
     for i in 0..paced + peer_opts.unpaced {
         let now = if i < paced {
             let slot = start + i * period_ns;
             sleep_until(slot);
             header.exposure_mid_ns = slot;
-            header.trigger_offset_ns = ready_ns as i64 - slot as i64;
+            header.trigger_offset_ns = held_origin(slot, 0, ready_ns);
             monotonic_ns()
         } else {
             let now = monotonic_ns();
@@ -640,6 +647,7 @@ fn drive<R: Read>(
                 uds_first_ns = now;
             }
             header.exposure_mid_ns = now;
+            header.trigger_offset_ns = -1;
             now
         };
         header.sequence = i;
@@ -666,6 +674,18 @@ fn drive<R: Read>(
         iceoryx2: with_rate(peer.iceoryx2, iox_first_ns),
         uds: with_rate(peer.uds, uds_first_ns),
     })
+}
+
+/// What a paced frame carries in `trigger_offset_ns`: −1 if the sender was ready for it by its
+/// `slot` (the latency counts from the publish stamp), else the origin of its latency
+/// relative to the slot: the later of the slot and `busy_from_ns`, when the sender started
+/// the transport work (`ready_ns`: when that work returned) that ran past the slot.
+fn held_origin(slot: u64, busy_from_ns: u64, ready_ns: u64) -> i64 {
+    if ready_ns <= slot {
+        -1
+    } else {
+        i64::try_from(busy_from_ns.saturating_sub(slot)).unwrap_or(i64::MAX)
+    }
 }
 
 /// Latency histogram and throughput counters of one transport at the receiver.
@@ -703,15 +723,14 @@ impl Recorder {
     fn record(&mut self, header: &FrameHeader, recv_ns: u64) -> bool {
         if header.sequence < self.paced {
             if header.sequence >= self.warmup {
-                // The slot is in `exposure_mid_ns`; `trigger_offset_ns` carries when the
-                // sender was ready for the frame, relative to its slot.
+                // The slot is in `exposure_mid_ns`; `trigger_offset_ns` is the origin of a
+                // held frame relative to its slot (see `held_origin`).
                 let slot = header.exposure_mid_ns;
-                let held = header.trigger_offset_ns > 0;
-                self.held += u64::from(held);
-                let origin = if held {
-                    slot
-                } else {
-                    header.publish_ns.max(slot)
+                let held = u64::try_from(header.trigger_offset_ns).ok();
+                self.held += u64::from(held.is_some());
+                let origin = match held {
+                    Some(offset) => slot.saturating_add(offset),
+                    None => header.publish_ns.max(slot),
                 };
                 let latency = recv_ns.saturating_sub(origin).max(1);
                 self.latency_ns.saturating_record(latency);
@@ -876,14 +895,27 @@ mod tests {
     #![allow(clippy::unwrap_used)]
     use super::*;
 
-    fn header(sequence: u64, slot: u64, ready: u64, publish: u64) -> FrameHeader {
+    fn header(sequence: u64, slot: u64, woke: u64, ready: u64, publish: u64) -> FrameHeader {
         FrameHeader {
             sequence,
             exposure_mid_ns: slot,
-            trigger_offset_ns: ready as i64 - slot as i64,
+            trigger_offset_ns: held_origin(slot, woke, ready),
             publish_ns: publish,
             ..FrameHeader::default()
         }
+    }
+
+    #[test]
+    fn held_origin_marks_only_frames_the_transport_held_past_their_slot() {
+        // Ready before or at the slot: not held, whenever the sender woke.
+        assert_eq!(held_origin(1000, 0, 999), -1);
+        assert_eq!(held_origin(1000, 900, 1000), -1);
+        // The socket's previous write returned after the slot: from the slot.
+        assert_eq!(held_origin(1000, 0, 1500), 0);
+        // iceoryx2's loan started before the slot and ended after it: from the slot.
+        assert_eq!(held_origin(1000, 800, 1200), 0);
+        // The sender woke late (its own lateness), then the loan ran on: from the wake-up.
+        assert_eq!(held_origin(1000, 1300, 1400), 300);
     }
 
     /// A frame whose sender was free before its slot counts from its publish stamp; one the
@@ -905,7 +937,7 @@ mod tests {
         // Ready 1 ms before its slot, woke up 300 µs late, received 50 µs after publishing.
         let mut free = Recorder::new(&opts).unwrap();
         free.record(
-            &header(0, 10 * ms, 9 * ms, 10 * ms + 300_000),
+            &header(0, 10 * ms, 8 * ms, 9 * ms, 10 * ms + 300_000),
             10 * ms + 350_000,
         );
         let r = free.report().report;
@@ -915,10 +947,20 @@ mod tests {
         assert!((r.send_late_p99_us - 300.0).abs() < 0.5, "{r:?}");
         // The previous write returned 2 ms after the slot: 2.05 ms from the slot.
         let mut held = Recorder::new(&opts).unwrap();
-        held.record(&header(0, 10 * ms, 12 * ms, 12 * ms), 12 * ms + 50_000);
+        held.record(&header(0, 10 * ms, 0, 12 * ms, 12 * ms), 12 * ms + 50_000);
         let r = held.report().report;
         assert_eq!(r.held, 1);
         assert!((r.p50_us - 2050.0).abs() < 2.0, "{r:?}");
         assert!((r.from_slot_p99_us - r.p50_us).abs() < 2.0, "{r:?}");
+        // iceoryx2: woke 1 ms late, the loan took 1.5 ms: 1.55 ms from the wake-up.
+        let mut late = Recorder::new(&opts).unwrap();
+        late.record(
+            &header(0, 10 * ms, 11 * ms, 12_500_000, 12_500_000),
+            12_550_000,
+        );
+        let r = late.report().report;
+        assert_eq!(r.held, 1);
+        assert!((r.p50_us - 1550.0).abs() < 2.0, "{r:?}");
+        assert!((r.from_slot_p99_us - 2550.0).abs() < 2.0, "{r:?}");
     }
 }

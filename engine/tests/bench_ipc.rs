@@ -32,6 +32,9 @@ fn thread_peer_run(receive: ReceiveMode) {
         // slot), and the held frames are among the measured ones.
         assert!(r.from_slot_p99_us >= r.p99_us, "{r:?}");
         assert!(r.held <= r.frames, "{r:?}");
+        // Small frames at 500 Hz: neither transport holds up its sender for every frame (a
+        // wrong sign in the sender's held test would mark them all).
+        assert!(r.held < r.frames, "{r:?}");
     }
     // The socket blocks instead of dropping.
     assert_eq!(report.uds.dropped + report.uds.throughput_dropped, 0);
