@@ -192,7 +192,10 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
         .and_then(|r| r.frames_dir().map(Path::to_owned));
     // On every way out, after the children (declared later, dropped first) are gone: the
     // domain's node counter.
-    let _domain = DomainCleanup(prefix.clone());
+    let _domain = DomainCleanup {
+        prefix: prefix.clone(),
+        config: config.clone(),
+    };
     // The world first, so the cameras render it from their first frame on.
     let sim_err = |reason: String| RunError::Sim {
         rig: opts.rig.clone(),
@@ -343,13 +346,25 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
     }
 }
 
-/// Removes the run's iceoryx2 domain counter when dropped (every way out of [`run`]),
-/// once the children and the stage are gone.
-struct DomainCleanup(String);
+/// Cleans the run's iceoryx2 domain when dropped (every way out of [`run`]), after the
+/// children are gone: frees what dead processes left and removes the domain counter.
+///
+/// A child stopped moments after it was started (a run that fails at start-up) can be hit
+/// by the signal before it has installed its handler; it then dies by the signal's default
+/// action and leaves its iceoryx2 resources behind. Creating a node frees the resources
+/// of dead nodes ([`capture::transport::create_node`]), as the next start would.
+struct DomainCleanup {
+    prefix: String,
+    config: iceoryx2::config::Config,
+}
 
 impl Drop for DomainCleanup {
     fn drop(&mut self) {
-        remove_idle_global_mgmt(&self.0);
+        match capture::transport::create_node::<iceoryx2::prelude::ipc::Service>(&self.config) {
+            Ok(node) => drop(node),
+            Err(e) => tracing::warn!(prefix = %self.prefix, "cleaning the iceoryx2 domain: {e}"),
+        }
+        remove_idle_global_mgmt(&self.prefix);
     }
 }
 
