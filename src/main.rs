@@ -744,24 +744,7 @@ fn main() -> Result<()> {
                     "{width}x{height}x{channels}, {frames} frames at {rate} Hz, receiver {}",
                     receive.name()
                 );
-                for (name, r) in [("iceoryx2", report.iceoryx2), ("uds", report.uds)] {
-                    println!(
-                        "{name:>9}: p50 {:8.1} us  p99 {:8.1} us  p99.9 {:8.1} us  max {:8.1} us  \
-                         {:8.0} frames/s  (dropped {} paced, {} unpaced; {} held; p99 sender \
-                         late {:.1} us, p99 slot→receive {:.1} us)",
-                        r.p50_us,
-                        r.p99_us,
-                        r.p999_us,
-                        r.max_us,
-                        r.frames_per_s,
-                        r.dropped,
-                        r.throughput_dropped,
-                        r.held,
-                        r.send_late_p99_us,
-                        r.from_slot_p99_us
-                    );
-                }
-                println!("uds p99 / iceoryx2 p99 = {:.1}x", report.p99_ratio());
+                println!("{}", report.table());
             }
             Ok(())
         }

@@ -264,6 +264,33 @@ pub struct IpcBenchReport {
 }
 
 impl IpcBenchReport {
+    /// The human-readable report: one line per transport, then the p99 ratio.
+    pub fn table(&self) -> String {
+        let mut out = String::new();
+        for (name, r) in [("iceoryx2", &self.iceoryx2), ("uds", &self.uds)] {
+            out.push_str(&format!(
+                "{name:>9}: p50 {:8.1} us  p99 {:8.1} us  p99.9 {:8.1} us  max {:8.1} us  \
+                 {:8.0} frames/s  (dropped {} paced, {} unpaced; {} held; p99 sender late \
+                 {:.1} us, p99 slot→receive {:.1} us)\n",
+                r.p50_us,
+                r.p99_us,
+                r.p999_us,
+                r.max_us,
+                r.frames_per_s,
+                r.dropped,
+                r.throughput_dropped,
+                r.held,
+                r.send_late_p99_us,
+                r.from_slot_p99_us
+            ));
+        }
+        out.push_str(&format!(
+            "uds p99 / iceoryx2 p99 = {:.1}x",
+            self.p99_ratio()
+        ));
+        out
+    }
+
     /// `{"iceoryx2": {"p50_us": …, "p99_us": …, "p999_us": …, "max_us": …, "frames_per_s": …,
     /// …}, "uds": {…}}`.
     pub fn to_json(&self) -> String {

@@ -192,10 +192,7 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
         .and_then(|r| r.frames_dir().map(Path::to_owned));
     // On every way out, after the children (declared later, dropped first) are gone: the
     // domain's node counter.
-    let _domain = DomainCleanup {
-        prefix: prefix.clone(),
-        config: config.clone(),
-    };
+    let _domain = DomainCleanup(config.clone());
     // The world first, so the cameras render it from their first frame on.
     let sim_err = |reason: String| RunError::Sim {
         rig: opts.rig.clone(),
@@ -353,18 +350,16 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
 /// by the signal before it has installed its handler; it then dies by the signal's default
 /// action and leaves its iceoryx2 resources behind. Creating a node frees the resources
 /// of dead nodes ([`capture::transport::create_node`]), as the next start would.
-struct DomainCleanup {
-    prefix: String,
-    config: iceoryx2::config::Config,
-}
+struct DomainCleanup(iceoryx2::config::Config);
 
 impl Drop for DomainCleanup {
     fn drop(&mut self) {
-        match capture::transport::create_node::<iceoryx2::prelude::ipc::Service>(&self.config) {
+        let prefix = self.0.global.prefix.to_string();
+        match capture::transport::create_node::<iceoryx2::prelude::ipc::Service>(&self.0) {
             Ok(node) => drop(node),
-            Err(e) => tracing::warn!(prefix = %self.prefix, "cleaning the iceoryx2 domain: {e}"),
+            Err(e) => tracing::warn!(%prefix, "cleaning the iceoryx2 domain: {e}"),
         }
-        remove_idle_global_mgmt(&self.prefix);
+        remove_idle_global_mgmt(&prefix);
     }
 }
 
