@@ -12,9 +12,9 @@ use std::hint::black_box;
 use std::io::Write;
 use std::path::Path;
 
-use capture::detect::{ColourTarget, Detections, Detector, DetectorConfig, Mode};
-use capture::image::{ImageBuf, PixelFormat};
 use criterion::{Criterion, criterion_group, criterion_main};
+use ocellus_capture::detect::{ColourTarget, Detections, Detector, DetectorConfig, Mode};
+use ocellus_capture::image::{ImageBuf, PixelFormat};
 
 /// Bright threshold used by every gray benchmark (and by the OpenCV script).
 const THRESHOLD: u8 = 100;

@@ -15,20 +15,20 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
-use engine::fusion::pipeline::PipelineConfig;
-use engine::fusion::stage::StageConfig;
-use engine::recorder::format::encode_set;
-use engine::recorder::{RecordOutcome, SessionRecorder};
-use engine::wire::{RigidBodyPose, TrackedPoint, TracksMessage};
 use nalgebra::Point2;
-use triangulate::calibration_file::Calibration;
+use ocellus_engine::fusion::pipeline::PipelineConfig;
+use ocellus_engine::fusion::stage::StageConfig;
+use ocellus_engine::recorder::format::encode_set;
+use ocellus_engine::recorder::{RecordOutcome, SessionRecorder};
+use ocellus_engine::wire::{RigidBodyPose, TrackedPoint, TracksMessage};
+use ocellus_triangulate::calibration_file::Calibration;
 
 const CAMERAS: usize = 4;
 const SETS: u64 = 1000;
 
 fn calibration() -> Calibration {
     Calibration {
-        cameras: engine::demo::rig::demo_cameras(CAMERAS).unwrap(),
+        cameras: ocellus_engine::demo::rig::demo_cameras(CAMERAS).unwrap(),
         metadata: Default::default(),
     }
 }

@@ -13,11 +13,11 @@ use std::hint::black_box;
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use nalgebra::{Point2, Point3, Vector2, Vector3};
-use triangulate::camera::{CameraModel, Intrinsics, Pose};
-use triangulate::correspondence::{CorrespondenceOptions, Matcher};
-use triangulate::distortion::Distortion;
-use triangulate::dlt::{self, DltOptions, NormalisedView, PixelObservation};
-use triangulate::refine::{self, RefineOptions};
+use ocellus_triangulate::camera::{CameraModel, Intrinsics, Pose};
+use ocellus_triangulate::correspondence::{CorrespondenceOptions, Matcher};
+use ocellus_triangulate::distortion::Distortion;
+use ocellus_triangulate::dlt::{self, DltOptions, NormalisedView, PixelObservation};
+use ocellus_triangulate::refine::{self, RefineOptions};
 
 fn rig(n: usize) -> Vec<CameraModel> {
     (0..n)

@@ -5,10 +5,10 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
-use engine::offline_triangulate::{self, TriangulateJob};
-use engine::{bench_ipc, capture_process, detect_image};
 use nalgebra::Point3;
-use triangulate::correspondence::TrackingVolume;
+use ocellus_engine::offline_triangulate::{self, TriangulateJob};
+use ocellus_engine::{bench_ipc, capture_process, detect_image};
+use ocellus_triangulate::correspondence::TrackingVolume;
 
 /// Ocellus: real-time multi-camera 3-D tracking.
 #[derive(Debug, Parser)]
@@ -95,7 +95,7 @@ enum Command {
         summary: Option<PathBuf>,
         /// Length unit of the recording's calibration: m or mm.
         #[arg(long, default_value = "m")]
-        unit: engine::recorder::export::LengthUnit,
+        unit: ocellus_engine::recorder::export::LengthUnit,
     },
     /// Exports the tracks of a session recording as CSV or C3D (positions in mm).
     Export {
@@ -103,7 +103,7 @@ enum Command {
         recording: PathBuf,
         /// csv or c3d.
         #[arg(long)]
-        format: engine::recorder::commands::ExportFormat,
+        format: ocellus_engine::recorder::commands::ExportFormat,
         /// The output file (must not exist).
         #[arg(long)]
         out: PathBuf,
@@ -112,7 +112,7 @@ enum Command {
         bodies: Option<PathBuf>,
         /// Length unit of the recording's calibration: m or mm.
         #[arg(long, default_value = "m")]
-        unit: engine::recorder::export::LengthUnit,
+        unit: ocellus_engine::recorder::export::LengthUnit,
     },
     /// One capture process: publishes one camera's frames to its iceoryx2 service until
     /// SIGINT/SIGTERM (spawned by `run`/`demo`, or by hand).
@@ -184,7 +184,7 @@ enum Command {
         bench: BenchCommand,
     },
     /// Calibration: intrinsics, wand extrinsics, world frame.
-    Calibrate(engine::calibrate_cli::CalibrateArgs),
+    Calibrate(ocellus_engine::calibrate_cli::CalibrateArgs),
     /// Offline: 2-D observations (`frame,camera,x,y`) to 3-D points.
     Triangulate {
         /// anipose/aniposelib-format calibration.toml.
@@ -218,10 +218,10 @@ enum ServoCommand {
         /// open: vision gives the reference, the encoders close the loop; closed: a PI on
         /// the vision error target − tip corrects the reference.
         #[arg(long, value_enum)]
-        mode: engine::servo::cartesian::Mode,
+        mode: ocellus_engine::servo::cartesian::Mode,
         /// static target, or a 0.1 m circle of 10 s.
         #[arg(long, value_enum)]
-        target: engine::servo::cartesian::TargetKind,
+        target: ocellus_engine::servo::cartesian::TargetKind,
         /// Seconds of the loop (after registration).
         #[arg(long, default_value_t = 20.0)]
         seconds: f64,
@@ -296,7 +296,7 @@ enum ServoCommand {
         #[arg(long)]
         lose_cameras_at_s: Option<f64>,
         /// Without fresh poses: hover on the last estimate this long, then land, s.
-        #[arg(long, default_value_t = engine::servo::quadrotor::servo::DEFAULT_LAND_AFTER_S)]
+        #[arg(long, default_value_t = ocellus_engine::servo::quadrotor::servo::DEFAULT_LAND_AFTER_S)]
         land_after_s: f64,
         /// Write the summary as JSON to this file.
         #[arg(long)]
@@ -339,7 +339,7 @@ enum BenchCommand {
         /// How the receiver waits: spin (busy-poll: the transport's own latency) or block
         /// (event listener / blocking read: adds the kernel's wake-up of the receiver).
         #[arg(long, default_value = "spin")]
-        receive: engine::bench_ipc::ReceiveMode,
+        receive: ocellus_engine::bench_ipc::ReceiveMode,
         /// Print `{"iceoryx2": {...}, "uds": {...}}` instead of a table.
         #[arg(long)]
         json: bool,
@@ -391,7 +391,7 @@ fn main() -> Result<()> {
             register,
         } => {
             let exe = std::env::current_exe().context("cannot find the ocellus executable")?;
-            engine::run::run(&engine::run::RunOptions {
+            ocellus_engine::run::run(&ocellus_engine::run::RunOptions {
                 rig,
                 seconds,
                 summary,
@@ -414,7 +414,7 @@ fn main() -> Result<()> {
             no_servo,
         } => {
             let exe = std::env::current_exe().context("cannot find the ocellus executable")?;
-            engine::demo::run::run(&engine::demo::run::DemoOptions {
+            ocellus_engine::demo::run::run(&ocellus_engine::demo::run::DemoOptions {
                 seconds,
                 cameras,
                 exe,
@@ -448,7 +448,8 @@ fn main() -> Result<()> {
                 },
         } => {
             let exe = std::env::current_exe().context("cannot find the ocellus executable")?;
-            let mut opts = engine::servo::cartesian::CartesianOptions::new(mode, target, exe);
+            let mut opts =
+                ocellus_engine::servo::cartesian::CartesianOptions::new(mode, target, exe);
             opts.save_registration = save_registration;
             opts.seconds = seconds;
             opts.cameras = cameras;
@@ -462,7 +463,7 @@ fn main() -> Result<()> {
             opts.summary = summary;
             opts.plots = plots;
             opts.rig_dir = rig_dir;
-            let s = engine::servo::cartesian::run_cartesian(&opts)
+            let s = ocellus_engine::servo::cartesian::run_cartesian(&opts)
                 .context("ocellus servo cartesian failed")?;
             let settling = s
                 .settling_time_s
@@ -532,7 +533,7 @@ fn main() -> Result<()> {
                 },
         } => {
             let exe = std::env::current_exe().context("cannot find the ocellus executable")?;
-            let mut opts = engine::servo::quadrotor::experiment::QuadrotorOptions::new(exe);
+            let mut opts = ocellus_engine::servo::quadrotor::experiment::QuadrotorOptions::new(exe);
             opts.cameras = cameras;
             opts.vehicles = vehicles;
             opts.seconds = seconds;
@@ -546,7 +547,7 @@ fn main() -> Result<()> {
             opts.summary = summary;
             opts.plots = plots;
             opts.rig_dir = rig_dir;
-            let s = engine::servo::quadrotor::experiment::run_quadrotor(&opts)
+            let s = ocellus_engine::servo::quadrotor::experiment::run_quadrotor(&opts)
                 .context("ocellus servo quadrotor failed")?;
             print_quadrotor_summary(&s);
             Ok(())
@@ -558,14 +559,15 @@ fn main() -> Result<()> {
             summary,
             unit,
         } => {
-            let job = engine::recorder::commands::ReplayJob {
+            let job = ocellus_engine::recorder::commands::ReplayJob {
                 recording,
                 out,
                 bodies,
                 summary,
                 unit,
             };
-            let s = engine::recorder::commands::replay(&job).context("ocellus replay failed")?;
+            let s = ocellus_engine::recorder::commands::replay(&job)
+                .context("ocellus replay failed")?;
             eprintln!(
                 "{}: replayed {} frame sets ({:.1} s recorded) in {:.3} s, {:.0}x real time; \
                  {} differ from the live run (max {:.3e} mm); {}",
@@ -587,14 +589,15 @@ fn main() -> Result<()> {
             bodies,
             unit,
         } => {
-            let job = engine::recorder::commands::ExportJob {
+            let job = ocellus_engine::recorder::commands::ExportJob {
                 recording,
                 format,
                 out,
                 bodies,
                 unit,
             };
-            let r = engine::recorder::commands::export(&job).context("ocellus export failed")?;
+            let r = ocellus_engine::recorder::commands::export(&job)
+                .context("ocellus export failed")?;
             eprintln!(
                 "{}: {} frame sets → {} ({} frames, {} points; {})",
                 job.recording.display(),
@@ -611,12 +614,12 @@ fn main() -> Result<()> {
             iox_prefix,
             seconds,
         } => {
-            let opts = engine::sim::world::SimOptions {
+            let opts = ocellus_engine::sim::world::SimOptions {
                 rig,
                 iox_prefix,
                 seconds,
             };
-            let stats = engine::sim::world::run(&opts)
+            let stats = ocellus_engine::sim::world::run(&opts)
                 .with_context(|| format!("ocellus sim --rig {} failed", opts.rig.display()))?;
             eprintln!(
                 "sim world: {} steps, {} commands ({} refused), {} late steps",
@@ -757,7 +760,7 @@ fn main() -> Result<()> {
             Ok(())
         }
         Command::Calibrate(args) => {
-            engine::calibrate_cli::run(&args).context("ocellus calibrate failed")
+            ocellus_engine::calibrate_cli::run(&args).context("ocellus calibrate failed")
         }
         Command::Triangulate {
             calibration,
@@ -789,7 +792,7 @@ fn main() -> Result<()> {
     }
 }
 
-fn print_quadrotor_summary(s: &engine::servo::quadrotor::experiment::QuadrotorSummary) {
+fn print_quadrotor_summary(s: &ocellus_engine::servo::quadrotor::experiment::QuadrotorSummary) {
     println!(
         "servo quadrotor: {} vehicle(s), {} cameras at {} Hz, {} s; loop {:.2} Hz, \
          jitter p99 {:.0} µs, {} skipped; age bound {:.0} ms",

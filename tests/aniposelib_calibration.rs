@@ -12,9 +12,9 @@ mod common;
 use std::fmt::Write as _;
 
 use nalgebra::{Matrix3, Point3, Rotation3, Vector3};
-use triangulate::calibration_file::Calibration;
-use triangulate::camera::{CameraModel, Intrinsics, Pose};
-use triangulate::distortion::Distortion;
+use ocellus_triangulate::calibration_file::Calibration;
+use ocellus_triangulate::camera::{CameraModel, Intrinsics, Pose};
+use ocellus_triangulate::distortion::Distortion;
 
 /// More than ten cameras: aniposelib loads sections in lexicographic order (`cam_10`
 /// before `cam_2`), so its camera order differs from ours and cameras match by name.

@@ -11,9 +11,9 @@ use std::path::Path;
 use std::process::Command;
 
 use nalgebra::{Point3, Vector2, Vector3};
-use triangulate::calibration_file::Calibration;
-use triangulate::camera::{CameraModel, Intrinsics, Pose};
-use triangulate::distortion::Distortion;
+use ocellus_triangulate::calibration_file::Calibration;
+use ocellus_triangulate::camera::{CameraModel, Intrinsics, Pose};
+use ocellus_triangulate::distortion::Distortion;
 
 fn rig() -> Vec<CameraModel> {
     let lenses = [

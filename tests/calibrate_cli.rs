@@ -11,12 +11,12 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-use capture::synthetic::target::{PlanarTarget, TargetRender, render_target};
 use nalgebra::{Point2, Point3, Rotation3, Vector3};
-use triangulate::calibrate::wand::WandSample;
-use triangulate::calibration_file::Calibration;
-use triangulate::camera::{CameraModel, Intrinsics, Pose};
-use triangulate::distortion::Distortion;
+use ocellus_capture::synthetic::target::{PlanarTarget, TargetRender, render_target};
+use ocellus_triangulate::calibrate::wand::WandSample;
+use ocellus_triangulate::calibration_file::Calibration;
+use ocellus_triangulate::camera::{CameraModel, Intrinsics, Pose};
+use ocellus_triangulate::distortion::Distortion;
 use wand_rig::Rng;
 
 fn ocellus(args: &[&str]) -> Output {

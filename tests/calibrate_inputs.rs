@@ -12,8 +12,8 @@ mod wand_rig;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use triangulate::calibration_file::Calibration;
-use triangulate::camera::CameraModel;
+use ocellus_triangulate::calibration_file::Calibration;
+use ocellus_triangulate::camera::CameraModel;
 
 const CORNER: [f64; 3] = [0.1, -0.2, 0.9];
 
@@ -81,7 +81,7 @@ fn record_all(exe: &Path, rig: &Path, cameras: &[String], dir: &Path, prefix: &s
 #[test]
 fn world_frame_from_a_directory_of_frame_recordings() {
     let dir = tempfile::tempdir().unwrap();
-    let truth = engine::demo::rig::demo_cameras(3).unwrap();
+    let truth = ocellus_engine::demo::rig::demo_cameras(3).unwrap();
     let names: Vec<String> = truth.iter().map(|c| c.name().to_owned()).collect();
     let calib = dir.path().join("calibration.toml");
     Calibration {
@@ -98,7 +98,7 @@ fn world_frame_from_a_directory_of_frame_recordings() {
     std::fs::create_dir(&frames).unwrap();
     record_all(exe, &rig, &names, &frames, &prefix);
     // The capture processes are gone: the prefix's iceoryx2 domain counter goes too.
-    engine::supervisor::remove_idle_global_mgmt(&prefix);
+    ocellus_engine::supervisor::remove_idle_global_mgmt(&prefix);
     // The third camera's recording is set aside first: the error must say which is missing.
     let third = frames.join(format!("{}.ocrec", names[2]));
     let aside = dir.path().join("aside.ocrec");
@@ -150,7 +150,7 @@ fn world_frame_from_a_directory_of_frame_recordings() {
 /// calibration to refine, the true cameras). The rig's own calibration (the fusion
 /// stage's start) is the truth.
 fn wand_rig(dir: &Path, name: &str) -> (PathBuf, PathBuf, Vec<CameraModel>) {
-    let truth = engine::demo::rig::demo_cameras(4).unwrap();
+    let truth = ocellus_engine::demo::rig::demo_cameras(4).unwrap();
     let names: Vec<String> = truth.iter().map(|c| c.name().to_owned()).collect();
     let save = |path: &Path, cameras: Vec<CameraModel>| {
         Calibration {
@@ -166,7 +166,7 @@ fn wand_rig(dir: &Path, name: &str) -> (PathBuf, PathBuf, Vec<CameraModel>) {
         &initial,
         truth
             .iter()
-            .map(|c| c.with_pose(triangulate::camera::Pose::identity()))
+            .map(|c| c.with_pose(ocellus_triangulate::camera::Pose::identity()))
             .collect(),
     );
     let rig = dir.join("rig.toml");

@@ -19,12 +19,12 @@ use std::fmt::Write as _;
 use std::time::Instant;
 
 use nalgebra::{Point3, Rotation3};
-use triangulate::calibrate::bundle::{BundleOptions, bundle_adjust};
-use triangulate::calibrate::wand::{WandOptions, calibrate_wand};
-use triangulate::calibration_file::Calibration;
-use triangulate::camera::CameraModel;
-use triangulate::dlt::{DltOptions, PixelObservation, triangulate_pixels};
-use triangulate::registration::umeyama;
+use ocellus_triangulate::calibrate::bundle::{BundleOptions, bundle_adjust};
+use ocellus_triangulate::calibrate::wand::{WandOptions, calibrate_wand};
+use ocellus_triangulate::calibration_file::Calibration;
+use ocellus_triangulate::camera::CameraModel;
+use ocellus_triangulate::dlt::{DltOptions, PixelObservation, triangulate_pixels};
+use ocellus_triangulate::registration::umeyama;
 
 /// Ocellus may be worse than aniposelib by at most this factor plus the absolute slack.
 const MARGIN_FACTOR: f64 = 1.25;

@@ -11,11 +11,11 @@ mod common;
 
 use std::time::Duration;
 
-use capture::recording::RecordingReader;
-use capture::transport::{FrameSubscriber, create_node};
-use capture::wire::FrameHeader;
 use common::capture::{TestRig, signal, wait_exit};
 use iceoryx2::prelude::ipc;
+use ocellus_capture::recording::RecordingReader;
+use ocellus_capture::transport::{FrameSubscriber, create_node};
+use ocellus_capture::wire::FrameHeader;
 
 const PERIOD_NS: u64 = 20_000_000; // 50 Hz
 const OFFSET_NS: i64 = 250_000;

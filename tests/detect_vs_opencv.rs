@@ -10,10 +10,10 @@ mod common;
 
 use std::process::Command;
 
-use capture::synthetic::{Colour, Marker, RenderSettings, SyntheticRenderer};
 use nalgebra::{Point3, Vector3};
-use triangulate::camera::{CameraModel, Intrinsics, Pose};
-use triangulate::distortion::Distortion;
+use ocellus_capture::synthetic::{Colour, Marker, RenderSettings, SyntheticRenderer};
+use ocellus_triangulate::camera::{CameraModel, Intrinsics, Pose};
+use ocellus_triangulate::distortion::Distortion;
 
 fn read_csv(path: &std::path::Path) -> Vec<(f64, f64, u32)> {
     let mut r = csv::Reader::from_path(path).unwrap();

@@ -9,9 +9,9 @@ use std::collections::HashMap;
 use std::process::{Command, Stdio};
 use std::time::Duration;
 
-use capture::frame_dir;
-use engine::observations::ObservationFrame;
-use engine::recorder::{RecordedSet, SessionRecording};
+use ocellus_capture::frame_dir;
+use ocellus_engine::observations::ObservationFrame;
+use ocellus_engine::recorder::{RecordedSet, SessionRecording};
 use rustix::process::{Pid, Signal, kill_process};
 
 mod common;
@@ -30,7 +30,7 @@ fn camera_of(pid: i32) -> String {
 #[test]
 fn run_records_raw_frames_per_camera_and_chains_a_restarted_cameras_segments() {
     let dir = tempfile::tempdir().unwrap();
-    let (rig, names) = engine::demo::run::write_rig(dir.path(), 3).unwrap();
+    let (rig, names) = ocellus_engine::demo::run::write_rig(dir.path(), 3).unwrap();
     let session = dir.path().join("session");
     let summary = dir.path().join("summary.json");
     let prefix = format!("ocellus_rawrec_{}_", std::process::id());
@@ -178,7 +178,8 @@ fn run_records_raw_frames_per_camera_and_chains_a_restarted_cameras_segments() {
     let calibration = session.join("calibration.toml");
     let cams: Vec<&str> = names.iter().map(String::as_str).collect();
     let mut r =
-        engine::calibrate_cli::recording::open_recording(&frames, &calibration, &cams).unwrap();
+        ocellus_engine::calibrate_cli::recording::open_recording(&frames, &calibration, &cams)
+            .unwrap();
     let mut frame = ObservationFrame::default();
     let (mut grouped, mut with_markers) = (0u64, 0u64);
     while r.next_frame(&mut frame).unwrap() {
@@ -231,9 +232,9 @@ fn run_records_raw_frames_per_camera_and_chains_a_restarted_cameras_segments() {
         .output()
         .unwrap();
     // iceoryx2 0.10 leaves the domain's node counter; nothing else of it may be left.
-    engine::supervisor::remove_idle_global_mgmt(&replay_prefix);
-    assert_eq!(engine::supervisor::shm_files(&replay_prefix), 0);
-    assert_eq!(engine::supervisor::shm_files(&prefix), 0);
+    ocellus_engine::supervisor::remove_idle_global_mgmt(&replay_prefix);
+    assert_eq!(ocellus_engine::supervisor::shm_files(&replay_prefix), 0);
+    assert_eq!(ocellus_engine::supervisor::shm_files(&prefix), 0);
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(o.status.success(), "{err}");
     assert!(
@@ -245,7 +246,7 @@ fn run_records_raw_frames_per_camera_and_chains_a_restarted_cameras_segments() {
 #[test]
 fn record_frames_needs_record() {
     let dir = tempfile::tempdir().unwrap();
-    let (rig, _) = engine::demo::run::write_rig(dir.path(), 2).unwrap();
+    let (rig, _) = ocellus_engine::demo::run::write_rig(dir.path(), 2).unwrap();
     let o = Command::new(env!("CARGO_BIN_EXE_ocellus"))
         .arg("run")
         .arg("--rig")

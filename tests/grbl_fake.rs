@@ -1,4 +1,4 @@
-//! `control::grbl` against a fake Grbl 1.1 on a pseudo-terminal
+//! `ocellus_control::grbl` against a fake Grbl 1.1 on a pseudo-terminal
 //! (`tests/python/fake_grbl.py`, an independent implementation of Grbl's serial protocol
 //! with a 128-byte RX buffer that loses bytes on overflow, as the real one does).
 //!
@@ -15,9 +15,9 @@ use common::grbl::FakeGrbl as Fake;
 
 use std::time::Duration;
 
-use control::actuator::Actuator;
-use control::grbl::{Grbl, GrblConfig, GrblError, GrblJog, MachineState};
 use nalgebra::Vector3;
+use ocellus_control::actuator::Actuator;
+use ocellus_control::grbl::{Grbl, GrblConfig, GrblError, GrblJog, MachineState};
 use serde_json::Value;
 
 fn lines(events: &[Value]) -> Vec<&str> {

@@ -1,5 +1,5 @@
 //! The MAVLink link against an independent decoder: pymavlink (the reference
-//! implementation's Python generator) receives what `control::mavlink_link` sends over
+//! implementation's Python generator) receives what `ocellus_control::mavlink_link` sends over
 //! UDP and prints every decoded field; each is checked against values worked out by
 //! hand from the MAVLink spec and our frame conventions (ENU/FLU → NED/FRD).
 //!
@@ -12,14 +12,14 @@ mod common;
 use std::f64::consts::FRAC_PI_2;
 use std::time::{Duration, Instant};
 
-use control::actuator::Actuator;
-use control::attitude::AttitudeCommand;
-use control::clock::SimClock;
-use control::mavlink_link::{
+use nalgebra::{UnitQuaternion, Vector3};
+use ocellus_control::actuator::Actuator;
+use ocellus_control::attitude::AttitudeCommand;
+use ocellus_control::clock::SimClock;
+use ocellus_control::mavlink_link::{
     AttitudeTargetConfig, MavlinkAttitude, MavlinkConfig, MavlinkLink, MocapPose, VisionConfig,
     VisionMessage, VisionPoseSender,
 };
-use nalgebra::{UnitQuaternion, Vector3};
 use serde_json::Value;
 
 fn f(v: &Value) -> f64 {

@@ -8,9 +8,9 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use nalgebra::{Point2, Point3, Vector3};
-use triangulate::calibration_file::Calibration;
-use triangulate::camera::{CameraModel, Intrinsics, Pose};
-use triangulate::distortion::Distortion;
+use ocellus_triangulate::calibration_file::Calibration;
+use ocellus_triangulate::camera::{CameraModel, Intrinsics, Pose};
+use ocellus_triangulate::distortion::Distortion;
 
 fn rig(n: usize) -> Vec<CameraModel> {
     (0..n)

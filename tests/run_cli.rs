@@ -42,7 +42,7 @@ fn finish(run: Child, summary: &Path) -> serde_json::Value {
 #[test]
 fn a_killed_capture_process_is_restarted_and_tracking_goes_on() {
     let dir = tempfile::tempdir().unwrap();
-    let (rig, names) = engine::demo::run::write_rig(dir.path(), 3).unwrap();
+    let (rig, names) = ocellus_engine::demo::run::write_rig(dir.path(), 3).unwrap();
     let summary = dir.path().join("summary.json");
     let prefix = format!("ocellus_runkill_{}_", std::process::id());
     let run = start(&rig, &summary, &prefix, Some(8.0));
@@ -77,7 +77,7 @@ fn a_killed_capture_process_is_restarted_and_tracking_goes_on() {
 #[test]
 fn sigint_ends_a_run_cleanly() {
     let dir = tempfile::tempdir().unwrap();
-    let (rig, names) = engine::demo::run::write_rig(dir.path(), 2).unwrap();
+    let (rig, names) = ocellus_engine::demo::run::write_rig(dir.path(), 2).unwrap();
     let summary = dir.path().join("summary.json");
     let prefix = format!("ocellus_runint_{}_", std::process::id());
     let run = start(&rig, &summary, &prefix, None);

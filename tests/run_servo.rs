@@ -17,9 +17,9 @@ mod common;
 use std::path::Path;
 use std::process::{Command, Stdio};
 
-use engine::servo::registration::RobotFromWorld;
-use engine::servo::registration_file::RegistrationFile;
 use nalgebra::{Rotation3, Vector3};
+use ocellus_engine::servo::registration::RobotFromWorld;
+use ocellus_engine::servo::registration_file::RegistrationFile;
 
 fn run(rig: &Path, summary: &Path, prefix: &str, seconds: f64) -> (bool, String, String) {
     let out = Command::new(env!("CARGO_BIN_EXE_ocellus"))
@@ -51,8 +51,8 @@ fn v3(v: Vector3<f64>) -> String {
 #[test]
 fn the_sim_gantry_closed_loop_removes_the_registration_error_and_open_loop_keeps_it() {
     let dir = tempfile::tempdir().unwrap();
-    let (rig, _) = engine::demo::run::write_sim_rig(dir.path(), 3, true).unwrap();
-    let layout = engine::demo::servo::layout();
+    let (rig, _) = ocellus_engine::demo::run::write_sim_rig(dir.path(), 3, true).unwrap();
+    let layout = ocellus_engine::demo::servo::layout();
     let wrong = layout.nominal_mounting(1.0, 5.0);
     RegistrationFile::of(&wrong, None, None)
         .save(&dir.path().join("registration.toml"))
@@ -67,7 +67,7 @@ fn the_sim_gantry_closed_loop_removes_the_registration_error_and_open_loop_keeps
             v3(Vector3::from(layout.gantry.tip_in_plate_m)),
             v3(lo),
             v3(hi),
-            engine::demo::servo::GANTRY_ENTITY,
+            ocellus_engine::demo::servo::GANTRY_ENTITY,
         )
     };
     let summary = dir.path().join("summary.json");
@@ -208,7 +208,7 @@ fn grbl_look_and_move_puts_the_machine_on_the_mapped_target() {
     let pty = fake.pty.clone();
 
     let dir = tempfile::tempdir().unwrap();
-    let (rig, _) = engine::demo::run::write_rig(dir.path(), 3).unwrap();
+    let (rig, _) = ocellus_engine::demo::run::write_rig(dir.path(), 3).unwrap();
     // A static target in the middle of the volume.
     let target_world = Vector3::new(0.05, -0.03, 0.9);
     // The machine frame: turned 30° about z; the target is at (12, −8, 5) mm in it.

@@ -6,7 +6,7 @@
 
 use std::sync::Mutex;
 
-use engine::servo::quadrotor::experiment::{QuadrotorOptions, run_quadrotor};
+use ocellus_engine::servo::quadrotor::experiment::{QuadrotorOptions, run_quadrotor};
 
 /// The two tests each start four or five processes: run them one at a time.
 static SERIAL: Mutex<()> = Mutex::new(());

@@ -7,14 +7,14 @@
 use std::cell::RefCell;
 use std::process::{Command, Stdio};
 
-use engine::capture_process::rig_config;
-use engine::fusion::pipeline::PipelineConfig;
-use engine::fusion::stage::{self, StageConfig};
-use engine::rig::Rig;
-use engine::sim::service::WorldSubscriber;
-use engine::supervisor::Supervisor;
 use iceoryx2::prelude::*;
-use triangulate::calibration_file::Calibration;
+use ocellus_engine::capture_process::rig_config;
+use ocellus_engine::fusion::pipeline::PipelineConfig;
+use ocellus_engine::fusion::stage::{self, StageConfig};
+use ocellus_engine::rig::Rig;
+use ocellus_engine::sim::service::WorldSubscriber;
+use ocellus_engine::supervisor::Supervisor;
+use ocellus_triangulate::calibration_file::Calibration;
 
 const RIG: &str = r#"
 name = "simtest"
@@ -57,7 +57,7 @@ fn interpolate(truth: &[(u64, [f64; 3])], t: u64) -> Option<[f64; 3]> {
 #[test]
 fn fusion_tracks_what_the_sim_world_publishes() {
     let dir = tempfile::tempdir().unwrap();
-    let cams = engine::demo::rig::demo_cameras(3).unwrap();
+    let cams = ocellus_engine::demo::rig::demo_cameras(3).unwrap();
     let names: Vec<String> = cams.iter().map(|c| c.name().to_owned()).collect();
     Calibration {
         cameras: cams,
@@ -110,7 +110,7 @@ fn fusion_tracks_what_the_sim_world_publishes() {
     let truth = RefCell::new(Vec::<(u64, [f64; 3])>::new());
     let errors = RefCell::new(Vec::<f64>::new());
     let sets = RefCell::new(0u64);
-    let started = capture::clock::monotonic_ns();
+    let started = ocellus_capture::clock::monotonic_ns();
     let report = stage::run(
         &config,
         &stage_cfg,
@@ -129,7 +129,7 @@ fn fusion_tracks_what_the_sim_world_publishes() {
                 return;
             }
             let points = msg.points();
-            if points.len() != 1 || points[0].flags & engine::wire::POINT_TENTATIVE != 0 {
+            if points.len() != 1 || points[0].flags & ocellus_engine::wire::POINT_TENTATIVE != 0 {
                 return;
             }
             if let Some(t) = interpolate(&truth.borrow(), msg.stamps.exposure_ns) {
@@ -153,7 +153,7 @@ fn fusion_tracks_what_the_sim_world_publishes() {
     let report = report.unwrap();
     drop(world);
     drop(node);
-    engine::supervisor::remove_idle_global_mgmt(&prefix);
+    ocellus_engine::supervisor::remove_idle_global_mgmt(&prefix);
     assert!(sim_out.status.success(), "sim world failed: {sim_err}");
     assert!(sim_err.contains("sim world:"), "{sim_err}");
     let errors = errors.into_inner();
@@ -181,7 +181,7 @@ fn fusion_tracks_what_the_sim_world_publishes() {
 fn a_sim_scene_without_a_sim_section_or_with_bad_entities_is_refused_by_field() {
     let dir = tempfile::tempdir().unwrap();
     Calibration {
-        cameras: engine::demo::rig::demo_cameras(2).unwrap(),
+        cameras: ocellus_engine::demo::rig::demo_cameras(2).unwrap(),
         metadata: Default::default(),
     }
     .save(dir.path().join("calibration.toml"))

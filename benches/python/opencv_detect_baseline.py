@@ -5,7 +5,7 @@
     pip install opencv-python-headless numpy
     python3 benches/python/opencv_detect_baseline.py /tmp/detect_frames [--threads N]
 
-Times, per frame, what OpenCV needs to get the same answer as `capture::detect`:
+Times, per frame, what OpenCV needs to get the same answer as `ocellus_capture::detect`:
   * gray full frame: `threshold` + `connectedComponentsWithStats` (8-connected);
   * gray ROI: the same on each 25x25 window around the predictions the bench uses
     (crop views, no copies; includes Python call overhead per window);

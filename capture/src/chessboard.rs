@@ -14,7 +14,7 @@
 //!    nothing is added. A seed succeeds when the lattice is exactly `rows × cols` (either
 //!    way round) and full.
 //! 3. **Sub-pixel refinement** of every corner on the raw image with
-//!    [`triangulate::calibrate::subpix::corner_subpix`].
+//!    [`ocellus_triangulate::calibrate::subpix::corner_subpix`].
 //!
 //! Output order matches `grid_board_points(rows, cols, s)`: corner `r · cols + c` is the
 //! board point `(c · s, r · s)`; of the lattice's flips, the one whose first corner is
@@ -25,7 +25,7 @@
 use std::collections::HashMap;
 
 use nalgebra::Point2;
-use triangulate::calibrate::subpix::{GrayImage, SubPixOptions, corner_subpix};
+use ocellus_triangulate::calibrate::subpix::{GrayImage, SubPixOptions, corner_subpix};
 
 use crate::image::{ImageView, PixelFormat};
 

@@ -222,8 +222,8 @@ mod tests {
     use crate::clock::ManualClock;
     use crate::synthetic::{Colour, Marker, RenderSettings, TrajectoryScene, Visibility};
     use nalgebra::Point3;
-    use triangulate::camera::{CameraModel, Intrinsics, Pose};
-    use triangulate::distortion::Distortion;
+    use ocellus_triangulate::camera::{CameraModel, Intrinsics, Pose};
+    use ocellus_triangulate::distortion::Distortion;
 
     fn camera() -> CameraModel {
         CameraModel::new(

@@ -3,14 +3,14 @@
 
 use core::time::Duration;
 
-use capture::image::{ImageBuf, PixelFormat};
-use capture::transport::{
+use iceoryx2::node::Node;
+use iceoryx2::prelude::local;
+use ocellus_capture::image::{ImageBuf, PixelFormat};
+use ocellus_capture::transport::{
     FrameGeometry, FramePublisher, FrameStamps, FrameSubscriber, TransportError,
     config_with_prefix, create_node, frames_service_name,
 };
-use capture::wire::FrameHeader;
-use iceoryx2::node::Node;
-use iceoryx2::prelude::local;
+use ocellus_capture::wire::FrameHeader;
 
 fn node(test: &str) -> Result<Node<local::Service>, TransportError> {
     let prefix = format!("ocellus_t{}_{test}_", std::process::id());

@@ -115,8 +115,8 @@ impl JitterStats {
 /// Runs a loop at a fixed rate on an injectable [`Clock`].
 ///
 /// ```
-/// use control::clock::SimClock;
-/// use control::loop_runner::{LoopConfig, LoopRunner};
+/// use ocellus_control::clock::SimClock;
+/// use ocellus_control::loop_runner::{LoopConfig, LoopRunner};
 /// let clock = SimClock::new(0);
 /// let mut runner = LoopRunner::new(&clock, LoopConfig::default()).unwrap();
 /// let a = runner.wait_next();

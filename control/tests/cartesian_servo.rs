@@ -1,13 +1,13 @@
 //! Gantry closed on its own encoders at 50 Hz: step response and trajectory tracking.
 #![allow(clippy::unwrap_used, clippy::expect_used)] // test helpers outside #[test] fns
 
-use control::actuator::{Actuator, SimActuator};
-use control::cartesian::{
+use nalgebra::Vector3;
+use ocellus_control::actuator::{Actuator, SimActuator};
+use ocellus_control::cartesian::{
     AxisParams, CartesianCommand, CartesianRobot, CartesianServo, CartesianServoConfig,
 };
-use control::loop_runner::DEFAULT_LOOP_RATE_HZ;
-use control::trajectory::{Circle, Reference, Step, Trajectory};
-use nalgebra::Vector3;
+use ocellus_control::loop_runner::DEFAULT_LOOP_RATE_HZ;
+use ocellus_control::trajectory::{Circle, Reference, Step, Trajectory};
 
 const DT: f64 = 1.0 / DEFAULT_LOOP_RATE_HZ;
 

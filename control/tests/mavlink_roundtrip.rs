@@ -6,19 +6,19 @@
 use std::net::UdpSocket;
 use std::time::{Duration, Instant};
 
-use control::actuator::Actuator;
-use control::attitude::AttitudeCommand;
-use control::clock::SimClock;
-use control::mavlink_link::common::{
+use mavlink::{MAVLinkV2MessageRaw, MavHeader, MavlinkVersion};
+use nalgebra::{UnitQuaternion, Vector3};
+use ocellus_control::actuator::Actuator;
+use ocellus_control::attitude::AttitudeCommand;
+use ocellus_control::clock::SimClock;
+use ocellus_control::mavlink_link::common::{
     ATTITUDE_DATA, HEARTBEAT_DATA, MavAutopilot, MavEstimatorType, MavFrame, MavMessage,
     MavModeFlag, MavState, MavType, TIMESYNC_DATA,
 };
-use control::mavlink_link::{
+use ocellus_control::mavlink_link::{
     AttitudeTargetConfig, Endpoint, MavlinkAttitude, MavlinkConfig, MavlinkError, MavlinkLink,
     MocapPose, OurType, VisionConfig, VisionMessage, VisionPoseSender, YawSource,
 };
-use mavlink::{MAVLinkV2MessageRaw, MavHeader, MavlinkVersion};
-use nalgebra::{UnitQuaternion, Vector3};
 
 /// A fake vehicle: a UDP socket that parses what it receives with the mavlink crate.
 struct Vehicle {
@@ -99,7 +99,7 @@ fn heartbeat_from_px4() -> MavMessage {
 }
 
 /// Polls `link` until `cond` holds (bounded: the datagram is on loopback already).
-fn service_until<C: control::clock::Clock>(
+fn service_until<C: ocellus_control::clock::Clock>(
     link: &mut MavlinkLink<C>,
     mut cond: impl FnMut(&MavlinkLink<C>) -> bool,
 ) {

@@ -2,18 +2,18 @@
 //! take-off to a waypoint, hover RMS, gust recovery, loss of measurements, determinism.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)] // test helpers
 
-use control::actuator::{Actuator, SimActuator};
-use control::attitude::{AttitudeCommand, AttitudeConfig};
-use control::clock::SimClock;
-use control::loop_runner::{LoopConfig, LoopRunner};
-use control::noise::GaussianNoise;
-use control::plant::Plant;
-use control::position::{PositionConfig, PositionController};
-use control::quadrotor::{Disturbance, QuadrotorParams, QuadrotorState};
-use control::trajectory::{MotionLimits, Reference, Step, Trajectory, Waypoints};
-use control::vehicle::SimQuadrotor;
-use control::watchdog::{RawMeasurement, SafetyPolicy, Verdict, Watchdog, WatchdogConfig};
 use nalgebra::Vector3;
+use ocellus_control::actuator::{Actuator, SimActuator};
+use ocellus_control::attitude::{AttitudeCommand, AttitudeConfig};
+use ocellus_control::clock::SimClock;
+use ocellus_control::loop_runner::{LoopConfig, LoopRunner};
+use ocellus_control::noise::GaussianNoise;
+use ocellus_control::plant::Plant;
+use ocellus_control::position::{PositionConfig, PositionController};
+use ocellus_control::quadrotor::{Disturbance, QuadrotorParams, QuadrotorState};
+use ocellus_control::trajectory::{MotionLimits, Reference, Step, Trajectory, Waypoints};
+use ocellus_control::vehicle::SimQuadrotor;
+use ocellus_control::watchdog::{RawMeasurement, SafetyPolicy, Verdict, Watchdog, WatchdogConfig};
 
 const POSITION_NOISE_M: f64 = 0.001; // 1 mm: a good mocap's per-axis noise
 const VELOCITY_NOISE_M_S: f64 = 0.02;

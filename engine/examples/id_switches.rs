@@ -23,16 +23,16 @@ use std::collections::VecDeque;
 use std::fmt::Write as _;
 
 use anyhow::{Context, bail};
-use capture::image::ImageBuf;
-use capture::synthetic::{MarkerTruth, SyntheticRenderer, Visibility};
-use engine::demo::accuracy::{Accuracy, FREE_MARKERS, MATCH_RADIUS_M};
-use engine::demo::run::write_rig;
-use engine::demo::scene::{BODY_ID, BODY_MARKERS_M, DemoScene};
-use engine::fusion::pipeline::{FusionPipeline, PipelineConfig};
-use engine::rig::Rig;
-use engine::tracker::{PointFlags, RigidBodyConfig};
-use engine::wire::TracksMessage;
 use nalgebra::Point3;
+use ocellus_capture::image::ImageBuf;
+use ocellus_capture::synthetic::{MarkerTruth, SyntheticRenderer, Visibility};
+use ocellus_engine::demo::accuracy::{Accuracy, FREE_MARKERS, MATCH_RADIUS_M};
+use ocellus_engine::demo::run::write_rig;
+use ocellus_engine::demo::scene::{BODY_ID, BODY_MARKERS_M, DemoScene};
+use ocellus_engine::fusion::pipeline::{FusionPipeline, PipelineConfig};
+use ocellus_engine::rig::Rig;
+use ocellus_engine::tracker::{PointFlags, RigidBodyConfig};
+use ocellus_engine::wire::TracksMessage;
 
 /// A detection within this many pixels of a marker's drawn centre is that marker's.
 const LABEL_PX: f64 = 3.0;
@@ -291,7 +291,10 @@ fn main() -> anyhow::Result<()> {
                 .points()
                 .iter()
                 .filter(|p| {
-                    p.flags & (engine::wire::POINT_TENTATIVE | engine::wire::POINT_BODY_MEMBER) == 0
+                    p.flags
+                        & (ocellus_engine::wire::POINT_TENTATIVE
+                            | ocellus_engine::wire::POINT_BODY_MEMBER)
+                        == 0
                 })
                 .map(|p| (p.id, Point3::from(p.position)))
                 .collect();
@@ -337,7 +340,10 @@ fn main() -> anyhow::Result<()> {
                 .points()
                 .iter()
                 .filter(|p| {
-                    p.flags & (engine::wire::POINT_TENTATIVE | engine::wire::POINT_BODY_MEMBER) == 0
+                    p.flags
+                        & (ocellus_engine::wire::POINT_TENTATIVE
+                            | ocellus_engine::wire::POINT_BODY_MEMBER)
+                        == 0
                 })
                 .map(|p| (p.id, (Point3::from(p.position) - tp).norm()))
                 .min_by(|a, b| a.1.total_cmp(&b.1))

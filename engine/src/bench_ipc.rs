@@ -6,7 +6,7 @@
 //!
 //! * Two processes (or, in tests, two threads): the parent ([`run`]) publishes; the peer
 //!   ([`run_peer`], the hidden `ocellus bench ipc-peer` role) receives and measures. Both use
-//!   the same production code path: `capture::transport` over `ipc::Service` under a
+//!   the same production code path: `ocellus_capture::transport` over `ipc::Service` under a
 //!   benchmark-only iceoryx2 prefix and a run-unique rig name, and a `UnixStream` that carries the 80-byte
 //!   [`FrameHeader`] followed by the pixel bytes.
 //! * **Latency** (paced): frames are sent on a fixed schedule (`rate_hz`, default 100 Hz, the
@@ -54,15 +54,15 @@ use std::path::PathBuf;
 use std::process::{Command, Stdio};
 use std::time::Duration;
 
-use capture::clock::monotonic_ns;
-use capture::image::{ImageBuf, ImageError, PixelFormat};
-use capture::transport::{
+use hdrhistogram::Histogram;
+use iceoryx2::prelude::ipc;
+use ocellus_capture::clock::monotonic_ns;
+use ocellus_capture::image::{ImageBuf, ImageError, PixelFormat};
+use ocellus_capture::transport::{
     FrameGeometry, FramePublisher, FrameStamps, FrameSubscriber, TransportError,
     config_with_prefix, create_node,
 };
-use capture::wire::{FRAME_HEADER_SIZE, FrameHeader};
-use hdrhistogram::Histogram;
-use iceoryx2::prelude::ipc;
+use ocellus_capture::wire::{FRAME_HEADER_SIZE, FrameHeader};
 use serde::{Deserialize, Serialize};
 
 /// Start of the iceoryx2 `global.prefix` of a benchmark run: keeps them apart from

@@ -34,19 +34,19 @@
 use std::path::PathBuf;
 use std::time::Duration;
 
-use capture::frame_recorder::{DEFAULT_POOL_FRAMES, FrameRecorder, FrameRecorderReport};
-use capture::recording::RecordingError;
-use capture::replay::{ReplayOptions, ReplaySource, ReplaySpeed, ReplayStamps};
-use capture::source::{FrameSource, SourceError};
-use capture::synthetic::{SynthError, SyntheticRenderer};
-use capture::synthetic_source::SyntheticSource;
-use capture::transport::{
-    FramePublisher, FrameStamps, TransportError, config_with_prefix, create_node,
-};
 use hdrhistogram::Histogram;
 use iceoryx2::config::Config;
 use iceoryx2::node::NodeWaitFailure;
 use iceoryx2::prelude::ipc;
+use ocellus_capture::frame_recorder::{DEFAULT_POOL_FRAMES, FrameRecorder, FrameRecorderReport};
+use ocellus_capture::recording::RecordingError;
+use ocellus_capture::replay::{ReplayOptions, ReplaySource, ReplaySpeed, ReplayStamps};
+use ocellus_capture::source::{FrameSource, SourceError};
+use ocellus_capture::synthetic::{SynthError, SyntheticRenderer};
+use ocellus_capture::synthetic_source::SyntheticSource;
+use ocellus_capture::transport::{
+    FramePublisher, FrameStamps, TransportError, config_with_prefix, create_node,
+};
 
 use crate::rig::{
     ReplaySpeedSetting, ReplayStampsSetting, Rig, RigCamera, RigError, SourceSettings,
@@ -160,18 +160,19 @@ pub fn open_source(
             let render = camera.render_settings().unwrap_or_default();
             let renderer =
                 SyntheticRenderer::new(camera.model.clone(), render).map_err(synth_err)?;
-            let scene: Box<dyn capture::synthetic::SceneProvider + Send> = match rig.file().scene {
-                crate::rig::SceneSettings::Sim => Box::new(
-                    crate::sim::scene::SimScene::connect(config, rig.name()).map_err(|e| {
-                        CaptureError::OpenSource {
-                            camera: name.clone(),
-                            kind: "synthetic",
-                            reason: e.to_string(),
-                        }
-                    })?,
-                ),
-                _ => rig.file().scene.provider().map_err(synth_err)?,
-            };
+            let scene: Box<dyn ocellus_capture::synthetic::SceneProvider + Send> =
+                match rig.file().scene {
+                    crate::rig::SceneSettings::Sim => Box::new(
+                        crate::sim::scene::SimScene::connect(config, rig.name()).map_err(|e| {
+                            CaptureError::OpenSource {
+                                camera: name.clone(),
+                                kind: "synthetic",
+                                reason: e.to_string(),
+                            }
+                        })?,
+                    ),
+                    _ => rig.file().scene.provider().map_err(synth_err)?,
+                };
             let source = SyntheticSource::new(
                 renderer,
                 scene,
@@ -217,7 +218,7 @@ pub fn open_source(
                 kind: "v4l2",
                 reason,
             };
-            let mut config: capture::v4l2::V4l2Config = table
+            let mut config: ocellus_capture::v4l2::V4l2Config = table
                 .clone()
                 .try_into()
                 .map_err(|e: toml::de::Error| open_err(format!("cameras.source: {e}")))?;
@@ -225,7 +226,7 @@ pub fn open_source(
             // Free-running cameras report their real stamps; the schedule only lets them
             // report their offset from the rig's common trigger.
             config.schedule = Some(rig.schedule(camera));
-            let source = capture::v4l2::V4l2Source::open(&name, config)
+            let source = ocellus_capture::v4l2::V4l2Source::open(&name, config)
                 .map_err(|e| open_err(e.to_string()))?;
             Ok(Box::new(source))
         }
@@ -333,18 +334,18 @@ pub fn run(opts: &CaptureOptions) -> Result<CaptureReport, CaptureError> {
         };
         let mut record_ns = 0u64;
         if let Some(rec) = recorder.as_mut() {
-            let t = capture::clock::monotonic_ns();
+            let t = ocellus_capture::clock::monotonic_ns();
             rec.stage(loan.pixels_mut());
-            record_ns = capture::clock::monotonic_ns().saturating_sub(t);
+            record_ns = ocellus_capture::clock::monotonic_ns().saturating_sub(t);
         }
         let header = loan.send(FrameStamps {
             exposure_mid_ns: info.exposure_mid_ns,
             trigger_offset_ns: info.trigger_offset_ns,
         })?;
         if let Some(rec) = recorder.as_mut() {
-            let t = capture::clock::monotonic_ns();
+            let t = ocellus_capture::clock::monotonic_ns();
             rec.commit(&header);
-            record_ns += capture::clock::monotonic_ns().saturating_sub(t);
+            record_ns += ocellus_capture::clock::monotonic_ns().saturating_sub(t);
         }
         if let Some(h) = record_call_ns.as_mut() {
             h.saturating_record(record_ns.max(1));

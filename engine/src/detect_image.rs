@@ -4,15 +4,17 @@
 //!
 //! The image (PNG, JPEG or PGM/PPM, decoded with the `image` crate) is converted to GRAY8
 //! for bright mode and to RGB24 for the colour modes, then run through
-//! [`capture::detect::Detector`]. The output CSV has the header `x,y,area`: sub-pixel
+//! [`ocellus_capture::detect::Detector`]. The output CSV has the header `x,y,area`: sub-pixel
 //! intensity-weighted centroids in raw pixels (OpenCV convention, pixel (0,0)'s centre is
 //! 0.0) and blob areas in pixels, one row per detection, sorted by `y` then `x`.
 
 use std::io::Write as _;
 use std::path::{Path, PathBuf};
 
-use capture::detect::{ColourTarget, DetectError, Detections, Detector, DetectorConfig, Mode};
-use capture::image::{ImageBuf, ImageError, PixelFormat};
+use ocellus_capture::detect::{
+    ColourTarget, DetectError, Detections, Detector, DetectorConfig, Mode,
+};
+use ocellus_capture::image::{ImageBuf, ImageError, PixelFormat};
 
 /// Detection mode of the tool.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]

@@ -15,12 +15,12 @@ use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 
-use triangulate::calibration_file::{Calibration, CalibrationError};
-use triangulate::correspondence::{
+use ocellus_triangulate::calibration_file::{Calibration, CalibrationError};
+use ocellus_triangulate::correspondence::{
     CorrespondenceError, CorrespondenceOptions, MatchedPoint, Matcher, TrackingVolume,
 };
-use triangulate::dlt::PixelObservation;
-use triangulate::refine::{self, RefineOptions};
+use ocellus_triangulate::dlt::PixelObservation;
+use ocellus_triangulate::refine::{self, RefineOptions};
 
 use crate::observations::{ObservationError, ObservationFrame, ObservationReader};
 
@@ -222,7 +222,10 @@ fn flush<W: Write>(
         used += m.views.len();
         let mut t = m.triangulation.clone();
         if job.refine {
-            let obs: arrayvec::ArrayVec<PixelObservation<'_>, { triangulate::dlt::MAX_VIEWS }> = m
+            let obs: arrayvec::ArrayVec<
+                PixelObservation<'_>,
+                { ocellus_triangulate::dlt::MAX_VIEWS },
+            > = m
                 .views
                 .iter()
                 .map(|&(c, d)| PixelObservation {
@@ -232,9 +235,12 @@ fn flush<W: Write>(
                 })
                 .collect();
             if let Ok(r) = refine::refine_point(&obs, t.point, &RefineOptions::default()) {
-                if let Ok(better) =
-                    triangulate::dlt::with_errors(&obs, r.point, t.ambiguity, t.max_ray_angle_rad)
-                {
+                if let Ok(better) = ocellus_triangulate::dlt::with_errors(
+                    &obs,
+                    r.point,
+                    t.ambiguity,
+                    t.max_ray_angle_rad,
+                ) {
                     if better.rms_px <= t.rms_px {
                         t = better;
                     }

@@ -14,16 +14,16 @@
 use std::collections::HashSet;
 use std::path::{Path, PathBuf};
 
-use capture::detect::{ColourTarget, DetectorConfig, MAX_DETECTIONS, Mode};
-use capture::source::TriggerSchedule;
-use capture::synthetic::{
+use nalgebra::Point3;
+use ocellus_capture::detect::{ColourTarget, DetectorConfig, MAX_DETECTIONS, Mode};
+use ocellus_capture::source::TriggerSchedule;
+use ocellus_capture::synthetic::{
     Colour, MotionBlurSettings, RenderSettings, Trajectory, TrajectoryMarker, TrajectoryScene,
 };
-use capture::transport::{config_with_prefix, frames_service_name};
-use nalgebra::Point3;
+use ocellus_capture::transport::{config_with_prefix, frames_service_name};
+use ocellus_triangulate::calibration_file::{Calibration, CalibrationError};
+use ocellus_triangulate::camera::CameraModel;
 use serde::{Deserialize, Serialize};
-use triangulate::calibration_file::{Calibration, CalibrationError};
-use triangulate::camera::CameraModel;
 
 /// Highest accepted trigger rate, Hz: 10 kHz, beyond any camera Ocellus drives.
 pub const MAX_RATE_HZ: f64 = 10_000.0;
@@ -250,7 +250,7 @@ pub enum SceneSettings {
         /// The markers.
         markers: Vec<StaticMarkerSettings>,
     },
-    /// A calibration wand waved through the volume ([`capture::synthetic::WandScene`]):
+    /// A calibration wand waved through the volume ([`ocellus_capture::synthetic::WandScene`]):
     /// two white markers `length_m` apart, the midpoint within `centre_m ±
     /// half_extent_m`, turning through every direction. For `ocellus calibrate wand --live`.
     Wand {
@@ -318,13 +318,15 @@ impl SceneSettings {
     /// The scene the synthetic cameras render.
     pub fn provider(
         &self,
-    ) -> Result<Box<dyn capture::synthetic::SceneProvider + Send>, capture::synthetic::SynthError>
-    {
+    ) -> Result<
+        Box<dyn ocellus_capture::synthetic::SceneProvider + Send>,
+        ocellus_capture::synthetic::SynthError,
+    > {
         match self {
             SceneSettings::Mocap => Ok(Box::new(crate::demo::scene::DemoScene { epoch_ns: 0 })),
             // Reached only by a caller that skipped `capture_process::open_source`, which
             // subscribes to the sim world for this scene.
-            SceneSettings::Sim => Err(capture::synthetic::SynthError::InvalidSetting {
+            SceneSettings::Sim => Err(ocellus_capture::synthetic::SynthError::InvalidSetting {
                 field: "scene.kind",
                 value: f64::NAN,
                 reason: "a sim scene needs the sim world's service (open it with \
@@ -335,7 +337,7 @@ impl SceneSettings {
                 radius_m,
                 centre_m,
                 half_extent_m,
-            } => Ok(Box::new(capture::synthetic::WandScene::new(
+            } => Ok(Box::new(ocellus_capture::synthetic::WandScene::new(
                 Point3::from(*centre_m),
                 nalgebra::Vector3::from(*half_extent_m),
                 *length_m,
@@ -346,16 +348,18 @@ impl SceneSettings {
     }
 
     /// The scene provider (validated by [`Rig::load`]).
-    pub fn scene(&self) -> Result<TrajectoryScene, capture::synthetic::SynthError> {
+    pub fn scene(&self) -> Result<TrajectoryScene, ocellus_capture::synthetic::SynthError> {
         match self {
             SceneSettings::Demo | SceneSettings::Mocap | SceneSettings::Sim => {
                 Ok(TrajectoryScene::demo())
             }
-            SceneSettings::Wand { .. } => Err(capture::synthetic::SynthError::InvalidSetting {
-                field: "scene.kind",
-                value: f64::NAN,
-                reason: "a wand scene is not made of trajectories (use `provider`)",
-            }),
+            SceneSettings::Wand { .. } => {
+                Err(ocellus_capture::synthetic::SynthError::InvalidSetting {
+                    field: "scene.kind",
+                    value: f64::NAN,
+                    reason: "a wand scene is not made of trajectories (use `provider`)",
+                })
+            }
             SceneSettings::Static { markers } => TrajectoryScene::new(
                 markers
                     .iter()
@@ -932,7 +936,7 @@ source = { kind = "synthetic" }
         let crate::servo::live::ActuatorSettings::Grbl(g) = &servo.actuator else {
             panic!("the example's actuator is grbl");
         };
-        assert_eq!(g.link, control::grbl::GrblConfig::default());
+        assert_eq!(g.link, ocellus_control::grbl::GrblConfig::default());
         let defaults: crate::servo::live::GrblActuatorSettings =
             toml::from_str("port = \"/dev/ttyUSB0\"").unwrap();
         assert_eq!(g, &defaults);

@@ -218,7 +218,7 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
         ),
         None => None,
     };
-    let started = capture::clock::monotonic_ns();
+    let started = ocellus_capture::clock::monotonic_ns();
     let stop_ns = opts.seconds.map(|s| started + (s * 1e9) as u64);
     let tty = std::io::stderr().is_terminal();
     let mut restart_error = None;
@@ -349,13 +349,13 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
 /// A child stopped moments after it was started (a run that fails at start-up) can be hit
 /// by the signal before it has installed its handler; it then dies by the signal's default
 /// action and leaves its iceoryx2 resources behind. Creating a node frees the resources
-/// of dead nodes ([`capture::transport::create_node`]), as the next start would.
+/// of dead nodes ([`ocellus_capture::transport::create_node`]), as the next start would.
 struct DomainCleanup(iceoryx2::config::Config);
 
 impl Drop for DomainCleanup {
     fn drop(&mut self) {
         let prefix = self.0.global.prefix.to_string();
-        match capture::transport::create_node::<iceoryx2::prelude::ipc::Service>(&self.0) {
+        match ocellus_capture::transport::create_node::<iceoryx2::prelude::ipc::Service>(&self.0) {
             Ok(node) => drop(node),
             Err(e) => tracing::warn!(%prefix, "cleaning the iceoryx2 domain: {e}"),
         }

@@ -4,7 +4,7 @@
 //! With a frames directory ([`Supervisor::start_recording`]) every capture process also
 //! records its raw frames there: the first start of a camera's process writes
 //! `<camera>.ocrec`, each restart the next segment `<camera>.1.ocrec`, `<camera>.2.ocrec`, …
-//! (a recording is never overwritten; `capture::frame_dir` reads the segments as one
+//! (a recording is never overwritten; `ocellus_capture::frame_dir` reads the segments as one
 //! stream).
 
 use std::path::{Path, PathBuf};
@@ -103,7 +103,7 @@ impl Supervisor {
             cmd.arg("--iox-prefix").arg(p);
         }
         if let Some(dir) = &self.frames_dir {
-            let (_, path) = capture::frame_dir::next_segment_path(dir, &slot.camera);
+            let (_, path) = ocellus_capture::frame_dir::next_segment_path(dir, &slot.camera);
             cmd.arg("--record").arg(&path);
             slot.segments.push(path);
         }

@@ -2,16 +2,16 @@
 //! accuracy, identity and rigid-body figures the demo reports, on 2, 3 and 4 cameras.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
-use capture::image::ImageBuf;
-use capture::synthetic::{RenderSettings, SyntheticRenderer};
-use engine::demo::accuracy::Accuracy;
-use engine::demo::rig::demo_cameras;
-use engine::demo::scene::{BODY_ID, BODY_MARKERS_M, DemoScene};
-use engine::fusion::pipeline::{FusionPipeline, PipelineConfig};
-use engine::tracker::RigidBodyConfig;
-use engine::wire::TracksMessage;
+use ocellus_capture::image::ImageBuf;
+use ocellus_capture::synthetic::{RenderSettings, SyntheticRenderer};
+use ocellus_engine::demo::accuracy::Accuracy;
+use ocellus_engine::demo::rig::demo_cameras;
+use ocellus_engine::demo::scene::{BODY_ID, BODY_MARKERS_M, DemoScene};
+use ocellus_engine::fusion::pipeline::{FusionPipeline, PipelineConfig};
+use ocellus_engine::tracker::RigidBodyConfig;
+use ocellus_engine::wire::TracksMessage;
 
-fn run(n: usize, frames: u64) -> engine::demo::accuracy::AccuracyReport {
+fn run(n: usize, frames: u64) -> ocellus_engine::demo::accuracy::AccuracyReport {
     let cams = demo_cameras(n).unwrap();
     let scene = DemoScene { epoch_ns: 0 };
     let mut renderers: Vec<SyntheticRenderer> = cams

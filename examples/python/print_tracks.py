@@ -60,7 +60,7 @@ class RigidBodyPose(ctypes.Structure):
 
 
 class TracksMessage(ctypes.Structure):
-    """Mirror of the Rust `engine::wire::TracksMessage` (4824 bytes, docs/WIRE.md)."""
+    """Mirror of the Rust `ocellus_engine::wire::TracksMessage` (4824 bytes, docs/WIRE.md)."""
 
     _fields_ = [
         ("magic", ctypes.c_uint32),

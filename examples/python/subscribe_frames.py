@@ -23,7 +23,7 @@ import numpy as np
 
 
 class FrameHeader(ctypes.Structure):
-    """Mirror of the Rust `capture::wire::FrameHeader` (80 bytes, docs/WIRE.md)."""
+    """Mirror of the Rust `ocellus_capture::wire::FrameHeader` (80 bytes, docs/WIRE.md)."""
 
     _fields_ = [
         ("magic", ctypes.c_uint32),

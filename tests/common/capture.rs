@@ -57,7 +57,7 @@ impl TestRig {
 
     /// The iceoryx2 configuration of this rig.
     pub fn config(&self) -> iceoryx2::config::Config {
-        capture::transport::config_with_prefix(&self.prefix).unwrap()
+        ocellus_capture::transport::config_with_prefix(&self.prefix).unwrap()
     }
 
     /// Starts `ocellus capture` on `camera` with `extra` arguments; stderr is captured.

@@ -253,7 +253,7 @@ pub enum CalibrationError {
 /// order and the free-form `[metadata]` table, kept as read.
 ///
 /// ```
-/// use triangulate::calibration_file::Calibration;
+/// use ocellus_triangulate::calibration_file::Calibration;
 ///
 /// let text = r#"
 /// [cam_0]

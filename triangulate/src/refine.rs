@@ -464,14 +464,14 @@ pub fn refine_point(
 ///
 /// ```
 /// use nalgebra::{Point3, Rotation3, Vector3};
-/// use triangulate::camera::{CameraModel, Intrinsics, Pose};
-/// use triangulate::distortion::Distortion;
-/// use triangulate::dlt::{DltOptions, PixelObservation};
-/// use triangulate::refine::{triangulate_refined, RefineOptions};
+/// use ocellus_triangulate::camera::{CameraModel, Intrinsics, Pose};
+/// use ocellus_triangulate::distortion::Distortion;
+/// use ocellus_triangulate::dlt::{DltOptions, PixelObservation};
+/// use ocellus_triangulate::refine::{triangulate_refined, RefineOptions};
 ///
 /// let k = Intrinsics::new(600.0, 600.0, 320.0, 240.0, 0.0)?;
 /// let lens = Distortion::from_opencv([-0.2, 0.04, 0.0, 0.0, 0.0]);
-/// let cam = |x: f64| -> Result<CameraModel, triangulate::camera::CameraError> {
+/// let cam = |x: f64| -> Result<CameraModel, ocellus_triangulate::camera::CameraError> {
 ///     let pose = Pose::from_centre(Rotation3::identity(), Point3::new(x, 0.0, 0.0))?;
 ///     CameraModel::new("c", (640, 480), k, lens, pose)
 /// };

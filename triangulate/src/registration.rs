@@ -334,7 +334,7 @@ pub fn umeyama(
 ///
 /// ```
 /// use nalgebra::{Point3, Rotation3, Vector3};
-/// use triangulate::registration::kabsch;
+/// use ocellus_triangulate::registration::kabsch;
 ///
 /// let body = [
 ///     Point3::new(0.0, 0.0, 0.0),
@@ -347,7 +347,7 @@ pub fn umeyama(
 /// let seen: Vec<_> = body.iter().map(|p| r * p + t).collect();
 /// let pose = kabsch(&body, &seen, None)?;
 /// assert!((pose.t_world_body - t).norm() < 1e-12 && pose.rms < 1e-12);
-/// # Ok::<(), triangulate::registration::RegistrationError>(())
+/// # Ok::<(), ocellus_triangulate::registration::RegistrationError>(())
 /// ```
 pub fn kabsch(
     model_points_body: &[Point3<f64>],

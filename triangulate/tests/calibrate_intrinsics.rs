@@ -6,11 +6,11 @@ mod common;
 
 use common::wand_rig::Rng;
 use nalgebra::{Point2, Point3, Rotation3, Vector3};
-use triangulate::calibrate::intrinsics::{
+use ocellus_triangulate::calibrate::intrinsics::{
     IntrinsicsError, IntrinsicsOptions, IntrinsicsWarning, TargetView, calibrate_intrinsics,
 };
-use triangulate::camera::{CameraModel, Intrinsics, Pose};
-use triangulate::distortion::Distortion;
+use ocellus_triangulate::camera::{CameraModel, Intrinsics, Pose};
+use ocellus_triangulate::distortion::Distortion;
 
 const SIZE: (u32, u32) = (1280, 1024);
 

@@ -6,7 +6,7 @@
 mod common;
 
 use common::wand_rig::{in_camera0_frame, pose_errors, scene};
-use triangulate::calibrate::wand::{WandError, WandOptions, calibrate_wand};
+use ocellus_triangulate::calibrate::wand::{WandError, WandOptions, calibrate_wand};
 
 /// The acceptance: 4 cameras, 500 samples, 0.2 px noise, occlusions → centres
 /// within 2 mm, rotations within 0.05°, wand length RMS error ≤ 0.2 mm.
@@ -136,8 +136,8 @@ fn bad_input_is_an_error_not_a_panic() {
 
 #[test]
 fn the_report_round_trips_through_the_calibration_file() {
-    use triangulate::calibrate::report::insert_wand;
-    use triangulate::calibration_file::Calibration;
+    use ocellus_triangulate::calibrate::report::insert_wand;
+    use ocellus_triangulate::calibration_file::Calibration;
     let s = scene(80, 0.2, 0.0, 9);
     let cal = calibrate_wand(&s.cameras, &s.samples, &WandOptions::new(s.wand_length)).unwrap();
     let mut file = Calibration {

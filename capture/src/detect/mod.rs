@@ -17,8 +17,8 @@
 //! [`Detections`].
 //!
 //! ```
-//! use capture::detect::{Detections, Detector, DetectorConfig};
-//! use capture::image::{ImageBuf, PixelFormat};
+//! use ocellus_capture::detect::{Detections, Detector, DetectorConfig};
+//! use ocellus_capture::image::{ImageBuf, PixelFormat};
 //!
 //! let mut img = ImageBuf::new(16, 16, PixelFormat::Gray8).unwrap();
 //! for (x, y) in [(5, 5), (6, 5), (5, 6), (6, 6)] {

@@ -63,8 +63,8 @@
 //! Overlapping markers are composited far to near (painter's order by depth); each marker
 //! occludes what is behind it in proportion to its coverage.
 //!
-//! [`CameraModel::project`]: triangulate::camera::CameraModel::project
-//! [`CameraModel::valid_radius`]: triangulate::camera::CameraModel::valid_radius
+//! [`CameraModel::project`]: ocellus_triangulate::camera::CameraModel::project
+//! [`CameraModel::valid_radius`]: ocellus_triangulate::camera::CameraModel::valid_radius
 
 mod background;
 mod coverage;

@@ -2,7 +2,7 @@
 //! [`crate::synthetic`] for the ground-truth model).
 
 use nalgebra::{Point2, Vector2};
-use triangulate::camera::CameraModel;
+use ocellus_triangulate::camera::CameraModel;
 
 use super::SynthError;
 use super::background::{Distractor, render_background};

@@ -10,7 +10,7 @@
 //! edge as a one-pixel step, and corner refinement on such steps locks onto the pixel
 //! grid), then Gaussian sensor noise. Pixel (0, 0)'s centre is at (0.0, 0.0).
 //!
-//! Board geometry matches `triangulate::calibrate::circle_grid::grid_board_points`:
+//! Board geometry matches `ocellus_triangulate::calibrate::circle_grid::grid_board_points`:
 //! target point `(c, r)` (inner corner or circle centre) is at `(c · s, r · s)`.
 
 use nalgebra::Point2;

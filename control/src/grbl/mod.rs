@@ -22,9 +22,9 @@
 //! The serial port is the `serialport` crate without default features (no libudev).
 //!
 //! ```no_run
-//! use control::grbl::{Grbl, GrblConfig, GrblJog};
+//! use ocellus_control::grbl::{Grbl, GrblConfig, GrblJog};
 //! use nalgebra::Vector3;
-//! # fn main() -> Result<(), control::grbl::GrblError> {
+//! # fn main() -> Result<(), ocellus_control::grbl::GrblError> {
 //! let mut g = Grbl::open("/dev/ttyUSB0", GrblConfig::default())?;
 //! g.jog(&GrblJog { delta_m: Vector3::new(0.002, -0.001, 0.0), feed_m_s: 0.01 })?;
 //! let st = g.wait_idle(std::time::Duration::from_secs(5))?;

@@ -9,13 +9,13 @@
 //! message mapping, the frame conversions with a worked example, and autopilot settings.
 //!
 //! ```no_run
-//! use control::actuator::Actuator;
-//! use control::attitude::AttitudeCommand;
-//! use control::mavlink_link::{
+//! use ocellus_control::actuator::Actuator;
+//! use ocellus_control::attitude::AttitudeCommand;
+//! use ocellus_control::mavlink_link::{
 //!     AttitudeTargetConfig, BootClock, MavlinkAttitude, MavlinkConfig, MavlinkLink,
 //!     MocapPose, VisionConfig, VisionPoseSender,
 //! };
-//! # fn main() -> Result<(), control::mavlink_link::MavlinkError> {
+//! # fn main() -> Result<(), ocellus_control::mavlink_link::MavlinkError> {
 //! let link = MavlinkLink::open(&"udpout:127.0.0.1:14580".parse()?, MavlinkConfig::default(), BootClock)?;
 //! let mut fc = MavlinkAttitude::new(link, AttitudeTargetConfig::default());
 //! let mut vision = VisionPoseSender::new(VisionConfig::default())?;

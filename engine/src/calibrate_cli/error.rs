@@ -3,11 +3,11 @@
 
 use std::path::PathBuf;
 
-use triangulate::calibrate::intrinsics::IntrinsicsError;
-use triangulate::calibrate::wand::WandError;
-use triangulate::calibrate::world_frame::WorldFrameError;
-use triangulate::calibration_file::CalibrationError;
-use triangulate::camera::CameraError;
+use ocellus_triangulate::calibrate::intrinsics::IntrinsicsError;
+use ocellus_triangulate::calibrate::wand::WandError;
+use ocellus_triangulate::calibrate::world_frame::WorldFrameError;
+use ocellus_triangulate::calibration_file::CalibrationError;
+use ocellus_triangulate::camera::CameraError;
 
 use super::recording::RecordingError;
 

@@ -2,18 +2,18 @@
 //! recording (`ocellus capture --record DIR/<camera>.ocrec`, or the `frames/` directory of
 //! a session recorded with `ocellus run --record DIR --record-frames`, docs/RECORDING.md);
 //! a camera's segments (`<camera>.1.ocrec`, … after restarts of its capture process) are
-//! read in order as one stream (`capture::frame_dir`). Each
-//! camera's frames are replayed and detected (`capture::detect`, bright blobs by default),
+//! read in order as one stream (`ocellus_capture::frame_dir`). Each
+//! camera's frames are replayed and detected (`ocellus_capture::detect`, bright blobs by default),
 //! and frames of different cameras are grouped into frame sets by exposure stamp — the
 //! same synchronisation the live fusion stage does — before the calibration sees them.
 
 use std::path::{Path, PathBuf};
 
-use capture::detect::{Detections, Detector, DetectorConfig};
-use capture::frame_dir::FrameStream;
-use capture::image::ImageView;
-use capture::wire::FrameHeader;
 use nalgebra::Point2;
+use ocellus_capture::detect::{Detections, Detector, DetectorConfig};
+use ocellus_capture::frame_dir::FrameStream;
+use ocellus_capture::image::ImageView;
+use ocellus_capture::wire::FrameHeader;
 
 use super::recording::{DetectionRecording, RecordingError};
 use crate::observations::ObservationFrame;
@@ -79,7 +79,7 @@ impl FrameRecordingSet {
             path: dir.to_owned(),
             reason,
         };
-        let mut found: Vec<(String, FrameStream)> = capture::frame_dir::open_dir(dir)
+        let mut found: Vec<(String, FrameStream)> = ocellus_capture::frame_dir::open_dir(dir)
             .map_err(|e| bad(e.to_string()))?
             .into_iter()
             .map(|s| (s.camera().to_owned(), s))
@@ -185,14 +185,16 @@ impl DetectionRecording for FrameRecordingSet {
                 h.width,
                 h.height,
                 h.stride as usize,
-                capture::image::PixelFormat::from_code(h.pixel_format).ok_or_else(|| {
-                    RecordingError::Frames(format!(
-                        "{}: frame {}: pixel format code {}",
-                        stream.reader.path().display(),
-                        h.sequence,
-                        h.pixel_format
-                    ))
-                })?,
+                ocellus_capture::image::PixelFormat::from_code(h.pixel_format).ok_or_else(
+                    || {
+                        RecordingError::Frames(format!(
+                            "{}: frame {}: pixel format code {}",
+                            stream.reader.path().display(),
+                            h.sequence,
+                            h.pixel_format
+                        ))
+                    },
+                )?,
             )
             .map_err(|e| {
                 RecordingError::Frames(format!("{}: {e}", stream.reader.path().display()))

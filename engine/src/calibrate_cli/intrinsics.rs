@@ -1,14 +1,14 @@
 //! `ocellus calibrate intrinsics`: one camera's `K` and OpenCV distortion from images of a
-//! planar target, by [`triangulate::calibrate::calibrate_intrinsics`].
+//! planar target, by [`ocellus_triangulate::calibrate::calibrate_intrinsics`].
 //!
 //! Every PNG, JPEG or PGM/PPM in `--images` is read as greyscale and searched for the
 //! target:
 //!
 //! - **circles**: a symmetric grid of `rows × cols` circles, dark on light or light on
-//!   dark (both polarities are tried). Blobs by [`capture::detect::Detector`] above an
+//!   dark (both polarities are tried). Blobs by [`ocellus_capture::detect::Detector`] above an
 //!   Otsu threshold, blobs touching the border dropped, the `rows·cols` of most typical
-//!   area kept, ordered by [`triangulate::calibrate::circle_grid::order_circle_grid`];
-//! - **chessboard**: `rows × cols` *inner* corners by [`capture::chessboard`].
+//!   area kept, ordered by [`ocellus_triangulate::calibrate::circle_grid::order_circle_grid`];
+//! - **chessboard**: `rows × cols` *inner* corners by [`ocellus_capture::chessboard`].
 //!
 //! Board points are [`grid_board_points`]`(rows, cols, spacing)`. The report (per-view
 //! RMS, rejected views, coverage) is printed and stored under
@@ -19,17 +19,17 @@
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
-use capture::chessboard::{ChessboardOptions, find_chessboard};
-use capture::detect::{Detections, Detector, DetectorConfig, Mode};
-use capture::image::{ImageBuf, PixelFormat};
 use nalgebra::Point2;
-use triangulate::calibrate::circle_grid::{grid_board_points, order_circle_grid};
-use triangulate::calibrate::intrinsics::{
+use ocellus_capture::chessboard::{ChessboardOptions, find_chessboard};
+use ocellus_capture::detect::{Detections, Detector, DetectorConfig, Mode};
+use ocellus_capture::image::{ImageBuf, PixelFormat};
+use ocellus_triangulate::calibrate::circle_grid::{grid_board_points, order_circle_grid};
+use ocellus_triangulate::calibrate::intrinsics::{
     IntrinsicsCalibration, IntrinsicsOptions, IntrinsicsReport, IntrinsicsWarning, TargetView,
     calibrate_intrinsics,
 };
-use triangulate::calibrate::report::insert_intrinsics;
-use triangulate::calibration_file::Calibration;
+use ocellus_triangulate::calibrate::report::insert_intrinsics;
+use ocellus_triangulate::calibration_file::Calibration;
 
 use super::error::CalibrateError;
 use super::progress::Progress;

@@ -1,5 +1,5 @@
 //! `ocellus calibrate …`: the calibration commands on top of the pure maths of
-//! [`triangulate::calibrate`].
+//! [`ocellus_triangulate::calibrate`].
 //!
 //! - [`intrinsics`]: `K` and distortion of one camera from images of a planar target
 //!   (circle grid or chessboard);

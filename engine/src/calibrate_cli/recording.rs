@@ -9,7 +9,7 @@
 //!   [`crate::observations`];
 //! - a directory of raw-frame recordings, one per camera (`ocellus capture --record`):
 //!   [`super::frame_recordings::FrameRecordingSet`] replays each camera's frames, runs
-//!   `capture::detect::Detector` on them and groups the detections into frame sets by
+//!   `ocellus_capture::detect::Detector` on them and groups the detections into frame sets by
 //!   exposure stamp;
 //! - a session recording (`ocellus demo|run --record DIR`, a directory with
 //!   `session.toml`): [`super::session_recording::SessionDetections`] yields its recorded
@@ -113,12 +113,13 @@ pub fn open_recording(
         )?));
     }
     if path.is_dir() {
-        let calib = triangulate::calibration_file::Calibration::load(calibration).map_err(|e| {
-            RecordingError::FrameDirectory {
-                path: path.to_owned(),
-                reason: e.to_string(),
-            }
-        })?;
+        let calib =
+            ocellus_triangulate::calibration_file::Calibration::load(calibration).map_err(|e| {
+                RecordingError::FrameDirectory {
+                    path: path.to_owned(),
+                    reason: e.to_string(),
+                }
+            })?;
         let sizes: Vec<(&str, (u32, u32))> = cameras
             .iter()
             .map(|n| {
@@ -133,7 +134,7 @@ pub fn open_recording(
         return Ok(Box::new(super::frame_recordings::FrameRecordingSet::open(
             path,
             &sizes,
-            capture::detect::DetectorConfig::default(),
+            ocellus_capture::detect::DetectorConfig::default(),
         )?));
     }
     let is_csv = path

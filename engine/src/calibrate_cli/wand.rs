@@ -1,5 +1,5 @@
 //! `ocellus calibrate wand`: camera extrinsics from a recording of a wand waved through
-//! the volume, by [`triangulate::calibrate::calibrate_wand`] (pair essentials, spanning
+//! the volume, by [`ocellus_triangulate::calibrate::calibrate_wand`] (pair essentials, spanning
 //! tree, sparse bundle adjustment with the wand length as metric scale).
 //!
 //! Steps: read the recording ([`super::recording`]) into [`WandSample`]s (per frame and
@@ -11,13 +11,13 @@
 use std::fmt::Write as _;
 use std::path::PathBuf;
 
-use triangulate::calibrate::report::insert_wand;
-use triangulate::calibrate::wand::{
+use ocellus_triangulate::calibrate::report::insert_wand;
+use ocellus_triangulate::calibrate::wand::{
     DEFAULT_MIN_PAIR_SAMPLES, PairReport, WandCalibration, WandError, WandOptions, WandReport,
     WandSample, calibrate_wand,
 };
-use triangulate::calibration_file::Calibration;
-use triangulate::camera::CameraModel;
+use ocellus_triangulate::calibration_file::Calibration;
+use ocellus_triangulate::camera::CameraModel;
 
 use super::WORLD_KEY;
 use super::coverage::{CoverageGrid, DEFAULT_GRID};

@@ -1,30 +1,30 @@
 //! `ocellus calibrate world`: puts the world origin and axes where the user wants them and
 //! re-expresses every camera's extrinsics in that frame
-//! ([`triangulate::calibrate::apply_world_transform`]).
+//! ([`ocellus_triangulate::calibrate::apply_world_transform`]).
 //!
 //! - **L-frame** (default): a recording of the three markers of an L-frame lying still on
 //!   the floor. Per frame the markers are matched across cameras and triangulated
-//!   ([`triangulate::correspondence::Matcher`]); frames with exactly three points are
+//!   ([`ocellus_triangulate::correspondence::Matcher`]); frames with exactly three points are
 //!   kept, their markers labelled by proximity to the first such frame, and the median of
-//!   each marker over the frames goes to [`triangulate::calibrate::l_frame`] (corner = the
+//!   each marker over the frames goes to [`ocellus_triangulate::calibrate::l_frame`] (corner = the
 //!   origin, long leg = +X, short leg = +Y, +Z up).
 //! - **floor**: a recording of one marker put down at several places on the floor (at
 //!   least three, spread out; every triangulated point of every frame is a floor point)
 //!   plus `--origin`, a recording of one marker lying at the origin, and optionally
 //!   `--x-towards`, one marker on the +X axis
-//!   ([`triangulate::calibrate::floor_frame`]).
+//!   ([`ocellus_triangulate::calibrate::floor_frame`]).
 //!
 //! The transform and its inputs go into `[metadata.world]`.
 
 use std::path::{Path, PathBuf};
 
 use nalgebra::Point3;
-use toml::{Table, Value};
-use triangulate::calibrate::world_frame::{
+use ocellus_triangulate::calibrate::world_frame::{
     LFrameOptions, WorldTransform, apply_world_transform, floor_frame, l_frame,
 };
-use triangulate::calibration_file::Calibration;
-use triangulate::correspondence::{CorrespondenceOptions, MatchedPoint, Matcher};
+use ocellus_triangulate::calibration_file::Calibration;
+use ocellus_triangulate::correspondence::{CorrespondenceOptions, MatchedPoint, Matcher};
+use toml::{Table, Value};
 
 use super::WORLD_KEY;
 use super::error::CalibrateError;

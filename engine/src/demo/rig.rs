@@ -2,8 +2,8 @@
 //! the centre of the volume (0, 0, 1) — the layout of a small lab mocap setup.
 
 use nalgebra::{Point3, Vector3};
-use triangulate::camera::{CameraError, CameraModel, Intrinsics, Pose};
-use triangulate::distortion::Distortion;
+use ocellus_triangulate::camera::{CameraError, CameraModel, Intrinsics, Pose};
+use ocellus_triangulate::distortion::Distortion;
 
 /// Demo image width, pixels.
 pub const WIDTH: u32 = 640;

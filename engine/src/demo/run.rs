@@ -6,9 +6,9 @@ use std::cell::Cell;
 use std::io::{IsTerminal, Write as _};
 use std::path::{Path, PathBuf};
 
-use capture::clock::monotonic_ns;
+use ocellus_capture::clock::monotonic_ns;
+use ocellus_triangulate::calibration_file::Calibration;
 use serde::Serialize;
-use triangulate::calibration_file::Calibration;
 
 use crate::capture_process::rig_config;
 use crate::demo::accuracy::{Accuracy, AccuracyReport};

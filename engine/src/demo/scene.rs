@@ -5,8 +5,8 @@
 //! Time is seconds since the scene epoch (`epoch_ns`, CLOCK_MONOTONIC); every process of
 //! a demo run uses the same epoch, so all cameras see the same world.
 
-use capture::synthetic::{Colour, Marker, SceneProvider};
 use nalgebra::{Point3, Translation3, UnitQuaternion, Vector3};
+use ocellus_capture::synthetic::{Colour, Marker, SceneProvider};
 
 use crate::sim::SimError;
 use crate::sim::settings::MocapSettings;

@@ -21,9 +21,9 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use control::trajectory::Reference;
 use iceoryx2::prelude::ipc;
 use nalgebra::Vector3;
+use ocellus_control::trajectory::Reference;
 use serde::Serialize;
 
 use crate::servo::cartesian::controller::{ControllerConfig, SafetyReport};
@@ -194,7 +194,7 @@ fn servo_thread(
             })
         }
     };
-    let node = capture::transport::create_node::<ipc::Service>(config)
+    let node = ocellus_capture::transport::create_node::<ipc::Service>(config)
         .map_err(|e| io("create node")(&e))?;
     let mut host = ThreadHost {
         tracks: TracksClient::create(&node, rig)?,

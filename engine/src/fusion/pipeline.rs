@@ -5,7 +5,7 @@
 //!    windows around the tracker's predictions projected into each camera, with a
 //!    full-frame sweep every `full_sweep_every` sets and whenever a track is coasting or
 //!    nothing is tracked yet.
-//! 2. [`FusionPipeline::fuse`]: correspondence + DLT ([`triangulate::correspondence`]),
+//! 2. [`FusionPipeline::fuse`]: correspondence + DLT ([`ocellus_triangulate::correspondence`]),
 //!    tracker (persistent IDs, rigid bodies), and the wire message.
 //!
 //! The live stage and `ocellus replay` both call these two functions, so a recording of
@@ -13,14 +13,14 @@
 //! Nothing allocates per frame set after the first few.
 
 use arrayvec::ArrayVec;
-use capture::detect::{DetectError, Detections, Detector, DetectorConfig, MAX_WINDOWS};
-use capture::image::ImageView;
 use nalgebra::Point2;
-use rayon::prelude::*;
-use triangulate::camera::CameraModel;
-use triangulate::correspondence::{
+use ocellus_capture::detect::{DetectError, Detections, Detector, DetectorConfig, MAX_WINDOWS};
+use ocellus_capture::image::ImageView;
+use ocellus_triangulate::camera::CameraModel;
+use ocellus_triangulate::correspondence::{
     CorrespondenceError, CorrespondenceOptions, MatchedPoint, Matcher,
 };
+use rayon::prelude::*;
 
 use crate::tracker::{
     PointFlags, PoseSource, Predictions, RigidBodyConfig, Tracker, TrackerConfig, TrackerError,
@@ -160,7 +160,10 @@ impl FusionPipeline {
         Ok(FusionPipeline {
             cameras: cameras.to_vec(),
             workers,
-            points2d: vec![Vec::with_capacity(capture::detect::MAX_DETECTIONS); cameras.len()],
+            points2d: vec![
+                Vec::with_capacity(ocellus_capture::detect::MAX_DETECTIONS);
+                cameras.len()
+            ],
             matcher,
             matched: Vec::with_capacity(MAX_POINTS),
             tracker,

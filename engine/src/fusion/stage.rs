@@ -4,13 +4,13 @@
 
 use std::time::Duration;
 
-use capture::clock::monotonic_ns;
-use capture::transport::{Frame, FrameSubscriber, TransportError, create_node};
 use iceoryx2::config::Config;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::prelude::*;
 use iceoryx2::waitset::WaitSetRunResult;
+use ocellus_capture::clock::monotonic_ns;
+use ocellus_capture::transport::{Frame, FrameSubscriber, TransportError, create_node};
 
 use crate::fusion::assembly::{
     AssemblyConfig, AssemblyError, AssemblyStats, FrameSet, FrameSetAssembler,
@@ -56,7 +56,7 @@ pub enum StageError {
         /// Camera index.
         camera: usize,
         /// Why.
-        source: capture::image::ImageError,
+        source: ocellus_capture::image::ImageError,
     },
     /// Histogram set-up failed.
     #[error("latency histograms: {0}")]
@@ -268,7 +268,7 @@ fn open_tracks(node: &Node<ipc::Service>, rig: &str) -> Result<TracksPort, Stage
 pub fn run(
     config: &Config,
     stage: &StageConfig,
-    cameras: &[triangulate::camera::CameraModel],
+    cameras: &[ocellus_triangulate::camera::CameraModel],
     mut stop: impl StopCondition,
     mut on_message: impl FnMut(&TracksMessage, &FusionPipeline),
     mut on_status: impl FnMut(&Status),
@@ -417,7 +417,7 @@ fn process_set(
 ) -> Result<(), StageError> {
     let n = pipeline.cameras().len();
     let mut views: arrayvec::ArrayVec<
-        Option<capture::image::ImageView<'_>>,
+        Option<ocellus_capture::image::ImageView<'_>>,
         { crate::fusion::assembly::MAX_CAMERAS },
     > = arrayvec::ArrayVec::new();
     let (mut sum, mut count, mut published) = (0u128, 0u128, 0u64);

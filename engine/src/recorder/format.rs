@@ -44,9 +44,10 @@ pub const BODY_SIZE: usize = 80;
 /// Body of the end record: records, dropped, dropped after the last record.
 pub const END_BODY_SIZE: usize = 24;
 /// Most detections per camera a record may hold when read back
-/// ([`triangulate::correspondence::MAX_DETECTIONS_PER_CAMERA`]). Bounds `body_len`, so a
+/// ([`ocellus_triangulate::correspondence::MAX_DETECTIONS_PER_CAMERA`]). Bounds `body_len`, so a
 /// damaged length never makes the reader allocate gigabytes.
-pub const MAX_RECORD_DETECTIONS: usize = triangulate::correspondence::MAX_DETECTIONS_PER_CAMERA;
+pub const MAX_RECORD_DETECTIONS: usize =
+    ocellus_triangulate::correspondence::MAX_DETECTIONS_PER_CAMERA;
 
 /// The largest body a set record of `cameras` cameras can have.
 pub fn max_set_body(cameras: usize) -> usize {

@@ -1,12 +1,12 @@
 //! Raw frames of a session recording (`ocellus run|demo --record DIR --record-frames`):
 //! each camera's capture process writes its frames to `DIR/frames/<camera>.ocrec`
-//! (`capture::recording`); a capture process restarted by the supervisor writes the next
-//! segment, `<camera>.1.ocrec`, `<camera>.2.ocrec`, … ([`capture::frame_dir`] reads a
+//! (`ocellus_capture::recording`); a capture process restarted by the supervisor writes the next
+//! segment, `<camera>.1.ocrec`, `<camera>.2.ocrec`, … ([`ocellus_capture::frame_dir`] reads a
 //! camera's segments in order as one stream). `session.toml` says so in `[frames]`.
 
 use std::path::{Path, PathBuf};
 
-use capture::frame_dir::{self, FrameStream};
+use ocellus_capture::frame_dir::{self, FrameStream};
 use serde::Serialize;
 
 use super::SessionError;
@@ -44,7 +44,7 @@ pub struct FramesReport {
     pub bytes: u64,
 }
 
-fn frame_error(e: capture::recording::RecordingError) -> SessionError {
+fn frame_error(e: ocellus_capture::recording::RecordingError) -> SessionError {
     // The capture error's message names the file.
     SessionError::Frames(e.to_string())
 }

@@ -95,7 +95,7 @@ pub enum SessionError {
     },
     /// The calibration copy could not be read (the error names the file).
     #[error(transparent)]
-    Calibration(#[from] Box<triangulate::calibration_file::CalibrationError>),
+    Calibration(#[from] Box<ocellus_triangulate::calibration_file::CalibrationError>),
     /// Camera lists of the files disagree, or a camera count is out of range.
     #[error("{path}: {reason}")]
     Cameras {

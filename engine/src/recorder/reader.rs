@@ -5,8 +5,8 @@ use std::io::{BufReader, Read as _, Seek as _, SeekFrom};
 use std::path::{Path, PathBuf};
 
 use nalgebra::Point2;
-use triangulate::calibration_file::Calibration;
-use triangulate::camera::CameraModel;
+use ocellus_triangulate::calibration_file::Calibration;
+use ocellus_triangulate::camera::CameraModel;
 
 use super::format::{self, Cursor, FileHeader, HeaderProblem};
 use super::settings::{SESSION_FORMAT, SESSION_VERSION, SessionFile};

@@ -7,10 +7,10 @@
 //! it is recorded too, so a recording can never silently lose a setting. Floats are written
 //! in Rust's shortest round-trip form, so every setting reads back bit for bit.
 
-use capture::detect::{ColourTarget, DetectorConfig, HsvRange, Mode, YuvRange};
+use ocellus_capture::detect::{ColourTarget, DetectorConfig, HsvRange, Mode, YuvRange};
+use ocellus_triangulate::correspondence::{CorrespondenceOptions, TrackingVolume};
+use ocellus_triangulate::dlt::DltOptions;
 use serde::{Deserialize, Serialize};
-use triangulate::correspondence::{CorrespondenceOptions, TrackingVolume};
-use triangulate::dlt::DltOptions;
 
 use crate::fusion::pipeline::PipelineConfig;
 use crate::fusion::stage::StageConfig;

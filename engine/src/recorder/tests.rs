@@ -4,7 +4,7 @@ use std::path::Path;
 use std::time::Duration;
 
 use nalgebra::Point2;
-use triangulate::calibration_file::Calibration;
+use ocellus_triangulate::calibration_file::Calibration;
 
 use super::format::{self, message_bytes};
 use super::*;

@@ -7,10 +7,10 @@ use std::path::{Path, PathBuf};
 use std::thread::JoinHandle;
 
 use arrayvec::ArrayVec;
-use capture::clock::monotonic_ns;
 use crossbeam::channel::{self, Receiver, Sender, TryRecvError, TrySendError};
 use nalgebra::Point2;
-use triangulate::calibration_file::Calibration;
+use ocellus_capture::clock::monotonic_ns;
+use ocellus_triangulate::calibration_file::Calibration;
 
 use super::format::{self, FileHeader};
 use super::settings::SessionFile;
@@ -27,7 +27,7 @@ pub struct RecorderOptions {
     /// a stalled disk at 100 Hz, about 3.5 MB for four cameras.
     pub capacity: usize,
     /// Detections per camera a record holds; a frame set with more is dropped and counted
-    /// ([`DropReason::Oversized`]). Default [`capture::detect::MAX_DETECTIONS`], the most
+    /// ([`DropReason::Oversized`]). Default [`ocellus_capture::detect::MAX_DETECTIONS`], the most
     /// the detector reports.
     pub max_detections_per_camera: usize,
     /// Also record raw frames: creates the session's frames directory
@@ -43,7 +43,7 @@ impl Default for RecorderOptions {
     fn default() -> Self {
         RecorderOptions {
             capacity: 256,
-            max_detections_per_camera: capture::detect::MAX_DETECTIONS,
+            max_detections_per_camera: ocellus_capture::detect::MAX_DETECTIONS,
             frames: false,
             #[cfg(test)]
             gate: None,
@@ -120,12 +120,12 @@ struct WriterStats {
 /// Records a live session (see the module docs of [`crate::recorder`]).
 ///
 /// ```no_run
-/// # fn demo(calibration: &triangulate::calibration_file::Calibration,
-/// #         stage: &engine::fusion::stage::StageConfig,
-/// #         msg: &engine::wire::TracksMessage,
-/// #         pipeline: &engine::fusion::pipeline::FusionPipeline)
-/// #         -> Result<(), engine::recorder::SessionError> {
-/// use engine::recorder::SessionRecorder;
+/// # fn demo(calibration: &ocellus_triangulate::calibration_file::Calibration,
+/// #         stage: &ocellus_engine::fusion::stage::StageConfig,
+/// #         msg: &ocellus_engine::wire::TracksMessage,
+/// #         pipeline: &ocellus_engine::fusion::pipeline::FusionPipeline)
+/// #         -> Result<(), ocellus_engine::recorder::SessionError> {
+/// use ocellus_engine::recorder::SessionRecorder;
 /// let mut recorder = SessionRecorder::create("session-1", calibration, stage)?;
 /// // in the stage's `on_message(msg, pipeline)`:
 /// recorder.record(msg, pipeline);
@@ -248,9 +248,12 @@ impl SessionRecorder {
             ))?;
 
         let cal_text = calibration.to_toml_string().map_err(Box::new)?;
-        if triangulate::calibration_file::Calibration::from_toml_str(&cal_text, CALIBRATION_FILE)
-            .ok()
-            .as_ref()
+        if ocellus_triangulate::calibration_file::Calibration::from_toml_str(
+            &cal_text,
+            CALIBRATION_FILE,
+        )
+        .ok()
+        .as_ref()
             != Some(calibration)
         {
             // A calibration read from a file always round-trips; one built in code whose

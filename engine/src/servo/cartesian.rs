@@ -7,7 +7,7 @@
 //! 1. [`crate::servo::registration`]: the guided routine finds `r_robot_world,
 //!    t_robot_world` by moving the tip through box corners on the robot's encoders;
 //!    `--registration-error-deg/-mm` then spoil the estimate on purpose.
-//! 2. The 50 Hz loop ([`control::loop_runner::LoopRunner`] on CLOCK_MONOTONIC): tracks →
+//! 2. The 50 Hz loop ([`ocellus_control::loop_runner::LoopRunner`] on CLOCK_MONOTONIC): tracks →
 //!    [`vision::VisionReader`] → target estimator ([`estimator`]) → watchdog and
 //!    [`controller::CartesianController`] (open or closed loop) → tip reference → the
 //!    gantry's own 50 Hz encoder servo over the sim link.
@@ -47,7 +47,7 @@ pub const GANTRY_ENTITY: u32 = 1;
 /// Body ID of the tool plate in the tracks (the session numbers bodies from 1).
 pub const TOOL_BODY_ID: u32 = 1;
 /// The servo host's loop rate, Hz (the source system's 50 Hz).
-pub const LOOP_RATE_HZ: f64 = control::loop_runner::DEFAULT_LOOP_RATE_HZ;
+pub const LOOP_RATE_HZ: f64 = ocellus_control::loop_runner::DEFAULT_LOOP_RATE_HZ;
 /// A measurement older than this many camera frame periods is stale.
 pub const MAX_AGE_FRAMES: u64 = 3;
 
@@ -407,7 +407,7 @@ pub enum CartesianError {
     },
     /// A controller setting was refused.
     #[error("servo cartesian: {0}")]
-    Control(#[from] control::ControlError),
+    Control(#[from] ocellus_control::ControlError),
     /// The host asked the loop to stop before it started (the demo ended first).
     #[error("servo: stopped before target and tool were acquired")]
     Stopped,

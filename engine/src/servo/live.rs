@@ -24,10 +24,10 @@ use std::sync::atomic::{AtomicBool, AtomicU8, AtomicU64, Ordering};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use control::grbl::{Grbl, GrblConfig};
-use control::trajectory::Reference;
 use iceoryx2::prelude::ipc;
 use nalgebra::Vector3;
+use ocellus_control::grbl::{Grbl, GrblConfig};
+use ocellus_control::trajectory::Reference;
 use serde::{Deserialize, Serialize};
 
 use crate::metrics::Percentiles;
@@ -676,7 +676,7 @@ fn continuous(
     stop: &AtomicBool,
     status: &ServoStatus,
 ) -> Result<LiveServoSummary, CartesianError> {
-    let node = capture::transport::create_node::<ipc::Service>(config)
+    let node = ocellus_capture::transport::create_node::<ipc::Service>(config)
         .map_err(|e| iox(rig, "create node", e))?;
     // No truth is read on a user's rig.
     let mut host = ThreadHost {
@@ -882,7 +882,7 @@ fn registered_with(
         .iter()
         .map(|p| nalgebra::Point3::from(p.encoder_robot_m))
         .collect();
-    let scale = triangulate::registration::umeyama(&src, &dst, true)
+    let scale = ocellus_triangulate::registration::umeyama(&src, &dst, true)
         .map(|f| f.scale)
         .map_err(|e| refuse(format!("registration refused: {e}")))?;
     if !((scale - 1.0).abs() <= MAX_REGISTRATION_SCALE_ERROR) {
@@ -953,7 +953,7 @@ fn look_and_move(
     stop: &AtomicBool,
     status: &ServoStatus,
 ) -> Result<LiveServoSummary, CartesianError> {
-    let node = capture::transport::create_node::<ipc::Service>(config)
+    let node = ocellus_capture::transport::create_node::<ipc::Service>(config)
         .map_err(|e| iox(rig, "create node", e))?;
     let tracks = TracksClient::create(&node, rig)?;
     let (lo, hi) = plan.workspace();

@@ -11,21 +11,21 @@ pub mod rig_registration;
 pub mod session;
 pub mod tracks;
 
-use control::clock::Clock;
+use ocellus_control::clock::Clock;
 
-/// CLOCK_MONOTONIC as a [`control::clock::Clock`], so the loop's deadlines and the
+/// CLOCK_MONOTONIC as a [`ocellus_control::clock::Clock`], so the loop's deadlines and the
 /// watchdog's ages are on the same clock as the exposure stamps.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct SystemClock;
 
 impl Clock for SystemClock {
     fn now_ns(&self) -> u64 {
-        capture::clock::monotonic_ns()
+        ocellus_capture::clock::monotonic_ns()
     }
 
     fn sleep_until_ns(&self, deadline_ns: u64) {
         loop {
-            let now = capture::clock::monotonic_ns();
+            let now = ocellus_capture::clock::monotonic_ns();
             if now >= deadline_ns {
                 return;
             }

@@ -4,7 +4,7 @@
 //! or Inkscape opens it.
 //!
 //! ```
-//! use engine::servo::plot::{Figure, Line, Panel};
+//! use ocellus_engine::servo::plot::{Figure, Line, Panel};
 //! let t: Vec<f64> = (0..100).map(|i| i as f64 * 0.02).collect();
 //! let fig = Figure {
 //!     title: "step response".into(),

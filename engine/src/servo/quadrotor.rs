@@ -25,7 +25,7 @@ pub enum QuadrotorError {
     Config(String),
     /// A controller or watchdog refused its configuration.
     #[error("servo quadrotor: {0}")]
-    Control(#[from] control::ControlError),
+    Control(#[from] ocellus_control::ControlError),
     /// The session (sim world, cameras, fusion) failed.
     #[error(transparent)]
     Session(#[from] crate::servo::session::SessionError),

@@ -7,7 +7,7 @@
 //! loop; at each it waits until the encoder-FK tip has settled on the point, then
 //! averages the vision tip over a few frames exposed after settling, and records the
 //! pair (vision tip in the world, encoder-FK tip in the robot frame). Umeyama's rigid
-//! fit ([`triangulate::registration::umeyama`], no scale: both are metres) then gives
+//! fit ([`ocellus_triangulate::registration::umeyama`], no scale: both are metres) then gives
 //!
 //! ```text
 //! p_robot = r_robot_world · p_world + t_robot_world
@@ -23,8 +23,8 @@
 //! The routine talks to the robot and the cameras through [`RegistrationRig`], so it runs
 //! against the live session and, in tests, against an in-process plant.
 
-use control::trajectory::Reference;
 use nalgebra::{Matrix3, Point3, Rotation3, Unit, Vector3};
+use ocellus_control::trajectory::Reference;
 use serde::Serialize;
 
 /// Fewest registration points (the issue's minimum; three would do for a rigid fit, six
@@ -153,7 +153,7 @@ pub enum RegistrationError {
     },
     /// The fit failed (degenerate points).
     #[error("registration fit: {0}")]
-    Fit(#[from] triangulate::registration::RegistrationError),
+    Fit(#[from] ocellus_triangulate::registration::RegistrationError),
     /// The rig (robot link or cameras) failed.
     #[error("registration: {0}")]
     Rig(String),
@@ -334,7 +334,7 @@ pub fn fit(
             ),
         });
     }
-    let s = triangulate::registration::umeyama(&src, &dst, false)?;
+    let s = ocellus_triangulate::registration::umeyama(&src, &dst, false)?;
     Ok((
         RobotFromWorld::new(s.r_dst_src, s.t_dst_src),
         s.rms,
@@ -488,8 +488,10 @@ pub fn run(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use control::cartesian::{AxisParams, CartesianRobot, CartesianServo, CartesianServoConfig};
-    use control::plant::Plant;
+    use ocellus_control::cartesian::{
+        AxisParams, CartesianRobot, CartesianServo, CartesianServoConfig,
+    };
+    use ocellus_control::plant::Plant;
 
     fn truth() -> RobotFromWorld {
         RobotFromWorld::from_world_robot(

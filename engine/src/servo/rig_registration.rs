@@ -16,12 +16,12 @@
 
 use std::sync::atomic::{AtomicBool, Ordering};
 
-use control::actuator::Actuator;
-use control::clock::Clock;
-use control::loop_runner::LoopRunner;
-use control::trajectory::Reference;
 use iceoryx2::prelude::ipc;
 use nalgebra::Vector3;
+use ocellus_control::actuator::Actuator;
+use ocellus_control::clock::Clock;
+use ocellus_control::loop_runner::LoopRunner;
+use ocellus_control::trajectory::Reference;
 
 use crate::servo::cartesian::look_and_move::JogMachine;
 use crate::servo::cartesian::vision::VisionReader;
@@ -222,9 +222,9 @@ mod tests {
     use super::*;
     use crate::servo::cartesian::look_and_move::MachineStatus;
     use crate::servo::registration::{self, RobotFromWorld};
-    use control::clock::SimClock;
-    use control::loop_runner::LoopConfig;
     use nalgebra::{Rotation3, Unit};
+    use ocellus_control::clock::SimClock;
+    use ocellus_control::loop_runner::LoopConfig;
     use std::cell::RefCell;
 
     /// A machine on the shared simulated clock: a jog takes `|d| / feed + 0.2 s`.

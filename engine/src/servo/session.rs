@@ -9,9 +9,9 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
-use capture::synthetic::RenderSettings;
 use iceoryx2::prelude::*;
-use triangulate::calibration_file::Calibration;
+use ocellus_capture::synthetic::RenderSettings;
+use ocellus_triangulate::calibration_file::Calibration;
 
 use crate::capture_process::rig_config;
 use crate::demo::rig::demo_cameras;
@@ -241,13 +241,14 @@ impl Session {
             dir: dir.clone(),
             reason: e.to_string(),
         })?;
-        let node = capture::transport::create_node::<ipc::Service>(&config).map_err(|e| {
-            SessionError::Iceoryx {
-                service: prefix.clone(),
-                operation: "create node",
-                reason: e.to_string(),
-            }
-        })?;
+        let node =
+            ocellus_capture::transport::create_node::<ipc::Service>(&config).map_err(|e| {
+                SessionError::Iceoryx {
+                    service: prefix.clone(),
+                    operation: "create node",
+                    reason: e.to_string(),
+                }
+            })?;
         let tracks = TracksClient::create(&node, rig.name())?;
         let world = WorldSubscriber::create(&node, rig.name())?;
 

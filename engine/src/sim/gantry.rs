@@ -30,13 +30,13 @@
 //! | 10 | link timeouts (holds entered for lack of commands) |
 //! | 11 | 1 while holding (no reference yet, or timed out), else 0 |
 
-use control::cartesian::{
+use nalgebra::{Rotation3, UnitQuaternion, Vector3};
+use ocellus_control::cartesian::{
     AxisParams, CartesianCommand, CartesianRobot, CartesianServo, CartesianServoConfig,
     forward_kinematics,
 };
-use control::plant::Plant;
-use control::trajectory::Reference;
-use nalgebra::{Rotation3, UnitQuaternion, Vector3};
+use ocellus_control::plant::Plant;
+use ocellus_control::trajectory::Reference;
 use serde::{Deserialize, Serialize};
 
 use crate::rig::MarkerColour;
@@ -136,7 +136,7 @@ fn default_marker_radius_m() -> f64 {
     0.0125
 }
 fn default_servo_rate_hz() -> f64 {
-    control::loop_runner::DEFAULT_LOOP_RATE_HZ
+    ocellus_control::loop_runner::DEFAULT_LOOP_RATE_HZ
 }
 fn default_link_timeout_s() -> f64 {
     0.5
@@ -297,7 +297,7 @@ impl GantryEntity {
     pub fn new(s: &GantrySettings, start_ns: u64) -> Result<Self, SimError> {
         s.validate()
             .map_err(|(field, reason)| SimError::Settings { field, reason })?;
-        let bad = |field: &str, e: control::ControlError| SimError::Settings {
+        let bad = |field: &str, e: ocellus_control::ControlError| SimError::Settings {
             field: field.to_owned(),
             reason: e.to_string(),
         };

@@ -5,10 +5,10 @@
 
 use std::marker::PhantomData;
 
-use control::actuator::Actuator;
-use control::attitude::AttitudeCommand;
-use control::trajectory::Reference;
 use iceoryx2::prelude::*;
+use ocellus_control::actuator::Actuator;
+use ocellus_control::attitude::AttitudeCommand;
+use ocellus_control::trajectory::Reference;
 
 use crate::sim::SimError;
 use crate::sim::service::CommandPublisher;
@@ -121,7 +121,7 @@ impl<C: SimCommand> Actuator for SimLink<C> {
     /// Sends the command; a non-finite value is refused before anything leaves.
     fn send(&mut self, command: &C) -> Result<(), SimError> {
         let mut msg = SimCommandMessage {
-            stamp_ns: capture::clock::monotonic_ns(),
+            stamp_ns: ocellus_capture::clock::monotonic_ns(),
             seq: self.seq,
             entity: self.entity,
             kind: C::KIND,

@@ -35,7 +35,7 @@
 //!
 //! | index | value |
 //! |---|---|
-//! | 0–3 | rotor speeds, rad/s (PX4 rotor numbering, `control::quadrotor`) |
+//! | 0–3 | rotor speeds, rad/s (PX4 rotor numbering, `ocellus_control::quadrotor`) |
 //! | 4 | armed (1/0) |
 //! | 5 | on the ground (1/0): resting on `z = 0` |
 //! | 6 | link failsafe active (1/0) |
@@ -45,13 +45,13 @@
 //! | 10 | speed at the last touchdown, m/s (just before contact), or 0 |
 //! | 11 | flight time: seconds since the vehicle armed, or 0 before |
 
-use control::attitude::{AttitudeCommand, AttitudeConfig};
-use control::plant::Plant;
-use control::quadrotor::{
+use nalgebra::{UnitQuaternion, Vector3};
+use ocellus_control::attitude::{AttitudeCommand, AttitudeConfig};
+use ocellus_control::plant::Plant;
+use ocellus_control::quadrotor::{
     Disturbance, GRAVITY_M_S2, MotorCommand, QuadrotorParams, QuadrotorState,
 };
-use control::vehicle::SimQuadrotor;
-use nalgebra::{UnitQuaternion, Vector3};
+use ocellus_control::vehicle::SimQuadrotor;
 use serde::{Deserialize, Serialize};
 
 use crate::rig::MarkerColour;

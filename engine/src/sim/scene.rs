@@ -10,9 +10,9 @@
 
 use std::sync::Mutex;
 
-use capture::synthetic::{Colour, Marker, SceneProvider};
 use iceoryx2::prelude::*;
 use nalgebra::Point3;
+use ocellus_capture::synthetic::{Colour, Marker, SceneProvider};
 
 use crate::sim::SimError;
 use crate::sim::service::WorldSubscriber;
@@ -183,8 +183,10 @@ impl SceneProvider for SimScene {
             return;
         }
         if g.at(g.len - 1).stamp_ns < t_ns {
-            let deadline = capture::clock::monotonic_ns() + CATCH_UP_WAIT_NS;
-            while g.at(g.len - 1).stamp_ns < t_ns && capture::clock::monotonic_ns() < deadline {
+            let deadline = ocellus_capture::clock::monotonic_ns() + CATCH_UP_WAIT_NS;
+            while g.at(g.len - 1).stamp_ns < t_ns
+                && ocellus_capture::clock::monotonic_ns() < deadline
+            {
                 std::thread::sleep(std::time::Duration::from_micros(200));
                 g.pull();
             }

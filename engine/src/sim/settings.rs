@@ -13,8 +13,8 @@
 //! motion = { kind = "circle", centre_m = [0.0, 0.0, 1.0], radius_m = 0.1, period_s = 8.0 }
 //! ```
 
-use control::trajectory::{Circle, Lissajous, Reference, Trajectory};
 use nalgebra::Vector3;
+use ocellus_control::trajectory::{Circle, Lissajous, Reference, Trajectory};
 use serde::{Deserialize, Serialize};
 
 use crate::rig::MarkerColour;
@@ -42,7 +42,7 @@ pub enum EntitySettings {
     Target(TargetSettings),
     /// A Cartesian gantry with its own encoder servo and a tool plate of markers.
     Gantry(crate::sim::gantry::GantrySettings),
-    /// A quadrotor with its autopilot (`engine::sim::quadrotor`).
+    /// A quadrotor with its autopilot (`ocellus_engine::sim::quadrotor`).
     Quadrotor(crate::sim::quadrotor::QuadrotorSettings),
     /// The `ocellus demo` world's scripted mocap markers (three free markers and the demo
     /// rigid body, [`crate::demo::scene::DemoScene`]) at absolute CLOCK_MONOTONIC time.

@@ -306,12 +306,12 @@ pub fn run(opts: &SimOptions) -> Result<WorldStats, SimError> {
     })?;
     let config = crate::capture_process::rig_config(&rig, opts.iox_prefix.as_deref())
         .map_err(|e| SimError::Rig(e.to_string()))?;
-    let node = capture::transport::create_node::<ipc::Service>(&config)
+    let node = ocellus_capture::transport::create_node::<ipc::Service>(&config)
         .map_err(|e| SimError::Rig(e.to_string()))?;
     let publisher = crate::sim::service::WorldPublisher::create(&node, rig.name())?;
     let commands = crate::sim::service::CommandSubscriber::create(&node, rig.name())?;
     let period_ns = (1e9 / settings.rate_hz) as u64;
-    let start = capture::clock::monotonic_ns();
+    let start = ocellus_capture::clock::monotonic_ns();
     let mut world = SimWorld::from_settings(&settings, start)?;
     let end = opts.seconds.map(|s| start + (s * 1e9) as u64);
     tracing::info!(
@@ -324,7 +324,7 @@ pub fn run(opts: &SimOptions) -> Result<WorldStats, SimError> {
     let mut warned = 0u64;
     // `node.wait` fails on SIGINT/SIGTERM (iceoryx2's handler): that is the stop.
     while node.wait(Duration::ZERO).is_ok() {
-        let now = capture::clock::monotonic_ns();
+        let now = ocellus_capture::clock::monotonic_ns();
         if end.is_some_and(|e| now >= e) {
             break;
         }
@@ -344,7 +344,7 @@ pub fn run(opts: &SimOptions) -> Result<WorldStats, SimError> {
         let msg = world.advance_to(now)?;
         publisher.publish(msg)?;
         next += period_ns;
-        let now = capture::clock::monotonic_ns();
+        let now = ocellus_capture::clock::monotonic_ns();
         if next > now {
             std::thread::sleep(Duration::from_nanos(next - now));
         }

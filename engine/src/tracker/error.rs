@@ -81,7 +81,7 @@ pub enum TrackerError {
     },
     /// A camera has more detections than the correspondence stage allows.
     #[error("camera {camera}: {count} detections exceed the limit of {max}",
-        max = triangulate::correspondence::MAX_DETECTIONS_PER_CAMERA)]
+        max = ocellus_triangulate::correspondence::MAX_DETECTIONS_PER_CAMERA)]
     TooManyDetections {
         /// Camera index.
         camera: usize,

@@ -3,7 +3,7 @@
 //! When a body has fewer than three labelled 3-D markers — markers occluded, or seen by
 //! one camera only so that no 3-D point exists for them — its pose is refined from what
 //! is left: 2-D detections (as world rays from
-//! [`triangulate::camera::CameraModel::ray`]) and any labelled
+//! [`ocellus_triangulate::camera::CameraModel::ray`]) and any labelled
 //! 3-D markers. **It needs a prior pose**: the body's prediction picks which detection is
 //! which marker (nearest to the marker's predicted projection within a gate) and is the
 //! starting point and a prior term of the refinement, so it only runs for a body that was

@@ -19,14 +19,14 @@
 //! ROI detection in the next frame.
 //!
 //! ```
-//! use engine::tracker::{Tracker, TrackerConfig, TrackerOutput, Predictions};
+//! use ocellus_engine::tracker::{Tracker, TrackerConfig, TrackerOutput, Predictions};
 //! let mut tracker = Tracker::new(TrackerConfig::default(), &[])?;
 //! let mut out = TrackerOutput::default();
 //! tracker.update(1_000_000_000, &[], &mut out)?; // stamp in ns, this frame's points
 //! let mut next = Predictions::new();
 //! tracker.predict_at(1_010_000_000, &mut next); // for ROI detection in the next frame
 //! assert!(out.points.is_empty() && next.is_empty());
-//! # Ok::<(), engine::tracker::TrackerError>(())
+//! # Ok::<(), ocellus_engine::tracker::TrackerError>(())
 //! ```
 
 pub mod assignment;
@@ -43,9 +43,9 @@ mod tests;
 
 use arrayvec::ArrayVec;
 use nalgebra::{Point2, Point3};
-use triangulate::camera::CameraModel;
-use triangulate::correspondence::{MAX_DETECTIONS_PER_CAMERA, MatchedPoint};
-use triangulate::dlt::MAX_VIEWS;
+use ocellus_triangulate::camera::CameraModel;
+use ocellus_triangulate::correspondence::{MAX_DETECTIONS_PER_CAMERA, MatchedPoint};
+use ocellus_triangulate::dlt::MAX_VIEWS;
 
 pub use config::{BodySettings, FallbackSettings, RigidBodyConfig, TrackerConfig};
 pub use error::TrackerError;
@@ -186,7 +186,7 @@ impl Tracker {
     }
 
     /// Tracks one frame: `points` are the frame's 3-D points (from
-    /// [`triangulate::correspondence::Matcher`]), `views` the cameras and the raw
+    /// [`ocellus_triangulate::correspondence::Matcher`]), `views` the cameras and the raw
     /// detections the points were made from (for the ray fallback). Invalid input is an
     /// error and leaves the tracker as it was.
     pub fn update_with_views<D: AsRef<[Point2<f64>]>>(

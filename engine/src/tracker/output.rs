@@ -65,7 +65,7 @@ pub struct PointOutput {
 /// How a body's pose was obtained this frame.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum PoseSource {
-    /// Labelled 3-D markers and [`triangulate::registration::kabsch`].
+    /// Labelled 3-D markers and [`ocellus_triangulate::registration::kabsch`].
     Kabsch,
     /// Ray-based refinement from the predicted pose (fewer than 3 labelled 3-D markers).
     RayFallback,

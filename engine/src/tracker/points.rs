@@ -47,9 +47,9 @@
 
 use arrayvec::ArrayVec;
 use nalgebra::{Point2, Point3, Vector3};
-use triangulate::camera::CameraModel;
-use triangulate::correspondence::MatchedPoint;
-use triangulate::dlt::MAX_VIEWS;
+use ocellus_triangulate::camera::CameraModel;
+use ocellus_triangulate::correspondence::MatchedPoint;
+use ocellus_triangulate::dlt::MAX_VIEWS;
 
 use super::assignment::{Assignment, MAX_DIM, UNASSIGNED};
 use super::config::TrackerConfig;

@@ -10,7 +10,7 @@
 //! best count found so far. The labelling with the most markers wins, ties go to the
 //! smallest sum of squared distance errors. The tree visits at most `max_search_nodes`
 //! nodes. A labelling of `min_markers` or more goes through
-//! [`triangulate::registration::kabsch`]; its RMS residual must be within `max_residual`.
+//! [`ocellus_triangulate::registration::kabsch`]; its RMS residual must be within `max_residual`.
 //!
 //! **Pose filter.** The body origin runs the same constant-velocity Kalman filter as the
 //! point tracks. The orientation runs an α-β filter on SO(3) — honest about what it is:
@@ -24,7 +24,7 @@
 
 use arrayvec::ArrayVec;
 use nalgebra::{Point3, Rotation3, UnitQuaternion, Vector3};
-use triangulate::registration::{RigidPose, kabsch};
+use ocellus_triangulate::registration::{RigidPose, kabsch};
 
 use super::config::{BodySettings, RigidBodyConfig};
 use super::error::TrackerError;

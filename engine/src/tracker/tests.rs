@@ -5,10 +5,10 @@
 use super::*;
 use arrayvec::ArrayVec;
 use nalgebra::{Matrix3, Point2, Point3, Rotation3, UnitQuaternion, Vector3};
-use triangulate::camera::{Intrinsics, Pose};
-use triangulate::correspondence::{CorrespondenceOptions, Matcher};
-use triangulate::distortion::Distortion;
-use triangulate::dlt::Triangulation;
+use ocellus_triangulate::camera::{Intrinsics, Pose};
+use ocellus_triangulate::correspondence::{CorrespondenceOptions, Matcher};
+use ocellus_triangulate::distortion::Distortion;
+use ocellus_triangulate::dlt::Triangulation;
 
 const PERIOD_NS: u64 = 10_000_000;
 const SIGMA: f64 = 5e-4;

@@ -5,9 +5,9 @@
 #![allow(dead_code, clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 use nalgebra::{Point2, Point3, Rotation3, Vector3};
-use triangulate::calibrate::wand::WandSample;
-use triangulate::camera::{CameraModel, Intrinsics, Pose};
-use triangulate::distortion::Distortion;
+use ocellus_triangulate::calibrate::wand::WandSample;
+use ocellus_triangulate::camera::{CameraModel, Intrinsics, Pose};
+use ocellus_triangulate::distortion::Distortion;
 
 /// Seeded xorshift: uniform in [0, 1) and unit Gaussian samples.
 pub struct Rng(pub u64);

@@ -1,8 +1,8 @@
 //! Tests of the synthetic renderer. Each computes what it checks from the rendered bytes.
 
 use nalgebra::{Point3, Rotation3, Vector3};
-use triangulate::camera::{Intrinsics, Pose};
-use triangulate::distortion::Distortion;
+use ocellus_triangulate::camera::{Intrinsics, Pose};
+use ocellus_triangulate::distortion::Distortion;
 
 use super::*;
 use crate::synthetic::noise::SplitMix64;

@@ -25,11 +25,13 @@
 //! the tip reference stays inside the robot's travel (less a margin) and moves at most
 //! `max_tip_speed_m_s · dt` per step; each limit that bites is counted.
 
-use control::ControlError;
-use control::pid::{AntiWindup, Pid, PidConfig};
-use control::trajectory::Reference;
-use control::watchdog::{RawMeasurement, SafetyCounters, Verdict, Watchdog, WatchdogConfig};
 use nalgebra::Vector3;
+use ocellus_control::ControlError;
+use ocellus_control::pid::{AntiWindup, Pid, PidConfig};
+use ocellus_control::trajectory::Reference;
+use ocellus_control::watchdog::{
+    RawMeasurement, SafetyCounters, Verdict, Watchdog, WatchdogConfig,
+};
 use serde::Serialize;
 
 use crate::servo::registration::RobotFromWorld;
@@ -392,8 +394,8 @@ mod tests {
     use crate::sim::link::{COMMAND_TIP_REFERENCE, SimCommand};
     use crate::sim::wire::{SIM_COMMAND_VALUES, SimCommandMessage};
     use crate::sim::world::SimEntity;
-    use control::trajectory::{Circle, Trajectory};
     use nalgebra::{Rotation3, Unit};
+    use ocellus_control::trajectory::{Circle, Trajectory};
 
     const MS: u64 = 1_000_000;
 

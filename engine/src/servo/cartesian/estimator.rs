@@ -10,8 +10,8 @@
 //! refuses it, and the window restarts. A gap longer than [`MAX_GAP_NS`] restarts it too
 //! (an old velocity would be a guess). Fixed capacity: nothing allocated per sample.
 
-use control::watchdog::RawMeasurement;
 use nalgebra::Vector3;
+use ocellus_control::watchdog::RawMeasurement;
 
 /// Samples fitted: 10 (90 ms at 100 Hz).
 pub const WINDOW: usize = 10;

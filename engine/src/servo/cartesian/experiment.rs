@@ -3,10 +3,10 @@
 //! in [`super`]'s docs.
 
 pub use crate::servo::SystemClock;
-use control::loop_runner::{LoopConfig, LoopRunner};
-use control::trajectory::Reference;
 use iceoryx2::prelude::ipc;
 use nalgebra::Vector3;
+use ocellus_control::loop_runner::{LoopConfig, LoopRunner};
+use ocellus_control::trajectory::Reference;
 use serde::Serialize;
 
 use super::controller::{ControllerConfig, SafetyReport};
@@ -28,7 +28,7 @@ use crate::sim::gantry::EXTRA_ENCODER_M;
 use crate::sim::link::SimLink;
 use crate::sim::service::WorldSubscriber;
 use crate::sim::wire::SimWorldMessage;
-use control::actuator::Actuator;
+use ocellus_control::actuator::Actuator;
 
 /// Longest wait for the target and the tool after registration, s.
 pub const ACQUIRE_TIMEOUT_S: f64 = 5.0;

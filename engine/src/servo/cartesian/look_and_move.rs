@@ -57,8 +57,8 @@ pub trait JogMachine {
     fn stop(&mut self) -> Result<(), Self::Error>;
 }
 
-impl JogMachine for control::grbl::Grbl {
-    type Error = control::grbl::GrblError;
+impl JogMachine for ocellus_control::grbl::Grbl {
+    type Error = ocellus_control::grbl::GrblError;
 
     fn status(&mut self) -> Result<MachineStatus, Self::Error> {
         // A report asked for while a jog line still waits in Grbl's RX buffer says Idle:
@@ -66,24 +66,26 @@ impl JogMachine for control::grbl::Grbl {
         self.service()?;
         let answered = self.pending_lines() == 0;
         let st = self.query_status()?;
-        if st.state == control::grbl::MachineState::Alarm {
+        if st.state == ocellus_control::grbl::MachineState::Alarm {
             return Err(self.alarm_error());
         }
-        let mpos = st.mpos_mm.ok_or(control::grbl::GrblError::Malformed {
-            line: String::new(),
-            reason: "a status report without a machine position (MPos, or WPos and WCO)",
-        })?;
+        let mpos = st
+            .mpos_mm
+            .ok_or(ocellus_control::grbl::GrblError::Malformed {
+                line: String::new(),
+                reason: "a status report without a machine position (MPos, or WPos and WCO)",
+            })?;
         Ok(MachineStatus {
             position_m: Vector3::from(mpos) * 1e-3,
-            idle: answered && st.state == control::grbl::MachineState::Idle,
-            at_ns: Some(capture::clock::monotonic_ns()),
+            idle: answered && st.state == ocellus_control::grbl::MachineState::Idle,
+            at_ns: Some(ocellus_capture::clock::monotonic_ns()),
         })
     }
 
     fn jog(&mut self, delta_m: &Vector3<f64>, feed_m_s: f64) -> Result<(), Self::Error> {
-        control::grbl::Grbl::jog(
+        ocellus_control::grbl::Grbl::jog(
             self,
-            &control::grbl::GrblJog {
+            &ocellus_control::grbl::GrblJog {
                 delta_m: *delta_m,
                 feed_m_s,
             },
@@ -525,7 +527,7 @@ impl LookAndMove {
             .jog(&step, self.cfg.feed_m_s)
             .map_err(LookAndMoveError::Machine)?;
         self.report.moves += 1;
-        let sent = capture::clock::monotonic_ns().max(now_ns);
+        let sent = ocellus_capture::clock::monotonic_ns().max(now_ns);
         let _ = self
             .latency_us
             .record((sent.saturating_sub(newest_ns) / 1000).max(1));

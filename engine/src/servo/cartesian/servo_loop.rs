@@ -9,13 +9,13 @@
 //! checks its children and injects faults; the demo has its own supervisor). The loop
 //! body allocates nothing: the sample buffer is reserved up front and never grows.
 
-use control::actuator::Actuator;
-use control::loop_runner::{LoopConfig, LoopRunner};
-use control::trajectory::Reference;
-use control::watchdog::RawMeasurement;
 use hdrhistogram::Histogram;
 use iceoryx2::prelude::ipc;
 use nalgebra::Vector3;
+use ocellus_control::actuator::Actuator;
+use ocellus_control::loop_runner::{LoopConfig, LoopRunner};
+use ocellus_control::trajectory::Reference;
+use ocellus_control::watchdog::RawMeasurement;
 
 use super::controller::{Action, CartesianController, ControllerConfig, SafetyReport};
 use super::estimator::TargetEstimator;
@@ -286,7 +286,7 @@ impl ServoLoop {
             self.vision_cut_ns = Some(t.now_ns);
         }
         let vision_error = self.read_vision(host)?;
-        let now = capture::clock::monotonic_ns();
+        let now = ocellus_capture::clock::monotonic_ns();
         let dt = self.runner.period_s() * (1 + t.skipped) as f64;
         let target = self.estimator.estimate();
         let out = self
@@ -296,7 +296,7 @@ impl ServoLoop {
             Action::Command(r) => {
                 link.send(&r)?;
                 self.commands += 1;
-                let sent = capture::clock::monotonic_ns();
+                let sent = ocellus_capture::clock::monotonic_ns();
                 if let Some(stamp) = out.measurement_stamp_ns {
                     let _ = self
                         .latency

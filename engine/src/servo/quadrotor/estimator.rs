@@ -28,8 +28,8 @@
 //! **Yaw** from the quaternion `q_world_body` (world z up, body FLU), ZYX:
 //! `ψ = atan2(2(w z + x y), 1 − 2(y² + z²))`.
 
-use control::watchdog::RawMeasurement;
 use nalgebra::Vector3;
+use ocellus_control::watchdog::RawMeasurement;
 
 use crate::servo::quadrotor::QuadrotorError;
 use crate::wire::{

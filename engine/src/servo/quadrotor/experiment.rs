@@ -8,15 +8,15 @@
 
 use std::path::{Path, PathBuf};
 
-use control::actuator::Actuator;
-use control::attitude::AttitudeCommand;
-use control::loop_runner::{LoopConfig, LoopRunner};
-use control::pid::PidConfig;
-use control::position::PositionConfig;
-use control::quadrotor::QuadrotorParams;
-use control::trajectory::MotionLimits;
 use hdrhistogram::Histogram;
 use nalgebra::Vector3;
+use ocellus_control::actuator::Actuator;
+use ocellus_control::attitude::AttitudeCommand;
+use ocellus_control::loop_runner::{LoopConfig, LoopRunner};
+use ocellus_control::pid::PidConfig;
+use ocellus_control::position::PositionConfig;
+use ocellus_control::quadrotor::QuadrotorParams;
+use ocellus_control::trajectory::MotionLimits;
 use serde::Serialize;
 
 use crate::rig::RigidBodySettings;
@@ -37,7 +37,7 @@ use crate::sim::settings::{EntitySettings, SimSettings};
 use crate::sim::wire::SimWorldMessage;
 
 /// The servo loop rate, Hz: the source system's 50 Hz.
-pub const LOOP_RATE_HZ: f64 = control::loop_runner::DEFAULT_LOOP_RATE_HZ;
+pub const LOOP_RATE_HZ: f64 = ocellus_control::loop_runner::DEFAULT_LOOP_RATE_HZ;
 /// Take-off ramp from the ground to the hover point, s.
 pub const TAKEOFF_S: f64 = 3.0;
 /// Hover height, m.
@@ -497,7 +497,7 @@ pub fn run_quadrotor(opts: &QuadrotorOptions) -> Result<QuadrotorSummary, Quadro
             }
         }
         let msg = session.tracks().latest()?;
-        let now = capture::clock::monotonic_ns();
+        let now = ocellus_capture::clock::monotonic_ns();
         let dt = period_s * (1 + t.skipped) as f64;
         if session.world().latest(&mut world)? {
             for (i, tr) in truth.iter_mut().enumerate() {
@@ -513,7 +513,7 @@ pub fn run_quadrotor(opts: &QuadrotorOptions) -> Result<QuadrotorSummary, Quadro
                 links[i].send(c)?;
             }
             if let Action::Command { stamp_ns, .. } = a {
-                let sent = capture::clock::monotonic_ns();
+                let sent = ocellus_capture::clock::monotonic_ns();
                 let _ =
                     latency[i].record((sent.saturating_sub(stamp_ns) / 1000).clamp(1, 10_000_000));
             }
@@ -892,7 +892,7 @@ mod tests {
         let (b, gb) = gains(1);
         assert_ne!(a, b);
         assert!(gb.xy_p > ga.xy_p && gb.vel_xy.kp > ga.vel_xy.kp);
-        control::position::PositionController::new(gb).unwrap();
+        ocellus_control::position::PositionController::new(gb).unwrap();
         let (_, h0) = start_and_hover(0, 2);
         let (_, h1) = start_and_hover(1, 2);
         assert!((h0 - h1).norm() >= 0.8 - 1e-12);

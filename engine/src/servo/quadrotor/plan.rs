@@ -11,8 +11,8 @@
 //! trajectory generator) and ends back at the hover point. The *settle* phases are the time after a
 //! manoeuvre that the hover figures leave out.
 
-use control::trajectory::{MotionLimits, Ramp, Reference, Trajectory, Waypoints};
 use nalgebra::Vector3;
+use ocellus_control::trajectory::{MotionLimits, Ramp, Reference, Trajectory, Waypoints};
 
 use crate::servo::quadrotor::QuadrotorError;
 

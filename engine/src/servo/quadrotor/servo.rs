@@ -17,9 +17,9 @@
 //! No command is computed from anything but a watchdog-validated `Measurement`; the safe
 //! command depends only on the controller's configuration and its integrator.
 
-use control::attitude::AttitudeCommand;
-use control::position::{PositionConfig, PositionController};
-use control::watchdog::{
+use ocellus_control::attitude::AttitudeCommand;
+use ocellus_control::position::{PositionConfig, PositionController};
+use ocellus_control::watchdog::{
     SafeAction, SafetyCounters, SafetyPolicy, Verdict, Watchdog, WatchdogConfig,
 };
 
@@ -243,9 +243,9 @@ mod tests {
     use crate::sim::wire::{SIM_COMMAND_VALUES, SimCommandMessage};
     use crate::sim::world::SimEntity;
     use crate::wire::{POSE_KABSCH, POSE_PREDICTED, RigidBodyPose};
-    use control::noise::GaussianNoise;
-    use control::quadrotor::QuadrotorParams;
     use nalgebra::Vector3;
+    use ocellus_control::noise::GaussianNoise;
+    use ocellus_control::quadrotor::QuadrotorParams;
     use std::collections::VecDeque;
 
     const MS: u64 = 1_000_000;
