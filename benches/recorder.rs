@@ -28,7 +28,7 @@ const SETS: u64 = 1000;
 
 fn calibration() -> Calibration {
     Calibration {
-        cameras: ocellus_engine::demo::rig::demo_cameras(CAMERAS).unwrap(),
+        cameras: ocellus_engine::sim::cameras::demo_cameras(CAMERAS).unwrap(),
         metadata: Default::default(),
     }
 }

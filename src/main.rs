@@ -3,6 +3,8 @@
 
 use std::path::PathBuf;
 
+mod report;
+
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
 use nalgebra::Point3;
@@ -210,6 +212,24 @@ enum Command {
     },
 }
 
+/// `servo cartesian --mode`.
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+enum ServoModeArg {
+    /// Vision gives the reference; the encoders close the loop.
+    Open,
+    /// Vision measures target and tip; a PI on the vision error corrects the reference.
+    Closed,
+}
+
+impl From<ServoModeArg> for ocellus_engine::rig::servo::Mode {
+    fn from(m: ServoModeArg) -> Self {
+        match m {
+            ServoModeArg::Open => Self::Open,
+            ServoModeArg::Closed => Self::Closed,
+        }
+    }
+}
+
 #[derive(Debug, Subcommand)]
 enum ServoCommand {
     /// A Cartesian gantry's tip tracks a target: guided registration, then the 50 Hz loop
@@ -218,7 +238,7 @@ enum ServoCommand {
         /// open: vision gives the reference, the encoders close the loop; closed: a PI on
         /// the vision error target − tip corrects the reference.
         #[arg(long, value_enum)]
-        mode: ocellus_engine::servo::cartesian::Mode,
+        mode: ServoModeArg,
         /// static target, or a 0.1 m circle of 10 s.
         #[arg(long, value_enum)]
         target: ocellus_engine::servo::cartesian::TargetKind,
@@ -391,18 +411,27 @@ fn main() -> Result<()> {
             register,
         } => {
             let exe = std::env::current_exe().context("cannot find the ocellus executable")?;
-            ocellus_engine::run::run(&ocellus_engine::run::RunOptions {
-                rig,
-                seconds,
-                summary,
-                iox_prefix,
-                record,
-                record_frames,
-                register,
-                exe,
-            })
+            let mut status = report::StatusLine::stderr();
+            let outcome = ocellus_engine::launch::run::run(
+                &ocellus_engine::launch::run::RunOptions {
+                    rig,
+                    seconds,
+                    summary,
+                    iox_prefix,
+                    record,
+                    record_frames,
+                    register,
+                    exe,
+                },
+                |line| status.show(line),
+            )
             .context("ocellus run failed")?;
-            Ok(())
+            drop(status);
+            report::run(&outcome.summary)?;
+            match outcome.failure {
+                Some(e) => Err(anyhow::Error::new(e).context("ocellus run failed")),
+                None => Ok(()),
+            }
         }
         Command::Demo {
             seconds,
@@ -414,17 +443,23 @@ fn main() -> Result<()> {
             no_servo,
         } => {
             let exe = std::env::current_exe().context("cannot find the ocellus executable")?;
-            ocellus_engine::demo::run::run(&ocellus_engine::demo::run::DemoOptions {
-                seconds,
-                cameras,
-                exe,
-                summary,
-                rig_dir,
-                record,
-                record_frames,
-                servo: !no_servo,
-            })
+            let mut status = report::StatusLine::stderr();
+            let summary = ocellus_engine::demo::run::run(
+                &ocellus_engine::demo::run::DemoOptions {
+                    seconds,
+                    cameras,
+                    exe,
+                    summary,
+                    rig_dir,
+                    record,
+                    record_frames,
+                    servo: !no_servo,
+                },
+                |line| status.show(line),
+            )
             .context("ocellus demo failed")?;
+            drop(status);
+            report::demo(&summary)?;
             Ok(())
         }
         Command::Servo {
@@ -447,6 +482,7 @@ fn main() -> Result<()> {
                     save_registration,
                 },
         } => {
+            let mode = ocellus_engine::rig::servo::Mode::from(mode);
             let exe = std::env::current_exe().context("cannot find the ocellus executable")?;
             let mut opts =
                 ocellus_engine::servo::cartesian::CartesianOptions::new(mode, target, exe);

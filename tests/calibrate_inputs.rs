@@ -81,7 +81,7 @@ fn record_all(exe: &Path, rig: &Path, cameras: &[String], dir: &Path, prefix: &s
 #[test]
 fn world_frame_from_a_directory_of_frame_recordings() {
     let dir = tempfile::tempdir().unwrap();
-    let truth = ocellus_engine::demo::rig::demo_cameras(3).unwrap();
+    let truth = ocellus_engine::sim::cameras::demo_cameras(3).unwrap();
     let names: Vec<String> = truth.iter().map(|c| c.name().to_owned()).collect();
     let calib = dir.path().join("calibration.toml");
     Calibration {
@@ -150,7 +150,7 @@ fn world_frame_from_a_directory_of_frame_recordings() {
 /// calibration to refine, the true cameras). The rig's own calibration (the fusion
 /// stage's start) is the truth.
 fn wand_rig(dir: &Path, name: &str) -> (PathBuf, PathBuf, Vec<CameraModel>) {
-    let truth = ocellus_engine::demo::rig::demo_cameras(4).unwrap();
+    let truth = ocellus_engine::sim::cameras::demo_cameras(4).unwrap();
     let names: Vec<String> = truth.iter().map(|c| c.name().to_owned()).collect();
     let save = |path: &Path, cameras: Vec<CameraModel>| {
         Calibration {

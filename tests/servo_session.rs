@@ -3,8 +3,8 @@
 //! shutdown leaves nothing behind.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
+use ocellus_engine::rig::sim::{EntitySettings, MotionSettings, SimSettings, TargetSettings};
 use ocellus_engine::servo::session::{Session, SessionSpec};
-use ocellus_engine::sim::settings::{EntitySettings, MotionSettings, SimSettings, TargetSettings};
 use ocellus_engine::wire::POINT_TENTATIVE;
 
 #[test]
@@ -55,7 +55,7 @@ fn a_session_tracks_the_sim_world_survives_a_lost_camera_and_cleans_up() {
         assert!(e < 0.002, "tracked {p:?}, truth [0.1, -0.05, 1.0]");
     }
     assert!(cams_before.contains(&3), "{cams_before:?}");
-    let mut truth = ocellus_engine::sim::wire::SimWorldMessage::default();
+    let mut truth = ocellus_engine::wire::sim::SimWorldMessage::default();
     assert!(session.world().latest(&mut truth).unwrap());
     assert_eq!(truth.entities()[0].position_m, [0.1, -0.05, 1.0]);
 

@@ -57,7 +57,7 @@ fn interpolate(truth: &[(u64, [f64; 3])], t: u64) -> Option<[f64; 3]> {
 #[test]
 fn fusion_tracks_what_the_sim_world_publishes() {
     let dir = tempfile::tempdir().unwrap();
-    let cams = ocellus_engine::demo::rig::demo_cameras(3).unwrap();
+    let cams = ocellus_engine::sim::cameras::demo_cameras(3).unwrap();
     let names: Vec<String> = cams.iter().map(|c| c.name().to_owned()).collect();
     Calibration {
         cameras: cams,
@@ -181,7 +181,7 @@ fn fusion_tracks_what_the_sim_world_publishes() {
 fn a_sim_scene_without_a_sim_section_or_with_bad_entities_is_refused_by_field() {
     let dir = tempfile::tempdir().unwrap();
     Calibration {
-        cameras: ocellus_engine::demo::rig::demo_cameras(2).unwrap(),
+        cameras: ocellus_engine::sim::cameras::demo_cameras(2).unwrap(),
         metadata: Default::default(),
     }
     .save(dir.path().join("calibration.toml"))

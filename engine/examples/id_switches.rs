@@ -28,9 +28,9 @@ use ocellus_capture::image::ImageBuf;
 use ocellus_capture::synthetic::{MarkerTruth, SyntheticRenderer, Visibility};
 use ocellus_engine::demo::accuracy::{Accuracy, FREE_MARKERS, MATCH_RADIUS_M};
 use ocellus_engine::demo::run::write_rig;
-use ocellus_engine::demo::scene::{BODY_ID, BODY_MARKERS_M, DemoScene};
 use ocellus_engine::fusion::pipeline::{FusionPipeline, PipelineConfig};
 use ocellus_engine::rig::Rig;
+use ocellus_engine::sim::mocap::{BODY_ID, BODY_MARKERS_M, DemoScene};
 use ocellus_engine::tracker::{PointFlags, RigidBodyConfig};
 use ocellus_engine::wire::TracksMessage;
 

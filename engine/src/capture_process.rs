@@ -44,9 +44,7 @@ use ocellus_capture::replay::{ReplayOptions, ReplaySource, ReplaySpeed, ReplaySt
 use ocellus_capture::source::{FrameSource, SourceError};
 use ocellus_capture::synthetic::{SynthError, SyntheticRenderer};
 use ocellus_capture::synthetic_source::SyntheticSource;
-use ocellus_capture::transport::{
-    FramePublisher, FrameStamps, TransportError, config_with_prefix, create_node,
-};
+use ocellus_capture::transport::{FramePublisher, FrameStamps, TransportError, create_node};
 
 use crate::rig::{
     ReplaySpeedSetting, ReplayStampsSetting, Rig, RigCamera, RigError, SourceSettings,
@@ -161,8 +159,9 @@ pub fn open_source(
             let renderer =
                 SyntheticRenderer::new(camera.model.clone(), render).map_err(synth_err)?;
             let scene: Box<dyn ocellus_capture::synthetic::SceneProvider + Send> =
-                match rig.file().scene {
-                    crate::rig::SceneSettings::Sim => Box::new(
+                match rig.file().scene.provider().map_err(synth_err)? {
+                    Some(scene) => scene,
+                    None if matches!(rig.file().scene, crate::rig::SceneSettings::Sim) => Box::new(
                         crate::sim::scene::SimScene::connect(config, rig.name()).map_err(|e| {
                             CaptureError::OpenSource {
                                 camera: name.clone(),
@@ -171,7 +170,7 @@ pub fn open_source(
                             }
                         })?,
                     ),
-                    _ => rig.file().scene.provider().map_err(synth_err)?,
+                    None => Box::new(crate::sim::mocap::DemoScene { epoch_ns: 0 }),
                 };
             let source = SyntheticSource::new(
                 renderer,
@@ -243,10 +242,7 @@ pub fn open_source(
 
 /// The iceoryx2 configuration of a rig: its `transport.prefix`, or `override_prefix`.
 pub fn rig_config(rig: &Rig, override_prefix: Option<&str>) -> Result<Config, CaptureError> {
-    match override_prefix.or(rig.file().transport.prefix.as_deref()) {
-        Some(prefix) => Ok(config_with_prefix(prefix)?),
-        None => Ok(Config::default()),
-    }
+    Ok(rig.iceoryx_config(override_prefix)?)
 }
 
 /// Runs one capture process until a signal, the end of the source or `max_frames`.

@@ -144,6 +144,37 @@ impl LatencyMetrics {
     }
 }
 
+/// Latency figures of the summary, µs.
+#[derive(Debug, Clone, Serialize)]
+pub struct LatencySummary {
+    /// Mid-exposure → tracks published.
+    pub exposure_to_tracks: Percentiles,
+    /// Frame set complete at the fusion stage → tracks published.
+    pub received_to_tracks: Percentiles,
+    /// Mid-exposure → frame published by the capture process.
+    pub exposure_to_published: Percentiles,
+    /// Mid-exposure → frame set complete at the fusion stage.
+    pub exposure_to_received: Percentiles,
+    /// Frame set complete → 2-D detection done.
+    pub received_to_detected: Percentiles,
+    /// Frame set complete → triangulation done.
+    pub received_to_triangulated: Percentiles,
+}
+
+impl LatencySummary {
+    /// The figures of a run's histograms.
+    pub fn from_metrics(m: &LatencyMetrics) -> Self {
+        LatencySummary {
+            exposure_to_tracks: m.percentiles(Interval::ExposureToTracks),
+            received_to_tracks: m.percentiles(Interval::ReceivedToTracks),
+            exposure_to_published: m.percentiles(Interval::ExposureToPublished),
+            exposure_to_received: m.percentiles(Interval::ExposureToReceived),
+            received_to_detected: m.percentiles(Interval::ReceivedToDetected),
+            received_to_triangulated: m.percentiles(Interval::ReceivedToTriangulated),
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

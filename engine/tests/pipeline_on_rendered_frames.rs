@@ -5,9 +5,9 @@
 use ocellus_capture::image::ImageBuf;
 use ocellus_capture::synthetic::{RenderSettings, SyntheticRenderer};
 use ocellus_engine::demo::accuracy::Accuracy;
-use ocellus_engine::demo::rig::demo_cameras;
-use ocellus_engine::demo::scene::{BODY_ID, BODY_MARKERS_M, DemoScene};
 use ocellus_engine::fusion::pipeline::{FusionPipeline, PipelineConfig};
+use ocellus_engine::sim::cameras::demo_cameras;
+use ocellus_engine::sim::mocap::{BODY_ID, BODY_MARKERS_M, DemoScene};
 use ocellus_engine::tracker::RigidBodyConfig;
 use ocellus_engine::wire::TracksMessage;
 

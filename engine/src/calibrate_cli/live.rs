@@ -8,17 +8,18 @@
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::mpsc::{Receiver, TrySendError, sync_channel};
+use std::sync::mpsc::{Receiver, SyncSender, TrySendError, sync_channel};
 use std::thread::JoinHandle;
 
 use ocellus_capture::clock::monotonic_ns;
 
 use super::recording::{DetectionRecording, RecordingError};
-use crate::capture_process::rig_config;
-use crate::fusion::stage::{self, StageConfig};
+use crate::fusion::pipeline::FusionPipeline;
+use crate::fusion::stage::Status;
+use crate::launch::{Hooks, Launch, LaunchSpec};
 use crate::observations::ObservationFrame;
 use crate::rig::Rig;
-use crate::supervisor::Supervisor;
+use crate::wire::TracksMessage;
 
 /// Frame sets buffered between the fusion thread and the calibration (~10 s at 100 Hz);
 /// more are dropped and counted, never blocking the stage.
@@ -81,81 +82,46 @@ impl LiveRecording {
                 }
             }
         }
-        let config =
-            rig_config(&rig, opts.iox_prefix.as_deref()).map_err(|e| live_err(e.to_string()))?;
-        let prefix = config.global.prefix.to_string();
-        let stage_cfg = StageConfig::for_rig(&rig, 0);
-        let mut supervisor =
-            Supervisor::start(&opts.exe, &opts.rig, opts.iox_prefix.as_deref(), &names)
-                .map_err(|e| live_err(e.to_string()))?;
+        let mut launch = Launch::start(
+            rig,
+            &LaunchSpec {
+                exe: opts.exe.clone(),
+                iox_prefix: opts.iox_prefix.clone(),
+                record: None,
+                warmup_sets: 0,
+            },
+        )
+        .map_err(|e| live_err(e.to_string()))?;
         let (tx, rx) = sync_channel(QUEUE);
         let stop = Arc::new(AtomicBool::new(false));
         let dropped = Arc::new(AtomicU64::new(0));
         let started_ns = Arc::new(AtomicU64::new(0));
         let seconds_ns = (opts.seconds * 1e9) as u64;
-        let n = cameras.len();
+        let mut hooks = Collector {
+            tx,
+            to_calibration,
+            n: cameras.len(),
+            frame_no: 0,
+            launched_ns: monotonic_ns(),
+            seconds_ns,
+            stop: stop.clone(),
+            dropped: dropped.clone(),
+            started_ns: started_ns.clone(),
+        };
         let rig_path = opts.rig.clone();
-        let (stop_w, dropped_w, started_w) = (stop.clone(), dropped.clone(), started_ns.clone());
         let worker = std::thread::Builder::new()
             .name("calibrate-live".into())
             .spawn(move || {
-                let launched = monotonic_ns();
-                let mut frame_no = 0u64;
-                let mut restart_error = None;
-                let result = stage::run(
-                    &config,
-                    &stage_cfg,
-                    rig.calibration().cameras.as_slice(),
-                    |now: u64| {
-                        if stop_w.load(Ordering::Relaxed) {
-                            return true;
-                        }
-                        match started_w.load(Ordering::Relaxed) {
-                            0 => now >= launched + FIRST_SET_TIMEOUT_NS,
-                            t0 => now >= t0 + seconds_ns,
-                        }
-                    },
-                    |msg, pipeline| {
-                        if frame_no == 0 {
-                            started_w.store(monotonic_ns(), Ordering::Relaxed);
-                        }
-                        let mut frame = ObservationFrame::new(n);
-                        frame.frame = frame_no;
-                        frame_no += 1;
-                        for (i, dets) in pipeline.detections().iter().enumerate() {
-                            let present = msg.cameras_present & (1 << i) != 0;
-                            if let (true, Some(Some(k))) = (present, to_calibration.get(i)) {
-                                frame.per_camera[*k].extend_from_slice(dets);
-                            }
-                        }
-                        match tx.try_send(frame) {
-                            Ok(()) | Err(TrySendError::Disconnected(_)) => {}
-                            Err(TrySendError::Full(_)) => {
-                                dropped_w.fetch_add(1, Ordering::Relaxed);
-                            }
-                        }
-                    },
-                    |status| {
-                        tracing::debug!(%status, "calibration collection");
-                        if let Err(e) = supervisor.restart_dead() {
-                            restart_error = Some(e.to_string());
-                        }
-                    },
-                );
-                supervisor.shutdown();
-                // The stage's node is gone with `stage::run`, the children with the
-                // shutdown: drop the domain's node counter.
-                crate::supervisor::remove_idle_global_mgmt(&prefix);
-                if let Some(e) = restart_error {
-                    return Err(RecordingError::Live {
-                        rig: rig_path,
-                        reason: e,
-                    });
+                let result = launch.run_fusion(&mut hooks);
+                let (report, _) = launch.finish();
+                let live = |reason: String| RecordingError::Live {
+                    rig: rig_path.clone(),
+                    reason,
+                };
+                if let Some(e) = report.failure {
+                    return Err(live(e.to_string()));
                 }
-                result.map(|_| ()).map_err(|e| RecordingError::Live {
-                    rig: rig_path,
-                    reason: e.to_string(),
-                })
+                result.map(|_| ()).map_err(|e| live(e.to_string()))
             })
             .map_err(|e| live_err(format!("cannot start the collection thread: {e}")))?;
         Ok(LiveRecording {
@@ -183,6 +149,58 @@ impl LiveRecording {
                 reason: "the collection thread panicked".into(),
             }),
         }
+    }
+}
+
+/// The fusion stage's side of a live collection: each frame set's raw detections, in the
+/// calibration's camera order, go to the calibration through a bounded queue.
+struct Collector {
+    tx: SyncSender<ObservationFrame>,
+    /// Rig camera index → calibration camera index.
+    to_calibration: Vec<Option<usize>>,
+    n: usize,
+    frame_no: u64,
+    launched_ns: u64,
+    seconds_ns: u64,
+    stop: Arc<AtomicBool>,
+    dropped: Arc<AtomicU64>,
+    started_ns: Arc<AtomicU64>,
+}
+
+impl Hooks for Collector {
+    fn should_stop(&mut self, now: u64) -> bool {
+        if self.stop.load(Ordering::Relaxed) {
+            return true;
+        }
+        match self.started_ns.load(Ordering::Relaxed) {
+            0 => now >= self.launched_ns + FIRST_SET_TIMEOUT_NS,
+            t0 => now >= t0 + self.seconds_ns,
+        }
+    }
+
+    fn on_tracks(&mut self, msg: &TracksMessage, pipeline: &FusionPipeline) {
+        if self.frame_no == 0 {
+            self.started_ns.store(monotonic_ns(), Ordering::Relaxed);
+        }
+        let mut frame = ObservationFrame::new(self.n);
+        frame.frame = self.frame_no;
+        self.frame_no += 1;
+        for (i, dets) in pipeline.detections().iter().enumerate() {
+            let present = msg.cameras_present & (1 << i) != 0;
+            if let (true, Some(Some(k))) = (present, self.to_calibration.get(i)) {
+                frame.per_camera[*k].extend_from_slice(dets);
+            }
+        }
+        match self.tx.try_send(frame) {
+            Ok(()) | Err(TrySendError::Disconnected(_)) => {}
+            Err(TrySendError::Full(_)) => {
+                self.dropped.fetch_add(1, Ordering::Relaxed);
+            }
+        }
+    }
+
+    fn on_status(&mut self, status: &Status) {
+        tracing::debug!(%status, "calibration collection");
     }
 }
 

@@ -17,7 +17,7 @@ use arrayvec::ArrayVec;
 use nalgebra::{Point3, Quaternion, UnitQuaternion};
 use serde::Serialize;
 
-use crate::demo::scene::{BODY_ID, DemoScene};
+use crate::sim::mocap::{BODY_ID, DemoScene};
 use crate::wire::{POINT_BODY_MEMBER, POINT_TENTATIVE, POSE_NONE, TracksMessage};
 
 /// A track further than this from a truth marker is not that marker (20 mm: 20× the

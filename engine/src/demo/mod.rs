@@ -2,7 +2,5 @@
 //! the accuracy report against ground truth.
 
 pub mod accuracy;
-pub mod rig;
 pub mod run;
-pub mod scene;
 pub mod servo;

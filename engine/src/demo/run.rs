@@ -2,28 +2,27 @@
 //! starts one capture process per camera, runs the fusion stage for `--seconds`, and
 //! reports rates, latency and accuracy against the scene's ground truth.
 
-use std::cell::Cell;
-use std::io::{IsTerminal, Write as _};
 use std::path::{Path, PathBuf};
 
 use ocellus_capture::clock::monotonic_ns;
 use ocellus_triangulate::calibration_file::Calibration;
 use serde::Serialize;
 
-use crate::capture_process::rig_config;
 use crate::demo::accuracy::{Accuracy, AccuracyReport};
-use crate::demo::rig::demo_cameras;
-use crate::demo::scene::{BODY_ID, BODY_MARKERS_M, DemoScene};
-use crate::demo::servo::{DemoServo, DemoServoSummary, TOOL_BODY_ID};
-use crate::fusion::pipeline::PipelineConfig;
-use crate::fusion::stage::{self, StageConfig};
-use crate::metrics::{Interval, Percentiles};
-use crate::recorder::SessionRecorder;
-use crate::rig::Rig;
-use crate::sim::process::SimProcess;
-use crate::sim::settings::SimSettings;
-use crate::supervisor::Supervisor;
-use crate::tracker::RigidBodyConfig;
+use crate::demo::servo::{DemoServo, DemoServoSummary};
+use crate::fusion::pipeline::FusionPipeline;
+use crate::fusion::stage::{self, Status};
+use crate::launch::generated::{self, GeneratedRigError};
+use crate::launch::{Hooks, Launch, LaunchError, LaunchSpec, RecordSpec};
+use crate::metrics::LatencySummary;
+use crate::rig::sim::SimSettings;
+use crate::rig::{
+    DetectionMode, DetectionSettings, ExposureSettings, FusionSettings, RigFile, RigidBodySettings,
+    SceneSettings, TransportSettings, TriggerSettings,
+};
+use crate::sim::cameras::{demo_cameras, synthetic_camera_settings};
+use crate::sim::mocap::{BODY_MARKERS_M, DemoScene};
+use crate::wire::TracksMessage;
 
 /// Trigger rate of the demo, Hz.
 pub const DEMO_RATE_HZ: f64 = 100.0;
@@ -31,6 +30,10 @@ pub const DEMO_RATE_HZ: f64 = 100.0;
 /// Frame sets at the start left out of the statistics (0.5 s: capture start-up, track
 /// confirmation).
 pub const WARMUP_SETS: u64 = 50;
+
+/// Frame-set tolerance of the demo rig, µs (`[fusion] max_skew_us`): a fifth of the
+/// trigger period, well above the cameras' 0–300 µs trigger skew.
+pub const DEMO_MAX_SKEW_US: u32 = 2000;
 
 /// How long to wait for the first frame set before giving up.
 pub const FIRST_SET_TIMEOUT_NS: u64 = 20_000_000_000;
@@ -58,32 +61,6 @@ pub struct DemoOptions {
     pub servo: bool,
 }
 
-/// Removes the run's iceoryx2 domain counter and its temporary rig directory: on the way
-/// out of an error, or explicitly on success (before counting what is left).
-struct Cleanup {
-    prefix: String,
-    temp_dir: Option<PathBuf>,
-}
-
-impl Cleanup {
-    /// Does it now (once): after the children are gone.
-    fn run(&mut self) {
-        if !self.prefix.is_empty() {
-            crate::supervisor::remove_idle_global_mgmt(&self.prefix);
-            self.prefix.clear();
-        }
-        if let Some(d) = self.temp_dir.take() {
-            let _ = std::fs::remove_dir_all(d);
-        }
-    }
-}
-
-impl Drop for Cleanup {
-    fn drop(&mut self) {
-        self.run();
-    }
-}
-
 /// Errors of the demo.
 #[derive(Debug, thiserror::Error)]
 pub enum DemoError {
@@ -91,16 +68,11 @@ pub enum DemoError {
     #[error("demo: {0}")]
     Options(String),
     /// Writing the rig failed.
-    #[error("demo rig in {dir}: {reason}")]
-    Rig {
-        /// The directory.
-        dir: PathBuf,
-        /// Why.
-        reason: String,
-    },
-    /// The capture processes could not be started.
+    #[error("demo rig: {0}")]
+    Rig(#[from] GeneratedRigError),
+    /// Bringing the rig up or down failed, or a part of it failed while it ran.
     #[error(transparent)]
-    Supervisor(#[from] crate::supervisor::SupervisorError),
+    Launch(#[from] LaunchError),
     /// The fusion stage failed.
     #[error(transparent)]
     Stage(#[from] stage::StageError),
@@ -113,75 +85,12 @@ pub enum DemoError {
     /// The session recording failed.
     #[error(transparent)]
     Record(#[from] crate::recorder::SessionError),
-    /// The sim world process failed.
-    #[error("demo: sim world process: {0}")]
-    Sim(String),
     /// The servo loop failed.
     #[error("demo: servo: {0}")]
     Servo(#[from] crate::servo::cartesian::CartesianError),
     /// Writing the summary failed.
-    #[error("{path}: {reason}")]
-    Summary {
-        /// The file.
-        path: PathBuf,
-        /// Why.
-        reason: String,
-    },
-}
-
-/// Latency figures of the summary, µs.
-#[derive(Debug, Clone, Serialize)]
-pub struct LatencySummary {
-    /// Mid-exposure → tracks published.
-    pub exposure_to_tracks: Percentiles,
-    /// Frame set complete at the fusion stage → tracks published.
-    pub received_to_tracks: Percentiles,
-    /// Mid-exposure → frame published by the capture process.
-    pub exposure_to_published: Percentiles,
-    /// Mid-exposure → frame set complete at the fusion stage.
-    pub exposure_to_received: Percentiles,
-    /// Frame set complete → 2-D detection done.
-    pub received_to_detected: Percentiles,
-    /// Frame set complete → triangulation done.
-    pub received_to_triangulated: Percentiles,
-}
-
-impl LatencySummary {
-    /// The figures of a run's histograms.
-    pub fn from_metrics(m: &crate::metrics::LatencyMetrics) -> Self {
-        LatencySummary {
-            exposure_to_tracks: m.percentiles(Interval::ExposureToTracks),
-            received_to_tracks: m.percentiles(Interval::ReceivedToTracks),
-            exposure_to_published: m.percentiles(Interval::ExposureToPublished),
-            exposure_to_received: m.percentiles(Interval::ExposureToReceived),
-            received_to_detected: m.percentiles(Interval::ReceivedToDetected),
-            received_to_triangulated: m.percentiles(Interval::ReceivedToTriangulated),
-        }
-    }
-
-    /// The latency table of the exit report, stage by stage.
-    pub fn write_table(&self, out: &mut impl std::io::Write) -> std::io::Result<()> {
-        writeln!(
-            out,
-            "  {:<26} {:>9} {:>9} {:>9} {:>9}",
-            "latency (µs)", "p50", "p99", "p99.9", "max"
-        )?;
-        for (name, p) in [
-            ("exposure → published", &self.exposure_to_published),
-            ("exposure → received", &self.exposure_to_received),
-            ("received → detected", &self.received_to_detected),
-            ("received → triangulated", &self.received_to_triangulated),
-            ("received → tracks", &self.received_to_tracks),
-            ("exposure → tracks", &self.exposure_to_tracks),
-        ] {
-            writeln!(
-                out,
-                "  {name:<26} {:>9.0} {:>9.0} {:>9.0} {:>9.0}",
-                p.p50, p.p99, p.p999, p.max
-            )?;
-        }
-        Ok(())
-    }
+    #[error(transparent)]
+    Summary(#[from] crate::summary::SummaryError),
 }
 
 /// The demo's summary (`--summary FILE.json`).
@@ -251,87 +160,88 @@ pub struct RecordingSummary {
     pub record_call_p99_ns: u64,
 }
 
-/// The sim world of a demo rig and the gantry's tool plate, if there is a gantry.
-struct DemoWorld {
-    sim: SimSettings,
+/// The demo rig as a rig file: `names` cameras (of [`demo_cameras`]) rendering the
+/// demo world — the sim world `sim` (`scene.kind = "sim"`), or the analytic scene of the
+/// same markers (`mocap`) without one — the demo body and, with a gantry, its tool plate
+/// (`tool`, rigid body 2).
+pub fn rig_file(
+    names: &[String],
+    sim: Option<SimSettings>,
     tool_markers_m: Option<Vec<[f64; 3]>>,
-}
-
-fn markers_toml(s: &mut String, markers: &[[f64; 3]]) {
-    for (i, m) in markers.iter().enumerate() {
-        if i > 0 {
-            s.push_str(", ");
-        }
-        s.push_str(&format!("[{:?}, {:?}, {:?}]", m[0], m[1], m[2]));
+) -> RigFile {
+    let mut rigid_bodies = vec![RigidBodySettings {
+        name: "body".into(),
+        markers_m: BODY_MARKERS_M.to_vec(),
+    }];
+    if let Some(markers_m) = tool_markers_m {
+        rigid_bodies.push(RigidBodySettings {
+            name: crate::demo::servo::TOOL_BODY.into(),
+            markers_m,
+        });
+    }
+    RigFile {
+        name: "demo".into(),
+        calibration: PathBuf::from("calibration.toml"),
+        trigger: TriggerSettings {
+            rate_hz: DEMO_RATE_HZ,
+        },
+        exposure: ExposureSettings { exposure_us: 1000 },
+        detection: DetectionSettings {
+            mode: DetectionMode::Bright,
+            threshold: 100,
+            ..DetectionSettings::default()
+        },
+        transport: TransportSettings::default(),
+        scene: if sim.is_some() {
+            SceneSettings::Sim
+        } else {
+            SceneSettings::Mocap
+        },
+        fusion: FusionSettings {
+            max_skew_us: Some(DEMO_MAX_SKEW_US),
+            min_cameras: 2,
+        },
+        rigid_bodies,
+        sim,
+        servo: None,
+        cameras: synthetic_camera_settings(names, 2.0, 1),
     }
 }
 
-fn rig_toml(cameras: &[String], world: Option<&DemoWorld>) -> Result<String, String> {
-    let scene = if world.is_some() { "sim" } else { "mocap" };
-    let mut s = format!(
-        "# Generated by `ocellus demo`: four synthetic cameras around a ~2 m volume.\n\
-         name = \"demo\"\ncalibration = \"calibration.toml\"\n\n\
-         [trigger]\nrate_hz = 100.0\n\n[exposure]\nexposure_us = 1000\n\n\
-         [detection]\nmode = \"bright\"\nthreshold = 100\n\n[scene]\nkind = \"{scene}\"\n\n\
-         [[rigid_bodies]]\nname = \"body\"\nmarkers_m = ["
-    );
-    markers_toml(&mut s, &BODY_MARKERS_M);
-    s.push_str("]\n");
-    if let Some(tool) = world.and_then(|w| w.tool_markers_m.as_ref()) {
-        s.push_str("\n# The gantry's tool plate (body 2).\n[[rigid_bodies]]\nname = \"tool\"\nmarkers_m = [");
-        markers_toml(&mut s, tool);
-        s.push_str("]\n");
-    }
-    for (i, c) in cameras.iter().enumerate() {
-        // Small per-camera delays, as a hardware trigger with cable skew gives.
-        s.push_str(&format!(
-            "\n[[cameras]]\nname = \"{c}\"\noffset_us = {}\n[cameras.source]\nkind = \"synthetic\"\n\
-             readout_latency_us = 1000\n[cameras.source.render]\nseed = {}\nnoise_sigma = 2.0\n\
-             [cameras.source.render.distractors]\ncount = 1\n",
-            i * 100,
-            i + 1
-        ));
-    }
-    if let Some(w) = world {
-        #[derive(Serialize)]
-        struct Section<'a> {
-            sim: &'a SimSettings,
-        }
-        let text = toml::to_string(&Section { sim: &w.sim }).map_err(|e| e.to_string())?;
-        s.push_str("\n# The sim world `ocellus sim` integrates (docs/SIM.md).\n");
-        s.push_str(&text);
-    }
-    Ok(s)
-}
+const RIG_HEADER: &str = "# Generated by `ocellus demo`: synthetic cameras around a ~2 m volume.";
 
-fn write_rig_files(
-    dir: &Path,
+fn generate(
+    dir: Option<&Path>,
     n: usize,
-    world: Option<&DemoWorld>,
-) -> Result<(PathBuf, Vec<String>), DemoError> {
-    let err = |reason: String| DemoError::Rig {
-        dir: dir.to_owned(),
-        reason,
-    };
-    std::fs::create_dir_all(dir).map_err(|e| err(e.to_string()))?;
-    let cams = demo_cameras(n).map_err(|e| err(e.to_string()))?;
-    let names: Vec<String> = cams.iter().map(|c| c.name().to_owned()).collect();
-    Calibration {
-        cameras: cams,
+    sim: Option<SimSettings>,
+    tool_markers_m: Option<Vec<[f64; 3]>>,
+) -> Result<generated::GeneratedRig, DemoError> {
+    let cameras = demo_cameras(n)
+        .map_err(|e| DemoError::Options(format!("the demo rig has no {n}-camera layout: {e}")))?;
+    let names: Vec<String> = cameras.iter().map(|c| c.name().to_owned()).collect();
+    let calibration = Calibration {
+        cameras,
         metadata: Default::default(),
-    }
-    .save(dir.join("calibration.toml"))
-    .map_err(|e| err(e.to_string()))?;
-    let rig = dir.join("rig.toml");
-    std::fs::write(&rig, rig_toml(&names, world).map_err(err)?).map_err(|e| err(e.to_string()))?;
-    Ok((rig, names))
+    };
+    let file = rig_file(&names, sim, tool_markers_m);
+    Ok(generated::write(
+        dir,
+        "demo",
+        RIG_HEADER,
+        &calibration,
+        &file,
+    )?)
 }
 
 /// Writes the demo rig of `n` cameras (calibration.toml, rig.toml) into `dir` with the
 /// analytic demo scene (`scene.kind = "mocap"`: no sim world needed); returns the rig
 /// file and the camera names. The ready-made rig for `ocellus run`.
 pub fn write_rig(dir: &Path, n: usize) -> Result<(PathBuf, Vec<String>), DemoError> {
-    write_rig_files(dir, n, None)
+    let g = generate(Some(dir), n, None, None)?;
+    Ok((
+        g.rig.path().to_owned(),
+        g.rig.camera_names().map(str::to_owned).collect(),
+    ))
 }
 
 /// Writes the rig `ocellus demo` runs: the same cameras and markers, rendered from the
@@ -342,15 +252,68 @@ pub fn write_sim_rig(
     n: usize,
     servo: bool,
 ) -> Result<(PathBuf, Vec<String>), DemoError> {
-    let world = DemoWorld {
-        sim: crate::demo::servo::sim_settings(servo),
-        tool_markers_m: servo.then(|| crate::demo::servo::layout().gantry.plate_markers_m),
-    };
-    write_rig_files(dir, n, Some(&world))
+    let g = generate_sim(Some(dir), n, servo)?;
+    Ok((
+        g.rig.path().to_owned(),
+        g.rig.camera_names().map(str::to_owned).collect(),
+    ))
 }
 
-/// Runs the demo and returns its summary (also printed, and written if asked).
-pub fn run(opts: &DemoOptions) -> Result<DemoSummary, DemoError> {
+fn generate_sim(
+    dir: Option<&Path>,
+    n: usize,
+    servo: bool,
+) -> Result<generated::GeneratedRig, DemoError> {
+    generate(
+        dir,
+        n,
+        Some(crate::demo::servo::sim_settings(servo)),
+        servo.then(|| crate::demo::servo::layout().gantry.plate_markers_m),
+    )
+}
+
+/// The demo's part of the fusion stage: the run lasts `seconds` from the first frame
+/// set; the sets after the warm-up are compared with the scene's ground truth.
+struct DemoHooks<P: FnMut(&str)> {
+    accuracy: Accuracy,
+    started_ns: u64,
+    seconds_ns: u64,
+    first_set_ns: Option<u64>,
+    measured_from_ns: u64,
+    last_set_ns: u64,
+    seen: u64,
+    progress: P,
+}
+
+impl<P: FnMut(&str)> Hooks for DemoHooks<P> {
+    fn should_stop(&mut self, now_ns: u64) -> bool {
+        match self.first_set_ns {
+            Some(t0) => now_ns >= t0 + self.seconds_ns,
+            None => now_ns >= self.started_ns + FIRST_SET_TIMEOUT_NS,
+        }
+    }
+
+    fn on_tracks(&mut self, msg: &TracksMessage, _pipeline: &FusionPipeline) {
+        let now = monotonic_ns();
+        self.first_set_ns.get_or_insert(now);
+        self.seen += 1;
+        if self.seen == WARMUP_SETS {
+            self.measured_from_ns = now;
+        }
+        if self.seen > WARMUP_SETS {
+            self.last_set_ns = now;
+            self.accuracy.record(msg, msg.stamps.exposure_ns);
+        }
+    }
+
+    fn on_status(&mut self, status: &Status) {
+        (self.progress)(&status.to_string());
+    }
+}
+
+/// Runs the demo and returns its summary (written if asked); `progress` gets the status
+/// line about once a second.
+pub fn run(opts: &DemoOptions, progress: impl FnMut(&str)) -> Result<DemoSummary, DemoError> {
     if !(2..=4).contains(&opts.cameras) {
         return Err(DemoError::Options(format!(
             "--cameras {} is out of range: the demo rig has 2 to 4 cameras",
@@ -368,207 +331,84 @@ pub fn run(opts: &DemoOptions) -> Result<DemoSummary, DemoError> {
             "--record-frames records into the session directory: give --record DIR too".into(),
         ));
     }
-    let pid = std::process::id();
-    let temp = opts.rig_dir.is_none();
-    let dir = opts
-        .rig_dir
-        .clone()
-        .unwrap_or_else(|| std::env::temp_dir().join(format!("ocellus-demo-{pid}")));
-    let (rig_path, names) = write_sim_rig(&dir, opts.cameras, opts.servo)?;
-    let rig = Rig::load(&rig_path).map_err(|e| DemoError::Rig {
-        dir: dir.clone(),
-        reason: e.to_string(),
-    })?;
-    let prefix = format!("ocellus_demo_{pid}_");
-    // On every way out, after the children (declared later, dropped first) are gone.
-    let mut cleanup = Cleanup {
-        prefix: prefix.clone(),
-        temp_dir: temp.then(|| dir.clone()),
-    };
-    let config = rig_config(&rig, Some(&prefix)).map_err(|e| DemoError::Rig {
-        dir: dir.clone(),
-        reason: e.to_string(),
-    })?;
-    let period_ns = rig.period_ns();
-    let stage_cfg = StageConfig {
-        rig: rig.name().to_owned(),
-        cameras: names.clone(),
-        period_ns,
-        tolerance_ns: period_ns / 5,
-        deadline_ns: period_ns * 8 / 10,
-        min_cameras: 2,
-        pipeline: PipelineConfig {
-            detector: rig.file().detection.detector_config(),
-            rigid_bodies: rig
-                .file()
-                .rigid_bodies
-                .iter()
-                .enumerate()
-                .map(|(i, b)| RigidBodyConfig {
-                    id: if i == 0 { BODY_ID } else { TOOL_BODY_ID },
-                    name: b.name.clone(),
-                    markers: b.markers_m.clone(),
-                })
-                .collect(),
-            ..PipelineConfig::default()
-        },
-        warmup_sets: WARMUP_SETS,
-    };
-    let mut recorder = match &opts.record {
-        Some(d) => Some(SessionRecorder::create_with(
-            d,
-            rig.calibration(),
-            &stage_cfg,
-            crate::recorder::RecorderOptions {
+    let g = generate_sim(opts.rig_dir.as_deref(), opts.cameras, opts.servo)?;
+    let mut launch = Launch::start_in(
+        g.rig,
+        &LaunchSpec {
+            exe: opts.exe.clone(),
+            iox_prefix: Some(format!("ocellus_demo_{}_", std::process::id())),
+            record: opts.record.clone().map(|dir| RecordSpec {
+                dir,
                 frames: opts.record_frames,
-                ..crate::recorder::RecorderOptions::default()
-            },
-        )?),
-        None => None,
-    };
-    let frames_dir = recorder
-        .as_ref()
-        .and_then(|r| r.frames_dir().map(Path::to_owned));
-    // Cost of `record` on the fusion thread, ns (preallocated, no allocation per set).
-    let mut record_ns = hdrhistogram::Histogram::<u64>::new_with_bounds(1, 1_000_000_000, 3)
-        .map_err(|e| DemoError::Options(format!("histogram: {e}")))?;
-    // The world first, so the cameras render it from their first frame on.
-    let mut sim = SimProcess::spawn(&opts.exe, &rig_path, &prefix).map_err(DemoError::Sim)?;
-    let mut supervisor = Supervisor::start_recording(
-        &opts.exe,
-        &rig_path,
-        Some(&prefix),
-        &names,
-        frames_dir.as_deref(),
+            }),
+            warmup_sets: WARMUP_SETS,
+        },
+        g.temp_dir,
     )?;
-    let seconds_ns = (opts.seconds * 1e9) as u64;
+    let period_ns = launch.rig().period_ns();
     let servo = if opts.servo {
+        let tool = launch
+            .rig()
+            .rigid_body_id(crate::demo::servo::TOOL_BODY)
+            .ok_or_else(|| DemoError::Options("the demo rig has no tool body".into()))?;
         Some(DemoServo::start(
-            config.clone(),
-            rig.name().to_owned(),
+            launch.config().clone(),
+            launch.rig().name().to_owned(),
+            tool,
             period_ns,
             opts.seconds + FIRST_SET_TIMEOUT_NS as f64 * 1e-9,
         )?)
     } else {
         None
     };
-    let scene = DemoScene { epoch_ns: 0 };
-    let mut accuracy = Accuracy::new(scene);
-    let first_set = Cell::new(None::<u64>);
-    let last_set = Cell::new(0u64);
-    let measured_from = Cell::new(0u64);
-    let seen = Cell::new(0u64);
-    let started = monotonic_ns();
-    let mut sim_error = None;
-    let tty = std::io::stderr().is_terminal();
-    let mut restart_error = None;
-    let result = stage::run(
-        &config,
-        &stage_cfg,
-        rig.calibration().cameras.as_slice(),
-        |now: u64| match first_set.get() {
-            Some(t0) => now >= t0 + seconds_ns,
-            None => now >= started + FIRST_SET_TIMEOUT_NS,
-        },
-        |msg, pipeline| {
-            if let Some(r) = recorder.as_mut() {
-                let t = monotonic_ns();
-                r.record(msg, pipeline);
-                let _ = record_ns.record(monotonic_ns().saturating_sub(t).max(1));
-            }
-            let now = monotonic_ns();
-            if first_set.get().is_none() {
-                first_set.set(Some(now));
-            }
-            seen.set(seen.get() + 1);
-            if seen.get() == WARMUP_SETS {
-                measured_from.set(now);
-            }
-            if seen.get() > WARMUP_SETS {
-                last_set.set(now);
-                accuracy.record(msg, msg.stamps.exposure_ns);
-            }
-        },
-        |status| {
-            let line = status.to_string();
-            if tty {
-                eprint!("\r{line}\x1b[K");
-            } else {
-                eprintln!("{line}");
-            }
-            if let Err(e) = supervisor.restart_dead() {
-                restart_error = Some(e);
-            }
-            if let Err(e) = sim.check() {
-                sim_error.get_or_insert(e);
-            }
-        },
-    );
-    if tty {
-        eprintln!();
-    }
+    let mut hooks = DemoHooks {
+        accuracy: Accuracy::new(DemoScene { epoch_ns: 0 }),
+        started_ns: monotonic_ns(),
+        seconds_ns: (opts.seconds * 1e9) as u64,
+        first_set_ns: None,
+        measured_from_ns: 0,
+        last_set_ns: 0,
+        seen: 0,
+        progress,
+    };
+    let result = launch.run_fusion(&mut hooks);
     let servo = servo.map(DemoServo::finish).transpose();
-    supervisor.shutdown();
-    sim.stop();
-    let restarts = supervisor.restarts();
-    drop(supervisor);
-    let recording = recorder.take().map(SessionRecorder::finish).transpose();
+    let (launched, _) = launch.finish();
     let report = result?;
-    let recording = recording?.map(|r| {
-        eprintln!(
-            "recorded {} frame sets ({} dropped, {} bytes) to {}",
-            r.records,
-            r.dropped,
-            r.bytes,
-            r.dir.display()
-        );
-        RecordingSummary {
-            dir: r.dir,
-            records: r.records,
-            dropped: r.dropped,
-            bytes: r.bytes,
-            record_call_p50_ns: record_ns.value_at_quantile(0.5),
-            record_call_p99_ns: record_ns.value_at_quantile(0.99),
-        }
+    let frames = launched.frames();
+    let recording = launched.recording.transpose()?.map(|r| RecordingSummary {
+        dir: r.dir,
+        records: r.records,
+        dropped: r.dropped,
+        bytes: r.bytes,
+        record_call_p50_ns: launched.record_call_ns.map_or(0, |p| p[0]),
+        record_call_p99_ns: launched.record_call_ns.map_or(0, |p| p[1]),
     });
     // A crashed child explains a damaged frames directory: report it first.
-    if let Some(e) = restart_error {
+    if let Some(e) = launched.failure {
         return Err(e.into());
     }
-    if let Some(e) = sim_error {
-        return Err(DemoError::Sim(e));
-    }
-    let frames = frames_dir
-        .as_deref()
-        .map(crate::recorder::frames::summarize)
-        .transpose()?;
+    let frames = frames?;
     let servo = servo?.flatten();
-    if first_set.get().is_none() {
+    let seen = hooks.seen;
+    if hooks.first_set_ns.is_none() {
         return Err(DemoError::NoFrames(FIRST_SET_TIMEOUT_NS / 1_000_000_000));
     }
-    if seen.get() <= WARMUP_SETS {
+    if seen <= WARMUP_SETS {
         return Err(DemoError::Options(format!(
-            "only {} frame sets in {} s: too short to measure (the first {WARMUP_SETS} are \
+            "only {seen} frame sets in {} s: too short to measure (the first {WARMUP_SETS} are \
              warm-up); give more --seconds",
-            seen.get(),
             opts.seconds
         )));
     }
-    let t0 = measured_from.get();
-    // iceoryx2 0.10 keeps one `*.global_mgmt` file per prefix after its last node is
-    // gone; the prefix is this run's own, so that file is removed here (once the
-    // children's files are gone) and only anything else counts as left over.
-    cleanup.run();
-    let leftovers = crate::supervisor::shm_files(&prefix);
-    let span_s = (last_set.get().saturating_sub(t0)) as f64 * 1e-9;
-    let m = &report.metrics;
-    let acc = accuracy.report();
+    let span_s = hooks.last_set_ns.saturating_sub(hooks.measured_from_ns) as f64 * 1e-9;
+    let acc = hooks.accuracy.report();
     let summary = DemoSummary {
         cameras: opts.cameras,
         trigger_hz: 1e9 / period_ns as f64,
         seconds: span_s,
         fused_hz: if span_s > 0.0 {
-            (seen.get() - WARMUP_SETS - 1) as f64 / span_s
+            (seen - WARMUP_SETS - 1) as f64 / span_s
         } else {
             0.0
         },
@@ -577,88 +417,21 @@ pub fn run(opts: &DemoOptions) -> Result<DemoSummary, DemoError> {
         frames_dropped: report.assembly.dropped,
         frames_late: report.assembly.late_frames,
         camera_frames_dropped: report.camera_dropped.clone(),
-        capture_restarts: restarts,
+        capture_restarts: launched.capture_restarts,
         rms_error_mm: acc.rms_error_mm,
         rigid_body_rms_mm: acc.rigid_body_rms_mm,
         rigid_body_rms_deg: acc.rigid_body_rms_deg,
         id_switches: acc.id_switches,
         accuracy: acc,
-        latency_us: LatencySummary::from_metrics(m),
+        latency_us: LatencySummary::from_metrics(&report.metrics),
         servo_rms_mm: servo.as_ref().and_then(|s| s.rms_tracking_error_mm),
         servo,
-        shm_leftovers: leftovers,
+        shm_leftovers: launched.shm_leftovers,
         recording,
         frames,
     };
-    print_table(&summary);
     if let Some(path) = &opts.summary {
-        let json = serde_json::to_string_pretty(&summary).map_err(|e| DemoError::Summary {
-            path: path.clone(),
-            reason: e.to_string(),
-        })?;
-        std::fs::write(path, json + "\n").map_err(|e| DemoError::Summary {
-            path: path.clone(),
-            reason: e.to_string(),
-        })?;
+        crate::summary::write_json(path, &summary)?;
     }
     Ok(summary)
-}
-
-fn print_table(s: &DemoSummary) {
-    let mut out = std::io::stdout().lock();
-    let _ = writeln!(
-        out,
-        "\nocellus demo: {} cameras, {:.0} Hz trigger, {:.1} s tracked",
-        s.cameras, s.trigger_hz, s.seconds
-    );
-    let _ = writeln!(
-        out,
-        "  fused {:.1} Hz   sets complete {}  partial {}  dropped {}  late frames {}  camera drops {:?}  restarts {:?}",
-        s.fused_hz,
-        s.frames_complete,
-        s.frames_partial,
-        s.frames_dropped,
-        s.frames_late,
-        s.camera_frames_dropped,
-        s.capture_restarts
-    );
-    let _ = s.latency_us.write_table(&mut out);
-    let a = &s.accuracy;
-    let _ = writeln!(
-        out,
-        "  accuracy vs ground truth: free markers {:.3} mm RMS ({} samples, {} missed), {} ID switches",
-        a.rms_error_mm, a.free_samples, a.missed, a.id_switches
-    );
-    let _ = writeln!(
-        out,
-        "                            rigid body {:.3} mm / {:.3}° RMS ({} samples, {} without pose)",
-        a.rigid_body_rms_mm, a.rigid_body_rms_deg, a.rigid_body_samples, a.rigid_body_missed
-    );
-    if let Some(f) = &s.frames {
-        let _ = crate::run::write_frames_line(&mut out, f);
-    }
-    if let Some(v) = &s.servo {
-        let rms = v
-            .rms_tracking_error_mm
-            .map_or("n/a (run shorter than the window)".to_owned(), |r| {
-                format!("{r:.3} mm RMS")
-            });
-        let settled = v.settling_time_s.map_or("never settled".to_owned(), |t| {
-            format!("settled at {t:.1} s")
-        });
-        let _ = writeln!(
-            out,
-            "  servo (closed loop, gantry tip vs target): {rms} after {:.0} s, {settled}; \
-             loop {:.1} Hz, jitter p99 {:.0} µs; {} commands, {} holds, {} safety events",
-            v.settle_window_s,
-            v.loop_hz,
-            v.loop_jitter_us_p99,
-            v.commands_sent,
-            v.holds_sent,
-            v.safety_events
-        );
-    }
-    if s.shm_leftovers > 0 {
-        let _ = writeln!(out, "  warning: {} files left in /dev/shm", s.shm_leftovers);
-    }
 }

@@ -26,6 +26,7 @@ use nalgebra::Vector3;
 use ocellus_control::trajectory::Reference;
 use serde::Serialize;
 
+use crate::rig::sim::{EntitySettings, MocapSettings, MotionSettings, SimSettings};
 use crate::servo::cartesian::controller::{ControllerConfig, SafetyReport};
 use crate::servo::cartesian::experiment::GantryReport;
 use crate::servo::cartesian::report::{self, ErrorStats};
@@ -35,7 +36,6 @@ use crate::servo::cartesian::{CartesianError, LOOP_RATE_HZ, Layout, MAX_AGE_FRAM
 use crate::servo::tracks::TracksClient;
 use crate::sim::link::SimLink;
 use crate::sim::service::WorldSubscriber;
-use crate::sim::settings::{EntitySettings, MocapSettings, MotionSettings, SimSettings};
 
 /// Middle of the gantry's reach in the demo world, m: below the demo's markers.
 pub const WORKSPACE_CENTRE_WORLD_M: [f64; 3] = [0.0, 0.0, 0.2];
@@ -45,8 +45,8 @@ pub const TARGET_CIRCLE: (f64, f64) = (0.1, 10.0);
 pub const TARGET_ENTITY: u32 = 0;
 /// Index of the gantry in the demo's sim world.
 pub const GANTRY_ENTITY: u32 = 1;
-/// Body ID of the tool plate in the demo's tracks (the demo body is 1).
-pub const TOOL_BODY_ID: u32 = 2;
+/// Name of the tool plate's rigid body in the demo rig (its ID: [`crate::rig::Rig::rigid_body_id`]).
+pub const TOOL_BODY: &str = "tool";
 /// Rotation error of the nominal mounting the servo starts from, degrees.
 pub const NOMINAL_ERROR_DEG: f64 = 1.0;
 /// Translation error of the nominal mounting, mm.
@@ -181,6 +181,7 @@ pub struct DemoServo {
 fn servo_thread(
     config: &iceoryx2::config::Config,
     rig: &str,
+    tool_body_id: u32,
     period_ns: u64,
     max_seconds: f64,
     stop: &AtomicBool,
@@ -204,7 +205,7 @@ fn servo_thread(
     let mut link = SimLink::<Reference>::create(&node, rig, GANTRY_ENTITY)?;
     let layout = layout();
     let estimate = layout.nominal_mounting(NOMINAL_ERROR_DEG, NOMINAL_ERROR_MM);
-    let reader = VisionReader::new(layout.tool_model_as(TOOL_BODY_ID))
+    let reader = VisionReader::new(layout.tool_model_as(tool_body_id))
         .with_region(layout.target_region(estimate));
     let (lo, hi) = layout.workspace_robot_m();
     let mut lp = ServoLoop::new(
@@ -251,11 +252,13 @@ fn servo_thread(
 }
 
 impl DemoServo {
-    /// Starts the servo thread on rig `rig`'s services (iceoryx2 `config`); it runs
-    /// until [`DemoServo::finish`], at most `max_seconds`.
+    /// Starts the servo thread on rig `rig`'s services (iceoryx2 `config`), the tool
+    /// plate tracked as body `tool_body_id`; it runs until [`DemoServo::finish`], at most
+    /// `max_seconds`.
     pub fn start(
         config: iceoryx2::config::Config,
         rig: String,
+        tool_body_id: u32,
         period_ns: u64,
         max_seconds: f64,
     ) -> Result<Self, CartesianError> {
@@ -263,7 +266,7 @@ impl DemoServo {
         let flag = stop.clone();
         let thread = std::thread::Builder::new()
             .name("servo".into())
-            .spawn(move || servo_thread(&config, &rig, period_ns, max_seconds, &flag))
+            .spawn(move || servo_thread(&config, &rig, tool_body_id, period_ns, max_seconds, &flag))
             .map_err(|e| CartesianError::Output {
                 path: "(servo thread)".into(),
                 reason: e.to_string(),
@@ -299,8 +302,8 @@ impl Drop for DemoServo {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::demo::rig::{HEIGHT, WIDTH, demo_cameras};
-    use crate::demo::scene::DemoScene;
+    use crate::sim::cameras::{HEIGHT, WIDTH, demo_cameras};
+    use crate::sim::mocap::DemoScene;
     use nalgebra::Point3;
 
     #[test]

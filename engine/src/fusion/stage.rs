@@ -104,12 +104,10 @@ impl StageConfig {
             min_cameras: file.fusion.min_cameras,
             pipeline: PipelineConfig {
                 detector: file.detection.detector_config(),
-                rigid_bodies: file
-                    .rigid_bodies
-                    .iter()
-                    .enumerate()
-                    .map(|(i, b)| crate::tracker::RigidBodyConfig {
-                        id: i as u32 + 1,
+                rigid_bodies: rig
+                    .rigid_bodies()
+                    .map(|(id, b)| crate::tracker::RigidBodyConfig {
+                        id,
                         name: b.name.clone(),
                         markers: b.markers_m.clone(),
                     })

@@ -13,7 +13,7 @@ use crate::fusion::stage::StageConfig;
 use crate::wire::{TrackedPoint, TracksMessage};
 
 fn calibration() -> Calibration {
-    let cams = crate::demo::rig::demo_cameras(2).unwrap();
+    let cams = crate::sim::cameras::demo_cameras(2).unwrap();
     let c = Calibration {
         cameras: cams,
         metadata: Default::default(),

@@ -34,9 +34,9 @@ pub use controller::Mode;
 pub use experiment::run_cartesian;
 
 use crate::rig::RigidBodySettings;
+use crate::rig::sim::GantrySettings;
+use crate::rig::sim::{EntitySettings, MotionSettings, SimSettings, TargetSettings};
 use crate::servo::registration::RobotFromWorld;
-use crate::sim::gantry::GantrySettings;
-use crate::sim::settings::{EntitySettings, MotionSettings, SimSettings, TargetSettings};
 
 /// Rig name of the experiment (its services are `ocellus/servo_cartesian/...`).
 pub const RIG_NAME: &str = "servo_cartesian";

@@ -30,7 +30,7 @@ use crate::servo::tracks::TracksClient;
 use crate::sim::gantry::EXTRA_ENCODER_M;
 use crate::sim::link::SimLink;
 use crate::sim::service::WorldSubscriber;
-use crate::sim::wire::SimWorldMessage;
+use crate::wire::sim::SimWorldMessage;
 
 /// The box's size as a fraction of the workspace's on each axis.
 pub const BOX_FRACTION: f64 = 0.4;

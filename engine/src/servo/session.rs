@@ -3,30 +3,23 @@
 //! camera, and the fusion stage (a thread of this process) publishing the tracks — with a
 //! unique iceoryx2 prefix, so the servo loop closes through the whole pipeline.
 
-use std::path::{Path, PathBuf};
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::thread::JoinHandle;
+use std::path::PathBuf;
 use std::time::Duration;
 
 use iceoryx2::prelude::*;
-use ocellus_capture::synthetic::RenderSettings;
 use ocellus_triangulate::calibration_file::Calibration;
 
-use crate::capture_process::rig_config;
-use crate::demo::rig::demo_cameras;
-use crate::fusion::pipeline::PipelineConfig;
-use crate::fusion::stage::{self, StageConfig, StageError, StageReport};
+use crate::fusion::stage::{StageError, StageReport};
+use crate::launch::generated::{self, GeneratedRigError};
+use crate::launch::{Launch, LaunchError, LaunchSpec};
+use crate::rig::sim::SimSettings;
 use crate::rig::{
-    CameraSettings, DetectionSettings, ExposureSettings, Rig, RigFile, RigidBodySettings,
-    SceneSettings, SourceSettings, SyntheticSourceSettings, TransportSettings, TriggerSettings,
+    DetectionSettings, ExposureSettings, FusionSettings, Rig, RigFile, RigidBodySettings,
+    SceneSettings, TransportSettings, TriggerSettings,
 };
 use crate::servo::tracks::TracksClient;
-use crate::sim::process::SimProcess;
+use crate::sim::cameras::{demo_cameras, synthetic_camera_settings};
 use crate::sim::service::WorldSubscriber;
-use crate::sim::settings::SimSettings;
-use crate::supervisor::{Supervisor, SupervisorError};
-use crate::tracker::RigidBodyConfig;
 
 /// How long [`Session::start`] waits for the first tracks message.
 pub const FIRST_TRACKS_TIMEOUT: Duration = Duration::from_secs(30);
@@ -38,19 +31,11 @@ pub enum SessionError {
     #[error("servo session: {0}")]
     Settings(String),
     /// Writing or loading the generated rig failed.
-    #[error("servo session rig in {dir}: {reason}")]
-    Rig {
-        /// The directory.
-        dir: PathBuf,
-        /// Why.
-        reason: String,
-    },
-    /// A child process could not be started.
+    #[error("servo session rig: {0}")]
+    Rig(#[from] GeneratedRigError),
+    /// Bringing the rig up or down failed, or a part of it failed while it ran.
     #[error(transparent)]
-    Supervisor(#[from] SupervisorError),
-    /// `ocellus sim` could not be started or died.
-    #[error("sim world process: {0}")]
-    Sim(String),
+    Launch(#[from] LaunchError),
     /// The fusion stage failed.
     #[error("fusion stage: {0}")]
     Fusion(#[from] StageError),
@@ -128,52 +113,26 @@ pub struct SessionReport {
 
 /// A running session (see the module docs). Dropping it stops everything.
 pub struct Session {
-    rig: Rig,
-    rig_path: PathBuf,
-    temp_dir: Option<PathBuf>,
-    prefix: String,
-    node: Node<ipc::Service>,
+    // The session's own node and its ports go before the launch (its domain cleanup).
     tracks: TracksClient,
     world: WorldSubscriber<ipc::Service>,
-    supervisor: Option<Supervisor>,
-    sim: Option<SimProcess>,
-    stop: Arc<AtomicBool>,
-    fusion: Option<JoinHandle<Result<StageReport, StageError>>>,
+    node: Node<ipc::Service>,
+    launch: Launch,
     period_ns: u64,
 }
 
 impl std::fmt::Debug for Session {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("Session")
-            .field("rig", &self.rig_path)
-            .field("prefix", &self.prefix)
-            .finish()
+            .field("launch", &self.launch)
+            .finish_non_exhaustive()
     }
 }
 
+/// The session's rig as a rig file: the demo cameras rendering the sim world, the spec's
+/// rigid bodies (IDs 1, 2, … in order), and a frame-set tolerance of a fifth of the
+/// trigger period.
 fn rig_file(spec: &SessionSpec, names: &[String]) -> RigFile {
-    let cameras = names
-        .iter()
-        .enumerate()
-        .map(|(i, n)| {
-            let mut render = RenderSettings {
-                seed: i as u64 + 1,
-                noise_sigma: spec.noise_sigma as f32,
-                ..RenderSettings::default()
-            };
-            render.distractors.count = spec.distractors;
-            CameraSettings {
-                name: n.clone(),
-                // Small per-camera delays, as a hardware trigger with cable skew gives.
-                offset_us: i as i64 * 100,
-                exposure_us: None,
-                source: SourceSettings::Synthetic(SyntheticSourceSettings {
-                    render,
-                    readout_latency_us: 1000,
-                }),
-            }
-        })
-        .collect();
     RigFile {
         name: spec.name.clone(),
         calibration: PathBuf::from("calibration.toml"),
@@ -184,36 +143,15 @@ fn rig_file(spec: &SessionSpec, names: &[String]) -> RigFile {
         detection: DetectionSettings::default(),
         transport: TransportSettings::default(),
         scene: SceneSettings::Sim,
-        fusion: Default::default(),
+        fusion: FusionSettings {
+            max_skew_us: Some((1e6 / spec.rate_hz / 5.0) as u32),
+            min_cameras: 2,
+        },
         rigid_bodies: spec.rigid_bodies.clone(),
         sim: Some(spec.sim.clone()),
         servo: None,
-        cameras,
+        cameras: synthetic_camera_settings(names, spec.noise_sigma, spec.distractors),
     }
-}
-
-fn write_rig(dir: &Path, spec: &SessionSpec) -> Result<(PathBuf, Vec<String>), SessionError> {
-    let err = |reason: String| SessionError::Rig {
-        dir: dir.to_owned(),
-        reason,
-    };
-    std::fs::create_dir_all(dir).map_err(|e| err(e.to_string()))?;
-    let cams = demo_cameras(spec.cameras).map_err(|e| err(e.to_string()))?;
-    let names: Vec<String> = cams.iter().map(|c| c.name().to_owned()).collect();
-    Calibration {
-        cameras: cams,
-        metadata: Default::default(),
-    }
-    .save(dir.join("calibration.toml"))
-    .map_err(|e| err(e.to_string()))?;
-    let text = toml::to_string_pretty(&rig_file(spec, &names)).map_err(|e| err(e.to_string()))?;
-    let rig = dir.join("rig.toml");
-    std::fs::write(
-        &rig,
-        format!("# Generated by an `ocellus servo` experiment (docs/SERVO.md).\n{text}"),
-    )
-    .map_err(|e| err(e.to_string()))?;
-    Ok((rig, names))
 }
 
 impl Session {
@@ -226,95 +164,46 @@ impl Session {
                 spec.cameras
             )));
         }
-        let pid = std::process::id();
-        let dir = spec
-            .rig_dir
-            .clone()
-            .unwrap_or_else(|| std::env::temp_dir().join(format!("ocellus-{}-{pid}", spec.name)));
-        let (rig_path, names) = write_rig(&dir, spec)?;
-        let rig = Rig::load(&rig_path).map_err(|e| SessionError::Rig {
-            dir: dir.clone(),
-            reason: e.to_string(),
-        })?;
-        let prefix = format!("ocellus_{}_{pid}_", spec.name);
-        let config = rig_config(&rig, Some(&prefix)).map_err(|e| SessionError::Rig {
-            dir: dir.clone(),
-            reason: e.to_string(),
-        })?;
-        let node =
-            ocellus_capture::transport::create_node::<ipc::Service>(&config).map_err(|e| {
-                SessionError::Iceoryx {
-                    service: prefix.clone(),
-                    operation: "create node",
-                    reason: e.to_string(),
-                }
+        let cameras = demo_cameras(spec.cameras)
+            .map_err(|e| SessionError::Settings(format!("demo cameras: {e}")))?;
+        let names: Vec<String> = cameras.iter().map(|c| c.name().to_owned()).collect();
+        let g = generated::write(
+            spec.rig_dir.as_deref(),
+            &spec.name,
+            "# Generated by an `ocellus servo` experiment (docs/SERVO.md).",
+            &Calibration {
+                cameras,
+                metadata: Default::default(),
+            },
+            &rig_file(spec, &names),
+        )?;
+        let prefix = format!("ocellus_{}_{}_", spec.name, std::process::id());
+        let mut launch = Launch::start_in(
+            g.rig,
+            &LaunchSpec {
+                exe: spec.exe.clone(),
+                iox_prefix: Some(prefix),
+                record: None,
+                warmup_sets: 0,
+            },
+            g.temp_dir,
+        )?;
+        let node = ocellus_capture::transport::create_node::<ipc::Service>(launch.config())
+            .map_err(|e| SessionError::Iceoryx {
+                service: launch.prefix().to_owned(),
+                operation: "create node",
+                reason: e.to_string(),
             })?;
-        let tracks = TracksClient::create(&node, rig.name())?;
-        let world = WorldSubscriber::create(&node, rig.name())?;
-
-        let sim = SimProcess::spawn(&spec.exe, &rig_path, &prefix).map_err(SessionError::Sim)?;
+        let tracks = TracksClient::create(&node, launch.rig().name())?;
+        let world = WorldSubscriber::create(&node, launch.rig().name())?;
+        launch.spawn_fusion()?;
         let mut session = Session {
-            period_ns: rig.period_ns(),
-            rig,
-            rig_path: rig_path.clone(),
-            temp_dir: spec.rig_dir.is_none().then_some(dir),
-            prefix: prefix.clone(),
-            node,
+            period_ns: launch.rig().period_ns(),
             tracks,
             world,
-            supervisor: None,
-            sim: Some(sim),
-            stop: Arc::new(AtomicBool::new(false)),
-            fusion: None,
+            node,
+            launch,
         };
-        session.supervisor = Some(Supervisor::start(
-            &spec.exe,
-            &rig_path,
-            Some(&prefix),
-            &names,
-        )?);
-
-        let period_ns = session.period_ns;
-        let stage_cfg = StageConfig {
-            rig: session.rig.name().to_owned(),
-            cameras: names,
-            period_ns,
-            tolerance_ns: period_ns / 5,
-            deadline_ns: period_ns * 8 / 10,
-            min_cameras: 2,
-            pipeline: PipelineConfig {
-                detector: session.rig.file().detection.detector_config(),
-                rigid_bodies: spec
-                    .rigid_bodies
-                    .iter()
-                    .enumerate()
-                    .map(|(i, b)| RigidBodyConfig {
-                        id: i as u32 + 1,
-                        name: b.name.clone(),
-                        markers: b.markers_m.clone(),
-                    })
-                    .collect(),
-                ..PipelineConfig::default()
-            },
-            warmup_sets: 0,
-        };
-        let cameras = session.rig.calibration().cameras.clone();
-        let stop = session.stop.clone();
-        session.fusion = Some(
-            std::thread::Builder::new()
-                .name("fusion".into())
-                .spawn(move || {
-                    stage::run(
-                        &config,
-                        &stage_cfg,
-                        &cameras,
-                        |_now: u64| stop.load(Ordering::Relaxed),
-                        |_, _| {},
-                        |status| tracing::debug!(%status, "fusion"),
-                    )
-                })
-                .map_err(|e| SessionError::FusionStopped(e.to_string()))?,
-        );
         let deadline = std::time::Instant::now() + FIRST_TRACKS_TIMEOUT;
         loop {
             if session.tracks.latest()?.is_some() {
@@ -336,12 +225,12 @@ impl Session {
 
     /// The rig name.
     pub fn rig_name(&self) -> &str {
-        self.rig.name()
+        self.launch.rig().name()
     }
 
     /// The generated rig.
     pub fn rig(&self) -> &Rig {
-        &self.rig
+        self.launch.rig()
     }
 
     /// Camera trigger period, ns.
@@ -366,85 +255,51 @@ impl Session {
         if self.node.wait(Duration::ZERO).is_err() {
             return Err(SessionError::Interrupted);
         }
-        if let Some(s) = self.supervisor.as_mut() {
-            s.restart_dead()?;
-        }
-        if let Some(sim) = self.sim.as_mut() {
-            sim.check().map_err(SessionError::Sim)?;
-        }
-        if self.fusion.as_ref().is_some_and(JoinHandle::is_finished) {
-            let why = match self.fusion.take().map(JoinHandle::join) {
-                Some(Ok(Ok(_))) => "it ended (a termination signal?)".to_owned(),
-                Some(Ok(Err(e))) => e.to_string(),
-                _ => "it panicked".to_owned(),
-            };
-            return Err(SessionError::FusionStopped(why));
-        }
-        Ok(())
+        self.launch.poll().map_err(|e| match e {
+            LaunchError::FusionStopped(why) => SessionError::FusionStopped(why),
+            e => e.into(),
+        })
     }
 
     /// SIGKILLs camera `i`'s capture process and does not restart it (a camera lost).
     pub fn kill_camera(&mut self, i: usize) -> Result<(), SessionError> {
-        let n = self.rig.calibration().cameras.len();
-        match self.supervisor.as_mut() {
-            Some(s) if i < n => {
-                s.kill(i);
-                Ok(())
-            }
-            _ => Err(SessionError::Settings(format!(
-                "no camera {i} to kill (the session has {n})"
-            ))),
+        if self.launch.kill_camera(i) {
+            Ok(())
+        } else {
+            Err(SessionError::Settings(format!(
+                "no camera {i} to kill (the session has {})",
+                self.launch.stage().cameras.len()
+            )))
         }
     }
 
     /// PID of camera `i`'s capture process.
     pub fn camera_pid(&self, i: usize) -> Option<u32> {
-        self.supervisor.as_ref()?.pid(i)
-    }
-
-    fn stop_children(&mut self) {
-        self.stop.store(true, Ordering::Relaxed);
-        if let Some(mut s) = self.supervisor.take() {
-            s.shutdown();
-        }
-        if let Some(mut sim) = self.sim.take() {
-            sim.stop();
-        }
+        self.launch.camera_pid(i)
     }
 
     /// Stops everything and reports.
-    pub fn shutdown(mut self) -> Result<SessionReport, SessionError> {
-        let restarts = self
-            .supervisor
-            .as_ref()
-            .map(Supervisor::restarts)
-            .unwrap_or_default();
-        self.stop_children();
-        let fusion = match self.fusion.take().map(JoinHandle::join) {
-            Some(Ok(r)) => r?,
-            Some(Err(_)) => return Err(SessionError::FusionStopped("it panicked".into())),
+    pub fn shutdown(self) -> Result<SessionReport, SessionError> {
+        let Session {
+            launch,
+            tracks,
+            world,
+            node,
+            ..
+        } = self;
+        // The session's node first, so the domain cleanup finds the domain idle.
+        drop((tracks, world, node));
+        let (report, fusion) = launch.finish();
+        let fusion = match fusion {
+            Some(Ok(r)) => r,
+            Some(Err(LaunchError::Stage(e))) => return Err(SessionError::Fusion(e)),
+            Some(Err(e)) => return Err(e.into()),
             None => return Err(SessionError::FusionStopped("it had already stopped".into())),
         };
-        let prefix = self.prefix.clone();
-        let temp = self.temp_dir.take();
-        drop(self);
-        crate::supervisor::remove_idle_global_mgmt(&prefix);
-        if let Some(dir) = temp {
-            let _ = std::fs::remove_dir_all(dir);
-        }
         Ok(SessionReport {
             fusion,
-            capture_restarts: restarts,
-            shm_leftovers: crate::supervisor::shm_files(&prefix),
+            capture_restarts: report.capture_restarts,
+            shm_leftovers: report.shm_leftovers,
         })
-    }
-}
-
-impl Drop for Session {
-    fn drop(&mut self) {
-        self.stop_children();
-        if let Some(f) = self.fusion.take() {
-            let _ = f.join();
-        }
     }
 }

@@ -32,28 +32,24 @@
 
 use nalgebra::{Rotation3, UnitQuaternion, Vector3};
 use ocellus_control::cartesian::{
-    AxisParams, CartesianCommand, CartesianRobot, CartesianServo, CartesianServoConfig,
-    forward_kinematics,
+    CartesianCommand, CartesianRobot, CartesianServo, CartesianServoConfig, forward_kinematics,
 };
 use ocellus_control::plant::Plant;
 use ocellus_control::trajectory::Reference;
-use serde::{Deserialize, Serialize};
 
 use crate::rig::MarkerColour;
+use crate::rig::sim::GantrySettings;
 use crate::sim::SimError;
 use crate::sim::link::{COMMAND_TIP_REFERENCE, decode_command};
-use crate::sim::wire::{
+use crate::sim::world::{ENTITY_GANTRY, SimEntity};
+use crate::wire::sim::{
     EntityTruth, SIM_COLOUR_RED, SIM_COLOUR_WHITE, SimCommandMessage, SimMarker,
 };
-use crate::sim::world::{ENTITY_GANTRY, SimEntity};
 
 /// Longest time the controller runs a reference forward by its velocity, s: 50 ms, two
 /// and a half periods of a 50 Hz command stream (one late command is bridged; a stream
 /// that stopped is not extrapolated into the distance).
 pub const EXTRAPOLATE_MAX_S: f64 = 0.05;
-
-/// Most tool-plate markers.
-pub const MAX_PLATE_MARKERS: usize = 8;
 
 /// `extra` index of the first true axis position.
 pub const EXTRA_AXIS_M: usize = 0;
@@ -67,194 +63,6 @@ pub const EXTRA_COMMANDS: usize = 9;
 pub const EXTRA_LINK_TIMEOUTS: usize = 10;
 /// `extra` index of the holding flag.
 pub const EXTRA_HOLDING: usize = 11;
-
-/// The default tool plate, plate frame, m: four markers on posts of different heights
-/// (5.8–12.5 cm), 15–25 cm apart, no two triangles of them alike within 11 mm (the
-/// tracker's distance tolerance is 3 mm), so a partial view is still labelled
-/// unambiguously. The size is set by the cameras: at the demo rig's ~2.9 m a 12.5 mm
-/// marker is a ~4.5 px blob, and a plate 2.5× smaller put pairs of markers 2–4 px apart
-/// in some views, where their blobs merged and the plate was never posed; at this size
-/// at least two cameras see every marker of plate and target ≥ 6.7 px apart anywhere in
-/// the reach.
-pub const DEFAULT_PLATE_MARKERS_M: [[f64; 3]; 4] = [
-    [-0.0775, -0.0975, 0.125],
-    [0.0675, 0.090, 0.0575],
-    [0.100, -0.0575, 0.0675],
-    [-0.0925, 0.060, 0.1075],
-];
-
-/// The default tip in the plate frame, m: a 12 cm pointer below the plate, so a target
-/// marker the tip touches stays ≥ 21 cm from every plate marker.
-pub const DEFAULT_TIP_IN_PLATE_M: [f64; 3] = [0.0, 0.0, -0.12];
-
-/// A gantry in the sim world (`[[sim.entities]] kind = "gantry"`).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct GantrySettings {
-    /// `r_world_robot` as a rotation vector (axis × angle, rad). Default `[0, 0, 0]`.
-    #[serde(default)]
-    pub rotation_world_robot: [f64; 3],
-    /// `t_world_robot`: the robot frame's origin in the world, m.
-    pub t_world_robot_m: [f64; 3],
-    /// Axis positions at start, m. Default: the middle of the travel.
-    #[serde(default)]
-    pub start_m: Option<[f64; 3]>,
-    /// Tool offset of the kinematics (`tip = q + tool_offset`), robot frame, m. Default 0.
-    #[serde(default)]
-    pub tool_offset_m: [f64; 3],
-    /// Parameters of each axis (the same on all three). Default [`AxisParams::default`].
-    #[serde(default)]
-    pub axis: Option<AxisParams>,
-    /// Tool-plate markers, plate frame (axes = robot axes), m. Default
-    /// [`DEFAULT_PLATE_MARKERS_M`].
-    #[serde(default = "default_plate")]
-    pub plate_markers_m: Vec<[f64; 3]>,
-    /// The tip in the plate frame, m. Default [`DEFAULT_TIP_IN_PLATE_M`].
-    #[serde(default = "default_tip")]
-    pub tip_in_plate_m: [f64; 3],
-    /// Plate marker radius, m. Default 0.0125 (as a target's).
-    #[serde(default = "default_marker_radius_m")]
-    pub marker_radius_m: f64,
-    /// Plate marker colour. Default white.
-    #[serde(default)]
-    pub colour: MarkerColour,
-    /// Rate of the robot's own encoder servo, Hz. Default 50 (the source system's).
-    #[serde(default = "default_servo_rate_hz")]
-    pub servo_rate_hz: f64,
-    /// Seconds without a command after which the controller holds. Default 0.5.
-    #[serde(default = "default_link_timeout_s")]
-    pub link_timeout_s: f64,
-}
-
-fn default_plate() -> Vec<[f64; 3]> {
-    DEFAULT_PLATE_MARKERS_M.to_vec()
-}
-fn default_tip() -> [f64; 3] {
-    DEFAULT_TIP_IN_PLATE_M
-}
-fn default_marker_radius_m() -> f64 {
-    0.0125
-}
-fn default_servo_rate_hz() -> f64 {
-    ocellus_control::loop_runner::DEFAULT_LOOP_RATE_HZ
-}
-fn default_link_timeout_s() -> f64 {
-    0.5
-}
-
-impl GantrySettings {
-    /// A gantry at `t_world_robot_m`, rotated by `rotation_world_robot`, everything else
-    /// default.
-    pub fn new(rotation_world_robot: [f64; 3], t_world_robot_m: [f64; 3]) -> Self {
-        GantrySettings {
-            rotation_world_robot,
-            t_world_robot_m,
-            start_m: None,
-            tool_offset_m: [0.0; 3],
-            axis: None,
-            plate_markers_m: default_plate(),
-            tip_in_plate_m: default_tip(),
-            marker_radius_m: default_marker_radius_m(),
-            colour: MarkerColour::White,
-            servo_rate_hz: default_servo_rate_hz(),
-            link_timeout_s: default_link_timeout_s(),
-        }
-    }
-
-    /// The axis parameters in use.
-    pub fn axis_params(&self) -> AxisParams {
-        self.axis.unwrap_or_default()
-    }
-
-    /// Axis positions at start.
-    pub fn start_axes_m(&self) -> [f64; 3] {
-        let a = self.axis_params();
-        self.start_m
-            .unwrap_or([0.5 * (a.travel_min_m + a.travel_max_m); 3])
-    }
-
-    /// `r_world_robot`.
-    pub fn r_world_robot(&self) -> Rotation3<f64> {
-        Rotation3::new(Vector3::from(self.rotation_world_robot))
-    }
-
-    /// Checks every value; the error is `(field, reason)` relative to the entity.
-    pub fn validate(&self) -> Result<(), (String, String)> {
-        let finite = |v: &[f64; 3], field: &str| {
-            if v.iter().all(|x| x.is_finite()) {
-                Ok(())
-            } else {
-                Err((field.to_owned(), format!("{v:?} must be finite")))
-            }
-        };
-        finite(&self.rotation_world_robot, "rotation_world_robot")?;
-        let angle = Vector3::from(self.rotation_world_robot).norm();
-        if angle > std::f64::consts::PI {
-            return Err((
-                "rotation_world_robot".into(),
-                format!("angle {angle} rad: a rotation vector is at most π long"),
-            ));
-        }
-        finite(&self.t_world_robot_m, "t_world_robot_m")?;
-        finite(&self.tool_offset_m, "tool_offset_m")?;
-        finite(&self.tip_in_plate_m, "tip_in_plate_m")?;
-        let axis = self.axis_params();
-        axis.validate()
-            .map_err(|e| ("axis".to_owned(), e.to_string()))?;
-        let start = self.start_axes_m();
-        finite(&start, "start_m")?;
-        if let Some(i) = start
-            .iter()
-            .position(|q| !(axis.travel_min_m..=axis.travel_max_m).contains(q))
-        {
-            return Err((
-                "start_m".into(),
-                format!(
-                    "axis {i} at {} m is outside the travel [{}, {}] m",
-                    start[i], axis.travel_min_m, axis.travel_max_m
-                ),
-            ));
-        }
-        let n = self.plate_markers_m.len();
-        if !(3..=MAX_PLATE_MARKERS).contains(&n) {
-            return Err((
-                "plate_markers_m".into(),
-                format!("{n} markers: a tool plate has 3 to {MAX_PLATE_MARKERS}"),
-            ));
-        }
-        for (k, m) in self.plate_markers_m.iter().enumerate() {
-            finite(m, &format!("plate_markers_m[{k}]"))?;
-        }
-        if !(self.marker_radius_m.is_finite()
-            && self.marker_radius_m > 0.0
-            && self.marker_radius_m < 0.5)
-        {
-            return Err((
-                "marker_radius_m".into(),
-                format!("{} must be in (0, 0.5) m", self.marker_radius_m),
-            ));
-        }
-        if !(self.servo_rate_hz.is_finite() && (1.0..=1000.0).contains(&self.servo_rate_hz)) {
-            return Err((
-                "servo_rate_hz".into(),
-                format!(
-                    "{} must be in [1, 1000] Hz (the world steps at ≤ 1 ms)",
-                    self.servo_rate_hz
-                ),
-            ));
-        }
-        if !(self.link_timeout_s.is_finite() && self.link_timeout_s > 0.0) {
-            return Err((
-                "link_timeout_s".into(),
-                format!(
-                    "{} must be a positive number of seconds",
-                    self.link_timeout_s
-                ),
-            ));
-        }
-        Ok(())
-    }
-}
 
 /// Where the controller's set-point comes from.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -492,8 +300,9 @@ impl SimEntity for GantryEntity {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::rig::sim::{DEFAULT_PLATE_MARKERS_M, DEFAULT_TIP_IN_PLATE_M};
     use crate::sim::link::SimCommand;
-    use crate::sim::wire::SIM_COMMAND_VALUES;
+    use crate::wire::sim::SIM_COMMAND_VALUES;
 
     const MS: u64 = 1_000_000;
 
@@ -645,11 +454,11 @@ mod tests {
 
     #[test]
     fn parses_from_toml_with_defaults() {
-        let s: crate::sim::settings::EntitySettings = toml::from_str(
+        let s: crate::rig::sim::EntitySettings = toml::from_str(
             "kind = \"gantry\"\nt_world_robot_m = [-0.25, -0.25, 0.75]\nrotation_world_robot = [0.0, 0.0, 0.3]\n",
         )
         .unwrap();
-        let crate::sim::settings::EntitySettings::Gantry(g) = s else {
+        let crate::rig::sim::EntitySettings::Gantry(g) = s else {
             panic!("not a gantry: {s:?}");
         };
         assert_eq!(g.plate_markers_m.len(), 4);

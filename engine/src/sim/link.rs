@@ -12,7 +12,7 @@ use ocellus_control::trajectory::Reference;
 
 use crate::sim::SimError;
 use crate::sim::service::CommandPublisher;
-use crate::sim::wire::{SIM_COMMAND_VALUES, SimCommandMessage};
+use crate::wire::sim::{SIM_COMMAND_VALUES, SimCommandMessage};
 
 /// `SimCommandMessage::kind`: the gantry's tip reference in the robot frame — values
 /// `[x, y, z, vx, vy, vz]` (m, m/s) — for the gantry's own encoder servo to follow.

@@ -5,14 +5,14 @@
 //! command service, as they would reach a robot controller or an autopilot over a link.
 //! See `docs/SIM.md`.
 
+pub mod cameras;
 pub mod gantry;
 pub mod link;
+pub mod mocap;
 pub mod process;
 pub mod quadrotor;
 pub mod scene;
 pub mod service;
-pub mod settings;
-pub mod wire;
 pub mod world;
 
 /// Errors of the sim world and its services.

@@ -48,19 +48,17 @@
 use nalgebra::{UnitQuaternion, Vector3};
 use ocellus_control::attitude::{AttitudeCommand, AttitudeConfig};
 use ocellus_control::plant::Plant;
-use ocellus_control::quadrotor::{
-    Disturbance, GRAVITY_M_S2, MotorCommand, QuadrotorParams, QuadrotorState,
-};
+use ocellus_control::quadrotor::{Disturbance, GRAVITY_M_S2, MotorCommand, QuadrotorState};
 use ocellus_control::vehicle::SimQuadrotor;
-use serde::{Deserialize, Serialize};
 
 use crate::rig::MarkerColour;
+use crate::rig::sim::{GustSettings, QuadrotorSettings};
 use crate::sim::SimError;
 use crate::sim::link::{COMMAND_ATTITUDE, decode_command};
-use crate::sim::wire::{
+use crate::sim::world::{ENTITY_QUADROTOR, SimEntity};
+use crate::wire::sim::{
     EntityTruth, SIM_COLOUR_RED, SIM_COLOUR_WHITE, SimCommandMessage, SimMarker,
 };
-use crate::sim::world::{ENTITY_QUADROTOR, SimEntity};
 
 /// `extra[0..4]`: rotor speeds, rad/s.
 pub const EXTRA_ROTOR_SPEED: usize = 0;
@@ -92,207 +90,6 @@ pub const AIRBORNE_HEIGHT_M: f64 = 0.02;
 /// Gain of the failsafe's onboard vertical-speed loop, 1/s: thrust
 /// `h (1 + k (v_sp − v_z) / g)`. 3 /s settles the descent rate in about a second.
 pub const FAILSAFE_VZ_GAIN: f64 = 3.0;
-
-/// Marker patterns of the experiment's vehicles (body frame FLU, m): four markers on the
-/// arms (at different distances from the centre, 3 cm above the arm plane) and one on a
-/// mast, so no triangle of one pattern matches a triangle of itself or of the other
-/// within 14 mm — about 5× the tracker's 3 mm distance tolerance — and fusion's
-/// rigid-body labelling can tell the two vehicles (and each vehicle's orientation) apart.
-pub const MARKER_PATTERNS: [[[f64; 3]; 5]; 2] = [
-    [
-        // arms at 0.18 / 0.19 / 0.15 / 0.16 m (FR, FL, RL, RR), mast off-centre
-        [0.1273, -0.1273, 0.03],
-        [0.1344, 0.1344, 0.03],
-        [-0.1061, 0.1061, 0.03],
-        [-0.1131, -0.1131, 0.03],
-        [-0.02, 0.03, 0.09],
-    ],
-    [
-        // arms at 0.15 / 0.20 / 0.20 / 0.12 m, mast off-centre the other way
-        [0.1061, -0.1061, 0.03],
-        [0.1414, 0.1414, 0.03],
-        [-0.1414, 0.1414, 0.03],
-        [-0.0849, -0.0849, 0.03],
-        [0.04, -0.03, 0.10],
-    ],
-];
-
-/// Vehicle parameter presets.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum ParamsPreset {
-    /// AscTec Pelican ([`QuadrotorParams::pelican`]).
-    #[default]
-    Pelican,
-    /// Crazyflie 2.x ([`QuadrotorParams::crazyflie`]).
-    Crazyflie,
-}
-
-impl ParamsPreset {
-    /// The parameters.
-    pub fn params(self) -> QuadrotorParams {
-        match self {
-            ParamsPreset::Pelican => QuadrotorParams::pelican(),
-            ParamsPreset::Crazyflie => QuadrotorParams::crazyflie(),
-        }
-    }
-}
-
-/// One scheduled gust.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct GustSettings {
-    /// Start, seconds of flight time (since the vehicle armed).
-    pub at_s: f64,
-    /// Duration, s.
-    pub duration_s: f64,
-    /// Force on the centre of mass, world frame, N.
-    pub force_n: [f64; 3],
-}
-
-impl GustSettings {
-    /// Whether the gust acts at flight time `t_s`.
-    pub fn active(&self, t_s: f64) -> bool {
-        t_s >= self.at_s && t_s < self.at_s + self.duration_s
-    }
-}
-
-/// A quadrotor of the sim world (`[[sim.entities]] kind = "quadrotor"`).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct QuadrotorSettings {
-    /// Start position of the centre of mass, world, m. `z = 0`: on the ground, disarmed;
-    /// `z > 0`: in the air, armed, hovering. Default the origin.
-    #[serde(default)]
-    pub start_m: [f64; 3],
-    /// Initial yaw about world z, rad. Default 0 (nose along +x).
-    #[serde(default)]
-    pub yaw_rad: f64,
-    /// Parameter preset. Default "pelican".
-    #[serde(default)]
-    pub params: ParamsPreset,
-    /// Marker positions, body frame (FLU), m: 3 to 16, asymmetric, distinct per vehicle.
-    /// Default [`MARKER_PATTERNS`]`[0]`.
-    #[serde(default = "default_markers")]
-    pub markers_m: Vec<[f64; 3]>,
-    /// Marker sphere radius, m. Default 0.0125 (the sim's marker size).
-    #[serde(default = "default_marker_radius_m")]
-    pub marker_radius_m: f64,
-    /// Marker colour. Default white.
-    #[serde(default)]
-    pub colour: MarkerColour,
-    /// Gust schedule (flight time). Default none.
-    #[serde(default)]
-    pub gusts: Vec<GustSettings>,
-    /// No command for longer than this → the autopilot's own failsafe, s. Default 0.5
-    /// (PX4 COM_OF_LOSS_T).
-    #[serde(default = "default_link_timeout_s")]
-    pub link_timeout_s: f64,
-    /// Descent rate of that failsafe, m/s. Default 0.5.
-    #[serde(default = "default_failsafe_descent_m_s")]
-    pub failsafe_descent_m_s: f64,
-}
-
-fn default_markers() -> Vec<[f64; 3]> {
-    MARKER_PATTERNS[0].to_vec()
-}
-
-fn default_marker_radius_m() -> f64 {
-    0.0125
-}
-
-fn default_link_timeout_s() -> f64 {
-    0.5
-}
-
-fn default_failsafe_descent_m_s() -> f64 {
-    0.5
-}
-
-impl Default for QuadrotorSettings {
-    fn default() -> Self {
-        QuadrotorSettings {
-            start_m: [0.0; 3],
-            yaw_rad: 0.0,
-            params: ParamsPreset::Pelican,
-            markers_m: default_markers(),
-            marker_radius_m: default_marker_radius_m(),
-            colour: MarkerColour::White,
-            gusts: Vec::new(),
-            link_timeout_s: default_link_timeout_s(),
-            failsafe_descent_m_s: default_failsafe_descent_m_s(),
-        }
-    }
-}
-
-/// Most markers on one vehicle (the tracker's rigid-body limit).
-pub const MAX_VEHICLE_MARKERS: usize = crate::tracker::rigid_body::MAX_BODY_MARKERS;
-
-impl QuadrotorSettings {
-    /// Checks every value; the error is `(field relative to the entity, reason)`.
-    pub fn validate(&self) -> Result<(), (String, String)> {
-        let err = |f: &str, r: String| Err((f.to_owned(), r));
-        if !self.start_m.iter().all(|v| v.is_finite()) || self.start_m[2] < 0.0 {
-            return err(
-                "start_m",
-                format!("{:?} must be finite with z >= 0 (the ground)", self.start_m),
-            );
-        }
-        if !self.yaw_rad.is_finite() {
-            return err("yaw_rad", format!("{} must be finite", self.yaw_rad));
-        }
-        let n = self.markers_m.len();
-        if !(3..=MAX_VEHICLE_MARKERS).contains(&n) {
-            return err(
-                "markers_m",
-                format!("{n} markers: a vehicle needs 3 to {MAX_VEHICLE_MARKERS}"),
-            );
-        }
-        for (i, m) in self.markers_m.iter().enumerate() {
-            let r = (m[0] * m[0] + m[1] * m[1] + m[2] * m[2]).sqrt();
-            if !(r.is_finite() && r <= 1.0) {
-                return err(
-                    &format!("markers_m[{i}]"),
-                    format!("{m:?} must be finite and within 1 m of the centre of mass"),
-                );
-            }
-        }
-        let r = self.marker_radius_m;
-        if !(r.is_finite() && r > 0.0 && r < 0.05) {
-            return err("marker_radius_m", format!("{r} must be in (0, 0.05) m"));
-        }
-        for (i, g) in self.gusts.iter().enumerate() {
-            if !(g.at_s.is_finite() && g.at_s >= 0.0) {
-                return err(
-                    &format!("gusts[{i}].at_s"),
-                    format!("{} must be >= 0", g.at_s),
-                );
-            }
-            if !(g.duration_s.is_finite() && g.duration_s > 0.0) {
-                return err(
-                    &format!("gusts[{i}].duration_s"),
-                    format!("{} must be > 0", g.duration_s),
-                );
-            }
-            let f = g.force_n;
-            if !(f.iter().all(|v| v.is_finite()) && Vector3::from(f).norm() <= 100.0) {
-                return err(
-                    &format!("gusts[{i}].force_n"),
-                    format!("{f:?} must be finite and at most 100 N"),
-                );
-            }
-        }
-        let t = self.link_timeout_s;
-        if !(t.is_finite() && t > 0.0 && t <= 10.0) {
-            return err("link_timeout_s", format!("{t} must be in (0, 10] s"));
-        }
-        let d = self.failsafe_descent_m_s;
-        if !(d.is_finite() && d > 0.0 && d <= 3.0) {
-            return err("failsafe_descent_m_s", format!("{d} must be in (0, 3] m/s"));
-        }
-        Ok(())
-    }
-}
 
 /// The autopilot's mode.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -590,8 +387,10 @@ impl SimEntity for QuadrotorEntity {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::rig::sim::MARKER_PATTERNS;
     use crate::sim::link::SimCommand;
-    use crate::sim::wire::SIM_COMMAND_VALUES;
+    use crate::wire::sim::SIM_COMMAND_VALUES;
+    use ocellus_control::quadrotor::QuadrotorParams;
 
     const MS: u64 = 1_000_000;
 

@@ -16,7 +16,7 @@ use ocellus_capture::synthetic::{Colour, Marker, SceneProvider};
 
 use crate::sim::SimError;
 use crate::sim::service::WorldSubscriber;
-use crate::sim::wire::{SIM_COLOUR_RED, SIM_MAX_MARKERS, SimMarker, SimWorldMessage};
+use crate::wire::sim::{SIM_COLOUR_RED, SIM_MAX_MARKERS, SimMarker, SimWorldMessage};
 
 /// World states kept (128 ms at 1 kHz).
 pub const HISTORY: usize = 128;

@@ -16,7 +16,7 @@ use iceoryx2::prelude::*;
 use iceoryx2::service::Service;
 
 use crate::sim::SimError;
-use crate::sim::wire::{SimCommandMessage, SimWorldMessage};
+use crate::wire::sim::{SimCommandMessage, SimWorldMessage};
 
 /// Name of a rig's world-state service.
 pub fn world_service_name(rig: &str) -> String {

@@ -6,9 +6,9 @@ use std::time::Duration;
 
 use iceoryx2::prelude::*;
 
+use crate::rig::sim::{EntitySettings, Motion, SimSettings, TargetSettings};
 use crate::sim::SimError;
-use crate::sim::settings::{EntitySettings, Motion, SimSettings, TargetSettings};
-use crate::sim::wire::{
+use crate::wire::sim::{
     EntityTruth, SIM_COLOUR_RED, SIM_COLOUR_WHITE, SIM_MAX_ENTITIES, SIM_MAX_MARKERS,
     SimCommandMessage, SimMarker, SimWorldMessage,
 };
@@ -20,7 +20,7 @@ pub const ENTITY_GANTRY: u32 = 2;
 /// `EntityTruth::kind`: a quadrotor.
 pub const ENTITY_QUADROTOR: u32 = 3;
 /// `EntityTruth::kind`: the demo's scripted mocap markers
-/// ([`crate::demo::scene::MocapEntity`]).
+/// ([`crate::sim::mocap::MocapEntity`]).
 pub const ENTITY_MOCAP: u32 = 4;
 
 /// Longest integration sub-step, s: a stalled world catches up in steps no longer than
@@ -121,7 +121,7 @@ pub fn build_entity(s: &EntitySettings, start_ns: u64) -> Result<Box<dyn SimEnti
         EntitySettings::Quadrotor(q) => Ok(Box::new(crate::sim::quadrotor::QuadrotorEntity::new(
             q, start_ns,
         )?)),
-        EntitySettings::Mocap(m) => Ok(Box::new(crate::demo::scene::MocapEntity::new(m, start_ns))),
+        EntitySettings::Mocap(m) => Ok(Box::new(crate::sim::mocap::MocapEntity::new(m, start_ns))),
     }
 }
 
@@ -304,7 +304,8 @@ pub fn run(opts: &SimOptions) -> Result<WorldStats, SimError> {
             opts.rig.display()
         ))
     })?;
-    let config = crate::capture_process::rig_config(&rig, opts.iox_prefix.as_deref())
+    let config = rig
+        .iceoryx_config(opts.iox_prefix.as_deref())
         .map_err(|e| SimError::Rig(e.to_string()))?;
     let node = ocellus_capture::transport::create_node::<ipc::Service>(&config)
         .map_err(|e| SimError::Rig(e.to_string()))?;
@@ -357,7 +358,7 @@ pub fn run(opts: &SimOptions) -> Result<WorldStats, SimError> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::sim::settings::{MotionSettings, TargetSettings};
+    use crate::rig::sim::{MotionSettings, TargetSettings};
 
     fn circle_world() -> SimWorld {
         let s = SimSettings {

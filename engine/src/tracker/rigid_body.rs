@@ -30,8 +30,7 @@ use super::config::{BodySettings, RigidBodyConfig};
 use super::error::TrackerError;
 use super::kalman::CvFilter;
 
-/// Most markers on one rigid body.
-pub const MAX_BODY_MARKERS: usize = 16;
+pub use crate::wire::MAX_BODY_MARKERS;
 
 /// Marker → point index labelling, `None` where missing.
 pub type Labels = [Option<u16>; MAX_BODY_MARKERS];

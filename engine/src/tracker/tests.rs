@@ -5,6 +5,7 @@
 use super::*;
 use arrayvec::ArrayVec;
 use nalgebra::{Matrix3, Point2, Point3, Rotation3, UnitQuaternion, Vector3};
+use ocellus_capture::synthetic::Trajectory;
 use ocellus_triangulate::camera::{Intrinsics, Pose};
 use ocellus_triangulate::correspondence::{CorrespondenceOptions, Matcher};
 use ocellus_triangulate::distortion::Distortion;
@@ -462,6 +463,39 @@ struct FaultyRun {
     frames: usize,
 }
 
+/// Three hand-waved markers: Lissajous paths of 0.3–0.5 m amplitude, 0.1–0.3 Hz, up to
+/// ~0.6 m/s (the demo world's free markers, `crate::sim::mocap::DemoScene::free_marker`,
+/// written as trajectories: a cosine is a sine a quarter turn on).
+fn waving_paths() -> [Trajectory; 3] {
+    let q = std::f64::consts::FRAC_PI_2;
+    let path = |c: [f64; 3], a: [f64; 3], f: [f64; 3], p: [f64; 3]| Trajectory::Lissajous {
+        centre_m: Point3::from(c),
+        amplitude_m: Vector3::from(a),
+        frequency_hz: Vector3::from(f),
+        phase_rad: Vector3::from(p),
+    };
+    [
+        path(
+            [0.0, 0.0, 1.0],
+            [0.45, 0.35, 0.3],
+            [0.11, 0.17, 0.13],
+            [0.0, 0.5, 0.0],
+        ),
+        path(
+            [-0.3, 0.0, 0.8],
+            [0.3, 0.3, 0.25],
+            [0.23, 0.19, 0.29],
+            [1.0 + q, 0.0, 2.0],
+        ),
+        path(
+            [0.0, -0.25, 1.2],
+            [0.35, 0.35, 0.3],
+            [0.07, 0.13, 0.09],
+            [2.0 + q, 1.0 + q, q],
+        ),
+    ]
+}
+
 /// Three free markers on the demo's paths for `frames` frame periods with `faults`;
 /// with `body`, also the wand moving randomly nearby. Deterministic in `seed`.
 fn run_faulty(seed: u64, frames: usize, faults: Faults, body: bool) -> FaultyRun {
@@ -493,9 +527,9 @@ fn run_faulty(seed: u64, frames: usize, faults: Faults, body: bool) -> FaultyRun
         }
         let t = t_start + k as f64 * 0.01;
         let stamp = (t * 1e9) as u64;
-        // The demo's free-marker paths.
-        let demo = crate::demo::scene::DemoScene { epoch_ns: 0 };
-        let mut truth: Vec<Point3<f64>> = (0..n_free).map(|i| demo.free_marker(i, stamp)).collect();
+        let paths = waving_paths();
+        let mut truth: Vec<Point3<f64>> =
+            (0..n_free).map(|i| paths[i].position_at(stamp)).collect();
         if body {
             // The body wanders around a point of its own, ≥ 25 cm from the free markers'
             // volume centre so that the two only meet by chance.

@@ -36,25 +36,7 @@ use serde::Serialize;
 
 use crate::servo::registration::RobotFromWorld;
 
-/// Where the reference comes from.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, serde::Deserialize, clap::ValueEnum)]
-#[serde(rename_all = "lowercase")]
-pub enum Mode {
-    /// Vision gives the reference; the encoders close the loop.
-    Open,
-    /// Vision measures target and tip; a PI on the vision error corrects the reference.
-    Closed,
-}
-
-impl Mode {
-    /// `"open"` or `"closed"`.
-    pub fn name(self) -> &'static str {
-        match self {
-            Mode::Open => "open",
-            Mode::Closed => "closed",
-        }
-    }
-}
+pub use crate::rig::servo::Mode;
 
 /// Gains and limits of the servo host's step.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
@@ -93,13 +75,15 @@ impl ControllerConfig {
         workspace_max_m: Vector3<f64>,
         max_age_ns: u64,
     ) -> Self {
+        // The rig's `[servo.gains]` defaults are these (the reasons: the fields' docs).
+        let g = crate::rig::servo::GainSettings::default();
         ControllerConfig {
             mode,
-            kp: 0.5,
-            ki_per_s: 4.0,
-            correction_limit_m: 0.03,
-            integral_zone_m: 0.01,
-            max_tip_speed_m_s: 0.25,
+            kp: g.kp,
+            ki_per_s: g.ki_per_s,
+            correction_limit_m: g.correction_limit_m,
+            integral_zone_m: g.integral_zone_m,
+            max_tip_speed_m_s: g.max_tip_speed_m_s,
             workspace_min_m,
             workspace_max_m,
             max_age_ns,
@@ -389,11 +373,12 @@ impl CartesianController {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::rig::sim::GantrySettings;
     use crate::servo::registration::RobotFromWorld;
-    use crate::sim::gantry::{GantryEntity, GantrySettings};
+    use crate::sim::gantry::GantryEntity;
     use crate::sim::link::{COMMAND_TIP_REFERENCE, SimCommand};
-    use crate::sim::wire::{SIM_COMMAND_VALUES, SimCommandMessage};
     use crate::sim::world::SimEntity;
+    use crate::wire::sim::{SIM_COMMAND_VALUES, SimCommandMessage};
     use nalgebra::{Rotation3, Unit};
     use ocellus_control::trajectory::{Circle, Trajectory};
 

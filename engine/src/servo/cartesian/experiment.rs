@@ -27,7 +27,7 @@ use crate::servo::tracks::TracksClient;
 use crate::sim::gantry::EXTRA_ENCODER_M;
 use crate::sim::link::SimLink;
 use crate::sim::service::WorldSubscriber;
-use crate::sim::wire::SimWorldMessage;
+use crate::wire::sim::SimWorldMessage;
 use ocellus_control::actuator::Actuator;
 
 /// Longest wait for the target and the tool after registration, s.

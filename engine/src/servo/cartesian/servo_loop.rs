@@ -28,7 +28,7 @@ use crate::servo::registration::RobotFromWorld;
 use crate::servo::tracks::TracksClient;
 use crate::sim::gantry::{EXTRA_COMMANDS, EXTRA_HOLDING, EXTRA_LINK_TIMEOUTS};
 use crate::sim::service::WorldSubscriber;
-use crate::sim::wire::SimWorldMessage;
+use crate::wire::sim::SimWorldMessage;
 
 /// What the loop runs against.
 pub trait LoopHost {

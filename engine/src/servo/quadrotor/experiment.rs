@@ -20,6 +20,8 @@ use ocellus_control::trajectory::MotionLimits;
 use serde::Serialize;
 
 use crate::rig::RigidBodySettings;
+use crate::rig::sim::{EntitySettings, SimSettings};
+use crate::rig::sim::{GustSettings, MARKER_PATTERNS, QuadrotorSettings};
 use crate::servo::plot::{Figure, Line, Panel};
 use crate::servo::quadrotor::QuadrotorError;
 use crate::servo::quadrotor::estimator::{EstimatorConfig, EstimatorCounters};
@@ -31,10 +33,8 @@ use crate::servo::session::{Session, SessionSpec};
 use crate::sim::link::SimLink;
 use crate::sim::quadrotor::{
     EXTRA_ARMED, EXTRA_FAILSAFE_ENTRIES, EXTRA_ON_GROUND, EXTRA_TOUCHDOWN_SPEED, EXTRA_TOUCHDOWNS,
-    GustSettings, MARKER_PATTERNS, QuadrotorSettings,
 };
-use crate::sim::settings::{EntitySettings, SimSettings};
-use crate::sim::wire::SimWorldMessage;
+use crate::wire::sim::SimWorldMessage;
 
 /// The servo loop rate, Hz: the source system's 50 Hz.
 pub const LOOP_RATE_HZ: f64 = ocellus_control::loop_runner::DEFAULT_LOOP_RATE_HZ;

@@ -238,10 +238,11 @@ impl VehicleServo {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::rig::sim::{GustSettings, QuadrotorSettings};
     use crate::sim::link::{COMMAND_ATTITUDE, SimCommand};
-    use crate::sim::quadrotor::{GustSettings, QuadrotorEntity, QuadrotorSettings};
-    use crate::sim::wire::{SIM_COMMAND_VALUES, SimCommandMessage};
+    use crate::sim::quadrotor::QuadrotorEntity;
     use crate::sim::world::SimEntity;
+    use crate::wire::sim::{SIM_COMMAND_VALUES, SimCommandMessage};
     use crate::wire::{POSE_KABSCH, POSE_PREDICTED, RigidBodyPose};
     use nalgebra::Vector3;
     use ocellus_control::noise::GaussianNoise;

@@ -8,10 +8,10 @@
 use nalgebra::{Point3, Translation3, UnitQuaternion, Vector3};
 use ocellus_capture::synthetic::{Colour, Marker, SceneProvider};
 
+use crate::rig::sim::MocapSettings;
 use crate::sim::SimError;
-use crate::sim::settings::MocapSettings;
-use crate::sim::wire::{EntityTruth, SIM_COLOUR_WHITE, SimCommandMessage, SimMarker};
 use crate::sim::world::{ENTITY_MOCAP, SimEntity};
+use crate::wire::sim::{EntityTruth, SIM_COLOUR_WHITE, SimCommandMessage, SimMarker};
 
 /// Radius of every demo marker, metres: 12.5 mm (25 mm balls, the usual size for a
 /// 2–3 m volume; ~2 px in a 640×480 camera 3 m away).
@@ -194,9 +194,9 @@ mod tests {
 
     #[test]
     fn the_mocap_entity_publishes_the_scene_itself() {
-        let settings = crate::sim::settings::SimSettings {
+        let settings = crate::rig::sim::SimSettings {
             rate_hz: 1000.0,
-            entities: vec![crate::sim::settings::EntitySettings::Mocap(MocapSettings {
+            entities: vec![crate::rig::sim::EntitySettings::Mocap(MocapSettings {
                 epoch_ns: 2_000_000_000,
             })],
         };

@@ -11,6 +11,9 @@
 //! validates everything once, at start-up; an error names the file, the field (as a dotted
 //! path such as `cameras[1].offset_us`) and the value. A [`Rig`] that exists is valid.
 
+pub mod servo;
+pub mod sim;
+
 use std::collections::HashSet;
 use std::path::{Path, PathBuf};
 
@@ -18,7 +21,8 @@ use nalgebra::Point3;
 use ocellus_capture::detect::{ColourTarget, DetectorConfig, MAX_DETECTIONS, Mode};
 use ocellus_capture::source::TriggerSchedule;
 use ocellus_capture::synthetic::{
-    Colour, MotionBlurSettings, RenderSettings, Trajectory, TrajectoryMarker, TrajectoryScene,
+    Colour, MotionBlurSettings, RenderSettings, SceneProvider, SynthError, Trajectory,
+    TrajectoryMarker, TrajectoryScene, WandScene,
 };
 use ocellus_capture::transport::{config_with_prefix, frames_service_name};
 use ocellus_triangulate::calibration_file::{Calibration, CalibrationError};
@@ -83,6 +87,35 @@ pub enum RigError {
     },
 }
 
+/// A refused setting of one section, before the rig file is named: the dotted field
+/// (`servo.gains.kp`), the value as written, and why. [`Rig::load`] turns it into
+/// [`RigError::Invalid`].
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{field} = {value}: {reason}")]
+pub struct SettingError {
+    /// Dotted path of the field.
+    pub field: String,
+    /// The rejected value.
+    pub value: String,
+    /// What is wrong.
+    pub reason: String,
+}
+
+impl SettingError {
+    /// A refused `field = value`.
+    pub fn new(
+        field: impl Into<String>,
+        value: impl Into<String>,
+        reason: impl Into<String>,
+    ) -> Self {
+        SettingError {
+            field: field.into(),
+            value: value.into(),
+            reason: reason.into(),
+        }
+    }
+}
+
 /// The rig file as written (see `docs/RIG.md`). Validate it through [`Rig::load`] or
 /// [`Rig::from_toml_str`].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -116,11 +149,11 @@ pub struct RigFile {
     pub rigid_bodies: Vec<RigidBodySettings>,
     /// The sim world (`docs/SIM.md`); required by `scene.kind = "sim"`.
     #[serde(default)]
-    pub sim: Option<crate::sim::settings::SimSettings>,
+    pub sim: Option<sim::SimSettings>,
     /// The servo `ocellus run` closes on the tracks (`docs/SERVO.md`, "The servo on your
     /// rig"); none by default.
     #[serde(default)]
-    pub servo: Option<crate::servo::live::ServoSettings>,
+    pub servo: Option<servo::ServoSettings>,
     /// The cameras, each named as in the calibration file.
     pub cameras: Vec<CameraSettings>,
 }
@@ -239,7 +272,7 @@ pub enum SceneSettings {
     /// 0.5 m cube around the origin. The default.
     #[default]
     Demo,
-    /// The `ocellus demo` world ([`crate::demo::scene::DemoScene`]): three free markers
+    /// The `ocellus demo` world ([`crate::sim::mocap::DemoScene`]): three free markers
     /// and the demo rigid body, 12.5 mm markers in a ~2 m volume 1 m above the floor.
     Mocap,
     /// The sim world (`[sim]`, `docs/SIM.md`): markers of simulated targets, gantries and
@@ -315,51 +348,38 @@ pub enum MarkerColour {
 }
 
 impl SceneSettings {
-    /// The scene the synthetic cameras render.
-    pub fn provider(
-        &self,
-    ) -> Result<
-        Box<dyn ocellus_capture::synthetic::SceneProvider + Send>,
-        ocellus_capture::synthetic::SynthError,
-    > {
+    /// The scene the synthetic cameras render, for the scenes that are data; `None` for
+    /// the two the runtime provides: the demo's scripted markers (`mocap`,
+    /// `crate::sim::mocap::DemoScene`) and the sim world (`sim`, its iceoryx2 service).
+    pub fn provider(&self) -> Result<Option<Box<dyn SceneProvider + Send>>, SynthError> {
         match self {
-            SceneSettings::Mocap => Ok(Box::new(crate::demo::scene::DemoScene { epoch_ns: 0 })),
-            // Reached only by a caller that skipped `capture_process::open_source`, which
-            // subscribes to the sim world for this scene.
-            SceneSettings::Sim => Err(ocellus_capture::synthetic::SynthError::InvalidSetting {
-                field: "scene.kind",
-                value: f64::NAN,
-                reason: "a sim scene needs the sim world's service (open it with \
-                         capture_process::open_source)",
-            }),
+            SceneSettings::Mocap | SceneSettings::Sim => Ok(None),
             SceneSettings::Wand {
                 length_m,
                 radius_m,
                 centre_m,
                 half_extent_m,
-            } => Ok(Box::new(ocellus_capture::synthetic::WandScene::new(
+            } => Ok(Some(Box::new(WandScene::new(
                 Point3::from(*centre_m),
                 nalgebra::Vector3::from(*half_extent_m),
                 *length_m,
                 *radius_m,
-            )?)),
-            other => Ok(Box::new(other.scene()?)),
+            )?))),
+            other => Ok(Some(Box::new(other.scene()?))),
         }
     }
 
     /// The scene provider (validated by [`Rig::load`]).
-    pub fn scene(&self) -> Result<TrajectoryScene, ocellus_capture::synthetic::SynthError> {
+    pub fn scene(&self) -> Result<TrajectoryScene, SynthError> {
         match self {
             SceneSettings::Demo | SceneSettings::Mocap | SceneSettings::Sim => {
                 Ok(TrajectoryScene::demo())
             }
-            SceneSettings::Wand { .. } => {
-                Err(ocellus_capture::synthetic::SynthError::InvalidSetting {
-                    field: "scene.kind",
-                    value: f64::NAN,
-                    reason: "a wand scene is not made of trajectories (use `provider`)",
-                })
-            }
+            SceneSettings::Wand { .. } => Err(SynthError::InvalidSetting {
+                field: "scene.kind",
+                value: f64::NAN,
+                reason: "a wand scene is not made of trajectories (use `provider`)",
+            }),
             SceneSettings::Static { markers } => TrajectoryScene::new(
                 markers
                     .iter()
@@ -606,10 +626,8 @@ impl Rig {
             }
         }
         // The sim scene's provider is the world's service, checked with `[sim]` below.
-        if !matches!(f.scene, SceneSettings::Sim) {
-            if let Err(e) = f.scene.provider() {
-                return Err(self.invalid("scene", "", e.to_string()));
-            }
+        if let Err(e) = f.scene.provider() {
+            return Err(self.invalid("scene", "", e.to_string()));
         }
         match (&f.scene, &f.sim) {
             (SceneSettings::Sim, None) => {
@@ -651,8 +669,8 @@ impl Rig {
             }
         }
         if let Some(servo) = &f.servo {
-            if let Err((field, value, reason)) = servo.validate(f) {
-                return Err(self.invalid(field, value, reason));
+            if let Err(e) = servo.validate(f) {
+                return Err(self.invalid(e.field, e.value, e.reason));
             }
         }
         if f.cameras.is_empty() {
@@ -788,6 +806,31 @@ impl Rig {
         parent_dir(&self.path).join(path)
     }
 
+    /// The iceoryx2 configuration of the rig's services: its `transport.prefix`, or
+    /// `override_prefix` (a per-run domain); iceoryx2's defaults otherwise.
+    pub fn iceoryx_config(
+        &self,
+        override_prefix: Option<&str>,
+    ) -> Result<iceoryx2::config::Config, ocellus_capture::transport::TransportError> {
+        match override_prefix.or(self.file.transport.prefix.as_deref()) {
+            Some(prefix) => config_with_prefix(prefix),
+            None => Ok(iceoryx2::config::Config::default()),
+        }
+    }
+
+    /// The rig's rigid bodies with their tracker IDs: 1, 2, … in file order (the IDs in
+    /// the `tracks` message and in recordings).
+    pub fn rigid_bodies(&self) -> impl Iterator<Item = (u32, &RigidBodySettings)> {
+        (1u32..).zip(&self.file.rigid_bodies)
+    }
+
+    /// The tracker ID of the rigid body named `name` ([`Rig::rigid_bodies`]).
+    pub fn rigid_body_id(&self, name: &str) -> Option<u32> {
+        self.rigid_bodies()
+            .find(|(_, b)| b.name == name)
+            .map(|(id, _)| id)
+    }
+
     /// Trigger period, ns (rate validated, so at least 100 µs).
     pub fn period_ns(&self) -> u64 {
         (1e9 / self.file.trigger.rate_hz).round() as u64
@@ -891,34 +934,6 @@ source = { kind = "synthetic" }
     }
 
     #[test]
-    fn the_sim_gantry_example_loads_and_asks_for_its_registration() {
-        let path =
-            Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples/rigs/sim_gantry/rig.toml");
-        assert_eq!(Rig::load(&path).unwrap().camera_names().count(), 3);
-        // Without the file (it is measured, not shipped): the error says how to get it.
-        let dir = tempfile::tempdir().unwrap();
-        let copy = dir.path().join("rig.toml");
-        std::fs::copy(&path, &copy).unwrap();
-        std::fs::copy(
-            path.with_file_name("calibration.toml"),
-            dir.path().join("calibration.toml"),
-        )
-        .unwrap();
-        let rig = Rig::load(&copy).unwrap();
-        let servo = rig.file().servo.as_ref().unwrap();
-        let e = crate::servo::live::LivePlan::new(servo, &rig, false)
-            .unwrap_err()
-            .to_string();
-        assert!(
-            e.contains("registration.toml") && e.contains("--register"),
-            "{e}"
-        );
-        let plan = crate::servo::live::LivePlan::new(servo, &rig, true).unwrap();
-        assert_eq!(plan.tool.body_id, 2);
-        assert_eq!(plan.registration_path, dir.path().join("registration.toml"));
-    }
-
-    #[test]
     fn the_complete_example_of_docs_rig_md_is_valid() {
         let doc =
             std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("../docs/RIG.md"))
@@ -930,14 +945,14 @@ source = { kind = "synthetic" }
         assert_eq!(rig.file().rigid_bodies.len(), 2);
         // The [servo] example spells out the defaults.
         let servo = rig.file().servo.as_ref().unwrap();
-        assert_eq!(servo.gains, crate::servo::live::GainSettings::default());
+        assert_eq!(servo.gains, crate::rig::servo::GainSettings::default());
         assert!(servo.target_in_workspace);
         assert_eq!(servo.max_age_frames, 3);
-        let crate::servo::live::ActuatorSettings::Grbl(g) = &servo.actuator else {
+        let crate::rig::servo::ActuatorSettings::Grbl(g) = &servo.actuator else {
             panic!("the example's actuator is grbl");
         };
         assert_eq!(g.link, ocellus_control::grbl::GrblConfig::default());
-        let defaults: crate::servo::live::GrblActuatorSettings =
+        let defaults: crate::rig::servo::GrblActuatorSettings =
             toml::from_str("port = \"/dev/ttyUSB0\"").unwrap();
         assert_eq!(g, &defaults);
         assert_eq!(

@@ -47,3 +47,36 @@ pub fn demo_cameras(n: usize) -> Result<Vec<CameraModel>, CameraError> {
         })
         .collect()
 }
+
+/// The rig-file side of the cameras `names` (the calibration side is [`demo_cameras`]):
+/// synthetic sources rendering the scene with `noise_sigma` grey levels of sensor noise
+/// and `distractors` stray reflections each, a 1 ms readout, and small per-camera trigger
+/// delays (0, 100, 200, … µs), as a hardware trigger with cable skew gives.
+pub fn synthetic_camera_settings(
+    names: &[String],
+    noise_sigma: f64,
+    distractors: u32,
+) -> Vec<crate::rig::CameraSettings> {
+    use crate::rig::{CameraSettings, SourceSettings, SyntheticSourceSettings};
+    names
+        .iter()
+        .enumerate()
+        .map(|(i, name)| {
+            let mut render = ocellus_capture::synthetic::RenderSettings {
+                seed: i as u64 + 1,
+                noise_sigma: noise_sigma as f32,
+                ..Default::default()
+            };
+            render.distractors.count = distractors;
+            CameraSettings {
+                name: name.clone(),
+                offset_us: i as i64 * 100,
+                exposure_us: None,
+                source: SourceSettings::Synthetic(SyntheticSourceSettings {
+                    render,
+                    readout_latency_us: 1000,
+                }),
+            }
+        })
+        .collect()
+}

@@ -1,4 +1,5 @@
-//! 3-D wire types: the `tracks` message the fusion stage publishes once per frame set.
+//! The engine's wire types: the `tracks` message the fusion stage publishes once per frame
+//! set (here), and the sim world's messages ([`sim`]).
 //!
 //! `#[repr(C)]`, `Copy`, `ZeroCopySend`, fixed capacity, explicit padding, so a Python or C
 //! client mirrors it field by field (`docs/WIRE.md`, pinned by the tests here). Positions
@@ -6,6 +7,12 @@
 //! of `CLOCK_MONOTONIC`.
 
 use iceoryx2::prelude::ZeroCopySend;
+
+pub mod sim;
+
+/// Most markers of one rigid body (the tracker's model capacity; a sim vehicle's or tool
+/// plate's marker count is bounded by it too).
+pub const MAX_BODY_MARKERS: usize = 16;
 
 /// `TracksMessage::magic`: the bytes `"OCTK"` read as a little-endian `u32`.
 pub const TRACKS_MAGIC: u32 = u32::from_le_bytes(*b"OCTK");

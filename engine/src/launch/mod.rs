@@ -1,0 +1,489 @@
+//! The one launcher: brings a rig up and down. Every command that runs a rig live —
+//! `ocellus run`, `ocellus demo`, the servo experiments, `ocellus calibrate wand --live` —
+//! goes through [`Launch`], so they share one start-up and one shutdown order:
+//!
+//! 1. the run's iceoryx2 domain (the rig's `transport.prefix`, or a per-run prefix) and
+//!    the fusion stage's settings, by the one rule [`StageConfig::for_rig`];
+//! 2. the session recorder, if asked (`--record DIR [--record-frames]`);
+//! 3. the sim world process, when the rig's scene is the sim world, so the cameras
+//!    render it from their first frame on;
+//! 4. one capture process per camera ([`Supervisor`]), restarted when one dies;
+//! 5. the fusion stage — on the calling thread with [`Hooks`] ([`Launch::run_fusion`]),
+//!    or on a thread of its own while the caller runs a servo loop
+//!    ([`Launch::spawn_fusion`] and [`Launch::poll`]);
+//! 6. [`Launch::finish`]: fusion stopped, capture processes and the sim world stopped,
+//!    the recording finished (what was recorded is kept whatever failed), and the run's
+//!    iceoryx2 domain cleaned, so nothing of the run is left in `/dev/shm`; a generated
+//!    rig's temporary directory is removed last.
+//!
+//! A caller's own parts (a servo thread, an accuracy report, a calibration collector)
+//! start between [`Launch::start`] and the fusion stage and stop before
+//! [`Launch::finish`]: the robot holds while vision still runs.
+
+pub mod generated;
+pub mod run;
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::thread::JoinHandle;
+
+use hdrhistogram::Histogram;
+use iceoryx2::config::Config;
+
+use crate::fusion::pipeline::FusionPipeline;
+use crate::fusion::stage::{self, StageConfig, StageError, StageReport, Status};
+use crate::recorder::frames::FramesReport;
+use crate::recorder::{RecorderOptions, RecordingReport, SessionError, SessionRecorder};
+use crate::rig::{Rig, RigError, SceneSettings};
+use crate::sim::process::SimProcess;
+use crate::supervisor::{Supervisor, SupervisorError, remove_idle_global_mgmt, shm_files};
+use crate::wire::TracksMessage;
+
+/// Errors of bringing a rig up, running it, or bringing it down.
+#[derive(Debug, thiserror::Error)]
+pub enum LaunchError {
+    /// The rig file is unusable.
+    #[error(transparent)]
+    Rig(#[from] RigError),
+    /// The rig's iceoryx2 configuration is unusable.
+    #[error("{rig}: transport: {source}")]
+    Transport {
+        /// The rig file.
+        rig: PathBuf,
+        /// Why.
+        source: ocellus_capture::transport::TransportError,
+    },
+    /// A capture process could not be started or restarted.
+    #[error(transparent)]
+    Supervisor(#[from] SupervisorError),
+    /// The rig's sim world process could not start, or died.
+    #[error("sim world (ocellus sim --rig {rig}): {reason}")]
+    Sim {
+        /// The rig file.
+        rig: PathBuf,
+        /// Why.
+        reason: String,
+    },
+    /// The session recording could not be created or finished.
+    #[error(transparent)]
+    Record(#[from] SessionError),
+    /// The fusion stage failed.
+    #[error(transparent)]
+    Stage(#[from] StageError),
+    /// The fusion thread ended (or panicked) while the run went on.
+    #[error("fusion stage stopped: {0}")]
+    FusionStopped(String),
+    /// SIGINT/SIGTERM.
+    #[error("interrupted")]
+    Interrupted,
+}
+
+/// What to record (`--record DIR [--record-frames]`).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct RecordSpec {
+    /// The new session directory.
+    pub dir: PathBuf,
+    /// Also every camera's raw frames into `DIR/frames`.
+    pub frames: bool,
+}
+
+/// How to bring a rig up.
+#[derive(Debug, Clone)]
+pub struct LaunchSpec {
+    /// The `ocellus` executable the capture and sim processes are started from.
+    pub exe: PathBuf,
+    /// iceoryx2 prefix of this run (default: the rig's `transport.prefix`).
+    pub iox_prefix: Option<String>,
+    /// Record the session.
+    pub record: Option<RecordSpec>,
+    /// Frame sets left out of the statistics at the start.
+    pub warmup_sets: u64,
+}
+
+/// The caller's part of a fusion stage run on the calling thread.
+pub trait Hooks {
+    /// Called at least once a second; `true` ends the run.
+    fn should_stop(&mut self, _now_ns: u64) -> bool {
+        false
+    }
+    /// Every published tracks message, after the recorder took it.
+    fn on_tracks(&mut self, _msg: &TracksMessage, _pipeline: &FusionPipeline) {}
+    /// The stage's status, about once a second.
+    fn on_status(&mut self, _status: &Status) {}
+}
+
+/// No hooks.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct NoHooks;
+
+impl Hooks for NoHooks {}
+
+/// What bringing the rig down reports.
+#[derive(Debug)]
+pub struct LaunchReport {
+    /// Capture-process restarts, per camera.
+    pub capture_restarts: Vec<u32>,
+    /// The session recording (`None` without `--record`); an error if finishing it
+    /// failed (what was written before stays).
+    pub recording: Option<Result<RecordingReport, SessionError>>,
+    /// Cost of one `record` call on the fusion thread, ns, median and 99th percentile
+    /// (with `--record`).
+    pub record_call_ns: Option<[u64; 2]>,
+    /// The raw-frame files (with `--record-frames`).
+    pub frames_dir: Option<PathBuf>,
+    /// A part that failed while the rig ran: a capture process that could not be
+    /// restarted, or the sim world.
+    pub failure: Option<LaunchError>,
+    /// Files of the run's iceoryx2 domain left in /dev/shm after shutdown (should be 0).
+    pub shm_leftovers: usize,
+}
+
+impl LaunchReport {
+    /// What `--record-frames` wrote (read back from the frames directory).
+    pub fn frames(&self) -> Result<Option<FramesReport>, SessionError> {
+        self.frames_dir
+            .as_deref()
+            .map(crate::recorder::frames::summarize)
+            .transpose()
+    }
+}
+
+/// A rig brought up (see the module docs). Dropping it stops everything, in order.
+pub struct Launch {
+    rig: Rig,
+    config: Config,
+    prefix: String,
+    stage: StageConfig,
+    recorder: Option<SessionRecorder>,
+    record_ns: Histogram<u64>,
+    frames_dir: Option<PathBuf>,
+    fusion: Option<FusionThread>,
+    children: Children,
+    // Dropped after the children: the domain, then the generated rig's directory.
+    domain: Option<DomainCleanup>,
+    _temp_dir: Option<tempfile::TempDir>,
+}
+
+impl std::fmt::Debug for Launch {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Launch")
+            .field("rig", &self.rig.path())
+            .field("prefix", &self.prefix)
+            .finish_non_exhaustive()
+    }
+}
+
+/// The rig's processes, and the first failure among them.
+struct Children {
+    rig_path: PathBuf,
+    supervisor: Option<Supervisor>,
+    sim: Option<SimProcess>,
+    failure: Option<LaunchError>,
+}
+
+impl Children {
+    fn sim_error(&self, reason: String) -> LaunchError {
+        LaunchError::Sim {
+            rig: self.rig_path.clone(),
+            reason,
+        }
+    }
+
+    /// Restarts capture processes that died and checks the sim world; `false` once a part
+    /// failed (kept for [`LaunchReport::failure`]).
+    fn housekeeping(&mut self) -> bool {
+        if self.failure.is_some() {
+            return false;
+        }
+        if let Some(s) = self.supervisor.as_mut() {
+            match s.restart_dead() {
+                Ok(0) => {}
+                Ok(n) => tracing::warn!(restarted = n, "capture process(es) restarted"),
+                Err(e) => self.failure = Some(e.into()),
+            }
+        }
+        if let Some(Err(reason)) = self.sim.as_mut().map(SimProcess::check) {
+            self.failure = Some(self.sim_error(reason));
+        }
+        self.failure.is_none()
+    }
+
+    /// Stops the capture processes, then the sim world; returns the restart counts.
+    fn stop(&mut self) -> Vec<u32> {
+        let restarts = self
+            .supervisor
+            .as_ref()
+            .map(Supervisor::restarts)
+            .unwrap_or_default();
+        if let Some(mut s) = self.supervisor.take() {
+            s.shutdown();
+        }
+        if let Some(mut sim) = self.sim.take() {
+            sim.stop();
+        }
+        restarts
+    }
+}
+
+struct FusionThread {
+    stop: Arc<AtomicBool>,
+    handle: JoinHandle<Result<StageReport, StageError>>,
+}
+
+impl FusionThread {
+    fn join(self) -> Result<StageReport, LaunchError> {
+        self.stop.store(true, Ordering::Relaxed);
+        match self.handle.join() {
+            Ok(r) => Ok(r?),
+            Err(_) => Err(LaunchError::FusionStopped("it panicked".into())),
+        }
+    }
+}
+
+impl Launch {
+    /// Brings `rig` up: domain, recorder, sim world, capture processes (steps 1–4 of the
+    /// module docs). The children load the rig from its file, `rig.path()`.
+    pub fn start(rig: Rig, spec: &LaunchSpec) -> Result<Launch, LaunchError> {
+        Self::start_in(rig, spec, None)
+    }
+
+    /// [`Launch::start`] for a rig written into `temp_dir` (a [`generated`] rig), which is
+    /// removed at the end.
+    pub fn start_in(
+        rig: Rig,
+        spec: &LaunchSpec,
+        temp_dir: Option<tempfile::TempDir>,
+    ) -> Result<Launch, LaunchError> {
+        let config = rig
+            .iceoryx_config(spec.iox_prefix.as_deref())
+            .map_err(|source| LaunchError::Transport {
+                rig: rig.path().to_owned(),
+                source,
+            })?;
+        let prefix = config.global.prefix.to_string();
+        let stage = StageConfig::for_rig(&rig, spec.warmup_sets);
+        let recorder = match &spec.record {
+            Some(r) => Some(SessionRecorder::create_with(
+                &r.dir,
+                rig.calibration(),
+                &stage,
+                RecorderOptions {
+                    frames: r.frames,
+                    ..RecorderOptions::default()
+                },
+            )?),
+            None => None,
+        };
+        let frames_dir = recorder
+            .as_ref()
+            .and_then(|r| r.frames_dir().map(Path::to_owned));
+        // 3 significant digits over 1 ns..1 s: allocated once, here.
+        let record_ns = Histogram::<u64>::new_with_bounds(1, 1_000_000_000, 3)
+            .map_err(|e| StageError::Metrics(e.to_string()))?;
+        let mut launch = Launch {
+            domain: Some(DomainCleanup(config.clone())),
+            _temp_dir: temp_dir,
+            children: Children {
+                rig_path: rig.path().to_owned(),
+                supervisor: None,
+                sim: None,
+                failure: None,
+            },
+            prefix,
+            stage,
+            recorder,
+            record_ns,
+            frames_dir,
+            fusion: None,
+            config,
+            rig,
+        };
+        if matches!(launch.rig.file().scene, SceneSettings::Sim) {
+            let sim = SimProcess::spawn(&spec.exe, launch.rig.path(), &launch.prefix)
+                .map_err(|reason| launch.children.sim_error(reason))?;
+            launch.children.sim = Some(sim);
+        }
+        launch.children.supervisor = Some(Supervisor::start_recording(
+            &spec.exe,
+            launch.rig.path(),
+            spec.iox_prefix.as_deref(),
+            &launch.stage.cameras,
+            launch.frames_dir.as_deref(),
+        )?);
+        Ok(launch)
+    }
+
+    /// The rig.
+    pub fn rig(&self) -> &Rig {
+        &self.rig
+    }
+
+    /// The run's iceoryx2 configuration (for the caller's own nodes: servo, clients).
+    pub fn config(&self) -> &Config {
+        &self.config
+    }
+
+    /// The run's iceoryx2 prefix.
+    pub fn prefix(&self) -> &str {
+        &self.prefix
+    }
+
+    /// The fusion stage's settings ([`StageConfig::for_rig`]).
+    pub fn stage(&self) -> &StageConfig {
+        &self.stage
+    }
+
+    /// SIGKILLs camera `i`'s capture process and does not restart it (a camera lost);
+    /// `false` if there is no such camera.
+    pub fn kill_camera(&mut self, i: usize) -> bool {
+        self.children
+            .supervisor
+            .as_mut()
+            .is_some_and(|s| i < self.stage.cameras.len() && s.kill(i))
+    }
+
+    /// PID of camera `i`'s capture process.
+    pub fn camera_pid(&self, i: usize) -> Option<u32> {
+        self.children.supervisor.as_ref()?.pid(i)
+    }
+
+    /// Runs the fusion stage on this thread until `hooks` or a termination signal stop
+    /// it, or a part fails (then [`LaunchReport::failure`] says which): every tracks
+    /// message is recorded (with `--record`) and handed to `hooks`; about once a second
+    /// the status goes to `hooks` and dead capture processes are restarted.
+    pub fn run_fusion(&mut self, hooks: &mut impl Hooks) -> Result<StageReport, StageError> {
+        let cameras = self.rig.calibration().cameras.clone();
+        let Launch {
+            config,
+            stage,
+            recorder,
+            record_ns,
+            children,
+            ..
+        } = self;
+        let failed = std::cell::Cell::new(children.failure.is_some());
+        let hooks = std::cell::RefCell::new(hooks);
+        stage::run(
+            config,
+            stage,
+            &cameras,
+            |now: u64| failed.get() || hooks.borrow_mut().should_stop(now),
+            |msg, pipeline| {
+                if let Some(r) = recorder.as_mut() {
+                    let t = ocellus_capture::clock::monotonic_ns();
+                    r.record(msg, pipeline);
+                    let dt = ocellus_capture::clock::monotonic_ns().saturating_sub(t);
+                    let _ = record_ns.record(dt.max(1));
+                }
+                hooks.borrow_mut().on_tracks(msg, pipeline);
+            },
+            |status| {
+                hooks.borrow_mut().on_status(status);
+                if !children.housekeeping() {
+                    failed.set(true);
+                }
+            },
+        )
+    }
+
+    /// Starts the fusion stage on a thread of its own (no recorder, no hooks), for a
+    /// caller that runs its own loop and calls [`Launch::poll`] about once per tick.
+    pub fn spawn_fusion(&mut self) -> Result<(), LaunchError> {
+        let stop = Arc::new(AtomicBool::new(false));
+        let (config, stage, cameras, flag) = (
+            self.config.clone(),
+            self.stage.clone(),
+            self.rig.calibration().cameras.clone(),
+            stop.clone(),
+        );
+        let handle = std::thread::Builder::new()
+            .name("fusion".into())
+            .spawn(move || {
+                stage::run(
+                    &config,
+                    &stage,
+                    &cameras,
+                    |_now: u64| flag.load(Ordering::Relaxed),
+                    |_, _| {},
+                    |status| tracing::debug!(%status, "fusion"),
+                )
+            })
+            .map_err(|e| LaunchError::FusionStopped(format!("cannot start the thread: {e}")))?;
+        self.fusion = Some(FusionThread { stop, handle });
+        Ok(())
+    }
+
+    /// Housekeeping for [`Launch::spawn_fusion`]'s caller: crashed capture processes are
+    /// restarted (killed ones are not); a part that failed, or a fusion thread that
+    /// ended, is an error.
+    pub fn poll(&mut self) -> Result<(), LaunchError> {
+        if !self.children.housekeeping() {
+            if let Some(e) = self.children.failure.take() {
+                return Err(e);
+            }
+        }
+        if self.fusion.as_ref().is_some_and(|f| f.handle.is_finished()) {
+            let why = match self.fusion.take().map(FusionThread::join) {
+                Some(Ok(_)) => "it ended (a termination signal?)".to_owned(),
+                Some(Err(e)) => e.to_string(),
+                None => "it had already stopped".to_owned(),
+            };
+            return Err(LaunchError::FusionStopped(why));
+        }
+        Ok(())
+    }
+
+    /// Brings the rig down (step 6 of the module docs) and reports. With
+    /// [`Launch::spawn_fusion`], the fusion thread's report comes back too.
+    pub fn finish(mut self) -> (LaunchReport, Option<Result<StageReport, LaunchError>>) {
+        let fusion = self.fusion.take().map(FusionThread::join);
+        let capture_restarts = self.children.stop();
+        let recording = self.recorder.take().map(SessionRecorder::finish);
+        let record_call_ns = recording
+            .is_some()
+            .then(|| [0.5, 0.99].map(|q| self.record_ns.value_at_quantile(q)));
+        // The children's and the stage's nodes are gone: the domain's files go now.
+        if let Some(d) = self.domain.take() {
+            drop(d);
+        }
+        let report = LaunchReport {
+            capture_restarts,
+            recording,
+            record_call_ns,
+            frames_dir: self.frames_dir.take(),
+            failure: self.children.failure.take(),
+            shm_leftovers: shm_files(&self.prefix),
+        };
+        (report, fusion)
+    }
+}
+
+impl Drop for Launch {
+    fn drop(&mut self) {
+        if let Some(f) = self.fusion.take() {
+            let _ = f.join();
+        }
+        self.children.stop();
+    }
+}
+
+/// Cleans the run's iceoryx2 domain when dropped (every way out), after the children are
+/// gone: frees what dead processes left and removes the domain counter.
+///
+/// A child stopped moments after it was started (a run that fails at start-up) can be hit
+/// by the signal before it has installed its handler; it then dies by the signal's default
+/// action and leaves its iceoryx2 resources behind. Creating a node frees the resources
+/// of dead nodes ([`ocellus_capture::transport::create_node`]), as the next start would.
+struct DomainCleanup(Config);
+
+impl Drop for DomainCleanup {
+    fn drop(&mut self) {
+        let prefix = self.0.global.prefix.to_string();
+        match ocellus_capture::transport::create_node::<iceoryx2::prelude::ipc::Service>(&self.0) {
+            Ok(node) => drop(node),
+            Err(e) => tracing::warn!(%prefix, "cleaning the iceoryx2 domain: {e}"),
+        }
+        remove_idle_global_mgmt(&prefix);
+    }
+}

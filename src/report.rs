@@ -1,0 +1,251 @@
+//! Everything the `ocellus` binary prints: the status line while a rig runs, and the exit
+//! tables of the commands. The library returns typed summaries; how they read is here.
+
+use std::io::{IsTerminal, Write};
+
+use ocellus_engine::demo::run::DemoSummary;
+use ocellus_engine::launch::run::RunSummary;
+use ocellus_engine::metrics::LatencySummary;
+use ocellus_engine::recorder::frames::FramesReport;
+use ocellus_engine::servo::live::LiveServoSummary;
+
+/// The status line on stderr: rewritten in place on a terminal, one line each otherwise.
+/// Dropping it ends the line.
+pub struct StatusLine {
+    tty: bool,
+    shown: bool,
+}
+
+impl StatusLine {
+    /// A status line on stderr.
+    pub fn stderr() -> Self {
+        StatusLine {
+            tty: std::io::stderr().is_terminal(),
+            shown: false,
+        }
+    }
+
+    /// Shows `line`.
+    pub fn show(&mut self, line: &str) {
+        self.shown = true;
+        if self.tty {
+            eprint!("\r{line}\x1b[K");
+        } else {
+            eprintln!("{line}");
+        }
+    }
+}
+
+impl Drop for StatusLine {
+    fn drop(&mut self) {
+        if self.tty && self.shown {
+            eprintln!();
+        }
+    }
+}
+
+/// The latency table, stage by stage.
+fn latency_table(out: &mut impl Write, l: &LatencySummary) -> std::io::Result<()> {
+    writeln!(
+        out,
+        "  {:<26} {:>9} {:>9} {:>9} {:>9}",
+        "latency (µs)", "p50", "p99", "p99.9", "max"
+    )?;
+    for (name, p) in [
+        ("exposure → published", &l.exposure_to_published),
+        ("exposure → received", &l.exposure_to_received),
+        ("received → detected", &l.received_to_detected),
+        ("received → triangulated", &l.received_to_triangulated),
+        ("received → tracks", &l.received_to_tracks),
+        ("exposure → tracks", &l.exposure_to_tracks),
+    ] {
+        writeln!(
+            out,
+            "  {name:<26} {:>9.0} {:>9.0} {:>9.0} {:>9.0}",
+            p.p50, p.p99, p.p999, p.max
+        )?;
+    }
+    Ok(())
+}
+
+/// The line about the raw frames of `--record-frames`.
+fn frames_line(out: &mut impl Write, f: &FramesReport) -> std::io::Result<()> {
+    write!(
+        out,
+        "  recorded raw frames ({} MB) to {}:",
+        f.bytes / 1_000_000,
+        f.dir.display()
+    )?;
+    for c in &f.cameras {
+        write!(
+            out,
+            " {} {} frames ({} missing, {} files)",
+            c.camera, c.frames, c.missing, c.segments
+        )?;
+    }
+    writeln!(out)
+}
+
+/// The lines about the servo of `ocellus run`.
+fn live_servo_line(out: &mut impl Write, v: &LiveServoSummary) -> std::io::Result<()> {
+    write!(
+        out,
+        "  servo {} loop on {}, {:.1} s:",
+        v.mode.name(),
+        v.actuator,
+        v.seconds
+    )?;
+    if v.vision_error_mm.samples > 0 {
+        write!(
+            out,
+            " vision |target - tip| RMS {:.3} mm, max {:.3} mm ({} samples);",
+            v.vision_error_mm.rms_mm, v.vision_error_mm.max_mm, v.vision_error_mm.samples
+        )?;
+    }
+    if let Some(c) = &v.continuous {
+        write!(
+            out,
+            " {:.1} Hz, {} commands, {} holds, exposure->command p50/p99 {:.0}/{:.0} us",
+            c.loop_hz,
+            c.commands_sent,
+            c.holds_sent,
+            c.latency_exposure_to_command_us.p50,
+            c.latency_exposure_to_command_us.p99
+        )?;
+    }
+    if let Some(l) = &v.look_and_move {
+        write!(
+            out,
+            " {} moves, {} converged looks, move p50 {:.0} ms, last error {:.3} mm",
+            l.moves, l.converged_looks, l.move_time_ms.p50, l.last_error_mm
+        )?;
+    }
+    writeln!(out)
+}
+
+fn shm_warning(out: &mut impl Write, leftovers: usize) -> std::io::Result<()> {
+    if leftovers > 0 {
+        writeln!(out, "  warning: {leftovers} files left in /dev/shm")?;
+    }
+    Ok(())
+}
+
+/// The exit table of `ocellus run`.
+pub fn run(s: &RunSummary) -> std::io::Result<()> {
+    let mut out = std::io::stdout().lock();
+    writeln!(
+        out,
+        "\nocellus run {}: {} cameras, {:.0} Hz trigger, {:.1} s",
+        s.rig,
+        s.cameras.len(),
+        s.trigger_hz,
+        s.seconds
+    )?;
+    writeln!(
+        out,
+        "  fused {:.1} Hz ({} sets)   complete {}  partial {}  dropped {}  late frames {}",
+        s.fused_hz,
+        s.frame_sets,
+        s.frames_complete,
+        s.frames_partial,
+        s.frames_dropped,
+        s.frames_late
+    )?;
+    for (i, name) in s.cameras.iter().enumerate() {
+        writeln!(
+            out,
+            "  {name}: {} frames received, {} lost, {} restarts",
+            s.camera_frames.get(i).copied().unwrap_or(0),
+            s.camera_frames_dropped.get(i).copied().unwrap_or(0),
+            s.capture_restarts.get(i).copied().unwrap_or(0)
+        )?;
+    }
+    latency_table(&mut out, &s.latency_us)?;
+    if let Some(r) = &s.recording {
+        writeln!(
+            out,
+            "  recorded {} frame sets ({} dropped, {} bytes) to {}",
+            r.records,
+            r.dropped,
+            r.bytes,
+            r.dir.display()
+        )?;
+    }
+    if let Some(f) = &s.frames {
+        frames_line(&mut out, f)?;
+    }
+    if let Some(v) = &s.servo {
+        live_servo_line(&mut out, v)?;
+    }
+    if let Some(e) = &s.error {
+        writeln!(out, "  FAILED: {e}")?;
+    }
+    shm_warning(&mut out, s.shm_leftovers)
+}
+
+/// The exit table of `ocellus demo`.
+pub fn demo(s: &DemoSummary) -> std::io::Result<()> {
+    let mut out = std::io::stdout().lock();
+    if let Some(r) = &s.recording {
+        eprintln!(
+            "recorded {} frame sets ({} dropped, {} bytes) to {}",
+            r.records,
+            r.dropped,
+            r.bytes,
+            r.dir.display()
+        );
+    }
+    writeln!(
+        out,
+        "\nocellus demo: {} cameras, {:.0} Hz trigger, {:.1} s tracked",
+        s.cameras, s.trigger_hz, s.seconds
+    )?;
+    writeln!(
+        out,
+        "  fused {:.1} Hz   sets complete {}  partial {}  dropped {}  late frames {}  camera drops {:?}  restarts {:?}",
+        s.fused_hz,
+        s.frames_complete,
+        s.frames_partial,
+        s.frames_dropped,
+        s.frames_late,
+        s.camera_frames_dropped,
+        s.capture_restarts
+    )?;
+    latency_table(&mut out, &s.latency_us)?;
+    let a = &s.accuracy;
+    writeln!(
+        out,
+        "  accuracy vs ground truth: free markers {:.3} mm RMS ({} samples, {} missed), {} ID switches",
+        a.rms_error_mm, a.free_samples, a.missed, a.id_switches
+    )?;
+    writeln!(
+        out,
+        "                            rigid body {:.3} mm / {:.3}° RMS ({} samples, {} without pose)",
+        a.rigid_body_rms_mm, a.rigid_body_rms_deg, a.rigid_body_samples, a.rigid_body_missed
+    )?;
+    if let Some(f) = &s.frames {
+        frames_line(&mut out, f)?;
+    }
+    if let Some(v) = &s.servo {
+        let rms = v
+            .rms_tracking_error_mm
+            .map_or("n/a (run shorter than the window)".to_owned(), |r| {
+                format!("{r:.3} mm RMS")
+            });
+        let settled = v.settling_time_s.map_or("never settled".to_owned(), |t| {
+            format!("settled at {t:.1} s")
+        });
+        writeln!(
+            out,
+            "  servo (closed loop, gantry tip vs target): {rms} after {:.0} s, {settled}; \
+             loop {:.1} Hz, jitter p99 {:.0} µs; {} commands, {} holds, {} safety events",
+            v.settle_window_s,
+            v.loop_hz,
+            v.loop_jitter_us_p99,
+            v.commands_sent,
+            v.holds_sent,
+            v.safety_events
+        )?;
+    }
+    shm_warning(&mut out, s.shm_leftovers)
+}
