@@ -69,8 +69,10 @@ pub fn write(
             (d.to_owned(), None)
         }
         None => {
+            use std::os::unix::fs::PermissionsExt;
             let t = tempfile::Builder::new()
                 .prefix(&format!("ocellus-{label}-"))
+                .permissions(std::fs::Permissions::from_mode(0o700))
                 .tempdir()
                 .map_err(|source| GeneratedRigError::Dir {
                     dir: std::env::temp_dir(),
