@@ -412,8 +412,8 @@ fn main() -> Result<()> {
         } => {
             let exe = std::env::current_exe().context("cannot find the ocellus executable")?;
             let mut status = report::StatusLine::stderr();
-            let outcome = ocellus_engine::launch::run::run(
-                &ocellus_engine::launch::run::RunOptions {
+            let outcome = ocellus_engine::live::run(
+                &ocellus_engine::live::RunOptions {
                     rig,
                     seconds,
                     summary,

@@ -4,7 +4,7 @@
 use std::io::{IsTerminal, Write};
 
 use ocellus_engine::demo::run::DemoSummary;
-use ocellus_engine::launch::run::RunSummary;
+use ocellus_engine::live::RunSummary;
 use ocellus_engine::metrics::LatencySummary;
 use ocellus_engine::recorder::frames::FramesReport;
 use ocellus_engine::servo::live::LiveServoSummary;

@@ -9,6 +9,7 @@ pub mod demo;
 pub mod detect_image;
 pub mod fusion;
 pub mod launch;
+pub mod live;
 pub mod metrics;
 pub mod observations;
 pub mod offline_triangulate;

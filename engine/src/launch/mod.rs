@@ -21,7 +21,6 @@
 //! [`Launch::finish`]: the robot holds while vision still runs.
 
 pub mod generated;
-pub mod run;
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;

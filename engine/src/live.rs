@@ -15,8 +15,8 @@ use std::path::PathBuf;
 
 use serde::Serialize;
 
-use super::{Hooks, Launch, LaunchError, LaunchSpec, RecordSpec};
 use crate::fusion::stage::{self, Status};
+use crate::launch::{Hooks, Launch, LaunchError, LaunchSpec, RecordSpec};
 use crate::metrics::LatencySummary;
 use crate::rig::Rig;
 use crate::servo::live::{LivePlan, LiveServo, LiveServoSummary};
