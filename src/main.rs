@@ -8,8 +8,10 @@ mod report;
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
 use nalgebra::Point3;
-use ocellus_engine::offline_triangulate::{self, TriangulateJob};
-use ocellus_engine::{bench_ipc, capture_process, detect_image};
+use ocellus_engine::bench::ipc as bench_ipc;
+use ocellus_engine::capture_process;
+use ocellus_engine::offline::detect as detect_image;
+use ocellus_engine::offline::triangulate::{self as offline_triangulate, TriangulateJob};
 use ocellus_triangulate::correspondence::TrackingVolume;
 
 /// Ocellus: real-time multi-camera 3-D tracking.
@@ -359,7 +361,7 @@ enum BenchCommand {
         /// How the receiver waits: spin (busy-poll: the transport's own latency) or block
         /// (event listener / blocking read: adds the kernel's wake-up of the receiver).
         #[arg(long, default_value = "spin")]
-        receive: ocellus_engine::bench_ipc::ReceiveMode,
+        receive: ocellus_engine::bench::ipc::ReceiveMode,
         /// Print `{"iceoryx2": {...}, "uds": {...}}` instead of a table.
         #[arg(long)]
         json: bool,

@@ -9,7 +9,7 @@
 use std::ffi::OsString;
 use std::process::ExitCode;
 
-use ocellus_engine::bench_ipc::{IpcBenchOptions, PeerLauncher, PeerOptions, run, run_peer};
+use ocellus_engine::bench::ipc::{IpcBenchOptions, PeerLauncher, PeerOptions, run, run_peer};
 
 fn main() -> ExitCode {
     match real_main() {

@@ -2,17 +2,16 @@
 //! servo runner, sim world, recorder, supervisor, configuration, metrics and the CLI
 //! subcommands that the `ocellus` binary dispatches to.
 
-pub mod bench_ipc;
+pub mod bench;
 pub mod calibrate_cli;
 pub mod capture_process;
 pub mod demo;
-pub mod detect_image;
 pub mod fusion;
 pub mod launch;
 pub mod live;
 pub mod metrics;
 pub mod observations;
-pub mod offline_triangulate;
+pub mod offline;
 pub mod recorder;
 pub mod rig;
 pub mod servo;

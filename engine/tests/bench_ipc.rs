@@ -4,7 +4,7 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
-use ocellus_engine::bench_ipc::{IpcBenchOptions, PeerOptions, ReceiveMode, run};
+use ocellus_engine::bench::ipc::{IpcBenchOptions, PeerOptions, ReceiveMode, run};
 
 #[test]
 fn thread_peer_run_reports_both_transports() {
