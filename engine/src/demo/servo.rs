@@ -46,7 +46,7 @@ pub const TARGET_ENTITY: u32 = 0;
 /// Index of the gantry in the demo's sim world.
 pub const GANTRY_ENTITY: u32 = 1;
 /// Name of the tool plate's rigid body in the demo rig (its ID: [`crate::rig::Rig::rigid_body_id`]).
-pub const TOOL_BODY: &str = "tool";
+pub use crate::servo::cartesian::TOOL_BODY;
 /// Rotation error of the nominal mounting the servo starts from, degrees.
 pub const NOMINAL_ERROR_DEG: f64 = 1.0;
 /// Translation error of the nominal mounting, mm.

@@ -44,8 +44,9 @@ pub const RIG_NAME: &str = "servo_cartesian";
 pub const TARGET_ENTITY: u32 = 0;
 /// Index of the gantry in the sim world.
 pub const GANTRY_ENTITY: u32 = 1;
-/// Body ID of the tool plate in the tracks (the session numbers bodies from 1).
-pub const TOOL_BODY_ID: u32 = 1;
+/// Name of the tool plate's rigid body in the experiment's rig (its ID in the tracks:
+/// [`crate::rig::Rig::rigid_body_id`]).
+pub const TOOL_BODY: &str = "tool";
 /// The servo host's loop rate, Hz (the source system's 50 Hz).
 pub const LOOP_RATE_HZ: f64 = ocellus_control::loop_runner::DEFAULT_LOOP_RATE_HZ;
 /// A measurement older than this many camera frame periods is stale.
@@ -291,14 +292,9 @@ impl Layout {
     /// The tool plate as fusion tracks it.
     pub fn tool_body(&self) -> RigidBodySettings {
         RigidBodySettings {
-            name: "tool".into(),
+            name: TOOL_BODY.into(),
             markers_m: self.gantry.plate_markers_m.clone(),
         }
-    }
-
-    /// The tool as the servo reads it, tracked as body [`TOOL_BODY_ID`].
-    pub fn tool_model(&self) -> vision::ToolModel {
-        self.tool_model_as(TOOL_BODY_ID)
     }
 
     /// The tool as the servo reads it, tracked as body `body_id`.
@@ -405,6 +401,9 @@ pub enum CartesianError {
         /// The wait, s.
         timeout_s: f64,
     },
+    /// The rig has no rigid body of this name (the tool plate).
+    #[error("servo cartesian: the rig has no rigid body named {0:?}")]
+    NoToolBody(&'static str),
     /// A controller setting was refused.
     #[error("servo cartesian: {0}")]
     Control(#[from] ocellus_control::ControlError),

@@ -15,7 +15,7 @@ use super::servo_loop::{LoopHost, LoopSetup, ServoLoop};
 use super::vision::VisionReader;
 use super::{
     CartesianError, CartesianOptions, GANTRY_ENTITY, LOOP_RATE_HZ, Layout, MAX_AGE_FRAMES, Mode,
-    RIG_NAME, TARGET_ENTITY, TargetKind, perturbation_directions, write_json,
+    RIG_NAME, TARGET_ENTITY, TOOL_BODY, TargetKind, perturbation_directions, write_json,
 };
 use crate::metrics::Percentiles;
 use crate::servo::registration::{
@@ -283,7 +283,11 @@ fn experiment(
         },
     )?;
     let period_s = runner.period_s();
-    let mut reader = VisionReader::new(layout.tool_model());
+    let tool_id = session
+        .rig()
+        .rigid_body_id(TOOL_BODY)
+        .ok_or(CartesianError::NoToolBody(TOOL_BODY))?;
+    let mut reader = VisionReader::new(layout.tool_model_as(tool_id));
     let mut world = Box::<SimWorldMessage>::default();
     let tool_offset = Vector3::from(layout.gantry.tool_offset_m);
 
