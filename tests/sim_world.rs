@@ -111,7 +111,7 @@ fn fusion_tracks_what_the_sim_world_publishes() {
     let errors = RefCell::new(Vec::<f64>::new());
     let sets = RefCell::new(0u64);
     let started = ocellus_capture::clock::monotonic_ns();
-    let report = stage::run(
+    let report = stage::run::<ipc::Service>(
         &config,
         &stage_cfg,
         rig.calibration().cameras.as_slice(),

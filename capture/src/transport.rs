@@ -34,6 +34,7 @@ use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFac
 
 use crate::clock::monotonic_ns;
 use crate::image::{ImageError, ImageView, PixelFormat};
+use crate::ipc::IpcError;
 use crate::wire::{FRAME_HEADER_MAGIC, FRAME_HEADER_VERSION, FrameHeader};
 
 /// Publishers per frame service: one capture process per camera.
@@ -63,19 +64,9 @@ pub enum TransportError {
         /// Why it was rejected.
         reason: &'static str,
     },
-    /// An iceoryx2 call failed.
-    #[error("camera {camera:?}, service {service:?}: iceoryx2 {operation} failed: {source}")]
-    Iceoryx {
-        /// Camera name.
-        camera: String,
-        /// Service name.
-        service: String,
-        /// What was being done (`"open_or_create frame service"`, `"send"`, …).
-        operation: &'static str,
-        /// The iceoryx2 error.
-        #[source]
-        source: Box<dyn std::error::Error + Send + Sync>,
-    },
+    /// An iceoryx2 call failed (the service name carries the rig and the camera).
+    #[error(transparent)]
+    Ipc(#[from] IpcError),
     /// A frame handed to a publisher does not have the service's geometry.
     #[error(
         "camera {camera:?}, service {service:?}: frame is {got}, the publisher sends {expected}"
@@ -312,30 +303,11 @@ impl<S: Service> FrameServices<S> {
         &self.events
     }
 
-    fn err(
+    fn err<E: std::error::Error + Send + Sync + 'static>(
         &self,
         operation: &'static str,
-    ) -> impl FnOnce(Box<dyn std::error::Error + Send + Sync>) -> TransportError + '_ {
-        move |source| TransportError::Iceoryx {
-            camera: self.camera.clone(),
-            service: self.name.clone(),
-            operation,
-            source,
-        }
-    }
-}
-
-/// Maps an iceoryx2 error of `operation` on `camera`'s `service` to a [`TransportError`].
-fn iox_error<'a>(
-    camera: &'a str,
-    service: &'a str,
-    operation: &'static str,
-) -> impl FnOnce(Box<dyn std::error::Error + Send + Sync>) -> TransportError + 'a {
-    move |source| TransportError::Iceoryx {
-        camera: camera.to_owned(),
-        service: service.to_owned(),
-        operation,
-        source,
+    ) -> impl FnOnce(E) -> TransportError + '_ {
+        move |e| IpcError::new(self.name.as_str(), operation, e).into()
     }
 }
 
@@ -348,17 +320,7 @@ pub fn open_frame_services<S: Service>(
     camera: &str,
 ) -> Result<FrameServices<S>, TransportError> {
     let name = frames_service_name(rig, camera)?;
-    let iox_err = |operation: &'static str| {
-        let (camera, service) = (camera.to_owned(), name.clone());
-        move |source: Box<dyn std::error::Error + Send + Sync>| TransportError::Iceoryx {
-            camera,
-            service,
-            operation,
-            source,
-        }
-    };
-    let service_name =
-        ServiceName::new(&name).map_err(|e| iox_err("service name")(Box::new(e) as Box<_>))?;
+    let service_name = ServiceName::new(&name).map_err(IpcError::on(&name, "service name"))?;
     let frames = node
         .service_builder(&service_name)
         .publish_subscribe::<[u8]>()
@@ -370,14 +332,14 @@ pub fn open_frame_services<S: Service>(
         .subscriber_max_borrowed_samples(FRAME_SUBSCRIBER_MAX_BORROWED)
         .history_size(FRAME_HISTORY)
         .open_or_create()
-        .map_err(|e| iox_err("open_or_create frame service")(Box::new(e) as Box<_>))?;
+        .map_err(IpcError::on(&name, "open_or_create frame service"))?;
     let events = node
         .service_builder(&service_name)
         .event()
         .max_notifiers(FRAME_MAX_PUBLISHERS)
         .max_listeners(FRAME_MAX_SUBSCRIBERS)
         .open_or_create()
-        .map_err(|e| iox_err("open_or_create event service")(Box::new(e) as Box<_>))?;
+        .map_err(IpcError::on(&name, "open_or_create event service"))?;
     Ok(FrameServices {
         camera: camera.to_owned(),
         name,
@@ -436,12 +398,12 @@ impl<S: Service> FramePublisher<S> {
             .allocation_strategy(AllocationStrategy::Static)
             .max_loaned_samples(1)
             .create()
-            .map_err(|e| services.err("create publisher")(Box::new(e)))?;
+            .map_err(services.err("create publisher"))?;
         let notifier = services
             .events
             .notifier_builder()
             .create()
-            .map_err(|e| services.err("create notifier")(Box::new(e)))?;
+            .map_err(services.err("create notifier"))?;
         Ok(Self {
             camera: services.camera.clone(),
             service: services.name.clone(),
@@ -468,11 +430,11 @@ impl<S: Service> FramePublisher<S> {
         self.next_sequence
     }
 
-    fn iox_err(
+    fn iox_err<E: std::error::Error + Send + Sync + 'static>(
         &self,
         operation: &'static str,
-    ) -> impl FnOnce(Box<dyn std::error::Error + Send + Sync>) -> TransportError + '_ {
-        iox_error(&self.camera, &self.service, operation)
+    ) -> impl FnOnce(E) -> TransportError + '_ {
+        move |e| IpcError::new(self.service.as_str(), operation, e).into()
     }
 
     /// Copies `image` (one copy, straight into shared memory) and publishes it. The image
@@ -502,7 +464,7 @@ impl<S: Service> FramePublisher<S> {
         let loan = self
             .publisher
             .loan_slice_uninit(len)
-            .map_err(|e| self.iox_err("loan")(Box::new(e)))?;
+            .map_err(self.iox_err("loan"))?;
         let sample = match data.get(..len) {
             Some(pixels) => loan.write_from_slice(pixels),
             // A view may end right after the last pixel of its last row, short of a full
@@ -519,7 +481,7 @@ impl<S: Service> FramePublisher<S> {
         let sample = self
             .publisher
             .loan_slice(len)
-            .map_err(|e| self.iox_err("loan")(Box::new(e)))?;
+            .map_err(self.iox_err("loan"))?;
         Ok(FrameLoan {
             publisher: self,
             sample,
@@ -550,13 +512,9 @@ impl<S: Service> FramePublisher<S> {
             reserved: [0; 2],
         };
         let sent = *header;
-        sample
-            .send()
-            .map_err(|e| self.iox_err("send")(Box::new(e)))?;
+        sample.send().map_err(self.iox_err("send"))?;
         self.next_sequence += 1;
-        self.notifier
-            .notify()
-            .map_err(|e| self.iox_err("notify")(Box::new(e)))?;
+        self.notifier.notify().map_err(self.iox_err("notify"))?;
         Ok(sent)
     }
 }
@@ -650,12 +608,12 @@ impl<S: Service> FrameSubscriber<S> {
             .frames
             .subscriber_builder()
             .create()
-            .map_err(|e| services.err("create subscriber")(Box::new(e)))?;
+            .map_err(services.err("create subscriber"))?;
         let listener = services
             .events
             .listener_builder()
             .create()
-            .map_err(|e| services.err("create listener")(Box::new(e)))?;
+            .map_err(services.err("create listener"))?;
         Ok(Self {
             camera: services.camera.clone(),
             service: services.name.clone(),
@@ -681,11 +639,11 @@ impl<S: Service> FrameSubscriber<S> {
         self.stats.get()
     }
 
-    fn iox_err(
+    fn iox_err<E: std::error::Error + Send + Sync + 'static>(
         &self,
         operation: &'static str,
-    ) -> impl FnOnce(Box<dyn std::error::Error + Send + Sync>) -> TransportError + '_ {
-        iox_error(&self.camera, &self.service, operation)
+    ) -> impl FnOnce(E) -> TransportError + '_ {
+        move |e| IpcError::new(self.service.as_str(), operation, e).into()
     }
 
     /// The newest buffered frame, releasing every older one; `Ok(None)` if nothing new has
@@ -697,14 +655,11 @@ impl<S: Service> FrameSubscriber<S> {
         while self
             .subscriber
             .has_samples()
-            .map_err(|e| self.iox_err("has_samples")(Box::new(e)))?
+            .map_err(self.iox_err("has_samples"))?
         {
             // Release the older sample before taking the next one.
             drop(latest.take());
-            latest = self
-                .subscriber
-                .receive()
-                .map_err(|e| self.iox_err("receive")(Box::new(e)))?;
+            latest = self.subscriber.receive().map_err(self.iox_err("receive"))?;
             arrived += u64::from(latest.is_some());
         }
         let Some(sample) = latest else {
@@ -749,7 +704,7 @@ impl<S: Service> FrameSubscriber<S> {
             // Consume pending notifications first so the wait below sleeps until a new one.
             self.listener
                 .try_wait(|_| {})
-                .map_err(|e| self.iox_err("listener try_wait")(Box::new(e)))?;
+                .map_err(self.iox_err("listener try_wait"))?;
             if let Some(frame) = self.receive_latest()? {
                 return Ok(Some(frame));
             }
@@ -759,7 +714,7 @@ impl<S: Service> FrameSubscriber<S> {
             }
             self.listener
                 .timed_wait(|_| {}, left)
-                .map_err(|e| self.iox_err("listener timed_wait")(Box::new(e)))?;
+                .map_err(self.iox_err("listener timed_wait"))?;
         }
     }
 

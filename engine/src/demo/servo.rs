@@ -186,17 +186,9 @@ fn servo_thread(
     max_seconds: f64,
     stop: &AtomicBool,
 ) -> Result<Option<LoopOutcome>, CartesianError> {
-    let io = |operation: &'static str| {
-        move |e: &dyn std::fmt::Display| {
-            CartesianError::Session(crate::servo::session::SessionError::Iceoryx {
-                service: rig.to_owned(),
-                operation,
-                reason: e.to_string(),
-            })
-        }
-    };
-    let node = ocellus_capture::transport::create_node::<ipc::Service>(config)
-        .map_err(|e| io("create node")(&e))?;
+    let node = ocellus_capture::transport::create_node::<ipc::Service>(config).map_err(|e| {
+        CartesianError::Session(ocellus_capture::ipc::IpcError::new(rig, "create node", e).into())
+    })?;
     let mut host = ThreadHost {
         tracks: TracksClient::create(&node, rig)?,
         world: Some(WorldSubscriber::create(&node, rig)?),

@@ -1,15 +1,22 @@
 //! The live fusion stage: a WaitSet over every camera's frame events, frame-set assembly
 //! by exposure stamp, the [`FusionPipeline`], and the `tracks` publication with its
 //! paired event, plus the per-stage latency histograms and a once-a-second status.
+//!
+//! Generic over the iceoryx2 service flavour `S`: production runs
+//! `run::<ipc::Service>` against capture processes; tests run `run::<local::Service>`
+//! against frame publishers on another thread of the same process (no shared memory).
 
 use std::time::Duration;
 
 use iceoryx2::config::Config;
+use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::prelude::*;
+use iceoryx2::service::Service;
 use iceoryx2::waitset::WaitSetRunResult;
 use ocellus_capture::clock::monotonic_ns;
+use ocellus_capture::ipc::IpcError;
 use ocellus_capture::transport::{Frame, FrameSubscriber, TransportError, create_node};
 
 use crate::fusion::assembly::{
@@ -35,15 +42,8 @@ pub enum StageError {
     #[error(transparent)]
     Transport(#[from] TransportError),
     /// The tracks service or the WaitSet failed.
-    #[error("tracks service '{service}': {operation}: {reason}")]
-    Iceoryx {
-        /// Service name.
-        service: String,
-        /// What was attempted.
-        operation: &'static str,
-        /// The iceoryx2 error.
-        reason: String,
-    },
+    #[error(transparent)]
+    Ipc(#[from] IpcError),
     /// Settings out of range.
     #[error(transparent)]
     Assembly(#[from] AssemblyError),
@@ -59,8 +59,8 @@ pub enum StageError {
         source: ocellus_capture::image::ImageError,
     },
     /// Histogram set-up failed.
-    #[error("latency histograms: {0}")]
-    Metrics(String),
+    #[error("latency histograms")]
+    Metrics(#[source] hdrhistogram::CreationError),
 }
 
 /// Settings of one run of the stage.
@@ -197,31 +197,26 @@ impl<F: FnMut(u64) -> bool> StopCondition for F {
     }
 }
 
-struct TracksPort {
-    publisher: Publisher<ipc::Service, TracksMessage, ()>,
-    notifier: Notifier<ipc::Service>,
+struct TracksPort<S: Service> {
+    publisher: Publisher<S, TracksMessage, ()>,
+    notifier: Notifier<S>,
 }
 
-fn iox<E: std::fmt::Debug>(service: &str, operation: &'static str) -> impl FnOnce(E) -> StageError {
-    let service = service.to_owned();
-    move |e| StageError::Iceoryx {
-        service,
-        operation,
-        reason: format!("{e:?}"),
-    }
+fn iox<E: std::error::Error + Send + Sync + 'static>(
+    service: &str,
+    operation: &'static str,
+) -> impl FnOnce(E) -> StageError + use<E> {
+    let f = IpcError::on(service, operation);
+    move |e| StageError::Ipc(f(e))
 }
 
 /// Opens (or creates) a rig's tracks pub-sub service with its one set of settings; every
 /// publisher and subscriber of it goes through here.
-pub fn open_tracks_service(
-    node: &Node<ipc::Service>,
+pub fn open_tracks_service<S: Service>(
+    node: &Node<S>,
     rig: &str,
 ) -> Result<
-    iceoryx2::service::port_factory::publish_subscribe::PortFactory<
-        ipc::Service,
-        TracksMessage,
-        (),
-    >,
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<S, TracksMessage, ()>,
     StageError,
 > {
     let name = tracks_service_name(rig);
@@ -237,7 +232,7 @@ pub fn open_tracks_service(
         .map_err(iox(&name, "open_or_create"))
 }
 
-fn open_tracks(node: &Node<ipc::Service>, rig: &str) -> Result<TracksPort, StageError> {
+fn open_tracks<S: Service>(node: &Node<S>, rig: &str) -> Result<TracksPort<S>, StageError> {
     let name = tracks_service_name(rig);
     let service_name = ServiceName::new(&name).map_err(iox(&name, "service name"))?;
     let service = open_tracks_service(node, rig)?;
@@ -263,33 +258,40 @@ fn open_tracks(node: &Node<ipc::Service>, rig: &str) -> Result<TracksPort, Stage
 /// Runs the stage until `stop` says so or a termination signal arrives. `on_message` sees
 /// every published message (for accuracy against truth, recording); `on_status` is called
 /// once a second.
-pub fn run(
+///
+/// `S` is the iceoryx2 service flavour of the frame, tracks and event services, and of
+/// the WaitSet: `ipc::Service` in production (capture processes publish the frames),
+/// `local::Service` for in-process tests. The bound on [`Listener`] only says that the
+/// flavour's listeners can be attached to a WaitSet (true of every flavour iceoryx2
+/// ships).
+pub fn run<S: Service>(
     config: &Config,
     stage: &StageConfig,
     cameras: &[ocellus_triangulate::camera::CameraModel],
     mut stop: impl StopCondition,
     mut on_message: impl FnMut(&TracksMessage, &FusionPipeline),
     mut on_status: impl FnMut(&Status),
-) -> Result<StageReport, StageError> {
-    let node = create_node::<ipc::Service>(config)?;
-    let subscribers: Vec<FrameSubscriber<ipc::Service>> = stage
+) -> Result<StageReport, StageError>
+where
+    Listener<S>: SynchronousMultiplexing,
+{
+    let node = create_node::<S>(config)?;
+    let subscribers: Vec<FrameSubscriber<S>> = stage
         .cameras
         .iter()
         .map(|c| FrameSubscriber::create(&node, &stage.rig, c))
         .collect::<Result<_, _>>()?;
     let tracks = open_tracks(&node, &stage.rig)?;
     let mut pipeline = FusionPipeline::new(cameras, stage.pipeline.clone())?;
-    let mut assembler: FrameSetAssembler<Frame<ipc::Service>> =
-        FrameSetAssembler::new(AssemblyConfig {
-            cameras: stage.cameras.len(),
-            tolerance_ns: stage.tolerance_ns,
-            deadline_ns: stage.deadline_ns,
-            min_cameras: stage.min_cameras,
-        })?;
-    let mut metrics =
-        LatencyMetrics::new(stage.period_ns).map_err(|e| StageError::Metrics(e.to_string()))?;
+    let mut assembler: FrameSetAssembler<Frame<S>> = FrameSetAssembler::new(AssemblyConfig {
+        cameras: stage.cameras.len(),
+        tolerance_ns: stage.tolerance_ns,
+        deadline_ns: stage.deadline_ns,
+        min_cameras: stage.min_cameras,
+    })?;
+    let mut metrics = LatencyMetrics::new(stage.period_ns).map_err(StageError::Metrics)?;
     let waitset = WaitSetBuilder::new()
-        .create::<ipc::Service>()
+        .create::<S>()
         .map_err(iox(&stage.rig, "create WaitSet"))?;
     let guards = subscribers
         .iter()
@@ -405,12 +407,12 @@ pub fn run(
     })
 }
 
-fn process_set(
-    set: &FrameSet<Frame<ipc::Service>>,
+fn process_set<S: Service>(
+    set: &FrameSet<Frame<S>>,
     pipeline: &mut FusionPipeline,
     msg: &mut TracksMessage,
     index: u64,
-    tracks: &TracksPort,
+    tracks: &TracksPort<S>,
     rig: &str,
 ) -> Result<(), StageError> {
     let n = pipeline.cameras().len();

@@ -278,8 +278,8 @@ impl Launch {
             .as_ref()
             .and_then(|r| r.frames_dir().map(Path::to_owned));
         // 3 significant digits over 1 ns..1 s: allocated once, here.
-        let record_ns = Histogram::<u64>::new_with_bounds(1, 1_000_000_000, 3)
-            .map_err(|e| StageError::Metrics(e.to_string()))?;
+        let record_ns =
+            Histogram::<u64>::new_with_bounds(1, 1_000_000_000, 3).map_err(StageError::Metrics)?;
         let mut launch = Launch {
             domain: Some(DomainCleanup(config.clone())),
             _temp_dir: temp_dir,
@@ -363,7 +363,7 @@ impl Launch {
         } = self;
         let failed = std::cell::Cell::new(children.failure.is_some());
         let hooks = std::cell::RefCell::new(hooks);
-        stage::run(
+        stage::run::<iceoryx2::prelude::ipc::Service>(
             config,
             stage,
             &cameras,
@@ -399,7 +399,7 @@ impl Launch {
         let handle = std::thread::Builder::new()
             .name("fusion".into())
             .spawn(move || {
-                stage::run(
+                stage::run::<iceoryx2::prelude::ipc::Service>(
                     &config,
                     &stage,
                     &cameras,

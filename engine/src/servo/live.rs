@@ -359,12 +359,12 @@ pub struct LiveServo {
     thread: Option<JoinHandle<Result<LiveServoSummary, CartesianError>>>,
 }
 
-fn iox(rig: &str, operation: &'static str, e: impl std::fmt::Display) -> CartesianError {
-    CartesianError::Session(crate::servo::session::SessionError::Iceoryx {
-        service: rig.to_owned(),
-        operation,
-        reason: e.to_string(),
-    })
+fn iox(
+    rig: &str,
+    operation: &'static str,
+    e: impl std::error::Error + Send + Sync + 'static,
+) -> CartesianError {
+    CartesianError::Session(ocellus_capture::ipc::IpcError::new(rig, operation, e).into())
 }
 
 fn continuous(

@@ -43,15 +43,8 @@ pub enum SessionError {
     #[error("fusion stage stopped: {0}")]
     FusionStopped(String),
     /// An iceoryx2 operation failed.
-    #[error("service '{service}': {operation}: {reason}")]
-    Iceoryx {
-        /// Service.
-        service: String,
-        /// What was attempted.
-        operation: &'static str,
-        /// The iceoryx2 error.
-        reason: String,
-    },
+    #[error(transparent)]
+    Ipc(#[from] ocellus_capture::ipc::IpcError),
     /// A message of another layout arrived.
     #[error(
         "service '{service}': message with magic {magic:#x} version {version}: not this build's TracksMessage"
@@ -188,12 +181,10 @@ impl Session {
             },
             g.temp_dir,
         )?;
-        let node = ocellus_capture::transport::create_node::<ipc::Service>(launch.config())
-            .map_err(|e| SessionError::Iceoryx {
-                service: launch.prefix().to_owned(),
-                operation: "create node",
-                reason: e.to_string(),
-            })?;
+        let node =
+            ocellus_capture::transport::create_node::<ipc::Service>(launch.config()).map_err(
+                ocellus_capture::ipc::IpcError::on(launch.prefix(), "create node"),
+            )?;
         let tracks = TracksClient::create(&node, launch.rig().name())?;
         let world = WorldSubscriber::create(&node, launch.rig().name())?;
         launch.spawn_fusion()?;

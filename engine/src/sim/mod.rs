@@ -19,15 +19,8 @@ pub mod world;
 #[derive(Debug, thiserror::Error)]
 pub enum SimError {
     /// An iceoryx2 operation failed.
-    #[error("sim service '{service}': {operation}: {reason}")]
-    Iceoryx {
-        /// Service name.
-        service: String,
-        /// What was attempted.
-        operation: &'static str,
-        /// The iceoryx2 error.
-        reason: String,
-    },
+    #[error(transparent)]
+    Ipc(#[from] ocellus_capture::ipc::IpcError),
     /// A `[sim]` setting is invalid.
     #[error("rig [sim]: {field}: {reason}")]
     Settings {
@@ -44,7 +37,16 @@ pub enum SimError {
         /// Why.
         reason: String,
     },
-    /// The rig could not be used.
-    #[error("{0}")]
-    Rig(String),
+    /// The rig file could not be loaded.
+    #[error(transparent)]
+    Rig(#[from] crate::rig::RigError),
+    /// The rig has no `[sim]` section.
+    #[error("{rig}: no [sim] section: the sim world needs its entities (docs/SIM.md)")]
+    NoSim {
+        /// The rig file.
+        rig: std::path::PathBuf,
+    },
+    /// The iceoryx2 configuration or node could not be made.
+    #[error(transparent)]
+    Transport(#[from] ocellus_capture::transport::TransportError),
 }

@@ -138,11 +138,10 @@ impl SimScene {
         let node = NodeBuilder::new()
             .config(config)
             .create::<ipc_threadsafe::Service>()
-            .map_err(|e| SimError::Iceoryx {
-                service: crate::sim::service::world_service_name(rig),
-                operation: "create node",
-                reason: format!("{e:?}"),
-            })?;
+            .map_err(ocellus_capture::ipc::IpcError::on(
+                &crate::sim::service::world_service_name(rig),
+                "create node",
+            ))?;
         let subscriber = WorldSubscriber::create(&node, rig)?;
         let empty = Snapshot {
             stamp_ns: 0,

@@ -37,13 +37,12 @@ pub const COMMAND_MAX_PUBLISHERS: usize = 8;
 /// Commands the world buffers between two steps.
 pub const COMMAND_BUFFER: usize = 32;
 
-fn err<E: std::fmt::Debug>(service: &str, operation: &'static str) -> impl FnOnce(E) -> SimError {
-    let service = service.to_owned();
-    move |e| SimError::Iceoryx {
-        service,
-        operation,
-        reason: format!("{e:?}"),
-    }
+fn err<E: std::error::Error + Send + Sync + 'static>(
+    service: &str,
+    operation: &'static str,
+) -> impl FnOnce(E) -> SimError + use<E> {
+    let f = ocellus_capture::ipc::IpcError::on(service, operation);
+    move |e| SimError::Ipc(f(e))
 }
 
 type WorldService<S> =

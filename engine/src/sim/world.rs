@@ -297,18 +297,12 @@ pub struct SimOptions {
 
 /// Runs the sim world process until a signal or `seconds`; returns its counters.
 pub fn run(opts: &SimOptions) -> Result<WorldStats, SimError> {
-    let rig = crate::rig::Rig::load(&opts.rig).map_err(|e| SimError::Rig(e.to_string()))?;
-    let settings = rig.file().sim.clone().ok_or_else(|| {
-        SimError::Rig(format!(
-            "{}: no [sim] section: the sim world needs its entities (docs/SIM.md)",
-            opts.rig.display()
-        ))
+    let rig = crate::rig::Rig::load(&opts.rig)?;
+    let settings = rig.file().sim.clone().ok_or_else(|| SimError::NoSim {
+        rig: opts.rig.clone(),
     })?;
-    let config = rig
-        .iceoryx_config(opts.iox_prefix.as_deref())
-        .map_err(|e| SimError::Rig(e.to_string()))?;
-    let node = ocellus_capture::transport::create_node::<ipc::Service>(&config)
-        .map_err(|e| SimError::Rig(e.to_string()))?;
+    let config = rig.iceoryx_config(opts.iox_prefix.as_deref())?;
+    let node = ocellus_capture::transport::create_node::<ipc::Service>(&config)?;
     let publisher = crate::sim::service::WorldPublisher::create(&node, rig.name())?;
     let commands = crate::sim::service::CommandSubscriber::create(&node, rig.name())?;
     let period_ns = (1e9 / settings.rate_hz) as u64;
