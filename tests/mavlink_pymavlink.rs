@@ -13,9 +13,9 @@ use std::f64::consts::FRAC_PI_2;
 use std::time::{Duration, Instant};
 
 use nalgebra::{UnitQuaternion, Vector3};
+use ocellus_clock::ManualClock;
 use ocellus_control::actuator::Actuator;
 use ocellus_control::attitude::AttitudeCommand;
-use ocellus_control::clock::SimClock;
 use ocellus_control::mavlink_link::{
     AttitudeTargetConfig, MavlinkAttitude, MavlinkConfig, MavlinkLink, MocapPose, VisionConfig,
     VisionMessage, VisionPoseSender,
@@ -45,7 +45,7 @@ fn pymavlink_decodes_heartbeat_attitude_target_odometry_and_vision_estimate() {
         return;
     };
     // 98.765 s after boot on the link's clock.
-    let clock = SimClock::new(98_765_000_000);
+    let clock = ManualClock::new(98_765_000_000);
     let cfg = MavlinkConfig::default(); // 255 / 190, MAV_TYPE_GCS
     let link = MavlinkLink::open(&"udpin:127.0.0.1:0".parse().unwrap(), cfg, &clock).unwrap();
     let port = link.local_addr().unwrap().port().to_string();

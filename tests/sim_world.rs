@@ -110,7 +110,7 @@ fn fusion_tracks_what_the_sim_world_publishes() {
     let truth = RefCell::new(Vec::<(u64, [f64; 3])>::new());
     let errors = RefCell::new(Vec::<f64>::new());
     let sets = RefCell::new(0u64);
-    let started = ocellus_capture::clock::monotonic_ns();
+    let started = ocellus_clock::monotonic_ns();
     let report = stage::run(
         &config,
         &stage_cfg,

@@ -1,10 +1,10 @@
 //! Photons to 2-D: frame sources (synthetic, replay, V4L2 behind the `v4l` feature), the
 //! frame wire types shared with the fusion stage, and 2-D marker detection.
 //!
-//! Depends only on the geometry crate (`triangulate`) for the camera model.
+//! Depends on the geometry crate (`triangulate`) for the camera model and on the leaf
+//! clock crate (`ocellus-clock`) for `CLOCK_MONOTONIC` stamps and the injectable clock.
 
 pub mod chessboard;
-pub mod clock;
 pub mod detect;
 pub mod frame_dir;
 pub mod frame_recorder;

@@ -23,7 +23,8 @@ use std::io::Write as _;
 use std::os::unix::fs::FileExt as _;
 use std::path::{Path, PathBuf};
 
-use crate::clock::monotonic_ns;
+use ocellus_clock::monotonic_ns;
+
 use crate::image::PixelFormat;
 use crate::transport::FrameGeometry;
 use crate::wire::{FRAME_HEADER_MAGIC, FRAME_HEADER_SIZE, FrameHeader};

@@ -25,7 +25,8 @@
 
 use std::path::Path;
 
-use crate::clock::{Clock, MonotonicClock};
+use ocellus_clock::{Clock, MonotonicClock};
+
 use crate::frame_dir::FrameStream;
 use crate::recording::RecordingError;
 use crate::source::{FrameInfo, FrameSource, SourceError};
@@ -133,13 +134,13 @@ impl<C: Clock> ReplaySource<C> {
         &self.reader
     }
 
-    /// The clock.
-    pub fn clock_mut(&mut self) -> &mut C {
-        &mut self.clock
+    /// The clock (tests read a [`ManualClock`](ocellus_clock::ManualClock) through it).
+    pub fn clock(&self) -> &C {
+        &self.clock
     }
 }
 
-impl<C: Clock> FrameSource for ReplaySource<C> {
+impl<C: Clock + Send> FrameSource for ReplaySource<C> {
     fn camera(&self) -> &str {
         self.reader.camera()
     }
@@ -213,10 +214,10 @@ impl<C: Clock> FrameSource for ReplaySource<C> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::clock::ManualClock;
     use crate::image::PixelFormat;
     use crate::recording::{RecordingReader, RecordingWriter};
     use crate::wire::FrameHeader;
+    use ocellus_clock::ManualClock;
 
     fn record(path: &Path) {
         let g = FrameGeometry::new(4, 2, PixelFormat::Gray8).unwrap();
@@ -261,7 +262,7 @@ mod tests {
             got.push((
                 info.sequence,
                 info.exposure_mid_ns,
-                s.clock_mut().now_ns(),
+                s.clock().now_ns(),
                 buf[0],
             ));
             assert_eq!(info.trigger_offset_ns, 250_000);
@@ -294,7 +295,7 @@ mod tests {
             (a.exposure_mid_ns, b.exposure_mid_ns),
             (997_000_000, 1_007_000_000)
         );
-        assert_eq!(s.clock_mut().now_ns(), 7);
+        assert_eq!(s.clock().now_ns(), 7);
     }
 
     #[test]
@@ -337,7 +338,7 @@ mod tests {
             got.push((
                 info.sequence,
                 info.exposure_mid_ns,
-                s.clock_mut().now_ns(),
+                s.clock().now_ns(),
                 buf[0],
             ));
         }

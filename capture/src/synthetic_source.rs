@@ -24,7 +24,8 @@
 //! [`SyntheticStats::late`], and the gap shows in `sequence`. A frame is never delivered
 //! with a stamp other than its own slot's.
 
-use crate::clock::{Clock, MonotonicClock};
+use ocellus_clock::{Clock, MonotonicClock};
+
 use crate::source::{FrameInfo, FrameSource, SourceError, TriggerSchedule};
 use crate::synthetic::{MarkerTruth, SceneProvider, SyntheticRenderer};
 use crate::transport::FrameGeometry;
@@ -73,7 +74,7 @@ impl<P: SceneProvider + Send> SyntheticSource<P, MonotonicClock> {
 }
 
 impl<P: SceneProvider + Send, C: Clock> SyntheticSource<P, C> {
-    /// A source paced by `clock` (a [`ManualClock`](crate::clock::ManualClock) in tests).
+    /// A source paced by `clock` (a [`ManualClock`](ocellus_clock::ManualClock) in tests).
     pub fn with_clock(
         renderer: SyntheticRenderer,
         scene: P,
@@ -142,9 +143,9 @@ impl<P: SceneProvider + Send, C: Clock> SyntheticSource<P, C> {
         &self.truth
     }
 
-    /// The clock (tests advance a [`ManualClock`](crate::clock::ManualClock) through it).
-    pub fn clock_mut(&mut self) -> &mut C {
-        &mut self.clock
+    /// The clock (tests advance a [`ManualClock`](ocellus_clock::ManualClock) through it).
+    pub fn clock(&self) -> &C {
+        &self.clock
     }
 
     /// The first slot `k` whose ready time plus the tolerance is at or after `now`.
@@ -157,7 +158,7 @@ impl<P: SceneProvider + Send, C: Clock> SyntheticSource<P, C> {
     }
 }
 
-impl<P: SceneProvider + Send, C: Clock> FrameSource for SyntheticSource<P, C> {
+impl<P: SceneProvider + Send, C: Clock + Send> FrameSource for SyntheticSource<P, C> {
     fn camera(&self) -> &str {
         self.renderer.camera().name()
     }
@@ -219,9 +220,9 @@ impl<P: SceneProvider + Send, C: Clock> FrameSource for SyntheticSource<P, C> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::clock::ManualClock;
     use crate::synthetic::{Colour, Marker, RenderSettings, TrajectoryScene, Visibility};
     use nalgebra::Point3;
+    use ocellus_clock::ManualClock;
     use ocellus_triangulate::camera::{CameraModel, Intrinsics, Pose};
     use ocellus_triangulate::distortion::Distortion;
 
@@ -272,7 +273,7 @@ mod tests {
             assert_eq!(info.trigger_offset_ns, 300_000);
             // Delivered no earlier than exposure end + readout.
             assert_eq!(
-                s.clock_mut().now_ns(),
+                s.clock().now_ns(),
                 info.exposure_mid_ns + 500_000 + 2_000_000
             );
         }
@@ -289,12 +290,12 @@ mod tests {
         let a = s.next_frame(&mut buf).unwrap().unwrap();
         assert_eq!(a.sequence, 0);
         // Slightly late (under half a period): frame 1 is still delivered.
-        s.clock_mut().advance(10_000_000 + 4_000_000);
+        s.clock().advance_ns(10_000_000 + 4_000_000);
         let b = s.next_frame(&mut buf).unwrap().unwrap();
         assert_eq!(b.sequence, 1);
         assert_eq!(s.stats().late, 0);
         // 35 ms of work: frames 2 and 3 are more than half a period past ready.
-        s.clock_mut().advance(35_000_000);
+        s.clock().advance_ns(35_000_000);
         let c = s.next_frame(&mut buf).unwrap().unwrap();
         assert_eq!(
             c.exposure_mid_ns,
@@ -302,7 +303,7 @@ mod tests {
         );
         assert_eq!(c.sequence, 5);
         assert_eq!(s.stats(), SyntheticStats { frames: 3, late: 3 });
-        assert!(s.clock_mut().now_ns() >= s.ready_ns(5));
+        assert!(s.clock().now_ns() >= s.ready_ns(5));
     }
 
     #[test]

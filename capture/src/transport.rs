@@ -31,8 +31,8 @@ use iceoryx2::sample_mut::SampleMut;
 use iceoryx2::service::Service;
 use iceoryx2::service::port_factory::event::PortFactory as EventFactory;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
+use ocellus_clock::monotonic_ns;
 
-use crate::clock::monotonic_ns;
 use crate::image::{ImageError, ImageView, PixelFormat};
 use crate::wire::{FRAME_HEADER_MAGIC, FRAME_HEADER_VERSION, FrameHeader};
 

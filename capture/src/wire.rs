@@ -29,7 +29,7 @@ pub const FRAME_HEADER_TYPE_NAME: &str = "ocellus::FrameHeader";
 /// the payload is the `[u8]` pixel buffer of `stride · height` bytes, row `y` starting at
 /// byte `y · stride`.
 ///
-/// Times are `u64` nanoseconds of `CLOCK_MONOTONIC` (see [`crate::clock::monotonic_ns`]),
+/// Times are `u64` nanoseconds of `CLOCK_MONOTONIC` (see [`ocellus_clock::monotonic_ns`]),
 /// the same clock in every process of one machine.
 // SAFETY (ZeroCopySend): the type is `#[repr(C)]`, `Copy`, made of plain integers only (no
 // pointers, no heap, no `Drop`), so its bytes are meaningful in any process that maps them.

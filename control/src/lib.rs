@@ -1,7 +1,8 @@
 //! Controllers, plant models, trajectories, the watchdog and the actuator trait.
 //!
 //! This crate knows nothing of cameras: it takes positions with timestamps and produces
-//! commands. It depends on no sibling crate.
+//! commands. Of its siblings it depends only on the leaf clock crate (`ocellus-clock`),
+//! whose absolute `CLOCK_MONOTONIC` is also the epoch of every frame stamp.
 //!
 //! Frames: the simulation world is ENU-like, **z up**, metres; vehicle bodies are FLU
 //! (x forward, y left, z up). [`frames`] converts to the NED/FRD convention of
@@ -10,7 +11,6 @@
 pub mod actuator;
 pub mod attitude;
 pub mod cartesian;
-pub mod clock;
 pub mod error;
 pub mod frames;
 pub mod grbl;

@@ -6,8 +6,8 @@
 //! ticks rather than bursting through them, and counts them.
 
 use hdrhistogram::Histogram;
+use ocellus_clock::Clock;
 
-use crate::clock::Clock;
 use crate::error::{ControlError, positive};
 
 /// The servo rate of the source system: 50 Hz (0.02 s), from BACKGROUND.md.
@@ -115,9 +115,9 @@ impl JitterStats {
 /// Runs a loop at a fixed rate on an injectable [`Clock`].
 ///
 /// ```
-/// use ocellus_control::clock::SimClock;
+/// use ocellus_clock::ManualClock;
 /// use ocellus_control::loop_runner::{LoopConfig, LoopRunner};
-/// let clock = SimClock::new(0);
+/// let clock = ManualClock::new(0);
 /// let mut runner = LoopRunner::new(&clock, LoopConfig::default()).unwrap();
 /// let a = runner.wait_next();
 /// let b = runner.wait_next();
@@ -204,11 +204,11 @@ impl<C: Clock> LoopRunner<C> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::clock::SimClock;
+    use ocellus_clock::ManualClock;
 
     #[test]
     fn default_rate_is_50_hz() {
-        let clock = SimClock::new(1_000);
+        let clock = ManualClock::new(1_000);
         let runner = LoopRunner::new(&clock, LoopConfig::default()).unwrap();
         assert_eq!(runner.period_ns(), 20_000_000);
         assert!((runner.period_s() - 0.02).abs() < 1e-15);
@@ -216,7 +216,7 @@ mod tests {
 
     #[test]
     fn rejects_bad_rate() {
-        let clock = SimClock::new(0);
+        let clock = ManualClock::new(0);
         for r in [0.0, -1.0, f64::NAN, f64::INFINITY, 2.0e6] {
             assert!(LoopRunner::new(&clock, LoopConfig { rate_hz: r }).is_err());
         }
@@ -224,7 +224,7 @@ mod tests {
 
     #[test]
     fn deadlines_are_absolute_and_lateness_is_measured() {
-        let clock = SimClock::new(0);
+        let clock = ManualClock::new(0);
         clock.set_wake_latency_ns(150_000);
         let mut runner = LoopRunner::new(&clock, LoopConfig { rate_hz: 100.0 }).unwrap();
         for k in 0..10u64 {
@@ -243,7 +243,7 @@ mod tests {
 
     #[test]
     fn overrun_skips_missed_ticks_and_counts_them() {
-        let clock = SimClock::new(0);
+        let clock = ManualClock::new(0);
         let mut runner = LoopRunner::new(&clock, LoopConfig { rate_hz: 50.0 }).unwrap();
         let t0 = runner.wait_next();
         assert_eq!(t0.index, 0);

@@ -8,9 +8,9 @@ use std::time::{Duration, Instant};
 
 use mavlink::{MAVLinkV2MessageRaw, MavHeader, MavlinkVersion};
 use nalgebra::{UnitQuaternion, Vector3};
+use ocellus_clock::ManualClock;
 use ocellus_control::actuator::Actuator;
 use ocellus_control::attitude::AttitudeCommand;
-use ocellus_control::clock::SimClock;
 use ocellus_control::mavlink_link::common::{
     ATTITUDE_DATA, HEARTBEAT_DATA, MavAutopilot, MavEstimatorType, MavFrame, MavMessage,
     MavModeFlag, MavState, MavType, TIMESYNC_DATA,
@@ -99,7 +99,7 @@ fn heartbeat_from_px4() -> MavMessage {
 }
 
 /// Polls `link` until `cond` holds (bounded: the datagram is on loopback already).
-fn service_until<C: ocellus_control::clock::Clock>(
+fn service_until<C: ocellus_clock::Clock>(
     link: &mut MavlinkLink<C>,
     mut cond: impl FnMut(&MavlinkLink<C>) -> bool,
 ) {
@@ -114,7 +114,7 @@ fn service_until<C: ocellus_control::clock::Clock>(
 #[test]
 fn attitude_target_and_heartbeat_parse_back_with_our_ids() {
     let vehicle = Vehicle::new();
-    let clock = SimClock::new(12_345_000_000);
+    let clock = ManualClock::new(12_345_000_000);
     let cfg = MavlinkConfig {
         system_id: 42,
         component_id: 191,
@@ -209,7 +209,7 @@ fn attitude_target_and_heartbeat_parse_back_with_our_ids() {
 #[test]
 fn vision_messages_parse_back_and_rate_limit_by_stamp() {
     let vehicle = Vehicle::new();
-    let clock = SimClock::new(1_000_000_000);
+    let clock = ManualClock::new(1_000_000_000);
     let mut link =
         MavlinkLink::open(&udpout(vehicle.port()), MavlinkConfig::default(), &clock).unwrap();
     link.send_heartbeat().unwrap();
@@ -286,7 +286,7 @@ fn vision_messages_parse_back_and_rate_limit_by_stamp() {
 #[test]
 fn vehicle_heartbeat_attitude_and_timesync_are_handled() {
     let mut vehicle = Vehicle::new();
-    let clock = SimClock::new(5_000_000_000);
+    let clock = ManualClock::new(5_000_000_000);
     let link =
         MavlinkLink::open(&udpout(vehicle.port()), MavlinkConfig::default(), &clock).unwrap();
     let mut fc = MavlinkAttitude::new(
@@ -374,7 +374,7 @@ fn vehicle_heartbeat_attitude_and_timesync_are_handled() {
 #[test]
 fn udpin_waits_for_the_vehicle_then_replies_to_it() {
     let mut vehicle = Vehicle::new();
-    let clock = SimClock::new(0);
+    let clock = ManualClock::new(0);
     let ep: Endpoint = "udpin:127.0.0.1:0".parse().unwrap();
     let mut link = MavlinkLink::open(&ep, MavlinkConfig::default(), &clock).unwrap();
     // No peer: the heartbeat is skipped quietly, a message is an error.
@@ -401,7 +401,7 @@ fn serial_link_over_a_pseudo_terminal() {
     let (mut master, slave) = serialport::TTYPort::pair().unwrap();
     let path = serialport::SerialPort::name(&slave).unwrap();
     drop(slave); // the device stays while the master is open; we open it by path
-    let clock = SimClock::new(3_000_000);
+    let clock = ManualClock::new(3_000_000);
     let ep: Endpoint = format!("serial:{path}:921600").parse().unwrap();
     let link = MavlinkLink::open(&ep, MavlinkConfig::default(), &clock).unwrap();
     let mut fc = MavlinkAttitude::new(link, AttitudeTargetConfig::default());

@@ -3,9 +3,9 @@
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)] // test helpers
 
 use nalgebra::Vector3;
+use ocellus_clock::ManualClock;
 use ocellus_control::actuator::{Actuator, SimActuator};
 use ocellus_control::attitude::{AttitudeCommand, AttitudeConfig};
-use ocellus_control::clock::SimClock;
 use ocellus_control::loop_runner::{LoopConfig, LoopRunner};
 use ocellus_control::noise::GaussianNoise;
 use ocellus_control::plant::Plant;
@@ -61,7 +61,7 @@ fn fly_ff(s: &Scenario, traj: &dyn Trajectory, accel: &dyn Fn(f64) -> Vector3<f6
         ..WatchdogConfig::default()
     })
     .unwrap();
-    let mut runner = LoopRunner::new(SimClock::new(0), LoopConfig::default()).unwrap();
+    let mut runner = LoopRunner::new(ManualClock::new(0), LoopConfig::default()).unwrap();
     let dt = runner.period_s();
     let mut noise = GaussianNoise::new(s.seed);
     let n = (s.seconds / dt).round() as usize;

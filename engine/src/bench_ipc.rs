@@ -56,13 +56,13 @@ use std::time::Duration;
 
 use hdrhistogram::Histogram;
 use iceoryx2::prelude::ipc;
-use ocellus_capture::clock::monotonic_ns;
 use ocellus_capture::image::{ImageBuf, ImageError, PixelFormat};
 use ocellus_capture::transport::{
     FrameGeometry, FramePublisher, FrameStamps, FrameSubscriber, TransportError,
     config_with_prefix, create_node,
 };
 use ocellus_capture::wire::{FRAME_HEADER_SIZE, FrameHeader};
+use ocellus_clock::monotonic_ns;
 use serde::{Deserialize, Serialize};
 
 /// Start of the iceoryx2 `global.prefix` of a benchmark run: keeps them apart from

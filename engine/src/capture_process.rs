@@ -330,18 +330,18 @@ pub fn run(opts: &CaptureOptions) -> Result<CaptureReport, CaptureError> {
         };
         let mut record_ns = 0u64;
         if let Some(rec) = recorder.as_mut() {
-            let t = ocellus_capture::clock::monotonic_ns();
+            let t = ocellus_clock::monotonic_ns();
             rec.stage(loan.pixels_mut());
-            record_ns = ocellus_capture::clock::monotonic_ns().saturating_sub(t);
+            record_ns = ocellus_clock::monotonic_ns().saturating_sub(t);
         }
         let header = loan.send(FrameStamps {
             exposure_mid_ns: info.exposure_mid_ns,
             trigger_offset_ns: info.trigger_offset_ns,
         })?;
         if let Some(rec) = recorder.as_mut() {
-            let t = ocellus_capture::clock::monotonic_ns();
+            let t = ocellus_clock::monotonic_ns();
             rec.commit(&header);
-            record_ns += ocellus_capture::clock::monotonic_ns().saturating_sub(t);
+            record_ns += ocellus_clock::monotonic_ns().saturating_sub(t);
         }
         if let Some(h) = record_call_ns.as_mut() {
             h.saturating_record(record_ns.max(1));

@@ -206,7 +206,7 @@ pub fn run(opts: &RunOptions, progress: impl FnMut(&str)) -> Result<RunOutcome, 
         )?),
         None => None,
     };
-    let started = ocellus_capture::clock::monotonic_ns();
+    let started = ocellus_clock::monotonic_ns();
     let result = launch.run_fusion(&mut RunHooks {
         stop_ns: opts.seconds.map(|s| started + (s * 1e9) as u64),
         servo: servo.as_ref(),

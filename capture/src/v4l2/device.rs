@@ -9,6 +9,7 @@
 use std::io;
 use std::time::Duration;
 
+use ocellus_clock::monotonic_ns;
 use v4l::buffer::Type as BufferType;
 use v4l::control::{Control, Value};
 use v4l::format::Quantization;
@@ -26,7 +27,6 @@ use super::timestamp::{
     ClockMapper, ClockMapping, SequenceUnwrapper, StampInstant, measured_trigger_offset_ns,
     mid_exposure_ns, timeval_ns,
 };
-use crate::clock::monotonic_ns;
 use crate::image::{ImageView, PixelFormat};
 use crate::source::{FrameInfo, FrameSource, SourceError};
 use crate::transport::FrameGeometry;

@@ -14,8 +14,9 @@
 
 use std::path::PathBuf;
 
+use ocellus_clock::monotonic_ns;
+
 use super::*;
-use crate::clock::monotonic_ns;
 use crate::source::{FrameSource, SourceError, TriggerSchedule};
 
 fn device() -> PathBuf {

@@ -94,7 +94,7 @@ impl ClockMapper {
     }
 
     /// Maps one stamp: `driver_ns` from the buffer, `flags_monotonic` from its flags,
-    /// `now_ns` = [`monotonic_ns`](crate::clock::monotonic_ns) right after the dequeue.
+    /// `now_ns` = [`monotonic_ns`](ocellus_clock::monotonic_ns) right after the dequeue.
     pub fn map(&mut self, driver_ns: u64, flags_monotonic: bool, now_ns: u64) -> u64 {
         if self.mapping == ClockMapping::Undecided {
             self.mapping = if flags_monotonic && driver_ns.abs_diff(now_ns) <= MONOTONIC_SANITY_NS {

@@ -23,8 +23,8 @@ use super::error::{MavlinkError, check_finite};
 use super::link::MavlinkLink;
 use crate::actuator::Actuator;
 use crate::attitude::AttitudeCommand;
-use crate::clock::Clock;
 use crate::frames::attitude_enu_flu_to_ned_frd;
+use ocellus_clock::Clock;
 
 const MSG: &str = "SET_ATTITUDE_TARGET";
 

@@ -17,8 +17,8 @@ use mavlink::{MAVLinkV2MessageRaw, MavHeader, MavlinkReader, MessageData};
 
 use super::endpoint::{Endpoint, MAX_DATAGRAM, Transport};
 use super::error::MavlinkError;
-use crate::clock::Clock;
 use crate::frames::yaw_enu_to_ned;
+use ocellus_clock::Clock;
 
 /// Our system id by default: 255, the id ground stations use and ArduPilot's
 /// `SYSID_MYGCS` default (its GCS failsafe watches heartbeats from this id).
@@ -189,7 +189,8 @@ pub struct LinkCounters {
 }
 
 /// An open MAVLink 2 link (unsigned frames), generic over the clock that stamps
-/// `time_boot_ms` and TIMESYNC replies (use the clock the pose stamps come from).
+/// `time_boot_ms` and TIMESYNC replies (use the clock the pose stamps come from:
+/// [`MonotonicClock`](ocellus_clock::MonotonicClock) in production).
 pub struct MavlinkLink<C: Clock> {
     endpoint: Arc<str>,
     cfg: MavlinkConfig,
@@ -254,6 +255,8 @@ impl<C: Clock> MavlinkLink<C> {
     }
 
     /// `time_boot_ms` for messages sent now: the clock in ms, wrapping at 2³² ms (49.7 days).
+    /// With [`MonotonicClock`](ocellus_clock::MonotonicClock) (absolute `CLOCK_MONOTONIC`)
+    /// that is the time since boot MAVLink asks for, on the epoch of the pose stamps.
     pub fn time_boot_ms(&self) -> u32 {
         ((self.clock.now_ns() / 1_000_000) & u64::from(u32::MAX)) as u32
     }

@@ -12,11 +12,12 @@
 //! use ocellus_control::actuator::Actuator;
 //! use ocellus_control::attitude::AttitudeCommand;
 //! use ocellus_control::mavlink_link::{
-//!     AttitudeTargetConfig, BootClock, MavlinkAttitude, MavlinkConfig, MavlinkLink,
+//!     AttitudeTargetConfig, MavlinkAttitude, MavlinkConfig, MavlinkLink,
 //!     MocapPose, VisionConfig, VisionPoseSender,
 //! };
+//! use ocellus_clock::MonotonicClock;
 //! # fn main() -> Result<(), ocellus_control::mavlink_link::MavlinkError> {
-//! let link = MavlinkLink::open(&"udpout:127.0.0.1:14580".parse()?, MavlinkConfig::default(), BootClock)?;
+//! let link = MavlinkLink::open(&"udpout:127.0.0.1:14580".parse()?, MavlinkConfig::default(), MonotonicClock)?;
 //! let mut fc = MavlinkAttitude::new(link, AttitudeTargetConfig::default());
 //! let mut vision = VisionPoseSender::new(VisionConfig::default())?;
 //! # let pose = MocapPose::new(0, nalgebra::Vector3::zeros(), nalgebra::UnitQuaternion::identity());
@@ -29,7 +30,6 @@
 //! ```
 
 mod attitude;
-mod boot_clock;
 mod endpoint;
 mod error;
 mod link;
@@ -38,7 +38,6 @@ mod vision;
 pub use attitude::{
     AttitudeTargetConfig, MavlinkAttitude, YawRateMapping, YawSource, set_attitude_target,
 };
-pub use boot_clock::BootClock;
 pub use endpoint::Endpoint;
 pub use error::MavlinkError;
 pub use link::{

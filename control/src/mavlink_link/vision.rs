@@ -25,8 +25,8 @@ use nalgebra::{Matrix3, UnitQuaternion, Vector3};
 
 use super::error::{MavlinkError, check_finite};
 use super::link::MavlinkLink;
-use crate::clock::Clock;
 use crate::frames::{attitude_enu_flu_to_ned_frd, enu_to_ned, flu_to_frd};
+use ocellus_clock::Clock;
 
 /// One mocap pose of a rigid body, in our conventions.
 #[derive(Debug, Clone, Copy, PartialEq)]

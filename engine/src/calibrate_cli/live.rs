@@ -11,7 +11,7 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::{Receiver, SyncSender, TrySendError, sync_channel};
 use std::thread::JoinHandle;
 
-use ocellus_capture::clock::monotonic_ns;
+use ocellus_clock::monotonic_ns;
 
 use super::recording::{DetectionRecording, RecordingError};
 use crate::fusion::pipeline::FusionPipeline;

@@ -4,7 +4,7 @@
 
 use std::path::{Path, PathBuf};
 
-use ocellus_capture::clock::monotonic_ns;
+use ocellus_clock::monotonic_ns;
 use ocellus_triangulate::calibration_file::Calibration;
 use serde::Serialize;
 

@@ -9,8 +9,8 @@ use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::prelude::*;
 use iceoryx2::waitset::WaitSetRunResult;
-use ocellus_capture::clock::monotonic_ns;
 use ocellus_capture::transport::{Frame, FrameSubscriber, TransportError, create_node};
+use ocellus_clock::monotonic_ns;
 
 use crate::fusion::assembly::{
     AssemblyConfig, AssemblyError, AssemblyStats, FrameSet, FrameSetAssembler,

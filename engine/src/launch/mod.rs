@@ -370,9 +370,9 @@ impl Launch {
             |now: u64| failed.get() || hooks.borrow_mut().should_stop(now),
             |msg, pipeline| {
                 if let Some(r) = recorder.as_mut() {
-                    let t = ocellus_capture::clock::monotonic_ns();
+                    let t = ocellus_clock::monotonic_ns();
                     r.record(msg, pipeline);
-                    let dt = ocellus_capture::clock::monotonic_ns().saturating_sub(t);
+                    let dt = ocellus_clock::monotonic_ns().saturating_sub(t);
                     let _ = record_ns.record(dt.max(1));
                 }
                 hooks.borrow_mut().on_tracks(msg, pipeline);

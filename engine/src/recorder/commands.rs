@@ -2,7 +2,7 @@
 
 use std::path::{Path, PathBuf};
 
-use ocellus_capture::clock::monotonic_ns;
+use ocellus_clock::monotonic_ns;
 use serde::Serialize;
 
 use super::export::{self, LengthUnit, TracksCsv};

@@ -9,7 +9,7 @@ use std::thread::JoinHandle;
 use arrayvec::ArrayVec;
 use crossbeam::channel::{self, Receiver, Sender, TryRecvError, TrySendError};
 use nalgebra::Point2;
-use ocellus_capture::clock::monotonic_ns;
+use ocellus_clock::monotonic_ns;
 use ocellus_triangulate::calibration_file::Calibration;
 
 use super::format::{self, FileHeader};

@@ -18,8 +18,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use iceoryx2::prelude::ipc;
 use nalgebra::Vector3;
+use ocellus_clock::Clock;
 use ocellus_control::actuator::Actuator;
-use ocellus_control::clock::Clock;
 use ocellus_control::loop_runner::LoopRunner;
 use ocellus_control::trajectory::Reference;
 
@@ -223,13 +223,13 @@ mod tests {
     use crate::servo::cartesian::look_and_move::MachineStatus;
     use crate::servo::registration::{self, RobotFromWorld};
     use nalgebra::{Rotation3, Unit};
-    use ocellus_control::clock::SimClock;
+    use ocellus_clock::ManualClock;
     use ocellus_control::loop_runner::LoopConfig;
     use std::cell::RefCell;
 
     /// A machine on the shared simulated clock: a jog takes `|d| / feed + 0.2 s`.
     struct Machine<'c> {
-        clock: &'c SimClock,
+        clock: &'c ManualClock,
         goal: Vector3<f64>,
         from: Vector3<f64>,
         start_ns: u64,
@@ -283,7 +283,7 @@ mod tests {
             Rotation3::from_axis_angle(&Unit::new_normalize(Vector3::new(0.1, 0.0, 1.0)), 0.6),
             Vector3::new(0.1, 0.2, -0.9),
         );
-        let clock = SimClock::new(1_000_000_000);
+        let clock = ManualClock::new(1_000_000_000);
         let machine = RefCell::new(Machine {
             clock: &clock,
             goal: Vector3::new(0.01, 0.02, 0.0),

@@ -121,7 +121,7 @@ impl<C: SimCommand> Actuator for SimLink<C> {
     /// Sends the command; a non-finite value is refused before anything leaves.
     fn send(&mut self, command: &C) -> Result<(), SimError> {
         let mut msg = SimCommandMessage {
-            stamp_ns: ocellus_capture::clock::monotonic_ns(),
+            stamp_ns: ocellus_clock::monotonic_ns(),
             seq: self.seq,
             entity: self.entity,
             kind: C::KIND,

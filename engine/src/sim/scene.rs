@@ -183,10 +183,8 @@ impl SceneProvider for SimScene {
             return;
         }
         if g.at(g.len - 1).stamp_ns < t_ns {
-            let deadline = ocellus_capture::clock::monotonic_ns() + CATCH_UP_WAIT_NS;
-            while g.at(g.len - 1).stamp_ns < t_ns
-                && ocellus_capture::clock::monotonic_ns() < deadline
-            {
+            let deadline = ocellus_clock::monotonic_ns() + CATCH_UP_WAIT_NS;
+            while g.at(g.len - 1).stamp_ns < t_ns && ocellus_clock::monotonic_ns() < deadline {
                 std::thread::sleep(std::time::Duration::from_micros(200));
                 g.pull();
             }

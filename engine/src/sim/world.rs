@@ -312,7 +312,7 @@ pub fn run(opts: &SimOptions) -> Result<WorldStats, SimError> {
     let publisher = crate::sim::service::WorldPublisher::create(&node, rig.name())?;
     let commands = crate::sim::service::CommandSubscriber::create(&node, rig.name())?;
     let period_ns = (1e9 / settings.rate_hz) as u64;
-    let start = ocellus_capture::clock::monotonic_ns();
+    let start = ocellus_clock::monotonic_ns();
     let mut world = SimWorld::from_settings(&settings, start)?;
     let end = opts.seconds.map(|s| start + (s * 1e9) as u64);
     tracing::info!(
@@ -325,7 +325,7 @@ pub fn run(opts: &SimOptions) -> Result<WorldStats, SimError> {
     let mut warned = 0u64;
     // `node.wait` fails on SIGINT/SIGTERM (iceoryx2's handler): that is the stop.
     while node.wait(Duration::ZERO).is_ok() {
-        let now = ocellus_capture::clock::monotonic_ns();
+        let now = ocellus_clock::monotonic_ns();
         if end.is_some_and(|e| now >= e) {
             break;
         }
@@ -345,7 +345,7 @@ pub fn run(opts: &SimOptions) -> Result<WorldStats, SimError> {
         let msg = world.advance_to(now)?;
         publisher.publish(msg)?;
         next += period_ns;
-        let now = ocellus_capture::clock::monotonic_ns();
+        let now = ocellus_clock::monotonic_ns();
         if next > now {
             std::thread::sleep(Duration::from_nanos(next - now));
         }

@@ -2,9 +2,9 @@
 //! ([`super::servo_loop`], shared with `ocellus demo`), shutdown, summary. The steps are
 //! in [`super`]'s docs.
 
-pub use crate::servo::SystemClock;
 use iceoryx2::prelude::ipc;
 use nalgebra::Vector3;
+use ocellus_clock::MonotonicClock;
 use ocellus_control::loop_runner::{LoopConfig, LoopRunner};
 use ocellus_control::trajectory::Reference;
 use serde::Serialize;
@@ -175,7 +175,7 @@ pub struct CartesianSummary {
 struct LiveRig<'a> {
     session: &'a mut Session,
     link: &'a mut SimLink<Reference>,
-    runner: &'a mut LoopRunner<SystemClock>,
+    runner: &'a mut LoopRunner<MonotonicClock>,
     reader: &'a mut VisionReader,
     world: &'a mut SimWorldMessage,
     tool_offset_m: Vector3<f64>,
@@ -277,7 +277,7 @@ fn experiment(
 ) -> Result<Measured, CartesianError> {
     let mut link = SimLink::<Reference>::create(session.node(), session.rig_name(), GANTRY_ENTITY)?;
     let mut runner = LoopRunner::new(
-        SystemClock,
+        MonotonicClock,
         LoopConfig {
             rate_hz: LOOP_RATE_HZ,
         },

@@ -78,7 +78,7 @@ impl JogMachine for ocellus_control::grbl::Grbl {
         Ok(MachineStatus {
             position_m: Vector3::from(mpos) * 1e-3,
             idle: answered && st.state == ocellus_control::grbl::MachineState::Idle,
-            at_ns: Some(ocellus_capture::clock::monotonic_ns()),
+            at_ns: Some(ocellus_clock::monotonic_ns()),
         })
     }
 
@@ -527,7 +527,7 @@ impl LookAndMove {
             .jog(&step, self.cfg.feed_m_s)
             .map_err(LookAndMoveError::Machine)?;
         self.report.moves += 1;
-        let sent = ocellus_capture::clock::monotonic_ns().max(now_ns);
+        let sent = ocellus_clock::monotonic_ns().max(now_ns);
         let _ = self
             .latency_us
             .record((sent.saturating_sub(newest_ns) / 1000).max(1));

@@ -12,6 +12,7 @@
 use hdrhistogram::Histogram;
 use iceoryx2::prelude::ipc;
 use nalgebra::Vector3;
+use ocellus_clock::MonotonicClock;
 use ocellus_control::actuator::Actuator;
 use ocellus_control::loop_runner::{LoopConfig, LoopRunner};
 use ocellus_control::trajectory::Reference;
@@ -19,7 +20,7 @@ use ocellus_control::watchdog::RawMeasurement;
 
 use super::controller::{Action, CartesianController, ControllerConfig, SafetyReport};
 use super::estimator::TargetEstimator;
-use super::experiment::{GantryReport, SystemClock};
+use super::experiment::GantryReport;
 use super::report::Sample;
 use super::vision::VisionReader;
 use super::{CartesianError, LOOP_RATE_HZ};
@@ -126,7 +127,7 @@ pub struct LoopOutcome {
 
 /// The loop (see the module docs).
 pub struct ServoLoop {
-    runner: LoopRunner<SystemClock>,
+    runner: LoopRunner<MonotonicClock>,
     controller: CartesianController,
     reader: VisionReader,
     estimator: TargetEstimator,
@@ -156,9 +157,9 @@ impl std::fmt::Debug for ServoLoop {
 }
 
 /// The servo's 50 Hz loop runner on CLOCK_MONOTONIC.
-pub(crate) fn runner() -> Result<LoopRunner<SystemClock>, CartesianError> {
+pub(crate) fn runner() -> Result<LoopRunner<MonotonicClock>, CartesianError> {
     Ok(LoopRunner::new(
-        SystemClock,
+        MonotonicClock,
         LoopConfig {
             rate_hz: LOOP_RATE_HZ,
         },
@@ -286,7 +287,7 @@ impl ServoLoop {
             self.vision_cut_ns = Some(t.now_ns);
         }
         let vision_error = self.read_vision(host)?;
-        let now = ocellus_capture::clock::monotonic_ns();
+        let now = ocellus_clock::monotonic_ns();
         let dt = self.runner.period_s() * (1 + t.skipped) as f64;
         let target = self.estimator.estimate();
         let out = self
@@ -296,7 +297,7 @@ impl ServoLoop {
             Action::Command(r) => {
                 link.send(&r)?;
                 self.commands += 1;
-                let sent = ocellus_capture::clock::monotonic_ns();
+                let sent = ocellus_clock::monotonic_ns();
                 if let Some(stamp) = out.measurement_stamp_ns {
                     let _ = self
                         .latency

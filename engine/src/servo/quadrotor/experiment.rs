@@ -460,7 +460,7 @@ pub fn run_quadrotor(opts: &QuadrotorOptions) -> Result<QuadrotorSummary, Quadro
         .collect::<Result<Vec<_>, _>>()
         .map_err(|e| QuadrotorError::Config(format!("latency histogram: {e}")))?;
     let mut runner = LoopRunner::new(
-        crate::servo::SystemClock,
+        ocellus_clock::MonotonicClock,
         LoopConfig {
             rate_hz: LOOP_RATE_HZ,
         },
@@ -497,7 +497,7 @@ pub fn run_quadrotor(opts: &QuadrotorOptions) -> Result<QuadrotorSummary, Quadro
             }
         }
         let msg = session.tracks().latest()?;
-        let now = ocellus_capture::clock::monotonic_ns();
+        let now = ocellus_clock::monotonic_ns();
         let dt = period_s * (1 + t.skipped) as f64;
         if session.world().latest(&mut world)? {
             for (i, tr) in truth.iter_mut().enumerate() {
@@ -513,7 +513,7 @@ pub fn run_quadrotor(opts: &QuadrotorOptions) -> Result<QuadrotorSummary, Quadro
                 links[i].send(c)?;
             }
             if let Action::Command { stamp_ns, .. } = a {
-                let sent = ocellus_capture::clock::monotonic_ns();
+                let sent = ocellus_clock::monotonic_ns();
                 let _ =
                     latency[i].record((sent.saturating_sub(stamp_ns) / 1000).clamp(1, 10_000_000));
             }
