@@ -27,7 +27,7 @@ use ocellus_triangulate::camera::CameraModel;
 const PERIOD_NS: u64 = 10_000_000;
 
 fn monotonic_ns() -> u64 {
-    ocellus_capture::clock::monotonic_ns()
+    ocellus_clock::monotonic_ns()
 }
 
 fn stage_config(rig: &str, cams: &[CameraModel]) -> StageConfig {
