@@ -3,7 +3,12 @@
 
 1. Crate level: path dependencies between workspace packages. A cycle through
    [dependencies]/[build-dependencies] is an error, and so is one that needs a
-   [dev-dependencies] edge (a lower crate dev-depending on a higher one).
+   [dev-dependencies] edge (a lower crate dev-depending on a higher one). The one
+   exception is a dev-only test-support package (`publish = false`, and a
+   dev-dependency of the others only, never a normal or build one): a dev-dependency
+   edge into it is no layering arrow, as no build of the crate it serves links it.
+   It may depend on that crate (its unit tests then see a second copy of the crate,
+   whose types do not match their own: a compile error, not a silent one).
 2. Module level, per crate (the lib and each bin): every module's "folder" is its
    first path segment below the crate root (`servo::cartesian::vision` -> `servo`).
    A file in folder A that names `crate::B::..` (or `super::..` resolving into B)
@@ -73,10 +78,21 @@ def crate_edges(root, top, pkgs):
                             yield name, target, kind
 
 
+def dev_only(pkgs, edges):
+    """Packages with `publish = false` that are only ever dev-dependencies."""
+    linked = {b for _, b, kind in edges if kind != "dev-dependencies"}
+    return {name for name, (_, man) in pkgs.items()
+            if man["package"].get("publish") is False and name not in linked}
+
+
 def check_crates(root):
     top, pkgs = load_workspace(root)
+    edges = list(crate_edges(root, top, pkgs))
+    support = dev_only(pkgs, edges)
     normal, full = defaultdict(set), defaultdict(set)
-    for a, b, kind in crate_edges(root, top, pkgs):
+    for a, b, kind in edges:
+        if kind == "dev-dependencies" and b in support:
+            continue  # test support: no layering arrow (see the module docstring)
         full[a].add(b)
         if kind != "dev-dependencies":
             normal[a].add(b)
@@ -92,7 +108,8 @@ def check_crates(root):
                 print(f"    {a} -> {b}{'' if b in normal[a] else '  [dev]'}")
     if not errors:
         n = sum(len(v) for v in full.values())
-        print(f"workspace: {len(pkgs)} packages, {n} path dependencies, no crate cycles")
+        kit = f" (test support, dev-only: {', '.join(sorted(support))})" if support else ""
+        print(f"workspace: {len(pkgs)} packages, {n} path dependencies, no crate cycles{kit}")
     return pkgs, bool(errors)
 
 
@@ -437,6 +454,27 @@ def _selftest():
           "p/lo/src/lib.rs": "", "p/hi/src/lib.rs": ""}
     rc, out = check(ws)
     expect(rc == 1 and "crate dependency cycle (through dev-dependencies): hi, lo" in out, out)
+    # A dev-only test-support package may depend on the crates it serves...
+    kit = dict(ws)
+    kit["Cargo.toml"] += 'kit = { path = "p/kit" }\n'
+    kit["p/kit/Cargo.toml"] = ('[package]\nname = "kit"\npublish = false\n'
+                               '[dependencies]\nlo.workspace = true\n')
+    kit["p/kit/src/lib.rs"] = ""
+    kit["p/lo/Cargo.toml"] = '[package]\nname = "lo"\n[dev-dependencies]\nkit.workspace = true\n'
+    rc, out = check(kit)
+    expect(rc == 0 and "test support, dev-only: kit" in out, out)
+    # ... but not once it is published, or a normal dependency of anything.
+    kit["p/kit/Cargo.toml"] = kit["p/kit/Cargo.toml"].replace("publish = false\n", "")
+    rc, out = check(kit)
+    expect(rc == 1 and "(through dev-dependencies): kit, lo" in out, out)
+    kit["p/kit/Cargo.toml"] += "publish = false\n"  # in [dependencies]: not the package's
+    rc, out = check(kit)
+    expect(rc == 1, out)
+    kit["p/kit/Cargo.toml"] = ('[package]\nname = "kit"\npublish = false\n'
+                               '[dependencies]\nlo.workspace = true\n')
+    kit["p/hi/Cargo.toml"] += "kit.workspace = true\n"
+    rc, out = check(kit)
+    expect(rc == 1 and "(through dev-dependencies): kit, lo" in out, out)
     ws["p/lo/Cargo.toml"] = '[package]\nname = "lo"\n'
     rc, out = check(ws)
     expect(rc == 0, out)
