@@ -15,6 +15,8 @@ use std::path::Path;
 use criterion::{Criterion, criterion_group, criterion_main};
 use ocellus_capture::detect::{ColourTarget, Detections, Detector, DetectorConfig, Mode};
 use ocellus_capture::image::{ImageBuf, PixelFormat};
+// xorshift64*: the same frames on every run.
+use ocellus_testkit::Rng;
 
 /// Bright threshold used by every gray benchmark (and by the OpenCV script).
 const THRESHOLD: u8 = 100;
@@ -22,24 +24,6 @@ const THRESHOLD: u8 = 100;
 const ROI_HALF: u32 = 12;
 
 // ------------------------------------------------------------------ frame generator
-
-/// xorshift64*: the same frames on every run.
-struct Rng(u64);
-impl Rng {
-    fn next_u64(&mut self) -> u64 {
-        self.0 ^= self.0 >> 12;
-        self.0 ^= self.0 << 25;
-        self.0 ^= self.0 >> 27;
-        self.0.wrapping_mul(0x2545_F491_4F6C_DD1D)
-    }
-    fn uniform(&mut self) -> f64 {
-        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
-    }
-    fn gauss(&mut self) -> f64 {
-        let u1 = self.uniform().max(1e-300);
-        (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * self.uniform()).cos()
-    }
-}
 
 /// Coverage of pixel (x, y) by a disc, 4×4 supersampled (enough for a benchmark frame).
 fn coverage(x: u32, y: u32, cx: f64, cy: f64, r: f64) -> f64 {
@@ -80,7 +64,7 @@ fn render(
     discs: &[([f64; 2], f64, [f64; 3])],
     seed: u64,
 ) -> Vec<u8> {
-    let mut rng = Rng(seed);
+    let mut rng = Rng::xorshift64_star(seed);
     let mut img = vec![0f64; (w * h) as usize * channels];
     for y in 0..h {
         for x in 0..w {
@@ -116,7 +100,7 @@ struct Frames {
 }
 
 fn frames() -> Frames {
-    let mut rng = Rng(0x00ce_1105);
+    let mut rng = Rng::xorshift64_star(0x00ce_1105);
     let gray_centres = centres(&mut rng, 10, 640, 480);
     let discs: Vec<_> = gray_centres.iter().map(|&c| (c, 4.0, [235.0; 3])).collect();
     let gray =

@@ -12,43 +12,19 @@
 use std::hint::black_box;
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use nalgebra::{Point2, Point3, Vector2, Vector3};
-use ocellus_triangulate::camera::{CameraModel, Intrinsics, Pose};
+use nalgebra::{Point2, Point3, Vector2};
+use ocellus_testkit::{Ring, Rng};
+use ocellus_triangulate::camera::CameraModel;
 use ocellus_triangulate::correspondence::{CorrespondenceOptions, Matcher};
-use ocellus_triangulate::distortion::Distortion;
 use ocellus_triangulate::dlt::{self, DltOptions, NormalisedView, PixelObservation};
 use ocellus_triangulate::refine::{self, RefineOptions};
 
 fn rig(n: usize) -> Vec<CameraModel> {
-    (0..n)
-        .map(|i| {
-            let a = i as f64 * std::f64::consts::TAU / n as f64 + 0.4;
-            CameraModel::new(
-                format!("cam{i}"),
-                (640, 480),
-                Intrinsics::new(500.0, 500.0, 319.5, 239.5, 0.0).unwrap(),
-                Distortion::from_opencv([-0.15, 0.03, 0.0005, -0.0003, 0.0]),
-                Pose::look_at(
-                    Point3::new(2.8 * a.cos(), 2.8 * a.sin(), 2.0),
-                    Point3::new(0.0, 0.0, 0.9),
-                    Vector3::z(),
-                )
-                .unwrap(),
-            )
-            .unwrap()
-        })
-        .collect()
-}
-
-struct Lcg(u64);
-impl Lcg {
-    fn next(&mut self) -> f64 {
-        self.0 = self
-            .0
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        (self.0 >> 11) as f64 / (1u64 << 53) as f64
-    }
+    Ring::new(2.8, 2.0, Point3::new(0.0, 0.0, 0.9))
+        .phase(0.4)
+        .image((640, 480), 500.0)
+        .lens([-0.15, 0.03, 0.0005, -0.0003, 0.0])
+        .cameras(n)
 }
 
 fn bench_dlt(c: &mut Criterion) {
@@ -104,13 +80,13 @@ fn bench_refine(c: &mut Criterion) {
     g.finish();
 }
 
-fn scene(cams: &[CameraModel], rng: &mut Lcg) -> Vec<Vec<Point2<f64>>> {
+fn scene(cams: &[CameraModel], rng: &mut Rng) -> Vec<Vec<Point2<f64>>> {
     let pts: Vec<Point3<f64>> = (0..10)
         .map(|_| {
             Point3::new(
-                rng.next() * 1.2 - 0.6,
-                rng.next() * 1.2 - 0.6,
-                0.4 + rng.next(),
+                rng.uniform() * 1.2 - 0.6,
+                rng.uniform() * 1.2 - 0.6,
+                0.4 + rng.uniform(),
             )
         })
         .collect();
@@ -119,16 +95,13 @@ fn scene(cams: &[CameraModel], rng: &mut Lcg) -> Vec<Vec<Point2<f64>>> {
             let mut d: Vec<Point2<f64>> = pts
                 .iter()
                 .map(|p| {
-                    cam.project(p).unwrap() + Vector2::new(rng.next() - 0.5, rng.next() - 0.5) * 0.3
+                    cam.project(p).unwrap() + Vector2::new(rng.uniform() - 0.5, rng.uniform() - 0.5) * 0.3
                 })
                 .collect();
             for _ in 0..2 {
-                d.push(Point2::new(rng.next() * 639.0, rng.next() * 479.0));
+                d.push(Point2::new(rng.uniform() * 639.0, rng.uniform() * 479.0));
             }
-            for k in (1..d.len()).rev() {
-                let s = ((rng.next() * (k + 1) as f64) as usize).min(k);
-                d.swap(k, s);
-            }
+            rng.shuffle(&mut d);
             d
         })
         .collect()
@@ -178,7 +151,7 @@ fn exhaustive(
 fn bench_correspondence(c: &mut Criterion) {
     let mut g = c.benchmark_group("correspondence");
     let cams = rig(4);
-    let mut rng = Lcg(42);
+    let mut rng = Rng::lcg(42);
     let dets = scene(&cams, &mut rng);
     let mut m = Matcher::new(&cams, CorrespondenceOptions::default()).unwrap();
     let mut out = Vec::new();

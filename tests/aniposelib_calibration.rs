@@ -11,9 +11,10 @@ mod common;
 
 use std::fmt::Write as _;
 
-use nalgebra::{Matrix3, Point3, Rotation3, Vector3};
+use nalgebra::Point3;
+use ocellus_testkit::rig::look_at;
 use ocellus_triangulate::calibration_file::Calibration;
-use ocellus_triangulate::camera::{CameraModel, Intrinsics, Pose};
+use ocellus_triangulate::camera::{CameraModel, Intrinsics};
 use ocellus_triangulate::distortion::Distortion;
 
 /// More than ten cameras: aniposelib loads sections in lexicographic order (`cam_10`
@@ -31,17 +32,8 @@ fn rig() -> Calibration {
             let f = i as f64;
             let angle = std::f64::consts::TAU * f / CAMERAS as f64;
             let centre = Point3::new(3.0 * angle.cos(), 3.0 * angle.sin(), 0.4 + 0.1 * f);
-            // Look-at: +Z towards the origin, +X image right, +Y image down (world up +Z).
-            let z = (-centre.coords).normalize();
-            let x = z.cross(&Vector3::z()).normalize();
-            let y = z.cross(&x);
-            let r = Rotation3::from_matrix_unchecked(Matrix3::from_rows(&[
-                x.transpose(),
-                y.transpose(),
-                z.transpose(),
-            ]));
-            CameraModel::new(
-                format!("cam-{}", (b'a' + i as u8) as char),
+            look_at(
+                &format!("cam-{}", (b'a' + i as u8) as char),
                 (1280 + 16 * i as u32, 720),
                 Intrinsics::new(
                     900.0 + 13.7 * f,
@@ -58,9 +50,9 @@ fn rig() -> Calibration {
                     -7e-4 + 1e-4 * f,
                     1e-7 * f,
                 ]),
-                Pose::from_centre(r, centre).unwrap(),
+                centre,
+                Point3::origin(),
             )
-            .unwrap()
         })
         .collect();
     let metadata = toml::toml! {

@@ -10,9 +10,10 @@ use std::fmt::Write as _;
 use std::path::Path;
 use std::process::Command;
 
-use nalgebra::{Point3, Vector2, Vector3};
+use nalgebra::{Point3, Vector2};
+use ocellus_testkit::{Ring, Rng};
 use ocellus_triangulate::calibration_file::Calibration;
-use ocellus_triangulate::camera::{CameraModel, Intrinsics, Pose};
+use ocellus_triangulate::camera::{CameraModel, Intrinsics};
 use ocellus_triangulate::distortion::Distortion;
 
 fn rig() -> Vec<CameraModel> {
@@ -22,24 +23,11 @@ fn rig() -> Vec<CameraModel> {
         [0.05, -0.01, 0.0, 0.0, 0.0],
         [-0.28, 0.09, 0.001, 0.001, -0.01],
     ];
-    (0..4)
-        .map(|i| {
-            let a = i as f64 * std::f64::consts::FRAC_PI_2 + 0.3;
-            CameraModel::new(
-                format!("cam{i}"),
-                (1280, 720),
-                Intrinsics::new(900.0 + 20.0 * i as f64, 905.0, 641.0, 358.0, 0.0).unwrap(),
-                Distortion::from_opencv(lenses[i]),
-                Pose::look_at(
-                    Point3::new(3.0 * a.cos(), 3.0 * a.sin(), 2.2),
-                    Point3::new(0.0, 0.0, 0.9),
-                    Vector3::z(),
-                )
-                .unwrap(),
-            )
-            .unwrap()
-        })
-        .collect()
+    let k = |i: usize| Intrinsics::new(900.0 + 20.0 * i as f64, 905.0, 641.0, 358.0, 0.0).unwrap();
+    Ring::new(3.0, 2.2, Point3::new(0.0, 0.0, 0.9))
+        .phase(0.3)
+        .size((1280, 720))
+        .cameras_with(4, |i| (k(i), Distortion::from_opencv(lenses[i])))
 }
 
 fn read_xyz(path: &Path, frame_col: usize, x_col: usize) -> HashMap<u64, Point3<f64>> {
@@ -77,17 +65,7 @@ fn compare(python: &common::PythonPeer, noise_px: f64) -> Comparison {
 
     // One marker wandering the whole volume (so points reach the image corners, where
     // undistortion matters), 0.3 px noise, one camera occluded in every fifth frame.
-    let mut state = 0x9E3779B97F4A7C15u64;
-    let mut gauss = || {
-        let mut u = || {
-            state = state
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (state >> 11) as f64 / (1u64 << 53) as f64
-        };
-        let (a, b) = (u().max(1e-300), u());
-        (-2.0 * a.ln()).sqrt() * (std::f64::consts::TAU * b).cos()
-    };
+    let mut rng = Rng::lcg(0x9E3779B97F4A7C15);
     let frames = 300;
     let truth: Vec<Point3<f64>> = (0..frames)
         .map(|f| {
@@ -109,7 +87,7 @@ fn compare(python: &common::PythonPeer, noise_px: f64) -> Comparison {
             if !cam.in_image(px) {
                 continue;
             }
-            let px = px + Vector2::new(gauss(), gauss()) * noise_px;
+            let px = px + Vector2::new(rng.gauss(), rng.gauss()) * noise_px;
             writeln!(obs, "{f},{},{:?},{:?}", cam.name(), px.x, px.y).unwrap();
         }
     }

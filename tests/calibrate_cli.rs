@@ -4,9 +4,6 @@
 //! a clear message and no (or the previous, untouched) output file.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
-#[path = "../triangulate/tests/common/wand_rig.rs"]
-mod wand_rig;
-
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -17,7 +14,7 @@ use ocellus_triangulate::calibrate::wand::WandSample;
 use ocellus_triangulate::calibration_file::Calibration;
 use ocellus_triangulate::camera::{CameraModel, Intrinsics, Pose};
 use ocellus_triangulate::distortion::Distortion;
-use wand_rig::Rng;
+use ocellus_testkit::{Rng, wand};
 
 fn ocellus(args: &[&str]) -> Output {
     let out = Command::new(env!("CARGO_BIN_EXE_ocellus"))
@@ -73,7 +70,7 @@ fn intrinsics_only(cams: &[CameraModel]) -> Vec<CameraModel> {
 #[test]
 fn wand_recovers_the_rig_from_an_intrinsics_only_start() {
     let dir = tempfile::tempdir().unwrap();
-    let scene = wand_rig::scene(500, 0.2, 0.1, 0xCA11_B001);
+    let scene = wand::scene(500, 0.2, 0.1, 0xCA11_B001);
     let init = dir.path().join("initial.toml");
     let rec = dir.path().join("wand.csv");
     let out = dir.path().join("calibration.toml");
@@ -102,15 +99,8 @@ fn wand_recovers_the_rig_from_an_intrinsics_only_start() {
         assert!(stdout.contains(want), "report lacks `{want}`");
     }
     let result = Calibration::load(&out).unwrap();
-    let truth = wand_rig::in_camera0_frame(&scene.cameras);
-    let errors = wand_rig::pose_errors(&result.cameras, &truth);
-    let worst_c = errors.iter().map(|e| e.0).fold(0.0, f64::max);
-    let worst_r = errors.iter().map(|e| e.1).fold(0.0, f64::max);
-    eprintln!(
-        "wand CLI: worst centre error {:.3} mm, rotation {:.4}°",
-        worst_c * 1e3,
-        worst_r
-    );
+    let truth = wand::in_camera0_frame(&scene.cameras);
+    let (worst_c, worst_r) = wand::worst_pose_errors("wand CLI", &result.cameras, &truth);
     assert!(worst_c < 2e-3, "centre error {worst_c} m");
     assert!(worst_r < 0.05, "rotation error {worst_r}°");
     let wand = result
@@ -144,7 +134,7 @@ fn run_wand(init: &Path, rec: &Path, out: &Path) -> Output {
 #[test]
 fn wand_bad_input_fails_clearly_and_leaves_the_output_alone() {
     let dir = tempfile::tempdir().unwrap();
-    let scene = wand_rig::scene(300, 0.2, 0.1, 0xBAD_0001);
+    let scene = wand::scene(300, 0.2, 0.1, 0xBAD_0001);
     let init = dir.path().join("initial.toml");
     write_calibration(&init, &intrinsics_only(&scene.cameras));
     let out = dir.path().join("calibration.toml");
@@ -233,17 +223,17 @@ fn wand_bad_input_fails_clearly_and_leaves_the_output_alone() {
 #[test]
 fn world_puts_the_origin_and_axes_on_the_l_frame() {
     let dir = tempfile::tempdir().unwrap();
-    let truth = wand_rig::rig();
+    let truth = wand::rig();
     // The calibration as a wand calibration leaves it: camera 0 at the origin.
     let calib = dir.path().join("wand.toml");
-    write_calibration(&calib, &wand_rig::in_camera0_frame(&truth));
+    write_calibration(&calib, &wand::in_camera0_frame(&truth));
     // The L-frame in the true world: corner at the origin, long leg +X, short leg +Y.
     let markers = [
         Point3::new(0.0, 0.0, 0.0),
         Point3::new(0.5, 0.0, 0.0),
         Point3::new(0.0, 0.35, 0.0),
     ];
-    let mut rng = Rng(0x1F4A_0001);
+    let mut rng = Rng::xorshift64(0x1F4A_0001);
     let mut text = String::from("frame,camera,x,y\n");
     for f in 0..30 {
         for cam in &truth {
@@ -273,14 +263,7 @@ fn world_puts_the_origin_and_axes_on_the_l_frame() {
     ]);
     assert!(o.status.success());
     let result = Calibration::load(&out).unwrap();
-    let errors = wand_rig::pose_errors(&result.cameras, &truth);
-    let worst_c = errors.iter().map(|e| e.0).fold(0.0, f64::max);
-    let worst_r = errors.iter().map(|e| e.1).fold(0.0, f64::max);
-    eprintln!(
-        "world CLI: worst centre error {:.3} mm, rotation {:.4}°",
-        worst_c * 1e3,
-        worst_r
-    );
+    let (worst_c, worst_r) = wand::worst_pose_errors("world CLI", &result.cameras, &truth);
     assert!(worst_c < 3e-3, "centre error {worst_c} m");
     assert!(worst_r < 0.1, "rotation error {worst_r}°");
     let world = result
@@ -343,10 +326,10 @@ fn single_marker_csv(path: &Path, cams: &[CameraModel], points: &[Point3<f64>], 
 #[test]
 fn world_from_floor_points_an_origin_and_an_x_marker() {
     let dir = tempfile::tempdir().unwrap();
-    let truth = wand_rig::rig();
+    let truth = wand::rig();
     let calib = dir.path().join("wand.toml");
-    write_calibration(&calib, &wand_rig::in_camera0_frame(&truth));
-    let mut rng = Rng(0xF100_0001);
+    write_calibration(&calib, &wand::in_camera0_frame(&truth));
+    let mut rng = Rng::xorshift64(0xF100_0001);
     let floor: Vec<Point3<f64>> = [
         (-0.6, -0.5),
         (0.7, -0.4),
@@ -384,14 +367,7 @@ fn world_from_floor_points_an_origin_and_an_x_marker() {
     ]);
     assert!(o.status.success());
     let result = Calibration::load(&out).unwrap();
-    let errors = wand_rig::pose_errors(&result.cameras, &truth);
-    let worst_c = errors.iter().map(|e| e.0).fold(0.0, f64::max);
-    let worst_r = errors.iter().map(|e| e.1).fold(0.0, f64::max);
-    eprintln!(
-        "world floor CLI: worst centre error {:.3} mm, rotation {:.4}°",
-        worst_c * 1e3,
-        worst_r
-    );
+    let (worst_c, worst_r) = wand::worst_pose_errors("world floor CLI", &result.cameras, &truth);
     assert!(worst_c < 3e-3, "centre error {worst_c} m");
     assert!(worst_r < 0.1, "rotation error {worst_r}°");
 
@@ -436,7 +412,7 @@ fn board_poses(
     n: usize,
     seed: u64,
 ) -> Vec<Pose> {
-    let mut rng = Rng(seed);
+    let mut rng = Rng::xorshift64(seed);
     let mut poses = Vec::new();
     let corners = [
         Point3::new(-margin, -margin, 0.0),

@@ -6,12 +6,10 @@
 //!   (synthetic cameras filming a waved wand) and calibrates from their frames.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
-#[path = "../triangulate/tests/common/wand_rig.rs"]
-mod wand_rig;
-
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
+use ocellus_testkit::wand;
 use ocellus_triangulate::calibration_file::Calibration;
 use ocellus_triangulate::camera::CameraModel;
 
@@ -202,14 +200,7 @@ fn calibrate_wand_and_check(
     assert!(o.status.success());
     assert!(stdout.contains("wand samples"), "{stdout}");
     let result = Calibration::load(out).unwrap();
-    let errors = wand_rig::pose_errors(&result.cameras, &wand_rig::in_camera0_frame(truth));
-    let worst_c = errors.iter().map(|e| e.0).fold(0.0, f64::max);
-    let worst_r = errors.iter().map(|e| e.1).fold(0.0, f64::max);
-    eprintln!(
-        "{what}: worst centre error {:.3} mm, rotation {:.4}°",
-        worst_c * 1e3,
-        worst_r
-    );
+    let (worst_c, worst_r) = wand::worst_pose_errors(what, &result.cameras, &wand::in_camera0_frame(truth));
     // Loose: a few hundred samples from a loaded machine (dropped frames are fine).
     assert!(worst_c < 5e-3, "{what}: centre error {worst_c} m");
     assert!(worst_r < 0.1, "{what}: rotation error {worst_r}°");

@@ -1,5 +1,5 @@
 //! Ocellus's wand calibration against aniposelib's bundle adjustment on the same data:
-//! the synthetic 4-camera rig of `triangulate/tests/common/wand_rig.rs` (500 samples,
+//! the synthetic 4-camera rig of `ocellus_testkit::wand` (500 samples,
 //! 0.2 px noise, occlusions), the same labelled 2-D points and the same starting
 //! cameras (Ocellus's spanning-tree chain). Both results are aligned to the truth by a
 //! similarity on the camera centres (aniposelib has no metric scale), then compared.
@@ -12,13 +12,12 @@
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 mod common;
-#[path = "../triangulate/tests/common/wand_rig.rs"]
-mod wand_rig;
 
 use std::fmt::Write as _;
 use std::time::Instant;
 
 use nalgebra::{Point3, Rotation3};
+use ocellus_testkit::wand;
 use ocellus_triangulate::calibrate::bundle::{BundleOptions, bundle_adjust};
 use ocellus_triangulate::calibrate::wand::{WandOptions, calibrate_wand};
 use ocellus_triangulate::calibration_file::Calibration;
@@ -53,7 +52,7 @@ fn wand_bundle_adjustment_matches_or_beats_aniposelib() {
     else {
         return;
     };
-    let s = wand_rig::scene(500, 0.2, 0.1, 0x5EED_0001);
+    let s = wand::scene(500, 0.2, 0.1, 0x5EED_0001);
     let t0 = Instant::now();
     let ours = calibrate_wand(&s.cameras, &s.samples, &WandOptions::new(s.wand_length)).unwrap();
     let ours_total = t0.elapsed();

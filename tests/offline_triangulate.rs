@@ -7,51 +7,19 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use nalgebra::{Point2, Point3, Vector3};
+use nalgebra::{Point2, Point3};
+use ocellus_testkit::{Ring, Rng};
 use ocellus_triangulate::calibration_file::Calibration;
-use ocellus_triangulate::camera::{CameraModel, Intrinsics, Pose};
-use ocellus_triangulate::distortion::Distortion;
+use ocellus_triangulate::camera::{CameraModel, Intrinsics};
 
 fn rig(n: usize) -> Vec<CameraModel> {
-    (0..n)
-        .map(|i| {
-            // Two cameras face each other badly (antiparallel rays); put them 90° apart.
-            let spacing = if n == 2 {
-                std::f64::consts::FRAC_PI_2
-            } else {
-                std::f64::consts::TAU / n as f64
-            };
-            let a = i as f64 * spacing + 0.4;
-            CameraModel::new(
-                format!("cam{i}"),
-                (640, 480),
-                Intrinsics::new(510.0, 505.0, 321.0, 238.0, 0.0).unwrap(),
-                Distortion::from_opencv([-0.18, 0.04, 0.0007, -0.0004, -0.002]),
-                Pose::look_at(
-                    Point3::new(2.8 * a.cos(), 2.8 * a.sin(), 2.0),
-                    Point3::new(0.0, 0.0, 0.9),
-                    Vector3::z(),
-                )
-                .unwrap(),
-            )
-            .unwrap()
-        })
-        .collect()
-}
-
-struct Lcg(u64);
-impl Lcg {
-    fn next(&mut self) -> f64 {
-        self.0 = self
-            .0
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        (self.0 >> 11) as f64 / (1u64 << 53) as f64
-    }
-    fn gauss(&mut self) -> f64 {
-        let (a, b) = (self.next().max(1e-300), self.next());
-        (-2.0 * a.ln()).sqrt() * (std::f64::consts::TAU * b).cos()
-    }
+    // A pair goes 90° apart: facing cameras have antiparallel rays.
+    Ring::new(2.8, 2.0, Point3::new(0.0, 0.0, 0.9))
+        .phase(0.4)
+        .intrinsics((640, 480), Intrinsics::new(510.0, 505.0, 321.0, 238.0, 0.0).unwrap())
+        .lens([-0.18, 0.04, 0.0007, -0.0004, -0.002])
+        .pair_at_right_angle()
+        .cameras(n)
 }
 
 /// Marker `m` of frame `f`: smooth, distinct trajectories inside the volume.
@@ -83,7 +51,7 @@ fn write_observations(
     frames: usize,
     markers: usize,
     noise_px: f64,
-    rng: &mut Lcg,
+    rng: &mut Rng,
 ) {
     let mut s = String::from("frame,camera,x,y\n");
     for f in 0..frames {
@@ -93,11 +61,8 @@ fn write_observations(
                 .filter(|px| cam.in_image(*px))
                 .map(|px| px + nalgebra::Vector2::new(rng.gauss(), rng.gauss()) * noise_px)
                 .collect();
-            dets.push(Point2::new(rng.next() * 639.0, rng.next() * 479.0));
-            for k in (1..dets.len()).rev() {
-                let j = ((rng.next() * (k + 1) as f64) as usize).min(k);
-                dets.swap(k, j);
-            }
+            dets.push(Point2::new(rng.uniform() * 639.0, rng.uniform() * 479.0));
+            rng.shuffle(&mut dets);
             for d in dets {
                 writeln!(s, "{f},{},{},{}", cam.name(), d.x, d.y).unwrap();
             }
@@ -161,7 +126,7 @@ fn recovers_markers_from_noisy_cluttered_observations_on_2_3_4_cameras() {
         let cams = rig(n);
         let calib = write_calibration(dir.path(), &cams);
         let obs = dir.path().join("obs.csv");
-        let mut rng = Lcg(n as u64);
+        let mut rng = Rng::lcg(n as u64);
         let markers = 3;
         let frames = 40;
         write_observations(&obs, &cams, frames, markers, 0.2, &mut rng);

@@ -222,18 +222,10 @@ mod tests {
     use crate::clock::ManualClock;
     use crate::synthetic::{Colour, Marker, RenderSettings, TrajectoryScene, Visibility};
     use nalgebra::Point3;
-    use ocellus_triangulate::camera::{CameraModel, Intrinsics, Pose};
-    use ocellus_triangulate::distortion::Distortion;
+    use ocellus_triangulate::camera::CameraModel;
 
     fn camera() -> CameraModel {
-        CameraModel::new(
-            "syn",
-            (64, 48),
-            Intrinsics::new(60.0, 60.0, 31.5, 23.5, 0.0).unwrap(),
-            Distortion::NONE,
-            Pose::identity(),
-        )
-        .unwrap()
+        ocellus_testkit::rig::pinhole("syn", (64, 48), 60.0)
     }
 
     fn source(readout_ns: u64, now: u64) -> SyntheticSource<TrajectoryScene, ManualClock> {

@@ -614,60 +614,25 @@ impl Matcher {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::camera::{Intrinsics, Pose};
+    use crate::camera::Intrinsics;
     use crate::distortion::Distortion;
-    use nalgebra::{Point3, Rotation3};
-
-    fn look_at(name: &str, centre: Point3<f64>, target: Point3<f64>) -> CameraModel {
-        let z = (target - centre).normalize();
-        let x = z.cross(&Vector3::z()).normalize();
-        let y = z.cross(&x);
-        let r = Rotation3::from_matrix_unchecked(Matrix3::from_rows(&[
-            x.transpose(),
-            y.transpose(),
-            z.transpose(),
-        ]));
-        CameraModel::new(
-            name,
-            (640, 480),
-            Intrinsics::new(500.0, 500.0, 319.5, 239.5, 0.0).unwrap(),
-            Distortion::from_opencv([-0.15, 0.03, 0.0, 0.0, 0.0]),
-            Pose::from_centre(r, centre).unwrap(),
-        )
-        .unwrap()
-    }
+    use crate::test_cameras::ring;
+    use nalgebra::Point3;
+    use ocellus_testkit::Rng;
 
     fn rig(n: usize) -> Vec<CameraModel> {
-        (0..n)
-            .map(|i| {
-                let a = i as f64 * std::f64::consts::TAU / n as f64 + 0.4;
-                look_at(
-                    &format!("cam{i}"),
-                    Point3::new(2.8 * a.cos(), 2.8 * a.sin(), 2.0),
-                    Point3::new(0.0, 0.0, 0.9),
-                )
-            })
-            .collect()
+        let k = Intrinsics::new(500.0, 500.0, 319.5, 239.5, 0.0).unwrap();
+        let lens = Distortion::from_opencv([-0.15, 0.03, 0.0, 0.0, 0.0]);
+        ring(n, (k, lens), 2.8, 0.4, |_| 2.0, Point3::new(0.0, 0.0, 0.9))
     }
 
-    struct Lcg(u64);
-    impl Lcg {
-        fn next(&mut self) -> f64 {
-            self.0 = self
-                .0
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (self.0 >> 11) as f64 / (1u64 << 53) as f64
-        }
-    }
-
-    fn markers(n: usize, rng: &mut Lcg) -> Vec<Point3<f64>> {
+    fn markers(n: usize, rng: &mut Rng) -> Vec<Point3<f64>> {
         (0..n)
             .map(|_| {
                 Point3::new(
-                    rng.next() * 1.2 - 0.6,
-                    rng.next() * 1.2 - 0.6,
-                    0.4 + rng.next() * 1.0,
+                    rng.uniform() * 1.2 - 0.6,
+                    rng.uniform() * 1.2 - 0.6,
+                    0.4 + rng.uniform() * 1.0,
                 )
             })
             .collect()
@@ -682,7 +647,7 @@ mod tests {
         pts: &[Point3<f64>],
         false_per_cam: usize,
         noise_px: f64,
-        rng: &mut Lcg,
+        rng: &mut Rng,
     ) -> (Detections, Truth) {
         let mut dets = Vec::new();
         let mut truth = Vec::new();
@@ -691,18 +656,14 @@ mod tests {
             for (m, p) in pts.iter().enumerate() {
                 let px = cam.project(p).unwrap();
                 if cam.in_image(px) {
-                    let n = Vector2::new(rng.next() - 0.5, rng.next() - 0.5) * (2.0 * noise_px);
+                    let n = Vector2::new(rng.uniform() - 0.5, rng.uniform() - 0.5) * (2.0 * noise_px);
                     d.push((px + n, Some(m)));
                 }
             }
             for _ in 0..false_per_cam {
-                d.push((Point2::new(rng.next() * 639.0, rng.next() * 479.0), None));
+                d.push((Point2::new(rng.uniform() * 639.0, rng.uniform() * 479.0), None));
             }
-            // Deterministic shuffle.
-            for k in (1..d.len()).rev() {
-                let s = (rng.next() * (k + 1) as f64) as usize;
-                d.swap(k, s.min(k));
-            }
+            rng.shuffle(&mut d);
             dets.push(d.iter().map(|x| x.0).collect());
             truth.push(d.iter().map(|x| x.1).collect());
         }
@@ -712,7 +673,7 @@ mod tests {
     #[test]
     fn finds_every_marker_in_a_cluttered_4_camera_scene() {
         let cams = rig(4);
-        let mut rng = Lcg(7);
+        let mut rng = Rng::lcg(7);
         let opts = CorrespondenceOptions {
             volume: Some(TrackingVolume {
                 min: Point3::new(-1.0, -1.0, 0.0),
@@ -767,7 +728,7 @@ mod tests {
     #[test]
     fn output_is_deterministic_and_ordered() {
         let cams = rig(3);
-        let mut rng = Lcg(11);
+        let mut rng = Rng::lcg(11);
         let pts = markers(8, &mut rng);
         let (dets, _) = observe(&cams, &pts, 1, 0.1, &mut rng);
         let mut m = Matcher::new(&cams, CorrespondenceOptions::default()).unwrap();
@@ -782,7 +743,7 @@ mod tests {
     fn two_cameras_match_along_distinct_epipolar_lines() {
         let cams = rig(2);
         let pts = vec![Point3::new(0.0, 0.0, 1.0), Point3::new(0.3, -0.2, 0.6)];
-        let mut rng = Lcg(3);
+        let mut rng = Rng::lcg(3);
         let (dets, truth) = observe(&cams, &pts, 0, 0.0, &mut rng);
         let mut m = Matcher::new(&cams, CorrespondenceOptions::default()).unwrap();
         let mut out = Vec::new();
@@ -801,7 +762,7 @@ mod tests {
         // see the real markers, so the ghosts are unexplained there and rejected, and the
         // real points win on views.
         let cams = rig(4);
-        let mut rng = Lcg(5);
+        let mut rng = Rng::lcg(5);
         let pts = markers(6, &mut rng);
         let (dets, _) = observe(&cams, &pts, 0, 0.05, &mut rng);
         let mut m = Matcher::new(&cams, CorrespondenceOptions::default()).unwrap();

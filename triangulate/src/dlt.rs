@@ -505,41 +505,16 @@ mod tests {
     use super::*;
     use crate::camera::{Intrinsics, Pose};
     use crate::distortion::Distortion;
+    use crate::test_cameras::ring;
     use nalgebra::Rotation3;
+    use ocellus_testkit::Rng;
     use proptest::prelude::*;
 
-    /// A camera at `centre` looking at `target` (y-down image, world z up).
-    pub(crate) fn look_at(name: &str, centre: Point3<f64>, target: Point3<f64>) -> CameraModel {
-        let z = (target - centre).normalize();
-        let up = Vector3::z();
-        let x = z.cross(&up).normalize();
-        let y = z.cross(&x);
-        let r = Rotation3::from_matrix_unchecked(nalgebra::Matrix3::from_rows(&[
-            x.transpose(),
-            y.transpose(),
-            z.transpose(),
-        ]));
-        CameraModel::new(
-            name,
-            (640, 480),
-            Intrinsics::new(600.0, 600.0, 319.5, 239.5, 0.0).unwrap(),
-            Distortion::from_opencv([-0.2, 0.04, 0.0005, -0.0005, 0.0]),
-            Pose::from_centre(r, centre).unwrap(),
-        )
-        .unwrap()
-    }
-
     fn rig(n: usize) -> Vec<CameraModel> {
-        (0..n)
-            .map(|i| {
-                let a = i as f64 * std::f64::consts::TAU / n as f64 + 0.3;
-                look_at(
-                    &format!("cam{i}"),
-                    Point3::new(2.5 * a.cos(), 2.5 * a.sin(), 1.8 + 0.1 * i as f64),
-                    Point3::new(0.0, 0.0, 0.8),
-                )
-            })
-            .collect()
+        let k = Intrinsics::new(600.0, 600.0, 319.5, 239.5, 0.0).unwrap();
+        let lens = Distortion::from_opencv([-0.2, 0.04, 0.0005, -0.0005, 0.0]);
+        let height = |i| 1.8 + 0.1 * i as f64;
+        ring(n, (k, lens), 2.5, 0.3, height, Point3::new(0.0, 0.0, 0.8))
     }
 
     fn views_of(cams: &[CameraModel], p: &Point3<f64>) -> Vec<NormalisedView> {
@@ -595,13 +570,8 @@ mod tests {
 
     #[test]
     fn fast_eigen_solve_equals_the_svd_on_noisy_views() {
-        let mut state = 0x1234_5678_9abc_def0u64;
-        let mut u = || {
-            state ^= state << 13;
-            state ^= state >> 7;
-            state ^= state << 17;
-            (state >> 11) as f64 / (1u64 << 53) as f64 - 0.5
-        };
+        let mut rng = Rng::xorshift64(0x1234_5678_9abc_def0);
+        let mut u = || rng.uniform() - 0.5;
         for n in [2, 3, 4, 7, 16] {
             let cams = rig(n);
             for _ in 0..50 {
@@ -701,17 +671,7 @@ mod tests {
     fn noisy_rigs_error_scales_with_noise() {
         // Deterministic pseudo-noise: 0.2 px on 2, 3 and 4 cameras; 3-D error must be of
         // the order noise × depth / f ≈ 0.2 × 2.5 / 600 ≈ 0.8 mm and shrink with views.
-        let mut state = 0x2545F4914F6CDD1Du64;
-        let mut gauss = || {
-            let mut u = || {
-                state ^= state << 13;
-                state ^= state >> 7;
-                state ^= state << 17;
-                (state >> 11) as f64 / (1u64 << 53) as f64
-            };
-            let (a, b) = (u().max(1e-300), u());
-            (-2.0 * a.ln()).sqrt() * (std::f64::consts::TAU * b).cos()
-        };
+        let mut rng = Rng::xorshift64(0x2545F4914F6CDD1D);
         let mut rms = Vec::new();
         for n in [2, 3, 4] {
             let cams = rig(n);
@@ -729,7 +689,7 @@ mod tests {
                         let px = c.project(&p).unwrap();
                         PixelObservation {
                             camera: c,
-                            pixel: px + nalgebra::Vector2::new(0.2 * gauss(), 0.2 * gauss()),
+                            pixel: px + nalgebra::Vector2::new(0.2 * rng.gauss(), 0.2 * rng.gauss()),
                             weight: 1.0,
                         }
                     })

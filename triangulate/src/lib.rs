@@ -23,3 +23,5 @@ pub mod distortion;
 pub mod dlt;
 pub mod refine;
 pub mod registration;
+#[cfg(test)]
+mod test_cameras;

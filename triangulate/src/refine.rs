@@ -507,27 +507,16 @@ mod tests {
     use super::*;
     use crate::camera::{Intrinsics, Pose};
     use crate::distortion::Distortion;
+    use crate::test_cameras;
     use nalgebra::{Point2, Rotation3};
+    use ocellus_testkit::Rng;
 
     /// A camera at `centre` looking at `target` (y-down image, world z up), with skew and a
     /// strong barrel lens so that the full model matters.
     fn look_at(name: &str, centre: Point3<f64>, target: Point3<f64>, f: f64) -> CameraModel {
-        let z = (target - centre).normalize();
-        let x = z.cross(&Vector3::z()).normalize();
-        let y = z.cross(&x);
-        let r = Rotation3::from_matrix_unchecked(Matrix3::from_rows(&[
-            x.transpose(),
-            y.transpose(),
-            z.transpose(),
-        ]));
-        CameraModel::new(
-            name,
-            (640, 480),
-            Intrinsics::new(f, 1.02 * f, 321.3, 238.1, 0.8).unwrap(),
-            Distortion::from_opencv([-0.27, 0.09, 0.0012, -0.0009, -0.01]),
-            Pose::from_centre(r, centre).unwrap(),
-        )
-        .unwrap()
+        let k = Intrinsics::new(f, 1.02 * f, 321.3, 238.1, 0.8).unwrap();
+        let lens = Distortion::from_opencv([-0.27, 0.09, 0.0012, -0.0009, -0.01]);
+        test_cameras::look_at(name, k, lens, centre, target)
     }
 
     /// An irregular rig of `n` cameras (3 or 4) at different distances and focal lengths.
@@ -553,21 +542,6 @@ mod tests {
                 weight: 1.0,
             })
             .collect()
-    }
-
-    /// Seeded xorshift + Box–Muller: unit Gaussian samples.
-    struct Gauss(u64);
-    impl Gauss {
-        fn uniform(&mut self) -> f64 {
-            self.0 ^= self.0 << 13;
-            self.0 ^= self.0 >> 7;
-            self.0 ^= self.0 << 17;
-            (self.0 >> 11) as f64 / (1u64 << 53) as f64
-        }
-        fn sample(&mut self) -> f64 {
-            let (a, b) = (self.uniform().max(1e-300), self.uniform());
-            (-2.0 * a.ln()).sqrt() * (std::f64::consts::TAU * b).cos()
-        }
     }
 
     #[test]
@@ -633,7 +607,7 @@ mod tests {
 
     #[test]
     fn refinement_beats_dlt_in_reprojection_on_every_noisy_trial() {
-        let mut gauss = Gauss(0x9E37_79B9_7F4A_7C15);
+        let mut rng = Rng::xorshift64(0x9E37_79B9_7F4A_7C15);
         let sigma_px = 0.5;
         for n in [3, 4] {
             let cams = rig(n);
@@ -650,7 +624,7 @@ mod tests {
                     .into_iter()
                     .map(|o| PixelObservation {
                         pixel: o.pixel
-                            + Vector2::new(sigma_px * gauss.sample(), sigma_px * gauss.sample()),
+                            + Vector2::new(sigma_px * rng.gauss(), sigma_px * rng.gauss()),
                         ..o
                     })
                     .collect();

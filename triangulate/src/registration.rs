@@ -381,35 +381,7 @@ pub fn kabsch(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use nalgebra::UnitQuaternion;
-
-    /// Seeded xorshift: uniform in [0, 1) and unit Gaussian samples.
-    struct Rng(u64);
-    impl Rng {
-        fn uniform(&mut self) -> f64 {
-            self.0 ^= self.0 << 13;
-            self.0 ^= self.0 >> 7;
-            self.0 ^= self.0 << 17;
-            (self.0 >> 11) as f64 / (1u64 << 53) as f64
-        }
-        fn gauss(&mut self) -> f64 {
-            let (a, b) = (self.uniform().max(1e-300), self.uniform());
-            (-2.0 * a.ln()).sqrt() * (std::f64::consts::TAU * b).cos()
-        }
-        fn point(&mut self, half: f64) -> Point3<f64> {
-            Point3::new(
-                half * (2.0 * self.uniform() - 1.0),
-                half * (2.0 * self.uniform() - 1.0),
-                half * (2.0 * self.uniform() - 1.0),
-            )
-        }
-        fn rotation(&mut self) -> Rotation3<f64> {
-            // Uniform on SO(3): a normalised Gaussian quaternion.
-            let q =
-                nalgebra::Quaternion::new(self.gauss(), self.gauss(), self.gauss(), self.gauss());
-            UnitQuaternion::from_quaternion(q).to_rotation_matrix()
-        }
-    }
+    use ocellus_testkit::Rng;
 
     /// A non-planar marker tree, body frame (metres).
     fn markers() -> Vec<Point3<f64>> {
@@ -462,12 +434,12 @@ mod tests {
 
     #[test]
     fn random_rotations_are_recovered_exactly_with_and_without_scale() {
-        let mut rng = Rng(0xD1B5_4A32_D192_ED03);
+        let mut rng = Rng::xorshift64(0xD1B5_4A32_D192_ED03);
         for _ in 0..200 {
             let n = 3 + (rng.uniform() * 20.0) as usize;
-            let src: Vec<_> = (0..n).map(|_| rng.point(1.0)).collect();
+            let src: Vec<_> = (0..n).map(|_| rng.point_in_cube(1.0)).collect();
             let r = rng.rotation();
-            let t = rng.point(5.0).coords;
+            let t = rng.point_in_cube(5.0).coords;
             let scale = 0.1 + 10.0 * rng.uniform();
             let dst = apply(&r, &t, scale, &src);
             let s = umeyama(&src, &dst, true).unwrap();
@@ -495,13 +467,13 @@ mod tests {
     fn planar_marker_sets_work() {
         // Coplanar points: one singular value is 0 and det U · det V may be −1; the sign
         // correction must still give the exact rotation.
-        let mut rng = Rng(7);
+        let mut rng = Rng::xorshift64(7);
         let src: Vec<_> = (0..6)
             .map(|_| Point3::new(rng.uniform(), rng.uniform(), 0.0))
             .collect();
         for _ in 0..50 {
             let r = rng.rotation();
-            let t = rng.point(2.0).coords;
+            let t = rng.point_in_cube(2.0).coords;
             let k = kabsch(&src, &apply(&r, &t, 1.0, &src), None).unwrap();
             assert!((k.r_world_body.matrix() - r.matrix()).amax() < 1e-10);
             assert!(k.rms < 1e-12);
@@ -526,16 +498,16 @@ mod tests {
 
     #[test]
     fn residual_rms_matches_the_noise() {
-        let mut rng = Rng(0x1234_5678_9ABC_DEF1);
+        let mut rng = Rng::xorshift64(0x1234_5678_9ABC_DEF1);
         let sigma = 1e-3;
-        let src: Vec<_> = (0..MAX_MARKERS).map(|_| rng.point(0.2)).collect();
+        let src: Vec<_> = (0..MAX_MARKERS).map(|_| rng.point_in_cube(0.2)).collect();
         let (mut sum_sq, mut count) = (0.0, 0);
         for _ in 0..100 {
             let r = rng.rotation();
-            let t = rng.point(3.0).coords;
+            let t = rng.point_in_cube(3.0).coords;
             let noisy: Vec<_> = apply(&r, &t, 1.0, &src)
                 .into_iter()
-                .map(|p| p + Vector3::new(rng.gauss(), rng.gauss(), rng.gauss()) * sigma)
+                .map(|p| p + rng.gauss_vector3(sigma))
                 .collect();
             let k = kabsch(&src, &noisy, None).unwrap();
             sum_sq += k.rms * k.rms;

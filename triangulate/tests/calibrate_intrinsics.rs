@@ -2,10 +2,8 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
-mod common;
-
-use common::wand_rig::Rng;
 use nalgebra::{Point2, Point3, Rotation3, Vector3};
+use ocellus_testkit::Rng;
 use ocellus_triangulate::calibrate::intrinsics::{
     IntrinsicsError, IntrinsicsOptions, IntrinsicsWarning, TargetView, calibrate_intrinsics,
 };
@@ -29,7 +27,7 @@ fn truth() -> CameraModel {
 /// the image; every point of a view in the image.
 fn views(n: usize, sigma_px: f64, seed: u64) -> Vec<TargetView> {
     let cam = truth();
-    let mut rng = Rng(seed);
+    let mut rng = Rng::xorshift64(seed);
     let board: Vec<Point2<f64>> = (0..8)
         .flat_map(|r| (0..11).map(move |c| Point2::new(0.03 * c as f64, 0.03 * r as f64)))
         .collect();

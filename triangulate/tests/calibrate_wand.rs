@@ -3,9 +3,7 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
-mod common;
-
-use common::wand_rig::{in_camera0_frame, pose_errors, scene};
+use ocellus_testkit::wand::{in_camera0_frame, pose_errors, scene};
 use ocellus_triangulate::calibrate::wand::{WandError, WandOptions, calibrate_wand};
 
 /// The acceptance: 4 cameras, 500 samples, 0.2 px noise, occlusions → centres

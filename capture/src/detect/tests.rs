@@ -2,28 +2,9 @@
 
 use super::*;
 use crate::image::{ImageBuf, PixelFormat};
+use ocellus_testkit::Rng;
 
 // ---------------------------------------------------------------- helpers
-
-/// xorshift64*: deterministic, dependency-free randomness for tests.
-struct Rng(u64);
-impl Rng {
-    fn next_u64(&mut self) -> u64 {
-        self.0 ^= self.0 >> 12;
-        self.0 ^= self.0 << 25;
-        self.0 ^= self.0 >> 27;
-        self.0.wrapping_mul(0x2545_F491_4F6C_DD1D)
-    }
-    /// Uniform in [0, 1).
-    fn uniform(&mut self) -> f64 {
-        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
-    }
-    fn gauss(&mut self) -> f64 {
-        let u1 = self.uniform().max(1e-300);
-        let u2 = self.uniform();
-        (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
-    }
-}
 
 fn gray(width: u32, height: u32, fill: u8) -> ImageBuf {
     let mut img = ImageBuf::new(width, height, PixelFormat::Gray8).unwrap();
@@ -261,7 +242,7 @@ fn flood_fill_reference(img: &ImageBuf, t: u8) -> Vec<(u32, u64, u64, u64)> {
 
 #[test]
 fn labelling_matches_flood_fill_on_random_images() {
-    let mut rng = Rng(0x1234_5678_9abc_def1);
+    let mut rng = Rng::xorshift64_star(0x1234_5678_9abc_def1);
     for case in 0..300 {
         let (w, h) = (
             1 + (rng.next_u64() % 40) as u32,
@@ -352,7 +333,7 @@ fn roundness_filter_rejects_lines() {
 fn disc_rms(seed: u64, n: usize, r: f64, threshold: u8, sigma: f64) -> f64 {
     let (w, h) = (32u32, 32u32);
     let (bg, fg) = (20.0, 230.0);
-    let mut rng = Rng(seed);
+    let mut rng = Rng::xorshift64_star(seed);
     let mut det = Detector::new(config(Mode::Bright { threshold }), w).unwrap();
     let mut out = Detections::new();
     let mut sum2 = 0.0;
@@ -517,7 +498,7 @@ fn multi_disc_frame(w: u32, h: u32, centres: &[(f64, f64, f64)]) -> ImageBuf {
     for &(x, y, r) in centres {
         paint_disc(&mut canvas, w, h, (x, y, r), (15.0, 240.0));
     }
-    quantise(&canvas, w, h, &mut Rng(3), 1.0)
+    quantise(&canvas, w, h, &mut Rng::xorshift64_star(3), 1.0)
 }
 
 #[test]
@@ -821,7 +802,7 @@ fn detection_allocates_nothing_per_frame() {
         multi_disc_frame(640, 480, &centres),
         // Worst case for runs and labels: random noise around the threshold.
         {
-            let mut rng = Rng(99);
+            let mut rng = Rng::xorshift64_star(99);
             let data = (0..640 * 480)
                 .map(|_| (rng.next_u64() % 256) as u8)
                 .collect();

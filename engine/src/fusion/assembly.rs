@@ -387,11 +387,8 @@ mod tests {
             min_cameras: 2,
         })
         .unwrap();
-        let mut state = 12345u64;
-        let mut rnd = |m: u64| {
-            state = state.wrapping_mul(6364136223846793005).wrapping_add(1);
-            (state >> 33) % m
-        };
+        let mut rng = ocellus_testkit::Rng::lcg(12345);
+        let mut rnd = |m: u64| rng.below(m as usize) as u64;
         let mut events = Vec::new();
         for k in 0..500u64 {
             for c in 0..4usize {

@@ -239,13 +239,8 @@ mod tests {
 
     #[test]
     fn matches_brute_force_on_random_rectangles() {
-        let mut s = 0x9e37_79b9_7f4a_7c15u64;
-        let mut rnd = || {
-            s ^= s << 13;
-            s ^= s >> 7;
-            s ^= s << 17;
-            (s >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut rng = ocellus_testkit::Rng::xorshift64(0x9e37_79b9_7f4a_7c15);
+        let mut rnd = || rng.uniform();
         let mut a = Assignment::new();
         for trial in 0..300 {
             let rows = 1 + trial % 6;

@@ -4,39 +4,14 @@
 
 use super::*;
 use arrayvec::ArrayVec;
-use nalgebra::{Matrix3, Point2, Point3, Rotation3, UnitQuaternion, Vector3};
+use nalgebra::{Point2, Point3, UnitQuaternion, Vector3};
 use ocellus_capture::synthetic::Trajectory;
-use ocellus_triangulate::camera::{Intrinsics, Pose};
+use ocellus_testkit::{Ring, Rng};
 use ocellus_triangulate::correspondence::{CorrespondenceOptions, Matcher};
-use ocellus_triangulate::distortion::Distortion;
 use ocellus_triangulate::dlt::Triangulation;
 
 const PERIOD_NS: u64 = 10_000_000;
 const SIGMA: f64 = 5e-4;
-
-/// Seeded xorshift: uniform in [0, 1) and unit Gaussian samples.
-struct Rng(u64);
-impl Rng {
-    fn uniform(&mut self) -> f64 {
-        self.0 ^= self.0 << 13;
-        self.0 ^= self.0 >> 7;
-        self.0 ^= self.0 << 17;
-        (self.0 >> 11) as f64 / (1u64 << 53) as f64
-    }
-    fn gauss(&mut self) -> f64 {
-        let (a, b) = (self.uniform().max(1e-300), self.uniform());
-        (-2.0 * a.ln()).sqrt() * (std::f64::consts::TAU * b).cos()
-    }
-    fn noise(&mut self, s: f64) -> Vector3<f64> {
-        Vector3::new(self.gauss(), self.gauss(), self.gauss()) * s
-    }
-    fn shuffle<T>(&mut self, v: &mut [T]) {
-        for i in (1..v.len()).rev() {
-            let j = (self.uniform() * (i + 1) as f64) as usize;
-            v.swap(i, j.min(i));
-        }
-    }
-}
 
 /// A hand-made 3-D point seen by cameras 0 and 1.
 fn mp(p: Point3<f64>) -> MatchedPoint {
@@ -83,7 +58,7 @@ fn run_scene(
     jitter: bool,
     truth: impl Fn(f64) -> Vec<Option<Point3<f64>>>,
 ) -> (f64, f64, usize, usize) {
-    let mut rng = Rng(seed);
+    let mut rng = Rng::xorshift64(seed);
     let mut tracker = Tracker::new(config(), &[]).unwrap();
     let mut out = TrackerOutput::default();
     let (mut se, mut se_raw, mut n, mut n_raw) = (0.0, 0.0, 0usize, 0usize);
@@ -108,7 +83,7 @@ fn run_scene(
         ids.resize(tr.len(), None);
         let mut pts = Vec::new();
         for p in tr.iter().flatten() {
-            let z = p + rng.noise(SIGMA);
+            let z = p + rng.gauss_vector3(SIGMA);
             se_raw += (z - p).norm_squared();
             n_raw += 1;
             pts.push(mp(z));
@@ -215,7 +190,7 @@ fn curve(t: f64) -> Point3<f64> {
 
 #[test]
 fn marker_reappearing_after_50_ms_keeps_its_id() {
-    let mut rng = Rng(3);
+    let mut rng = Rng::xorshift64(3);
     let mut tracker = Tracker::new(config(), &[]).unwrap();
     let mut out = TrackerOutput::default();
     let mut id = None;
@@ -226,7 +201,7 @@ fn marker_reappearing_after_50_ms_keeps_its_id() {
         let pts: Vec<_> = if hidden {
             vec![]
         } else {
-            vec![mp(curve(t) + rng.noise(SIGMA))]
+            vec![mp(curve(t) + rng.gauss_vector3(SIGMA))]
         };
         tracker.update(t_ns, &pts, &mut out).unwrap();
         if k < 2 {
@@ -246,7 +221,7 @@ fn marker_reappearing_after_50_ms_keeps_its_id() {
 
 #[test]
 fn new_marker_gets_a_new_id_after_confirmation() {
-    let mut rng = Rng(4);
+    let mut rng = Rng::xorshift64(4);
     let cfg = TrackerConfig {
         report_tentative: true,
         ..config()
@@ -255,9 +230,9 @@ fn new_marker_gets_a_new_id_after_confirmation() {
     let mut out = TrackerOutput::default();
     for k in 0..60u64 {
         let t = k as f64 * 0.01;
-        let mut pts = vec![mp(curve(t) + rng.noise(SIGMA))];
+        let mut pts = vec![mp(curve(t) + rng.gauss_vector3(SIGMA))];
         if k >= 50 {
-            pts.push(mp(Point3::new(0.3, -0.2, 1.2) + rng.noise(SIGMA)));
+            pts.push(mp(Point3::new(0.3, -0.2, 1.2) + rng.gauss_vector3(SIGMA)));
         }
         tracker
             .update(1_000_000_000 + k * PERIOD_NS, &pts, &mut out)
@@ -284,7 +259,7 @@ fn new_marker_gets_a_new_id_after_confirmation() {
 
 #[test]
 fn long_occlusion_ends_the_track_and_the_id_is_not_reused() {
-    let mut rng = Rng(5);
+    let mut rng = Rng::xorshift64(5);
     let mut tracker = Tracker::new(config(), &[]).unwrap();
     let mut out = TrackerOutput::default();
     let mut deleted_at = None;
@@ -294,7 +269,7 @@ fn long_occlusion_ends_the_track_and_the_id_is_not_reused() {
         let pts: Vec<_> = if hidden {
             vec![]
         } else {
-            vec![mp(curve(t) + rng.noise(SIGMA))]
+            vec![mp(curve(t) + rng.gauss_vector3(SIGMA))]
         };
         tracker
             .update(1_000_000_000 + k * PERIOD_NS, &pts, &mut out)
@@ -319,7 +294,7 @@ fn long_occlusion_ends_the_track_and_the_id_is_not_reused() {
 
 #[test]
 fn predictions_lead_the_track() {
-    let mut rng = Rng(6);
+    let mut rng = Rng::xorshift64(6);
     let mut tracker = Tracker::new(config(), &[]).unwrap();
     let mut out = TrackerOutput::default();
     let v = Vector3::new(1.0, 0.5, -0.2);
@@ -329,7 +304,7 @@ fn predictions_lead_the_track() {
         tracker
             .update(
                 k * PERIOD_NS,
-                &[mp(p0 + v * t + rng.noise(SIGMA))],
+                &[mp(p0 + v * t + rng.gauss_vector3(SIGMA))],
                 &mut out,
             )
             .unwrap();
@@ -399,7 +374,7 @@ struct MarkerFault {
 /// Unit vector in a random direction.
 fn direction(rng: &mut Rng) -> Vector3<f64> {
     loop {
-        let v = rng.noise(1.0);
+        let v = rng.gauss_vector3(1.0);
         if v.norm() > 0.1 {
             return v.normalize();
         }
@@ -433,18 +408,18 @@ fn faulty_points(
         f.duplicated = f.duplicated.saturating_sub(1);
         return;
     }
-    let z = p + rng.noise(SIGMA);
+    let z = p + rng.gauss_vector3(SIGMA);
     if f.biased > 0 {
         f.biased -= 1;
         // A merge drifts a little from frame to frame.
-        f.bias += rng.noise(3e-4);
+        f.bias += rng.gauss_vector3(3e-4);
         out.push(mp_rms(z + f.bias, f.rms_px));
     } else {
         out.push(mp(z));
     }
     if f.duplicated > 0 {
         f.duplicated -= 1;
-        out.push(mp_rms(p + f.offset + rng.noise(SIGMA), 0.3));
+        out.push(mp_rms(p + f.offset + rng.gauss_vector3(SIGMA), 0.3));
     }
 }
 
@@ -504,7 +479,7 @@ fn run_faulty(seed: u64, frames: usize, faults: Faults, body: bool) -> FaultyRun
     let bodies = if body { vec![wand] } else { vec![] };
     let mut tracker = Tracker::new(config(), &bodies).unwrap();
     let mut out = TrackerOutput::default();
-    let mut rng = Rng(seed);
+    let mut rng = Rng::xorshift64(seed);
     let mut motion = Motion::new(seed ^ 0x5eed);
     let n_free = 3;
     let n_all = n_free + if body { model.len() } else { 0 };
@@ -627,14 +602,14 @@ fn a_duplicate_point_next_to_a_marker_never_gets_an_id() {
     // A second point 5 mm from a marker in every frame (a persistent ghost of it).
     let mut tracker = Tracker::new(config(), &[]).unwrap();
     let mut out = TrackerOutput::default();
-    let mut rng = Rng(70);
+    let mut rng = Rng::xorshift64(70);
     for k in 0..200u64 {
         let t = k as f64 * 0.01;
         let p = curve(t);
-        let mut pts = vec![mp(p + rng.noise(SIGMA))];
+        let mut pts = vec![mp(p + rng.gauss_vector3(SIGMA))];
         if k >= 20 {
             pts.push(mp_rms(
-                p + Vector3::new(0.0, 0.005, 0.0) + rng.noise(SIGMA),
+                p + Vector3::new(0.0, 0.005, 0.0) + rng.gauss_vector3(SIGMA),
                 0.3,
             ));
         }
@@ -682,8 +657,8 @@ struct Motion {
 
 impl Motion {
     fn new(seed: u64) -> Self {
-        let mut rng = Rng(seed);
-        let r = UnitQuaternion::from_scaled_axis(rng.noise(1.5));
+        let mut rng = Rng::xorshift64(seed);
+        let r = UnitQuaternion::from_scaled_axis(rng.gauss_vector3(1.5));
         Motion {
             rng,
             r,
@@ -693,8 +668,8 @@ impl Motion {
         }
     }
     fn step(&mut self, dt: f64) {
-        self.w += self.rng.noise(0.4) - self.w * 0.02;
-        self.v += self.rng.noise(0.02) - (self.t - Vector3::new(0.0, 0.0, 1.0)) * 0.01;
+        self.w += self.rng.gauss_vector3(0.4) - self.w * 0.02;
+        self.v += self.rng.gauss_vector3(0.02) - (self.t - Vector3::new(0.0, 0.0, 1.0)) * 0.01;
         self.r = UnitQuaternion::from_scaled_axis(self.w * dt) * self.r;
         self.t += self.v * dt;
     }
@@ -718,7 +693,7 @@ fn run_body(seed: u64, frames: usize, missing: impl Fn(usize) -> Option<usize>) 
     let mut tracker = Tracker::new(config(), std::slice::from_ref(&body)).unwrap();
     let mut out = TrackerOutput::default();
     let mut motion = Motion::new(seed);
-    let mut rng = Rng(seed ^ 0xabcdef);
+    let mut rng = Rng::xorshift64(seed ^ 0xabcdef);
     let offsets = [
         Vector3::new(0.12, 0.1, 0.05),
         Vector3::new(-0.1, 0.14, -0.06),
@@ -742,7 +717,7 @@ fn run_body(seed: u64, frames: usize, missing: impl Fn(usize) -> Option<usize>) 
         rng.shuffle(&mut truth);
         let pts: Vec<_> = truth
             .iter()
-            .map(|(p, _)| mp(p + rng.noise(SIGMA)))
+            .map(|(p, _)| mp(p + rng.gauss_vector3(SIGMA)))
             .collect();
         tracker
             .update(1_000_000_000 + k as u64 * PERIOD_NS, &pts, &mut out)
@@ -837,15 +812,15 @@ fn determinism_same_input_gives_bit_identical_output() {
         let model = markers(&body);
         let mut tracker = Tracker::new(config(), std::slice::from_ref(&body)).unwrap();
         let mut motion = Motion::new(21);
-        let mut rng = Rng(22);
+        let mut rng = Rng::xorshift64(22);
         let mut outs = Vec::new();
         for k in 0..200u64 {
             motion.step(0.01);
             let mut pts: Vec<_> = model
                 .iter()
-                .map(|m| mp(motion.r * m + motion.t + rng.noise(SIGMA)))
+                .map(|m| mp(motion.r * m + motion.t + rng.gauss_vector3(SIGMA)))
                 .collect();
-            pts.push(mp(Point3::new(0.5, 0.5, 1.0) + rng.noise(SIGMA)));
+            pts.push(mp(Point3::new(0.5, 0.5, 1.0) + rng.gauss_vector3(SIGMA)));
             if k % 7 == 0 {
                 pts.remove(0);
             }
@@ -861,36 +836,13 @@ fn determinism_same_input_gives_bit_identical_output() {
 
 // ---------------------------------------------------------------- ray fallback
 
-fn camera(name: &str, centre: Point3<f64>, target: Point3<f64>) -> CameraModel {
-    let z = (target - centre).normalize();
-    let x = z.cross(&Vector3::z()).normalize();
-    let y = z.cross(&x);
-    let r = Rotation3::from_matrix_unchecked(Matrix3::from_rows(&[
-        x.transpose(),
-        y.transpose(),
-        z.transpose(),
-    ]));
-    CameraModel::new(
-        name,
-        (640, 480),
-        Intrinsics::new(600.0, 600.0, 319.5, 239.5, 0.0).unwrap(),
-        Distortion::from_opencv([-0.1, 0.02, 0.0, 0.0, 0.0]),
-        Pose::from_centre(r, centre).unwrap(),
-    )
-    .unwrap()
-}
-
+/// Four cameras 2 m out, 1.8 m up, looking at (0, 0, 1): 640×480, f = 600 px, mild barrel.
 fn rig() -> Vec<CameraModel> {
-    (0..4)
-        .map(|i| {
-            let a = i as f64 * std::f64::consts::FRAC_PI_2 + 0.4;
-            camera(
-                &format!("cam{i}"),
-                Point3::new(2.0 * a.cos(), 2.0 * a.sin(), 1.8),
-                Point3::new(0.0, 0.0, 1.0),
-            )
-        })
-        .collect()
+    Ring::new(2.0, 1.8, Point3::new(0.0, 0.0, 1.0))
+        .phase(0.4)
+        .image((640, 480), 600.0)
+        .lens([-0.1, 0.02, 0.0, 0.0, 0.0])
+        .cameras(4)
 }
 
 /// Per frame: source, position error mm, angle error deg, flagged members, matched
@@ -914,7 +866,7 @@ fn run_rig(frames: usize, visible: Visibility) -> Vec<RigFrame> {
     let mut matcher = Matcher::new(&cams, opts).unwrap();
     let mut tracker = Tracker::new(config(), std::slice::from_ref(&body)).unwrap();
     let mut out = TrackerOutput::default();
-    let mut rng = Rng(31);
+    let mut rng = Rng::xorshift64(31);
     let mut points = Vec::new();
     let mut dets: Vec<Vec<Point2<f64>>> = vec![Vec::new(); cams.len()];
     let w = Vector3::new(0.3, -0.5, 0.8);
@@ -1189,7 +1141,7 @@ fn run_hidden_in_one_camera(
     let mut matcher = Matcher::new(&cams, CorrespondenceOptions::default()).unwrap();
     let mut tracker = Tracker::new(config, &[]).unwrap();
     let mut out = TrackerOutput::default();
-    let mut rng = Rng(77);
+    let mut rng = Rng::xorshift64(77);
     let mut points = Vec::new();
     let mut dets: Vec<Vec<Point2<f64>>> = vec![Vec::new(); 2];
     let (mut ids, mut errors, mut across, mut rays) = (Vec::new(), Vec::new(), Vec::new(), 0);

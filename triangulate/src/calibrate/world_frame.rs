@@ -344,8 +344,11 @@ mod tests {
     use super::*;
     use crate::camera::Intrinsics;
     use crate::distortion::Distortion;
+    use crate::test_cameras::look_at;
 
     fn world_cameras() -> Vec<CameraModel> {
+        let k = Intrinsics::new(600.0, 600.0, 320.0, 240.0, 0.0).unwrap();
+        let target = Point3::new(0.0, 0.0, 0.5);
         [
             Point3::new(3.0, 0.5, 2.5),
             Point3::new(-1.0, 2.8, 2.2),
@@ -353,16 +356,7 @@ mod tests {
         ]
         .iter()
         .enumerate()
-        .map(|(i, c)| {
-            CameraModel::new(
-                format!("c{i}"),
-                (640, 480),
-                Intrinsics::new(600.0, 600.0, 320.0, 240.0, 0.0).unwrap(),
-                Distortion::NONE,
-                Pose::look_at(*c, Point3::new(0.0, 0.0, 0.5), Vector3::z()).unwrap(),
-            )
-            .unwrap()
-        })
+        .map(|(i, &c)| look_at(&format!("c{i}"), k, Distortion::NONE, c, target))
         .collect()
     }
 

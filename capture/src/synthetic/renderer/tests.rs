@@ -14,22 +14,9 @@ use crate::synthetic::{
 const BG: f64 = 20.0;
 const FG: f32 = 235.0;
 
+/// f = 600 px, centred principal point, no lens, at the origin looking down +Z.
 fn pinhole(w: u32, h: u32) -> CameraModel {
-    CameraModel::new(
-        "pinhole",
-        (w, h),
-        Intrinsics::new(
-            600.0,
-            600.0,
-            (w as f64 - 1.0) / 2.0,
-            (h as f64 - 1.0) / 2.0,
-            0.0,
-        )
-        .unwrap(),
-        Distortion::NONE,
-        Pose::identity(),
-    )
-    .unwrap()
+    ocellus_testkit::rig::pinhole("pinhole", (w, h), 600.0)
 }
 
 /// The distorted, rotated camera of the geometry crate's tests.
@@ -227,14 +214,7 @@ fn marker_off_image_or_outside_the_lens_model_is_not_drawn_and_does_not_panic() 
 fn marker_cut_by_the_border_is_drawn_as_a_crop_of_the_whole_marker() {
     // The same pixel grid, 20 px larger on every side: clipping must be a pure crop.
     let small = pinhole(64, 48);
-    let big = CameraModel::new(
-        "pinhole",
-        (104, 88),
-        Intrinsics::new(600.0, 600.0, 31.5 + 20.0, 23.5 + 20.0, 0.0).unwrap(),
-        Distortion::NONE,
-        Pose::identity(),
-    )
-    .unwrap();
+    let big = pinhole(104, 88);
     let mut rs = SyntheticRenderer::new(small.clone(), flat(SyntheticFormat::Gray8, 3.0)).unwrap();
     let mut rb = SyntheticRenderer::new(big, flat(SyntheticFormat::Gray8, 0.0)).unwrap();
     let mut rs0 = SyntheticRenderer::new(small.clone(), flat(SyntheticFormat::Gray8, 3.0)).unwrap();

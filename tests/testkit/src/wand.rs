@@ -1,40 +1,13 @@
 //! A synthetic wand calibration: a 4-camera rig around a 2 m volume, a wand of known
-//! length waved through it, detections with Gaussian pixel noise and occlusions. Shared by
-//! `triangulate/tests/calibrate_wand.rs` and the root `tests/calibrate_vs_aniposelib.rs`.
-
-#![allow(dead_code, clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+//! length waved through it, detections with Gaussian pixel noise and occlusions. Used by
+//! `triangulate/tests/calibrate_wand.rs` and the root `tests/calibrate_*.rs`.
 
 use nalgebra::{Point2, Point3, Rotation3, Vector3};
 use ocellus_triangulate::calibrate::wand::WandSample;
 use ocellus_triangulate::camera::{CameraModel, Intrinsics, Pose};
 use ocellus_triangulate::distortion::Distortion;
 
-/// Seeded xorshift: uniform in [0, 1) and unit Gaussian samples.
-pub struct Rng(pub u64);
-
-impl Rng {
-    pub fn uniform(&mut self) -> f64 {
-        self.0 ^= self.0 << 13;
-        self.0 ^= self.0 >> 7;
-        self.0 ^= self.0 << 17;
-        (self.0 >> 11) as f64 / (1u64 << 53) as f64
-    }
-    pub fn range(&mut self, lo: f64, hi: f64) -> f64 {
-        lo + (hi - lo) * self.uniform()
-    }
-    pub fn gauss(&mut self) -> f64 {
-        let (a, b) = (self.uniform().max(1e-300), self.uniform());
-        (-2.0 * a.ln()).sqrt() * (std::f64::consts::TAU * b).cos()
-    }
-    pub fn unit_vector(&mut self) -> Vector3<f64> {
-        loop {
-            let v = Vector3::new(self.gauss(), self.gauss(), self.gauss());
-            if v.norm() > 1e-6 {
-                return v.normalize();
-            }
-        }
-    }
-}
+use crate::rng::Rng;
 
 /// The truth of a synthetic wand recording.
 pub struct WandScene {
@@ -79,7 +52,7 @@ pub fn rig() -> Vec<CameraModel> {
 pub fn scene(n: usize, sigma_px: f64, occlusion: f64, seed: u64) -> WandScene {
     let cameras = rig();
     let wand_length = 0.5;
-    let mut rng = Rng(seed);
+    let mut rng = Rng::xorshift64(seed);
     let mut markers = Vec::with_capacity(n);
     let mut samples = Vec::with_capacity(n);
     while markers.len() < n {
@@ -142,4 +115,18 @@ pub fn pose_errors(est: &[CameraModel], truth: &[CameraModel]) -> Vec<(f64, f64)
             (dc, dr.angle().to_degrees())
         })
         .collect()
+}
+
+/// The worst centre error (m) and rotation error (°) of [`pose_errors`] over the cameras,
+/// also written to stderr as `{what}: worst centre error … mm, rotation …°`.
+pub fn worst_pose_errors(what: &str, est: &[CameraModel], truth: &[CameraModel]) -> (f64, f64) {
+    let errors = pose_errors(est, truth);
+    let worst_c = errors.iter().map(|e| e.0).fold(0.0, f64::max);
+    let worst_r = errors.iter().map(|e| e.1).fold(0.0, f64::max);
+    eprintln!(
+        "{what}: worst centre error {:.3} mm, rotation {:.4}°",
+        worst_c * 1e3,
+        worst_r
+    );
+    (worst_c, worst_r)
 }
