@@ -54,20 +54,33 @@ pub struct RegistrationFile {
 #[derive(Debug, thiserror::Error)]
 pub enum RegistrationFileError {
     /// Reading or writing failed.
-    #[error("{path}: {reason}")]
+    #[error("{path}: cannot {operation}")]
     Io {
         /// The file.
         path: PathBuf,
-        /// Why.
-        reason: String,
+        /// What was attempted (`read`, `write`, `rename into place`).
+        operation: &'static str,
+        /// The system's error.
+        #[source]
+        source: std::io::Error,
     },
     /// Not TOML of this layout.
-    #[error("{path}: {reason}")]
+    #[error("{path}: not a registration file")]
     Parse {
         /// The file.
         path: PathBuf,
-        /// The parser's message (names the key).
-        reason: String,
+        /// The parser's error (names the key and line).
+        #[source]
+        source: Box<toml::de::Error>,
+    },
+    /// The registration could not be serialised (a bug, not a user error).
+    #[error("{path}: cannot serialise the registration")]
+    Serialise {
+        /// The file.
+        path: PathBuf,
+        /// The serialiser's error.
+        #[source]
+        source: toml::ser::Error,
     },
     /// A field's value is refused.
     #[error("{path}: {field} = {value}: {reason}")]
@@ -105,11 +118,15 @@ impl RegistrationFile {
     /// renamed over `path`, so a reader never sees half a file and a failed write leaves
     /// the previous registration in place.
     pub fn save(&self, path: &Path) -> Result<(), RegistrationFileError> {
-        let io = |reason: String| RegistrationFileError::Io {
+        let io = |operation, source| RegistrationFileError::Io {
             path: path.to_owned(),
-            reason,
+            operation,
+            source,
         };
-        let body = toml::to_string(self).map_err(|e| io(e.to_string()))?;
+        let body = toml::to_string(self).map_err(|source| RegistrationFileError::Serialise {
+            path: path.to_owned(),
+            source,
+        })?;
         let text = format!(
             "# Ocellus camera-to-robot registration (docs/SERVO.md):\n\
              # p_robot = rotation · p_world + translation_m (metres; rotation row by row)\n{body}"
@@ -117,18 +134,19 @@ impl RegistrationFile {
         let mut tmp = path.as_os_str().to_owned();
         tmp.push(".tmp");
         let tmp = PathBuf::from(tmp);
-        std::fs::write(&tmp, text).map_err(|e| io(e.to_string()))?;
+        std::fs::write(&tmp, text).map_err(|e| io("write", e))?;
         std::fs::rename(&tmp, path).map_err(|e| {
             let _ = std::fs::remove_file(&tmp);
-            io(e.to_string())
+            io("rename into place", e)
         })
     }
 
     /// Reads and checks `path` (see the module docs).
     pub fn load(path: &Path) -> Result<RobotFromWorld, RegistrationFileError> {
-        let text = std::fs::read_to_string(path).map_err(|e| RegistrationFileError::Io {
+        let text = std::fs::read_to_string(path).map_err(|source| RegistrationFileError::Io {
             path: path.to_owned(),
-            reason: e.to_string(),
+            operation: "read",
+            source,
         })?;
         Self::parse(path, &text)
     }
@@ -138,7 +156,7 @@ impl RegistrationFile {
         let f: RegistrationFile =
             toml::from_str(text).map_err(|e| RegistrationFileError::Parse {
                 path: path.to_owned(),
-                reason: e.to_string(),
+                source: Box::new(e),
             })?;
         f.transform(path)
     }
@@ -282,9 +300,8 @@ mod tests {
             (format!("{good}colour = 3\n"), "colour"),
         ];
         for (text, needle) in cases {
-            let e = RegistrationFile::parse(path, &text)
-                .unwrap_err()
-                .to_string();
+            let e =
+                ocellus_testkit::error_chain(&RegistrationFile::parse(path, &text).unwrap_err());
             assert!(e.starts_with("reg.toml: "), "{e}");
             assert!(e.contains(needle), "{needle:?} not in {e}");
         }

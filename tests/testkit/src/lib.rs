@@ -4,7 +4,8 @@
 //!   a test was tuned with; uniform, ranges, Gaussian, vectors, shuffles);
 //! - [`rig`]: camera factories (a [`Ring`] of cameras looking at a target, a
 //!   [`pinhole`](rig::pinhole) at the origin, [`look_at`](rig::look_at));
-//! - [`wand`]: the synthetic wand-calibration scene.
+//! - [`wand`]: the synthetic wand-calibration scene;
+//! - [`error_chain`]: an error and its sources on one line, as `main` prints them.
 //!
 //! It depends on ocellus-triangulate (for `CameraModel`). Triangulate's own unit tests
 //! (`#[cfg(test)]` in its `src/`) are compiled as a second copy of that crate, whose
@@ -22,3 +23,17 @@ pub mod wand;
 
 pub use rig::Ring;
 pub use rng::Rng;
+
+/// `e` and each of its [`source`](std::error::Error::source)s, joined by `": "`: what a
+/// user reads (on several lines) when `main` prints the chain, for tests that check an
+/// error names its file, field or key.
+pub fn error_chain(e: &dyn std::error::Error) -> String {
+    let mut text = e.to_string();
+    let mut next = e.source();
+    while let Some(s) = next {
+        text.push_str(": ");
+        text.push_str(&s.to_string());
+        next = s.source();
+    }
+    text
+}
