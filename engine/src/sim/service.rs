@@ -45,66 +45,89 @@ fn err<E: std::error::Error + Send + Sync + 'static>(
     move |e| SimError::Ipc(f(e))
 }
 
-type WorldService<S> =
-    iceoryx2::service::port_factory::publish_subscribe::PortFactory<S, SimWorldMessage, ()>;
-type CommandService<S> =
-    iceoryx2::service::port_factory::publish_subscribe::PortFactory<S, SimCommandMessage, ()>;
-
-fn world_service<S: Service>(node: &Node<S>, rig: &str) -> Result<WorldService<S>, SimError> {
-    let name = world_service_name(rig);
-    let service_name = ServiceName::new(&name).map_err(err(&name, "service name"))?;
-    node.service_builder(&service_name)
-        .publish_subscribe::<SimWorldMessage>()
-        .enable_safe_overflow(true)
-        .max_publishers(1)
-        .max_subscribers(WORLD_MAX_SUBSCRIBERS)
-        .subscriber_max_buffer_size(WORLD_BUFFER)
-        .history_size(0)
-        .open_or_create()
-        .map_err(err(&name, "open_or_create"))
+/// One of the sim's two message types and how its service is opened (the limits above).
+pub trait SimTopic: Copy + std::fmt::Debug + ZeroCopySend + 'static {
+    /// What the ports are called in `Debug` output.
+    const PORTS: (&'static str, &'static str);
+    /// The rig's service name for this message.
+    fn service_name(rig: &str) -> String;
+    /// `(max_publishers, max_subscribers, subscriber buffer)`.
+    const LIMITS: (usize, usize, usize);
 }
 
-fn command_service<S: Service>(node: &Node<S>, rig: &str) -> Result<CommandService<S>, SimError> {
-    let name = command_service_name(rig);
+impl SimTopic for SimWorldMessage {
+    const PORTS: (&'static str, &'static str) = ("WorldPublisher", "WorldSubscriber");
+    fn service_name(rig: &str) -> String {
+        world_service_name(rig)
+    }
+    // One world, every camera process, servo and test.
+    const LIMITS: (usize, usize, usize) = (1, WORLD_MAX_SUBSCRIBERS, WORLD_BUFFER);
+}
+
+impl SimTopic for SimCommandMessage {
+    const PORTS: (&'static str, &'static str) = ("CommandPublisher", "CommandSubscriber");
+    fn service_name(rig: &str) -> String {
+        command_service_name(rig)
+    }
+    // Every servo loop or vehicle link, one world (and a spare for tests).
+    const LIMITS: (usize, usize, usize) = (COMMAND_MAX_PUBLISHERS, 2, COMMAND_BUFFER);
+}
+
+type TopicService<S, T> = iceoryx2::service::port_factory::publish_subscribe::PortFactory<S, T, ()>;
+
+fn open<S: Service, T: SimTopic>(
+    node: &Node<S>,
+    rig: &str,
+) -> Result<(TopicService<S, T>, String), SimError> {
+    let name = T::service_name(rig);
     let service_name = ServiceName::new(&name).map_err(err(&name, "service name"))?;
-    node.service_builder(&service_name)
-        .publish_subscribe::<SimCommandMessage>()
+    let (publishers, subscribers, buffer) = T::LIMITS;
+    let service = node
+        .service_builder(&service_name)
+        .publish_subscribe::<T>()
         .enable_safe_overflow(true)
-        .max_publishers(COMMAND_MAX_PUBLISHERS)
-        .max_subscribers(2)
-        .subscriber_max_buffer_size(COMMAND_BUFFER)
+        .max_publishers(publishers)
+        .max_subscribers(subscribers)
+        .subscriber_max_buffer_size(buffer)
         .history_size(0)
         .open_or_create()
-        .map_err(err(&name, "open_or_create"))
+        .map_err(err(&name, "open_or_create"))?;
+    Ok((service, name))
+}
+
+/// A sender of one sim topic: [`WorldPublisher`] (the sim world process) or
+/// [`CommandPublisher`] (the servo side of the simulated link).
+pub struct SimPublisher<S: Service, T: SimTopic> {
+    publisher: Publisher<S, T, ()>,
+    name: String,
 }
 
 /// The world's publisher (the sim world process).
-pub struct WorldPublisher<S: Service> {
-    publisher: Publisher<S, SimWorldMessage, ()>,
-    name: String,
-}
+pub type WorldPublisher<S> = SimPublisher<S, SimWorldMessage>;
+/// A command sender (the servo side of the simulated link).
+pub type CommandPublisher<S> = SimPublisher<S, SimCommandMessage>;
 
-impl<S: Service> std::fmt::Debug for WorldPublisher<S> {
+impl<S: Service, T: SimTopic> std::fmt::Debug for SimPublisher<S, T> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("WorldPublisher")
+        f.debug_struct(T::PORTS.0)
             .field("service", &self.name)
             .finish()
     }
 }
 
-impl<S: Service> WorldPublisher<S> {
-    /// Opens (or creates) the rig's world service and its publisher.
+impl<S: Service, T: SimTopic> SimPublisher<S, T> {
+    /// Opens (or creates) the rig's service for `T` and a publisher.
     pub fn create(node: &Node<S>, rig: &str) -> Result<Self, SimError> {
-        let name = world_service_name(rig);
-        let publisher = world_service(node, rig)?
+        let (service, name) = open::<S, T>(node, rig)?;
+        let publisher = service
             .publisher_builder()
             .create()
             .map_err(err(&name, "create publisher"))?;
         Ok(Self { publisher, name })
     }
 
-    /// Publishes one world state (copied into the loaned sample; no allocation).
-    pub fn publish(&self, msg: &SimWorldMessage) -> Result<(), SimError> {
+    /// Publishes one message (copied into the loaned sample; no allocation).
+    pub fn send(&self, msg: &T) -> Result<(), SimError> {
         let sample = self
             .publisher
             .loan_uninit()
@@ -115,122 +138,44 @@ impl<S: Service> WorldPublisher<S> {
             .map_err(err(&self.name, "send"))?;
         Ok(())
     }
+}
+
+/// A receiver of one sim topic: [`WorldSubscriber`] (cameras, servo truth, tests) or
+/// [`CommandSubscriber`] (the world's command receiver).
+pub struct SimSubscriber<S: Service, T: SimTopic> {
+    subscriber: Subscriber<S, T, ()>,
+    name: String,
 }
 
 /// A subscriber to the world state (cameras, servo truth, tests).
-pub struct WorldSubscriber<S: Service> {
-    subscriber: Subscriber<S, SimWorldMessage, ()>,
-    name: String,
-}
-
-impl<S: Service> std::fmt::Debug for WorldSubscriber<S> {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("WorldSubscriber")
-            .field("service", &self.name)
-            .finish()
-    }
-}
-
-impl<S: Service> WorldSubscriber<S> {
-    /// Opens (or creates) the rig's world service and a subscriber.
-    pub fn create(node: &Node<S>, rig: &str) -> Result<Self, SimError> {
-        let name = world_service_name(rig);
-        let subscriber = world_service(node, rig)?
-            .subscriber_builder()
-            .create()
-            .map_err(err(&name, "create subscriber"))?;
-        Ok(Self { subscriber, name })
-    }
-
-    /// Calls `f` on every state received since the last call, oldest first. Returns how
-    /// many there were.
-    pub fn drain(&self, mut f: impl FnMut(&SimWorldMessage)) -> Result<usize, SimError> {
-        let mut n = 0;
-        while let Some(sample) = self
-            .subscriber
-            .receive()
-            .map_err(err(&self.name, "receive"))?
-        {
-            f(sample.payload());
-            n += 1;
-        }
-        Ok(n)
-    }
-
-    /// The newest state received since the last call, if any (older ones are dropped).
-    pub fn latest(&self, out: &mut SimWorldMessage) -> Result<bool, SimError> {
-        Ok(self.drain(|m| *out = *m)? > 0)
-    }
-}
-
-/// A command sender (the servo side of the simulated link).
-pub struct CommandPublisher<S: Service> {
-    publisher: Publisher<S, SimCommandMessage, ()>,
-    name: String,
-}
-
-impl<S: Service> std::fmt::Debug for CommandPublisher<S> {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("CommandPublisher")
-            .field("service", &self.name)
-            .finish()
-    }
-}
-
-impl<S: Service> CommandPublisher<S> {
-    /// Opens (or creates) the rig's command service and a publisher.
-    pub fn create(node: &Node<S>, rig: &str) -> Result<Self, SimError> {
-        let name = command_service_name(rig);
-        let publisher = command_service(node, rig)?
-            .publisher_builder()
-            .create()
-            .map_err(err(&name, "create publisher"))?;
-        Ok(Self { publisher, name })
-    }
-
-    /// Sends one command.
-    pub fn send(&self, msg: &SimCommandMessage) -> Result<(), SimError> {
-        let sample = self
-            .publisher
-            .loan_uninit()
-            .map_err(err(&self.name, "loan"))?;
-        sample
-            .write_payload(*msg)
-            .send()
-            .map_err(err(&self.name, "send"))?;
-        Ok(())
-    }
-}
-
+pub type WorldSubscriber<S> = SimSubscriber<S, SimWorldMessage>;
 /// The world's command receiver.
-pub struct CommandSubscriber<S: Service> {
-    subscriber: Subscriber<S, SimCommandMessage, ()>,
-    name: String,
-}
+pub type CommandSubscriber<S> = SimSubscriber<S, SimCommandMessage>;
 
-impl<S: Service> std::fmt::Debug for CommandSubscriber<S> {
+impl<S: Service, T: SimTopic> std::fmt::Debug for SimSubscriber<S, T> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("CommandSubscriber")
+        f.debug_struct(T::PORTS.1)
             .field("service", &self.name)
             .finish()
     }
 }
 
-impl<S: Service> CommandSubscriber<S> {
-    /// Opens (or creates) the rig's command service and a subscriber.
+impl<S: Service, T: SimTopic> SimSubscriber<S, T> {
+    /// Opens (or creates) the rig's service for `T` and a subscriber.
     pub fn create(node: &Node<S>, rig: &str) -> Result<Self, SimError> {
-        let name = command_service_name(rig);
-        let subscriber = command_service(node, rig)?
+        let (service, name) = open::<S, T>(node, rig)?;
+        let subscriber = service
             .subscriber_builder()
             .create()
             .map_err(err(&name, "create subscriber"))?;
         Ok(Self { subscriber, name })
     }
 
-    /// Calls `f` on every command received since the last call, oldest first.
-    pub fn drain(
+    /// Calls `f` on every message received since the last call, oldest first, stopping
+    /// at the first error `f` returns. Returns how many there were.
+    pub fn try_drain(
         &self,
-        mut f: impl FnMut(&SimCommandMessage) -> Result<(), SimError>,
+        mut f: impl FnMut(&T) -> Result<(), SimError>,
     ) -> Result<usize, SimError> {
         let mut n = 0;
         while let Some(sample) = self
@@ -242,5 +187,19 @@ impl<S: Service> CommandSubscriber<S> {
             n += 1;
         }
         Ok(n)
+    }
+
+    /// Calls `f` on every message received since the last call, oldest first. Returns
+    /// how many there were.
+    pub fn drain(&self, mut f: impl FnMut(&T)) -> Result<usize, SimError> {
+        self.try_drain(|m| {
+            f(m);
+            Ok(())
+        })
+    }
+
+    /// The newest message received since the last call, if any (older ones are dropped).
+    pub fn latest(&self, out: &mut T) -> Result<bool, SimError> {
+        Ok(self.drain(|m| *out = *m)? > 0)
     }
 }

@@ -327,7 +327,7 @@ pub fn run(opts: &SimOptions) -> Result<WorldStats, SimError> {
             world.count_late();
             next = now;
         }
-        commands.drain(|c| {
+        commands.try_drain(|c| {
             if let Err(e) = world.apply(now, c) {
                 warned += 1;
                 if warned <= 10 {
@@ -337,7 +337,7 @@ pub fn run(opts: &SimOptions) -> Result<WorldStats, SimError> {
             Ok(())
         })?;
         let msg = world.advance_to(now)?;
-        publisher.publish(msg)?;
+        publisher.send(msg)?;
         next += period_ns;
         let now = ocellus_clock::monotonic_ns();
         if next > now {
