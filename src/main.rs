@@ -188,7 +188,7 @@ enum Command {
         bench: BenchCommand,
     },
     /// Calibration: intrinsics, wand extrinsics, world frame.
-    Calibrate(ocellus_engine::calibrate_cli::CalibrateArgs),
+    Calibrate(ocellus_engine::calibrate::CalibrateArgs),
     /// Offline: 2-D observations (`frame,camera,x,y`) to 3-D points.
     Triangulate {
         /// anipose/aniposelib-format calibration.toml.
@@ -798,7 +798,7 @@ fn main() -> Result<()> {
             Ok(())
         }
         Command::Calibrate(args) => {
-            ocellus_engine::calibrate_cli::run(&args).context("ocellus calibrate failed")
+            ocellus_engine::calibrate::run(&args).context("ocellus calibrate failed")
         }
         Command::Triangulate {
             calibration,

@@ -3,7 +3,7 @@
 //! subcommands that the `ocellus` binary dispatches to.
 
 pub mod bench;
-pub mod calibrate_cli;
+pub mod calibrate;
 pub mod capture_process;
 pub mod demo;
 pub mod fusion;
