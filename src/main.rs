@@ -3,6 +3,8 @@
 
 use std::path::PathBuf;
 
+mod calibrate;
+mod progress;
 mod report;
 
 use anyhow::{Context, Result, bail};
@@ -188,7 +190,7 @@ enum Command {
         bench: BenchCommand,
     },
     /// Calibration: intrinsics, wand extrinsics, world frame.
-    Calibrate(ocellus_engine::calibrate::CalibrateArgs),
+    Calibrate(calibrate::CalibrateArgs),
     /// Offline: 2-D observations (`frame,camera,x,y`) to 3-D points.
     Triangulate {
         /// anipose/aniposelib-format calibration.toml.
@@ -232,6 +234,24 @@ impl From<ServoModeArg> for ocellus_engine::rig::servo::Mode {
     }
 }
 
+/// `servo cartesian --target`.
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+enum ServoTargetArg {
+    /// Still, 5 cm from the workspace centre.
+    Static,
+    /// A horizontal circle of 0.1 m radius and 10 s period.
+    Circle,
+}
+
+impl From<ServoTargetArg> for ocellus_engine::servo::cartesian::TargetKind {
+    fn from(t: ServoTargetArg) -> Self {
+        match t {
+            ServoTargetArg::Static => Self::Static,
+            ServoTargetArg::Circle => Self::Circle,
+        }
+    }
+}
+
 #[derive(Debug, Subcommand)]
 enum ServoCommand {
     /// A Cartesian gantry's tip tracks a target: guided registration, then the 50 Hz loop
@@ -243,7 +263,7 @@ enum ServoCommand {
         mode: ServoModeArg,
         /// static target, or a 0.1 m circle of 10 s.
         #[arg(long, value_enum)]
-        target: ocellus_engine::servo::cartesian::TargetKind,
+        target: ServoTargetArg,
         /// Seconds of the loop (after registration).
         #[arg(long, default_value_t = 20.0)]
         seconds: f64,
@@ -485,6 +505,7 @@ fn main() -> Result<()> {
                 },
         } => {
             let mode = ocellus_engine::rig::servo::Mode::from(mode);
+            let target = ocellus_engine::servo::cartesian::TargetKind::from(target);
             let exe = std::env::current_exe().context("cannot find the ocellus executable")?;
             let mut opts =
                 ocellus_engine::servo::cartesian::CartesianOptions::new(mode, target, exe);
@@ -797,9 +818,7 @@ fn main() -> Result<()> {
                 .context("ocellus bench ipc-peer failed")?;
             Ok(())
         }
-        Command::Calibrate(args) => {
-            ocellus_engine::calibrate::run(&args).context("ocellus calibrate failed")
-        }
+        Command::Calibrate(args) => calibrate::run(args).context("ocellus calibrate failed"),
         Command::Triangulate {
             calibration,
             points,

@@ -1,6 +1,8 @@
 //! Everything the `ocellus` binary prints: the status line while a rig runs, and the exit
 //! tables of the commands. The library returns typed summaries; how they read is here.
 
+pub mod calibrate;
+
 use std::io::{IsTerminal, Write};
 
 use ocellus_engine::demo::run::DemoSummary;

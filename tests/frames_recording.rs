@@ -178,8 +178,7 @@ fn run_records_raw_frames_per_camera_and_chains_a_restarted_cameras_segments() {
     let calibration = session.join("calibration.toml");
     let cams: Vec<&str> = names.iter().map(String::as_str).collect();
     let mut r =
-        ocellus_engine::calibrate::recording::open_recording(&frames, &calibration, &cams)
-            .unwrap();
+        ocellus_engine::calibrate::recording::open_recording(&frames, &calibration, &cams).unwrap();
     let mut frame = ObservationFrame::default();
     let (mut grouped, mut with_markers) = (0u64, 0u64);
     while r.next_frame(&mut frame).unwrap() {

@@ -1,16 +1,15 @@
-//! Image coverage of calibration detections on a coarse grid, printed as ASCII so the user
-//! sees which parts of each image still lack samples (distortion and the pose are only
-//! constrained where something was seen).
-
-use std::fmt::Write as _;
+//! Image coverage of calibration detections on a coarse grid (the binary prints it as
+//! ASCII) so the user sees which parts of each image still lack samples (distortion and the
+//! pose are only constrained where something was seen).
 
 use nalgebra::Point2;
+use serde::Serialize;
 
 /// Default grid: 4×4 cells, like the intrinsic report's coverage.
 pub const DEFAULT_GRID: (u32, u32) = (4, 4);
 
 /// Detections counted per grid cell of one image.
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
 pub struct CoverageGrid {
     size: (u32, u32),
     grid: (u32, u32),
@@ -53,24 +52,9 @@ impl CoverageGrid {
         self.counts.iter().filter(|&&n| n > 0).count() as f64 / self.counts.len() as f64
     }
 
-    /// The grid as text: one line per row, each cell's count right-aligned, empty cells
-    /// shown as `.` so that holes stand out.
-    pub fn render(&self, indent: &str) -> String {
-        let mut s = String::new();
-        for r in 0..self.grid.1 as usize {
-            s.push_str(indent);
-            s.push('|');
-            for c in 0..self.grid.0 as usize {
-                let n = self.counts[r * self.grid.0 as usize + c];
-                if n == 0 {
-                    let _ = write!(s, "{:>6}", ".");
-                } else {
-                    let _ = write!(s, "{n:>6}");
-                }
-            }
-            s.push_str(" |\n");
-        }
-        s
+    /// The grid `(columns, rows)`.
+    pub fn grid(&self) -> (u32, u32) {
+        self.grid
     }
 }
 
@@ -79,7 +63,7 @@ mod tests {
     use super::*;
 
     #[test]
-    fn counts_cells_and_renders_holes() {
+    fn counts_cells() {
         let mut g = CoverageGrid::new((100, 100), (2, 2));
         g.add(Point2::new(0.0, 0.0));
         g.add(Point2::new(99.0, 0.0));
@@ -87,6 +71,6 @@ mod tests {
         g.add(Point2::new(-5.0, 200.0));
         assert_eq!(g.counts(), &[1, 2, 1, 0]);
         assert!((g.fraction() - 0.75).abs() < 1e-12);
-        assert_eq!(g.render(""), "|     1     2 |\n|     1     . |\n");
+        assert_eq!(g.grid(), (2, 2));
     }
 }

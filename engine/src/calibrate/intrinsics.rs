@@ -11,12 +11,11 @@
 //! - **chessboard**: `rows × cols` *inner* corners by [`ocellus_capture::chessboard`].
 //!
 //! Board points are [`grid_board_points`]`(rows, cols, spacing)`. The report (per-view
-//! RMS, rejected views, coverage) is printed and stored under
-//! `[metadata.intrinsics.<camera>]`. If `--out` exists, only this camera's intrinsics are
-//! replaced (its pose and the other cameras are kept); otherwise a new file with this
-//! camera at the identity pose is written.
+//! RMS, rejected views, coverage) is returned in the [`IntrinsicsOutcome`] (the binary
+//! prints it) and stored under `[metadata.intrinsics.<camera>]`. If `--out` exists, only
+//! this camera's intrinsics are replaced (its pose and the other cameras are kept);
+//! otherwise a new file with this camera at the identity pose is written.
 
-use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use nalgebra::Point2;
@@ -25,14 +24,14 @@ use ocellus_capture::detect::{Detections, Detector, DetectorConfig, Mode};
 use ocellus_capture::image::{ImageBuf, PixelFormat};
 use ocellus_triangulate::calibrate::circle_grid::{grid_board_points, order_circle_grid};
 use ocellus_triangulate::calibrate::intrinsics::{
-    IntrinsicsCalibration, IntrinsicsOptions, IntrinsicsReport, IntrinsicsWarning, TargetView,
-    calibrate_intrinsics,
+    IntrinsicsOptions, IntrinsicsReport, TargetView, calibrate_intrinsics,
 };
 use ocellus_triangulate::calibrate::report::insert_intrinsics;
 use ocellus_triangulate::calibration_file::Calibration;
+use serde::Serialize;
 
 use super::error::CalibrateError;
-use super::progress::Progress;
+use super::progress::ProgressSink;
 
 /// Fewest views with the target found: 3 (Zhang's closed form needs three homographies
 /// for a general `K`).
@@ -42,51 +41,44 @@ pub const MIN_TARGET_VIEWS: usize = 3;
 pub const IMAGE_EXTENSIONS: [&str; 6] = ["png", "jpg", "jpeg", "pgm", "ppm", "pnm"];
 
 /// The planar target.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
 pub enum Target {
-    /// A symmetric grid of circles (`--rows × --cols` circles).
+    /// A symmetric grid of `rows × cols` circles.
     Circles,
-    /// A chessboard (`--rows × --cols` inner corners).
+    /// A chessboard with `rows × cols` inner corners.
     Chessboard,
 }
 
-/// Arguments of `ocellus calibrate intrinsics`.
-#[derive(Debug, Clone, clap::Args)]
-pub struct IntrinsicsArgs {
-    /// Directory of target images (PNG, JPEG, PGM), all of one camera at one resolution.
-    #[arg(long)]
-    pub images: PathBuf,
-    /// The target type.
-    #[arg(long, value_enum)]
-    pub target: Target,
-    /// Rows of circles, or of inner corners of a chessboard.
-    #[arg(long)]
-    pub rows: usize,
-    /// Columns of circles, or of inner corners of a chessboard.
-    #[arg(long)]
-    pub cols: usize,
-    /// Centre-to-centre (corner-to-corner) spacing, in the calibration's unit.
-    #[arg(long)]
-    pub spacing: f64,
-    /// Calibration file to write or update.
-    #[arg(long)]
-    pub out: PathBuf,
-    /// The camera's name in the calibration file.
-    #[arg(long)]
-    pub camera: String,
-    /// Expected image size `WxH`; images of another size are an error.
-    #[arg(long, value_parser = parse_size)]
-    pub size: Option<(u32, u32)>,
+impl Target {
+    /// The target as messages name it, e.g. `9x6 circle grid`.
+    pub fn describe(self, rows: usize, cols: usize) -> String {
+        match self {
+            Target::Circles => format!("{rows}x{cols} circle grid"),
+            Target::Chessboard => format!("chessboard with {rows}x{cols} inner corners"),
+        }
+    }
 }
 
-fn parse_size(s: &str) -> Result<(u32, u32), String> {
-    let (w, h) = s
-        .split_once(['x', 'X'])
-        .ok_or_else(|| format!("`{s}`: expected WIDTHxHEIGHT, e.g. 1280x1024"))?;
-    match (w.trim().parse::<u32>(), h.trim().parse::<u32>()) {
-        (Ok(w), Ok(h)) if w > 0 && h > 0 => Ok((w, h)),
-        _ => Err(format!("`{s}`: expected WIDTHxHEIGHT, e.g. 1280x1024")),
-    }
+/// What `ocellus calibrate intrinsics` does.
+#[derive(Debug, Clone)]
+pub struct IntrinsicsJob {
+    /// Directory of target images (PNG, JPEG, PGM), all of one camera at one resolution.
+    pub images: PathBuf,
+    /// The target type.
+    pub target: Target,
+    /// Rows of circles, or of inner corners of a chessboard.
+    pub rows: usize,
+    /// Columns of circles, or of inner corners of a chessboard.
+    pub cols: usize,
+    /// Centre-to-centre (corner-to-corner) spacing, in the calibration's unit.
+    pub spacing: f64,
+    /// Calibration file to write or update.
+    pub out: PathBuf,
+    /// The camera's name in the calibration file.
+    pub camera: String,
+    /// Expected image size `(width, height)`; images of another size are an error.
+    pub size: Option<(u32, u32)>,
 }
 
 /// The image files of `dir`, sorted by name.
@@ -225,151 +217,99 @@ pub struct ImageResult {
     pub pixels: Option<Vec<Point2<f64>>>,
 }
 
-/// The report as text, with the image names.
-pub fn report_text(
-    cal: &IntrinsicsCalibration,
-    used: &[&ImageResult],
-    missed: &[&ImageResult],
-) -> String {
-    let r: &IntrinsicsReport = &cal.report;
-    let mut s = String::new();
-    let name = |p: &Path| {
-        p.file_name()
-            .map_or_else(String::new, |n| n.to_string_lossy().into_owned())
-    };
-    for m in missed {
-        let _ = writeln!(s, "  {}: target not found", name(&m.path));
-    }
-    let _ = writeln!(s, "per-view reprojection RMS:");
-    for (i, v) in used.iter().enumerate() {
-        let rms = r.per_view_rms_px.get(i).copied().flatten();
-        let tag = if r.rejected_views.contains(&i) {
-            " REJECTED (outlier)"
-        } else if rms.is_none() {
-            " SKIPPED (degenerate view)"
-        } else {
-            ""
-        };
-        let rms = rms.map_or("-".to_owned(), |v| format!("{v:.3} px"));
-        let _ = writeln!(s, "  {}: {rms}{tag}", name(&v.path));
-    }
-    let k = &cal.intrinsics;
-    let d = cal.distortion.to_opencv();
-    let _ = writeln!(
-        s,
-        "overall RMS {:.3} px over {} views ({} rejected), {} iterations",
-        r.rms_px,
-        used.len() - r.rejected_views.len(),
-        r.rejected_views.len(),
-        r.iterations
-    );
-    let _ = writeln!(
-        s,
-        "fx {:.3}  fy {:.3}  cx {:.3}  cy {:.3}  size {}x{}",
-        k.fx(),
-        k.fy(),
-        k.cx(),
-        k.cy(),
-        cal.image_size.0,
-        cal.image_size.1
-    );
-    let _ = writeln!(
-        s,
-        "distortion k1 {:.5}  k2 {:.5}  p1 {:.5}  p2 {:.5}  k3 {:.5}",
-        d[0], d[1], d[2], d[3], d[4]
-    );
-    let cov = &r.coverage;
-    let _ = writeln!(
-        s,
-        "coverage ({}x{} cells, target points per cell; `.` = none): {:.0} %",
-        cov.grid.0,
-        cov.grid.1,
-        100.0 * cov.fraction
-    );
-    for row in 0..cov.grid.1 as usize {
-        s.push_str("  |");
-        for col in 0..cov.grid.0 as usize {
-            match cov.counts.get(row * cov.grid.0 as usize + col) {
-                Some(0) | None => s.push_str(&format!("{:>6}", ".")),
-                Some(n) => s.push_str(&format!("{n:>6}")),
-            }
-        }
-        s.push_str(" |\n");
-    }
-    for w in &r.warnings {
-        let msg = match w {
-            IntrinsicsWarning::PoorCoverage {
-                fraction,
-                empty_cells,
-            } => format!(
-                "the target covered only {:.0} % of the image (empty cells {empty_cells:?}): \
-                 distortion there is extrapolated; add views with the target near those \
-                 parts of the image",
-                100.0 * fraction
-            ),
-            IntrinsicsWarning::ViewsRejected { views } => format!(
-                "{} view(s) rejected as outliers: {}",
-                views.len(),
-                views
-                    .iter()
-                    .filter_map(|&i| used.get(i).map(|v| name(&v.path)))
-                    .collect::<Vec<_>>()
-                    .join(", ")
-            ),
-            IntrinsicsWarning::ViewsSkipped { views } => format!(
-                "{} degenerate view(s) skipped: {}",
-                views.len(),
-                views
-                    .iter()
-                    .filter_map(|&i| used.get(i).map(|v| name(&v.path)))
-                    .collect::<Vec<_>>()
-                    .join(", ")
-            ),
-            IntrinsicsWarning::NotConverged => {
-                "the optimiser hit its iteration cap; the result may be inaccurate".to_owned()
-            }
-        };
-        let _ = writeln!(s, "warning: {msg}");
-    }
-    s
+/// The first step of [`run`]: where the target was found in the images.
+#[derive(Debug, Clone)]
+pub struct TargetSearch {
+    /// The target, as messages name it ([`Target::describe`]).
+    pub target: String,
+    /// Every image read, in name order, with the target's points where found.
+    pub images: Vec<ImageResult>,
+    /// The images' size `(width, height)`.
+    pub image_size: (u32, u32),
+    /// The calibration file already at `--out`, read before any work.
+    existing: Option<Calibration>,
 }
 
-/// `ocellus calibrate intrinsics`.
-pub fn run(args: &IntrinsicsArgs) -> Result<(), CalibrateError> {
-    if args.rows < 2 || args.cols < 2 {
+impl TargetSearch {
+    /// Images in which the target was found.
+    pub fn found(&self) -> usize {
+        self.images.iter().filter(|r| r.pixels.is_some()).count()
+    }
+}
+
+/// What `ocellus calibrate intrinsics` found and wrote.
+#[derive(Debug, Clone, Serialize)]
+pub struct IntrinsicsOutcome {
+    /// The camera's name in the calibration file.
+    pub camera: String,
+    /// The target, as messages name it.
+    pub target: String,
+    /// Images read.
+    pub images: usize,
+    /// The images in which the target was found: view `i` of the report is `views[i]`.
+    pub views: Vec<PathBuf>,
+    /// The images in which the target was not found.
+    pub missed: Vec<PathBuf>,
+    /// Focal length x, pixels.
+    pub fx: f64,
+    /// Focal length y, pixels.
+    pub fy: f64,
+    /// Principal point x, pixels.
+    pub cx: f64,
+    /// Principal point y, pixels.
+    pub cy: f64,
+    /// Image size `(width, height)`.
+    pub image_size: (u32, u32),
+    /// Distortion in OpenCV order: k1, k2, p1, p2, k3.
+    pub distortion: [f64; 5],
+    /// The quality report (also stored under `[metadata.intrinsics.<camera>]`).
+    pub report: IntrinsicsReport,
+    /// The calibration file written.
+    pub out: PathBuf,
+}
+
+fn check_job(job: &IntrinsicsJob) -> Result<(), CalibrateError> {
+    if job.rows < 2 || job.cols < 2 {
         return Err(CalibrateError::Argument {
             flag: "rows/--cols",
-            value: format!("{}x{}", args.rows, args.cols),
+            value: format!("{}x{}", job.rows, job.cols),
             reason: "the target needs at least 2 rows and 2 columns".into(),
         });
     }
-    if !(args.spacing > 0.0 && args.spacing.is_finite()) {
+    if !(job.spacing > 0.0 && job.spacing.is_finite()) {
         return Err(CalibrateError::Argument {
             flag: "spacing",
-            value: args.spacing.to_string(),
+            value: job.spacing.to_string(),
             reason: "must be a positive distance in the calibration's unit".into(),
         });
     }
-    if args.camera.is_empty() {
+    if job.camera.is_empty() {
         return Err(CalibrateError::Argument {
             flag: "camera",
             value: String::new(),
             reason: "the camera needs a name".into(),
         });
     }
+    Ok(())
+}
+
+/// Checks the job, reads an existing `--out` and searches every image for the target;
+/// an error when fewer than [`MIN_TARGET_VIEWS`] show it.
+pub fn find_targets(
+    job: &IntrinsicsJob,
+    progress: &dyn ProgressSink,
+) -> Result<TargetSearch, CalibrateError> {
+    check_job(job)?;
     // Read the existing output first: a malformed file is an error before any work.
-    let existing = if args.out.exists() {
-        Some(Calibration::load(&args.out)?)
+    let existing = if job.out.exists() {
+        Some(Calibration::load(&job.out)?)
     } else {
         None
     };
-    let files = list_images(&args.images)?;
-    let target = match args.target {
-        Target::Circles => format!("{}x{} circle grid", args.rows, args.cols),
-        Target::Chessboard => format!("chessboard with {}x{} inner corners", args.rows, args.cols),
-    };
-    let progress = Progress::new("detecting the target");
-    let mut size: Option<(u32, u32)> = args.size;
+    let files = list_images(&job.images)?;
+    let target = job.target.describe(job.rows, job.cols);
+    progress.message("detecting the target");
+    let mut size: Option<(u32, u32)> = job.size;
     let mut results = Vec::with_capacity(files.len());
     for (i, path) in files.iter().enumerate() {
         progress.set(i as u64, files.len() as u64);
@@ -388,12 +328,12 @@ pub fn run(args: &IntrinsicsArgs) -> Result<(), CalibrateError> {
             }
             _ => size = Some(this),
         }
-        let pixels = match args.target {
-            Target::Circles => find_circle_grid(&img, args.rows, args.cols),
+        let pixels = match job.target {
+            Target::Circles => find_circle_grid(&img, job.rows, job.cols),
             Target::Chessboard => find_chessboard(
                 &img.view(),
-                args.rows,
-                args.cols,
+                job.rows,
+                job.cols,
                 &ChessboardOptions::default(),
             )
             .ok()
@@ -405,23 +345,32 @@ pub fn run(args: &IntrinsicsArgs) -> Result<(), CalibrateError> {
         });
     }
     progress.finish();
-    let (used, missed): (Vec<&ImageResult>, Vec<&ImageResult>) =
-        results.iter().partition(|r| r.pixels.is_some());
-    let Some(size) = size.filter(|_| used.len() >= MIN_TARGET_VIEWS) else {
+    let found = results.iter().filter(|r| r.pixels.is_some()).count();
+    let Some(image_size) = size.filter(|_| found >= MIN_TARGET_VIEWS) else {
         return Err(CalibrateError::TooFewTargetViews {
-            dir: args.images.clone(),
+            dir: job.images.clone(),
             target,
-            found: used.len(),
+            found,
             images: files.len(),
             required: MIN_TARGET_VIEWS,
         });
     };
-    println!(
-        "{target}: found in {} of {} images",
-        used.len(),
-        files.len()
-    );
-    let board = grid_board_points(args.rows, args.cols, args.spacing);
+    Ok(TargetSearch {
+        target,
+        images: results,
+        image_size,
+        existing,
+    })
+}
+
+/// Calibrates from the views of `search` and writes the camera into `--out`.
+pub fn calibrate(
+    job: &IntrinsicsJob,
+    search: TargetSearch,
+) -> Result<IntrinsicsOutcome, CalibrateError> {
+    let (used, missed): (Vec<&ImageResult>, Vec<&ImageResult>) =
+        search.images.iter().partition(|r| r.pixels.is_some());
+    let board = grid_board_points(job.rows, job.cols, job.spacing);
     let views: Vec<TargetView> = used
         .iter()
         .filter_map(|r| {
@@ -431,30 +380,50 @@ pub fn run(args: &IntrinsicsArgs) -> Result<(), CalibrateError> {
             })
         })
         .collect();
-    let cal =
-        calibrate_intrinsics(&views, size, &IntrinsicsOptions::default()).map_err(|source| {
-            CalibrateError::Intrinsics {
-                camera: args.camera.clone(),
-                source,
-            }
-        })?;
-    print!("{}", report_text(&cal, &used, &missed));
-    let camera = cal
-        .camera(&args.camera)
-        .map_err(|source| CalibrateError::Camera {
-            camera: args.camera.clone(),
+    let cal = calibrate_intrinsics(&views, search.image_size, &IntrinsicsOptions::default())
+        .map_err(|source| CalibrateError::Intrinsics {
+            camera: job.camera.clone(),
             source,
         })?;
-    let mut out = existing.unwrap_or(Calibration {
+    let camera = cal
+        .camera(&job.camera)
+        .map_err(|source| CalibrateError::Camera {
+            camera: job.camera.clone(),
+            source,
+        })?;
+    let mut out = search.existing.unwrap_or(Calibration {
         cameras: Vec::new(),
         metadata: toml::Table::new(),
     });
-    match out.camera(&args.camera).map(|(i, c)| (i, *c.pose())) {
+    match out.camera(&job.camera).map(|(i, c)| (i, *c.pose())) {
         Some((i, pose)) => out.cameras[i] = camera.with_pose(pose),
         None => out.cameras.push(camera),
     }
-    insert_intrinsics(&mut out.metadata, &args.camera, &cal.report);
-    out.save(&args.out)?;
-    println!("wrote camera `{}` to {}", args.camera, args.out.display());
-    Ok(())
+    insert_intrinsics(&mut out.metadata, &job.camera, &cal.report);
+    out.save(&job.out)?;
+    let k = &cal.intrinsics;
+    Ok(IntrinsicsOutcome {
+        camera: job.camera.clone(),
+        target: search.target,
+        images: search.images.len(),
+        views: used.iter().map(|r| r.path.clone()).collect(),
+        missed: missed.iter().map(|r| r.path.clone()).collect(),
+        fx: k.fx(),
+        fy: k.fy(),
+        cx: k.cx(),
+        cy: k.cy(),
+        image_size: cal.image_size,
+        distortion: cal.distortion.to_opencv(),
+        report: cal.report,
+        out: job.out.clone(),
+    })
+}
+
+/// `ocellus calibrate intrinsics`: [`find_targets`], then [`calibrate`].
+pub fn run(
+    job: &IntrinsicsJob,
+    progress: &dyn ProgressSink,
+) -> Result<IntrinsicsOutcome, CalibrateError> {
+    let search = find_targets(job, progress)?;
+    calibrate(job, search)
 }

@@ -1,5 +1,7 @@
 //! `ocellus calibrate …`: the calibration commands on top of the pure maths of
-//! [`ocellus_triangulate::calibrate`].
+//! [`ocellus_triangulate::calibrate`], as functions from a job to a typed outcome (the
+//! `ocellus` binary parses the command line into the job and prints the outcome; nothing
+//! here prints).
 //!
 //! - [`intrinsics`]: `K` and distortion of one camera from images of a planar target
 //!   (circle grid or chessboard);
@@ -24,34 +26,43 @@ pub mod wand;
 pub mod world;
 
 pub use error::CalibrateError;
+pub use progress::{NoProgress, ProgressSink};
+use serde::Serialize;
 
 /// `[metadata]` key of the world-frame entry written by [`world`].
 pub const WORLD_KEY: &str = "world";
 
-/// `ocellus calibrate`.
-#[derive(Debug, Clone, clap::Args)]
-pub struct CalibrateArgs {
-    /// What to calibrate.
-    #[command(subcommand)]
-    pub command: CalibrateCommand,
-}
-
-/// The calibration commands.
-#[derive(Debug, Clone, clap::Subcommand)]
-pub enum CalibrateCommand {
+/// A calibration command.
+#[derive(Debug, Clone)]
+pub enum CalibrateJob {
     /// One camera's intrinsics (K, distortion) from images of a planar target.
-    Intrinsics(intrinsics::IntrinsicsArgs),
+    Intrinsics(intrinsics::IntrinsicsJob),
     /// All cameras' extrinsics from a wand recording (bundle adjustment).
-    Wand(wand::WandArgs),
+    Wand(wand::WandJob),
     /// The world origin and axes from an L-frame (or floor) recording.
-    World(world::WorldArgs),
+    World(world::WorldJob),
 }
 
-/// Runs a calibration command.
-pub fn run(args: &CalibrateArgs) -> Result<(), CalibrateError> {
-    match &args.command {
-        CalibrateCommand::Intrinsics(a) => intrinsics::run(a),
-        CalibrateCommand::Wand(a) => wand::run(a),
-        CalibrateCommand::World(a) => world::run(a),
-    }
+/// What a calibration command found and wrote.
+#[derive(Debug, Clone, Serialize)]
+#[serde(tag = "command", rename_all = "lowercase")]
+pub enum CalibrateOutcome {
+    /// See [`intrinsics::run`].
+    Intrinsics(intrinsics::IntrinsicsOutcome),
+    /// See [`wand::run`].
+    Wand(wand::WandOutcome),
+    /// See [`world::run`].
+    World(world::WorldOutcome),
+}
+
+/// Runs a calibration command; `progress` hears about the long steps.
+pub fn run(
+    job: &CalibrateJob,
+    progress: &dyn ProgressSink,
+) -> Result<CalibrateOutcome, CalibrateError> {
+    Ok(match job {
+        CalibrateJob::Intrinsics(j) => CalibrateOutcome::Intrinsics(intrinsics::run(j, progress)?),
+        CalibrateJob::Wand(j) => CalibrateOutcome::Wand(wand::run(j, progress)?),
+        CalibrateJob::World(j) => CalibrateOutcome::World(world::run(j)?),
+    })
 }

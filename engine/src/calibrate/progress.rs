@@ -1,43 +1,23 @@
-//! A progress bar on stderr for the calibration commands (hidden when stderr is not a
-//! terminal, so logs and tests see only the reports).
+//! How a calibration command reports its progress: the library calls a [`ProgressSink`]
+//! (the `ocellus` binary draws it as a progress bar on stderr); [`NoProgress`] ignores it.
 
-use indicatif::{ProgressBar, ProgressStyle};
-
-/// Bar template: what is being done, the bar, position/length and the time left.
-const TEMPLATE: &str = "{msg} [{bar:40}] {pos}/{len} ({eta})";
-
-/// A progress bar whose length is learnt on the first update.
-#[derive(Debug)]
-pub struct Progress {
-    bar: ProgressBar,
+/// Receives the progress of a long calibration step (reading a recording, detecting a
+/// target in every image).
+pub trait ProgressSink {
+    /// `done` of `total` units (the total may change between calls).
+    fn set(&self, done: u64, total: u64);
+    /// What is being done (e.g. a running tally of the samples collected).
+    fn message(&self, what: &str);
+    /// The step is over.
+    fn finish(&self);
 }
 
-impl Progress {
-    /// A bar labelled `what`.
-    pub fn new(what: &str) -> Self {
-        let bar = ProgressBar::new(0);
-        if let Ok(style) = ProgressStyle::with_template(TEMPLATE) {
-            bar.set_style(style.progress_chars("=> "));
-        }
-        bar.set_message(what.to_owned());
-        Progress { bar }
-    }
+/// A [`ProgressSink`] that ignores everything.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct NoProgress;
 
-    /// `done` of `total` units.
-    pub fn set(&self, done: u64, total: u64) {
-        if self.bar.length() != Some(total) {
-            self.bar.set_length(total);
-        }
-        self.bar.set_position(done);
-    }
-
-    /// Replaces the label (e.g. with a running tally).
-    pub fn message(&self, what: &str) {
-        self.bar.set_message(what.to_owned());
-    }
-
-    /// Removes the bar.
-    pub fn finish(&self) {
-        self.bar.finish_and_clear();
-    }
+impl ProgressSink for NoProgress {
+    fn set(&self, _done: u64, _total: u64) {}
+    fn message(&self, _what: &str) {}
+    fn finish(&self) {}
 }

@@ -14,7 +14,8 @@
 //!   `--x-towards`, one marker on the +X axis
 //!   ([`ocellus_triangulate::calibrate::floor_frame`]).
 //!
-//! The transform and its inputs go into `[metadata.world]`.
+//! The transform and its inputs go into `[metadata.world]`; [`run`] returns them, with
+//! the cameras' new centres, as a [`WorldOutcome`].
 
 use std::path::{Path, PathBuf};
 
@@ -24,6 +25,7 @@ use ocellus_triangulate::calibrate::world_frame::{
 };
 use ocellus_triangulate::calibration_file::Calibration;
 use ocellus_triangulate::correspondence::{CorrespondenceOptions, MatchedPoint, Matcher};
+use serde::Serialize;
 use toml::{Table, Value};
 
 use super::WORLD_KEY;
@@ -32,7 +34,8 @@ use super::recording::open_recording;
 use crate::observations::ObservationFrame;
 
 /// How the world frame is defined.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case")]
 pub enum WorldMethod {
     /// Three markers of an L-frame on the floor: corner = origin, long leg = +X.
     LFrame,
@@ -40,45 +43,73 @@ pub enum WorldMethod {
     Floor,
 }
 
-/// Arguments of `ocellus calibrate world`.
-#[derive(Debug, Clone, clap::Args)]
-pub struct WorldArgs {
+/// What `ocellus calibrate world` does.
+#[derive(Debug, Clone)]
+pub struct WorldJob {
     /// The calibration to move into the world frame (e.g. the output of `calibrate wand`).
-    #[arg(long)]
     pub calibration: PathBuf,
-    /// The L-frame recording, or for `--method floor` the floor-points recording
-    /// (`frame,camera,x,y` CSV).
-    #[arg(long)]
+    /// The L-frame recording, or for [`WorldMethod::Floor`] the floor-points recording.
     pub recording: PathBuf,
     /// How the world frame is defined.
-    #[arg(long, value_enum, default_value_t = WorldMethod::LFrame)]
     pub method: WorldMethod,
-    /// Floor method: a recording of one marker lying at the world origin.
-    #[arg(long)]
+    /// Floor method: a recording of one marker lying at the world origin (required).
     pub origin: Option<PathBuf>,
     /// Floor method: a recording of one marker on the +X axis (default: the old +X
     /// projected onto the floor).
-    #[arg(long)]
     pub x_towards: Option<PathBuf>,
-    /// L-frame method: the known leg lengths `LONG,SHORT` (corner to marker centres);
+    /// L-frame method: the known leg lengths `(long, short)` (corner to marker centres);
     /// when given, the calibration is rescaled so the measured legs match.
-    #[arg(long, value_parser = parse_legs)]
     pub leg_lengths: Option<(f64, f64)>,
-    /// Where to write the calibration (may be the same file as --calibration).
-    #[arg(long)]
+    /// Where to write the calibration (may be the same file as `calibration`).
     pub out: PathBuf,
 }
 
-fn parse_legs(s: &str) -> Result<(f64, f64), String> {
-    let v: Vec<f64> = s
-        .split(',')
-        .map(|x| x.trim().parse::<f64>())
-        .collect::<Result<_, _>>()
-        .map_err(|_| format!("`{s}`: expected two numbers LONG,SHORT"))?;
-    match v[..] {
-        [a, b] => Ok((a, b)),
-        _ => Err(format!("`{s}`: expected two numbers LONG,SHORT")),
-    }
+/// What the world frame was fitted to.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[serde(tag = "method", rename_all = "kebab-case")]
+pub enum WorldFit {
+    /// The L-frame's three markers.
+    LFrame {
+        /// Frames showing exactly three markers, whose medians were used.
+        frames_used: usize,
+        /// The measured corner angle, degrees.
+        corner_angle_deg: f64,
+        /// The measured legs `(long, short)`, in the input calibration's unit.
+        legs: (f64, f64),
+    },
+    /// Floor points and an origin marker.
+    Floor {
+        /// Points the floor plane was fitted to.
+        floor_points: usize,
+    },
+}
+
+/// A camera's centre in the new world frame.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct CameraCentre {
+    /// The camera.
+    pub camera: String,
+    /// Its centre, world frame.
+    pub centre: [f64; 3],
+}
+
+/// What `ocellus calibrate world` found and wrote.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct WorldOutcome {
+    /// Frames in the (L-frame or floor) recording.
+    pub frames: usize,
+    /// What the frame was fitted to.
+    pub fit: WorldFit,
+    /// The transform old → new: rotation vector, rad.
+    pub rotation_new_old: [f64; 3],
+    /// The transform old → new: translation.
+    pub translation_new_old: [f64; 3],
+    /// The transform old → new: scale.
+    pub scale: f64,
+    /// Every camera's centre in the new frame.
+    pub cameras: Vec<CameraCentre>,
+    /// The calibration file written.
+    pub out: PathBuf,
 }
 
 /// Every triangulated point of every frame of `path`, grouped by frame.
@@ -190,20 +221,21 @@ fn single_marker(
 }
 
 /// `ocellus calibrate world`.
-pub fn run(args: &WorldArgs) -> Result<(), CalibrateError> {
-    let calib = Calibration::load(&args.calibration)?;
+pub fn run(job: &WorldJob) -> Result<WorldOutcome, CalibrateError> {
+    let calib = Calibration::load(&job.calibration)?;
     let centres: Vec<Point3<f64>> = calib.cameras.iter().map(|c| c.centre_world()).collect();
-    let frames = triangulate_recording(&calib, &args.calibration, &args.recording)?;
+    let frames = triangulate_recording(&calib, &job.calibration, &job.recording)?;
+    let n_frames = frames.len();
     let world_err = |source| CalibrateError::World {
-        path: args.recording.clone(),
+        path: job.recording.clone(),
         source,
     };
     let mut meta = Table::new();
-    let transform: WorldTransform = match args.method {
+    let (transform, fit): (WorldTransform, WorldFit) = match job.method {
         WorldMethod::LFrame => {
             let Some((markers, used)) = l_frame_markers(&frames) else {
                 return Err(CalibrateError::WorldInput {
-                    path: args.recording.clone(),
+                    path: job.recording.clone(),
                     reason: format!(
                         "none of the {} frames shows exactly three markers; record the \
                          L-frame alone, each marker seen by at least two cameras",
@@ -212,17 +244,10 @@ pub fn run(args: &WorldArgs) -> Result<(), CalibrateError> {
                 });
             };
             let opts = LFrameOptions {
-                leg_lengths: args.leg_lengths,
+                leg_lengths: job.leg_lengths,
                 ..LFrameOptions::default()
             };
             let (t, report) = l_frame(&markers, &centres, &opts).map_err(world_err)?;
-            println!(
-                "L-frame from {used} of {} frames: corner angle {:.2}°, legs {:.4} and {:.4}",
-                frames.len(),
-                report.angle_deg,
-                report.legs.0,
-                report.legs.1
-            );
             meta.insert("method".into(), Value::String("l-frame".into()));
             meta.insert("frames_used".into(), Value::Integer(used as i64));
             meta.insert("corner_angle_deg".into(), Value::Float(report.angle_deg));
@@ -237,10 +262,15 @@ pub fn run(args: &WorldArgs) -> Result<(), CalibrateError> {
                 "markers_old".into(),
                 Value::Array(markers.iter().map(point_value).collect()),
             );
-            t
+            let fit = WorldFit::LFrame {
+                frames_used: used,
+                corner_angle_deg: report.angle_deg,
+                legs: report.legs,
+            };
+            (t, fit)
         }
         WorldMethod::Floor => {
-            let Some(origin_path) = &args.origin else {
+            let Some(origin_path) = &job.origin else {
                 return Err(CalibrateError::Argument {
                     flag: "origin",
                     value: String::new(),
@@ -250,17 +280,19 @@ pub fn run(args: &WorldArgs) -> Result<(), CalibrateError> {
                 });
             };
             let floor: Vec<Point3<f64>> = frames.into_iter().flatten().collect();
-            let origin = single_marker(&calib, &args.calibration, origin_path, "origin")?;
-            let x = match &args.x_towards {
-                Some(p) => Some(single_marker(&calib, &args.calibration, p, "+X")?),
+            let origin = single_marker(&calib, &job.calibration, origin_path, "origin")?;
+            let x = match &job.x_towards {
+                Some(p) => Some(single_marker(&calib, &job.calibration, p, "+X")?),
                 None => None,
             };
             let t = floor_frame(&floor, &origin, x.as_ref(), &centres).map_err(world_err)?;
-            println!("floor plane from {} points", floor.len());
             meta.insert("method".into(), Value::String("floor".into()));
             meta.insert("floor_points".into(), Value::Integer(floor.len() as i64));
             meta.insert("origin_old".into(), point_value(&origin));
-            t
+            let fit = WorldFit::Floor {
+                floor_points: floor.len(),
+            };
+            (t, fit)
         }
     };
     let cameras = apply_world_transform(&calib.cameras, &transform).map_err(|source| {
@@ -288,17 +320,21 @@ pub fn run(args: &WorldArgs) -> Result<(), CalibrateError> {
         metadata: calib.metadata,
     };
     out.metadata.insert(WORLD_KEY.into(), Value::Table(meta));
-    out.save(&args.out)?;
-    for c in &out.cameras {
-        let p = c.centre_world();
-        println!(
-            "  {}: centre ({:.4}, {:.4}, {:.4})",
-            c.name(),
-            p.x,
-            p.y,
-            p.z
-        );
-    }
-    println!("wrote {}", args.out.display());
-    Ok(())
+    out.save(&job.out)?;
+    Ok(WorldOutcome {
+        frames: n_frames,
+        fit,
+        rotation_new_old: [r.x, r.y, r.z],
+        translation_new_old: transform.t_new_old.into(),
+        scale: transform.scale,
+        cameras: out
+            .cameras
+            .iter()
+            .map(|c| CameraCentre {
+                camera: c.name().to_owned(),
+                centre: c.centre_world().into(),
+            })
+            .collect(),
+        out: job.out.clone(),
+    })
 }

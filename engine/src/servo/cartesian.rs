@@ -69,7 +69,7 @@ pub const PERTURBATION_AXIS: [f64; 3] = [1.0, -2.0, 2.0];
 pub const PERTURBATION_SHIFT_DIR: [f64; 3] = [2.0, 2.0, -1.0];
 
 /// What the target does.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum TargetKind {
     /// Still, at [`STATIC_TARGET_WORLD_M`].

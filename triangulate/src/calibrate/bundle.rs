@@ -156,7 +156,7 @@ pub enum BundleError {
 }
 
 /// Why the iteration stopped.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
 pub enum BundleTermination {
     /// The relative cost decrease fell below [`BundleOptions::cost_tolerance`].
     Converged,

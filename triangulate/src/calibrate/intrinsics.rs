@@ -121,7 +121,8 @@ pub enum IntrinsicsError {
 }
 
 /// Something the user should know about an otherwise successful calibration.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
 pub enum IntrinsicsWarning {
     /// The target's points cover too little of the image: distortion is extrapolated in
     /// the empty cells (listed as `(column, row)` of the coverage grid).
@@ -146,7 +147,7 @@ pub enum IntrinsicsWarning {
 }
 
 /// Image coverage of the accepted views' points.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct Coverage {
     /// Grid `(columns, rows)`.
     pub grid: (u32, u32),
@@ -157,7 +158,7 @@ pub struct Coverage {
 }
 
 /// The quality report of an intrinsic calibration.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct IntrinsicsReport {
     /// Per input view: RMS reprojection error, pixels (`None` if unusable; for rejected
     /// views the RMS when rejected).

@@ -182,7 +182,7 @@ pub enum WandError {
 }
 
 /// One camera pair of the pair graph.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct PairReport {
     /// First camera name.
     pub a: String,
@@ -199,7 +199,7 @@ pub struct PairReport {
 }
 
 /// The quality report of a wand calibration.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct WandReport {
     /// Camera names, in input order.
     pub cameras: Vec<String>,

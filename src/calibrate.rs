@@ -1,0 +1,266 @@
+//! `ocellus calibrate …`: the command line of the calibration commands, turned into the
+//! library's jobs ([`ocellus_engine::calibrate`]), run with a progress bar, and their
+//! outcomes printed ([`crate::report::calibrate`]).
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
+use ocellus_engine::calibrate::intrinsics::{self, IntrinsicsJob, Target};
+use ocellus_engine::calibrate::live::LiveOptions;
+use ocellus_engine::calibrate::wand::{self, DEFAULT_MIN_PAIR_SAMPLES, WandInput, WandJob};
+use ocellus_engine::calibrate::world::{self, WorldJob, WorldMethod};
+
+use crate::progress::Bar;
+use crate::report;
+
+/// `ocellus calibrate`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct CalibrateArgs {
+    /// What to calibrate.
+    #[command(subcommand)]
+    pub command: CalibrateCommand,
+}
+
+/// The calibration commands.
+#[derive(Debug, Clone, clap::Subcommand)]
+pub enum CalibrateCommand {
+    /// One camera's intrinsics (K, distortion) from images of a planar target.
+    Intrinsics(IntrinsicsArgs),
+    /// All cameras' extrinsics from a wand recording (bundle adjustment).
+    Wand(WandArgs),
+    /// The world origin and axes from an L-frame (or floor) recording.
+    World(WorldArgs),
+}
+
+/// The planar target.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum TargetArg {
+    /// A symmetric grid of circles (`--rows × --cols` circles).
+    Circles,
+    /// A chessboard (`--rows × --cols` inner corners).
+    Chessboard,
+}
+
+/// Arguments of `ocellus calibrate intrinsics`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct IntrinsicsArgs {
+    /// Directory of target images (PNG, JPEG, PGM), all of one camera at one resolution.
+    #[arg(long)]
+    pub images: PathBuf,
+    /// The target type.
+    #[arg(long, value_enum)]
+    pub target: TargetArg,
+    /// Rows of circles, or of inner corners of a chessboard.
+    #[arg(long)]
+    pub rows: usize,
+    /// Columns of circles, or of inner corners of a chessboard.
+    #[arg(long)]
+    pub cols: usize,
+    /// Centre-to-centre (corner-to-corner) spacing, in the calibration's unit.
+    #[arg(long)]
+    pub spacing: f64,
+    /// Calibration file to write or update.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// The camera's name in the calibration file.
+    #[arg(long)]
+    pub camera: String,
+    /// Expected image size `WxH`; images of another size are an error.
+    #[arg(long, value_parser = parse_size)]
+    pub size: Option<(u32, u32)>,
+}
+
+fn parse_size(s: &str) -> Result<(u32, u32), String> {
+    let (w, h) = s
+        .split_once(['x', 'X'])
+        .ok_or_else(|| format!("`{s}`: expected WIDTHxHEIGHT, e.g. 1280x1024"))?;
+    match (w.trim().parse::<u32>(), h.trim().parse::<u32>()) {
+        (Ok(w), Ok(h)) if w > 0 && h > 0 => Ok((w, h)),
+        _ => Err(format!("`{s}`: expected WIDTHxHEIGHT, e.g. 1280x1024")),
+    }
+}
+
+/// Arguments of `ocellus calibrate wand`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct WandArgs {
+    /// Calibration file supplying the intrinsics (its extrinsics are ignored; e.g. the
+    /// output of `ocellus calibrate intrinsics` for every camera).
+    #[arg(long)]
+    pub calibration: PathBuf,
+    /// The wand recording: a `frame,camera,x,y` CSV of 2-D detections (raw pixels), or a
+    /// directory of per-camera frame recordings (`ocellus capture --record`).
+    #[arg(long, required_unless_present = "live", conflicts_with = "live")]
+    pub recording: Option<PathBuf>,
+    /// Collect live instead: start this rig's capture processes and take the wand
+    /// samples from their frames for `--seconds` (Ctrl-C ends the collection early).
+    #[arg(long, value_name = "RIG.toml")]
+    pub live: Option<PathBuf>,
+    /// Live collection time, seconds, from the first frame set.
+    #[arg(long, default_value_t = 30.0, requires = "live")]
+    pub seconds: f64,
+    /// Live: iceoryx2 prefix override (default: the rig's).
+    #[arg(long, requires = "live")]
+    pub iox_prefix: Option<String>,
+    /// Distance between the wand's two marker centres, in the calibration's unit (e.g.
+    /// metres).
+    #[arg(long)]
+    pub wand_length: f64,
+    /// Where to write the calibration (atomically; an existing file is replaced only on
+    /// success).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Smallest number of common samples for a camera pair to be used.
+    #[arg(long, default_value_t = DEFAULT_MIN_PAIR_SAMPLES)]
+    pub min_pair_samples: usize,
+    /// Also refine fx, fy, cx, cy, k1, k2 of every camera in the bundle adjustment.
+    #[arg(long)]
+    pub refine_intrinsics: bool,
+}
+
+/// How the world frame is defined.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum WorldMethodArg {
+    /// Three markers of an L-frame on the floor: corner = origin, long leg = +X.
+    LFrame,
+    /// Floor points, an origin marker and optionally a +X marker.
+    Floor,
+}
+
+/// Arguments of `ocellus calibrate world`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct WorldArgs {
+    /// The calibration to move into the world frame (e.g. the output of `calibrate wand`).
+    #[arg(long)]
+    pub calibration: PathBuf,
+    /// The L-frame recording, or for `--method floor` the floor-points recording
+    /// (`frame,camera,x,y` CSV).
+    #[arg(long)]
+    pub recording: PathBuf,
+    /// How the world frame is defined.
+    #[arg(long, value_enum, default_value_t = WorldMethodArg::LFrame)]
+    pub method: WorldMethodArg,
+    /// Floor method: a recording of one marker lying at the world origin.
+    #[arg(long)]
+    pub origin: Option<PathBuf>,
+    /// Floor method: a recording of one marker on the +X axis (default: the old +X
+    /// projected onto the floor).
+    #[arg(long)]
+    pub x_towards: Option<PathBuf>,
+    /// L-frame method: the known leg lengths `LONG,SHORT` (corner to marker centres);
+    /// when given, the calibration is rescaled so the measured legs match.
+    #[arg(long, value_parser = parse_legs)]
+    pub leg_lengths: Option<(f64, f64)>,
+    /// Where to write the calibration (may be the same file as --calibration).
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+fn parse_legs(s: &str) -> Result<(f64, f64), String> {
+    let v: Vec<f64> = s
+        .split(',')
+        .map(|x| x.trim().parse::<f64>())
+        .collect::<Result<_, _>>()
+        .map_err(|_| format!("`{s}`: expected two numbers LONG,SHORT"))?;
+    match v[..] {
+        [a, b] => Ok((a, b)),
+        _ => Err(format!("`{s}`: expected two numbers LONG,SHORT")),
+    }
+}
+
+impl From<TargetArg> for Target {
+    fn from(t: TargetArg) -> Self {
+        match t {
+            TargetArg::Circles => Target::Circles,
+            TargetArg::Chessboard => Target::Chessboard,
+        }
+    }
+}
+
+impl From<WorldMethodArg> for WorldMethod {
+    fn from(m: WorldMethodArg) -> Self {
+        match m {
+            WorldMethodArg::LFrame => WorldMethod::LFrame,
+            WorldMethodArg::Floor => WorldMethod::Floor,
+        }
+    }
+}
+
+impl From<IntrinsicsArgs> for IntrinsicsJob {
+    fn from(a: IntrinsicsArgs) -> Self {
+        IntrinsicsJob {
+            images: a.images,
+            target: a.target.into(),
+            rows: a.rows,
+            cols: a.cols,
+            spacing: a.spacing,
+            out: a.out,
+            camera: a.camera,
+            size: a.size,
+        }
+    }
+}
+
+impl From<WorldArgs> for WorldJob {
+    fn from(a: WorldArgs) -> Self {
+        WorldJob {
+            calibration: a.calibration,
+            recording: a.recording,
+            method: a.method.into(),
+            origin: a.origin,
+            x_towards: a.x_towards,
+            leg_lengths: a.leg_lengths,
+            out: a.out,
+        }
+    }
+}
+
+impl WandArgs {
+    /// The job; a live collection runs this executable's capture processes.
+    fn job(self) -> Result<WandJob> {
+        let input = match (self.live, self.recording) {
+            (Some(rig), _) => WandInput::Live(LiveOptions {
+                rig,
+                seconds: self.seconds,
+                iox_prefix: self.iox_prefix,
+                exe: std::env::current_exe().context("cannot find the ocellus executable")?,
+            }),
+            (None, Some(path)) => WandInput::Recording(path),
+            // clap requires one of the two.
+            (None, None) => anyhow::bail!("give --recording FILE or --live RIG.toml"),
+        };
+        Ok(WandJob {
+            calibration: self.calibration,
+            input,
+            wand_length: self.wand_length,
+            out: self.out,
+            min_pair_samples: self.min_pair_samples,
+            refine_intrinsics: self.refine_intrinsics,
+        })
+    }
+}
+
+/// Runs `ocellus calibrate …`, printing the reports on stdout as each step ends.
+pub fn run(args: CalibrateArgs) -> Result<()> {
+    match args.command {
+        CalibrateCommand::Intrinsics(a) => {
+            let job = IntrinsicsJob::from(a);
+            let search = intrinsics::find_targets(&job, &Bar::stderr())?;
+            report::calibrate::targets_found(&search)?;
+            let outcome = intrinsics::calibrate(&job, search)?;
+            report::calibrate::intrinsics(&outcome)?;
+        }
+        CalibrateCommand::Wand(a) => {
+            let job = a.job()?;
+            let collected = wand::collect(&job, &Bar::stderr())?;
+            // Printed before the calibration runs: when it fails, these counts say why.
+            report::calibrate::wand_collection(&collected.collection.summary)?;
+            let outcome = wand::solve(&job, collected)?;
+            report::calibrate::wand(&outcome)?;
+        }
+        CalibrateCommand::World(a) => {
+            let outcome = world::run(&WorldJob::from(a))?;
+            report::calibrate::world(&outcome)?;
+        }
+    }
+    Ok(())
+}
