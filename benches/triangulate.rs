@@ -95,7 +95,8 @@ fn scene(cams: &[CameraModel], rng: &mut Rng) -> Vec<Vec<Point2<f64>>> {
             let mut d: Vec<Point2<f64>> = pts
                 .iter()
                 .map(|p| {
-                    cam.project(p).unwrap() + Vector2::new(rng.uniform() - 0.5, rng.uniform() - 0.5) * 0.3
+                    cam.project(p).unwrap()
+                        + Vector2::new(rng.uniform() - 0.5, rng.uniform() - 0.5) * 0.3
                 })
                 .collect();
             for _ in 0..2 {

@@ -10,11 +10,11 @@ use std::process::{Command, Output};
 
 use nalgebra::{Point2, Point3, Rotation3, Vector3};
 use ocellus_capture::synthetic::target::{PlanarTarget, TargetRender, render_target};
+use ocellus_testkit::{Rng, wand};
 use ocellus_triangulate::calibrate::wand::WandSample;
 use ocellus_triangulate::calibration_file::Calibration;
 use ocellus_triangulate::camera::{CameraModel, Intrinsics, Pose};
 use ocellus_triangulate::distortion::Distortion;
-use ocellus_testkit::{Rng, wand};
 
 fn ocellus(args: &[&str]) -> Output {
     let out = Command::new(env!("CARGO_BIN_EXE_ocellus"))

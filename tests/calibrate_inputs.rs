@@ -200,7 +200,8 @@ fn calibrate_wand_and_check(
     assert!(o.status.success());
     assert!(stdout.contains("wand samples"), "{stdout}");
     let result = Calibration::load(out).unwrap();
-    let (worst_c, worst_r) = wand::worst_pose_errors(what, &result.cameras, &wand::in_camera0_frame(truth));
+    let (worst_c, worst_r) =
+        wand::worst_pose_errors(what, &result.cameras, &wand::in_camera0_frame(truth));
     // Loose: a few hundred samples from a loaded machine (dropped frames are fine).
     assert!(worst_c < 5e-3, "{what}: centre error {worst_c} m");
     assert!(worst_r < 0.1, "{what}: rotation error {worst_r}°");

@@ -16,7 +16,10 @@ fn rig(n: usize) -> Vec<CameraModel> {
     // A pair goes 90° apart: facing cameras have antiparallel rays.
     Ring::new(2.8, 2.0, Point3::new(0.0, 0.0, 0.9))
         .phase(0.4)
-        .intrinsics((640, 480), Intrinsics::new(510.0, 505.0, 321.0, 238.0, 0.0).unwrap())
+        .intrinsics(
+            (640, 480),
+            Intrinsics::new(510.0, 505.0, 321.0, 238.0, 0.0).unwrap(),
+        )
         .lens([-0.18, 0.04, 0.0007, -0.0004, -0.002])
         .pair_at_right_angle()
         .cameras(n)

@@ -656,12 +656,16 @@ mod tests {
             for (m, p) in pts.iter().enumerate() {
                 let px = cam.project(p).unwrap();
                 if cam.in_image(px) {
-                    let n = Vector2::new(rng.uniform() - 0.5, rng.uniform() - 0.5) * (2.0 * noise_px);
+                    let n =
+                        Vector2::new(rng.uniform() - 0.5, rng.uniform() - 0.5) * (2.0 * noise_px);
                     d.push((px + n, Some(m)));
                 }
             }
             for _ in 0..false_per_cam {
-                d.push((Point2::new(rng.uniform() * 639.0, rng.uniform() * 479.0), None));
+                d.push((
+                    Point2::new(rng.uniform() * 639.0, rng.uniform() * 479.0),
+                    None,
+                ));
             }
             rng.shuffle(&mut d);
             dets.push(d.iter().map(|x| x.0).collect());

@@ -689,7 +689,8 @@ mod tests {
                         let px = c.project(&p).unwrap();
                         PixelObservation {
                             camera: c,
-                            pixel: px + nalgebra::Vector2::new(0.2 * rng.gauss(), 0.2 * rng.gauss()),
+                            pixel: px
+                                + nalgebra::Vector2::new(0.2 * rng.gauss(), 0.2 * rng.gauss()),
                             weight: 1.0,
                         }
                     })

@@ -8,8 +8,14 @@ use ocellus_triangulate::distortion::Distortion;
 /// Intrinsics with focal length `f` px on both axes, no skew, and the principal point at
 /// the image centre (`(w − 1)/2, (h − 1)/2`, pixel-centre convention).
 pub fn centred_intrinsics((w, h): (u32, u32), f: f64) -> Intrinsics {
-    Intrinsics::new(f, f, (f64::from(w) - 1.0) / 2.0, (f64::from(h) - 1.0) / 2.0, 0.0)
-        .expect("positive focal length")
+    Intrinsics::new(
+        f,
+        f,
+        (f64::from(w) - 1.0) / 2.0,
+        (f64::from(h) - 1.0) / 2.0,
+        0.0,
+    )
+    .expect("positive focal length")
 }
 
 /// A camera at the world origin looking down +Z: centred principal point, focal `f` px,

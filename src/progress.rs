@@ -1,43 +1,51 @@
-//! A progress bar on stderr for the calibration commands (hidden when stderr is not a
+//! The progress bar of the calibration commands on stderr (hidden when stderr is not a
 //! terminal, so logs and tests see only the reports).
 
 use indicatif::{ProgressBar, ProgressStyle};
+use ocellus_engine::calibrate::ProgressSink;
 
 /// Bar template: what is being done, the bar, position/length and the time left.
 const TEMPLATE: &str = "{msg} [{bar:40}] {pos}/{len} ({eta})";
 
-/// A progress bar whose length is learnt on the first update.
+/// A progress bar whose label and length are learnt from the library's updates.
 #[derive(Debug)]
-pub struct Progress {
+pub struct Bar {
     bar: ProgressBar,
 }
 
-impl Progress {
-    /// A bar labelled `what`.
-    pub fn new(what: &str) -> Self {
+impl Bar {
+    /// An empty bar on stderr (drawn on the first update).
+    pub fn stderr() -> Self {
         let bar = ProgressBar::new(0);
         if let Ok(style) = ProgressStyle::with_template(TEMPLATE) {
             bar.set_style(style.progress_chars("=> "));
         }
-        bar.set_message(what.to_owned());
-        Progress { bar }
+        Bar { bar }
     }
+}
 
-    /// `done` of `total` units.
-    pub fn set(&self, done: u64, total: u64) {
+impl ProgressSink for Bar {
+    fn set(&self, done: u64, total: u64) {
         if self.bar.length() != Some(total) {
             self.bar.set_length(total);
         }
         self.bar.set_position(done);
     }
 
-    /// Replaces the label (e.g. with a running tally).
-    pub fn message(&self, what: &str) {
+    fn message(&self, what: &str) {
         self.bar.set_message(what.to_owned());
     }
 
-    /// Removes the bar.
-    pub fn finish(&self) {
+    fn finish(&self) {
         self.bar.finish_and_clear();
+    }
+}
+
+impl Drop for Bar {
+    fn drop(&mut self) {
+        // A step that failed half-way leaves no bar behind its error message.
+        if !self.bar.is_finished() {
+            self.bar.finish_and_clear();
+        }
     }
 }
