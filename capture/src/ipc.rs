@@ -53,9 +53,99 @@ impl IpcError {
     }
 }
 
+/// How long [`open_or_create_patiently`] keeps trying while another process is still
+/// creating the service: iceoryx2's own creation timeout (1 s) and a margin for a loaded
+/// machine. A creator that crashed half-way is reported after this long.
+pub const CREATION_PATIENCE: std::time::Duration = std::time::Duration::from_secs(3);
+
+/// An iceoryx2 open-or-create error that says "another process is creating this service
+/// right now" (retry), as opposed to a real refusal (wrong type, permissions, limits).
+pub trait InCreation {
+    /// Whether the service was caught half-made by another process.
+    fn in_creation(&self) -> bool;
+}
+
+impl InCreation
+    for iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenOrCreateError
+{
+    fn in_creation(&self) -> bool {
+        use iceoryx2::service::builder::publish_subscribe::{
+            PublishSubscribeCreateError as C, PublishSubscribeOpenError as O,
+            PublishSubscribeOpenOrCreateError as E,
+        };
+        matches!(
+            self,
+            E::SystemInFlux
+                | E::PublishSubscribeOpenError(O::HangsInCreation)
+                | E::PublishSubscribeCreateError(
+                    C::HangsInCreation | C::IsBeingCreatedByAnotherInstance
+                )
+        )
+    }
+}
+
+impl InCreation for iceoryx2::service::builder::event::EventOpenOrCreateError {
+    fn in_creation(&self) -> bool {
+        use iceoryx2::service::builder::event::{
+            EventCreateError as C, EventOpenError as O, EventOpenOrCreateError as E,
+        };
+        matches!(
+            self,
+            E::SystemInFlux
+                | E::EventOpenError(O::HangsInCreation)
+                | E::EventCreateError(C::IsBeingCreatedByAnotherInstance)
+        )
+    }
+}
+
+/// Runs `attempt` (a service builder's `open_or_create`) again while it fails only because
+/// another process is creating the same service at that moment, for up to
+/// [`CREATION_PATIENCE`]. iceoryx2 0.10 opens a half-made service's type definition
+/// without waiting and reports `HangsInCreation` at once, so processes of one rig that
+/// start together (the sim world and a servo, two cameras) would otherwise fail at random
+/// on a loaded machine.
+pub fn open_or_create_patiently<T, E: InCreation>(
+    mut attempt: impl FnMut() -> Result<T, E>,
+) -> Result<T, E> {
+    let deadline = std::time::Instant::now() + CREATION_PATIENCE;
+    loop {
+        match attempt() {
+            Err(e) if e.in_creation() && std::time::Instant::now() < deadline => {
+                std::thread::sleep(std::time::Duration::from_millis(5));
+            }
+            other => return other,
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    struct Flaky(bool);
+    impl InCreation for Flaky {
+        fn in_creation(&self) -> bool {
+            self.0
+        }
+    }
+
+    #[test]
+    fn retries_only_while_another_process_is_creating_the_service() {
+        let mut calls = 0;
+        let r: Result<u32, Flaky> = open_or_create_patiently(|| {
+            calls += 1;
+            if calls < 3 { Err(Flaky(true)) } else { Ok(7) }
+        });
+        assert!(matches!(r, Ok(7)));
+        assert_eq!(calls, 3);
+        let mut calls = 0;
+        let r: Result<u32, Flaky> = open_or_create_patiently(|| {
+            calls += 1;
+            Err(Flaky(false))
+        });
+        assert!(r.is_err());
+        assert_eq!(calls, 1, "a real refusal is not retried");
+    }
 
     #[test]
     fn names_the_service_and_keeps_the_cause_as_source() {

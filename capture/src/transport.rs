@@ -34,7 +34,7 @@ use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFac
 use ocellus_clock::monotonic_ns;
 
 use crate::image::{ImageError, ImageView, PixelFormat};
-use crate::ipc::IpcError;
+use crate::ipc::{IpcError, open_or_create_patiently};
 use crate::wire::{FRAME_HEADER_MAGIC, FRAME_HEADER_VERSION, FrameHeader};
 
 /// Publishers per frame service: one capture process per camera.
@@ -321,25 +321,27 @@ pub fn open_frame_services<S: Service>(
 ) -> Result<FrameServices<S>, TransportError> {
     let name = frames_service_name(rig, camera)?;
     let service_name = ServiceName::new(&name).map_err(IpcError::on(&name, "service name"))?;
-    let frames = node
-        .service_builder(&service_name)
-        .publish_subscribe::<[u8]>()
-        .user_header::<FrameHeader>()
-        .enable_safe_overflow(true)
-        .max_publishers(FRAME_MAX_PUBLISHERS)
-        .max_subscribers(FRAME_MAX_SUBSCRIBERS)
-        .subscriber_max_buffer_size(FRAME_SUBSCRIBER_BUFFER)
-        .subscriber_max_borrowed_samples(FRAME_SUBSCRIBER_MAX_BORROWED)
-        .history_size(FRAME_HISTORY)
-        .open_or_create()
-        .map_err(IpcError::on(&name, "open_or_create frame service"))?;
-    let events = node
-        .service_builder(&service_name)
-        .event()
-        .max_notifiers(FRAME_MAX_PUBLISHERS)
-        .max_listeners(FRAME_MAX_SUBSCRIBERS)
-        .open_or_create()
-        .map_err(IpcError::on(&name, "open_or_create event service"))?;
+    let frames = open_or_create_patiently(|| {
+        node.service_builder(&service_name)
+            .publish_subscribe::<[u8]>()
+            .user_header::<FrameHeader>()
+            .enable_safe_overflow(true)
+            .max_publishers(FRAME_MAX_PUBLISHERS)
+            .max_subscribers(FRAME_MAX_SUBSCRIBERS)
+            .subscriber_max_buffer_size(FRAME_SUBSCRIBER_BUFFER)
+            .subscriber_max_borrowed_samples(FRAME_SUBSCRIBER_MAX_BORROWED)
+            .history_size(FRAME_HISTORY)
+            .open_or_create()
+    })
+    .map_err(IpcError::on(&name, "open_or_create frame service"))?;
+    let events = open_or_create_patiently(|| {
+        node.service_builder(&service_name)
+            .event()
+            .max_notifiers(FRAME_MAX_PUBLISHERS)
+            .max_listeners(FRAME_MAX_SUBSCRIBERS)
+            .open_or_create()
+    })
+    .map_err(IpcError::on(&name, "open_or_create event service"))?;
     Ok(FrameServices {
         camera: camera.to_owned(),
         name,

@@ -15,7 +15,7 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::prelude::*;
 use iceoryx2::service::Service;
 use iceoryx2::waitset::WaitSetRunResult;
-use ocellus_capture::ipc::IpcError;
+use ocellus_capture::ipc::{IpcError, open_or_create_patiently};
 use ocellus_capture::transport::{Frame, FrameSubscriber, TransportError, create_node};
 use ocellus_clock::monotonic_ns;
 
@@ -221,15 +221,17 @@ pub fn open_tracks_service<S: Service>(
 > {
     let name = tracks_service_name(rig);
     let service_name = ServiceName::new(&name).map_err(iox(&name, "service name"))?;
-    node.service_builder(&service_name)
-        .publish_subscribe::<TracksMessage>()
-        .enable_safe_overflow(true)
-        .max_publishers(1)
-        .max_subscribers(TRACKS_MAX_SUBSCRIBERS)
-        .subscriber_max_buffer_size(4)
-        .history_size(1)
-        .open_or_create()
-        .map_err(iox(&name, "open_or_create"))
+    open_or_create_patiently(|| {
+        node.service_builder(&service_name)
+            .publish_subscribe::<TracksMessage>()
+            .enable_safe_overflow(true)
+            .max_publishers(1)
+            .max_subscribers(TRACKS_MAX_SUBSCRIBERS)
+            .subscriber_max_buffer_size(4)
+            .history_size(1)
+            .open_or_create()
+    })
+    .map_err(iox(&name, "open_or_create"))
 }
 
 fn open_tracks<S: Service>(node: &Node<S>, rig: &str) -> Result<TracksPort<S>, StageError> {
@@ -240,11 +242,9 @@ fn open_tracks<S: Service>(node: &Node<S>, rig: &str) -> Result<TracksPort<S>, S
         .publisher_builder()
         .create()
         .map_err(iox(&name, "create publisher"))?;
-    let events = node
-        .service_builder(&service_name)
-        .event()
-        .open_or_create()
-        .map_err(iox(&name, "open_or_create event"))?;
+    let events =
+        open_or_create_patiently(|| node.service_builder(&service_name).event().open_or_create())
+            .map_err(iox(&name, "open_or_create event"))?;
     let notifier = events
         .notifier_builder()
         .create()

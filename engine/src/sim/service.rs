@@ -82,16 +82,17 @@ fn open<S: Service, T: SimTopic>(
     let name = T::service_name(rig);
     let service_name = ServiceName::new(&name).map_err(err(&name, "service name"))?;
     let (publishers, subscribers, buffer) = T::LIMITS;
-    let service = node
-        .service_builder(&service_name)
-        .publish_subscribe::<T>()
-        .enable_safe_overflow(true)
-        .max_publishers(publishers)
-        .max_subscribers(subscribers)
-        .subscriber_max_buffer_size(buffer)
-        .history_size(0)
-        .open_or_create()
-        .map_err(err(&name, "open_or_create"))?;
+    let service = ocellus_capture::ipc::open_or_create_patiently(|| {
+        node.service_builder(&service_name)
+            .publish_subscribe::<T>()
+            .enable_safe_overflow(true)
+            .max_publishers(publishers)
+            .max_subscribers(subscribers)
+            .subscriber_max_buffer_size(buffer)
+            .history_size(0)
+            .open_or_create()
+    })
+    .map_err(err(&name, "open_or_create"))?;
     Ok((service, name))
 }
 
