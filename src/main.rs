@@ -414,6 +414,7 @@ fn parse_volume(s: &str) -> Result<TrackingVolume> {
 }
 
 fn main() -> Result<()> {
+    ocellus_engine::signals::install().context("cannot install the SIGHUP handler")?;
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()

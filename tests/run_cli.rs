@@ -100,3 +100,98 @@ fn sigint_ends_a_run_cleanly() {
         );
     }
 }
+
+/// Whether `pid` is still a live process (a zombie waiting for PID 1 to reap it is not).
+fn alive(pid: i32) -> bool {
+    match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
+        Ok(stat) => {
+            // `pid (comm) S …`: the state follows the last ')'.
+            let state = stat.rsplit(')').next().unwrap_or("").trim_start();
+            !state.starts_with('Z') && !state.starts_with('X')
+        }
+        Err(_) => false,
+    }
+}
+
+fn wait_gone(pids: &[i32], within: Duration) -> Vec<i32> {
+    let deadline = std::time::Instant::now() + within;
+    loop {
+        let left: Vec<i32> = pids.iter().copied().filter(|&p| alive(p)).collect();
+        if left.is_empty() || std::time::Instant::now() > deadline {
+            return left;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+#[test]
+fn sigcont_does_not_end_a_run() {
+    // Ctrl-Z then `fg` (SIGTSTP, SIGCONT) interrupts every wait: it used to end the run
+    // early with exit 0 ("2.4 s tracked" of 8).
+    let dir = tempfile::tempdir().unwrap();
+    let (rig, names) = ocellus_engine::demo::run::write_rig(dir.path(), 2).unwrap();
+    let summary = dir.path().join("summary.json");
+    let prefix = format!("ocellus_runcont_{}_", std::process::id());
+    let run = start(&rig, &summary, &prefix, Some(4.0));
+    let pids = common::child_pids(run.id(), names.len());
+    assert_eq!(pids.len(), names.len(), "capture processes: {pids:?}");
+    std::thread::sleep(Duration::from_millis(1500));
+    for _ in 0..3 {
+        for pid in pids.iter().copied().chain([run.id() as i32]) {
+            let _ = kill_process(Pid::from_raw(pid).unwrap(), Signal::CONT);
+        }
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    let s = finish(run, &summary);
+    let seconds = s["seconds"].as_f64().unwrap();
+    assert!(seconds > 3.5, "the run stopped after {seconds} s: {s}");
+    assert_eq!(s["capture_restarts"], serde_json::json!([0, 0]), "{s}");
+}
+
+#[test]
+fn sighup_ends_a_run_like_sigint() {
+    // Closing the terminal used to kill the launcher by SIGHUP's default action, with no
+    // summary and every child left running.
+    let dir = tempfile::tempdir().unwrap();
+    let (rig, names) = ocellus_engine::demo::run::write_rig(dir.path(), 2).unwrap();
+    let summary = dir.path().join("summary.json");
+    let prefix = format!("ocellus_runhup_{}_", std::process::id());
+    let run = start(&rig, &summary, &prefix, None);
+    let pids = common::child_pids(run.id(), names.len());
+    assert_eq!(pids.len(), names.len(), "capture processes: {pids:?}");
+    std::thread::sleep(Duration::from_secs(2));
+    kill_process(Pid::from_child(&run), Signal::HUP).unwrap();
+    let s = finish(run, &summary);
+    assert!(s["frame_sets"].as_u64().unwrap() > 0, "{s}");
+    assert_eq!(s["shm_leftovers"], 0, "{s}");
+    assert!(wait_gone(&pids, Duration::from_secs(5)).is_empty());
+    assert!(
+        common::shm_leftovers(&prefix).is_empty(),
+        "{:?}",
+        common::shm_leftovers(&prefix)
+    );
+}
+
+#[test]
+fn capture_processes_die_with_a_killed_launcher() {
+    // SIGKILL cannot be caught: the children used to be re-parented to PID 1 and go on
+    // (one ran ~10 minutes). Now the kernel sends them SIGTERM (PR_SET_PDEATHSIG).
+    let dir = tempfile::tempdir().unwrap();
+    let (rig, names) = ocellus_engine::demo::run::write_rig(dir.path(), 2).unwrap();
+    let summary = dir.path().join("summary.json");
+    let prefix = format!("ocellus_runkilled_{}_", std::process::id());
+    let mut run = start(&rig, &summary, &prefix, None);
+    let pids = common::child_pids(run.id(), names.len());
+    assert_eq!(pids.len(), names.len(), "capture processes: {pids:?}");
+    std::thread::sleep(Duration::from_secs(2));
+    run.kill().unwrap();
+    run.wait().unwrap();
+    let left = wait_gone(&pids, Duration::from_secs(5));
+    for &p in &left {
+        let _ = kill_process(Pid::from_raw(p).unwrap(), Signal::KILL);
+    }
+    assert!(
+        left.is_empty(),
+        "capture processes {left:?} outlived the launcher"
+    );
+}

@@ -32,11 +32,9 @@
 //!   sequence number). Cost per frame on the camera loop: one copy of the frame.
 
 use std::path::PathBuf;
-use std::time::Duration;
 
 use hdrhistogram::Histogram;
 use iceoryx2::config::Config;
-use iceoryx2::node::NodeWaitFailure;
 use iceoryx2::prelude::ipc;
 use ocellus_capture::frame_recorder::{DEFAULT_POOL_FRAMES, FrameRecorder, FrameRecorderReport};
 use ocellus_capture::recording::RecordingError;
@@ -252,10 +250,7 @@ pub fn run(opts: &CaptureOptions) -> Result<CaptureReport, CaptureError> {
     let config = rig_config(&rig, opts.iox_prefix.as_deref())?;
     let node = create_node::<ipc::Service>(&config)?;
     // Installs iceoryx2's SIGINT/SIGTERM handler before anything that takes long.
-    let mut end = match node.wait(Duration::ZERO) {
-        Ok(()) => None,
-        Err(_) => Some(CaptureEnd::Signal),
-    };
+    let mut end = crate::signals::terminated(&node).then_some(CaptureEnd::Signal);
     let mut source = open_source(&rig, &camera, &config)?;
     let geometry = source.geometry();
     let camera_index = u32::try_from(camera.index).unwrap_or(u32::MAX);
@@ -306,12 +301,10 @@ pub fn run(opts: &CaptureOptions) -> Result<CaptureReport, CaptureError> {
             end = Some(CaptureEnd::MaxFrames);
             break;
         }
-        match node.wait(Duration::ZERO) {
-            Ok(()) => {}
-            Err(NodeWaitFailure::Interrupt | NodeWaitFailure::TerminationRequest) => {
-                end = Some(CaptureEnd::Signal);
-                break;
-            }
+        // SIGINT/SIGTERM/SIGHUP end the capture; SIGCONT and other interruptions do not.
+        if crate::signals::terminated(&node) {
+            end = Some(CaptureEnd::Signal);
+            break;
         }
         let mut loan = publisher.loan()?;
         let info = match source.next_frame(loan.pixels_mut()) {

@@ -15,6 +15,7 @@ pub mod offline;
 pub mod recorder;
 pub mod rig;
 pub mod servo;
+pub mod signals;
 pub mod sim;
 pub mod summary;
 pub mod supervisor;

@@ -110,6 +110,7 @@ impl Supervisor {
         if std::env::var_os("RUST_LOG").is_none() {
             cmd.env("RUST_LOG", "warn");
         }
+        crate::signals::die_with_parent(&mut cmd);
         let child = cmd.spawn().map_err(|source| SupervisorError::Spawn {
             camera: slot.camera.clone(),
             exe: self.exe.clone(),

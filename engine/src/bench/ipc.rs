@@ -540,11 +540,13 @@ fn run_parent(
 
     match &opts.peer {
         PeerLauncher::Process { program, args } => {
-            let mut child = Command::new(program)
-                .args(args)
+            let mut cmd = Command::new(program);
+            cmd.args(args)
                 .args(peer_opts.to_args())
                 .stdout(Stdio::piped())
-                .stdin(Stdio::null())
+                .stdin(Stdio::null());
+            crate::signals::die_with_parent(&mut cmd);
+            let mut child = cmd
                 .spawn()
                 .map_err(io_err(format!("spawning {}", program.display())))?;
             let stdout = child

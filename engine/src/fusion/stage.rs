@@ -309,7 +309,7 @@ where
     let mut sets_at_status = 0u64;
     let result = loop {
         let now = monotonic_ns();
-        if stop.should_stop(now) {
+        if stop.should_stop(now) || crate::signals::stop_requested() {
             break Ok(());
         }
         let wake = assembler
@@ -321,7 +321,13 @@ where
             .wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, wake)
             .map_err(iox(&stage.rig, "WaitSet wait"));
         match run {
-            Ok(WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt) => break Ok(()),
+            Ok(WaitSetRunResult::TerminationRequest) => {
+                crate::signals::note_termination();
+                break Ok(());
+            }
+            // Another signal (SIGCONT after Ctrl-Z, SIGTSTP, a debugger) interrupted the
+            // wait: not a stop request; wait again.
+            Ok(WaitSetRunResult::Interrupt) => {}
             Ok(_) => {}
             Err(e) => break Err(e),
         }

@@ -243,7 +243,7 @@ impl Session {
     /// ([`SessionError::Interrupted`]), crashed capture processes are restarted (killed
     /// ones are not), and a dead sim world or fusion stage is an error.
     pub fn poll(&mut self) -> Result<(), SessionError> {
-        if self.node.wait(Duration::ZERO).is_err() {
+        if crate::signals::terminated(&self.node) {
             return Err(SessionError::Interrupted);
         }
         self.launch.poll().map_err(|e| match e {

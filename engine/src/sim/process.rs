@@ -32,6 +32,7 @@ impl SimProcess {
         if std::env::var_os("RUST_LOG").is_none() {
             cmd.env("RUST_LOG", "warn");
         }
+        crate::signals::die_with_parent(&mut cmd);
         let child = cmd
             .spawn()
             .map_err(|e| format!("{} sim: {e}", exe.display()))?;

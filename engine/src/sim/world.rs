@@ -317,8 +317,8 @@ pub fn run(opts: &SimOptions) -> Result<WorldStats, SimError> {
     );
     let mut next = start;
     let mut warned = 0u64;
-    // `node.wait` fails on SIGINT/SIGTERM (iceoryx2's handler): that is the stop.
-    while node.wait(Duration::ZERO).is_ok() {
+    // SIGINT/SIGTERM/SIGHUP are the stop; SIGCONT and other interruptions are not.
+    while !crate::signals::terminated(&node) {
         let now = ocellus_clock::monotonic_ns();
         if end.is_some_and(|e| now >= e) {
             break;
