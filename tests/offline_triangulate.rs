@@ -243,6 +243,47 @@ fn bad_rows_name_the_line_and_leave_no_output() {
 }
 
 #[test]
+fn a_fifo_or_device_as_out_is_written_in_place_not_replaced() {
+    // `--out /dev/null` (as root) used to replace /dev/null with a regular file: the
+    // output was written to a temporary file and renamed over the target. A FIFO shows
+    // the same without touching the machine's /dev/null.
+    use std::os::unix::fs::FileTypeExt;
+    let dir = tempfile::tempdir().unwrap();
+    let cams = rig(2);
+    let calib = write_calibration(dir.path(), &cams);
+    let obs = dir.path().join("obs.csv");
+    let mut text = String::from("frame,camera,x,y\n");
+    for (i, c) in cams.iter().enumerate() {
+        let p = c.project(&marker(0, 0)).unwrap();
+        text.push_str(&format!("0,cam{i},{},{}\n", p.x, p.y));
+    }
+    std::fs::write(&obs, text).unwrap();
+    let fifo = dir.path().join("points.fifo");
+    assert!(
+        Command::new("mkfifo")
+            .arg(&fifo)
+            .status()
+            .unwrap()
+            .success()
+    );
+    let reader = {
+        let fifo = fifo.clone();
+        std::thread::spawn(move || std::fs::read_to_string(fifo).unwrap())
+    };
+    let o = run_tool(&calib, &obs, &fifo, &[]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let got = reader.join().unwrap();
+    assert!(got.starts_with("frame,"), "{got}");
+    assert!(
+        std::fs::symlink_metadata(&fifo)
+            .unwrap()
+            .file_type()
+            .is_fifo(),
+        "the FIFO was replaced by a regular file"
+    );
+}
+
+#[test]
 fn malformed_calibration_is_named() {
     let dir = tempfile::tempdir().unwrap();
     let calib = dir.path().join("calibration.toml");

@@ -11,9 +11,10 @@
 //! every input row has been processed, so a failure never leaves a half-written file (nor
 //! clobbers an older one).
 
-use std::fs::File;
-use std::io::{BufWriter, Write};
-use std::path::{Path, PathBuf};
+use std::io::Write;
+
+use ocellus_files::{Output, Replace};
+use std::path::PathBuf;
 
 use ocellus_triangulate::calibration_file::{Calibration, CalibrationError};
 use ocellus_triangulate::correspondence::{
@@ -57,6 +58,9 @@ pub struct TriangulateReport {
 /// Why the tool failed. Every variant names the file (and line) at fault.
 #[derive(Debug, thiserror::Error)]
 pub enum TriangulateToolError {
+    /// The output could not be written (names the file).
+    #[error(transparent)]
+    Output(#[from] ocellus_files::OutputError),
     /// The calibration file could not be used.
     #[error(transparent)]
     Calibration(#[from] Box<CalibrationError>),
@@ -133,45 +137,12 @@ pub fn run(job: &TriangulateJob) -> Result<TriangulateReport, TriangulateToolErr
     let names: Vec<&str> = calib.cameras.iter().map(|c| c.name()).collect();
     let mut reader = ObservationReader::open(&job.points, &job.calibration, &names)?;
 
-    let tmp = temp_path(&job.out);
-    let result = (|| {
-        let file = File::create(&tmp).map_err(|source| TriangulateToolError::Io {
-            path: tmp.clone(),
-            source,
-        })?;
-        let mut writer = BufWriter::new(file);
-        let report = process(job, &mut reader, &mut writer, &mut matcher)?;
-        writer
-            .flush()
-            .and_then(|()| writer.get_ref().sync_all())
-            .map_err(|source| TriangulateToolError::Io {
-                path: tmp.clone(),
-                source,
-            })?;
-        Ok(report)
-    })();
-    match result {
-        Ok(report) => {
-            std::fs::rename(&tmp, &job.out).map_err(|source| TriangulateToolError::Io {
-                path: job.out.clone(),
-                source,
-            })?;
-            Ok(report)
-        }
-        Err(e) => {
-            // The partial output is worthless; the error is what matters.
-            let _ = std::fs::remove_file(&tmp);
-            Err(e)
-        }
-    }
-}
-
-fn temp_path(out: &Path) -> PathBuf {
-    let name = out
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_else(|| "out.csv".into());
-    out.with_file_name(format!(".{name}.partial-{}", std::process::id()))
+    // The CSV appears whole and only on success (a device node such as /dev/null is
+    // written in place, never replaced).
+    let mut out = Output::create(&job.out, Replace::Yes)?;
+    let report = process(job, &mut reader, &mut out, &mut matcher)?;
+    out.commit()?;
+    Ok(report)
 }
 
 fn process<R: std::io::Read, W: Write>(

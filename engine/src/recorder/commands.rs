@@ -84,8 +84,13 @@ pub fn replay(job: &ReplayJob) -> Result<ReplaySummary, SessionError> {
         }
     }
     let point_rows = csv.as_ref().map_or(0, TracksCsv::rows);
+    // The CSVs appear only now, whole: a replay that failed above left nothing behind.
     if let Some(c) = csv {
-        c.finish()?;
+        let (points, bodies) = c.finish()?;
+        points.commit()?;
+        if let Some(b) = bodies {
+            b.commit()?;
+        }
     }
     let elapsed = (monotonic_ns() - started) as f64 * 1e-9;
     let recorded = last.saturating_sub(first.unwrap_or(last)) as f64 * 1e-9;

@@ -5,8 +5,8 @@
 //! Positions are written in millimetres: the calibration's unit times
 //! [`LengthUnit::to_mm`] (Ocellus calibrations are in metres unless made otherwise).
 
-use std::fs::{File, OpenOptions};
-use std::io::{BufWriter, Write};
+use ocellus_files::{Output, Replace};
+use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use super::{RecordedSet, SessionError, SessionRecording, io};
@@ -52,14 +52,11 @@ pub const TRACKS_CSV_HEADER: &str =
 pub const BODIES_CSV_HEADER: &str =
     "frame,time_s,body_id,method,markers,x_mm,y_mm,z_mm,qw,qx,qy,qz,residual\n";
 
-/// Creates `path` for writing; refuses to overwrite an existing file.
-pub fn create_new(path: &Path) -> Result<BufWriter<File>, SessionError> {
-    OpenOptions::new()
-        .write(true)
-        .create_new(true)
-        .open(path)
-        .map(|f| BufWriter::with_capacity(1 << 16, f))
-        .map_err(io(path, "create (it must not exist yet)"))
+/// Starts writing `path`, which must not exist: the file appears only when the caller
+/// commits it, whole (a failed export leaves nothing, and the retry is not refused with
+/// "File exists"); a device node or FIFO is written in place.
+pub fn create_new(path: &Path) -> Result<Output, SessionError> {
+    Ok(Output::create(path, Replace::No)?)
 }
 
 /// Writes one row per tracked point (and, if asked, one per rigid body) of each message.
@@ -221,11 +218,10 @@ pub fn export_csv(
     })?;
     let rows = csv.rows();
     let (p, b) = csv.finish()?;
-    p.into_inner()
-        .map_err(|e| io(out, "write")(e.into_error()))?
-        .sync_all()
-        .map_err(io(out, "sync"))?;
-    drop(b);
+    p.commit()?;
+    if let Some(b) = b {
+        b.commit()?;
+    }
     Ok(ExportReport {
         sets,
         points: rows,
@@ -510,7 +506,7 @@ pub fn export_c3d(
     let mut collisions = 0u64;
     let mut written_bytes = 0usize;
     let to_mm = unit.to_mm();
-    let mut write_frame = |w: &mut BufWriter<File>, frame: &[[f32; 4]]| -> std::io::Result<()> {
+    let mut write_frame = |w: &mut Output, frame: &[[f32; 4]]| -> std::io::Result<()> {
         for s in frame {
             for v in s {
                 w.write_all(&v.to_le_bytes())?;
@@ -560,10 +556,7 @@ pub fn export_c3d(
     })?;
     let pad = (BLOCK - written_bytes % BLOCK) % BLOCK;
     w.write_all(&vec![0u8; pad]).map_err(werr)?;
-    w.into_inner()
-        .map_err(|e| io(out, "write")(e.into_error()))?
-        .sync_all()
-        .map_err(io(out, "sync"))?;
+    w.commit()?;
     Ok(ExportReport {
         sets,
         points: n as u64,

@@ -55,6 +55,9 @@ pub const DETECTIONS_FILE: &str = "detections.ocdet";
 /// Errors of writing or reading a session recording; each names the file at fault.
 #[derive(Debug, thiserror::Error)]
 pub enum SessionError {
+    /// An output file could not be written (names the file).
+    #[error(transparent)]
+    Output(#[from] ocellus_files::OutputError),
     /// An I/O call failed.
     #[error("{path}: cannot {operation}: {source}")]
     Io {

@@ -412,3 +412,44 @@ fn recorder_refuses_unusable_settings() {
     // Nothing was left behind by the refused attempts.
     assert!(!dir.path().join(DETECTIONS_FILE).exists());
 }
+
+#[test]
+fn a_failed_replay_or_export_leaves_no_output_and_the_retry_works() {
+    // A checksum error mid-file used to leave the CSV written so far (1801 of 3601 lines)
+    // and the retry then failed with "File exists".
+    let dir = tempfile::tempdir().unwrap();
+    write(dir.path(), 5);
+    let path = dir.path().join(DETECTIONS_FILE);
+    let offsets = record_offsets(dir.path());
+    let good = std::fs::read(&path).unwrap();
+    let mut bad = good.clone();
+    bad[offsets[3] as usize + 20] ^= 0x40;
+    std::fs::write(&path, &bad).unwrap();
+    let out_dir = tempfile::tempdir().unwrap();
+    let out = out_dir.path().join("tracks.csv");
+    let bodies = out_dir.path().join("bodies.csv");
+    let job = commands::ReplayJob {
+        recording: dir.path().to_owned(),
+        out: Some(out.clone()),
+        bodies: Some(bodies.clone()),
+        summary: None,
+        unit: export::LengthUnit::default(),
+    };
+    let e = commands::replay(&job).unwrap_err();
+    assert!(e.to_string().contains("checksum"), "{e}");
+    let rec = SessionRecording::open(dir.path()).unwrap();
+    let e = export::export_csv(&rec, &out, Some(&bodies), export::LengthUnit::default());
+    assert!(e.is_err());
+    let left: Vec<_> = std::fs::read_dir(out_dir.path()).unwrap().collect();
+    assert!(left.is_empty(), "a failed replay/export left {left:?}");
+    // Repaired, the same command succeeds (no "File exists"), and the file is whole.
+    std::fs::write(&path, &good).unwrap();
+    let summary = commands::replay(&job).unwrap();
+    let text = std::fs::read_to_string(&out).unwrap();
+    assert_eq!(
+        text.lines().count() as u64,
+        summary.point_rows + 1,
+        "{text}"
+    );
+    assert!(bodies.exists());
+}
