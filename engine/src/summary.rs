@@ -17,12 +17,13 @@ pub enum SummaryError {
         source: serde_json::Error,
     },
     /// Writing the file failed.
-    #[error("{path}: {source}")]
+    #[error("{path}: cannot write the summary")]
     Write {
         /// The file.
         path: PathBuf,
         /// Why.
-        source: std::io::Error,
+        #[source]
+        source: ocellus_files::OutputError,
     },
 }
 
@@ -32,8 +33,11 @@ pub fn write_json(path: &Path, value: &impl Serialize) -> Result<(), SummaryErro
         path: path.to_owned(),
         source,
     })?;
-    std::fs::write(path, json + "\n").map_err(|source| SummaryError::Write {
-        path: path.to_owned(),
-        source,
+    let json = json + "\n";
+    ocellus_files::write(path, json.as_bytes(), ocellus_files::Replace::Yes).map_err(|source| {
+        SummaryError::Write {
+            path: path.to_owned(),
+            source,
+        }
     })
 }

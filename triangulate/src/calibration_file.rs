@@ -49,11 +49,8 @@
 //! - The Python `toml` package reads `-0.0` as `0.0`.
 
 use std::collections::HashMap;
-use std::ffi::OsString;
 use std::fmt::Write as _;
-use std::io::Write as _;
 use std::path::Path;
-use std::sync::atomic::{AtomicU64, Ordering};
 
 use nalgebra::{Matrix3, Vector3};
 use toml::{Table, Value};
@@ -99,12 +96,13 @@ pub enum CalibrationError {
         source: std::io::Error,
     },
     /// The file could not be written.
-    #[error("{file}: cannot write the calibration file: {source}")]
+    #[error("{file}: cannot write the calibration file")]
     Write {
         /// The file.
         file: String,
-        /// Why.
-        source: std::io::Error,
+        /// Why (names the file or its temporary file, and keeps the system's error).
+        #[source]
+        source: ocellus_files::OutputError,
     },
     /// The text is not valid TOML.
     #[error("{file}:{line}:{column}: TOML syntax error: {message}")]
@@ -365,7 +363,7 @@ impl Calibration {
         let path = path.as_ref();
         let file = path.display().to_string();
         let text = self.render(&file)?;
-        write_atomically(path, text.as_bytes())
+        ocellus_files::write(path, text.as_bytes(), ocellus_files::Replace::Yes)
             .map_err(|source| CalibrationError::Write { file, source })
     }
 
@@ -852,49 +850,6 @@ fn toml_float(v: f64) -> String {
     } else {
         format!("{v:?}")
     }
-}
-
-/// Distinguishes temporary files of concurrent saves within one process.
-static TEMP_COUNTER: AtomicU64 = AtomicU64::new(0);
-
-/// Writes `bytes` to a temporary file next to `path`, syncs it and renames it over `path`;
-/// on failure the temporary file is removed and `path` is untouched.
-fn write_atomically(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
-    let dir = match path.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d,
-        _ => Path::new("."),
-    };
-    let name = path.file_name().ok_or_else(|| {
-        std::io::Error::new(
-            std::io::ErrorKind::InvalidInput,
-            "the path has no file name",
-        )
-    })?;
-    let mut tmp_name = OsString::from(".");
-    tmp_name.push(name);
-    tmp_name.push(format!(
-        ".{}.{}.tmp",
-        std::process::id(),
-        TEMP_COUNTER.fetch_add(1, Ordering::Relaxed)
-    ));
-    let tmp = dir.join(tmp_name);
-    let result = (|| {
-        let mut f = std::fs::OpenOptions::new()
-            .write(true)
-            .create_new(true)
-            .open(&tmp)?;
-        f.write_all(bytes)?;
-        f.sync_all()?;
-        drop(f);
-        std::fs::rename(&tmp, path)
-    })();
-    if result.is_err() {
-        let _ = std::fs::remove_file(&tmp);
-    } else if let Ok(d) = std::fs::File::open(dir) {
-        // Make the rename durable; best effort (not every platform syncs directories).
-        let _ = d.sync_all();
-    }
-    result
 }
 
 #[cfg(test)]

@@ -28,12 +28,13 @@ pub enum GeneratedRigError {
     #[error("rig file: {0}")]
     Render(#[from] toml::ser::Error),
     /// The rig file could not be written.
-    #[error("{file}: {source}")]
+    #[error("{file}: cannot write the generated rig")]
     Write {
         /// The rig file.
         file: PathBuf,
         /// Why.
-        source: std::io::Error,
+        #[source]
+        source: ocellus_files::OutputError,
     },
     /// The written rig does not load (a bug in the generator).
     #[error(transparent)]
@@ -86,10 +87,13 @@ pub fn write(
         .map_err(Box::new)?;
     let file = dir.join("rig.toml");
     let text = format!("{header}\n{}", toml::to_string_pretty(rig)?);
-    std::fs::write(&file, text).map_err(|source| GeneratedRigError::Write {
-        file: file.clone(),
-        source,
-    })?;
+    // Never through a symlink planted in a shared `--rig-dir`: the link is replaced.
+    ocellus_files::write(&file, text.as_bytes(), ocellus_files::Replace::Yes).map_err(
+        |source| GeneratedRigError::Write {
+            file: file.clone(),
+            source,
+        },
+    )?;
     Ok(GeneratedRig {
         rig: Rig::load(&file).map_err(Box::new)?,
         temp_dir,
@@ -126,5 +130,36 @@ mod tests {
         assert_eq!(g.rig.file(), &rig);
         drop(g);
         assert!(!dir.exists());
+    }
+
+    #[test]
+    fn a_symlink_planted_in_the_rig_dir_is_replaced_not_followed() {
+        // `demo --rig-dir` into a shared directory holding `rig.toml -> victim` used to
+        // overwrite the victim (a root-owned 0600 file became the generated rig).
+        let cams = crate::sim::cameras::demo_cameras(2).unwrap();
+        let rig: RigFile = toml::from_str(
+            "name = \"gen\"\ncalibration = \"calibration.toml\"\n\
+             [[cameras]]\nname = \"cam0\"\nsource = { kind = \"synthetic\" }\n\
+             [[cameras]]\nname = \"cam1\"\nsource = { kind = \"synthetic\" }\n",
+        )
+        .unwrap();
+        let calibration = Calibration {
+            cameras: cams,
+            metadata: Default::default(),
+        };
+        let dir = tempfile::tempdir().unwrap();
+        let victim = dir.path().join("victim");
+        std::fs::write(&victim, "precious\n").unwrap();
+        for name in ["rig.toml", "calibration.toml"] {
+            std::os::unix::fs::symlink(&victim, dir.path().join(name)).unwrap();
+        }
+        let g = write(Some(dir.path()), "test", "# generated", &calibration, &rig).unwrap();
+        assert_eq!(std::fs::read_to_string(&victim).unwrap(), "precious\n");
+        assert!(
+            !std::fs::symlink_metadata(g.rig.path())
+                .unwrap()
+                .file_type()
+                .is_symlink()
+        );
     }
 }
