@@ -34,7 +34,7 @@ enum Command {
         #[arg(long)]
         rig: PathBuf,
         /// Stop after this many seconds (default: run until Ctrl-C).
-        #[arg(long)]
+        #[arg(long, value_parser = parse_seconds)]
         seconds: Option<f64>,
         /// Write the summary as JSON to this file.
         #[arg(long)]
@@ -60,7 +60,7 @@ enum Command {
     /// fusion and tracking, then rates, latency and accuracy against ground truth.
     Demo {
         /// Seconds of tracking.
-        #[arg(long, default_value_t = 10.0)]
+        #[arg(long, default_value_t = 10.0, value_parser = parse_seconds)]
         seconds: f64,
         /// Number of cameras (2–4).
         #[arg(long, default_value_t = 4)]
@@ -154,7 +154,7 @@ enum Command {
         #[arg(long)]
         iox_prefix: Option<String>,
         /// Stop after this many seconds (default: until SIGINT/SIGTERM).
-        #[arg(long)]
+        #[arg(long, value_parser = parse_seconds)]
         seconds: Option<f64>,
     },
     /// Servo experiments in the sim world, closed through the whole pipeline
@@ -411,6 +411,14 @@ fn parse_volume(s: &str) -> Result<TrackingVolume> {
         min: Point3::new(v[0], v[1], v[2]),
         max: Point3::new(v[3], v[4], v[5]),
     })
+}
+
+/// `--seconds` of a run: finite, positive, at most `launch::MAX_RUN_SECONDS`.
+fn parse_seconds(text: &str) -> Result<f64, String> {
+    let s: f64 = text
+        .parse()
+        .map_err(|_| format!("`{text}` is not a number of seconds"))?;
+    ocellus_engine::launch::check_seconds(s).map(|()| s)
 }
 
 fn main() -> Result<()> {

@@ -195,3 +195,23 @@ fn capture_processes_die_with_a_killed_launcher() {
         "capture processes {left:?} outlived the launcher"
     );
 }
+
+#[test]
+fn absurd_seconds_are_refused_before_anything_starts() {
+    // `--seconds 1e20` used to overflow the stop time: `demo` printed nonsense and `run`
+    // exited at once with zeros.
+    for args in [
+        &["demo", "--seconds", "1e20"][..],
+        &["demo", "--seconds", "nan"][..],
+        &["run", "--rig", "nonexistent.toml", "--seconds", "1e20"][..],
+        &["sim", "--rig", "nonexistent.toml", "--seconds=-1"][..],
+    ] {
+        let o = Command::new(env!("CARGO_BIN_EXE_ocellus"))
+            .args(args)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success(), "{args:?} accepted");
+        assert!(err.contains("--seconds"), "{args:?}: {err}");
+    }
+}

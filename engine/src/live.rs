@@ -162,11 +162,7 @@ impl<P: FnMut(&str)> Hooks for RunHooks<'_, P> {
 /// line about once a second. Writes the summary if asked.
 pub fn run(opts: &RunOptions, progress: impl FnMut(&str)) -> Result<RunOutcome, RunError> {
     if let Some(s) = opts.seconds {
-        if !(s.is_finite() && s > 0.0) {
-            return Err(RunError::Options(format!(
-                "--seconds {s} must be a positive number"
-            )));
-        }
+        crate::launch::check_seconds(s).map_err(RunError::Options)?;
     }
     if opts.record_frames && opts.record.is_none() {
         return Err(RunError::Options(

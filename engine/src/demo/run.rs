@@ -320,12 +320,7 @@ pub fn run(opts: &DemoOptions, progress: impl FnMut(&str)) -> Result<DemoSummary
             opts.cameras
         )));
     }
-    if !(opts.seconds.is_finite() && opts.seconds > 0.0) {
-        return Err(DemoError::Options(format!(
-            "--seconds {} must be a positive number",
-            opts.seconds
-        )));
-    }
+    crate::launch::check_seconds(opts.seconds).map_err(DemoError::Options)?;
     if opts.record_frames && opts.record.is_none() {
         return Err(DemoError::Options(
             "--record-frames records into the session directory: give --record DIR too".into(),

@@ -39,6 +39,22 @@ use crate::sim::process::SimProcess;
 use crate::supervisor::{Supervisor, SupervisorError, remove_idle_global_mgmt, shm_files};
 use crate::wire::TracksMessage;
 
+/// The longest `--seconds` a run accepts (about 11.6 days): a stop time is
+/// `start + seconds · 1e9` ns, and `1e20` used to overflow into nonsense or zero.
+pub const MAX_RUN_SECONDS: f64 = 1e6;
+
+/// `Err(message)` unless `seconds` is a usable run length (finite, positive, at most
+/// [`MAX_RUN_SECONDS`]).
+pub fn check_seconds(seconds: f64) -> Result<(), String> {
+    if seconds.is_finite() && seconds > 0.0 && seconds <= MAX_RUN_SECONDS {
+        Ok(())
+    } else {
+        Err(format!(
+            "--seconds {seconds} must be a positive number of at most {MAX_RUN_SECONDS} s"
+        ))
+    }
+}
+
 /// Errors of bringing a rig up, running it, or bringing it down.
 #[derive(Debug, thiserror::Error)]
 pub enum LaunchError {
