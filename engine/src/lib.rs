@@ -7,6 +7,7 @@ pub mod calibrate;
 pub mod capture_process;
 pub mod demo;
 pub mod fusion;
+pub mod image_file;
 pub mod launch;
 pub mod live;
 pub mod metrics;

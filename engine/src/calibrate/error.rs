@@ -35,6 +35,9 @@ pub enum CalibrateError {
         /// Extra advice (empty or starting with a newline).
         hint: String,
     },
+    /// An image file was refused (missing, truncated, too large, undecodable).
+    #[error(transparent)]
+    ImageFile(#[from] crate::image_file::ImageFileError),
     /// An image directory could not be listed or an image read.
     #[error("{path}: {reason}")]
     Image {

@@ -108,10 +108,7 @@ pub fn list_images(dir: &Path) -> Result<Vec<PathBuf>, CalibrateError> {
 
 /// Reads an image file as GRAY8.
 pub fn load_gray(path: &Path) -> Result<ImageBuf, CalibrateError> {
-    let img = image::open(path).map_err(|e| CalibrateError::Image {
-        path: path.to_owned(),
-        reason: format!("cannot read the image: {e}"),
-    })?;
+    let img = crate::image_file::read(path)?;
     let gray = img.to_luma8();
     let (w, h) = gray.dimensions();
     ImageBuf::from_vec(gray.into_raw(), w, h, PixelFormat::Gray8).map_err(|e| {

@@ -63,6 +63,12 @@ pub struct DetectReport {
 /// Errors of the tool; each names the file.
 #[derive(Debug, thiserror::Error)]
 pub enum DetectToolError {
+    /// The image file was refused (missing, truncated, too large, undecodable).
+    #[error(transparent)]
+    ImageFile(#[from] crate::image_file::ImageFileError),
+    /// The output could not be written (names the file).
+    #[error(transparent)]
+    Output(#[from] ocellus_files::OutputError),
     /// The image could not be read or decoded.
     #[error("{path}: cannot read the image: {reason}")]
     Image {
@@ -99,17 +105,7 @@ pub enum DetectToolError {
 
 /// Loads an image file as GRAY8 (`format = Gray8`) or RGB24 (`Rgb24`).
 pub fn load_image(path: &Path, format: PixelFormat) -> Result<ImageBuf, DetectToolError> {
-    let img = image::ImageReader::open(path)
-        .and_then(|r| r.with_guessed_format())
-        .map_err(|e| DetectToolError::Image {
-            path: path.to_owned(),
-            reason: e.to_string(),
-        })?
-        .decode()
-        .map_err(|e| DetectToolError::Image {
-            path: path.to_owned(),
-            reason: e.to_string(),
-        })?;
+    let img = crate::image_file::read(path)?;
     let (w, h) = (img.width(), img.height());
     let data = match format {
         PixelFormat::Rgb24 => img.into_rgb8().into_raw(),
@@ -158,13 +154,13 @@ pub fn run(job: &DetectJob) -> Result<DetectReport, DetectToolError> {
         path: job.out.clone(),
         source,
     };
-    let mut out = std::io::BufWriter::new(std::fs::File::create(&job.out).map_err(write_err)?);
+    let mut out = ocellus_files::Output::create(&job.out, ocellus_files::Replace::Yes)?;
     writeln!(out, "x,y,area").map_err(write_err)?;
     for d in found.iter() {
         // 17 significant digits: the f64 round-trips exactly.
         writeln!(out, "{:.17e},{:.17e},{}", d.x, d.y, d.area).map_err(write_err)?;
     }
-    out.flush().map_err(write_err)?;
+    out.commit()?;
     Ok(DetectReport {
         width: image.width(),
         height: image.height(),
