@@ -215,3 +215,40 @@ fn absurd_seconds_are_refused_before_anything_starts() {
         assert!(err.contains("--seconds"), "{args:?}: {err}");
     }
 }
+
+#[test]
+fn a_missing_replay_source_is_refused_before_anything_starts() {
+    // It used to restart that camera once a second and exit 0 with "0 frames received".
+    let dir = tempfile::tempdir().unwrap();
+    let (_, names) = ocellus_engine::demo::run::write_rig(dir.path(), 2).unwrap();
+    let rig = dir.path().join("replay_rig.toml");
+    std::fs::write(
+        &rig,
+        format!(
+            "name = \"preflight{}\"\ncalibration = \"calibration.toml\"\n\
+             [[cameras]]\nname = \"{}\"\nsource = {{ kind = \"synthetic\" }}\n\
+             [[cameras]]\nname = \"{}\"\nsource = {{ kind = \"replay\", path = \"missing.ocrec\" }}\n",
+            std::process::id(),
+            names[0],
+            names[1]
+        ),
+    )
+    .unwrap();
+    let summary = dir.path().join("summary.json");
+    let prefix = format!("ocellus_runpre_{}_", std::process::id());
+    let out = start(&rig, &summary, &prefix, Some(5.0))
+        .wait_with_output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "accepted a missing recording: {err}");
+    assert!(
+        err.contains(&names[1]) && err.contains("missing.ocrec"),
+        "the error names neither the camera nor the file: {err}"
+    );
+    assert!(!summary.exists(), "it ran before refusing");
+    assert!(
+        common::shm_leftovers(&prefix).is_empty(),
+        "{:?}",
+        common::shm_leftovers(&prefix)
+    );
+}

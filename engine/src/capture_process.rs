@@ -139,6 +139,20 @@ impl From<RigError> for CaptureError {
 /// Highest latency the report's histogram tracks, ns (10 s; later frames saturate).
 const LATENCY_MAX_NS: u64 = 10_000_000_000;
 
+/// Opens every camera source that can be opened without taking it from its capture
+/// process (a replay's recording: the file is opened, its header read, and closed), so a
+/// rig naming a missing or foreign recording is refused before anything starts instead
+/// of restarting that camera once a second.
+pub fn preflight(rig: &Rig, cameras: &[String], config: &Config) -> Result<(), CaptureError> {
+    for name in cameras {
+        let camera = rig.camera(name)?;
+        if matches!(camera.settings.source, SourceSettings::Replay(_)) {
+            drop(open_source(rig, &camera, config)?);
+        }
+    }
+    Ok(())
+}
+
 /// Opens the frame source of `camera` as the rig describes it.
 pub fn open_source(
     rig: &Rig,

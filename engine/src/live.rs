@@ -75,6 +75,16 @@ pub enum RunError {
     /// Writing the summary failed.
     #[error(transparent)]
     Summary(#[from] crate::summary::SummaryError),
+    /// A camera delivered no frame in the whole run.
+    #[error(
+        "camera {camera} delivered no frames in {seconds:.1} s (check its source and its capture process's log)"
+    )]
+    SilentCamera {
+        /// The camera.
+        camera: String,
+        /// How long the run was.
+        seconds: f64,
+    },
 }
 
 /// The exit report of a run (`--summary FILE.json`).
@@ -233,7 +243,20 @@ pub fn run(opts: &RunOptions, progress: impl FnMut(&str)) -> Result<RunOutcome, 
         Some(Err(e)) => (None, Some(RunError::from(e))),
         None => (None, None),
     };
-    let failure = launched.failure.map(RunError::from).or(servo_error);
+    // A camera that never delivered is a failed run, not "0 frames received" and exit 0.
+    let silent = names
+        .iter()
+        .zip(&report.camera_frames)
+        .find(|(_, n)| **n == 0)
+        .map(|(c, _)| RunError::SilentCamera {
+            camera: c.clone(),
+            seconds: report.elapsed_s,
+        });
+    let failure = launched
+        .failure
+        .map(RunError::from)
+        .or(servo_error)
+        .or(silent);
     let summary = RunSummary {
         rig: rig_name,
         cameras: names,

@@ -58,6 +58,9 @@ pub fn check_seconds(seconds: f64) -> Result<(), String> {
 /// Errors of bringing a rig up, running it, or bringing it down.
 #[derive(Debug, thiserror::Error)]
 pub enum LaunchError {
+    /// A camera's source cannot be opened (checked before any process starts).
+    #[error(transparent)]
+    Source(Box<crate::capture_process::CaptureError>),
     /// The rig file is unusable.
     #[error(transparent)]
     Rig(#[from] RigError),
@@ -314,6 +317,8 @@ impl Launch {
             config,
             rig,
         };
+        crate::capture_process::preflight(&launch.rig, &launch.stage.cameras, &launch.config)
+            .map_err(|e| LaunchError::Source(Box::new(e)))?;
         if matches!(launch.rig.file().scene, SceneSettings::Sim) {
             let sim = SimProcess::spawn(&spec.exe, launch.rig.path(), &launch.prefix)
                 .map_err(|reason| launch.children.sim_error(reason))?;
