@@ -252,3 +252,34 @@ fn a_missing_replay_source_is_refused_before_anything_starts() {
         common::shm_leftovers(&prefix)
     );
 }
+
+#[test]
+fn a_second_run_of_a_running_rig_is_refused_not_fused_from_the_first() {
+    // With the first run's (or orphaned) capture processes alive, a second run used to
+    // fail every capture with ExceedsMaxSupportedPublishers yet report "fused 100.2 Hz"
+    // and exit 0, from the other processes' frames.
+    let dir = tempfile::tempdir().unwrap();
+    let (rig, names) = ocellus_engine::demo::run::write_rig(dir.path(), 2).unwrap();
+    let first_summary = dir.path().join("first.json");
+    let prefix = format!("ocellus_runtwice_{}_", std::process::id());
+    let first = start(&rig, &first_summary, &prefix, None);
+    let pids = common::child_pids(first.id(), names.len());
+    assert_eq!(pids.len(), names.len(), "capture processes: {pids:?}");
+    std::thread::sleep(Duration::from_secs(2));
+    let second_summary = dir.path().join("second.json");
+    let second = start(&rig, &second_summary, &prefix, Some(2.0))
+        .wait_with_output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&second.stderr);
+    kill_process(Pid::from_child(&first), Signal::INT).unwrap();
+    let s = finish(first, &first_summary);
+    assert!(!second.status.success(), "the second run succeeded: {err}");
+    assert!(err.contains("already running"), "{err}");
+    for pid in &pids {
+        assert!(err.contains(&pid.to_string()), "pid {pid} not named: {err}");
+    }
+    assert!(!second_summary.exists());
+    // The first run was not disturbed.
+    assert_eq!(s["capture_restarts"], serde_json::json!([0, 0]), "{s}");
+    assert_eq!(s["shm_leftovers"], 0, "{s}");
+}

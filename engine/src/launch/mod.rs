@@ -39,6 +39,70 @@ use crate::sim::process::SimProcess;
 use crate::supervisor::{Supervisor, SupervisorError, remove_idle_global_mgmt, shm_files};
 use crate::wire::TracksMessage;
 
+/// [`LaunchError::DomainBusy`] if any of `cameras` already has a frame publisher in the
+/// domain of `config` (checked before this run starts any process of its own).
+fn refuse_foreign_publishers(
+    config: &iceoryx2::config::Config,
+    rig: &str,
+    cameras: &[String],
+) -> Result<(), LaunchError> {
+    use iceoryx2::node::NodeView;
+    use iceoryx2::prelude::*;
+    let node = ocellus_capture::transport::create_node::<ipc::Service>(config)?;
+    let mut busy = Vec::new();
+    for camera in cameras {
+        let name = ocellus_capture::transport::frames_service_name(rig, camera)?;
+        let service_name =
+            ServiceName::new(&name).map_err(|e| {
+                ocellus_capture::transport::TransportError::from(
+                    ocellus_capture::ipc::IpcError::new(name.clone(), "service name", e),
+                )
+            })?;
+        let exists =
+            ipc::Service::does_exist(
+                &service_name,
+                config,
+                iceoryx2::service::messaging_pattern::MessagingPattern::PublishSubscribe,
+            )
+            .map_err(|e| {
+                ocellus_capture::transport::TransportError::from(
+                    ocellus_capture::ipc::IpcError::new(name.clone(), "does_exist", e),
+                )
+            })?;
+        if !exists {
+            continue;
+        }
+        let services = ocellus_capture::transport::open_frame_services(&node, rig, camera)?;
+        if services.frames().dynamic_config().number_of_publishers() > 0 {
+            busy.push(camera.clone());
+        }
+    }
+    drop(node);
+    if busy.is_empty() {
+        return Ok(());
+    }
+    let me = std::process::id() as i32;
+    let mut pids = Vec::new();
+    let _ = iceoryx2::node::Node::<ipc::Service>::list(config, |state| {
+        if let iceoryx2::node::NodeState::Alive(view) = state {
+            if let Ok(pid) = view.id().pid::<ipc::Service>() {
+                let pid = pid.value();
+                if pid != me && !pids.contains(&pid) {
+                    pids.push(pid);
+                }
+            }
+        }
+        CallbackProgression::Continue
+    });
+    pids.sort_unstable();
+    Err(LaunchError::DomainBusy {
+        rig: rig.to_owned(),
+        prefix: config.global.prefix.to_string(),
+        cameras: busy,
+        pids,
+    })
+}
+
 /// The longest `--seconds` a run accepts (about 11.6 days): a stop time is
 /// `start + seconds · 1e9` ns, and `1e20` used to overflow into nonsense or zero.
 pub const MAX_RUN_SECONDS: f64 = 1e6;
@@ -58,6 +122,24 @@ pub fn check_seconds(seconds: f64) -> Result<(), String> {
 /// Errors of bringing a rig up, running it, or bringing it down.
 #[derive(Debug, thiserror::Error)]
 pub enum LaunchError {
+    /// Another process already publishes frames of this rig's cameras in this iceoryx2
+    /// domain: a second run of the same rig, or processes of an earlier run still alive.
+    /// Fusing their frames would report someone else's tracking as this run's.
+    #[error(
+        "rig {rig:?} is already running in iceoryx2 domain {prefix:?}: cameras {cameras:?} \
+         are published by another process (live processes of the domain: {pids:?}); stop \
+         them, or start this run with another --iox-prefix"
+    )]
+    DomainBusy {
+        /// The rig's name.
+        rig: String,
+        /// The iceoryx2 prefix.
+        prefix: String,
+        /// The cameras whose frame service has a publisher.
+        cameras: Vec<String>,
+        /// Process ids of the domain's live nodes (other than this process).
+        pids: Vec<i32>,
+    },
     /// A camera's source cannot be opened (checked before any process starts).
     #[error(transparent)]
     Source(Box<crate::capture_process::CaptureError>),
@@ -72,6 +154,9 @@ pub enum LaunchError {
         /// Why.
         source: ocellus_capture::transport::TransportError,
     },
+    /// Checking the domain for another run's publishers failed.
+    #[error(transparent)]
+    DomainCheck(#[from] ocellus_capture::transport::TransportError),
     /// A capture process could not be started or restarted.
     #[error(transparent)]
     Supervisor(#[from] SupervisorError),
@@ -317,6 +402,7 @@ impl Launch {
             config,
             rig,
         };
+        refuse_foreign_publishers(&launch.config, launch.rig.name(), &launch.stage.cameras)?;
         crate::capture_process::preflight(&launch.rig, &launch.stage.cameras, &launch.config)
             .map_err(|e| LaunchError::Source(Box::new(e)))?;
         if matches!(launch.rig.file().scene, SceneSettings::Sim) {
