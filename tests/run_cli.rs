@@ -194,6 +194,17 @@ fn capture_processes_die_with_a_killed_launcher() {
         left.is_empty(),
         "capture processes {left:?} outlived the launcher"
     );
+    // Their last one out also removed the domain's files the launcher could not
+    // (iceoryx2's node counter, created 0666, is what used to stay).
+    let deadline = std::time::Instant::now() + Duration::from_secs(3);
+    while !common::shm_leftovers(&prefix).is_empty() && std::time::Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    assert!(
+        common::shm_leftovers(&prefix).is_empty(),
+        "{:?}",
+        common::shm_leftovers(&prefix)
+    );
 }
 
 #[test]

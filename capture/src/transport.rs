@@ -270,7 +270,39 @@ pub fn create_node<S: Service>(config: &Config) -> Result<Node<S>, TransportErro
         })?;
     let cleanup = node.try_cleanup_dead_nodes();
     tracing::debug!(?cleanup, "iceoryx2 dead-node cleanup");
+    restrict_domain_counter(&config.global.prefix.to_string());
     Ok(node)
+}
+
+/// iceoryx2 0.10 creates the domain's node counter (`/dev/shm/<prefix>…_node.<version>.
+/// global_mgmt`) world-writable (0666), with a predictable name: another user could then
+/// corrupt it and stop every later run. Same-user only, like every other file of the
+/// domain (best effort: a counter another user made cannot be changed, only reported).
+fn restrict_domain_counter(prefix: &str) {
+    use std::os::unix::fs::{MetadataExt, PermissionsExt};
+    let Ok(dir) = std::fs::read_dir("/dev/shm") else {
+        return;
+    };
+    let me = rustix::process::geteuid().as_raw();
+    for e in dir.filter_map(Result::ok) {
+        let name = e.file_name();
+        let name = name.to_string_lossy();
+        if !(name.starts_with(prefix) && name.ends_with(".global_mgmt")) {
+            continue;
+        }
+        let Ok(meta) = std::fs::symlink_metadata(e.path()) else {
+            continue;
+        };
+        if !meta.file_type().is_file() {
+            continue;
+        }
+        if meta.uid() != me {
+            tracing::warn!(file = %e.path().display(), owner = meta.uid(),
+                "the iceoryx2 domain's node counter belongs to another user; use another --iox-prefix");
+        } else if meta.mode() & 0o077 != 0 {
+            let _ = std::fs::set_permissions(e.path(), std::fs::Permissions::from_mode(0o600));
+        }
+    }
 }
 
 /// The pair of services of one camera, opened or created by [`open_frame_services`].

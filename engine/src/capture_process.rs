@@ -380,6 +380,13 @@ pub fn run(opts: &CaptureOptions) -> Result<CaptureReport, CaptureError> {
         }
     }
     let end = end.unwrap_or(CaptureEnd::Signal);
+    // Leave the domain; if this was its last process (the launcher was killed and could
+    // not clean up), also remove the domain's node counter, which no node owns.
+    drop(publisher);
+    // A launcher killed by SIGKILL left its node and ports: free them first.
+    let _ = node.try_cleanup_dead_nodes();
+    drop(node);
+    crate::supervisor::remove_idle_global_mgmt(&config.global.prefix.to_string());
     tracing::info!(
         camera = %opts.camera,
         frames,

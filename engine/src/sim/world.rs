@@ -345,6 +345,13 @@ pub fn run(opts: &SimOptions) -> Result<WorldStats, SimError> {
         }
     }
     let stats = world.stats();
+    // Leave the domain; the last process of a killed launcher's run removes the counter.
+    drop(publisher);
+    drop(commands);
+    // A launcher killed by SIGKILL left its node and ports: free them first.
+    let _ = node.try_cleanup_dead_nodes();
+    drop(node);
+    crate::supervisor::remove_idle_global_mgmt(&config.global.prefix.to_string());
     tracing::info!(?stats, "sim world stopped");
     Ok(stats)
 }
