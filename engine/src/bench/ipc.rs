@@ -508,6 +508,18 @@ pub fn run(opts: &IpcBenchOptions) -> Result<IpcBenchReport, BenchError> {
     }
     let run_id = monotonic_ns() % 1_000_000_000;
     let pid = std::process::id();
+    // The baseline's socket lives in a fresh private directory (random name, 0700), not at
+    // a predictable path in /tmp another user could plant or race for.
+    let socket_dir = {
+        use std::os::unix::fs::PermissionsExt;
+        tempfile::Builder::new()
+            .prefix("ocellus-bench-")
+            .permissions(std::fs::Permissions::from_mode(0o700))
+            .tempdir()
+            .map_err(io_err(
+                "creating a private directory for the socket".to_owned(),
+            ))?
+    };
     let peer_opts = PeerOptions {
         width: opts.width,
         height: opts.height,
@@ -516,7 +528,7 @@ pub fn run(opts: &IpcBenchOptions) -> Result<IpcBenchReport, BenchError> {
         warmup: opts.warmup,
         unpaced: opts.throughput_frames,
         rig: format!("b{pid}_{run_id}"),
-        socket: std::env::temp_dir().join(format!("ocellus-bench-{pid}-{run_id}.sock")),
+        socket: socket_dir.path().join("baseline.sock"),
         receive: opts.receive,
     };
 
@@ -524,6 +536,7 @@ pub fn run(opts: &IpcBenchOptions) -> Result<IpcBenchReport, BenchError> {
         .map_err(io_err(format!("binding {}", peer_opts.socket.display())))?;
     let result = run_parent(opts, geometry, &peer_opts, &listener);
     let _ = std::fs::remove_file(&peer_opts.socket);
+    drop(socket_dir);
     // The run's iceoryx2 domain counter stays in /dev/shm after its last node: remove it.
     crate::supervisor::remove_idle_global_mgmt(&bench_prefix(&peer_opts.rig));
     result
