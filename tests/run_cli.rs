@@ -27,6 +27,43 @@ fn start(rig: &Path, summary: &Path, prefix: &str, seconds: Option<f64>) -> Chil
 
 mod common;
 
+/// A `run` of the demo rig (its own directory, summary path and iceoryx2 prefix), started
+/// and with all its capture processes up.
+struct Running {
+    dir: tempfile::TempDir,
+    rig: std::path::PathBuf,
+    summary: std::path::PathBuf,
+    prefix: String,
+    child: Child,
+    pids: Vec<i32>,
+}
+
+/// Nothing of the run with iceoryx2 prefix `prefix` is left in /dev/shm.
+fn assert_no_shm(prefix: &str) {
+    let left = common::shm_leftovers(prefix);
+    assert!(left.is_empty(), "{left:?}");
+}
+
+impl Running {
+    fn start(tag: &str, cameras: usize, seconds: Option<f64>) -> Running {
+        let dir = tempfile::tempdir().unwrap();
+        let (rig, names) = ocellus_engine::demo::run::write_rig(dir.path(), cameras).unwrap();
+        let summary = dir.path().join("summary.json");
+        let prefix = format!("ocellus_run{tag}_{}_", std::process::id());
+        let child = start(&rig, &summary, &prefix, seconds);
+        let pids = common::child_pids(child.id(), names.len());
+        assert_eq!(pids.len(), names.len(), "capture processes: {pids:?}");
+        Running {
+            dir,
+            rig,
+            summary,
+            prefix,
+            child,
+            pids,
+        }
+    }
+}
+
 fn finish(run: Child, summary: &Path) -> serde_json::Value {
     let out = run.wait_with_output().unwrap();
     let stdout = String::from_utf8_lossy(&out.stdout);
@@ -41,13 +78,15 @@ fn finish(run: Child, summary: &Path) -> serde_json::Value {
 
 #[test]
 fn a_killed_capture_process_is_restarted_and_tracking_goes_on() {
-    let dir = tempfile::tempdir().unwrap();
-    let (rig, names) = ocellus_engine::demo::run::write_rig(dir.path(), 3).unwrap();
-    let summary = dir.path().join("summary.json");
-    let prefix = format!("ocellus_runkill_{}_", std::process::id());
-    let run = start(&rig, &summary, &prefix, Some(8.0));
-    let pids = common::child_pids(run.id(), names.len());
-    assert_eq!(pids.len(), names.len(), "capture processes: {pids:?}");
+    let r = Running::start("kill", 3, Some(8.0));
+    let Running {
+        dir: _dir,
+        rig: _,
+        summary,
+        prefix,
+        child: run,
+        pids,
+    } = r;
     std::thread::sleep(Duration::from_secs(3));
     kill_process(Pid::from_raw(pids[0]).unwrap(), Signal::KILL).unwrap();
     let s = finish(run, &summary);
@@ -67,38 +106,34 @@ fn a_killed_capture_process_is_restarted_and_tracking_goes_on() {
         assert!(f.as_u64().unwrap() > 100, "camera {i}: {s}");
     }
     assert_eq!(s["shm_leftovers"], 0, "{s}");
-    assert!(
-        common::shm_leftovers(&prefix).is_empty(),
-        "{:?}",
-        common::shm_leftovers(&prefix)
-    );
+    assert_no_shm(&prefix);
+}
+
+/// Sends `signal` to a run without `--seconds` after 2 s: it must end like Ctrl-C, with
+/// its summary written, its capture processes gone and nothing left in /dev/shm.
+fn stops_cleanly_on(signal: Signal, tag: &str) {
+    let r = Running::start(tag, 2, None);
+    let Running {
+        dir: _dir,
+        rig: _,
+        summary,
+        prefix,
+        child: run,
+        pids,
+    } = r;
+    std::thread::sleep(Duration::from_secs(2));
+    kill_process(Pid::from_child(&run), signal).unwrap();
+    let s = finish(run, &summary);
+    assert!(s["frame_sets"].as_u64().unwrap() > 0, "{s}");
+    assert_eq!(s["shm_leftovers"], 0, "{s}");
+    let left = wait_gone(&pids, Duration::from_secs(5));
+    assert!(left.is_empty(), "capture processes {left:?} still there");
+    assert_no_shm(&prefix);
 }
 
 #[test]
 fn sigint_ends_a_run_cleanly() {
-    let dir = tempfile::tempdir().unwrap();
-    let (rig, names) = ocellus_engine::demo::run::write_rig(dir.path(), 2).unwrap();
-    let summary = dir.path().join("summary.json");
-    let prefix = format!("ocellus_runint_{}_", std::process::id());
-    let run = start(&rig, &summary, &prefix, None);
-    let pids = common::child_pids(run.id(), names.len());
-    assert_eq!(pids.len(), names.len(), "capture processes: {pids:?}");
-    std::thread::sleep(Duration::from_secs(3));
-    kill_process(Pid::from_child(&run), Signal::INT).unwrap();
-    let s = finish(run, &summary);
-    assert!(s["frame_sets"].as_u64().unwrap() > 0, "{s}");
-    assert_eq!(s["shm_leftovers"], 0, "{s}");
-    assert!(
-        common::shm_leftovers(&prefix).is_empty(),
-        "{:?}",
-        common::shm_leftovers(&prefix)
-    );
-    for pid in pids {
-        assert!(
-            !Path::new(&format!("/proc/{pid}")).exists(),
-            "capture process {pid} still there"
-        );
-    }
+    stops_cleanly_on(Signal::INT, "int");
 }
 
 /// Whether `pid` is still a live process (a zombie waiting for PID 1 to reap it is not).
@@ -128,13 +163,15 @@ fn wait_gone(pids: &[i32], within: Duration) -> Vec<i32> {
 fn sigcont_does_not_end_a_run() {
     // Ctrl-Z then `fg` (SIGTSTP, SIGCONT) interrupts every wait: it used to end the run
     // early with exit 0 ("2.4 s tracked" of 8).
-    let dir = tempfile::tempdir().unwrap();
-    let (rig, names) = ocellus_engine::demo::run::write_rig(dir.path(), 2).unwrap();
-    let summary = dir.path().join("summary.json");
-    let prefix = format!("ocellus_runcont_{}_", std::process::id());
-    let run = start(&rig, &summary, &prefix, Some(4.0));
-    let pids = common::child_pids(run.id(), names.len());
-    assert_eq!(pids.len(), names.len(), "capture processes: {pids:?}");
+    let r = Running::start("cont", 2, Some(4.0));
+    let Running {
+        dir: _dir,
+        rig: _,
+        summary,
+        prefix: _,
+        child: run,
+        pids,
+    } = r;
     std::thread::sleep(Duration::from_millis(1500));
     for _ in 0..3 {
         for pid in pids.iter().copied().chain([run.id() as i32]) {
@@ -152,37 +189,22 @@ fn sigcont_does_not_end_a_run() {
 fn sighup_ends_a_run_like_sigint() {
     // Closing the terminal used to kill the launcher by SIGHUP's default action, with no
     // summary and every child left running.
-    let dir = tempfile::tempdir().unwrap();
-    let (rig, names) = ocellus_engine::demo::run::write_rig(dir.path(), 2).unwrap();
-    let summary = dir.path().join("summary.json");
-    let prefix = format!("ocellus_runhup_{}_", std::process::id());
-    let run = start(&rig, &summary, &prefix, None);
-    let pids = common::child_pids(run.id(), names.len());
-    assert_eq!(pids.len(), names.len(), "capture processes: {pids:?}");
-    std::thread::sleep(Duration::from_secs(2));
-    kill_process(Pid::from_child(&run), Signal::HUP).unwrap();
-    let s = finish(run, &summary);
-    assert!(s["frame_sets"].as_u64().unwrap() > 0, "{s}");
-    assert_eq!(s["shm_leftovers"], 0, "{s}");
-    assert!(wait_gone(&pids, Duration::from_secs(5)).is_empty());
-    assert!(
-        common::shm_leftovers(&prefix).is_empty(),
-        "{:?}",
-        common::shm_leftovers(&prefix)
-    );
+    stops_cleanly_on(Signal::HUP, "hup");
 }
 
 #[test]
 fn capture_processes_die_with_a_killed_launcher() {
     // SIGKILL cannot be caught: the children used to be re-parented to PID 1 and go on
     // (one ran ~10 minutes). Now the kernel sends them SIGTERM (PR_SET_PDEATHSIG).
-    let dir = tempfile::tempdir().unwrap();
-    let (rig, names) = ocellus_engine::demo::run::write_rig(dir.path(), 2).unwrap();
-    let summary = dir.path().join("summary.json");
-    let prefix = format!("ocellus_runkilled_{}_", std::process::id());
-    let mut run = start(&rig, &summary, &prefix, None);
-    let pids = common::child_pids(run.id(), names.len());
-    assert_eq!(pids.len(), names.len(), "capture processes: {pids:?}");
+    let r = Running::start("killed", 2, None);
+    let Running {
+        dir: _dir,
+        rig: _,
+        summary: _,
+        prefix,
+        child: mut run,
+        pids,
+    } = r;
     std::thread::sleep(Duration::from_secs(2));
     run.kill().unwrap();
     run.wait().unwrap();
@@ -200,11 +222,7 @@ fn capture_processes_die_with_a_killed_launcher() {
     while !common::shm_leftovers(&prefix).is_empty() && std::time::Instant::now() < deadline {
         std::thread::sleep(Duration::from_millis(50));
     }
-    assert!(
-        common::shm_leftovers(&prefix).is_empty(),
-        "{:?}",
-        common::shm_leftovers(&prefix)
-    );
+    assert_no_shm(&prefix);
 }
 
 #[test]
@@ -257,11 +275,7 @@ fn a_missing_replay_source_is_refused_before_anything_starts() {
         "the error names neither the camera nor the file: {err}"
     );
     assert!(!summary.exists(), "it ran before refusing");
-    assert!(
-        common::shm_leftovers(&prefix).is_empty(),
-        "{:?}",
-        common::shm_leftovers(&prefix)
-    );
+    assert_no_shm(&prefix);
 }
 
 #[test]
@@ -269,13 +283,15 @@ fn a_second_run_of_a_running_rig_is_refused_not_fused_from_the_first() {
     // With the first run's (or orphaned) capture processes alive, a second run used to
     // fail every capture with ExceedsMaxSupportedPublishers yet report "fused 100.2 Hz"
     // and exit 0, from the other processes' frames.
-    let dir = tempfile::tempdir().unwrap();
-    let (rig, names) = ocellus_engine::demo::run::write_rig(dir.path(), 2).unwrap();
-    let first_summary = dir.path().join("first.json");
-    let prefix = format!("ocellus_runtwice_{}_", std::process::id());
-    let first = start(&rig, &first_summary, &prefix, None);
-    let pids = common::child_pids(first.id(), names.len());
-    assert_eq!(pids.len(), names.len(), "capture processes: {pids:?}");
+    let r = Running::start("twice", 2, None);
+    let Running {
+        dir,
+        rig,
+        summary: first_summary,
+        prefix,
+        child: first,
+        pids,
+    } = r;
     std::thread::sleep(Duration::from_secs(2));
     let second_summary = dir.path().join("second.json");
     let second = start(&rig, &second_summary, &prefix, Some(2.0))

@@ -104,9 +104,7 @@ pub fn write(
 mod tests {
     use super::*;
 
-    #[test]
-    fn a_generated_rig_loads_and_its_private_directory_goes_with_it() {
-        let cams = crate::sim::cameras::demo_cameras(2).unwrap();
+    fn two_camera_rig() -> (RigFile, Calibration) {
         let rig: RigFile = toml::from_str(
             "name = \"gen\"\ncalibration = \"calibration.toml\"\n\
              [[cameras]]\nname = \"cam0\"\nsource = { kind = \"synthetic\" }\n\
@@ -114,9 +112,15 @@ mod tests {
         )
         .unwrap();
         let calibration = Calibration {
-            cameras: cams,
+            cameras: crate::sim::cameras::demo_cameras(2).unwrap(),
             metadata: Default::default(),
         };
+        (rig, calibration)
+    }
+
+    #[test]
+    fn a_generated_rig_loads_and_its_private_directory_goes_with_it() {
+        let (rig, calibration) = two_camera_rig();
         let g = write(None, "test", "# generated", &calibration, &rig).unwrap();
         let dir = g.rig.path().parent().unwrap().to_owned();
         assert!(
@@ -136,17 +140,7 @@ mod tests {
     fn a_symlink_planted_in_the_rig_dir_is_replaced_not_followed() {
         // `demo --rig-dir` into a shared directory holding `rig.toml -> victim` used to
         // overwrite the victim (a root-owned 0600 file became the generated rig).
-        let cams = crate::sim::cameras::demo_cameras(2).unwrap();
-        let rig: RigFile = toml::from_str(
-            "name = \"gen\"\ncalibration = \"calibration.toml\"\n\
-             [[cameras]]\nname = \"cam0\"\nsource = { kind = \"synthetic\" }\n\
-             [[cameras]]\nname = \"cam1\"\nsource = { kind = \"synthetic\" }\n",
-        )
-        .unwrap();
-        let calibration = Calibration {
-            cameras: cams,
-            metadata: Default::default(),
-        };
+        let (rig, calibration) = two_camera_rig();
         let dir = tempfile::tempdir().unwrap();
         let victim = dir.path().join("victim");
         std::fs::write(&victim, "precious\n").unwrap();

@@ -46,7 +46,7 @@ use crate::servo::registration;
 use crate::servo::registration::RobotFromWorld;
 use crate::servo::registration_file::RegistrationFile;
 use crate::servo::rig_registration::{
-    BOX_FRACTION, JogRegistrationRig, SimRegistrationRig, plan_for,
+    BOX_FRACTION, JogRegistrationRig, JogSettings, SimRegistrationRig, plan_for,
 };
 use crate::servo::tracks::TracksClient;
 use crate::sim::link::SimLink;
@@ -686,10 +686,12 @@ fn look_and_move(
             &mut runner,
             grbl,
             vision,
-            feed_m_s,
-            g.max_step_mm * 1e-3,
-            routine.settle_tolerance_m / 2.0,
-            g.link.status_interval_ms * 1_000_000,
+            JogSettings {
+                feed_m_s,
+                max_step_m: g.max_step_mm * 1e-3,
+                tolerance_m: routine.settle_tolerance_m / 2.0,
+                status_interval_ns: g.link.status_interval_ms * 1_000_000,
+            },
             stop,
         );
         let result = registration::run(&mut r, &routine, period_s);

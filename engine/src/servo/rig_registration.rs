@@ -103,16 +103,28 @@ impl<C: Clock> RegistrationRig for SimRegistrationRig<'_, C> {
     }
 }
 
+/// How the registration rig jogs: at `feed_m_s`, at most `max_step_m` each, none once
+/// within `tolerance_m` of the point (a stepper stops a step short or long: without it,
+/// the rig would jog a few µm at every status), status every `status_interval_ns`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct JogSettings {
+    /// Jog feed, m/s.
+    pub feed_m_s: f64,
+    /// Longest single jog, m.
+    pub max_step_m: f64,
+    /// No jog once this close to the point, m.
+    pub tolerance_m: f64,
+    /// Status query interval, ns.
+    pub status_interval_ns: u64,
+}
+
 /// A jogging machine as the registration routine drives it (see the module docs).
 /// `vision` returns the newest tool tip that arrived (exposure stamp, world position).
 pub struct JogRegistrationRig<'a, C: Clock, M: JogMachine, V> {
     runner: &'a mut LoopRunner<C>,
     machine: &'a mut M,
     vision: V,
-    feed_m_s: f64,
-    max_step_m: f64,
-    tolerance_m: f64,
-    status_interval_ns: u64,
+    jog: JogSettings,
     stop: &'a AtomicBool,
     position: Option<Vector3<f64>>,
     moving: bool,
@@ -124,28 +136,19 @@ impl<'a, C: Clock, M: JogMachine, V> JogRegistrationRig<'a, C, M, V>
 where
     V: FnMut() -> Result<Option<(u64, Vector3<f64>)>, String>,
 {
-    /// The rig: jogs at `feed_m_s`, at most `max_step_m` each, none once within
-    /// `tolerance_m` of the point (a stepper stops a step short or long: without it, the
-    /// rig would jog a few µm at every status), status every `status_interval_ns`.
-    #[allow(clippy::too_many_arguments)]
+    /// The rig, jogging as `jog` says, until `stop`.
     pub fn new(
         runner: &'a mut LoopRunner<C>,
         machine: &'a mut M,
         vision: V,
-        feed_m_s: f64,
-        max_step_m: f64,
-        tolerance_m: f64,
-        status_interval_ns: u64,
+        jog: JogSettings,
         stop: &'a AtomicBool,
     ) -> Self {
         JogRegistrationRig {
             runner,
             machine,
             vision,
-            feed_m_s,
-            max_step_m,
-            tolerance_m,
-            status_interval_ns,
+            jog,
             stop,
             position: None,
             moving: true,
@@ -175,7 +178,7 @@ where
         stopped(self.stop)?;
         if self
             .queried_ns
-            .is_none_or(|q| t.now_ns.saturating_sub(q) >= self.status_interval_ns)
+            .is_none_or(|q| t.now_ns.saturating_sub(q) >= self.jog.status_interval_ns)
         {
             let st = self.machine.status().map_err(|e| rig(&e))?;
             self.position = Some(st.position_m);
@@ -185,11 +188,11 @@ where
         // From standing still, towards the reference: one jog of at most `max_step`.
         if let (false, Some(p)) = (self.moving, self.position) {
             let mut step = reference.position_m - p;
-            if step.norm() <= self.tolerance_m {
+            if step.norm() <= self.jog.tolerance_m {
                 step = Vector3::zeros();
             }
-            if step.norm() > self.max_step_m {
-                step *= self.max_step_m / step.norm();
+            if step.norm() > self.jog.max_step_m {
+                step *= self.jog.max_step_m / step.norm();
             }
             if step != Vector3::zeros() {
                 if !step.iter().all(|d| d.is_finite()) {
@@ -198,7 +201,7 @@ where
                     )));
                 }
                 self.machine
-                    .jog(&step, self.feed_m_s)
+                    .jog(&step, self.jog.feed_m_s)
                     .map_err(|e| rig(&e))?;
                 self.jogs += 1;
                 self.moving = true;
@@ -310,10 +313,12 @@ mod tests {
             &mut runner,
             &mut m,
             vision,
-            0.02,
-            0.02,
-            5e-5,
-            50_000_000,
+            JogSettings {
+                feed_m_s: 0.02,
+                max_step_m: 0.02,
+                tolerance_m: 5e-5,
+                status_interval_ns: 50_000_000,
+            },
             &stop,
         );
         let reg = registration::run(&mut rig, &plan, 0.02).unwrap();
