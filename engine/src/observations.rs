@@ -16,6 +16,43 @@ use nalgebra::Point2;
 /// The header every observation file starts with.
 pub const OBSERVATION_HEADER: [&str; 4] = ["frame", "camera", "x", "y"];
 
+/// The longest line an observation file may have (a row is ~40 bytes). A longer one is
+/// an error, not a reason to keep reading: `--points /dev/zero` used to grow to 2 GB
+/// and abort.
+pub const MAX_LINE_BYTES: usize = 64 * 1024;
+
+/// A reader that fails once a line runs longer than [`MAX_LINE_BYTES`].
+#[derive(Debug)]
+pub struct LineBound<R> {
+    inner: R,
+    since_newline: usize,
+}
+
+impl<R: Read> Read for LineBound<R> {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        let n = self.inner.read(buf)?;
+        // The line running into this read continues the one from the last read.
+        let mut segments = buf[..n].split(|&b| b == b'\n');
+        let mut current = self.since_newline + segments.next().map_or(0, <[u8]>::len);
+        let mut longest = current;
+        for segment in segments {
+            current = segment.len();
+            longest = longest.max(current);
+        }
+        self.since_newline = current;
+        if longest > MAX_LINE_BYTES {
+            return Err(std::io::Error::new(
+                std::io::ErrorKind::InvalidData,
+                format!("a line longer than {MAX_LINE_BYTES} bytes: not an observation CSV"),
+            ));
+        }
+        Ok(n)
+    }
+}
+
+/// An observation file being read ([`ObservationReader::open`]).
+pub type FileObservations = ObservationReader<LineBound<BufReader<File>>>;
+
 /// Why an observation file could not be read.
 #[derive(Debug, thiserror::Error)]
 pub enum ObservationError {
@@ -101,7 +138,7 @@ pub struct ObservationReader<R: Read> {
     bytes_total: Option<u64>,
 }
 
-impl ObservationReader<BufReader<File>> {
+impl ObservationReader<LineBound<BufReader<File>>> {
     /// Opens `path`; `cameras` are the calibration's camera names in order and
     /// `calibration` the calibration file (both for messages and camera lookup).
     pub fn open(
@@ -114,7 +151,11 @@ impl ObservationReader<BufReader<File>> {
             source,
         })?;
         let len = file.metadata().ok().map(|m| m.len());
-        let mut r = Self::from_reader(BufReader::new(file), path, calibration, cameras);
+        let input = LineBound {
+            inner: BufReader::new(file),
+            since_newline: 0,
+        };
+        let mut r = Self::from_reader(input, path, calibration, cameras);
         r.bytes_total = len;
         Ok(r)
     }
@@ -283,6 +324,28 @@ impl<R: Read> ObservationReader<R> {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn an_endless_line_is_an_error_not_a_growing_buffer() {
+        // `--points /dev/zero`: no newline ever comes.
+        let input = LineBound {
+            inner: std::io::repeat(0).take(16 << 20),
+            since_newline: 0,
+        };
+        let mut r =
+            ObservationReader::from_reader(input, Path::new("zero"), Path::new("c.toml"), &["a"]);
+        let mut f = ObservationFrame::default();
+        let e = r.next_frame(&mut f).unwrap_err().to_string();
+        assert!(e.contains("zero") && e.contains("longer than"), "{e}");
+        // Long lines that end are fine up to the bound, in any chunking.
+        let ok = format!("frame,camera,x,y\n#{}\n", "x".repeat(MAX_LINE_BYTES - 2));
+        let mut bounded = LineBound {
+            inner: ok.as_bytes(),
+            since_newline: 0,
+        };
+        let mut sink = Vec::new();
+        std::io::copy(&mut bounded, &mut sink).unwrap();
+    }
+
     use super::*;
 
     fn reader(text: &str) -> ObservationReader<&[u8]> {

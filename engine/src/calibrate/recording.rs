@@ -20,8 +20,6 @@
 //!
 //! [`open_recording`] picks the implementation from the path.
 
-use std::fs::File;
-use std::io::BufReader;
 use std::path::{Path, PathBuf};
 
 use crate::observations::{ObservationError, ObservationFrame, ObservationReader};
@@ -75,7 +73,7 @@ pub trait DetectionRecording {
 
 /// The `frame,camera,x,y` CSV as a recording.
 pub struct CsvRecording {
-    reader: ObservationReader<BufReader<File>>,
+    reader: crate::observations::FileObservations,
 }
 
 impl CsvRecording {
