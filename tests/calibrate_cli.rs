@@ -201,6 +201,39 @@ fn wand_bad_input_fails_clearly_and_leaves_the_output_alone() {
         assert!(e.contains(want), "{text:?}: {e}");
     }
 
+    // Not a wand: two random points per frame (this gave exit 0 and "wand length RMS
+    // error 0.000071" with baselines 1.76x too long).
+    let random = wand::random_pairs_scene(400, 0.2, 0xBAD_0002);
+    let rec = dir.path().join("random.csv");
+    write_samples(&rec, &random.cameras, &random.samples);
+    let o = run_wand(&init, &rec, &out);
+    assert!(!o.status.success());
+    let e = stderr(&o);
+    assert!(e.contains("not a wand's detections"), "{e}");
+
+    // Every frame crowded: a third blob in every camera is "more than 2 blobs", not an
+    // empty recording.
+    let crowded: Vec<WandSample> = scene
+        .samples
+        .iter()
+        .map(|smp| {
+            let mut smp = smp.clone();
+            for dets in &mut smp.per_camera {
+                dets.extend([Point2::new(10.0, 10.0); 3]);
+            }
+            smp
+        })
+        .collect();
+    let rec = dir.path().join("crowded.csv");
+    write_samples(&rec, &scene.cameras, &crowded);
+    let o = run_wand(&init, &rec, &out);
+    assert!(!o.status.success());
+    let e = stderr(&o);
+    assert!(
+        e.contains("more than 2 blobs") && e.contains("cam0: 300 frame(s)"),
+        "{e}"
+    );
+
     // Too few samples overall.
     let rec = dir.path().join("short.csv");
     write_samples(&rec, &scene.cameras, &scene.samples[..10]);

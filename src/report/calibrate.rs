@@ -242,19 +242,27 @@ fn wand_report_text(r: &WandReport) -> String {
     for p in used {
         let _ = writeln!(
             s,
-            "    {}-{}: {} common, {} inliers, median Sampson error {}",
+            "    {}-{}: {} common, {} inliers, median Sampson error {}, marker distance \
+             spread {} over {} samples",
             p.a,
             p.b,
             p.common_samples,
             p.inlier_samples,
             p.median_error_px
-                .map_or("-".to_owned(), |e| format!("{e:.3} px"))
+                .map_or("-".to_owned(), |e| format!("{e:.3} px")),
+            p.length_spread
+                .map_or("-".to_owned(), |v| format!("{:.1} %", 100.0 * v)),
+            p.length_samples
         );
     }
     let _ = writeln!(
         s,
-        "  observations: {} crowded/undistortable skipped, {} rejected by the gates",
-        r.skipped_observations, r.rejected_observations
+        "  observations: {} crowded/undistortable skipped; of {} labelled, {} ({:.1} %) \
+         rejected by the gates",
+        r.skipped_observations,
+        r.labelled_observations,
+        r.rejected_observations,
+        100.0 * r.rejected_observations as f64 / r.labelled_observations.max(1) as f64
     );
     s
 }

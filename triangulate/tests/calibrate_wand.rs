@@ -151,3 +151,56 @@ fn the_report_round_trips_through_the_calibration_file() {
     assert_eq!(wand["pairs"].as_array().unwrap().len(), 6);
     assert!(wand["wand_length_rms_error"].as_float().unwrap() < 1e-3);
 }
+
+/// Two random points per frame are not a wand: their distance varies from sample to
+/// sample. The calibration refuses them (it used to report "wand length RMS error
+/// 0.000071" with baselines 1.76× too long, the gates having rejected 47 % silently).
+#[test]
+fn two_random_points_per_frame_are_refused() {
+    let s = ocellus_testkit::wand::random_pairs_scene(400, 0.2, 0xDEC0_0001);
+    let result = calibrate_wand(&s.cameras, &s.samples, &WandOptions::new(s.wand_length));
+    match &result {
+        Ok(cal) => panic!("random points calibrated: {:?}", cal.report),
+        Err(e) => eprintln!("{e}"),
+    }
+}
+
+/// The gates' rejections are counted against what was labelled, and a result that keeps
+/// less than `1 − max_rejected_share` of it is refused instead of reported as a fit.
+#[test]
+fn the_rejected_share_is_reported_and_bounded() {
+    let mut s = scene(300, 0.2, 0.0, 0x0BAD_5EED);
+    // Every fifth sample, camera 3's detections are 30 px off: gross outliers.
+    for sample in s.samples.iter_mut().step_by(5) {
+        for px in &mut sample.per_camera[3] {
+            px.x += 30.0;
+        }
+    }
+    let cal = calibrate_wand(&s.cameras, &s.samples, &WandOptions::new(s.wand_length)).unwrap();
+    let r = &cal.report;
+    let share = r.rejected_observations as f64 / r.labelled_observations as f64;
+    eprintln!(
+        "rejected {} of {} ({:.1} %)",
+        r.rejected_observations,
+        r.labelled_observations,
+        100.0 * share
+    );
+    // 60 samples × up to 2 markers of one camera, out of ~2400 observations.
+    assert!(r.rejected_observations >= 60, "{r:?}");
+    assert!((0.02..0.1).contains(&share), "{share}");
+    let mut strict = WandOptions::new(s.wand_length);
+    strict.max_rejected_share = 0.01;
+    let err = calibrate_wand(&s.cameras, &s.samples, &strict).unwrap_err();
+    match &err {
+        WandError::MostRejected {
+            rejected, total, ..
+        } => {
+            assert_eq!(
+                (*rejected, *total),
+                (r.rejected_observations, r.labelled_observations)
+            );
+        }
+        other => panic!("unexpected {other:?}"),
+    }
+    eprintln!("{err}");
+}

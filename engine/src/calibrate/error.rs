@@ -26,6 +26,24 @@ pub enum CalibrateError {
         /// The recording.
         path: PathBuf,
     },
+    /// Every frame with a detection had more than the wand's two in each camera.
+    #[error(
+        "{path}: no wand sample in {frames} frame(s): every frame that shows anything has \
+         more than {max} blobs in each camera ({counts}); a wand calibration needs the \
+         wand's two markers alone in view — cover reflections and other markers, or lower \
+         the exposure or raise the detection threshold",
+        counts = crowded.iter().map(|(c, n)| format!("{c}: {n} frame(s)")).collect::<Vec<_>>().join(", ")
+    )]
+    CrowdedRecording {
+        /// The recording.
+        path: PathBuf,
+        /// Frames read.
+        frames: usize,
+        /// Most detections a camera may have in a wand frame.
+        max: usize,
+        /// Per camera with any: frames with more than `max` detections.
+        crowded: Vec<(String, usize)>,
+    },
     /// The wand calibration failed. (`error` is not a `source`: the message is the wand
     /// error's own plus advice, and a chain would print it twice.)
     #[error("{error}{hint}")]

@@ -275,7 +275,23 @@ pub fn collect(
     let collection = collect_samples(recording.as_mut(), &initial.cameras, progress)?;
     drop(recording);
     if collection.samples.is_empty() {
-        return Err(CalibrateError::EmptyRecording { path: source });
+        let c = &collection.summary;
+        let crowded: Vec<(String, usize)> = c
+            .cameras
+            .iter()
+            .zip(&c.crowded)
+            .filter(|(_, n)| **n > 0)
+            .map(|(name, n)| (name.clone(), *n))
+            .collect();
+        if crowded.is_empty() {
+            return Err(CalibrateError::EmptyRecording { path: source });
+        }
+        return Err(CalibrateError::CrowdedRecording {
+            path: source,
+            frames: c.frames,
+            max: MAX_WAND_DETECTIONS,
+            crowded,
+        });
     }
     Ok(WandCollected {
         collection,

@@ -50,19 +50,46 @@ pub fn rig() -> Vec<CameraModel> {
 /// `n` wand samples in the 2 m cube `[−1, 1]² × [0, 2]`, noise `sigma_px`, each marker
 /// occluded per camera with probability `occlusion`.
 pub fn scene(n: usize, sigma_px: f64, occlusion: f64, seed: u64) -> WandScene {
-    let cameras = rig();
     let wand_length = 0.5;
+    scene_of(n, sigma_px, occlusion, seed, wand_length, |rng| {
+        let centre = point_in_volume(rng);
+        let d = rng.unit_vector() * (wand_length / 2.0);
+        [centre + d, centre - d]
+    })
+}
+
+/// Not a wand: two independent random points in the volume per sample (any distance
+/// apart), seen like [`scene`]'s markers; `wand_length` is what the user claims (0.5).
+pub fn random_pairs_scene(n: usize, sigma_px: f64, seed: u64) -> WandScene {
+    scene_of(n, sigma_px, 0.1, seed, 0.5, |rng| {
+        [point_in_volume(rng), point_in_volume(rng)]
+    })
+}
+
+/// A uniform point in `[−0.8, 0.8]² × [0.2, 1.8]`.
+fn point_in_volume(rng: &mut Rng) -> Point3<f64> {
+    Point3::new(
+        rng.range(-0.8, 0.8),
+        rng.range(-0.8, 0.8),
+        rng.range(0.2, 1.8),
+    )
+}
+
+/// `n` samples of the two points `markers` draws, projected into [`rig`].
+fn scene_of(
+    n: usize,
+    sigma_px: f64,
+    occlusion: f64,
+    seed: u64,
+    wand_length: f64,
+    mut markers_of: impl FnMut(&mut Rng) -> [Point3<f64>; 2],
+) -> WandScene {
+    let cameras = rig();
     let mut rng = Rng::xorshift64(seed);
     let mut markers = Vec::with_capacity(n);
     let mut samples = Vec::with_capacity(n);
     while markers.len() < n {
-        let centre = Point3::new(
-            rng.range(-0.8, 0.8),
-            rng.range(-0.8, 0.8),
-            rng.range(0.2, 1.8),
-        );
-        let d = rng.unit_vector() * (wand_length / 2.0);
-        let m = [centre + d, centre - d];
+        let m = markers_of(&mut rng);
         let mut per_camera = Vec::with_capacity(cameras.len());
         for cam in &cameras {
             let mut dets = Vec::new();

@@ -46,6 +46,7 @@ pub fn wand_table(r: &WandReport) -> Table {
     t.insert("root_camera".into(), Value::String(r.root_camera.clone()));
     t.insert("skipped_observations".into(), int(r.skipped_observations));
     t.insert("rejected_observations".into(), int(r.rejected_observations));
+    t.insert("labelled_observations".into(), int(r.labelled_observations));
     t.insert("iterations".into(), int(r.iterations));
     t.insert(
         "termination".into(),
@@ -64,6 +65,10 @@ pub fn wand_table(r: &WandReport) -> Table {
             e.insert("inlier_samples".into(), int(p.inlier_samples));
             if let Some(m) = p.median_error_px {
                 e.insert("median_error_px".into(), Value::Float(m));
+            }
+            e.insert("length_samples".into(), int(p.length_samples));
+            if let Some(v) = p.length_spread {
+                e.insert("length_spread".into(), Value::Float(v));
             }
             e.insert("in_tree".into(), Value::Boolean(p.in_tree));
             Value::Table(e)

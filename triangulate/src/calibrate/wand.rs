@@ -10,6 +10,9 @@
 //!    ([`super::essential::ransac_essential`]), decomposed into `R, t̂`; the metric
 //!    baseline from the wand: `|t| = L / median(‖X_a − X_b‖)` over the pair's unambiguous
 //!    two-marker samples.
+//!    A wand's two markers keep their distance: a pair whose triangulated distances
+//!    spread by more than [`WandOptions::max_length_spread`] is not used, and when that
+//!    leaves the cameras unconnected the input is refused as [`WandError::NotAWand`].
 //! 3. The maximum spanning tree of the pair graph (weight: inlier correspondences) from
 //!    the most connected camera; poses chained along it and expressed in camera 0's
 //!    frame (camera 0 at the origin, looking along +Z).
@@ -19,6 +22,9 @@
 //! 5. Sparse bundle adjustment ([`super::bundle`]) with the Huber loss and a wand-length
 //!    residual per two-marker sample, camera 0 fixed; then observations beyond
 //!    [`WandOptions::outlier_gate_px`] are dropped and the adjustment runs once more.
+//!    When the gates reject more than [`WandOptions::max_rejected_share`] of the labelled
+//!    observations the result is refused ([`WandError::MostRejected`]): what is left fits
+//!    only because the rest was thrown away.
 //!
 //! Bad input is a [`WandError`] that names the cameras and says what to do.
 
@@ -73,6 +79,13 @@ pub struct WandOptions {
     /// The bundle adjustment's options (loss, σ, intrinsics refinement, iterations). Its
     /// `fixed_poses` is set to camera 0.
     pub bundle: BundleOptions,
+    /// Largest robust relative spread (1.4826 · MAD / median) of a pair's triangulated
+    /// marker distances for the pair to be used. 0.15: a 0.5 m wand at 3 m with 1 px of
+    /// detection noise spreads by ~2 %; two unrelated points in a 2 m volume by ~40 %.
+    pub max_length_spread: f64,
+    /// Largest share of the labelled observations the gates may reject before the result
+    /// is refused. 0.5: a wand recording with reflections loses a few per cent.
+    pub max_rejected_share: f64,
 }
 
 impl WandOptions {
@@ -86,6 +99,8 @@ impl WandOptions {
             label_gate_px: 10.0,
             outlier_gate_px: 2.0,
             bundle: BundleOptions::default(),
+            max_length_spread: 0.15,
+            max_rejected_share: 0.5,
         }
     }
 }
@@ -168,6 +183,45 @@ pub enum WandError {
         /// Camera name.
         camera: String,
     },
+    /// The two markers' distance is not constant: the input is not a wand's.
+    #[error(
+        "these are not a wand's detections: the distance between the two markers varies \
+         by {:.0} % across the {samples} two-marker samples {a} and {b} both see (a wand's \
+         is constant; at most {:.0} % is accepted): check that only the wand's two markers \
+         are in view (no other markers, reflections or lights) and that the detections \
+         come from one synchronised recording",
+        100.0 * spread, 100.0 * limit
+    )]
+    NotAWand {
+        /// First camera of the pair with the most samples among those refused.
+        a: String,
+        /// Second camera.
+        b: String,
+        /// Its unambiguous two-marker samples.
+        samples: usize,
+        /// Their robust relative spread of the marker distance.
+        spread: f64,
+        /// [`WandOptions::max_length_spread`].
+        limit: f64,
+    },
+    /// The gates rejected most observations: what is left is not a fit of the data.
+    #[error(
+        "the consistency gates rejected {rejected} of {total} observations ({:.0} %; at \
+         most {:.0} % is accepted): the detections do not fit one rigid rig and a wand of \
+         length {wand_length}; check the intrinsics, the wand length and that only the \
+         wand is in view",
+        100.0 * *rejected as f64 / (*total).max(1) as f64, 100.0 * limit
+    )]
+    MostRejected {
+        /// Observations rejected.
+        rejected: usize,
+        /// Labelled observations.
+        total: usize,
+        /// [`WandOptions::max_rejected_share`].
+        limit: f64,
+        /// [`WandOptions::wand_length`].
+        wand_length: f64,
+    },
     /// The bundle adjustment failed.
     #[error("bundle adjustment: {0}")]
     Bundle(#[from] BundleError),
@@ -194,6 +248,11 @@ pub struct PairReport {
     pub inlier_samples: usize,
     /// Median Sampson error of the inliers, pixels (`None` if not estimated).
     pub median_error_px: Option<f64>,
+    /// Unambiguous two-marker inlier samples triangulated for the pair's scale.
+    pub length_samples: usize,
+    /// Robust relative spread (1.4826 · MAD / median) of their marker distance (`None`
+    /// with fewer than three); above [`WandOptions::max_length_spread`] the pair is not used.
+    pub length_spread: Option<f64>,
     /// Whether the pair is an edge of the spanning tree.
     pub in_tree: bool,
 }
@@ -223,6 +282,9 @@ pub struct WandReport {
     pub skipped_observations: usize,
     /// Observations dropped by the gates (labelling and post-adjustment outliers).
     pub rejected_observations: usize,
+    /// Observations labelled and offered to the gates (`rejected_observations` of them
+    /// were dropped).
+    pub labelled_observations: usize,
     /// Bundle iterations, both passes.
     pub iterations: usize,
     /// Why the last adjustment stopped.
@@ -269,6 +331,8 @@ fn validate(
         ("ransac_threshold_px", opts.ransac_threshold_px),
         ("label_gate_px", opts.label_gate_px),
         ("outlier_gate_px", opts.outlier_gate_px),
+        ("max_length_spread", opts.max_length_spread),
+        ("max_rejected_share", opts.max_rejected_share),
     ] {
         if !(value > 0.0 && value.is_finite()) {
             return Err(WandError::InvalidOption {
@@ -370,6 +434,8 @@ fn estimate_pair(
         common_samples: common.len(),
         inlier_samples: 0,
         median_error_px: None,
+        length_samples: 0,
+        length_spread: None,
         in_tree: false,
     };
     if common.len() < opts.min_pair_samples {
@@ -420,6 +486,7 @@ fn estimate_pair(
             lengths.push((p[0] - p[1]).norm());
         }
     }
+    report.length_samples = lengths.len();
     // Three wand samples at least, so a single bad one cannot set the scale.
     if lengths.len() < 3 {
         return (report, None);
@@ -427,6 +494,12 @@ fn estimate_pair(
     let Some(d) = median(&mut lengths).filter(|d| *d > 0.0) else {
         return (report, None);
     };
+    let mut deviations: Vec<f64> = lengths.iter().map(|l| (l - d).abs()).collect();
+    let spread = median(&mut deviations).map(|mad| 1.4826 * mad / d);
+    report.length_spread = spread;
+    if spread.is_none_or(|v| !(v <= opts.max_length_spread)) {
+        return (report, None);
+    }
     let edge = PairEdge {
         a,
         b,
@@ -628,6 +701,9 @@ pub fn calibrate_wand(
     }
     let root = most_connected(n, &edges);
     let poses = chain_poses(n, &edges, root, 0).map_err(|components| {
+        if let Some(e) = not_a_wand(&pairs, opts) {
+            return e;
+        }
         let components = if components.len() > 1 {
             components
         } else {
@@ -661,6 +737,7 @@ pub fn calibrate_wand(
 
     let mut rejected = 0;
     let built = build(&cams, &norm, opts, &mut rejected);
+    let labelled = rejected + built.observations.len();
     if built.samples_used < opts.min_pair_samples {
         return Err(WandError::TooFewTriangulated {
             samples: built.samples_used,
@@ -689,6 +766,14 @@ pub fn calibrate_wand(
     let dropped = built.observations.len() - kept.len();
     let mut final_obs = built.observations.clone();
     rejected += dropped;
+    if rejected as f64 > opts.max_rejected_share * labelled as f64 {
+        return Err(WandError::MostRejected {
+            rejected,
+            total: labelled,
+            limit: opts.max_rejected_share,
+            wand_length: opts.wand_length,
+        });
+    }
     let (result, iterations) = if dropped > 0 {
         check_cameras(cameras, &kept)?;
         final_obs = kept.clone();
@@ -725,6 +810,7 @@ pub fn calibrate_wand(
         root_camera: cameras[root].name().to_owned(),
         skipped_observations: skipped,
         rejected_observations: rejected,
+        labelled_observations: labelled,
         iterations,
         termination: result.termination,
     };
@@ -737,6 +823,24 @@ pub fn calibrate_wand(
         initial_cameras: cams,
         report,
     })
+}
+
+/// [`WandError::NotAWand`] for the best-sampled pair refused for its length spread, if any.
+fn not_a_wand(pairs: &[PairReport], opts: &WandOptions) -> Option<WandError> {
+    pairs
+        .iter()
+        .filter(|p| {
+            p.length_spread
+                .is_some_and(|v| !(v <= opts.max_length_spread))
+        })
+        .max_by_key(|p| p.length_samples)
+        .map(|p| WandError::NotAWand {
+            a: p.a.clone(),
+            b: p.b.clone(),
+            samples: p.length_samples,
+            spread: p.length_spread.unwrap_or(f64::NAN),
+            limit: opts.max_length_spread,
+        })
 }
 
 fn check_cameras(cameras: &[CameraModel], obs: &[BundleObservation]) -> Result<(), WandError> {
