@@ -407,6 +407,15 @@ fn parse_volume(s: &str) -> Result<TrackingVolume> {
             v.len()
         );
     }
+    for (k, axis) in ["x", "y", "z"].iter().enumerate() {
+        let (lo, hi) = (v[k], v[k + 3]);
+        if !(lo.is_finite() && hi.is_finite() && lo < hi) {
+            bail!(
+                "volume `{s}`: {axis}min = {lo} and {axis}max = {hi}: need finite {axis}min < \
+                 {axis}max (the order is xmin,ymin,zmin,xmax,ymax,zmax)"
+            );
+        }
+    }
     Ok(TrackingVolume {
         min: Point3::new(v[0], v[1], v[2]),
         max: Point3::new(v[3], v[4], v[5]),
@@ -421,7 +430,33 @@ fn parse_seconds(text: &str) -> Result<f64, String> {
     ocellus_engine::launch::check_seconds(s).map(|()| s)
 }
 
-fn main() -> Result<()> {
+/// Set by a command whose run finished but whose recording is incomplete; the process then
+/// exits with [`ocellus_engine::recorder::EXIT_RECORDING_INCOMPLETE`].
+static RECORDING_INCOMPLETE: std::sync::atomic::AtomicBool =
+    std::sync::atomic::AtomicBool::new(false);
+
+/// Reports an incomplete recording on stderr and marks the exit status.
+fn recording_incomplete(what: &str) {
+    eprintln!(
+        "warning: the recording is incomplete: {what}; tracking went on and the summary \
+         was written; exit status {}",
+        ocellus_engine::recorder::EXIT_RECORDING_INCOMPLETE
+    );
+    RECORDING_INCOMPLETE.store(true, std::sync::atomic::Ordering::Relaxed);
+}
+
+fn main() -> Result<std::process::ExitCode> {
+    cli_main()?;
+    Ok(
+        if RECORDING_INCOMPLETE.load(std::sync::atomic::Ordering::Relaxed) {
+            std::process::ExitCode::from(ocellus_engine::recorder::EXIT_RECORDING_INCOMPLETE)
+        } else {
+            std::process::ExitCode::SUCCESS
+        },
+    )
+}
+
+fn cli_main() -> Result<()> {
     ocellus_engine::signals::install().context("cannot install the SIGHUP handler")?;
     tracing_subscriber::fmt()
         .with_env_filter(
@@ -459,6 +494,9 @@ fn main() -> Result<()> {
             .context("ocellus run failed")?;
             drop(status);
             report::run(&outcome.summary)?;
+            if let Some(why) = &outcome.summary.recording_incomplete {
+                recording_incomplete(why);
+            }
             match outcome.failure {
                 Some(e) => Err(anyhow::Error::new(e).context("ocellus run failed")),
                 None => Ok(()),
@@ -491,6 +529,9 @@ fn main() -> Result<()> {
             .context("ocellus demo failed")?;
             drop(status);
             report::demo(&summary)?;
+            if let Some(why) = &summary.recording_incomplete {
+                recording_incomplete(why);
+            }
             Ok(())
         }
         Command::Servo {
@@ -746,6 +787,12 @@ fn main() -> Result<()> {
                     p50 as f64 / 1e3,
                     p99 as f64 / 1e3
                 );
+                if let Some(e) = &r.error {
+                    recording_incomplete(&format!(
+                        "camera {}: frames after the first {} not recorded: {e}",
+                        opts.camera, r.written
+                    ));
+                }
             }
             Ok(())
         }

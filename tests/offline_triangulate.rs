@@ -233,6 +233,16 @@ fn bad_rows_name_the_line_and_leave_no_output() {
         assert!(err.contains("bad.csv") || *want == "header", "{err}");
         assert_eq!(std::fs::read_to_string(&out).unwrap(), "previous result\n");
     }
+    // A volume with min and max swapped names the axis, not "volume = -1".
+    let obs = dir.path().join("bad.csv");
+    std::fs::write(&obs, "frame,camera,x,y\n").unwrap();
+    let o = run_tool(&calib, &obs, &out, &["--volume", "1,1,1,0,0,0"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success());
+    assert!(
+        err.contains("xmin = 1 and xmax = 0") && !err.contains("= -1"),
+        "{err}"
+    );
     // No temporary files left behind.
     let leftovers: Vec<_> = std::fs::read_dir(dir.path())
         .unwrap()

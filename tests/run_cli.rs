@@ -70,6 +70,11 @@ fn finish(run: Child, summary: &Path) -> serde_json::Value {
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "run failed:\n{stdout}\n{stderr}");
     assert!(stdout.contains("exposure → tracks"), "no table:\n{stdout}");
+    // iceoryx2's global-config fallback (dead-node cleanup) used to warn on every run.
+    assert!(
+        !stderr.contains("No config file was loaded") && !stdout.contains("No config file"),
+        "{stderr}"
+    );
     let s: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(summary).unwrap()).unwrap();
     eprintln!("{stdout}\n{s}");

@@ -214,9 +214,15 @@ impl fmt::Display for FrameGeometry {
     }
 }
 
+/// Longest rig or camera name: 64 characters, so that every service name built from them
+/// (`ocellus/<rig>/cam/<camera>/frames` and the like) stays within iceoryx2's 255 bytes.
+pub const MAX_NAME_LEN: usize = 64;
+
 fn check_name_part(what: &'static str, value: &str) -> Result<(), TransportError> {
     let reason = if value.is_empty() {
         Some("it is empty")
+    } else if value.len() > MAX_NAME_LEN {
+        Some("it is longer than 64 characters")
     } else if value.contains('/') {
         Some("it contains '/'")
     } else if !value
@@ -262,6 +268,7 @@ pub fn config_with_prefix(prefix: &str) -> Result<Config, TransportError> {
 /// capture process killed with SIGKILL leaves its shared memory behind; the next start frees
 /// it here).
 pub fn create_node<S: Service>(config: &Config) -> Result<Node<S>, TransportError> {
+    quiet_global_config();
     let node = NodeBuilder::new()
         .config(config)
         .create::<S>()
@@ -272,6 +279,21 @@ pub fn create_node<S: Service>(config: &Config) -> Result<Node<S>, TransportErro
     tracing::debug!(?cleanup, "iceoryx2 dead-node cleanup");
     restrict_domain_counter(&config.global.prefix.to_string());
     Ok(node)
+}
+
+/// Ocellus gives every node its configuration (`Config::default()` with the rig's
+/// `[transport]` prefix) and reads no iceoryx2 config file. iceoryx2 still falls back to
+/// its global configuration when it cleans up a dead node whose details are gone, and the
+/// first such use searches for config files and warns "No config file was loaded" on
+/// every `run`. Initialise it once, with iceoryx2's logging held at errors meanwhile.
+pub fn quiet_global_config() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        use iceoryx2::prelude::{LogLevel, set_log_level, set_log_level_from_env_or};
+        set_log_level(LogLevel::Error);
+        let _ = Config::global_config();
+        set_log_level_from_env_or(LogLevel::Info);
+    });
 }
 
 /// iceoryx2 0.10 creates the domain's node counter (`/dev/shm/<prefix>…_node.<version>.

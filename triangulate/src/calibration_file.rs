@@ -285,10 +285,12 @@ impl Calibration {
     pub fn load(path: impl AsRef<Path>) -> Result<Self, CalibrationError> {
         let path = path.as_ref();
         let file = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|source| CalibrationError::Read {
-            file: file.clone(),
-            source,
-        })?;
+        let text = ocellus_files::read_bounded(path, ocellus_files::MAX_CONFIG_BYTES).map_err(
+            |source| CalibrationError::Read {
+                file: file.clone(),
+                source,
+            },
+        )?;
         Self::from_toml_str(&text, &file)
     }
 
@@ -540,7 +542,15 @@ impl Ctx<'_> {
     fn name(&self, value: &Value) -> Result<String, CalibrationError> {
         let name = match value {
             Value::String(s) => s.clone(),
-            Value::Integer(i) => i.to_string(),
+            // Not silently the string "0": a rig naming camera 0 would then match a
+            // calibration whose writer meant something else by the number.
+            Value::Integer(i) => {
+                return Err(self.invalid(
+                    "name",
+                    i.to_string(),
+                    format!("a camera name is a string: write name = \"{i}\""),
+                ));
+            }
             other => return Err(self.wrong_type("name", "a string", other)),
         };
         if name.is_empty() {
@@ -744,7 +754,7 @@ impl Ctx<'_> {
             file: self.file.to_owned(),
             section: self.section.to_owned(),
             field,
-            value,
+            value: ocellus_files::excerpt(&value, ocellus_files::EXCERPT_CHARS),
             reason: reason.into(),
         }
     }
@@ -1039,11 +1049,13 @@ translation = [-0.5, 0.0, 0.1]
 
     #[test]
     fn reads_the_variants_other_writers_produce() {
-        // Integer name, float size, numpy-int sizes as strings, 4- and 8-entry
-        // distortions, integer matrix entries, fisheye = false, no [metadata].
+        // Float size, numpy-int sizes as strings, 4- and 8-entry distortions, integer
+        // matrix entries, fisheye = false, no [metadata]. (An integer name, as aniposelib
+        // writes for cameras named by numbers, is refused with the fix: see
+        // `bad_sizes_and_names_are_rejected`.)
         let text = r#"
 [cam_0]
-name = 3
+name = "3"
 size = ["np.int64(640)", "480"]
 matrix = [[800, 0, 320], [0, 800, 240], [0, 0, 1]]
 distortions = [-0.2, 0.05, 0.001, -0.0005]
@@ -1238,6 +1250,7 @@ translation = [0.0, 0.0, 0.0]
             ("size", "size = [640.5, 480]", "size[0] = 640.5 is invalid"),
             ("size", "size = [640, 4294967296]", "size[1] = 4294967296"),
             ("name", "name = \"\"", "\"\" is invalid"),
+            ("name", "name = 0", "write name = \"0\""),
         ];
         for (field, line, fragment) in cases {
             assert_error(&with_cam1_line(field, line), field, &[fragment]);

@@ -112,6 +112,18 @@ pub enum CorrespondenceError {
         /// Why.
         reason: &'static str,
     },
+    /// The tracking volume is empty or not finite along an axis.
+    #[error(
+        "tracking volume: {axis}min = {min}, {axis}max = {max}: need finite {axis}min < {axis}max"
+    )]
+    InvalidVolume {
+        /// `x`, `y` or `z`.
+        axis: &'static str,
+        /// The volume's minimum along it.
+        min: f64,
+        /// Its maximum.
+        max: f64,
+    },
     /// The number of detection lists differs from the number of cameras.
     #[error("{lists} detection lists given for {cameras} cameras")]
     ListCount {
@@ -235,10 +247,10 @@ impl Matcher {
         if let Some(v) = opts.volume {
             for k in 0..3 {
                 if !(v.min[k].is_finite() && v.max[k].is_finite() && v.min[k] < v.max[k]) {
-                    return Err(CorrespondenceError::InvalidOption {
-                        field: "volume",
-                        value: v.max[k] - v.min[k],
-                        reason: "each axis needs finite min < max",
+                    return Err(CorrespondenceError::InvalidVolume {
+                        axis: ["x", "y", "z"][k],
+                        min: v.min[k],
+                        max: v.max[k],
                     });
                 }
             }

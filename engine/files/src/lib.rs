@@ -224,3 +224,62 @@ pub fn write(path: impl AsRef<Path>, bytes: &[u8], replace: Replace) -> Result<(
     out.write_all(bytes).map_err(io_err(out.path(), "write"))?;
     out.commit()
 }
+
+/// Largest configuration file read (rig, calibration, registration): 4 MiB. A 16-camera
+/// calibration with its reports is tens of kB; anything larger is not one (a rig naming
+/// `calibration = "/dev/zero"` used to read until memory ran out).
+pub const MAX_CONFIG_BYTES: u64 = 4 << 20;
+
+/// Reads the text file at `path`, refusing one longer than `limit` bytes (an endless
+/// device or FIFO too) with an [`io::ErrorKind::FileTooLarge`] error that says so.
+pub fn read_bounded(path: impl AsRef<Path>, limit: u64) -> io::Result<String> {
+    use std::io::Read;
+    let file = File::open(path.as_ref())?;
+    let mut text = String::new();
+    file.take(limit.saturating_add(1))
+        .read_to_string(&mut text)?;
+    if text.len() as u64 > limit {
+        return Err(io::Error::new(
+            io::ErrorKind::FileTooLarge,
+            format!(
+                "longer than {} — not a configuration file (a device or a wrong path?)",
+                size_text(limit)
+            ),
+        ));
+    }
+    Ok(text)
+}
+
+fn size_text(bytes: u64) -> String {
+    if bytes >= 1 << 20 && bytes % (1 << 20) == 0 {
+        format!("{} MiB", bytes >> 20)
+    } else if bytes >= 1 << 10 && bytes % (1 << 10) == 0 {
+        format!("{} KiB", bytes >> 10)
+    } else {
+        format!("{bytes} bytes")
+    }
+}
+
+/// At most `max_chars` characters of `value` for an error message: a longer value is cut
+/// and ends with `… (N bytes)`, so a 30 MB field is not echoed whole on stderr. Applied
+/// line by line, so a multi-line message (a TOML parse error quoting its line) keeps its
+/// shape.
+pub fn excerpt(value: &str, max_chars: usize) -> String {
+    let mut out = String::with_capacity(value.len().min(4 * max_chars));
+    for (i, line) in value.split('\n').enumerate() {
+        if i > 0 {
+            out.push('\n');
+        }
+        match line.char_indices().nth(max_chars) {
+            None => out.push_str(line),
+            Some((cut, _)) => {
+                out.push_str(&line[..cut]);
+                out.push_str(&format!("… ({} bytes)", line.len()));
+            }
+        }
+    }
+    out
+}
+
+/// The length [`excerpt`] cuts error-message values to.
+pub const EXCERPT_CHARS: usize = 120;

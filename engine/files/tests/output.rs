@@ -122,3 +122,27 @@ fn directories_are_refused_by_name() {
     );
     assert!(e.to_string().contains(&dir.path().display().to_string()));
 }
+
+#[test]
+fn read_bounded_refuses_endless_and_oversized_inputs() {
+    let dir = tempfile::tempdir().unwrap();
+    let small = dir.path().join("small.toml");
+    std::fs::write(&small, "a = 1\n").unwrap();
+    assert_eq!(ocellus_files::read_bounded(&small, 6).unwrap(), "a = 1\n");
+    let e = ocellus_files::read_bounded(&small, 5).unwrap_err();
+    assert_eq!(e.kind(), std::io::ErrorKind::FileTooLarge);
+    assert!(e.to_string().contains("longer than 5 bytes"), "{e}");
+    // /dev/zero never ends: refused after the limit, not read until memory runs out.
+    let e = ocellus_files::read_bounded("/dev/zero", 1 << 20).unwrap_err();
+    assert!(e.to_string().contains("longer than 1 MiB"), "{e}");
+}
+
+#[test]
+fn excerpt_cuts_long_values_line_by_line() {
+    assert_eq!(ocellus_files::excerpt("short", 10), "short");
+    let long = "x".repeat(30_000_000);
+    let cut = ocellus_files::excerpt(&format!("line 1\n{long}\nend"), 8);
+    assert_eq!(cut, "line 1\nxxxxxxxx… (30000000 bytes)\nend");
+    // Cuts fall on character boundaries.
+    assert_eq!(ocellus_files::excerpt("ééé", 2), "éé… (6 bytes)");
+}

@@ -67,7 +67,7 @@ impl std::fmt::Display for Tail {
             } => write!(
                 f,
                 "{records} frame sets; the record at byte {offset} is incomplete ({bytes} bytes, \
-                 a crash while writing) and was left out"
+                 the writer stopped: a crash or a full disk) and was left out"
             ),
         }
     }
@@ -138,7 +138,8 @@ impl SessionRecording {
             ));
         }
         let session_path = dir.join(SESSION_FILE);
-        let text = match std::fs::read_to_string(&session_path) {
+        let text = match ocellus_files::read_bounded(&session_path, ocellus_files::MAX_CONFIG_BYTES)
+        {
             Ok(t) => t,
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
                 return Err(not_a_recording(&dir, format!("no {SESSION_FILE}")));

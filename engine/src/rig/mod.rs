@@ -18,7 +18,7 @@ use std::collections::HashSet;
 use std::path::{Path, PathBuf};
 
 use nalgebra::Point3;
-use ocellus_capture::detect::{ColourTarget, DetectorConfig, MAX_DETECTIONS, Mode};
+use ocellus_capture::detect::{ColourTarget, DetectError, DetectorConfig, MAX_DETECTIONS, Mode};
 use ocellus_capture::source::TriggerSchedule;
 use ocellus_capture::synthetic::{
     Colour, MotionBlurSettings, RenderSettings, SceneProvider, SynthError, Trajectory,
@@ -56,7 +56,10 @@ pub enum RigError {
         message: String,
     },
     /// A value is out of range or inconsistent.
-    #[error("{file}: {field} = {value}: {reason}")]
+    #[error(
+        "{file}: {field}{}: {reason}",
+        if value.is_empty() { String::new() } else { format!(" = {value}") }
+    )]
     Invalid {
         /// The rig file.
         file: PathBuf,
@@ -231,6 +234,42 @@ impl Default for DetectionSettings {
             max_detections: MAX_DETECTIONS,
         }
     }
+}
+
+/// A detector-configuration error in the rig's terms: the `[detection]` field, its value
+/// and what is wrong (not a `Debug` dump of the whole section).
+fn detection_error(d: &DetectionSettings, e: &DetectError) -> (String, String, String) {
+    let (field, value, reason) = match e {
+        DetectError::ThresholdOutOfRange { threshold } => (
+            "threshold",
+            threshold.to_string(),
+            "must be in 1..=254".to_owned(),
+        ),
+        DetectError::InvalidAreaRange { min_area, max_area } => (
+            "min_area",
+            min_area.to_string(),
+            format!("must be at least 1 and at most detection.max_area ({max_area})"),
+        ),
+        DetectError::RoundnessOutOfRange { min_roundness } => (
+            "min_roundness",
+            min_roundness.to_string(),
+            "must be in [0, 1]".to_owned(),
+        ),
+        DetectError::MaxDetectionsOutOfRange {
+            max_detections,
+            capacity,
+        } => (
+            "max_detections",
+            max_detections.to_string(),
+            format!("must be in 1..={capacity}"),
+        ),
+        other => (
+            "mode",
+            format!("{:?}", d.mode).to_lowercase(),
+            other.to_string(),
+        ),
+    };
+    (format!("detection.{field}"), value, reason)
 }
 
 impl DetectionSettings {
@@ -552,10 +591,12 @@ impl Rig {
     /// Reads, parses and validates the rig file at `path` and the calibration it names.
     pub fn load(path: impl AsRef<Path>) -> Result<Rig, RigError> {
         let path = path.as_ref();
-        let text = std::fs::read_to_string(path).map_err(|source| RigError::Read {
-            file: path.to_owned(),
-            source,
-        })?;
+        let text = ocellus_files::read_bounded(path, ocellus_files::MAX_CONFIG_BYTES).map_err(
+            |source| RigError::Read {
+                file: path.to_owned(),
+                source,
+            },
+        )?;
         Self::from_toml_str(&text, path)
     }
 
@@ -564,7 +605,7 @@ impl Rig {
     pub fn from_toml_str(text: &str, path: &Path) -> Result<Rig, RigError> {
         let file: RigFile = toml::from_str(text).map_err(|e| RigError::Parse {
             file: path.to_owned(),
-            message: e.to_string().trim_end().to_owned(),
+            message: ocellus_files::excerpt(e.to_string().trim_end(), ocellus_files::EXCERPT_CHARS),
         })?;
         let calibration_path = parent_dir(path).join(&file.calibration);
         let calibration =
@@ -591,8 +632,9 @@ impl Rig {
         RigError::Invalid {
             file: self.path.clone(),
             field: field.into(),
-            value: value.to_string(),
-            reason: reason.into(),
+            value: ocellus_files::excerpt(&value.to_string(), ocellus_files::EXCERPT_CHARS),
+            // A reason may quote the value too (an invalid service name).
+            reason: ocellus_files::excerpt(&reason.into(), 4 * ocellus_files::EXCERPT_CHARS),
         }
     }
 
@@ -614,7 +656,8 @@ impl Rig {
             ));
         }
         if let Err(e) = f.detection.detector_config().validate() {
-            return Err(self.invalid("detection", format!("{:?}", f.detection), e.to_string()));
+            let (field, value, reason) = detection_error(&f.detection, &e);
+            return Err(self.invalid(field, value, reason));
         }
         if let Some(prefix) = &f.transport.prefix {
             if config_with_prefix(prefix).is_err() {
@@ -1026,6 +1069,50 @@ source = { kind = "synthetic" }
         );
         let e = rig_from(&text).unwrap_err().to_string();
         assert!(e.contains("cameras[1].name") && e.contains("twice"), "{e}");
+    }
+
+    #[test]
+    fn errors_name_the_field_not_a_debug_dump_and_cut_long_values() {
+        // Was `detection = DetectionSettings { mode: Bright, threshold: 0, … }`.
+        let text = format!("{MINIMAL}[detection]\nthreshold = 0\n");
+        let e = rig_from(&text).unwrap_err().to_string();
+        assert!(
+            e.ends_with("test-rig.toml: detection.threshold = 0: must be in 1..=254"),
+            "{e}"
+        );
+        let text = format!("{MINIMAL}[detection]\nmin_area = 50\nmax_area = 10\n");
+        let e = rig_from(&text).unwrap_err().to_string();
+        assert!(e.contains("detection.min_area = 50: must be"), "{e}");
+        assert!(!e.contains("DetectionSettings"), "{e}");
+        // No empty `= :` when there is no single value to show.
+        let text = "name = \"t\"\ncalibration = \"calibration.toml\"\n[scene]\nkind = \"sim\"\n";
+        let e = rig_from(text).unwrap_err().to_string();
+        assert!(!e.contains(" = :"), "{e}");
+        // A 30 MB value is not echoed whole (it was, by the parser's message).
+        let long = "x".repeat(30_000_000);
+        let text = MINIMAL.replace(
+            "name = \"t\"",
+            &format!("name = \"t\"\nnonsense = \"{long}\""),
+        );
+        let e = rig_from(&text).unwrap_err().to_string();
+        assert!(e.len() < 2_000, "{} bytes of error", e.len());
+        let text = MINIMAL.replace("name = \"t\"", &format!("name = \"{long}\""));
+        let e = rig_from(&text).unwrap_err().to_string();
+        assert!(
+            e.len() < 2_000 && e.contains("bytes)"),
+            "{} bytes of error",
+            e.len()
+        );
+    }
+
+    #[test]
+    fn an_endless_calibration_file_is_refused_not_read_until_memory_runs_out() {
+        let text = MINIMAL.replace("calibration.toml", "/dev/zero");
+        let e = rig_from(&text).unwrap_err().to_string();
+        assert!(
+            e.contains("/dev/zero") && e.contains("longer than 4 MiB"),
+            "{e}"
+        );
     }
 
     #[test]

@@ -143,11 +143,13 @@ impl RegistrationFile {
 
     /// Reads and checks `path` (see the module docs).
     pub fn load(path: &Path) -> Result<RobotFromWorld, RegistrationFileError> {
-        let text = std::fs::read_to_string(path).map_err(|source| RegistrationFileError::Io {
-            path: path.to_owned(),
-            operation: "read",
-            source,
-        })?;
+        let text = ocellus_files::read_bounded(path, ocellus_files::MAX_CONFIG_BYTES).map_err(
+            |source| RegistrationFileError::Io {
+                path: path.to_owned(),
+                operation: "read",
+                source,
+            },
+        )?;
         Self::parse(path, &text)
     }
 

@@ -135,6 +135,7 @@ fn to_marker(m: &SimMarker, p: [f64; 3]) -> Marker {
 impl SimScene {
     /// Subscribes to the world of rig `rig` through a node of its own with `config`.
     pub fn connect(config: &iceoryx2::config::Config, rig: &str) -> Result<Self, SimError> {
+        ocellus_capture::transport::quiet_global_config();
         let node = NodeBuilder::new()
             .config(config)
             .create::<ipc_threadsafe::Service>()
