@@ -30,17 +30,20 @@ use crate::wire::FrameHeader;
 pub const DEFAULT_POOL_FRAMES: usize = 50;
 
 /// What a [`FrameRecorder`] did, from [`FrameRecorder::finish`].
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
 pub struct FrameRecorderReport {
     /// Frames written to the file.
     pub written: u64,
     /// Frames dropped because every pool buffer was waiting for the disk.
     pub dropped_queue_full: u64,
-    /// Frames dropped because the writer thread had stopped (an I/O error, returned by
-    /// [`FrameRecorder::finish`]).
+    /// Frames dropped because the writer thread had stopped (its I/O error is
+    /// [`FrameRecorderReport::error`]), including those it had queued.
     pub dropped_writer_stopped: u64,
     /// Frames not recorded because they had the wrong size (a caller bug, logged).
     pub dropped_wrong_size: u64,
+    /// Why the writer stopped before the end (a full disk); the file holds the first
+    /// `written` frames. `None`: the recording is complete up to its drops.
+    pub error: Option<String>,
 }
 
 impl FrameRecorderReport {
@@ -61,7 +64,9 @@ pub struct FrameRecorder {
     payload_len: usize,
     free: Receiver<Vec<u8>>,
     to_writer: Option<SyncSender<Job>>,
-    thread: Option<JoinHandle<Result<u64, RecordingError>>>,
+    thread: Option<JoinHandle<(u64, Option<RecordingError>)>>,
+    /// Frames handed to the writer.
+    queued: u64,
     /// The buffer of the frame between [`stage`](Self::stage) and
     /// [`commit`](Self::commit).
     staged: Option<Vec<u8>>,
@@ -133,6 +138,7 @@ impl FrameRecorder {
             to_writer: Some(to_writer),
             thread: Some(thread),
             staged: None,
+            queued: 0,
             dropped_queue_full: 0,
             dropped_writer_stopped: 0,
             dropped_wrong_size: 0,
@@ -196,7 +202,7 @@ impl FrameRecorder {
             header: *header,
             pixels,
         }) {
-            Ok(()) => {}
+            Ok(()) => self.queued += 1,
             // Cannot be full: the channel holds every buffer of the pool.
             Err(TrySendError::Full(job)) => {
                 self.staged = Some(job.pixels);
@@ -206,8 +212,9 @@ impl FrameRecorder {
         }
     }
 
-    /// Waits for the writer to write every queued frame, syncs the file and reports; an
-    /// I/O error of the writer thread is returned here.
+    /// Waits for the writer to write every queued frame, syncs the file and reports. An I/O
+    /// error of the writer thread (a full disk) is in [`FrameRecorderReport::error`], with
+    /// what it did not write counted; what it wrote stays readable.
     pub fn finish(mut self) -> Result<FrameRecorderReport, RecordingError> {
         self.shutdown()
     }
@@ -220,15 +227,21 @@ impl FrameRecorder {
                 reason: "the frame recorder was already finished".into(),
             });
         };
-        let written = thread.join().map_err(|_| RecordingError::Misuse {
+        let (written, error) = thread.join().map_err(|_| RecordingError::Misuse {
             path: self.path.clone(),
             reason: "the recording's writer thread panicked".into(),
-        })??;
+        })?;
+        let lost = if error.is_some() {
+            self.queued.saturating_sub(written)
+        } else {
+            0
+        };
         Ok(FrameRecorderReport {
             written,
             dropped_queue_full: self.dropped_queue_full,
-            dropped_writer_stopped: self.dropped_writer_stopped,
+            dropped_writer_stopped: self.dropped_writer_stopped + lost,
             dropped_wrong_size: self.dropped_wrong_size,
+            error: error.map(|e| e.to_string()),
         })
     }
 }
@@ -238,8 +251,12 @@ impl Drop for FrameRecorder {
     /// what it has queued.
     fn drop(&mut self) {
         if self.thread.is_some() {
-            if let Err(e) = self.shutdown() {
-                tracing::error!("frame recording: {e}");
+            match self.shutdown() {
+                Err(e) => tracing::error!("frame recording: {e}"),
+                Ok(FrameRecorderReport { error: Some(e), .. }) => {
+                    tracing::error!("frame recording incomplete: {e}");
+                }
+                Ok(_) => {}
             }
         }
     }
@@ -257,14 +274,15 @@ fn writer_loop(
     mut writer: RecordingWriter,
     jobs: &Receiver<Job>,
     free: &SyncSender<Vec<u8>>,
-) -> Result<u64, RecordingError> {
+) -> (u64, Option<RecordingError>) {
     // Only this thread (its tid); failure (no permission) leaves it at the process's.
     let _ = rustix::process::setpriority_process(Some(rustix::thread::gettid()), WRITER_NICE);
     let mut released_to = 0u64;
     while let Ok(job) = jobs.recv() {
         if let Err(e) = writer.write_frame(&job.header, &job.pixels) {
             tracing::error!(path = %path.display(), "frame recording stopped: {e}");
-            return Err(e);
+            // The frames before stay readable: the reader ends at the last whole one.
+            return (writer.frames(), Some(e));
         }
         // Cannot fail while the recorder lives: the pool channel holds every buffer.
         let _ = free.try_send(job.pixels);
@@ -278,7 +296,11 @@ fn writer_loop(
             released_to = end;
         }
     }
-    writer.finish()
+    let frames = writer.frames();
+    match writer.finish() {
+        Ok(n) => (n, None),
+        Err(e) => (frames, Some(e)),
+    }
 }
 
 #[cfg(test)]
@@ -361,7 +383,8 @@ mod tests {
                 written: 3,
                 dropped_queue_full: 7,
                 dropped_writer_stopped: 0,
-                dropped_wrong_size: 0
+                dropped_wrong_size: 0,
+                error: None,
             }
         );
         let mut reader = RecordingReader::open(&path).unwrap();

@@ -370,7 +370,14 @@ pub fn run(opts: &CaptureOptions) -> Result<CaptureReport, CaptureError> {
     }
     let recording = recorder.take().map(FrameRecorder::finish).transpose()?;
     if let Some(r) = &recording {
-        if r.dropped() > 0 {
+        if let Some(e) = &r.error {
+            tracing::error!(
+                camera = %opts.camera,
+                written = r.written,
+                not_written = r.dropped(),
+                "frame recording incomplete: {e}"
+            );
+        } else if r.dropped() > 0 {
             tracing::warn!(
                 camera = %opts.camera,
                 written = r.written,

@@ -126,6 +126,10 @@ pub struct RunSummary {
     /// With `--record-frames`: what each camera's frame files hold.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub frames: Option<crate::recorder::frames::FramesReport>,
+    /// Why the recording is incomplete (a writer stopped on an I/O error such as a full
+    /// disk), `null` when it is complete or there is none; the command then exits with
+    /// [`crate::recorder::EXIT_RECORDING_INCOMPLETE`].
+    pub recording_incomplete: Option<String>,
     /// With a `[servo]` section: what the servo did and what vision measured of it.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub servo: Option<LiveServoSummary>,
@@ -233,9 +237,22 @@ pub fn run(opts: &RunOptions, progress: impl FnMut(&str)) -> Result<RunOutcome, 
             return Err(e.into());
         }
     };
-    // Finishing the recording failed: what was recorded stays, the run is an error.
-    let frames = launched.frames()?;
+    // Finishing the recording failed: what was recorded stays, the run is an error. A
+    // writer that stopped on an I/O error (a full disk) is not: tracking went on, the
+    // summary says what was not written.
+    let mut frames = launched.frames()?;
     let recording = launched.recording.transpose()?;
+    if let Some(f) = frames.as_mut() {
+        let published: Vec<u64> = report
+            .camera_frames
+            .iter()
+            .zip(&report.camera_dropped)
+            .map(|(r, d)| r + d)
+            .collect();
+        f.account(&names, &published, &launched.frames_incomplete);
+    }
+    let recording_incomplete =
+        crate::recorder::frames::incomplete_reason(recording.as_ref(), frames.as_ref());
     // A failure of a part ends the run with its error, after the summary is written (with
     // the error in it): what the servo did until then is what one wants to look at.
     let (servo, servo_error) = match servo {
@@ -279,6 +296,7 @@ pub fn run(opts: &RunOptions, progress: impl FnMut(&str)) -> Result<RunOutcome, 
         shm_leftovers: launched.shm_leftovers,
         recording,
         frames,
+        recording_incomplete,
         servo,
         error: failure.as_ref().map(ToString::to_string),
     };

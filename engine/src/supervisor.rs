@@ -37,6 +37,9 @@ struct Slot {
     restarts: u32,
     /// The frame recordings its processes were started with, in order.
     segments: Vec<PathBuf>,
+    /// Whether one of its processes exited saying its recording is incomplete
+    /// ([`crate::recorder::EXIT_RECORDING_INCOMPLETE`]: the writer hit an I/O error).
+    recording_incomplete: bool,
 }
 
 /// Capture processes of one rig.
@@ -80,6 +83,7 @@ impl Supervisor {
                     child: None,
                     restarts: 0,
                     segments: Vec::new(),
+                    recording_incomplete: false,
                 })
                 .collect(),
         };
@@ -126,7 +130,10 @@ impl Supervisor {
         let mut restarted = 0;
         for i in 0..self.slots.len() {
             let exited = match self.slots[i].child.as_mut().map(Child::try_wait) {
-                Some(Ok(Some(status))) => Some(status.to_string()),
+                Some(Ok(Some(status))) => {
+                    self.slots[i].recording_incomplete |= says_incomplete(status);
+                    Some(status.to_string())
+                }
                 Some(Err(e)) => Some(e.to_string()),
                 _ => None,
             };
@@ -138,6 +145,16 @@ impl Supervisor {
             }
         }
         Ok(restarted)
+    }
+
+    /// Cameras one of whose capture processes said its frame recording is incomplete (the
+    /// writer hit an I/O error such as a full disk), in rig order.
+    pub fn incomplete_recordings(&self) -> Vec<String> {
+        self.slots
+            .iter()
+            .filter(|s| s.recording_incomplete)
+            .map(|s| s.camera.clone())
+            .collect()
     }
 
     /// Restarts so far, per camera.
@@ -181,6 +198,10 @@ impl Supervisor {
                 continue;
             };
             match wait_or_kill(&mut child, deadline) {
+                Some(status) if says_incomplete(status) => {
+                    s.recording_incomplete = true;
+                    tracing::warn!(camera = %s.camera, "capture process: its frame recording is incomplete");
+                }
                 Some(status) if !status.success() => {
                     tracing::warn!(camera = %s.camera, %status, "capture process ended with an error");
                 }
@@ -191,6 +212,10 @@ impl Supervisor {
             }
         }
     }
+}
+
+fn says_incomplete(status: std::process::ExitStatus) -> bool {
+    status.code() == Some(i32::from(crate::recorder::EXIT_RECORDING_INCOMPLETE))
 }
 
 /// Waits for `child` until `deadline`, then SIGKILLs and reaps it: its exit status if it

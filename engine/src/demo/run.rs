@@ -141,6 +141,10 @@ pub struct DemoSummary {
     /// With `--record-frames`: what each camera's frame files hold.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub frames: Option<crate::recorder::frames::FramesReport>,
+    /// Why the recording is incomplete (a writer stopped on an I/O error such as a full
+    /// disk), `null` when it is complete or there is none. The command then exits with
+    /// [`crate::recorder::EXIT_RECORDING_INCOMPLETE`].
+    pub recording_incomplete: Option<String>,
 }
 
 /// What `--record` wrote.
@@ -150,8 +154,12 @@ pub struct RecordingSummary {
     pub dir: PathBuf,
     /// Frame sets recorded (all of them, warm-up included).
     pub records: u64,
-    /// Frame sets the recorder dropped (its queue was full).
+    /// Frame sets the recorder dropped (its queue was full, or its writer had stopped).
     pub dropped: u64,
+    /// Of which: after its writer stopped on an I/O error.
+    pub dropped_writer_stopped: u64,
+    /// The writer's I/O error, if it stopped before the end.
+    pub error: Option<String>,
     /// Size of the detections file, bytes.
     pub bytes: u64,
     /// Median time of one `record` call on the fusion thread, ns.
@@ -368,13 +376,17 @@ pub fn run(opts: &DemoOptions, progress: impl FnMut(&str)) -> Result<DemoSummary
     };
     let result = launch.run_fusion(&mut hooks);
     let servo = servo.map(DemoServo::finish).transpose();
+    let names = launch.stage().cameras.clone();
     let (launched, _) = launch.finish();
     let report = result?;
     let frames = launched.frames();
-    let recording = launched.recording.transpose()?.map(|r| RecordingSummary {
+    let session = launched.recording.transpose()?;
+    let recording = session.clone().map(|r| RecordingSummary {
         dir: r.dir,
         records: r.records,
         dropped: r.dropped,
+        dropped_writer_stopped: r.dropped_writer_stopped,
+        error: r.error,
         bytes: r.bytes,
         record_call_p50_ns: launched.record_call_ns.map_or(0, |p| p[0]),
         record_call_p99_ns: launched.record_call_ns.map_or(0, |p| p[1]),
@@ -383,7 +395,18 @@ pub fn run(opts: &DemoOptions, progress: impl FnMut(&str)) -> Result<DemoSummary
     if let Some(e) = launched.failure {
         return Err(e.into());
     }
-    let frames = frames?;
+    let mut frames = frames?;
+    if let Some(f) = frames.as_mut() {
+        let published: Vec<u64> = report
+            .camera_frames
+            .iter()
+            .zip(&report.camera_dropped)
+            .map(|(r, d)| r + d)
+            .collect();
+        f.account(&names, &published, &launched.frames_incomplete);
+    }
+    let recording_incomplete =
+        crate::recorder::frames::incomplete_reason(session.as_ref(), frames.as_ref());
     let servo = servo?.flatten();
     let seen = hooks.seen;
     if hooks.first_set_ns.is_none() {
@@ -424,6 +447,7 @@ pub fn run(opts: &DemoOptions, progress: impl FnMut(&str)) -> Result<DemoSummary
         shm_leftovers: launched.shm_leftovers,
         recording,
         frames,
+        recording_incomplete,
     };
     if let Some(path) = &opts.summary {
         crate::summary::write_json(path, &summary)?;

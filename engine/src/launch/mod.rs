@@ -235,6 +235,9 @@ pub struct LaunchReport {
     pub record_call_ns: Option<[u64; 2]>,
     /// The raw-frame files (with `--record-frames`).
     pub frames_dir: Option<PathBuf>,
+    /// Cameras whose frame recording stopped on an I/O error (a full disk): their files
+    /// hold the frames before it.
+    pub frames_incomplete: Vec<String>,
     /// A part that failed while the rig ran: a capture process that could not be
     /// restarted, or the sim world.
     pub failure: Option<LaunchError>,
@@ -312,20 +315,23 @@ impl Children {
         self.failure.is_none()
     }
 
-    /// Stops the capture processes, then the sim world; returns the restart counts.
-    fn stop(&mut self) -> Vec<u32> {
+    /// Stops the capture processes, then the sim world; returns the restart counts and
+    /// the cameras whose frame recordings are incomplete.
+    fn stop(&mut self) -> (Vec<u32>, Vec<String>) {
         let restarts = self
             .supervisor
             .as_ref()
             .map(Supervisor::restarts)
             .unwrap_or_default();
+        let mut incomplete = Vec::new();
         if let Some(mut s) = self.supervisor.take() {
             s.shutdown();
+            incomplete = s.incomplete_recordings();
         }
         if let Some(mut sim) = self.sim.take() {
             sim.stop();
         }
-        restarts
+        (restarts, incomplete)
     }
 }
 
@@ -544,7 +550,7 @@ impl Launch {
     /// [`Launch::spawn_fusion`], the fusion thread's report comes back too.
     pub fn finish(mut self) -> (LaunchReport, Option<Result<StageReport, LaunchError>>) {
         let fusion = self.fusion.take().map(FusionThread::join);
-        let capture_restarts = self.children.stop();
+        let (capture_restarts, frames_incomplete) = self.children.stop();
         let recording = self.recorder.take().map(SessionRecorder::finish);
         let record_call_ns = recording
             .is_some()
@@ -558,6 +564,7 @@ impl Launch {
             recording,
             record_call_ns,
             frames_dir: self.frames_dir.take(),
+            frames_incomplete,
             failure: self.children.failure.take(),
             shm_leftovers: shm_files(&self.prefix),
         };

@@ -31,6 +31,12 @@ pub struct CameraFrames {
     pub missing: u64,
     /// Whether some segment ends with an incomplete frame (a killed process).
     pub truncated: bool,
+    /// Frames of this camera the fusion stage saw published (received plus sequence
+    /// gaps), when known ([`FramesReport::account`]).
+    pub published: Option<u64>,
+    /// Of those, frames not in the files: `published − frames` (dropped for a slow disk,
+    /// or after the writer stopped).
+    pub unrecorded: Option<u64>,
 }
 
 /// What the frames directory of a session holds, summed up after a run.
@@ -42,6 +48,27 @@ pub struct FramesReport {
     pub cameras: Vec<CameraFrames>,
     /// Bytes of all frame files.
     pub bytes: u64,
+    /// Cameras whose frame writer stopped on an I/O error (a full disk) before the end.
+    pub incomplete: Vec<String>,
+}
+
+impl FramesReport {
+    /// Adds what the run knows beyond the files: per camera (`names`, in rig order) the
+    /// frames published, and the cameras whose capture process said its recording is
+    /// incomplete.
+    pub fn account(&mut self, names: &[String], published: &[u64], incomplete: &[String]) {
+        for cam in &mut self.cameras {
+            if let Some(n) = names
+                .iter()
+                .position(|c| *c == cam.camera)
+                .and_then(|i| published.get(i))
+            {
+                cam.published = Some(*n);
+                cam.unrecorded = Some(n.saturating_sub(cam.frames));
+            }
+        }
+        self.incomplete = incomplete.to_vec();
+    }
 }
 
 fn frame_error(e: ocellus_capture::recording::RecordingError) -> SessionError {
@@ -70,6 +97,8 @@ fn camera_frames(stream: &FrameStream) -> Result<CameraFrames, SessionError> {
         frames: stream.frames(),
         missing,
         truncated: stream.truncated(),
+        published: None,
+        unrecorded: None,
     })
 }
 
@@ -90,5 +119,44 @@ pub fn summarize(dir: &Path) -> Result<FramesReport, SessionError> {
         dir: dir.to_owned(),
         cameras,
         bytes,
+        incomplete: Vec::new(),
     })
+}
+
+/// Why a run's recording is incomplete, if it is: the session writer's error and the
+/// cameras whose frame writers stopped (see [`super::EXIT_RECORDING_INCOMPLETE`]).
+pub fn incomplete_reason(
+    session: Option<&super::RecordingReport>,
+    frames: Option<&FramesReport>,
+) -> Option<String> {
+    let mut parts = Vec::new();
+    if let Some(r) = session {
+        if let Some(e) = &r.error {
+            parts.push(format!(
+                "the session recording holds the first {} frame sets, {} were not written \
+                 ({e})",
+                r.records, r.dropped_writer_stopped
+            ));
+        }
+    }
+    if let Some(f) = frames {
+        if !f.incomplete.is_empty() {
+            let counts: Vec<String> = f
+                .cameras
+                .iter()
+                .filter(|c| f.incomplete.contains(&c.camera))
+                .map(|c| match c.unrecorded {
+                    Some(u) => format!("{} ({} recorded, {u} not)", c.camera, c.frames),
+                    None => format!("{} ({} recorded)", c.camera, c.frames),
+                })
+                .collect();
+            parts.push(format!(
+                "the frame recording of {} stopped on a write error (see the capture \
+                 processes' messages): {}",
+                f.incomplete.join(", "),
+                counts.join(", ")
+            ));
+        }
+    }
+    (!parts.is_empty()).then(|| parts.join("; "))
 }

@@ -89,10 +89,22 @@ pub struct RecordingReport {
     pub dropped_oversized: u64,
     /// Of which: wrong number of detection lists.
     pub dropped_camera_count: u64,
-    /// Of which: the writer had stopped.
+    /// Of which: the writer had stopped (its I/O error is [`RecordingReport::error`]),
+    /// including the sets it had queued when it stopped.
     pub dropped_writer_stopped: u64,
     /// Size of the detections file, bytes.
     pub bytes: u64,
+    /// Why the writer stopped before the end (a full disk: "… No space left on device"):
+    /// the recording holds the first `records` frame sets, the rest of the run is not in
+    /// it. `None` when the recording is complete up to its drops.
+    pub error: Option<String>,
+}
+
+impl RecordingReport {
+    /// Whether the writer ran to the end (drops for a slow disk aside).
+    pub fn is_complete(&self) -> bool {
+        self.error.is_none()
+    }
 }
 
 /// One preallocated record.
@@ -142,8 +154,10 @@ pub struct SessionRecorder {
     max_per_camera: usize,
     free: Receiver<Box<Slot>>,
     to_writer: Option<Sender<ToWriter>>,
-    thread: Option<JoinHandle<Result<WriterStats, SessionError>>>,
+    thread: Option<JoinHandle<(WriterStats, Option<SessionError>)>>,
     dropped: [u64; 4],
+    /// Frame sets handed to the writer.
+    queued: u64,
     dropped_since_last: u64,
 }
 
@@ -339,6 +353,7 @@ impl SessionRecorder {
             to_writer: Some(to_writer),
             thread: Some(thread),
             dropped: [0; 4],
+            queued: 0,
             dropped_since_last: 0,
         })
     }
@@ -410,6 +425,7 @@ impl SessionRecorder {
         match tx.try_send(ToWriter::Set(slot)) {
             Ok(()) => {
                 self.dropped_since_last = 0;
+                self.queued += 1;
                 RecordOutcome::Queued
             }
             // Cannot be full: the channel holds every slot of the pool and one end record.
@@ -431,7 +447,9 @@ impl SessionRecorder {
     }
 
     /// Waits for the writer to write everything queued, writes the end record, syncs the
-    /// file to disk and reports. An I/O error of the writer thread is returned here.
+    /// file to disk and reports. An I/O error of the writer thread (a full disk) is not an
+    /// error here: the report says so in [`RecordingReport::error`] and counts what was not
+    /// written, and what was written stays readable.
     pub fn finish(mut self) -> Result<RecordingReport, SessionError> {
         self.shutdown()
     }
@@ -451,10 +469,15 @@ impl SessionRecorder {
                 dropped_after_last: self.dropped_since_last,
             });
         }
-        let stats = thread.join().map_err(|_| SessionError::Writer {
+        let (stats, error) = thread.join().map_err(|_| SessionError::Writer {
             path: path.clone(),
             reason: "the writer thread panicked".into(),
-        })??;
+        })?;
+        if error.is_some() {
+            // What the writer had been handed but never wrote.
+            let lost = self.queued.saturating_sub(stats.records);
+            self.dropped[3] += lost;
+        }
         Ok(RecordingReport {
             dir: self.dir.clone(),
             records: stats.records,
@@ -464,6 +487,7 @@ impl SessionRecorder {
             dropped_camera_count: self.dropped[2],
             dropped_writer_stopped: self.dropped[3],
             bytes: stats.bytes,
+            error: error.map(|e| e.to_string()),
         })
     }
 }
@@ -473,8 +497,12 @@ impl Drop for SessionRecorder {
     /// still writes what it has queued and its end record.
     fn drop(&mut self) {
         if self.thread.is_some() {
-            if let Err(e) = self.shutdown() {
-                tracing::error!("session recording: {e}");
+            match self.shutdown() {
+                Err(e) => tracing::error!("session recording: {e}"),
+                Ok(RecordingReport { error: Some(e), .. }) => {
+                    tracing::error!("session recording incomplete: {e}");
+                }
+                Ok(_) => {}
             }
         }
     }
@@ -501,14 +529,31 @@ fn writer_loop(
     from_recorder: &Receiver<ToWriter>,
     free: &Sender<Box<Slot>>,
     gate: Option<Receiver<()>>,
-) -> Result<WriterStats, SessionError> {
+) -> (WriterStats, Option<SessionError>) {
+    let mut stats = WriterStats {
+        records: 0,
+        bytes: format::FILE_HEADER_SIZE as u64,
+    };
+    let error = write_records(path, file, from_recorder, free, gate, &mut stats).err();
+    (stats, error)
+}
+
+fn write_records(
+    path: &Path,
+    file: File,
+    from_recorder: &Receiver<ToWriter>,
+    free: &Sender<Box<Slot>>,
+    gate: Option<Receiver<()>>,
+    stats: &mut WriterStats,
+) -> Result<(), SessionError> {
     if let Some(g) = gate {
         let _ = g.recv();
     }
     let mut out = BufWriter::with_capacity(1 << 16, file);
     let mut buf = Vec::with_capacity(1 << 14);
-    let mut records = 0u64;
-    let mut bytes = format::FILE_HEADER_SIZE as u64;
+    // Records and bytes encoded; `stats` gets them at each successful flush, so that after
+    // an I/O error it counts only what reached the file.
+    let (mut records, mut bytes) = (stats.records, stats.bytes);
     let fail = |operation: &'static str, e: std::io::Error| {
         tracing::error!(path = %path.display(), "session recording stopped: cannot {operation}: {e}");
         SessionError::Io {
@@ -538,6 +583,7 @@ fn writer_loop(
                     // Idle: hand what we have to the OS, so a crash of this process loses
                     // nothing already recorded.
                     out.flush().map_err(|e| fail("write a record", e))?;
+                    *stats = WriterStats { records, bytes };
                 }
             }
             ToWriter::End {
@@ -553,8 +599,9 @@ fn writer_loop(
         }
     }
     out.flush().map_err(|e| fail("flush the recording", e))?;
+    *stats = WriterStats { records, bytes };
     out.get_ref()
         .sync_all()
         .map_err(|e| fail("sync the recording", e))?;
-    Ok(WriterStats { records, bytes })
+    Ok(())
 }
