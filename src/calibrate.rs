@@ -21,6 +21,13 @@ pub struct CalibrateArgs {
     pub command: CalibrateCommand,
 }
 
+impl CalibrateArgs {
+    /// Whether the command collects live (starts a rig) rather than reading files.
+    pub fn is_live(&self) -> bool {
+        matches!(&self.command, CalibrateCommand::Wand(w) if w.live.is_some())
+    }
+}
+
 /// The calibration commands.
 #[derive(Debug, Clone, clap::Subcommand)]
 pub enum CalibrateCommand {

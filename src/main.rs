@@ -466,6 +466,20 @@ fn cli_main() -> Result<()> {
         .with_writer(std::io::stderr)
         .init();
     let cli = Cli::parse();
+    // The offline commands have no signal handling of their own: Ctrl-C must not leave
+    // their half-written outputs (`.NAME.partial-XXXXXX`) behind.
+    let offline = match &cli.command {
+        Command::Replay { .. }
+        | Command::Export { .. }
+        | Command::Detect { .. }
+        | Command::Triangulate { .. } => true,
+        Command::Calibrate(args) => !args.is_live(),
+        _ => false,
+    };
+    if offline {
+        ocellus_files::remove_partials_on_signals()
+            .context("cannot install the signal handler for partial outputs")?;
+    }
     match cli.command {
         Command::Run {
             rig,

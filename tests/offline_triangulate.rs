@@ -381,3 +381,66 @@ fn memory_does_not_grow_with_the_file() {
         "peak RSS {small_kib} KiB for 100 k observations, {large_kib} KiB for 1 M"
     );
 }
+
+/// Ctrl-C during a triangulation leaves neither the output nor its temporary file (the
+/// default SIGINT used to end the process with `.points.csv.partial-XXXXXX` left behind),
+/// and the process still ends as SIGINT ends it.
+#[test]
+fn sigint_mid_run_leaves_no_partial_file() {
+    use std::io::Write;
+    use std::os::unix::process::ExitStatusExt;
+    let dir = tempfile::tempdir().unwrap();
+    let cams = rig(2);
+    let calib = write_calibration(dir.path(), &cams);
+    let fifo = dir.path().join("obs.fifo");
+    assert!(
+        Command::new("mkfifo")
+            .arg(&fifo)
+            .status()
+            .unwrap()
+            .success()
+    );
+    let out = dir.path().join("points.csv");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_ocellus"))
+        .args(["triangulate", "--calibration"])
+        .arg(&calib)
+        .arg("--points")
+        .arg(&fifo)
+        .arg("--out")
+        .arg(&out)
+        .spawn()
+        .unwrap();
+    // The observations arrive slowly: a header and a frame, then nothing (the writer
+    // stays open), as from a live tool.
+    let mut w = std::fs::OpenOptions::new().write(true).open(&fifo).unwrap();
+    writeln!(w, "frame,camera,x,y\n0,cam0,320,240\n0,cam1,320,240").unwrap();
+    w.flush().unwrap();
+    let partials = || -> Vec<String> {
+        std::fs::read_dir(dir.path())
+            .unwrap()
+            .filter_map(|e| e.ok())
+            .map(|e| e.file_name().to_string_lossy().into_owned())
+            .filter(|n| n.contains("partial"))
+            .collect()
+    };
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(20);
+    while partials().is_empty() {
+        assert!(
+            std::time::Instant::now() < deadline,
+            "no partial output appeared"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .unwrap();
+    let status = child.wait().unwrap();
+    drop(w);
+    assert!(
+        status.signal() == Some(2) || status.code() == Some(130),
+        "{status:?}"
+    );
+    assert!(partials().is_empty(), "left behind: {:?}", partials());
+    assert!(!out.exists());
+}

@@ -13,6 +13,10 @@
 //! - **No planted symlink is followed.** The target is inspected with `lstat`; a symlink
 //!   is replaced by the new file (the rename replaces the link itself), never written
 //!   through, so a link planted in a shared directory cannot redirect the write.
+//! - **No partial file outlives a signal.** A command that writes outputs and has no
+//!   signal handling of its own calls [`remove_partials_on_signals`] first: SIGINT,
+//!   SIGTERM or SIGHUP then removes every uncommitted temporary file before the process
+//!   ends as the signal would end it (Ctrl-C used to leave `.points.csv.partial-…`).
 //! - [`Replace::No`] refuses a target that exists (a recording's CSV must not silently
 //!   replace another); the check is made again, atomically, at commit (`link`-based
 //!   no-clobber), so a file that appears meanwhile is not replaced either.
@@ -73,7 +77,7 @@ fn io_err(path: &Path, operation: &'static str) -> impl FnOnce(io::Error) -> Out
 #[derive(Debug)]
 enum Target {
     /// A new or regular file: written to `tmp`, renamed at commit.
-    Regular(BufWriter<tempfile::NamedTempFile>),
+    Regular(BufWriter<tempfile::NamedTempFile>, Partial),
     /// A character device, FIFO or socket: written in place.
     Special(BufWriter<File>),
 }
@@ -134,7 +138,8 @@ impl Output {
                     .prefix(&format!(".{name}.partial-"))
                     .tempfile_in(&dir)
                     .map_err(io_err(&dir, "create a temporary file in"))?;
-                Target::Regular(BufWriter::new(tmp))
+                let partial = Partial::register(tmp.path());
+                Target::Regular(BufWriter::new(tmp), partial)
             }
         };
         Ok(Output {
@@ -158,7 +163,7 @@ impl Output {
                     .map_err(|e| io_err(&path, "write")(e.into_error()))?;
                 Ok(())
             }
-            Target::Regular(w) => {
+            Target::Regular(w, _partial) => {
                 let tmp = w
                     .into_inner()
                     .map_err(|e| io_err(&path, "write")(e.into_error()))?;
@@ -205,17 +210,71 @@ fn current_umask() -> u32 {
 impl Write for Output {
     fn write(&mut self, buf: &[u8]) -> io::Result<usize> {
         match &mut self.target {
-            Target::Regular(w) => w.write(buf),
+            Target::Regular(w, _) => w.write(buf),
             Target::Special(w) => w.write(buf),
         }
     }
 
     fn flush(&mut self) -> io::Result<()> {
         match &mut self.target {
-            Target::Regular(w) => w.flush(),
+            Target::Regular(w, _) => w.flush(),
             Target::Special(w) => w.flush(),
         }
     }
+}
+
+/// The temporary files of the uncommitted outputs of this process.
+static PARTIALS: std::sync::Mutex<Vec<PathBuf>> = std::sync::Mutex::new(Vec::new());
+
+/// An uncommitted temporary file, listed in [`PARTIALS`] while it lives (the temporary
+/// file itself removes it on drop; this only keeps the list).
+#[derive(Debug)]
+struct Partial(PathBuf);
+
+impl Partial {
+    fn register(path: &Path) -> Partial {
+        let path = path.to_owned();
+        if let Ok(mut list) = PARTIALS.lock() {
+            list.push(path.clone());
+        }
+        Partial(path)
+    }
+}
+
+impl Drop for Partial {
+    fn drop(&mut self) {
+        if let Ok(mut list) = PARTIALS.lock() {
+            list.retain(|p| *p != self.0);
+        }
+    }
+}
+
+/// Makes SIGINT, SIGTERM and SIGHUP remove this process's uncommitted temporary output
+/// files, then end the process as the signal would have (exit status 128 + signal). For
+/// the offline commands (`triangulate`, `replay`, `export`, `detect`, `calibrate` from a
+/// recording), which have no signal handling of their own; not for processes whose
+/// SIGINT means "stop cleanly" (a live run). Call once, early.
+pub fn remove_partials_on_signals() -> io::Result<()> {
+    use signal_hook::consts::{SIGHUP, SIGINT, SIGTERM};
+    let mut signals = signal_hook::iterator::Signals::new([SIGINT, SIGTERM, SIGHUP])?;
+    std::thread::Builder::new()
+        .name("ocellus-partials".into())
+        .spawn(move || {
+            if let Some(signal) = signals.forever().next() {
+                // Held until the process ends: no output registers a new file meanwhile. (A
+                // commit racing with this either renamed its file first, and the removal
+                // finds nothing, or loses it, and the target stays as it was.)
+                let list = PARTIALS.lock();
+                if let Ok(list) = &list {
+                    for p in list.iter() {
+                        let _ = std::fs::remove_file(p);
+                    }
+                }
+                let _ = signal_hook::low_level::emulate_default_handler(signal);
+                std::process::exit(128 + signal);
+            }
+        })?;
+    Ok(())
 }
 
 /// Writes `bytes` to `path` as one [`Output`].
