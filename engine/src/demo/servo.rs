@@ -29,7 +29,7 @@ use serde::Serialize;
 use crate::rig::sim::{EntitySettings, MocapSettings, MotionSettings, SimSettings};
 use crate::servo::cartesian::controller::{ControllerConfig, SafetyReport};
 use crate::servo::cartesian::experiment::GantryReport;
-use crate::servo::cartesian::report::{self, ErrorStats};
+use crate::servo::cartesian::report::ErrorStats;
 use crate::servo::cartesian::servo_loop::{LoopOutcome, LoopSetup, ServoLoop, ThreadHost};
 use crate::servo::cartesian::vision::VisionReader;
 use crate::servo::cartesian::{CartesianError, LOOP_RATE_HZ, Layout, MAX_AGE_FRAMES, Mode};
@@ -144,13 +144,13 @@ pub struct DemoServoSummary {
 
 impl DemoServoSummary {
     fn of(o: &LoopOutcome) -> Self {
-        let f = report::figures(&o.samples, SETTLE_WINDOW_S, SETTLE_BAND_MM * 1e-3);
+        let f = o.figures;
         let measured = f.after_window.samples > 0;
         DemoServoSummary {
             mode: Mode::Closed,
             mounting_error_deg: NOMINAL_ERROR_DEG,
             mounting_error_mm: NOMINAL_ERROR_MM,
-            seconds: o.samples.last().map_or(0.0, |s| s.t_s),
+            seconds: o.last_t_s,
             rms_tracking_error_mm: measured.then_some(f.after_window.rms_mm),
             max_tracking_error_mm: measured.then_some(f.after_window.max_mm),
             settle_window_s: SETTLE_WINDOW_S,
@@ -211,6 +211,11 @@ fn servo_thread(
             target_entity: TARGET_ENTITY,
             gantry_entity: GANTRY_ENTITY,
             max_ticks: (max_seconds * LOOP_RATE_HZ).ceil() as usize,
+            // The demo prints figures, no plot: keep no trace (memory flat for any
+            // --seconds).
+            trace_ticks: 0,
+            settle_window_s: SETTLE_WINDOW_S,
+            settle_band_m: SETTLE_BAND_MM * 1e-3,
         },
         reader,
     )?;

@@ -55,9 +55,6 @@ use crate::wire::sim::SimWorldMessage;
 
 /// The continuous loop's vision error counts from this long after acquisition, s.
 pub const SETTLE_WINDOW_S: f64 = 2.0;
-/// The continuous loop keeps this many ticks for the summary (one hour at 50 Hz); a longer
-/// run goes on, its statistics cover the first hour.
-pub const MAX_TICKS_KEPT: usize = 180_000;
 
 /// A `[servo]` section resolved against its rig: what the servo thread runs.
 #[derive(Debug, Clone)]
@@ -436,6 +433,10 @@ fn continuous(
             target_entity: u32::MAX,
             gantry_entity: u32::MAX,
             max_ticks,
+            trace_ticks: 0,
+            settle_window_s: SETTLE_WINDOW_S,
+            // Only the vision-measured error is reported here (no truth): no band.
+            settle_band_m: f64::INFINITY,
         },
         plan.reader(),
     )?;
@@ -479,12 +480,7 @@ fn continuous(
         status.update(lp.progress());
     }
     let o = lp.finish();
-    let errors = ErrorStats::of(
-        o.samples
-            .iter()
-            .filter(|s| s.t_s >= SETTLE_WINDOW_S)
-            .map(|s| s.vision_error_m),
-    );
+    let errors = o.figures.vision_after_window;
     let seconds = o.elapsed_s;
     Ok(summary(
         plan,
@@ -798,9 +794,9 @@ impl LiveServo {
             }
             ActuatorSettings::Sim(_) => STOP_TIMEOUT,
         };
-        let max_ticks = max_seconds
-            .map_or(MAX_TICKS_KEPT, |s| (s * LOOP_RATE_HZ).ceil() as usize + 1)
-            .min(MAX_TICKS_KEPT);
+        // The loop runs until the run stops; its figures cover every tick in constant
+        // memory (no per-tick trace is kept), whatever the run's length.
+        let max_ticks = max_seconds.map_or(usize::MAX, |s| (s * LOOP_RATE_HZ).ceil() as usize + 1);
         let body: Box<dyn FnOnce() -> Result<LiveServoSummary, CartesianError> + Send> =
             match plan.settings.actuator.clone() {
                 ActuatorSettings::Sim(s) => Box::new(move || {

@@ -371,6 +371,10 @@ fn experiment(
             target_entity: TARGET_ENTITY,
             gantry_entity: GANTRY_ENTITY,
             max_ticks: ticks,
+            // A bounded experiment: its whole trace, for the plots and the summary.
+            trace_ticks: ticks,
+            settle_window_s: opts.settle_window_s,
+            settle_band_m: opts.settle_band_mm * 1e-3,
         },
         reader,
     )?;

@@ -58,22 +58,153 @@ pub struct ErrorStats {
 impl ErrorStats {
     /// Statistics of the finite values in `errors_m`.
     pub fn of(errors_m: impl Iterator<Item = f64>) -> Self {
-        let mut v: Vec<f64> = errors_m
-            .filter(|e| e.is_finite())
-            .map(|e| e * 1e3)
-            .collect();
-        if v.is_empty() {
+        let mut acc = StatsAccumulator::new();
+        for e in errors_m {
+            acc.push(e);
+        }
+        acc.stats()
+    }
+}
+
+/// [`ErrorStats`] accumulated one value at a time in constant memory (a run of any
+/// length): exact RMS, mean and maximum; the 95th percentile from a histogram of 0.1 µm
+/// bins to 3 significant digits (within 0.1 %).
+#[derive(Debug, Clone)]
+pub struct StatsAccumulator {
+    n: usize,
+    sum_mm: f64,
+    sum_sq_mm2: f64,
+    max_mm: f64,
+    /// Errors in 0.1 µm.
+    histogram: hdrhistogram::Histogram<u64>,
+}
+
+/// Largest error the percentile histogram holds: 100 m in 0.1 µm (larger ones saturate;
+/// the maximum stays exact).
+const HISTOGRAM_MAX: u64 = 1_000_000_000;
+
+impl Default for StatsAccumulator {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl StatsAccumulator {
+    /// An empty accumulator.
+    pub fn new() -> Self {
+        StatsAccumulator {
+            n: 0,
+            sum_mm: 0.0,
+            sum_sq_mm2: 0.0,
+            max_mm: 0.0,
+            #[allow(clippy::expect_used)] // constant, valid bounds
+            histogram: hdrhistogram::Histogram::new_with_bounds(1, HISTOGRAM_MAX, 3)
+                .expect("valid histogram bounds"),
+        }
+    }
+
+    /// Adds one error, m; a non-finite one is ignored.
+    pub fn push(&mut self, error_m: f64) {
+        if !error_m.is_finite() {
+            return;
+        }
+        let e = error_m.abs() * 1e3;
+        self.n += 1;
+        self.sum_mm += e;
+        self.sum_sq_mm2 += e * e;
+        self.max_mm = self.max_mm.max(e);
+        let bins = ((e * 1e4).round() as u64).clamp(1, HISTOGRAM_MAX);
+        self.histogram.saturating_record(bins);
+    }
+
+    /// The statistics so far.
+    pub fn stats(&self) -> ErrorStats {
+        if self.n == 0 {
             return ErrorStats::default();
         }
-        v.sort_by(f64::total_cmp);
-        let n = v.len();
-        let p95 = v[((0.95 * n as f64).ceil() as usize).clamp(1, n) - 1];
+        let n = self.n as f64;
         ErrorStats {
-            rms_mm: (v.iter().map(|e| e * e).sum::<f64>() / n as f64).sqrt(),
-            mean_mm: v.iter().sum::<f64>() / n as f64,
-            p95_mm: p95,
-            max_mm: v[n - 1],
-            samples: n,
+            rms_mm: (self.sum_sq_mm2 / n).sqrt(),
+            mean_mm: self.sum_mm / n,
+            p95_mm: (self.histogram.value_at_quantile(0.95) as f64 * 1e-4).min(self.max_mm),
+            max_mm: self.max_mm,
+            samples: self.n,
+        }
+    }
+}
+
+/// The [`TrackingFigures`] of a run, accumulated tick by tick in constant memory, so a
+/// loop of any length (a live run's servo, the demo's) need not keep its samples.
+#[derive(Debug, Clone)]
+pub struct FiguresAccumulator {
+    settle_window_s: f64,
+    settle_band_m: f64,
+    after: StatsAccumulator,
+    vision_after: StatsAccumulator,
+    /// The valid samples of the last [`STEADY_STATE_S`]: (t, error m).
+    recent: std::collections::VecDeque<(f64, f64)>,
+    /// Start of the current within-band stretch (the settling time if the run ends in it).
+    settled_since: Option<f64>,
+    /// The newest valid sample's time.
+    last_t_s: f64,
+}
+
+impl FiguresAccumulator {
+    /// For the settling window and band of [`figures`].
+    pub fn new(settle_window_s: f64, settle_band_m: f64) -> Self {
+        FiguresAccumulator {
+            settle_window_s,
+            settle_band_m,
+            after: StatsAccumulator::new(),
+            vision_after: StatsAccumulator::new(),
+            // 2 s at the 50 Hz loop, with room: allocated once.
+            recent: std::collections::VecDeque::with_capacity(256),
+            settled_since: None,
+            last_t_s: f64::NAN,
+        }
+    }
+
+    /// Adds one tick's sample.
+    pub fn push(&mut self, s: &Sample) {
+        // The vision-measured error needs no truth (a live rig has none).
+        if s.t_s >= self.settle_window_s {
+            self.vision_after.push(s.vision_error_m);
+        }
+        let e = s.error_m();
+        if !e.is_finite() {
+            return;
+        }
+        if s.t_s >= self.settle_window_s {
+            self.after.push(e);
+        }
+        if e > self.settle_band_m {
+            self.settled_since = None;
+        } else if self.settled_since.is_none() {
+            self.settled_since = Some(s.t_s);
+        }
+        self.last_t_s = if self.last_t_s.is_nan() {
+            s.t_s
+        } else {
+            self.last_t_s.max(s.t_s)
+        };
+        self.recent.push_back((s.t_s, e));
+        while self
+            .recent
+            .front()
+            .is_some_and(|(t, _)| *t < self.last_t_s - STEADY_STATE_S)
+        {
+            self.recent.pop_front();
+        }
+    }
+
+    /// The figures so far.
+    pub fn figures(&self) -> TrackingFigures {
+        let steady = ErrorStats::of(self.recent.iter().map(|(_, e)| *e));
+        TrackingFigures {
+            after_window: self.after.stats(),
+            steady_state_error_mm: steady.mean_mm,
+            settling_time_s: self.settled_since,
+            vision_after_window: self.vision_after.stats(),
         }
     }
 }
@@ -93,40 +224,11 @@ pub struct TrackingFigures {
 
 /// Computes the figures (see the module docs for the definitions).
 pub fn figures(samples: &[Sample], settle_window_s: f64, settle_band_m: f64) -> TrackingFigures {
-    let valid = |s: &&Sample| s.error_m().is_finite();
-    let after = || {
-        samples
-            .iter()
-            .filter(valid)
-            .filter(|s| s.t_s >= settle_window_s)
-    };
-    let end = samples
-        .iter()
-        .filter(valid)
-        .map(|s| s.t_s)
-        .fold(f64::NAN, f64::max);
-    let steady = ErrorStats::of(
-        samples
-            .iter()
-            .filter(valid)
-            .filter(|s| s.t_s >= end - STEADY_STATE_S)
-            .map(Sample::error_m),
-    );
-    // Walk back from the end while within the band (a run that ends outside it never
-    // settled).
-    let mut settling = None;
-    for s in samples.iter().filter(valid).rev() {
-        if s.error_m() > settle_band_m {
-            break;
-        }
-        settling = Some(s.t_s);
+    let mut acc = FiguresAccumulator::new(settle_window_s, settle_band_m);
+    for s in samples {
+        acc.push(s);
     }
-    TrackingFigures {
-        after_window: ErrorStats::of(after().map(Sample::error_m)),
-        steady_state_error_mm: steady.mean_mm,
-        settling_time_s: settling,
-        vision_after_window: ErrorStats::of(after().map(|s| s.vision_error_m)),
-    }
+    acc.figures()
 }
 
 /// The plot: target and tip x and y (world, mm) and the error magnitudes against time.

@@ -88,15 +88,27 @@ pub struct LoopSetup {
     pub target_entity: u32,
     /// Index of the gantry in the sim world (truth).
     pub gantry_entity: u32,
-    /// Most ticks recorded (the sample buffer is reserved for this many).
+    /// Most ticks the loop runs ([`ServoLoop::is_full`] after them).
     pub max_ticks: usize,
+    /// Ticks whose samples are kept in [`LoopOutcome::samples`] (for plots; the buffer is
+    /// reserved for this many): the first ones. The figures cover every tick whatever
+    /// this is, so a long run's memory stays flat.
+    pub trace_ticks: usize,
+    /// Settling window of the figures, s (see [`super::report`]).
+    pub settle_window_s: f64,
+    /// Settling band of the figures, m.
+    pub settle_band_m: f64,
 }
 
 /// What a loop measured.
 #[derive(Debug, Clone)]
 pub struct LoopOutcome {
-    /// The per-tick record.
+    /// The per-tick record of the first [`LoopSetup::trace_ticks`] ticks.
     pub samples: Vec<Sample>,
+    /// The tracking figures over every tick.
+    pub figures: super::report::TrackingFigures,
+    /// The last tick's time, s since the loop started.
+    pub last_t_s: f64,
     /// Safety figures.
     pub safety: SafetyReport,
     /// Ticks per second.
@@ -134,6 +146,9 @@ pub struct ServoLoop {
     tip: Option<RawMeasurement>,
     setup: LoopSetup,
     samples: Vec<Sample>,
+    figures: super::report::FiguresAccumulator,
+    ticks: usize,
+    last_sample: Option<Sample>,
     latency: Histogram<u64>,
     commands: u64,
     holds: u64,
@@ -193,7 +208,13 @@ impl ServoLoop {
             estimator: TargetEstimator::new(),
             tip: None,
             setup,
-            samples: Vec::with_capacity(setup.max_ticks),
+            samples: Vec::with_capacity(setup.trace_ticks.min(setup.max_ticks)),
+            figures: super::report::FiguresAccumulator::new(
+                setup.settle_window_s,
+                setup.settle_band_m,
+            ),
+            ticks: 0,
+            last_sample: None,
             latency,
             commands: 0,
             holds: 0,
@@ -264,13 +285,14 @@ impl ServoLoop {
         (
             self.commands,
             self.holds,
-            self.samples.last().map_or(f64::NAN, |s| s.vision_error_m),
+            self.last_sample.map_or(f64::NAN, |s| s.vision_error_m),
         )
     }
 
-    /// Whether the sample buffer is full (a loop without a fixed length stops here).
+    /// Whether the loop has run [`LoopSetup::max_ticks`] (a loop without a fixed length
+    /// stops here).
     pub fn is_full(&self) -> bool {
-        self.samples.len() >= self.setup.max_ticks
+        self.ticks >= self.setup.max_ticks
     }
 
     /// One tick: wait for its deadline, housekeeping, vision, controller, send, truth.
@@ -326,14 +348,19 @@ impl ServoLoop {
                 self.truth_tip = Vector3::from(b.position_m);
             }
         }
-        if !self.is_full() {
-            self.samples.push(Sample {
-                t_s,
-                target_m: self.truth_target,
-                tip_m: self.truth_tip,
-                vision_error_m: vision_error,
-                held: matches!(out.action, Action::Hold(_) | Action::Idle),
-            });
+        let sample = Sample {
+            t_s,
+            target_m: self.truth_target,
+            tip_m: self.truth_tip,
+            vision_error_m: vision_error,
+            held: matches!(out.action, Action::Hold(_) | Action::Idle),
+        };
+        self.ticks += 1;
+        self.figures.push(&sample);
+        self.last_sample = Some(sample);
+        // Never past the reserved capacity: no allocation on the loop.
+        if self.samples.len() < self.samples.capacity() {
+            self.samples.push(sample);
         }
         Ok(())
     }
@@ -377,6 +404,8 @@ impl ServoLoop {
                 .zip(self.first_ns)
                 .map(|(k, s)| k.saturating_sub(s) as f64 * 1e-9),
             commands_after_age_bound: self.commands_after_bound,
+            figures: self.figures.figures(),
+            last_t_s: self.last_sample.map_or(0.0, |s| s.t_s),
             samples: self.samples,
         }
     }
