@@ -1,8 +1,11 @@
 //! The soak (#14): the 4-camera demo with recording for 10 minutes, the resident memory
 //! of every process of the run (the launcher, the sim world, each capture process)
-//! sampled every 5 s. After a warm-up (a tenth of the run, at least 30 s) each must stay
-//! within 1 MB: anything that grows with the run's length (a per-frame allocation kept,
-//! a trace, a leak) fails it.
+//! sampled every 5 s. After a warm-up (a tenth of the run, at least 30 s) each process's
+//! private memory (`RssAnon`: heap, stacks) must stay within 1 MB: anything that grows
+//! with the run's length (a per-frame allocation kept, a trace, a leak) fails it. The
+//! table also shows the total RSS and its shared part (`RssShmem`): the iceoryx2 frame
+//! pools, fixed in size, whose pages count once a process has touched them — it rises in
+//! steps while rarely used chunks are first touched, and is bounded by the pools.
 //!
 //! Outside the default test run (it takes the whole duration):
 //!
@@ -19,12 +22,16 @@ use std::time::{Duration, Instant};
 /// Largest growth of one process's RSS after the warm-up, kB.
 const FLAT_KB: u64 = 1024;
 
-fn rss_kb(pid: i32) -> Option<u64> {
+/// `[VmRSS, RssAnon, RssShmem]` of `pid`, kB.
+fn rss_kb(pid: i32) -> Option<[u64; 3]> {
     let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
-    status
-        .lines()
-        .find_map(|l| l.strip_prefix("VmRSS:"))
-        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
+    let field = |name: &str| {
+        status
+            .lines()
+            .find_map(|l| l.strip_prefix(name))
+            .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
+    };
+    Some([field("VmRSS:")?, field("RssAnon:")?, field("RssShmem:")?])
 }
 
 /// Process `pid`'s children, over all its threads.
@@ -71,10 +78,11 @@ fn role(pid: i32, launcher: i32) -> String {
 #[derive(Default)]
 struct Series {
     role: String,
-    warm: Option<u64>,
-    min: u64,
-    max: u64,
-    last: u64,
+    /// At the end of the warm-up, then the extremes after it: `[rss, anon, shmem]`.
+    warm: Option<[u64; 3]>,
+    min: [u64; 3],
+    max: [u64; 3],
+    last: [u64; 3],
     samples: usize,
 }
 
@@ -121,8 +129,10 @@ fn soak_demo_with_recording_keeps_every_process_flat() {
                     s.min = kb;
                     s.max = kb;
                 }
-                s.min = s.min.min(kb);
-                s.max = s.max.max(kb);
+                for (k, v) in kb.iter().enumerate() {
+                    s.min[k] = s.min[k].min(*v);
+                    s.max[k] = s.max[k].max(*v);
+                }
                 s.samples += 1;
             }
         }
@@ -141,22 +151,26 @@ fn soak_demo_with_recording_keeps_every_process_flat() {
         s["shm_leftovers"]
     );
     eprintln!(
-        "{:<16} {:>10} {:>10} {:>10} {:>10} {:>8}",
-        "process", "warm kB", "min kB", "max kB", "last kB", "samples"
+        "{:<16} {:>22} {:>22} {:>22} {:>8}",
+        "process", "RSS warm→last (max)", "anon warm→last (max)", "shmem warm→last", "samples"
     );
     let mut grown = Vec::new();
     for x in series.values().filter(|x| x.warm.is_some()) {
+        let w = x.warm.unwrap_or_default();
         eprintln!(
-            "{:<16} {:>10} {:>10} {:>10} {:>10} {:>8}",
+            "{:<16} {:>22} {:>22} {:>22} {:>8}",
             x.role,
-            x.warm.unwrap_or(0),
-            x.min,
-            x.max,
-            x.last,
+            format!("{}→{} ({})", w[0], x.last[0], x.max[0]),
+            format!("{}→{} ({})", w[1], x.last[1], x.max[1]),
+            format!("{}→{}", w[2], x.last[2]),
             x.samples
         );
-        if x.max - x.min > FLAT_KB {
-            grown.push(format!("{} grew {} kB", x.role, x.max - x.min));
+        if x.max[1] - x.min[1] > FLAT_KB {
+            grown.push(format!(
+                "{} private memory grew {} kB",
+                x.role,
+                x.max[1] - x.min[1]
+            ));
         }
     }
     // The launcher, the sim world and the four capture processes.

@@ -54,9 +54,14 @@ impl IpcError {
 }
 
 /// How long [`open_or_create_patiently`] keeps trying while another process is still
-/// creating the service: iceoryx2's own creation timeout (1 s) and a margin for a loaded
-/// machine. A creator that crashed half-way is reported after this long.
-pub const CREATION_PATIENCE: std::time::Duration = std::time::Duration::from_secs(3);
+/// creating the service. The creator holds a service "in creation" until it has written
+/// and `fsync`ed the service's description under `/tmp/iceoryx2` (iceoryx2 0.10,
+/// `StaticStorage::unlock`). On a disk busy with writeback that fsync is slow: 0.15–0.36 s
+/// here while 6 GB were being written, and more on a slower disk. With 3 s of patience one
+/// start in three of `tests/run_servo.rs` once failed on a loaded machine with the sim
+/// world's service "hanging in creation" (a slow fsync is the likely cause; it was not
+/// caught in the act). A creator that crashed half-way is reported after this long.
+pub const CREATION_PATIENCE: std::time::Duration = std::time::Duration::from_secs(15);
 
 /// An iceoryx2 open-or-create error that says "another process is creating this service
 /// right now" (retry), as opposed to a real refusal (wrong type, permissions, limits).
