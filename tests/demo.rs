@@ -65,27 +65,34 @@ fn demo_runs_with_4_3_and_2_cameras_with_and_without_servo_and_reports_its_figur
             }
             assert!(num(&s["latency_us"][interval], "p50") > 0.0);
         }
-        assert!(num(&s, "fused_hz") > 30.0, "{cameras} cameras: {s}");
-        assert!(num(&s, "frames_complete") > 30.0, "{cameras} cameras: {s}");
-        assert!(num(&s, "rms_error_mm") < 3.0, "{cameras} cameras: {s}");
+        // No rate is asserted here (a debug build on a loaded 2-core machine); the rates
+        // are `ocellus bench` figures. What is asserted is what the run measured.
+        tracking_is_right(&s, cameras);
         assert_eq!(s["shm_leftovers"], 0, "{cameras} cameras: {s}");
         // The servo ran on every rig; its figures are there (the short runs may end
         // before the settling window, so `servo_rms_mm` may be null there).
         let servo = &s["servo"];
         assert!(num(servo, "commands_sent") > 0.0, "{cameras} cameras: {s}");
-        assert!(s.get("servo_rms_mm").is_some(), "{s}");
-        for key in [
-            "loop_hz",
-            "loop_jitter_us_p99",
-            "safety_events",
-            "holds_sent",
-        ] {
-            num(servo, key);
+        for key in ["loop_jitter_us_p99", "safety_events", "holds_sent"] {
+            assert!(num(servo, key) >= 0.0, "{key}: {s}");
         }
-        assert!(servo.get("settling_time_s").is_some(), "{s}");
+        // Null only when the run ended before the settling window (the short runs).
+        let settling = &servo["settling_time_s"];
+        assert!(
+            settling.is_null() || settling.as_f64().is_some_and(|t| t >= 0.0),
+            "{s}"
+        );
         if cameras == 4 {
-            assert!(num(&s, "rigid_body_rms_mm") < 5.0, "{s}");
-            assert!(num(&s, "rigid_body_rms_deg") < 5.0, "{s}");
+            // Release medians 0.82 mm / 0.75° (6 runs); a debug build on a loaded machine
+            // fuses fewer, later sets: held to about 3× the release figures.
+            assert!(num(&s, "rigid_body_rms_mm") < 2.5, "{s}");
+            assert!(num(&s, "rigid_body_rms_deg") < 2.5, "{s}");
+            let a = &s["accuracy"];
+            let posed = num(a, "rigid_body_samples");
+            assert!(
+                posed >= 100.0 && num(a, "rigid_body_missed") <= 0.1 * posed,
+                "the body was not posed in most sets: {a}"
+            );
             // Closed loop on a moving target, through the whole pipeline: 0.26 mm in a
             // release run. Each watchdog hold (a stale frame set: this build on a loaded
             // 2-core VM falls behind the 100 Hz trigger at times) stops the tip while the
@@ -100,7 +107,8 @@ fn demo_runs_with_4_3_and_2_cameras_with_and_without_servo_and_reports_its_figur
                 eprintln!("vision was stale at times (holds): servo_rms_mm {rms:.1} held to 50 mm");
                 assert!(rms.is_finite() && rms < 50.0, "{s}");
             }
-            assert!(num(servo, "loop_hz") > 40.0, "{s}");
+            // The 6 s run passes the settling window: the true (sim) error is measured.
+            assert!(s["servo_rms_mm"].is_number(), "{s}");
             // The demo's safety events are the command limits that bit (the approach is
             // speed-limited); watchdog holds are counted apart, as hold ticks and holds
             // sent, and never as commands.
@@ -120,9 +128,31 @@ fn no_servo_runs_the_demo_without_the_gantry() {
     let s = demo(3, 2.5, &["--no-servo"]);
     assert!(s["servo"].is_null(), "{s}");
     assert!(s["servo_rms_mm"].is_null(), "{s}");
-    assert!(num(&s, "fused_hz") > 30.0, "{s}");
-    assert!(num(&s, "rms_error_mm") < 3.0, "{s}");
+    tracking_is_right(&s, 3);
     assert_eq!(s["shm_leftovers"], 0, "{s}");
+}
+
+/// The free markers were tracked, against the scene's truth: enough samples to mean
+/// something, almost none missed (no track within 20 mm: those are left out of the RMS,
+/// so the RMS alone could not fail), no identity swapped, the error small.
+fn tracking_is_right(s: &serde_json::Value, cameras: usize) {
+    let a = &s["accuracy"];
+    let samples = num(a, "free_samples");
+    // 3 markers per fused set; a 2.5 s run fuses ~200 sets after its warm-up.
+    assert!(samples >= 150.0, "{cameras} cameras: too few samples: {a}");
+    assert!(
+        num(a, "missed") <= 0.02 * samples,
+        "{cameras} cameras: markers missed: {a}"
+    );
+    // Release runs: 0 ID switches, RMS 0.25–0.92 mm over 6 runs; 3 mm is about 3× the
+    // worst.
+    assert_eq!(num(a, "id_switches"), 0.0, "{cameras} cameras: {a}");
+    let rms = num(s, "rms_error_mm");
+    assert!(rms > 0.0 && rms < 3.0, "{cameras} cameras: {s}");
+    assert!(
+        num(s, "frames_complete") + num(s, "frames_partial") >= 50.0,
+        "{cameras} cameras: {s}"
+    );
 }
 
 #[test]

@@ -66,7 +66,8 @@ fn a_full_disk_keeps_tracking_counts_what_was_not_written_and_exits_3() {
         s["seconds"].as_f64().unwrap() > 3.0,
         "tracking stopped early: {s}"
     );
-    assert!(s["fused_hz"].as_f64().unwrap() > 50.0, "{s}");
+    let sets = s["frames_complete"].as_u64().unwrap() + s["frames_partial"].as_u64().unwrap();
+    assert!(sets > 100, "{s}");
     let why = s["recording_incomplete"].as_str().unwrap();
     assert!(why.contains("No space left on device"), "{why}");
     // Both writers stopped, and said how much they did not write.

@@ -104,8 +104,9 @@ fn a_killed_capture_process_is_restarted_and_tracking_goes_on() {
     assert_eq!(restarts, 1, "{s}");
     // The run went on: most frame sets were fused (with two cameras while one was down),
     // and every camera, the restarted one too, delivered frames.
-    let fused = s["fused_hz"].as_f64().unwrap();
-    assert!(fused > 0.5 * s["trigger_hz"].as_f64().unwrap(), "{s}");
+    // (Counts, not a rate: a debug build on a loaded machine falls behind the trigger.)
+    let sets = s["frames_complete"].as_u64().unwrap() + s["frames_partial"].as_u64().unwrap();
+    assert!(sets > 200, "{s}");
     assert!(s["frames_partial"].as_u64().unwrap() > 0, "{s}");
     for (i, f) in s["camera_frames"].as_array().unwrap().iter().enumerate() {
         assert!(f.as_u64().unwrap() > 100, "camera {i}: {s}");

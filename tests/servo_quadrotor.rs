@@ -42,12 +42,13 @@ fn hovers_through_the_pipeline_and_a_killed_camera_does_not_destabilise_it() {
     let json: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.path().join("summary.json")).unwrap())
             .unwrap();
-    for key in ["hover_rms_mm", "gust_recovery_s", "safety_events", "landed"] {
-        assert!(
-            json["vehicles"][0].get(key).is_some(),
-            "summary lacks {key}"
-        );
-    }
+    // The file says what the run measured (not only that the keys exist).
+    let j = &json["vehicles"][0];
+    assert_eq!(j["hover_rms_mm"].as_f64(), Some(v.hover_rms_mm), "{j}");
+    assert_eq!(j["landed"].as_bool(), Some(false), "{j}");
+    assert!(j["safety_events"].as_u64().is_some(), "{j}");
+    // No gust in this run: no recovery to report.
+    assert!(j["gust_recovery_s"].is_null(), "{j}");
     for f in ["quadrotor_position.svg", "quadrotor_error.svg"] {
         let svg = std::fs::read_to_string(dir.path().join("plots").join(f)).unwrap();
         assert!(svg.starts_with("<?xml") && svg.contains("vehicle 0"), "{f}");
