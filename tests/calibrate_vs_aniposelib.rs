@@ -3,8 +3,11 @@
 //! 0.2 px noise, occlusions), the same labelled 2-D points and the same starting
 //! cameras (Ocellus's spanning-tree chain). Both results are aligned to the truth by a
 //! similarity on the camera centres (aniposelib has no metric scale), then compared.
-//! Prints both errors and run times; asserts Ocellus is not worse by more than a small
-//! margin. Speed is reported, not asserted.
+//! Prints both errors and run times. Asserts the like-for-like comparison: Ocellus's
+//! bundle adjustment alone (same start, same labelled points, no wand-length term) matches
+//! or beats aniposelib's, to 1 µm and 1e-4° (the data are seeded, so the figures are the
+//! same every run: 0.339 mm / 0.0077° against 0.356 mm / 0.0087° when this was written).
+//! Speed is reported, not asserted.
 //!
 //! Needs aniposelib (tests/python/requirements.txt); skips without it unless
 //! `OCELLUS_REQUIRE_PYTHON_PEERS=1`.
@@ -25,10 +28,9 @@ use ocellus_triangulate::camera::CameraModel;
 use ocellus_triangulate::dlt::{DltOptions, PixelObservation, triangulate_pixels};
 use ocellus_triangulate::registration::umeyama;
 
-/// Ocellus may be worse than aniposelib by at most this factor plus the absolute slack.
-const MARGIN_FACTOR: f64 = 1.25;
-const MARGIN_CENTRE_M: f64 = 2e-4;
-const MARGIN_ROTATION_DEG: f64 = 0.005;
+/// "Matches": equal to within rounding (1 µm, 1e-4°).
+const SLACK_CENTRE_M: f64 = 1e-6;
+const SLACK_ROTATION_DEG: f64 = 1e-4;
 
 /// (max centre error m, max rotation error °) after a similarity alignment to the truth.
 fn aligned_errors(est: &[CameraModel], truth: &[CameraModel]) -> (f64, f64) {
@@ -161,15 +163,15 @@ fn wand_bundle_adjustment_matches_or_beats_aniposelib() {
             seconds / ours_ba.as_secs_f64()
         );
         assert!(
-            e_ours.0 <= MARGIN_FACTOR * e_theirs.0 + MARGIN_CENTRE_M,
-            "centre error {} vs aniposelib {method} {}",
-            e_ours.0,
+            e_ba.0 <= e_theirs.0 + SLACK_CENTRE_M,
+            "bundle adjustment centre error {} vs aniposelib {method} {}",
+            e_ba.0,
             e_theirs.0
         );
         assert!(
-            e_ours.1 <= MARGIN_FACTOR * e_theirs.1 + MARGIN_ROTATION_DEG,
-            "rotation error {} vs aniposelib {method} {}",
-            e_ours.1,
+            e_ba.1 <= e_theirs.1 + SLACK_ROTATION_DEG,
+            "bundle adjustment rotation error {} vs aniposelib {method} {}",
+            e_ba.1,
             e_theirs.1
         );
     }

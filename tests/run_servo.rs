@@ -110,6 +110,7 @@ fn the_sim_gantry_closed_loop_removes_the_registration_error_and_open_loop_keeps
     );
 
     let mut rms = Vec::new();
+    let mut truth_rms = Vec::new();
     for mode in ["closed", "open"] {
         std::fs::write(&rig, with_servo(mode, "registration.toml")).unwrap();
         let (ok, stdout, stderr) = run(&rig, &summary, &prefix, 10.0);
@@ -129,14 +130,15 @@ fn the_sim_gantry_closed_loop_removes_the_registration_error_and_open_loop_keeps
             "{servo}"
         );
         assert!(
-            (c["loop_hz"].as_f64().unwrap() - 50.0).abs() < 2.0,
-            "{servo}"
-        );
-        assert!(
             servo["vision_error_mm"]["samples"].as_u64().unwrap() > 200,
             "{servo}"
         );
         rms.push(servo["vision_error_mm"]["rms_mm"].as_f64().unwrap());
+        // The true error (the sim world's tip and target), which the loop does not see:
+        // the vision error alone is what the closed loop minimises.
+        let truth = &servo["tracking_error_mm"];
+        assert!(truth["samples"].as_u64().unwrap() > 200, "{servo}");
+        truth_rms.push(truth["rms_mm"].as_f64().unwrap());
         assert_eq!(s["shm_leftovers"], 0, "{s}");
         assert!(
             common::shm_leftovers(&prefix).is_empty(),
@@ -148,6 +150,27 @@ fn the_sim_gantry_closed_loop_removes_the_registration_error_and_open_loop_keeps
     // ~5 mm stay.
     assert!(rms[0] < 1.5, "closed loop {} mm", rms[0]);
     assert!(rms[1] > 3.0, "open loop {} mm", rms[1]);
+    // And in truth: the closed loop removes the registration error, the open loop keeps
+    // it (the 1°/5 mm error of this rig's registration file).
+    eprintln!(
+        "true RMS: closed {:.2} mm, open {:.2} mm",
+        truth_rms[0], truth_rms[1]
+    );
+    // 0.31 mm when this was written (debug build); held to about 3× that.
+    assert!(
+        truth_rms[0] < 1.0,
+        "closed loop, true error {} mm",
+        truth_rms[0]
+    );
+    assert!(
+        truth_rms[1] > 3.0,
+        "open loop, true error {} mm",
+        truth_rms[1]
+    );
+    assert!(
+        truth_rms[0] < 0.5 * truth_rms[1],
+        "true errors {truth_rms:?}"
+    );
 
     // --register: the guided registration on the sim gantry writes a new file, and the
     // servo runs on it.

@@ -76,6 +76,11 @@ pub struct LivePlan {
     pub sim_tool_offset_m: Vector3<f64>,
     /// The longest exposure of the rig's cameras, ns.
     pub max_exposure_ns: u64,
+    /// Sim actuator on a world with exactly one `target` entity: its index. The loop then
+    /// reads the world's truth and reports the true `|tip − target|` beside what vision
+    /// measured (the vision error is what the closed loop minimises, so it alone cannot
+    /// show the loop is right).
+    pub sim_target_entity: Option<u32>,
 }
 
 /// A refused `--register`/registration file.
@@ -158,6 +163,19 @@ impl LivePlan {
                 markers_m: Vec::new(),
             },
         };
+        let sim_target_entity = match &settings.actuator {
+            ActuatorSettings::Sim(_) => {
+                let targets: Vec<u32> = rig
+                    .sim
+                    .iter()
+                    .flat_map(|w| w.entities.iter().enumerate())
+                    .filter(|(_, e)| matches!(e, EntitySettings::Target(_)))
+                    .map(|(i, _)| i as u32)
+                    .collect();
+                (targets.len() == 1).then(|| targets[0])
+            }
+            ActuatorSettings::Grbl(_) => None,
+        };
         Ok(LivePlan {
             settings: settings.clone(),
             registration_path,
@@ -166,6 +184,7 @@ impl LivePlan {
             period_ns,
             register,
             sim_tool_offset_m,
+            sim_target_entity,
             max_exposure_ns: rig
                 .cameras
                 .iter()
@@ -262,6 +281,9 @@ pub struct LiveServoSummary {
     /// converged look on). Open loop: the same where the tool is tracked too; with
     /// look-and-move and no tool, `|T̂(target) − machine position|`.
     pub vision_error_mm: ErrorStats,
+    /// With a sim actuator whose world has one target: the true `|tip − target|` from the
+    /// sim world, per tick from [`SETTLE_WINDOW_S`] on (`null` otherwise).
+    pub tracking_error_mm: Option<ErrorStats>,
     /// The continuous loop (sim actuator).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub continuous: Option<ContinuousReport>,
@@ -375,10 +397,13 @@ fn continuous(
 ) -> Result<LiveServoSummary, CartesianError> {
     let node = ocellus_capture::transport::create_node::<ipc::Service>(config)
         .map_err(|e| iox(rig, "create node", e))?;
-    // No truth is read on a user's rig.
+    // The truth is read only from a sim world with one target (never on a real rig).
     let mut host = ThreadHost {
         tracks: TracksClient::create(&node, rig)?,
-        world: None,
+        world: match plan.sim_target_entity {
+            Some(_) => Some(WorldSubscriber::create(&node, rig)?),
+            None => None,
+        },
         stop,
     };
     let mut link = SimLink::<Reference>::create(&node, rig, entity)?;
@@ -430,12 +455,16 @@ fn continuous(
                 position_m: hold,
                 velocity_m_s: Vector3::zeros(),
             },
-            target_entity: u32::MAX,
-            gantry_entity: u32::MAX,
+            target_entity: plan.sim_target_entity.unwrap_or(u32::MAX),
+            gantry_entity: if plan.sim_target_entity.is_some() {
+                entity
+            } else {
+                u32::MAX
+            },
             max_ticks,
             trace_ticks: 0,
             settle_window_s: SETTLE_WINDOW_S,
-            // Only the vision-measured error is reported here (no truth): no band.
+            // No settling time is reported here: no band.
             settle_band_m: f64::INFINITY,
         },
         plan.reader(),
@@ -481,6 +510,7 @@ fn continuous(
     }
     let o = lp.finish();
     let errors = o.figures.vision_after_window;
+    let truth = (o.figures.after_window.samples > 0).then_some(o.figures.after_window);
     let seconds = o.elapsed_s;
     Ok(summary(
         plan,
@@ -498,7 +528,15 @@ fn continuous(
             latency_exposure_to_command_us: o.latency,
         }),
         None,
-    ))
+    )
+    .with_truth(truth))
+}
+
+impl LiveServoSummary {
+    fn with_truth(mut self, truth: Option<ErrorStats>) -> Self {
+        self.tracking_error_mm = truth;
+        self
+    }
 }
 
 /// Look-and-move: frames exposed this long after an Idle report are the first used (the
@@ -629,6 +667,7 @@ fn summary(
     look_and_move: Option<LookAndMoveReport>,
 ) -> LiveServoSummary {
     LiveServoSummary {
+        tracking_error_mm: None,
         mode: plan.settings.mode,
         actuator: plan.actuator_name(),
         registration: plan.registration_path.clone(),
@@ -949,6 +988,7 @@ mod tests {
             register: true,
             sim_tool_offset_m: Vector3::zeros(),
             max_exposure_ns: 1_000_000,
+            sim_target_entity: None,
         }
     }
 
