@@ -156,6 +156,10 @@ enum Command {
         /// Stop after this many seconds (default: until SIGINT/SIGTERM).
         #[arg(long, value_parser = parse_seconds)]
         seconds: Option<f64>,
+        /// The launcher's private temporary directory (a generated rig): removed at exit
+        /// if the launcher has died meanwhile (set by the launcher).
+        #[arg(long, hide = true)]
+        remove_if_orphaned: Option<PathBuf>,
     },
     /// Servo experiments in the sim world, closed through the whole pipeline
     /// (docs/SERVO.md, docs/QUADROTOR.md).
@@ -420,6 +424,19 @@ fn parse_volume(s: &str) -> Result<TrackingVolume> {
         min: Point3::new(v[0], v[1], v[2]),
         max: Point3::new(v[3], v[4], v[5]),
     })
+}
+
+/// Removes a killed launcher's private directory when dropped (`ocellus sim
+/// --remove-if-orphaned`).
+struct OrphanDir {
+    dir: PathBuf,
+    parent: u32,
+}
+
+impl Drop for OrphanDir {
+    fn drop(&mut self) {
+        ocellus_engine::sim::process::remove_orphaned_dir(&self.dir, self.parent);
+    }
 }
 
 /// `--seconds` of a run: finite, positive, at most `launch::MAX_RUN_SECONDS`.
@@ -736,7 +753,12 @@ fn cli_main() -> Result<()> {
             rig,
             iox_prefix,
             seconds,
+            remove_if_orphaned,
         } => {
+            let parent = std::os::unix::process::parent_id();
+            // Whatever ends the sim (the launcher's death sends it SIGTERM), an orphaned
+            // launcher's directory goes with it.
+            let _cleanup = remove_if_orphaned.map(|dir| OrphanDir { dir, parent });
             let opts = ocellus_engine::sim::world::SimOptions {
                 rig,
                 iox_prefix,

@@ -316,3 +316,57 @@ fn a_second_run_of_a_running_rig_is_refused_not_fused_from_the_first() {
     assert_eq!(s["capture_restarts"], serde_json::json!([0, 0]), "{s}");
     assert_eq!(s["shm_leftovers"], 0, "{s}");
 }
+
+/// A demo killed by SIGKILL cannot remove its generated rig's private directory; its sim
+/// process, which gets SIGTERM when the launcher dies, removes it (it used to stay in
+/// /tmp), and every child is gone.
+#[test]
+fn a_killed_demo_leaves_no_temporary_directory() {
+    let mut demo = Command::new(env!("CARGO_BIN_EXE_ocellus"))
+        .args(["demo", "--cameras", "2", "--no-servo", "--seconds", "60"])
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    // The sim world and two capture processes.
+    let pids = common::child_pids(demo.id(), 3);
+    assert_eq!(pids.len(), 3, "children: {pids:?}");
+    let rig = pids
+        .iter()
+        .find_map(|p| {
+            let cmd = std::fs::read(format!("/proc/{p}/cmdline")).ok()?;
+            let args: Vec<String> = cmd
+                .split(|b| *b == 0)
+                .map(|a| String::from_utf8_lossy(a).into_owned())
+                .collect();
+            let i = args.iter().position(|a| a == "--rig")?;
+            args.get(i + 1).map(std::path::PathBuf::from)
+        })
+        .unwrap();
+    let dir = rig.parent().unwrap().to_owned();
+    assert!(dir.is_dir(), "{dir:?}");
+    std::thread::sleep(Duration::from_secs(2));
+    demo.kill().unwrap();
+    demo.wait().unwrap();
+    let left = wait_gone(&pids, Duration::from_secs(10));
+    for &p in &left {
+        let _ = kill_process(Pid::from_raw(p).unwrap(), Signal::KILL);
+    }
+    assert!(left.is_empty(), "children {left:?} outlived the demo");
+    let deadline = std::time::Instant::now() + Duration::from_secs(3);
+    while dir.exists() && std::time::Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    assert!(!dir.exists(), "{dir:?} outlived the killed demo");
+    let prefix = format!("ocellus_demo_{}_", demo.id());
+    let deadline = std::time::Instant::now() + Duration::from_secs(3);
+    while !common::shm_leftovers(&prefix).is_empty() && std::time::Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    assert!(
+        common::shm_leftovers(&prefix).is_empty(),
+        "{:?}",
+        common::shm_leftovers(&prefix)
+    );
+}

@@ -390,6 +390,9 @@ pub fn run(opts: &CaptureOptions) -> Result<CaptureReport, CaptureError> {
     // Leave the domain; if this was its last process (the launcher was killed and could
     // not clean up), also remove the domain's node counter, which no node owns.
     drop(publisher);
+    // The source may hold a node of its own (a synthetic camera rendering the sim world
+    // subscribes to it): gone too, or the domain never looks idle to anyone.
+    drop(source);
     // A launcher killed by SIGKILL left its node and ports: free them first.
     let _ = node.try_cleanup_dead_nodes();
     drop(node);

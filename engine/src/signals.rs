@@ -20,9 +20,21 @@ use rustix::process::Signal;
 
 static STOP: AtomicBool = AtomicBool::new(false);
 
+/// This process's parent when [`install`] ran (0 before).
+static PARENT_AT_START: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
+
+/// Whether the process that started this one has died since [`install`] (this one was
+/// re-parented): a child of a launcher killed by SIGKILL, which must then clean up what
+/// the launcher could not.
+pub fn orphaned() -> bool {
+    let at_start = PARENT_AT_START.load(Ordering::SeqCst);
+    at_start != 0 && std::os::unix::process::parent_id() != at_start
+}
+
 /// Makes SIGHUP a termination request (sets the flag, then SIGTERM to this process). Call
 /// once, first thing in `main`.
 pub fn install() -> std::io::Result<()> {
+    PARENT_AT_START.store(std::os::unix::process::parent_id(), Ordering::SeqCst);
     // The one unsafe block of the engine besides `die_with_parent`: registering a signal
     // handler is unsafe by nature.
     // SAFETY: the action only stores to an atomic and calls kill(2): both are

@@ -257,14 +257,24 @@ pub fn shm_files(prefix: &str) -> usize {
 }
 
 /// How long [`remove_idle_global_mgmt`] waits for the domain's last nodes to remove
-/// their files (a stopped process's node goes a moment after it exits).
+/// their files (a stopped process's node goes a moment after it exits), when the launcher
+/// is alive (it cleans the domain itself after its children).
 const IDLE_GRACE: std::time::Duration = std::time::Duration::from_millis(100);
+/// The same when the launcher has died ([`crate::signals::orphaned`]): then the last
+/// child out is the only one to remove the counter, and all of them exit at once (a debug
+/// build's processes took longer than 100 ms to go, and the counter stayed).
+const ORPHAN_IDLE_GRACE: std::time::Duration = std::time::Duration::from_secs(3);
 
 /// Removes iceoryx2 0.10's per-domain node counter (`<prefix>…_node.<version>.global_mgmt`,
 /// never owned by one node, so no process removes it) once nothing else of the domain is
 /// left in `/dev/shm`, i.e. no node of it runs; waits up to 100 ms for the last nodes of a
 /// shutdown to go. Returns whether it removed one.
 pub fn remove_idle_global_mgmt(prefix: &str) -> bool {
+    let grace = if crate::signals::orphaned() {
+        ORPHAN_IDLE_GRACE
+    } else {
+        IDLE_GRACE
+    };
     let started = std::time::Instant::now();
     loop {
         match domain_counters_if_idle(prefix) {
@@ -275,7 +285,7 @@ pub fn remove_idle_global_mgmt(prefix: &str) -> bool {
                 }
                 return removed;
             }
-            None if started.elapsed() >= IDLE_GRACE => return false,
+            None if started.elapsed() >= grace => return false,
             None => std::thread::sleep(std::time::Duration::from_millis(10)),
         }
     }

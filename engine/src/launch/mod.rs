@@ -412,7 +412,8 @@ impl Launch {
         crate::capture_process::preflight(&launch.rig, &launch.stage.cameras, &launch.config)
             .map_err(|e| LaunchError::Source(Box::new(e)))?;
         if matches!(launch.rig.file().scene, SceneSettings::Sim) {
-            let sim = SimProcess::spawn(&spec.exe, launch.rig.path(), &launch.prefix)
+            let private_dir = launch._temp_dir.as_ref().map(tempfile::TempDir::path);
+            let sim = SimProcess::spawn(&spec.exe, launch.rig.path(), &launch.prefix, private_dir)
                 .map_err(|reason| launch.children.sim_error(reason))?;
             launch.children.sim = Some(sim);
         }

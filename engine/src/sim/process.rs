@@ -19,8 +19,16 @@ pub struct SimProcess {
 
 impl SimProcess {
     /// Starts `exe sim --rig rig --iox-prefix prefix` (stdout discarded; `RUST_LOG=warn`
-    /// unless the caller set one). The error says what could not be started.
-    pub fn spawn(exe: &Path, rig: &Path, prefix: &str) -> Result<Self, String> {
+    /// unless the caller set one). With `private_dir` (the launcher's private temporary
+    /// directory holding a generated rig) the sim removes that directory if it outlives
+    /// its launcher (a SIGKILL, where the launcher cannot clean up): see
+    /// [`remove_orphaned_dir`]. The error says what could not be started.
+    pub fn spawn(
+        exe: &Path,
+        rig: &Path,
+        prefix: &str,
+        private_dir: Option<&Path>,
+    ) -> Result<Self, String> {
         let mut cmd = Command::new(exe);
         cmd.arg("sim")
             .arg("--rig")
@@ -29,6 +37,9 @@ impl SimProcess {
             .arg(prefix)
             .stdin(Stdio::null())
             .stdout(Stdio::null());
+        if let Some(d) = private_dir {
+            cmd.arg("--remove-if-orphaned").arg(d);
+        }
         if std::env::var_os("RUST_LOG").is_none() {
             cmd.env("RUST_LOG", "warn");
         }
@@ -70,5 +81,38 @@ impl SimProcess {
 impl Drop for SimProcess {
     fn drop(&mut self) {
         self.stop();
+    }
+}
+
+/// Removes `dir`, the private temporary directory of the launcher that started this
+/// process, when that launcher is gone (`parent_at_start` is no longer the parent): a
+/// launcher killed by SIGKILL cannot remove its generated rig itself. Only a directory
+/// that is what a launcher makes is removed: not a symlink, owned by this user, mode
+/// 0700, named `ocellus-…`. Returns whether it was removed.
+pub fn remove_orphaned_dir(dir: &Path, parent_at_start: u32) -> bool {
+    use std::os::unix::fs::{MetadataExt, PermissionsExt};
+    if std::os::unix::process::parent_id() == parent_at_start {
+        return false;
+    }
+    let Ok(meta) = std::fs::symlink_metadata(dir) else {
+        return false;
+    };
+    let named = dir
+        .file_name()
+        .is_some_and(|n| n.to_string_lossy().starts_with("ocellus-"));
+    let ours = meta.uid() == rustix::process::geteuid().as_raw();
+    if !(meta.is_dir() && ours && meta.permissions().mode() & 0o777 == 0o700 && named) {
+        tracing::warn!(dir = %dir.display(), "not removing: not a launcher's private directory");
+        return false;
+    }
+    match std::fs::remove_dir_all(dir) {
+        Ok(()) => {
+            tracing::info!(dir = %dir.display(), "removed the killed launcher's temporary directory");
+            true
+        }
+        Err(e) => {
+            tracing::warn!(dir = %dir.display(), "cannot remove the killed launcher's directory: {e}");
+            false
+        }
     }
 }
