@@ -6,6 +6,7 @@ pub mod bench;
 pub mod calibrate;
 pub mod capture_process;
 pub mod demo;
+pub mod exit_status;
 pub mod fusion;
 pub mod image_file;
 pub mod launch;

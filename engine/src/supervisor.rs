@@ -38,7 +38,7 @@ struct Slot {
     /// The frame recordings its processes were started with, in order.
     segments: Vec<PathBuf>,
     /// Whether one of its processes exited saying its recording is incomplete
-    /// ([`crate::recorder::EXIT_RECORDING_INCOMPLETE`]: the writer hit an I/O error).
+    /// ([`crate::exit_status::RECORDING_INCOMPLETE`]: the writer hit an I/O error).
     recording_incomplete: bool,
 }
 
@@ -215,7 +215,7 @@ impl Supervisor {
 }
 
 fn says_incomplete(status: std::process::ExitStatus) -> bool {
-    status.code() == Some(i32::from(crate::recorder::EXIT_RECORDING_INCOMPLETE))
+    status.code() == Some(i32::from(crate::exit_status::RECORDING_INCOMPLETE))
 }
 
 /// Waits for `child` until `deadline`, then SIGKILLs and reaps it: its exit status if it

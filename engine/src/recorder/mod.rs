@@ -45,11 +45,9 @@ pub use reader::{RecordReader, RecordedSet, SessionRecording, Tail};
 pub use replay::{Replay, ReplayStats};
 pub use writer::{DropReason, RecordOutcome, RecorderOptions, RecordingReport, SessionRecorder};
 
-/// Exit status of a command whose run finished but whose recording is incomplete: a
-/// writer (the session's detections, or a camera's frames) stopped on an I/O error such as
-/// a full disk. Tracking went on and the summary was written; the recording holds what
-/// was written before the error. Distinct from 1 (the run itself failed).
-pub const EXIT_RECORDING_INCOMPLETE: u8 = 3;
+/// Exit status of a command whose run finished but whose recording is incomplete (see
+/// [`crate::exit_status::RECORDING_INCOMPLETE`]); distinct from 1 (the run failed).
+pub use crate::exit_status::RECORDING_INCOMPLETE as EXIT_RECORDING_INCOMPLETE;
 
 /// File name of the calibration copy in a session directory.
 pub const CALIBRATION_FILE: &str = "calibration.toml";
