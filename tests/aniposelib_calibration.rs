@@ -105,6 +105,10 @@ fn parameters(c: &CameraModel) -> Parameters {
 }
 
 #[test]
+#[cfg_attr(
+    not(python_peers),
+    ignore = "needs the Python peers: pip install -r tests/python/requirements.txt"
+)]
 fn aniposelib_loads_projects_and_rewrites_an_ocellus_calibration() {
     let Some(python) = common::python_peer(
         "aniposelib_loads_projects_and_rewrites_an_ocellus_calibration",

@@ -159,6 +159,10 @@ fn compare(python: &common::PythonPeer, noise_px: f64) -> Comparison {
 }
 
 #[test]
+#[cfg_attr(
+    not(python_peers),
+    ignore = "needs the Python peers: pip install -r tests/python/requirements.txt"
+)]
 fn agrees_with_aniposelib_and_is_at_least_as_accurate() {
     let Some(python) = common::python_peer(
         "agrees_with_aniposelib_and_is_at_least_as_accurate",

@@ -49,6 +49,10 @@ fn aligned_errors(est: &[CameraModel], truth: &[CameraModel]) -> (f64, f64) {
 }
 
 #[test]
+#[cfg_attr(
+    not(python_peers),
+    ignore = "needs the Python peers: pip install -r tests/python/requirements.txt"
+)]
 fn wand_bundle_adjustment_matches_or_beats_aniposelib() {
     let Some(python) = common::python_peer("calibrate_vs_aniposelib", &["aniposelib", "toml"])
     else {

@@ -31,6 +31,10 @@ fn read_csv(path: &std::path::Path) -> Vec<(f64, f64, u32)> {
 }
 
 #[test]
+#[cfg_attr(
+    not(python_peers),
+    ignore = "needs the Python peers: pip install -r tests/python/requirements.txt"
+)]
 fn detect_cli_matches_opencv_on_a_rendered_frame() {
     let Some(python) = common::python_peer("detect_vs_opencv", &["cv2", "numpy"]) else {
         return;

@@ -40,6 +40,10 @@ fn close(got: &Value, want: f64, what: &str) {
 }
 
 #[test]
+#[cfg_attr(
+    not(python_peers),
+    ignore = "needs the Python peers: pip install -r tests/python/requirements.txt"
+)]
 fn pymavlink_decodes_heartbeat_attitude_target_odometry_and_vision_estimate() {
     let Some(python) = common::python_peer("mavlink_pymavlink", &["pymavlink"]) else {
         return;

@@ -15,6 +15,10 @@ const PERIOD_NS: u64 = 20_000_000;
 const OFFSET_NS: u64 = 250_000;
 
 #[test]
+#[cfg_attr(
+    not(python_peers),
+    ignore = "needs the Python peers: pip install -r tests/python/requirements.txt"
+)]
 fn python_client_receives_live_frames() {
     let Some(python) = common::python_peer("python_subscriber", &["iceoryx2", "numpy"]) else {
         return;

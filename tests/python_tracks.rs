@@ -8,6 +8,10 @@ mod common;
 use std::process::{Command, Stdio};
 
 #[test]
+#[cfg_attr(
+    not(python_peers),
+    ignore = "needs the Python peers: pip install -r tests/python/requirements.txt"
+)]
 fn python_client_reads_live_tracks() {
     let Some(python) = common::python_peer("python_tracks", &["iceoryx2"]) else {
         return;
