@@ -20,19 +20,22 @@ fn main() {
     println!("cargo::rerun-if-env-changed=OCELLUS_PYTHON");
     println!("cargo::rerun-if-env-changed=OCELLUS_REQUIRE_PYTHON_PEERS");
     let python = std::env::var("OCELLUS_PYTHON").unwrap_or_else(|_| "python3".into());
-    if let Some(dir) = Command::new(&python)
+    // Where `pip install` puts packages: the interpreter's site-packages and the user's.
+    let dirs = Command::new(&python)
         .args([
             "-c",
-            "import sysconfig; print(sysconfig.get_paths()['purelib'])",
+            "import site, sysconfig; print(sysconfig.get_paths()['purelib']); \
+             print(site.getusersitepackages())",
         ])
         .output()
         .ok()
         .filter(|o| o.status.success())
         .and_then(|o| String::from_utf8(o.stdout).ok())
-        .map(|s| s.trim().to_owned())
-        .filter(|d| std::path::Path::new(d).is_dir())
-    {
-        println!("cargo::rerun-if-changed={dir}");
+        .unwrap_or_default();
+    for dir in dirs.lines().map(str::trim) {
+        if std::path::Path::new(dir).is_dir() {
+            println!("cargo::rerun-if-changed={dir}");
+        }
     }
     let required = std::env::var("OCELLUS_REQUIRE_PYTHON_PEERS").as_deref() == Ok("1");
     let present = Command::new(&python)
