@@ -44,7 +44,12 @@ fn hovers_through_the_pipeline_and_a_killed_camera_does_not_destabilise_it() {
             .unwrap();
     // The file says what the run measured (not only that the keys exist).
     let j = &json["vehicles"][0];
-    assert_eq!(j["hover_rms_mm"].as_f64(), Some(v.hover_rms_mm), "{j}");
+    // (serde_json's float parsing may differ in the last bit: not an exact compare.)
+    let written = j["hover_rms_mm"].as_f64().unwrap();
+    assert!(
+        (written - v.hover_rms_mm).abs() <= 1e-9 * v.hover_rms_mm.abs(),
+        "{j}"
+    );
     assert_eq!(j["landed"].as_bool(), Some(false), "{j}");
     assert!(j["safety_events"].as_u64().is_some(), "{j}");
     // No gust in this run: no recovery to report.
