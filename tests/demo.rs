@@ -140,8 +140,11 @@ fn tracking_is_right(s: &serde_json::Value, cameras: usize) {
     let samples = num(a, "free_samples");
     // 3 markers per fused set; a 2.5 s run fuses ~200 sets after its warm-up.
     assert!(samples >= 150.0, "{cameras} cameras: too few samples: {a}");
+    // With two cameras a marker hidden in either view cannot be triangulated: debug runs
+    // missed 0–2.8 % (0/1053, 8/603, 17/603); held to 10 %. With three or four, 2 %.
+    let missed_share = if cameras == 2 { 0.10 } else { 0.02 };
     assert!(
-        num(a, "missed") <= 0.02 * samples,
+        num(a, "missed") <= missed_share * samples,
         "{cameras} cameras: markers missed: {a}"
     );
     // No identity swap: a marker's track may change its ID only after it was lost (a
@@ -151,9 +154,12 @@ fn tracking_is_right(s: &serde_json::Value, cameras: usize) {
         num(a, "id_switches") <= num(a, "missed"),
         "{cameras} cameras: {a}"
     );
-    // RMS 0.25–0.92 mm over 6 release runs; 3 mm is about 3× the worst.
+    // 3–4 cameras: RMS 0.25–0.92 mm over 6 release runs; 3 mm is about 3× the worst.
+    // Two cameras triangulate less well (depth along the baseline): debug runs gave
+    // 0.62–3.18 mm; held to 6 mm.
     let rms = num(s, "rms_error_mm");
-    assert!(rms > 0.0 && rms < 3.0, "{cameras} cameras: {s}");
+    let rms_bound = if cameras == 2 { 6.0 } else { 3.0 };
+    assert!(rms > 0.0 && rms < rms_bound, "{cameras} cameras: {s}");
     assert!(
         num(s, "frames_complete") + num(s, "frames_partial") >= 50.0,
         "{cameras} cameras: {s}"
