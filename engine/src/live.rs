@@ -243,13 +243,11 @@ pub fn run(opts: &RunOptions, progress: impl FnMut(&str)) -> Result<RunOutcome, 
     let mut frames = launched.frames()?;
     let recording = launched.recording.transpose()?;
     if let Some(f) = frames.as_mut() {
-        let published: Vec<u64> = report
-            .camera_frames
-            .iter()
-            .zip(&report.camera_dropped)
-            .map(|(r, d)| r + d)
-            .collect();
-        f.account(&names, &published, &launched.frames_incomplete);
+        f.account(
+            &names,
+            &report.published_frames(),
+            &launched.frames_incomplete,
+        );
     }
     let recording_incomplete =
         crate::recorder::frames::incomplete_reason(recording.as_ref(), frames.as_ref());

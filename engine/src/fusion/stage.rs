@@ -185,6 +185,18 @@ pub struct StageReport {
     pub metrics: LatencyMetrics,
 }
 
+impl StageReport {
+    /// Per camera, the frames its capture processes published as the stage saw them:
+    /// received plus sequence gaps.
+    pub fn published_frames(&self) -> Vec<u64> {
+        self.camera_frames
+            .iter()
+            .zip(&self.camera_dropped)
+            .map(|(r, d)| r + d)
+            .collect()
+    }
+}
+
 /// Why the stage loop should stop.
 pub trait StopCondition {
     /// Called at least once a second; `true` ends the run.
