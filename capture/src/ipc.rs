@@ -43,12 +43,12 @@ impl IpcError {
     }
 
     /// A `map_err` adaptor: `.map_err(IpcError::on(&name, "send"))?` (with `?` converting
-    /// into any error that has `#[from] IpcError`).
-    pub fn on<E: Error + Send + Sync + 'static>(
-        service: &str,
+    /// into any error that has `#[from] IpcError`). It borrows the name and copies it only
+    /// when there is an error: the success path of a per-frame call allocates nothing.
+    pub fn on<'a, E: Error + Send + Sync + 'static>(
+        service: &'a str,
         operation: &'static str,
-    ) -> impl FnOnce(E) -> IpcError + use<E> {
-        let service = service.to_owned();
+    ) -> impl FnOnce(E) -> IpcError + use<'a, E> {
         move |e| IpcError::new(service, operation, e)
     }
 }

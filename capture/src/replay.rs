@@ -20,7 +20,8 @@
 //!   the frames of the pause counted as a gap (the exposure gap over the frame interval).
 //!
 //! Pixels are read from the file straight into the caller's buffer (the loaned
-//! shared-memory sample in the capture process): no extra copy, no allocation per frame.
+//! shared-memory sample in the capture process): no extra copy, and nothing here allocates
+//! per frame (iceoryx2's loan allocates one small block, see [`crate::transport`]).
 //! The replay ends (`Ok(None)`) after the last complete frame.
 
 use std::path::Path;

@@ -6,8 +6,11 @@
 //! * Settings: [`open_frame_services`] is the only place that opens or creates the two
 //!   services, with one set of settings for publishers and subscribers alike, so an opener
 //!   never asks for more than the creator made.
-//! * Memory: the publisher allocates statically ([`AllocationStrategy::Static`]) with the exact
-//!   frame size of its [`FrameGeometry`]; no allocation per frame.
+//! * Memory: the publisher's shared memory is allocated statically
+//!   ([`AllocationStrategy::Static`]) with the exact frame size of its [`FrameGeometry`];
+//!   nothing of ours allocates per frame. iceoryx2 0.10 itself allocates one small
+//!   reference-counted block on the heap per loan (`ChunkMutSharedState::new`; counted in
+//!   `engine/tests/no_allocation.rs`), freed when the sample is sent.
 //! * Overflow: the service overflows safely: a slow subscriber loses its *oldest* buffered
 //!   frame and never blocks the camera. [`FrameSubscriber`] hands out the newest frame and
 //!   counts the ones it never saw from gaps in the sequence numbers.

@@ -25,7 +25,10 @@
 //!    is given, any point outside it.
 //!
 //! Output order is deterministic: by the first `(camera, detection)` pair of each point.
-//! After warm-up [`Matcher::solve`] allocates nothing (its buffers are reused).
+//! [`Matcher::solve`] allocates nothing once its buffers have reached the frame's size:
+//! [`Matcher::reserve`] sizes them up front for a detection count per camera (the fusion
+//! pipeline reserves for the detector's most, so the live stage never allocates); beyond
+//! it they grow once to the new high-water mark and are reused from then on.
 
 use arrayvec::ArrayVec;
 use nalgebra::{Matrix3, Point2, Vector2, Vector3};
@@ -300,6 +303,28 @@ impl Matcher {
             pair_index,
             stats: MatchStats::default(),
         })
+    }
+
+    /// Sizes the buffers for frames of up to `detections_per_camera` detections in every
+    /// camera (capped at [`MAX_DETECTIONS_PER_CAMERA`]), so that [`Matcher::solve`] on
+    /// such frames never allocates. The pair grid is the large one: `pairs × n²` bytes
+    /// (4 cameras × 128 detections: 96 KiB; 16 × 128: 1.9 MiB).
+    pub fn reserve(&mut self, detections_per_camera: usize) {
+        let n = detections_per_camera.min(MAX_DETECTIONS_PER_CAMERA);
+        for v in &mut self.norm {
+            v.reserve(n.saturating_sub(v.len()));
+        }
+        for v in &mut self.used {
+            v.reserve(n.saturating_sub(v.len()));
+        }
+        let grid = self.pairs.len() * n * n;
+        self.covered
+            .reserve(grid.saturating_sub(self.covered.len()));
+        self.covered_offset
+            .reserve(self.pairs.len().saturating_sub(self.covered_offset.len()));
+        // Hypotheses: one per seed pair that grew into a new point; a few per detection.
+        let hyps = 4 * n * self.cameras.len();
+        self.hyps.reserve(hyps.saturating_sub(self.hyps.len()));
     }
 
     /// The rig's cameras.

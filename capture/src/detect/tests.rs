@@ -753,45 +753,9 @@ fn invalid_configs_and_frames_are_errors() {
 
 // ---------------------------------------------------------------- no allocation per frame
 
-mod counting_alloc {
-    //! Counts allocations made by the current thread, so parallel tests do not interfere.
-    #![allow(unsafe_code)]
-    use std::alloc::{GlobalAlloc, Layout, System};
-    use std::cell::Cell;
-
-    thread_local! {
-        static COUNT: Cell<u64> = const { Cell::new(0) };
-    }
-
-    pub struct Counting;
-
-    // SAFETY: forwards to the system allocator unchanged; only bumps a thread-local
-    // counter (const-initialised, no destructor, so it never allocates itself).
-    unsafe impl GlobalAlloc for Counting {
-        unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-            COUNT.with(|c| c.set(c.get() + 1));
-            // SAFETY: same contract as ours.
-            unsafe { System.alloc(layout) }
-        }
-        unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-            // SAFETY: same contract as ours.
-            unsafe { System.dealloc(ptr, layout) }
-        }
-        unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-            COUNT.with(|c| c.set(c.get() + 1));
-            // SAFETY: same contract as ours.
-            unsafe { System.realloc(ptr, layout, new_size) }
-        }
-    }
-
-    #[global_allocator]
-    static GLOBAL: Counting = Counting;
-
-    /// Allocations by this thread so far.
-    pub fn count() -> u64 {
-        COUNT.with(Cell::get)
-    }
-}
+// The counting allocator of tests/testkit: allocations of the calling thread.
+#[global_allocator]
+static ALLOC: ocellus_testkit::alloc::Counting = ocellus_testkit::alloc::Counting;
 
 #[test]
 fn detection_allocates_nothing_per_frame() {
@@ -814,25 +778,25 @@ fn detection_allocates_nothing_per_frame() {
     let mut det = Detector::new(DetectorConfig::default(), 640).unwrap();
     let mut out = Detections::new();
     let caps = det.scratch_capacities();
-    let before = counting_alloc::count();
+    let before = ocellus_testkit::alloc::count();
     for _ in 0..3 {
         for f in &frames {
             det.detect(&f.view(), &mut out).unwrap();
             det.detect_roi(&f.view(), &preds, 8, &mut out).unwrap();
         }
     }
-    let allocations = counting_alloc::count() - before;
+    let allocations = ocellus_testkit::alloc::count() - before;
     assert_eq!(allocations, 0, "detection allocated {allocations} times");
     assert_eq!(det.scratch_capacities(), caps, "scratch grew");
 
     // Colour mode too.
     let (rgb, _, _) = colour_scene();
     let mut det = Detector::new(config(Mode::Colour(ColourTarget::red())), 200).unwrap();
-    let before = counting_alloc::count();
+    let before = ocellus_testkit::alloc::count();
     for _ in 0..3 {
         det.detect(&rgb.view(), &mut out).unwrap();
     }
-    assert_eq!(counting_alloc::count() - before, 0);
+    assert_eq!(ocellus_testkit::alloc::count() - before, 0);
 }
 
 #[test]

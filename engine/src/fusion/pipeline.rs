@@ -155,15 +155,19 @@ impl FusionPipeline {
                 result: Ok(()),
             });
         }
-        let matcher = Matcher::new(cameras, cfg.correspondence)?;
+        let mut matcher = Matcher::new(cameras, cfg.correspondence)?;
+        // The detector reports at most MAX_DETECTIONS per camera: no frame set makes the
+        // matcher grow a buffer.
+        matcher.reserve(ocellus_capture::detect::MAX_DETECTIONS);
         let tracker = Tracker::new(cfg.tracker.clone(), &cfg.rigid_bodies)?;
         Ok(FusionPipeline {
             cameras: cameras.to_vec(),
             workers,
-            points2d: vec![
-                Vec::with_capacity(ocellus_capture::detect::MAX_DETECTIONS);
-                cameras.len()
-            ],
+            // (Not `vec![Vec::with_capacity(..); n]`: a clone of a Vec keeps its length,
+            // not its capacity, and every camera but the last would start empty.)
+            points2d: (0..cameras.len())
+                .map(|_| Vec::with_capacity(ocellus_capture::detect::MAX_DETECTIONS))
+                .collect(),
             matcher,
             matched: Vec::with_capacity(MAX_POINTS),
             tracker,

@@ -214,10 +214,10 @@ struct TracksPort<S: Service> {
     notifier: Notifier<S>,
 }
 
-fn iox<E: std::error::Error + Send + Sync + 'static>(
-    service: &str,
+fn iox<'a, E: std::error::Error + Send + Sync + 'static>(
+    service: &'a str,
     operation: &'static str,
-) -> impl FnOnce(E) -> StageError + use<E> {
+) -> impl FnOnce(E) -> StageError + use<'a, E> {
     let f = IpcError::on(service, operation);
     move |e| StageError::Ipc(f(e))
 }

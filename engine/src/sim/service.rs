@@ -37,10 +37,10 @@ pub const COMMAND_MAX_PUBLISHERS: usize = 8;
 /// Commands the world buffers between two steps.
 pub const COMMAND_BUFFER: usize = 32;
 
-fn err<E: std::error::Error + Send + Sync + 'static>(
-    service: &str,
+fn err<'a, E: std::error::Error + Send + Sync + 'static>(
+    service: &'a str,
     operation: &'static str,
-) -> impl FnOnce(E) -> SimError + use<E> {
+) -> impl FnOnce(E) -> SimError + use<'a, E> {
     let f = ocellus_capture::ipc::IpcError::on(service, operation);
     move |e| SimError::Ipc(f(e))
 }
@@ -127,7 +127,8 @@ impl<S: Service, T: SimTopic> SimPublisher<S, T> {
         Ok(Self { publisher, name })
     }
 
-    /// Publishes one message (copied into the loaned sample; no allocation).
+    /// Publishes one message (copied into the loaned sample; the one heap block per send
+    /// is iceoryx2 0.10's own, inside `loan_uninit`).
     pub fn send(&self, msg: &T) -> Result<(), SimError> {
         let sample = self
             .publisher

@@ -5,6 +5,7 @@
 //! - [`rig`]: camera factories (a [`Ring`] of cameras looking at a target, a
 //!   [`pinhole`](rig::pinhole) at the origin, [`look_at`](rig::look_at));
 //! - [`wand`]: the synthetic wand-calibration scene;
+//! - [`alloc`]: a counting global allocator for "no allocation per frame" tests;
 //! - [`error_chain`]: an error and its sources on one line, as `main` prints them.
 //!
 //! It depends on ocellus-triangulate (for `CameraModel`). Triangulate's own unit tests
@@ -17,6 +18,7 @@
 // Test helpers: a bad fixture is a bug in the test, and panicking is how it is reported.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
+pub mod alloc;
 pub mod rig;
 pub mod rng;
 pub mod wand;

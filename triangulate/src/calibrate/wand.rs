@@ -368,7 +368,9 @@ fn validate(
 
 fn normalise(cameras: &[CameraModel], samples: &[WandSample]) -> (Normalised, usize) {
     let mut skipped = 0;
-    let mut out: Normalised = vec![Vec::with_capacity(samples.len()); cameras.len()];
+    let mut out: Normalised = (0..cameras.len())
+        .map(|_| Vec::with_capacity(samples.len()))
+        .collect();
     for s in samples {
         for (c, cam) in cameras.iter().enumerate() {
             let dets = &s.per_camera[c];
