@@ -8,7 +8,11 @@
 use std::process::Command;
 
 fn run(mode: &str, dir: &std::path::Path) -> serde_json::Value {
-    let summary = dir.join(format!("{mode}.json"));
+    run_target(mode, "static", "8", dir)
+}
+
+fn run_target(mode: &str, target: &str, seconds: &str, dir: &std::path::Path) -> serde_json::Value {
+    let summary = dir.join(format!("{mode}_{target}.json"));
     let out = Command::new(env!("CARGO_BIN_EXE_ocellus"))
         .args([
             "servo",
@@ -16,9 +20,9 @@ fn run(mode: &str, dir: &std::path::Path) -> serde_json::Value {
             "--mode",
             mode,
             "--target",
-            "static",
+            target,
             "--seconds",
-            "8",
+            seconds,
             "--cameras",
             "3",
             "--camera-rate-hz",
@@ -68,7 +72,7 @@ fn run(mode: &str, dir: &std::path::Path) -> serde_json::Value {
     );
     for plot in ["error", "paths"] {
         let svg =
-            std::fs::read_to_string(dir.join(format!("plots/{mode}_static_{plot}.svg"))).unwrap();
+            std::fs::read_to_string(dir.join(format!("plots/{mode}_{target}_{plot}.svg"))).unwrap();
         assert!(svg.contains("<polyline"), "{mode} {plot} plot has no line");
     }
     assert_eq!(s["shm_leftovers"], 0, "{mode}: {s}");
@@ -105,4 +109,33 @@ fn closed_loop_removes_the_registration_error_that_open_loop_keeps() {
         // Every command came from fresh data: after the run the gantry took commands.
         assert!(s["commands_sent"].as_u64().unwrap() > 100, "{s}");
     }
+}
+
+#[test]
+fn closed_loop_follows_a_moving_target_and_open_loop_keeps_its_registration_error() {
+    let dir = tempfile::tempdir().unwrap();
+    let open = run_target("open", "circle", "10", dir.path());
+    let closed = run_target("closed", "circle", "10", dir.path());
+    let f = |s: &serde_json::Value, k: &str| s[k].as_f64().unwrap();
+    for s in [&open, &closed] {
+        // The target moved: 0.1 m circle of 10 s is 63 mm/s, ~630 mm in the 10 s loop
+        // (a little less: the loop starts once the target is acquired).
+        let travel = f(s, "target_travel_mm");
+        assert!(
+            (500.0..700.0).contains(&travel),
+            "target travel {travel} mm: {s}"
+        );
+        assert_eq!(s["loop_ticks"].as_u64(), Some(500), "{s}");
+        assert!(s["commands_sent"].as_u64().unwrap() > 100, "{s}");
+    }
+    // Closed loop follows it to well under the ~5 mm registration error open loop keeps.
+    // The steady state (last 2 s) is the robust figure: hold ticks on a loaded machine
+    // (stale vision) lift the whole-run RMS (docs/SERVO.md, run A), not the end.
+    let (o, c) = (
+        f(&open, "steady_state_error_mm"),
+        f(&closed, "steady_state_error_mm"),
+    );
+    assert!(o > 3.0, "open-loop steady state {o} mm");
+    assert!(c < 2.0, "closed-loop steady state {c} mm");
+    assert!(c < 0.5 * o, "closed {c} mm vs open {o} mm");
 }

@@ -84,3 +84,51 @@ fn all_cameras_lost_hovers_then_lands() {
     assert!(v.ticks.safe_commands >= 80, "{:?}", v.ticks);
     assert_eq!(s.shm_leftovers, 0);
 }
+
+#[test]
+fn two_vehicles_fly_the_waypoint_tour_and_recover_from_a_gust() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let mut o = options("quad_tour");
+    o.cameras = 4;
+    o.vehicles = 2;
+    o.seconds = 25.0;
+    o.waypoints = true;
+    o.gust_n = Some(1.0);
+    let s = run_quadrotor(&o).unwrap();
+    println!("{}", serde_json::to_string_pretty(&s).unwrap());
+    assert_eq!(s.vehicles.len(), 2);
+    for v in &s.vehicles {
+        let name = format!("vehicle {} ({})", v.vehicle, v.gains);
+        // The tour was flown (S-curve legs: docs/QUADROTOR.md 30.6 mm RMS to the
+        // reference; a lagging or lost vehicle is metres off).
+        let tour = v.tour_rms_mm.unwrap();
+        assert!(tour < 100.0, "{name}: tour RMS {tour} mm");
+        // The 1 N × 0.5 s gust pushed it (docs: 141–203 mm) and it came back within
+        // 2 cm for good inside the 8 s window.
+        let peak = v.gust_peak_mm.unwrap();
+        assert!((50.0..400.0).contains(&peak), "{name}: gust peak {peak} mm");
+        let recovery = v
+            .gust_recovery_s
+            .unwrap_or_else(|| panic!("{name}: not recovered"));
+        assert!(recovery < 8.0, "{name}: recovery {recovery} s");
+        assert!(v.hover_samples > 100, "{v:?}");
+        assert!(!v.landed && v.touchdowns == 0, "{v:?}");
+        assert_eq!(v.safety.autopilot_failsafes, 0, "{name}: {:?}", v.safety);
+    }
+    // The stiffer vehicle 1 is pushed less far and is back sooner than PX4's defaults
+    // (docs: 141 vs 179 mm, 3.5 vs 5.9 s; one run here 126 vs 178 mm, 3.4 vs 5.9 s).
+    let (px4, stiff) = (&s.vehicles[0], &s.vehicles[1]);
+    assert!(
+        stiff.gust_recovery_s.unwrap() < px4.gust_recovery_s.unwrap(),
+        "recovery: stiff {:?} s vs px4-default {:?} s",
+        stiff.gust_recovery_s,
+        px4.gust_recovery_s
+    );
+    assert!(
+        stiff.gust_peak_mm.unwrap() < px4.gust_peak_mm.unwrap(),
+        "stiff {:?} mm vs px4-default {:?} mm",
+        stiff.gust_peak_mm,
+        px4.gust_peak_mm
+    );
+    assert_eq!(s.shm_leftovers, 0);
+}

@@ -122,6 +122,8 @@ pub struct CartesianSummary {
     pub max_tracking_error_mm: f64,
     /// Mean true tracking error over the last 2 s, mm.
     pub steady_state_error_mm: f64,
+    /// Path length of the true target over the loop, mm (`--target circle`: 63 mm/s).
+    pub target_travel_mm: f64,
     /// First time from which the true error stays within the band, s (null: never).
     pub settling_time_s: Option<f64>,
     /// The settling window, s.
@@ -460,6 +462,7 @@ pub fn run_cartesian(opts: &CartesianOptions) -> Result<CartesianSummary, Cartes
         rms_tracking_error_mm: f.after_window.rms_mm,
         max_tracking_error_mm: f.after_window.max_mm,
         steady_state_error_mm: f.steady_state_error_mm,
+        target_travel_mm: f.target_travel_mm,
         settling_time_s: f.settling_time_s,
         settle_window_s: opts.settle_window_s,
         settle_band_mm: opts.settle_band_mm,

@@ -147,6 +147,10 @@ pub struct FiguresAccumulator {
     settled_since: Option<f64>,
     /// The newest valid sample's time.
     last_t_s: f64,
+    /// The true target of the last sample that had one.
+    last_target_m: Option<Vector3<f64>>,
+    /// Path length of the true target so far, m.
+    target_travel_m: f64,
 }
 
 impl FiguresAccumulator {
@@ -161,11 +165,19 @@ impl FiguresAccumulator {
             recent: std::collections::VecDeque::with_capacity(256),
             settled_since: None,
             last_t_s: f64::NAN,
+            last_target_m: None,
+            target_travel_m: 0.0,
         }
     }
 
     /// Adds one tick's sample.
     pub fn push(&mut self, s: &Sample) {
+        if s.target_m.iter().all(|v| v.is_finite()) {
+            if let Some(last) = self.last_target_m {
+                self.target_travel_m += (s.target_m - last).norm();
+            }
+            self.last_target_m = Some(s.target_m);
+        }
         // The vision-measured error needs no truth (a live rig has none).
         if s.t_s >= self.settle_window_s {
             self.vision_after.push(s.vision_error_m);
@@ -205,6 +217,7 @@ impl FiguresAccumulator {
             steady_state_error_mm: steady.mean_mm,
             settling_time_s: self.settled_since,
             vision_after_window: self.vision_after.stats(),
+            target_travel_mm: self.target_travel_m * 1e3,
         }
     }
 }
@@ -220,6 +233,9 @@ pub struct TrackingFigures {
     pub settling_time_s: Option<f64>,
     /// Vision-measured error after the settling window.
     pub vision_after_window: ErrorStats,
+    /// Path length of the true target over the whole loop, mm (0: it stood still, or
+    /// there is no truth).
+    pub target_travel_mm: f64,
 }
 
 /// Computes the figures (see the module docs for the definitions).
