@@ -5,6 +5,11 @@
 //!
 //! A set is what the 4-camera demo produces: 7 detections per camera, 7 tracked points,
 //! one rigid body (1 096-byte records).
+//!
+//! `replay/500_sets` re-fuses a 5 s recording of the demo scene (its markers projected
+//! into the demo's 4 cameras, fused and recorded as the live stage does) through
+//! `Replay`, beside `replay/read_only_baseline`, the same records only read and decoded.
+//! Replay speed in real time = 5 s ÷ the `500_sets` time (docs/RECORDING.md).
 
 #![allow(clippy::unwrap_used, clippy::expect_used, missing_docs)]
 
@@ -16,10 +21,15 @@ use std::time::{Duration, Instant};
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use nalgebra::Point2;
+use ocellus_engine::fusion::pipeline::FusionPipeline;
 use ocellus_engine::fusion::pipeline::PipelineConfig;
 use ocellus_engine::fusion::stage::StageConfig;
 use ocellus_engine::recorder::format::encode_set;
-use ocellus_engine::recorder::{RecordOutcome, SessionRecorder};
+use ocellus_engine::recorder::{
+    RecordOutcome, RecordedSet, Replay, SessionRecorder, SessionRecording,
+};
+use ocellus_engine::sim::mocap::{BODY_ID, BODY_MARKERS_M, DemoScene, SCENE_MARKERS};
+use ocellus_engine::tracker::RigidBodyConfig;
 use ocellus_engine::wire::{RigidBodyPose, TrackedPoint, TracksMessage};
 use ocellus_triangulate::calibration_file::Calibration;
 
@@ -174,5 +184,92 @@ fn bench(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, bench);
+/// A 5 s recording of the demo scene at 100 Hz: each set's detections are the markers
+/// projected into the cameras, fused by the live pipeline and recorded with its message.
+fn demo_recording(dir: &Path, cal: &Calibration) -> u64 {
+    let pipeline_cfg = PipelineConfig {
+        rigid_bodies: vec![RigidBodyConfig {
+            id: BODY_ID,
+            name: "wand".into(),
+            markers: BODY_MARKERS_M.to_vec(),
+        }],
+        ..PipelineConfig::default()
+    };
+    let mut stage = stage(cal);
+    stage.pipeline = pipeline_cfg.clone();
+    let mut pipeline = FusionPipeline::new(&cal.cameras, pipeline_cfg).unwrap();
+    let mut r = SessionRecorder::create(dir, cal, &stage).unwrap();
+    let scene = DemoScene { epoch_ns: 0 };
+    let mut dets: Vec<Vec<Point2<f64>>> = vec![Vec::new(); CAMERAS];
+    let mut msg = TracksMessage::default();
+    for k in 0..500u64 {
+        let t = 1_000_000_000 + k * 10_000_000;
+        for (c, cam) in cal.cameras.iter().enumerate() {
+            dets[c].clear();
+            for m in 0..SCENE_MARKERS {
+                if let Ok(px) = cam.project(&scene.marker(m, t)) {
+                    let (w, h) = cam.size();
+                    if px.x >= 0.0 && px.y >= 0.0 && px.x < f64::from(w) && px.y < f64::from(h) {
+                        dets[c].push(px);
+                    }
+                }
+            }
+        }
+        pipeline.set_detections(&dets).unwrap();
+        msg.frame_index = k;
+        msg.stamps.exposure_ns = t;
+        pipeline.fuse(t, &mut msg, || {}).unwrap();
+        while r.pending() > 128 {
+            std::thread::yield_now();
+        }
+        assert_eq!(r.record_set(t, &msg, &dets), RecordOutcome::Queued);
+    }
+    r.finish().unwrap().records
+}
+
+fn bench_replay(c: &mut Criterion) {
+    let root = tempfile::tempdir().unwrap();
+    // The cameras as a live run has them: loaded from a calibration file (the recording
+    // stores them that way, and a pose read back from TOML may differ from the in-memory
+    // one in the last bit, which would make every replayed set differ).
+    let path = root.path().join("calibration.toml");
+    calibration().save(&path).unwrap();
+    let cal = Calibration::load(&path).unwrap();
+    let dir = root.path().join("demo");
+    assert_eq!(demo_recording(&dir, &cal), 500);
+    let recording = SessionRecording::open(&dir).unwrap();
+    // The replay reproduces the live run (else it would be timing something else).
+    let mut replay = Replay::new(&recording).unwrap();
+    while replay.next_set().unwrap().is_some() {}
+    assert_eq!(replay.stats().sets, 500);
+    assert_eq!(replay.stats().differing_sets, 0, "{:?}", replay.stats());
+
+    let mut g = c.benchmark_group("replay");
+    g.sample_size(20).measurement_time(Duration::from_secs(5));
+    g.throughput(Throughput::Elements(500));
+    g.bench_function("500_sets", |b| {
+        b.iter(|| {
+            let mut replay = Replay::new(&recording).unwrap();
+            let mut n = 0;
+            while let Some((_, msg)) = replay.next_set().unwrap() {
+                n += black_box(msg).n_points as u64;
+            }
+            n
+        })
+    });
+    g.bench_function("read_only_baseline", |b| {
+        b.iter(|| {
+            let mut reader = recording.records().unwrap();
+            let mut set = RecordedSet::new(CAMERAS);
+            let mut n = 0;
+            while reader.next_set(&mut set).unwrap() {
+                n += black_box(&set).live.n_points as u64;
+            }
+            n
+        })
+    });
+    g.finish();
+}
+
+criterion_group!(benches, bench, bench_replay);
 criterion_main!(benches);

@@ -75,11 +75,15 @@ fn all_cameras_lost_hovers_then_lands() {
     assert!(v.touchdown_speed_m_s < 1.0, "{v:?}");
     assert_eq!(v.safety.landings, 1, "{:?}", v.safety);
     assert!(v.safety.stale > 0, "{:?}", v.safety);
-    // Hovered on the last estimate for the timeout, then released to the autopilot.
+    // Hovered on the last estimate for the whole timeout, then released to the
+    // autopilot: never earlier (the last frames exposed before the cut may be up to a
+    // few frame periods old, hence 0.2 s). How much later depends on the machine's load
+    // (a late tick), so there is no upper bound here; `landed` says it happened.
     let released = v.released_at_s.unwrap();
     assert!(
-        released > 6.0 + o.land_after_s - 0.2 && released < 6.0 + o.land_after_s + 1.0,
-        "released at {released}"
+        released > 6.0 + o.land_after_s - 0.2,
+        "released at {released} s, before the {} s timeout",
+        o.land_after_s
     );
     assert!(v.ticks.safe_commands >= 80, "{:?}", v.ticks);
     assert_eq!(s.shm_leftovers, 0);

@@ -363,17 +363,15 @@ mod tests {
         let path = dir.path().join("full.ocrec");
         let (open, gate) = sync_channel(1);
         let mut r = FrameRecorder::create_inner(&path, "cam0", geometry(), 3, Some(gate)).unwrap();
-        // The disk "stalls": the writer takes nothing until the gate opens.
-        let started = std::time::Instant::now();
+        // The disk "stalls": the writer takes nothing until the gate opens, which is only
+        // after this loop. A `stage` that waited for a free buffer would never return
+        // here; the seven drops counted are the proof that it returned without one (no
+        // clock needed).
         for i in 0..10u64 {
             if r.stage(&[i as u8; 8]) {
                 r.commit(&header(i));
             }
         }
-        assert!(
-            started.elapsed() < std::time::Duration::from_secs(5),
-            "stage blocked"
-        );
         assert_eq!(r.dropped(), 7);
         open.send(()).unwrap();
         let report = r.finish().unwrap();
