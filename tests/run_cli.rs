@@ -115,6 +115,27 @@ fn a_killed_capture_process_is_restarted_and_tracking_goes_on() {
     assert_no_shm(&prefix);
 }
 
+/// docs/SECURITY.md: everything a running rig has in /dev/shm (data segments,
+/// connections, the domain's node counter that iceoryx2 creates 0666) is the user's alone,
+/// mode 0600, so another local user can neither read the frames nor inject data.
+fn assert_shm_private(prefix: &str) {
+    use std::os::unix::fs::PermissionsExt;
+    let files = common::shm_leftovers(prefix);
+    // Frames and tracks segments, their connections and the node counter at least.
+    assert!(files.len() >= 4, "{files:?}");
+    assert!(
+        files.iter().any(|f| f.contains("_node.")),
+        "no node counter: {files:?}"
+    );
+    for f in &files {
+        let Ok(meta) = std::fs::metadata(Path::new("/dev/shm").join(f)) else {
+            continue; // (gone meanwhile: a connection that closed)
+        };
+        let mode = meta.permissions().mode() & 0o777;
+        assert_eq!(mode & 0o077, 0, "/dev/shm/{f} is mode {mode:o}");
+    }
+}
+
 /// Sends `signal` to a run without `--seconds` after 2 s: it must end like Ctrl-C, with
 /// its summary written, its capture processes gone and nothing left in /dev/shm.
 fn stops_cleanly_on(signal: Signal, tag: &str) {
@@ -128,6 +149,7 @@ fn stops_cleanly_on(signal: Signal, tag: &str) {
         pids,
     } = r;
     std::thread::sleep(Duration::from_secs(2));
+    assert_shm_private(&prefix);
     kill_process(Pid::from_child(&run), signal).unwrap();
     let s = finish(run, &summary);
     assert!(s["frame_sets"].as_u64().unwrap() > 0, "{s}");

@@ -111,6 +111,7 @@ fn the_sim_gantry_closed_loop_removes_the_registration_error_and_open_loop_keeps
 
     let mut rms = Vec::new();
     let mut truth_rms = Vec::new();
+    let mut truth_mean = Vec::new();
     for mode in ["closed", "open"] {
         std::fs::write(&rig, with_servo(mode, "registration.toml")).unwrap();
         let (ok, stdout, stderr) = run(&rig, &summary, &prefix, 10.0);
@@ -139,6 +140,7 @@ fn the_sim_gantry_closed_loop_removes_the_registration_error_and_open_loop_keeps
         let truth = &servo["tracking_error_mm"];
         assert!(truth["samples"].as_u64().unwrap() > 200, "{servo}");
         truth_rms.push(truth["rms_mm"].as_f64().unwrap());
+        truth_mean.push(truth["mean_mm"].as_f64().unwrap());
         assert_eq!(s["shm_leftovers"], 0, "{s}");
         assert!(
             common::shm_leftovers(&prefix).is_empty(),
@@ -174,6 +176,7 @@ fn the_sim_gantry_closed_loop_removes_the_registration_error_and_open_loop_keeps
         truth_rms[0] < 0.5 * truth_rms[1],
         "true errors {truth_rms:?}"
     );
+    let open_file_mean = truth_mean[1];
 
     // --register: the guided registration on the sim gantry writes a new file, and the
     // servo runs on it.
@@ -213,9 +216,27 @@ fn the_sim_gantry_closed_loop_removes_the_registration_error_and_open_loop_keeps
     eprintln!("measured registration vs truth: {off_mm:.3} mm at the centre, {off_deg:.3} deg");
     assert!(off_mm < 1.0 && off_deg < 0.2, "{off_mm} mm, {off_deg} deg");
     // Open loop on the measured registration: the tip within ~1 mm of the target, where
-    // the 1°/5 mm file left 5 mm.
-    let open_measured = s["servo"]["vision_error_mm"]["rms_mm"].as_f64().unwrap();
-    assert!(open_measured < 2.0, "{open_measured} mm");
+    // the 1°/5 mm file left 5 mm. The true error (sim truth), its mean: 0.82–1.42 mm in
+    // the runs of tests/bounds/runs.sh (RMS 0.90–2.91 mm: each watchdog hold on a loaded
+    // machine leaves the tip behind the moving target for a moment, and the RMS weighs
+    // those moments most). Held to 3× the worst mean and to half the 1°/5 mm file's
+    // (4.7–5.1 mm in the same runs).
+    let c = &s["servo"]["continuous"];
+    let (holds, commands) = (
+        c["holds_sent"].as_u64().unwrap(),
+        c["commands_sent"].as_u64().unwrap(),
+    );
+    assert!(
+        holds < commands / 5,
+        "vision was stale in {holds} ticks against {commands} commands: the machine is \
+         too loaded for the accuracy figures to mean anything: {c}"
+    );
+    let open_measured = s["servo"]["tracking_error_mm"]["mean_mm"].as_f64().unwrap();
+    assert!(open_measured < 4.2, "{open_measured} mm");
+    assert!(
+        open_measured < 0.5 * open_file_mean,
+        "measured registration {open_measured} mm vs the 1°/5 mm file {open_file_mean} mm"
+    );
     assert!(
         common::shm_leftovers(&prefix).is_empty(),
         "{:?}",

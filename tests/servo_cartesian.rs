@@ -47,6 +47,7 @@ fn run_target(mode: &str, target: &str, seconds: &str, dir: &std::path::Path) ->
     );
     let s: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&summary).unwrap()).unwrap();
+    eprintln!("{mode} {target}: {s}");
     // Values, not the presence of always-written keys. Settling may not happen (open
     // loop keeps its registration error), so it is null or a time within the run.
     for key in [
