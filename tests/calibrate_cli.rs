@@ -101,6 +101,7 @@ fn wand_recovers_the_rig_from_an_intrinsics_only_start() {
     let result = Calibration::load(&out).unwrap();
     let truth = wand::in_camera0_frame(&scene.cameras);
     let (worst_c, worst_r) = wand::worst_pose_errors("wand CLI", &result.cameras, &truth);
+    // 1.545 mm / 0.0161°, deterministic (seeded renders and noise: the same figure in each of 15 runs of tests/bounds/runs.sh); held to 1.3× / 3× that.
     assert!(worst_c < 2e-3, "centre error {worst_c} m");
     assert!(worst_r < 0.05, "rotation error {worst_r}°");
     let wand = result
@@ -297,6 +298,7 @@ fn world_puts_the_origin_and_axes_on_the_l_frame() {
     assert!(o.status.success());
     let result = Calibration::load(&out).unwrap();
     let (worst_c, worst_r) = wand::worst_pose_errors("world CLI", &result.cameras, &truth);
+    // 2.03 mm / 0.0324°, deterministic (seeded renders and noise: the same figure in each of 15 runs of tests/bounds/runs.sh); held to 1.5× / 3× that.
     assert!(worst_c < 3e-3, "centre error {worst_c} m");
     assert!(worst_r < 0.1, "rotation error {worst_r}°");
     let world = result
@@ -401,8 +403,9 @@ fn world_from_floor_points_an_origin_and_an_x_marker() {
     assert!(o.status.success());
     let result = Calibration::load(&out).unwrap();
     let (worst_c, worst_r) = wand::worst_pose_errors("world floor CLI", &result.cameras, &truth);
-    assert!(worst_c < 3e-3, "centre error {worst_c} m");
-    assert!(worst_r < 0.1, "rotation error {worst_r}°");
+    // 0.961 mm / 0.0177°, deterministic (seeded renders and noise: the same figure in each of 15 runs of tests/bounds/runs.sh); held to 3× that.
+    assert!(worst_c < 2.9e-3, "centre error {worst_c} m");
+    assert!(worst_r < 0.055, "rotation error {worst_r}°");
 
     // Without --origin the floor method says what it needs.
     let o = ocellus(&[
@@ -578,7 +581,8 @@ fn intrinsics_from_chessboard_and_circle_grid_images() {
     assert!(o.status.success());
     let stdout = String::from_utf8_lossy(&o.stdout);
     assert!(stdout.contains("found in 15 of 15 images"), "{stdout}");
-    assert!(check_intrinsics(&out, "cam0", &cam0) < 0.005);
+    // Worst of fx, fy, cx, cy: 0.129 % (cy), deterministic (seeded renders and noise: the same figure in each of 15 runs of tests/bounds/runs.sh); held to 3× that.
+    assert!(check_intrinsics(&out, "cam0", &cam0) < 0.0039);
 
     // Circle grid: 7×9 dark circles, 25 mm apart, 6 mm radius; into the same file as
     // another camera, which keeps cam0.
@@ -595,7 +599,8 @@ fn intrinsics_from_chessboard_and_circle_grid_images() {
     let before = Calibration::load(&out).unwrap();
     let o = run_intrinsics(&circle_dir, "circles", "7", "9", "0.025", &out, "cam1");
     assert!(o.status.success());
-    assert!(check_intrinsics(&out, "cam1", &cam1) < 0.005);
+    // 0.074 %, deterministic (seeded renders and noise: the same figure in each of 15 runs of tests/bounds/runs.sh); held to 3× that.
+    assert!(check_intrinsics(&out, "cam1", &cam1) < 0.0022);
     let after = Calibration::load(&out).unwrap();
     assert_eq!(after.cameras.len(), 2);
     assert_eq!(

@@ -140,8 +140,10 @@ fn world_frame_from_a_directory_of_frame_recordings() {
         worst_c * 1e3,
         worst_r
     );
+    // 1.24–1.37 mm / 0.024–0.026° over 15 runs of tests/bounds/runs.sh (debug, loaded
+    // 2-core VM); held to 2.2× / 3× the worst.
     assert!(worst_c < 3e-3, "centre error {worst_c} m");
-    assert!(worst_r < 0.1, "rotation error {worst_r}°");
+    assert!(worst_r < 0.08, "rotation error {worst_r}°");
 }
 
 /// A 4-camera synthetic rig filming a waved 0.5 m wand: (rig file, intrinsics-only
@@ -202,9 +204,11 @@ fn calibrate_wand_and_check(
     let result = Calibration::load(out).unwrap();
     let (worst_c, worst_r) =
         wand::worst_pose_errors(what, &result.cameras, &wand::in_camera0_frame(truth));
-    // Loose: a few hundred samples from a loaded machine (dropped frames are fine).
-    assert!(worst_c < 5e-3, "{what}: centre error {worst_c} m");
-    assert!(worst_r < 0.1, "{what}: rotation error {worst_r}°");
+    // A few hundred samples from a loaded machine (dropped frames are fine): live
+    // 0.11–0.36 mm / 0.0025–0.0085° over 15 runs of tests/bounds/runs.sh, from a session
+    // recording 0.10–0.40 mm / 0.0023–0.011° over 10; held to 3× the worst.
+    assert!(worst_c < 1.2e-3, "{what}: centre error {worst_c} m");
+    assert!(worst_r < 0.033, "{what}: rotation error {worst_r}°");
 }
 
 fn shm_leftovers(prefix: &str) -> Vec<std::fs::DirEntry> {

@@ -83,8 +83,9 @@ fn demo_runs_with_4_3_and_2_cameras_with_and_without_servo_and_reports_its_figur
             "{s}"
         );
         if cameras == 4 {
-            // Release medians 0.82 mm / 0.75° (6 runs); a debug build on a loaded machine
-            // fuses fewer, later sets: held to about 3× the release figures.
+            // Release medians 0.82 mm / 0.75° (6 runs); debug on a loaded machine
+            // 0.69–1.47 mm / 0.66–1.36° over 14 runs of tests/bounds/runs.sh: held to
+            // 1.7× / 1.8× the worst.
             assert!(num(&s, "rigid_body_rms_mm") < 2.5, "{s}");
             assert!(num(&s, "rigid_body_rms_deg") < 2.5, "{s}");
             let a = &s["accuracy"];
@@ -99,13 +100,17 @@ fn demo_runs_with_4_3_and_2_cameras_with_and_without_servo_and_reports_its_figur
             // target moves on, so the figure is held to 5 mm only when the vision stayed
             // fresh, and otherwise to following the target at all (a tip that stays put
             // is 100 mm off).
+            // Over 14 runs of tests/bounds/runs.sh (debug, loaded 2-core VM): 0.34–0.36 mm
+            // in the 3 runs with fresh vision (≤ 2 % hold ticks), held to 1.5 mm (4×, few
+            // runs); 0.35–14.5 mm over all of them (hold ticks 1–53 % of the commands),
+            // held to 3× the worst, 45 mm.
             let rms = num(&s, "servo_rms_mm");
             let fresh = num(&servo["safety"], "hold_ticks") <= 0.02 * num(servo, "commands_sent");
             if fresh {
-                assert!(rms.is_finite() && rms < 5.0, "{s}");
+                assert!(rms.is_finite() && rms < 1.5, "{s}");
             } else {
-                eprintln!("vision was stale at times (holds): servo_rms_mm {rms:.1} held to 50 mm");
-                assert!(rms.is_finite() && rms < 50.0, "{s}");
+                eprintln!("vision was stale at times (holds): servo_rms_mm {rms:.1} held to 45 mm");
+                assert!(rms.is_finite() && rms < 45.0, "{s}");
             }
             // The 6 s run passes the settling window: the true (sim) error is measured.
             assert!(s["servo_rms_mm"].is_number(), "{s}");
@@ -154,9 +159,10 @@ fn tracking_is_right(s: &serde_json::Value, cameras: usize) {
         num(a, "id_switches") <= num(a, "missed"),
         "{cameras} cameras: {a}"
     );
-    // 3–4 cameras: RMS 0.25–0.92 mm over 6 release runs; 3 mm is about 3× the worst.
-    // Two cameras triangulate less well (depth along the baseline): debug runs gave
-    // 0.62–3.18 mm; held to 6 mm.
+    // 3–4 cameras: RMS 0.25–0.92 mm over 6 release runs, 0.13–1.69 mm over 56 debug runs
+    // of tests/bounds/runs.sh on a loaded VM; 3 mm is 1.8× the worst. Two cameras
+    // triangulate less well (depth along the baseline): 0.18–3.18 mm in debug runs;
+    // held to 6 mm (1.9×).
     let rms = num(s, "rms_error_mm");
     let rms_bound = if cameras == 2 { 6.0 } else { 3.0 };
     assert!(rms > 0.0 && rms < rms_bound, "{cameras} cameras: {s}");

@@ -158,10 +158,10 @@ fn the_sim_gantry_closed_loop_removes_the_registration_error_and_open_loop_keeps
         "true RMS: closed {:.2} mm, open {:.2} mm",
         truth_rms[0], truth_rms[1]
     );
-    // 0.31 mm in most debug runs here, but one run on this loaded machine exceeded 1 mm
-    // (stale frame sets make the loop hold while the target moves on). Asserted: the
-    // closed loop removes at least half of the 5 mm registration error (below and the
-    // ratio after it); the figure itself is reported.
+    // Closed 0.26–1.09 mm, open 4.8–7.0 mm over 14 runs of tests/bounds/runs.sh (debug,
+    // 2-core VM under two test loops and builds; stale frame sets make the loop hold
+    // while the target moves on, which lifts the RMS). Held to 2.3× the worst closed
+    // figure, the open one to keep most of its 5 mm, and their ratio to 0.5 (worst 0.17).
     assert!(
         truth_rms[0] < 2.5,
         "closed loop, true error {} mm",
@@ -216,11 +216,12 @@ fn the_sim_gantry_closed_loop_removes_the_registration_error_and_open_loop_keeps
     eprintln!("measured registration vs truth: {off_mm:.3} mm at the centre, {off_deg:.3} deg");
     assert!(off_mm < 1.0 && off_deg < 0.2, "{off_mm} mm, {off_deg} deg");
     // Open loop on the measured registration: the tip within ~1 mm of the target, where
-    // the 1°/5 mm file left 5 mm. The true error (sim truth), its mean: 0.82–1.42 mm in
-    // the runs of tests/bounds/runs.sh (RMS 0.90–2.91 mm: each watchdog hold on a loaded
-    // machine leaves the tip behind the moving target for a moment, and the RMS weighs
-    // those moments most). Held to 3× the worst mean and to half the 1°/5 mm file's
-    // (4.7–5.1 mm in the same runs).
+    // the 1°/5 mm file left 5 mm. The true error (sim truth), its mean: 0.77–1.83 mm
+    // over the 11 runs of tests/bounds/runs.sh that kept vision fresh (RMS 0.78–3.26 mm:
+    // each watchdog hold on a loaded machine leaves the tip behind the moving target for
+    // a moment, and the RMS weighs those moments most; 3 more runs, under two test loops
+    // and an OpenCV build, held in 18–76 % of ticks, which the check below reports).
+    // Held to 2.3× the worst mean and to half the same run's 1°/5 mm mean (4.7–5.9 mm).
     let c = &s["servo"]["continuous"];
     let (holds, commands) = (
         c["holds_sent"].as_u64().unwrap(),

@@ -136,7 +136,9 @@ fn closed_loop_follows_a_moving_target_and_open_loop_keeps_its_registration_erro
         f(&open, "steady_state_error_mm"),
         f(&closed, "steady_state_error_mm"),
     );
+    // Closed 0.25–0.41 mm, open 5.9–6.2 mm over 8 runs of tests/bounds/runs.sh (debug,
+    // loaded 2-core VM): closed held to 3× its worst, open to half its best.
     assert!(o > 3.0, "open-loop steady state {o} mm");
-    assert!(c < 2.0, "closed-loop steady state {c} mm");
+    assert!(c < 1.25, "closed-loop steady state {c} mm");
     assert!(c < 0.5 * o, "closed {c} mm vs open {o} mm");
 }

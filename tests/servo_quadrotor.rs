@@ -31,10 +31,11 @@ fn hovers_through_the_pipeline_and_a_killed_camera_does_not_destabilise_it() {
     let v = &s.vehicles[0];
     println!("{}", serde_json::to_string_pretty(&s).unwrap());
     assert!(v.hover_samples > 100, "{v:?}");
-    // Goal 20 mm; twice that on a loaded machine still means a stable hover.
-    assert!(v.hover_rms_mm < 40.0, "hover RMS {} mm", v.hover_rms_mm);
+    // 3.8–6.1 mm hover RMS, 3.4–5.3 mm largest error after the kill, over 15 runs of
+    // tests/bounds/runs.sh (debug, loaded 2-core VM); held to 3× the worst.
+    assert!(v.hover_rms_mm < 18.0, "hover RMS {} mm", v.hover_rms_mm);
     let k = v.kill_camera.unwrap();
-    assert!(k.max_after_mm < 100.0, "after the camera kill: {k:?}");
+    assert!(k.max_after_mm < 16.0, "after the camera kill: {k:?}");
     assert!(!v.landed && v.touchdowns == 0, "{v:?}");
     assert_eq!(v.safety.landings, 0, "{:?}", v.safety);
     assert_eq!(v.safety.autopilot_failsafes, 0, "{:?}", v.safety);
@@ -103,14 +104,21 @@ fn two_vehicles_fly_the_waypoint_tour_and_recover_from_a_gust() {
     assert_eq!(s.vehicles.len(), 2);
     for v in &s.vehicles {
         let name = format!("vehicle {} ({})", v.vehicle, v.gains);
-        // The tour was flown (S-curve legs: docs/QUADROTOR.md 30.6 mm RMS to the
-        // reference; a lagging or lost vehicle is metres off).
+        // Over 9 runs of tests/bounds/runs.sh (debug, loaded 2-core VM), px4-default /
+        // stiff: tour RMS 30–39 / 28–37 mm, gust peak 177–210 / 125–140 mm, recovery
+        // 5.9–6.9 / 3.4–3.5 s, hover RMS 6.2–8.2 / 2.4–5.0 mm. Held to 3× the worst of
+        // the two (a lagging or lost vehicle is metres off).
         let tour = v.tour_rms_mm.unwrap();
-        assert!(tour < 100.0, "{name}: tour RMS {tour} mm");
-        // The 1 N × 0.5 s gust pushed it (docs: 141–203 mm) and it came back within
-        // 2 cm for good inside the 8 s window.
+        assert!(tour < 120.0, "{name}: tour RMS {tour} mm");
+        assert!(
+            v.hover_rms_mm < 25.0,
+            "{name}: hover RMS {} mm",
+            v.hover_rms_mm
+        );
+        // The 1 N × 0.5 s gust pushed it, and it came back within 2 cm for good inside
+        // the 8 s window (the figure's definition: null otherwise).
         let peak = v.gust_peak_mm.unwrap();
-        assert!((50.0..400.0).contains(&peak), "{name}: gust peak {peak} mm");
+        assert!((50.0..630.0).contains(&peak), "{name}: gust peak {peak} mm");
         let recovery = v
             .gust_recovery_s
             .unwrap_or_else(|| panic!("{name}: not recovered"));
