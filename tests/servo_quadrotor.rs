@@ -36,6 +36,12 @@ fn hovers_through_the_pipeline_and_a_killed_camera_does_not_destabilise_it() {
     assert!(v.hover_rms_mm < 18.0, "hover RMS {} mm", v.hover_rms_mm);
     let k = v.kill_camera.unwrap();
     assert!(k.max_after_mm < 16.0, "after the camera kill: {k:?}");
+    // docs/QUADROTOR.md: the error after the kill is no larger than before (the hover
+    // is still settling before it): after/before 0.41–0.68 over 16 runs.
+    assert!(
+        k.rms_after_mm <= k.rms_before_mm,
+        "after the camera kill: {k:?}"
+    );
     assert!(!v.landed && v.touchdowns == 0, "{v:?}");
     assert_eq!(v.safety.landings, 0, "{:?}", v.safety);
     assert_eq!(v.safety.autopilot_failsafes, 0, "{:?}", v.safety);

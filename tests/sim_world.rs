@@ -173,8 +173,11 @@ fn fusion_tracks_what_the_sim_world_publishes() {
         max * 1e3
     );
     // The target moves at 0.31 m/s: a frame of lag would be 6 mm, a whole-pixel centroid
-    // ~2 mm. Interpolated sim states and sub-pixel detection keep it well below both.
-    assert!(rms < 0.001, "RMS {:.3} mm", rms * 1e3);
+    // ~2 mm. Interpolated sim states and sub-pixel detection keep it well below both:
+    // RMS 0.15–0.20 mm, max 0.26–0.52 mm over 10 debug runs on a loaded 2-core VM (while
+    // a clean-clone CI build ran); held to 3× the worst.
+    assert!(rms < 0.0006, "RMS {:.3} mm", rms * 1e3);
+    assert!(max < 0.0015, "max {:.3} mm", max * 1e3);
 }
 
 #[test]
