@@ -1,5 +1,5 @@
 //! The fusion stage's work per frame set, what bounds its rate: 4 cameras × 640×480 GRAY8
-//! frames of the demo scene (4 free markers, a 4-marker rigid body; rendered once, before
+//! frames of the demo scene (3 free markers, a 4-marker rigid body; rendered once, before
 //! timing), through `FusionPipeline::detect` (ROI windows around the predictions, a full
 //! sweep every 10th set) and `fuse` (match, triangulate, track, pose), beside the
 //! baseline `fuse_only_baseline`: the same sets' detections (found once, untimed) fused

@@ -4,7 +4,7 @@
 //! through one `BufWriter` on the calling thread, then synced.
 //!
 //! A set is what the 4-camera demo produces: 7 detections per camera, 7 tracked points,
-//! one rigid body (1 096-byte records).
+//! one rigid body (1 096-byte record bodies, 1 108 bytes with framing).
 //!
 //! `replay/500_sets` re-fuses a 5 s recording of the demo scene (its markers projected
 //! into the demo's 4 cameras, fused and recorded as the live stage does) through

@@ -119,12 +119,15 @@ fn closed_loop_follows_a_moving_target_and_open_loop_keeps_its_registration_erro
     let closed = run_target("closed", "circle", "10", dir.path());
     let f = |s: &serde_json::Value, k: &str| s[k].as_f64().unwrap();
     for s in [&open, &closed] {
-        // The target moved: 0.1 m circle of 10 s is 63 mm/s, ~630 mm in the 10 s loop
-        // (a little less: the loop starts once the target is acquired).
+        // The target moved as the circle says: 0.1 m radius in 10 s is 62.8 mm/s, over
+        // the loop's 500 ticks of 20 ms plus any it skipped when late (627 mm measured
+        // with none skipped). ±10 %.
         let travel = f(s, "target_travel_mm");
+        let loop_s = (500.0 + f(s, "loop_skipped_ticks")) * 0.02;
+        let expected = 2.0 * std::f64::consts::PI * 100.0 / 10.0 * loop_s;
         assert!(
-            (500.0..700.0).contains(&travel),
-            "target travel {travel} mm: {s}"
+            (travel - expected).abs() < 0.1 * expected,
+            "target travel {travel} mm, expected {expected:.0} mm: {s}"
         );
         assert_eq!(s["loop_ticks"].as_u64(), Some(500), "{s}");
         assert!(s["commands_sent"].as_u64().unwrap() > 100, "{s}");

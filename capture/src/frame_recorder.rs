@@ -364,9 +364,15 @@ mod tests {
         let (open, gate) = sync_channel(1);
         let mut r = FrameRecorder::create_inner(&path, "cam0", geometry(), 3, Some(gate)).unwrap();
         // The disk "stalls": the writer takes nothing until the gate opens, which is only
-        // after this loop. A `stage` that waited for a free buffer would never return
-        // here; the seven drops counted are the proof that it returned without one (no
-        // clock needed).
+        // after this loop. The seven drops counted are the proof that `stage` returned
+        // without a free buffer (no clock needed). Should it ever block instead, a
+        // watchdog opens the gate after 30 s, so the test fails on the count rather than
+        // hanging.
+        let watchdog = open.clone();
+        std::thread::spawn(move || {
+            std::thread::sleep(std::time::Duration::from_secs(30));
+            let _ = watchdog.try_send(());
+        });
         for i in 0..10u64 {
             if r.stage(&[i as u8; 8]) {
                 r.commit(&header(i));

@@ -9,8 +9,9 @@
 //! * Memory: the publisher's shared memory is allocated statically
 //!   ([`AllocationStrategy::Static`]) with the exact frame size of its [`FrameGeometry`];
 //!   nothing of ours allocates per frame. iceoryx2 0.10 itself allocates one small
-//!   reference-counted block on the heap per loan (`ChunkMutSharedState::new`; counted in
-//!   `engine/tests/no_allocation.rs`), freed when the sample is sent.
+//!   reference-counted block on the heap per loan (`ChunkMutSharedState::new`, freed when
+//!   the sample is sent; `engine/tests/no_allocation.rs` counts it on the sim link's typed
+//!   loan, and the frame publisher's slice loan goes through the same constructor).
 //! * Overflow: the service overflows safely: a slow subscriber loses its *oldest* buffered
 //!   frame and never blocks the camera. [`FrameSubscriber`] hands out the newest frame and
 //!   counts the ones it never saw from gaps in the sequence numbers.

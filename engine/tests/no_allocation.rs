@@ -59,6 +59,8 @@ fn a_fusion_frame_set_from_render_to_record_allocates_nothing() {
         .build()
         .unwrap();
     pool.install(|| {
+        // The detection runs inline on this (counted) thread, not on other workers.
+        assert_eq!(rayon::current_num_threads(), 1);
         let cams = demo_cameras(4).unwrap();
         let scene = DemoScene { epoch_ns: 0 };
         let mut renderers: Vec<SyntheticRenderer> = cams
@@ -138,7 +140,7 @@ fn a_fusion_frame_set_from_render_to_record_allocates_nothing() {
             full_sweeps >= 15 && roi_sets >= 150,
             "{full_sweeps} {roi_sets}"
         );
-        // (The demo scene's 4 free markers and the 4-marker body; one may be hidden.)
+        // (The demo scene's 3 free markers and the 4-marker body; one may be hidden.)
         assert!(msg.n_points >= 6, "{:?}", msg.points());
         assert!(
             msg.bodies()
@@ -177,24 +179,23 @@ fn raw_frame_recording_allocates_nothing_per_frame() {
     let mut staged = 0;
     let ((), allocations) = counted(|| {
         for seq in 0..200 {
-            if r.stage(&pixels) {
-                staged += 1;
+            // A full pool drops the frame (counted, no allocation either); here each
+            // frame waits for a free buffer so that all 200 go through the pool.
+            while !r.stage(&pixels) {
+                std::thread::sleep(std::time::Duration::from_millis(1));
             }
+            staged += 1;
             r.commit(&header(seq));
-            if seq % 4 == 3 {
-                // Let the writer keep up now and then (a pool of 8 at full speed would
-                // drop frames, which is fine but not what is being counted here).
-                std::thread::sleep(std::time::Duration::from_millis(2));
-            }
         }
     });
-    assert!(staged >= 100, "only {staged} of 200 frames were staged");
+    assert_eq!(staged, 200);
     assert_eq!(
         allocations, 0,
         "the frame recorder allocated {allocations} times"
     );
     let report = r.finish().unwrap();
-    assert_eq!(report.written, staged, "{report:?}");
+    // Every staged frame was written; the retries above are the drops.
+    assert_eq!(report.written, 200, "{report:?}");
 
     // The direct writer (replay's and the tools' path).
     let mut w = RecordingWriter::create(dir.path().join("direct.ocrec"), "cam0", geometry).unwrap();
@@ -228,7 +229,7 @@ impl LoopHost for Host {
 }
 
 #[test]
-fn a_servo_tick_allocates_nothing() {
+fn a_servo_tick_allocates_only_iceoryx2s_loan() {
     let rig = unique("servo");
     let node = ocellus_capture::transport::create_node::<ipc::Service>(
         &iceoryx2::config::Config::default(),
@@ -352,6 +353,69 @@ fn publish(
         let sample = publisher.loan_uninit().unwrap().write_payload(m);
         sample.send().unwrap();
     }
+}
+
+/// The matcher on a crowded frame: 100 markers in 4 cameras (plus 2 false detections
+/// each), where sorting hundreds of hypotheses would need heap scratch with a stable
+/// sort and the buffers a reserve for 128 detections per camera.
+#[test]
+fn matching_100_markers_allocates_nothing_after_reserve() {
+    use ocellus_testkit::{Ring, Rng};
+    use ocellus_triangulate::correspondence::{CorrespondenceOptions, Matcher};
+    let cams = Ring::new(3.0, 2.0, nalgebra::Point3::new(0.0, 0.0, 1.0))
+        .image((1280, 960), 900.0)
+        .cameras(4);
+    let mut rng = Rng::xorshift64_star(0x100);
+    let mut frames = Vec::new();
+    for _ in 0..5 {
+        let points: Vec<_> = (0..100)
+            .map(|_| {
+                let p = rng.point_in_cube(0.6);
+                nalgebra::Point3::new(p.x, p.y, p.z + 1.0)
+            })
+            .collect();
+        let dets: Vec<Vec<nalgebra::Point2<f64>>> = cams
+            .iter()
+            .map(|c| {
+                let mut v: Vec<_> = points
+                    .iter()
+                    .filter_map(|p| c.project(p).ok())
+                    .map(|px| {
+                        nalgebra::Point2::new(
+                            px.x + rng.normal(0.0, 0.2),
+                            px.y + rng.normal(0.0, 0.2),
+                        )
+                    })
+                    .collect();
+                v.push(nalgebra::Point2::new(
+                    rng.range(0.0, 1280.0),
+                    rng.range(0.0, 960.0),
+                ));
+                v.push(nalgebra::Point2::new(
+                    rng.range(0.0, 1280.0),
+                    rng.range(0.0, 960.0),
+                ));
+                rng.shuffle(&mut v);
+                v
+            })
+            .collect();
+        frames.push(dets);
+    }
+    let mut m = Matcher::new(&cams, CorrespondenceOptions::default()).unwrap();
+    m.reserve(128);
+    let mut out = Vec::with_capacity(256);
+    let mut matched = 0;
+    let ((), allocations) = counted(|| {
+        for _ in 0..3 {
+            for f in &frames {
+                m.solve(f, &mut out).unwrap();
+                matched += out.len();
+            }
+        }
+    });
+    // It did the crowded work: most of the 100 markers matched in every frame.
+    assert!(matched >= 15 * 90, "{matched} points in 15 frames");
+    assert_eq!(allocations, 0, "the matcher allocated {allocations} times");
 }
 
 #[test]

@@ -27,8 +27,9 @@
 //! Output order is deterministic: by the first `(camera, detection)` pair of each point.
 //! [`Matcher::solve`] allocates nothing once its buffers have reached the frame's size:
 //! [`Matcher::reserve`] sizes them up front for a detection count per camera (the fusion
-//! pipeline reserves for the detector's most, so the live stage never allocates); beyond
-//! it they grow once to the new high-water mark and are reused from then on.
+//! pipeline reserves for the detector's `max_detections`); beyond it they grow once to the
+//! new high-water mark and are reused from then on (`engine/tests/no_allocation.rs`
+//! counts both the demo scene and 100 markers in 4 cameras).
 
 use arrayvec::ArrayVec;
 use nalgebra::{Matrix3, Point2, Vector2, Vector3};
@@ -307,8 +308,10 @@ impl Matcher {
 
     /// Sizes the buffers for frames of up to `detections_per_camera` detections in every
     /// camera (capped at [`MAX_DETECTIONS_PER_CAMERA`]), so that [`Matcher::solve`] on
-    /// such frames never allocates. The pair grid is the large one: `pairs × n²` bytes
-    /// (4 cameras × 128 detections: 96 KiB; 16 × 128: 1.9 MiB).
+    /// such frames does not allocate: the pair grid (`pairs × n²` bytes) and room for
+    /// `4 · n · cameras` hypotheses (48 bytes each) — about 200 KiB for 4 cameras × 128
+    /// detections, 2.3 MiB for 16. A frame with more hypotheses than that (many
+    /// ambiguous seeds) grows the list once, to its new high-water mark.
     pub fn reserve(&mut self, detections_per_camera: usize) {
         let n = detections_per_camera.min(MAX_DETECTIONS_PER_CAMERA);
         for v in &mut self.norm {
@@ -440,7 +443,11 @@ impl Matcher {
             .sort_unstable_by(|x, y| x.det.cmp(&y.det).then(x.rms_px.total_cmp(&y.rms_px)));
         self.hyps.dedup_by(|x, y| x.det == y.det);
         self.stats.hypotheses = self.hyps.len();
-        self.hyps.sort_by(|x, y| {
+        // Unstable sorts here and below: a stable sort allocates scratch once the slice
+        // outgrows its stack buffer (~20 points), and after `dedup` both keys are total
+        // orders (no two hypotheses share `det`, no two points share their first view), so
+        // the order is the same.
+        self.hyps.sort_unstable_by(|x, y| {
             y.n_views
                 .cmp(&x.n_views)
                 .then(x.rms_px.total_cmp(&y.rms_px))
@@ -490,7 +497,7 @@ impl Matcher {
                 views,
             });
         }
-        out.sort_by_key(|m| m.views[0]);
+        out.sort_unstable_by_key(|m| m.views[0]);
         Ok(())
     }
 

@@ -156,9 +156,9 @@ impl FusionPipeline {
             });
         }
         let mut matcher = Matcher::new(cameras, cfg.correspondence)?;
-        // The detector reports at most MAX_DETECTIONS per camera: no frame set makes the
-        // matcher grow a buffer.
-        matcher.reserve(ocellus_capture::detect::MAX_DETECTIONS);
+        // The detector reports at most `max_detections` per camera: sized for that, a
+        // frame set does not make the matcher grow a buffer.
+        matcher.reserve(cfg.detector.max_detections);
         let tracker = Tracker::new(cfg.tracker.clone(), &cfg.rigid_bodies)?;
         Ok(FusionPipeline {
             cameras: cameras.to_vec(),

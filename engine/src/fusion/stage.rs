@@ -212,6 +212,8 @@ impl<F: FnMut(u64) -> bool> StopCondition for F {
 struct TracksPort<S: Service> {
     publisher: Publisher<S, TracksMessage, ()>,
     notifier: Notifier<S>,
+    /// The service's name, for errors (made once: a frame set allocates nothing).
+    service: String,
 }
 
 fn iox<'a, E: std::error::Error + Send + Sync + 'static>(
@@ -264,6 +266,7 @@ fn open_tracks<S: Service>(node: &Node<S>, rig: &str) -> Result<TracksPort<S>, S
     Ok(TracksPort {
         publisher,
         notifier,
+        service: name,
     })
 }
 
@@ -366,7 +369,7 @@ where
             break Err(e);
         }
         while let Some(set) = assembler.poll(monotonic_ns()) {
-            process_set(&set, &mut pipeline, &mut msg, sets, &tracks, &stage.rig)?;
+            process_set(&set, &mut pipeline, &mut msg, sets, &tracks)?;
             if sets >= stage.warmup_sets {
                 metrics.record(&msg.stamps);
             }
@@ -431,7 +434,6 @@ fn process_set<S: Service>(
     msg: &mut TracksMessage,
     index: u64,
     tracks: &TracksPort<S>,
-    rig: &str,
 ) -> Result<(), StageError> {
     let n = pipeline.cameras().len();
     let mut views: arrayvec::ArrayVec<
@@ -469,15 +471,15 @@ fn process_set<S: Service>(
     let sample = tracks
         .publisher
         .loan_uninit()
-        .map_err(iox(&tracks_service_name(rig), "loan"))?;
+        .map_err(iox(&tracks.service, "loan"))?;
     msg.stamps.sent_ns = monotonic_ns();
     sample
         .write_payload(*msg)
         .send()
-        .map_err(iox(&tracks_service_name(rig), "send"))?;
+        .map_err(iox(&tracks.service, "send"))?;
     tracks
         .notifier
         .notify()
-        .map_err(iox(&tracks_service_name(rig), "notify"))?;
+        .map_err(iox(&tracks.service, "notify"))?;
     Ok(())
 }

@@ -58,9 +58,15 @@ fn bump() {
     }
     // `try_with`: during thread teardown the slot may be gone; those are not counted.
     let _ = COUNT.try_with(|c| c.set(c.get() + 1));
-    if TRAP.try_with(Cell::get).unwrap_or(false) {
+    // Not while panicking: the panic hook may hold std's backtrace lock, which
+    // `force_capture` takes too (a hang instead of a failed test).
+    if TRAP.try_with(Cell::get).unwrap_or(false) && !std::thread::panicking() {
         IN_TRAP.with(|t| t.set(true));
-        eprintln!(
+        // `writeln!` on a locked stderr, errors ignored: a panic (EPIPE) must not unwind
+        // out of the allocator.
+        use std::io::Write;
+        let _ = writeln!(
+            std::io::stderr().lock(),
             "allocation on a counted path:\n{}",
             std::backtrace::Backtrace::force_capture()
         );
@@ -84,8 +90,16 @@ pub fn count() -> u64 {
 /// Runs `f` and returns what it returned and how many allocations the calling thread made
 /// meanwhile.
 pub fn counted<T>(f: impl FnOnce() -> T) -> (T, u64) {
+    /// Turns the trap off however `f` ends (a panic included).
+    struct Disarm;
+    impl Drop for Disarm {
+        fn drop(&mut self) {
+            trap(false);
+        }
+    }
     let armed = std::env::var_os("OCELLUS_ALLOC_TRAP").is_some();
     let before = count();
+    let _disarm = Disarm;
     trap(armed);
     let out = f();
     trap(false);
