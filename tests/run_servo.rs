@@ -108,6 +108,13 @@ fn the_sim_gantry_closed_loop_removes_the_registration_error_and_open_loop_keeps
         "{:?}",
         common::shm_leftovers(&prefix)
     );
+    // Nor a service description: the sim world stopped while creating one once left it
+    // unfinished, and the next run of the rig could not open that service.
+    assert!(
+        common::service_leftovers(&prefix).is_empty(),
+        "{:?}",
+        common::service_leftovers(&prefix)
+    );
 
     let mut rms = Vec::new();
     let mut truth_rms = Vec::new();

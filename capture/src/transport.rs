@@ -281,8 +281,65 @@ pub fn create_node<S: Service>(config: &Config) -> Result<Node<S>, TransportErro
         })?;
     let cleanup = node.try_cleanup_dead_nodes();
     tracing::debug!(?cleanup, "iceoryx2 dead-node cleanup");
+    remove_stale_service_creations(config, STALE_CREATION_AGE);
     restrict_domain_counter(&config.global.prefix.to_string());
     Ok(node)
+}
+
+/// How old a service description still "in creation" must be before
+/// [`create_node`] takes it for a dead creator's: creating one takes milliseconds (0.36 s
+/// with a slow `fsync` on a busy disk, more on a slower one), and a process of a live run
+/// may be creating one at the moment another process starts. (The launcher, once all of
+/// its run's processes are gone, removes them at any age.)
+pub const STALE_CREATION_AGE: std::time::Duration = std::time::Duration::from_secs(10);
+
+/// Removes the domain's service descriptions that a creator left unfinished, older than
+/// `min_age`; returns how many.
+///
+/// iceoryx2 0.10 writes a service's description (`<root>/services/<prefix><hash>.service`)
+/// with mode 0600 and makes it read-only (0400) once the service exists. A process killed
+/// in between (a run stopped during start-up, a SIGKILL) leaves the 0600 file, its node
+/// never knew the service, so dead-node cleanup does not remove it, and every later open
+/// or create of that service in the domain fails with "hangs in creation". The creator
+/// is gone once the file is older than any creation takes.
+pub fn remove_stale_service_creations(config: &Config, min_age: std::time::Duration) -> usize {
+    use std::os::unix::fs::PermissionsExt;
+    let prefix = config.global.prefix.to_string();
+    let suffix = config
+        .global
+        .service
+        .static_config_storage_suffix
+        .to_string();
+    let dir = std::path::PathBuf::from(config.global.service_dir().to_string());
+    let Ok(entries) = std::fs::read_dir(&dir) else {
+        return 0;
+    };
+    let mut removed = 0;
+    for e in entries.filter_map(Result::ok) {
+        let name = e.file_name().to_string_lossy().into_owned();
+        if !name.starts_with(&prefix) || !name.ends_with(&suffix) {
+            continue;
+        }
+        // Not followed: a symlink planted in the directory is not ours to judge.
+        let Ok(meta) = e.path().symlink_metadata() else {
+            continue;
+        };
+        let unfinished = meta.is_file() && meta.permissions().mode() & 0o200 != 0;
+        let old = meta
+            .modified()
+            .ok()
+            .and_then(|m| m.elapsed().ok())
+            .is_some_and(|age| age >= min_age);
+        if unfinished && old && std::fs::remove_file(e.path()).is_ok() {
+            tracing::warn!(
+                file = %e.path().display(),
+                "removed an iceoryx2 service description its creator left unfinished \
+                 (a process killed while it created the service)"
+            );
+            removed += 1;
+        }
+    }
+    removed
 }
 
 /// Ocellus gives every node its configuration (`Config::default()` with the rig's

@@ -25,6 +25,19 @@ pub fn shm_leftovers(prefix: &str) -> Vec<String> {
         .collect()
 }
 
+/// iceoryx2 service descriptions of domain `prefix` under `/tmp/iceoryx2/services` (the
+/// default root): a run leaves none, not even one a killed creator left unfinished.
+pub fn service_leftovers(prefix: &str) -> Vec<String> {
+    std::fs::read_dir("/tmp/iceoryx2/services")
+        .map(|d| {
+            d.filter_map(Result::ok)
+                .map(|e| e.file_name().to_string_lossy().into_owned())
+                .filter(|n| n.starts_with(prefix))
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
 /// The child processes of process `pid`'s main thread (the capture processes a `run`
 /// started), waiting up to 20 s for `n` of them.
 pub fn child_pids(pid: u32, n: usize) -> Vec<i32> {

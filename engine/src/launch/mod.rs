@@ -598,6 +598,15 @@ impl Drop for DomainCleanup {
             Ok(node) => drop(node),
             Err(e) => tracing::warn!(%prefix, "cleaning the iceoryx2 domain: {e}"),
         }
+        // Every process of the run is gone: a service description still in creation was
+        // left by one of them (killed while it created the service), however young. Only
+        // iceoryx2's shared default domain waits the usual age, for other applications.
+        let age = if prefix == "iox2_" {
+            ocellus_capture::transport::STALE_CREATION_AGE
+        } else {
+            std::time::Duration::ZERO
+        };
+        ocellus_capture::transport::remove_stale_service_creations(&self.0, age);
         remove_idle_global_mgmt(&prefix);
     }
 }
