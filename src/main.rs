@@ -16,6 +16,23 @@ use ocellus_engine::offline::detect as detect_image;
 use ocellus_engine::offline::triangulate::{self as offline_triangulate, TriangulateJob};
 use ocellus_triangulate::correspondence::TrackingVolume;
 
+/// `eprintln!` as one `write(2)`: the capture processes, the sim world and the launcher
+/// share one stderr, and `eprintln!` writes a formatted line in pieces, so two processes
+/// ending at once interleaved their exit lines mid-word.
+macro_rules! eline {
+    ($($arg:tt)*) => {
+        write_stderr_line(&format!($($arg)*))
+    };
+}
+
+fn write_stderr_line(line: &str) {
+    use std::io::Write;
+    let mut buf = String::with_capacity(line.len() + 1);
+    buf.push_str(line);
+    buf.push('\n');
+    let _ = std::io::stderr().lock().write_all(buf.as_bytes());
+}
+
 /// Ocellus: real-time multi-camera 3-D tracking.
 #[derive(Debug, Parser)]
 #[command(name = "ocellus", version, about)]
@@ -454,7 +471,7 @@ static RECORDING_INCOMPLETE: std::sync::atomic::AtomicBool =
 
 /// Reports an incomplete recording on stderr and marks the exit status.
 fn recording_incomplete(what: &str) {
-    eprintln!(
+    eline!(
         "warning: the recording is incomplete: {what}; tracking went on and the summary \
          was written; exit status {}",
         ocellus_engine::recorder::EXIT_RECORDING_INCOMPLETE
@@ -708,7 +725,7 @@ fn cli_main() -> Result<()> {
             };
             let s = ocellus_engine::recorder::commands::replay(&job)
                 .context("ocellus replay failed")?;
-            eprintln!(
+            eline!(
                 "{}: replayed {} frame sets ({:.1} s recorded) in {:.3} s, {:.0}x real time; \
                  {} differ from the live run (max {:.3e} mm); {}",
                 job.recording.display(),
@@ -738,7 +755,7 @@ fn cli_main() -> Result<()> {
             };
             let r = ocellus_engine::recorder::commands::export(&job)
                 .context("ocellus export failed")?;
-            eprintln!(
+            eline!(
                 "{}: {} frame sets → {} ({} frames, {} points; {})",
                 job.recording.display(),
                 r.sets,
@@ -766,9 +783,12 @@ fn cli_main() -> Result<()> {
             };
             let stats = ocellus_engine::sim::world::run(&opts)
                 .with_context(|| format!("ocellus sim --rig {} failed", opts.rig.display()))?;
-            eprintln!(
+            eline!(
                 "sim world: {} steps, {} commands ({} refused), {} late steps",
-                stats.steps, stats.commands, stats.rejected_commands, stats.late_steps
+                stats.steps,
+                stats.commands,
+                stats.rejected_commands,
+                stats.late_steps
             );
             Ok(())
         }
@@ -795,7 +815,7 @@ fn cli_main() -> Result<()> {
                     opts.camera
                 )
             })?;
-            eprintln!(
+            eline!(
                 "camera {}: {} frames published, {} skipped by the source, \
                  exposure→publish p50 {:.0} µs p99 {:.0} µs max {:.0} µs ({:?})",
                 opts.camera,
@@ -810,7 +830,7 @@ fn cli_main() -> Result<()> {
                 let (p50, p99) = report.record_call_ns.as_ref().map_or((0, 0), |h| {
                     (h.value_at_quantile(0.5), h.value_at_quantile(0.99))
                 });
-                eprintln!(
+                eline!(
                     "camera {}: recorded {} frames to {} ({} dropped because the disk fell \
                      behind, {} after a write error, {} of the wrong size); hand-off to the \
                      recorder p50 {:.1} µs p99 {:.1} µs",
@@ -854,7 +874,7 @@ fn cli_main() -> Result<()> {
                 out,
             };
             let r = detect_image::run(&job).context("ocellus detect failed")?;
-            eprintln!(
+            eline!(
                 "{}: {}x{}, {} detections written to {} ({} blobs rejected by the filters, {} over capacity)",
                 job.image.display(),
                 r.width,
@@ -928,7 +948,7 @@ fn cli_main() -> Result<()> {
                 volume,
             };
             let report = offline_triangulate::run(&job).context("ocellus triangulate failed")?;
-            eprintln!(
+            eline!(
                 "{} observations in {} frames → {} points written to {} ({} observations unmatched)",
                 report.observations,
                 report.frames,
