@@ -20,8 +20,7 @@ use ocellus_capture::image::ImageBuf;
 use ocellus_capture::synthetic::{RenderSettings, SyntheticRenderer};
 use ocellus_engine::fusion::pipeline::{FusionPipeline, PipelineConfig};
 use ocellus_engine::sim::cameras::demo_cameras;
-use ocellus_engine::sim::mocap::{BODY_ID, BODY_MARKERS_M, DemoScene};
-use ocellus_engine::tracker::RigidBodyConfig;
+use ocellus_engine::sim::mocap::DemoScene;
 use ocellus_engine::wire::TracksMessage;
 
 const CAMERAS: usize = 4;
@@ -51,11 +50,7 @@ fn bench(c: &mut Criterion) {
         })
         .collect();
     let cfg = PipelineConfig {
-        rigid_bodies: vec![RigidBodyConfig {
-            id: BODY_ID,
-            name: "wand".into(),
-            markers: BODY_MARKERS_M.to_vec(),
-        }],
+        rigid_bodies: vec![ocellus_engine::sim::mocap::body_config()],
         ..PipelineConfig::default()
     };
     // Set `k` of the ping-pong: 0, 1, …, SETS−1, SETS−2, …, 1, 0, 1, …

@@ -28,8 +28,7 @@ use ocellus_engine::recorder::format::encode_set;
 use ocellus_engine::recorder::{
     RecordOutcome, RecordedSet, Replay, SessionRecorder, SessionRecording,
 };
-use ocellus_engine::sim::mocap::{BODY_ID, BODY_MARKERS_M, DemoScene, SCENE_MARKERS};
-use ocellus_engine::tracker::RigidBodyConfig;
+use ocellus_engine::sim::mocap::{DemoScene, SCENE_MARKERS};
 use ocellus_engine::wire::{RigidBodyPose, TrackedPoint, TracksMessage};
 use ocellus_triangulate::calibration_file::Calibration;
 
@@ -188,11 +187,7 @@ fn bench(c: &mut Criterion) {
 /// projected into the cameras, fused by the live pipeline and recorded with its message.
 fn demo_recording(dir: &Path, cal: &Calibration) -> u64 {
     let pipeline_cfg = PipelineConfig {
-        rigid_bodies: vec![RigidBodyConfig {
-            id: BODY_ID,
-            name: "wand".into(),
-            markers: BODY_MARKERS_M.to_vec(),
-        }],
+        rigid_bodies: vec![ocellus_engine::sim::mocap::body_config()],
         ..PipelineConfig::default()
     };
     let mut stage = stage(cal);

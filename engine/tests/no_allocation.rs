@@ -36,9 +36,8 @@ use ocellus_engine::servo::registration::RobotFromWorld;
 use ocellus_engine::servo::tracks::TracksClient;
 use ocellus_engine::sim::cameras::demo_cameras;
 use ocellus_engine::sim::link::SimLink;
-use ocellus_engine::sim::mocap::{BODY_ID, BODY_MARKERS_M, DemoScene};
+use ocellus_engine::sim::mocap::{BODY_ID, DemoScene};
 use ocellus_engine::sim::service::WorldSubscriber;
-use ocellus_engine::tracker::RigidBodyConfig;
 use ocellus_engine::wire::{POSE_KABSCH, RigidBodyPose, TrackedPoint, TracksMessage};
 use ocellus_testkit::alloc::{Counting, counted};
 use ocellus_triangulate::calibration_file::Calibration;
@@ -76,11 +75,7 @@ fn a_fusion_frame_set_from_render_to_record_allocates_nothing() {
             .collect();
         let mut bufs: Vec<ImageBuf> = renderers.iter().map(|r| r.new_frame().unwrap()).collect();
         let cfg = PipelineConfig {
-            rigid_bodies: vec![RigidBodyConfig {
-                id: BODY_ID,
-                name: "wand".into(),
-                markers: BODY_MARKERS_M.to_vec(),
-            }],
+            rigid_bodies: vec![ocellus_engine::sim::mocap::body_config()],
             ..PipelineConfig::default()
         };
         let mut pipeline = FusionPipeline::new(&cams, cfg.clone()).unwrap();

@@ -7,8 +7,7 @@ use ocellus_capture::synthetic::{RenderSettings, SyntheticRenderer};
 use ocellus_engine::demo::accuracy::Accuracy;
 use ocellus_engine::fusion::pipeline::{FusionPipeline, PipelineConfig};
 use ocellus_engine::sim::cameras::demo_cameras;
-use ocellus_engine::sim::mocap::{BODY_ID, BODY_MARKERS_M, DemoScene};
-use ocellus_engine::tracker::RigidBodyConfig;
+use ocellus_engine::sim::mocap::DemoScene;
 use ocellus_engine::wire::TracksMessage;
 
 fn run(n: usize, frames: u64) -> ocellus_engine::demo::accuracy::AccuracyReport {
@@ -27,11 +26,7 @@ fn run(n: usize, frames: u64) -> ocellus_engine::demo::accuracy::AccuracyReport 
         .collect();
     let mut bufs: Vec<ImageBuf> = renderers.iter().map(|r| r.new_frame().unwrap()).collect();
     let cfg = PipelineConfig {
-        rigid_bodies: vec![RigidBodyConfig {
-            id: BODY_ID,
-            name: "wand".into(),
-            markers: BODY_MARKERS_M.to_vec(),
-        }],
+        rigid_bodies: vec![ocellus_engine::sim::mocap::body_config()],
         ..PipelineConfig::default()
     };
     let mut pipeline = FusionPipeline::new(&cams, cfg).unwrap();

@@ -20,8 +20,7 @@ use ocellus_engine::fusion::stage::{self, StageConfig};
 use ocellus_engine::metrics::Interval;
 use ocellus_engine::servo::tracks::TracksClient;
 use ocellus_engine::sim::cameras::demo_cameras;
-use ocellus_engine::sim::mocap::{BODY_ID, BODY_MARKERS_M, DemoScene};
-use ocellus_engine::tracker::RigidBodyConfig;
+use ocellus_engine::sim::mocap::DemoScene;
 use ocellus_triangulate::camera::CameraModel;
 
 const PERIOD_NS: u64 = 10_000_000;
@@ -39,11 +38,7 @@ fn stage_config(rig: &str, cams: &[CameraModel]) -> StageConfig {
         deadline_ns: PERIOD_NS * 8 / 10,
         min_cameras: 2,
         pipeline: PipelineConfig {
-            rigid_bodies: vec![RigidBodyConfig {
-                id: BODY_ID,
-                name: "wand".into(),
-                markers: BODY_MARKERS_M.to_vec(),
-            }],
+            rigid_bodies: vec![ocellus_engine::sim::mocap::body_config()],
             ..PipelineConfig::default()
         },
         warmup_sets: 5,

@@ -30,6 +30,17 @@ pub const BODY_MARKERS_M: [[f64; 3]; 4] = [
 /// ID of the demo rigid body.
 pub const BODY_ID: u32 = 1;
 
+/// The demo rigid body as the tracker takes it (ID [`BODY_ID`], named "wand", markers
+/// [`BODY_MARKERS_M`]): what the demo's rig declares, for tests and benches that build a
+/// pipeline of the demo scene without a rig file.
+pub fn body_config() -> crate::tracker::RigidBodyConfig {
+    crate::tracker::RigidBodyConfig {
+        id: BODY_ID,
+        name: "wand".into(),
+        markers: BODY_MARKERS_M.to_vec(),
+    }
+}
+
 /// Markers of the scene: the free ones, then the body's.
 pub const SCENE_MARKERS: usize = 3 + BODY_MARKERS_M.len();
 
