@@ -21,18 +21,25 @@ def logs(prefix):
     return sorted(glob.glob(os.path.join(OUT, prefix + ".*.log")))
 
 
+def pretty_json(path):
+    """The first pretty-printed JSON object in a log (a test's printed summary), or None."""
+    text = open(path).read()
+    start = text.find("{\n")
+    if start < 0:
+        return None
+    try:
+        return json.JSONDecoder().raw_decode(text[start:])[0]
+    except ValueError:
+        return None
+
+
 def json_after(line, tag):
     return json.loads(line[line.index(tag) + len(tag):])
 
 
 for f in logs("servo_quadrotor.hovers_through_the_pipeline"):
-    text = open(f).read()
-    start = text.find("{\n")
-    if start < 0:
-        continue
-    try:
-        s, _ = json.JSONDecoder().raw_decode(text[start:])
-    except ValueError:
+    s = pretty_json(f)
+    if s is None:
         continue
     v = s["vehicles"][0]
     add("quadrotor hover_rms_mm (4 cams, 11 s, kill at 7.5 s)", v["hover_rms_mm"])
@@ -90,13 +97,8 @@ for f in logs("demo.demo_runs_with"):
             add("demo 4 cams rigid_body_rms_deg", s["rigid_body_rms_deg"])
 
 for f in logs("servo_quadrotor.two_vehicles_fly_the_waypoint_tour"):
-    text = open(f).read()
-    start = text.find("{\n")
-    if start < 0:
-        continue
-    try:
-        s, _ = json.JSONDecoder().raw_decode(text[start:])
-    except ValueError:
+    s = pretty_json(f)
+    if s is None:
         continue
     for v in s["vehicles"]:
         g = v["gains"]
