@@ -128,11 +128,10 @@ fn exhaustive(
                         pixel: dets[k][idx[k]],
                         weight: 1.0,
                     });
-                    if let Ok(Some(t)) = dlt::triangulate_pixels(&obs, &o) {
-                        if t.rms_px < 2.0 {
+                    if let Ok(Some(t)) = dlt::triangulate_pixels(&obs, &o)
+                        && t.rms_px < 2.0 {
                             kept.push((t.rms_px, idx));
                         }
-                    }
                 }
             }
         }

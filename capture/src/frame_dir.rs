@@ -93,8 +93,8 @@ impl FrameStream {
                 });
             }
             if let Some((start, end)) = stamp_range(s)? {
-                if let Some((prev_path, prev_end)) = previous {
-                    if start <= prev_end {
+                if let Some((prev_path, prev_end)) = previous
+                    && start <= prev_end {
                         return Err(RecordingError::Segment {
                             path: s.path().to_owned(),
                             reason: format!(
@@ -105,7 +105,6 @@ impl FrameStream {
                             ),
                         });
                     }
-                }
                 previous = Some((s.path(), end));
             }
             starts.push(total);

@@ -85,7 +85,7 @@ fn check(
     stride: usize,
     format: PixelFormat,
 ) -> Result<(), ImageError> {
-    if width == 0 || height == 0 || (format == PixelFormat::Yuyv && width % 2 != 0) {
+    if width == 0 || height == 0 || (format == PixelFormat::Yuyv && !width.is_multiple_of(2)) {
         return Err(ImageError::InvalidSize {
             width,
             height,

@@ -385,7 +385,7 @@ impl RecordingReader {
         let record = (FRAME_HEADER_SIZE + header.geometry.payload_len()) as u64;
         let body = len - RECORDING_HEADER_SIZE as u64;
         let mut frames = body / record;
-        let mut truncated = body % record != 0;
+        let mut truncated = !body.is_multiple_of(record);
         if frames > 0 {
             // The last complete record may lack its header (crash between pixels and header).
             let mut h = [0u8; FRAME_HEADER_SIZE];

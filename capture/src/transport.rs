@@ -147,7 +147,7 @@ impl FrameGeometry {
             height,
             format,
         };
-        if width == 0 || height == 0 || (format == PixelFormat::Yuyv && width % 2 != 0) {
+        if width == 0 || height == 0 || (format == PixelFormat::Yuyv && !width.is_multiple_of(2)) {
             return Err(invalid);
         }
         let row_bytes = width as usize * format.bytes_per_pixel();

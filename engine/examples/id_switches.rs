@@ -305,8 +305,8 @@ fn main() -> anyhow::Result<()> {
                     .map(|(id, p)| (*id, (p - tp).norm()))
                     .min_by(|a, b| a.1.total_cmp(&b.1))
                     .filter(|b| b.1 <= MATCH_RADIUS_M);
-                if let Some((id, _)) = best {
-                    if last_id[fk].is_some_and(|o| o != id) {
+                if let Some((id, _)) = best
+                    && last_id[fk].is_some_and(|o| o != id) {
                         let old = last_id[fk].unwrap_or(0);
                         let old_alive = out.points.iter().find(|p| p.id == old);
                         let kind = match old_alive {
@@ -331,7 +331,6 @@ fn main() -> anyhow::Result<()> {
                             }
                         }
                     }
-                }
             }
         }
         for fk in 0..FREE_MARKERS {
@@ -348,11 +347,10 @@ fn main() -> anyhow::Result<()> {
                 .map(|p| (p.id, (Point3::from(p.position) - tp).norm()))
                 .min_by(|a, b| a.1.total_cmp(&b.1))
                 .filter(|b| b.1 <= MATCH_RADIUS_M);
-            if let Some((id, _)) = best {
-                if k - k0 >= warmup {
+            if let Some((id, _)) = best
+                && k - k0 >= warmup {
                     last_id[fk] = Some(id);
                 }
-            }
         }
     }
     let r = acc.report();

@@ -188,15 +188,14 @@ fn validate(
             expected: src.len(),
         });
     }
-    if let Some(w) = weights {
-        if w.len() != src.len() {
+    if let Some(w) = weights
+        && w.len() != src.len() {
             return Err(RegistrationError::LengthMismatch {
                 what: "weights",
                 got: w.len(),
                 expected: src.len(),
             });
         }
-    }
     for (set, points) in [(PointSet::Source, src), (PointSet::Destination, dst)] {
         if let Some(index) = points
             .iter()

@@ -553,11 +553,10 @@ impl Grbl {
         let seq = self.status_seq;
         self.write_raw(&[STATUS_QUERY], "writing a status query")?;
         loop {
-            if self.status_seq != seq {
-                if let Some(s) = self.status {
+            if self.status_seq != seq
+                && let Some(s) = self.status {
                     return Ok(s);
                 }
-            }
             let left = timeout.saturating_sub(start.elapsed());
             if left.is_zero() {
                 return Err(self.timeout("status report", timeout));

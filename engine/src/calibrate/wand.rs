@@ -144,7 +144,7 @@ pub fn collect_samples(
         }
         samples.push(sample);
         c.samples = samples.len();
-        if c.samples % 25 == 0 {
+        if c.samples.is_multiple_of(25) {
             progress.message(&live_counts(&c));
         }
     }

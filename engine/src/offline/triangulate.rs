@@ -205,18 +205,16 @@ fn flush<W: Write>(
                     weight: 1.0,
                 })
                 .collect();
-            if let Ok(r) = refine::refine_point(&obs, t.point, &RefineOptions::default()) {
-                if let Ok(better) = ocellus_triangulate::dlt::with_errors(
+            if let Ok(r) = refine::refine_point(&obs, t.point, &RefineOptions::default())
+                && let Ok(better) = ocellus_triangulate::dlt::with_errors(
                     &obs,
                     r.point,
                     t.ambiguity,
                     t.max_ray_angle_rad,
-                ) {
-                    if better.rms_px <= t.rms_px {
+                )
+                    && better.rms_px <= t.rms_px {
                         t = better;
                     }
-                }
-            }
         }
         write!(
             writer,

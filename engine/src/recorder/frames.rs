@@ -130,17 +130,16 @@ pub fn incomplete_reason(
     frames: Option<&FramesReport>,
 ) -> Option<String> {
     let mut parts = Vec::new();
-    if let Some(r) = session {
-        if let Some(e) = &r.error {
+    if let Some(r) = session
+        && let Some(e) = &r.error {
             parts.push(format!(
                 "the session recording holds the first {} frame sets, {} were not written \
                  ({e})",
                 r.records, r.dropped_writer_stopped
             ));
         }
-    }
-    if let Some(f) = frames {
-        if !f.incomplete.is_empty() {
+    if let Some(f) = frames
+        && !f.incomplete.is_empty() {
             let counts: Vec<String> = f
                 .cameras
                 .iter()
@@ -157,6 +156,5 @@ pub fn incomplete_reason(
                 counts.join(", ")
             ));
         }
-    }
     (!parts.is_empty()).then(|| parts.join("; "))
 }

@@ -659,15 +659,14 @@ impl Rig {
             let (field, value, reason) = detection_error(&f.detection, &e);
             return Err(self.invalid(field, value, reason));
         }
-        if let Some(prefix) = &f.transport.prefix {
-            if config_with_prefix(prefix).is_err() {
+        if let Some(prefix) = &f.transport.prefix
+            && config_with_prefix(prefix).is_err() {
                 return Err(self.invalid(
                     "transport.prefix",
                     format!("{prefix:?}"),
                     "not a valid iceoryx2 file-name prefix",
                 ));
             }
-        }
         // The sim scene's provider is the world's service, checked with `[sim]` below.
         if let Err(e) = f.scene.provider() {
             return Err(self.invalid("scene", "", e.to_string()));
@@ -711,11 +710,10 @@ impl Rig {
                 ));
             }
         }
-        if let Some(servo) = &f.servo {
-            if let Err(e) = servo.validate(f) {
+        if let Some(servo) = &f.servo
+            && let Err(e) = servo.validate(f) {
                 return Err(self.invalid(e.field, e.value, e.reason));
             }
-        }
         if f.cameras.is_empty() {
             return Err(self.invalid("cameras", "[]", "a rig needs at least one camera"));
         }
@@ -769,8 +767,8 @@ impl Rig {
                 format!("|offset| must be shorter than the trigger period ({period_ns} ns)"),
             ));
         }
-        if let Some(e) = cam.exposure_us {
-            if e == 0 || u64::from(e) * 1000 >= period_ns {
+        if let Some(e) = cam.exposure_us
+            && (e == 0 || u64::from(e) * 1000 >= period_ns) {
                 return Err(self.invalid(
                     format!("cameras[{i}].exposure_us"),
                     e,
@@ -779,7 +777,6 @@ impl Rig {
                     ),
                 ));
             }
-        }
         match &cam.source {
             SourceSettings::Synthetic(s) => {
                 if s.render.motion_blur.exposure_ns != MotionBlurSettings::default().exposure_ns {

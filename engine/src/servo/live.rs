@@ -914,11 +914,10 @@ impl LiveServo {
 impl Drop for LiveServo {
     fn drop(&mut self) {
         self.stop.store(true, Ordering::Relaxed);
-        if let Some(t) = self.thread.take() {
-            if t.is_finished() {
+        if let Some(t) = self.thread.take()
+            && t.is_finished() {
                 let _ = t.join();
             }
-        }
     }
 }
 

@@ -408,11 +408,10 @@ mod tests {
     fn run(e: &mut QuadrotorEntity, t0: u64, ms: u64, c: Option<&AttitudeCommand>) -> u64 {
         for k in 1..=ms {
             let t = t0 + k * MS;
-            if let Some(c) = c {
-                if k % 20 == 0 {
+            if let Some(c) = c
+                && k % 20 == 0 {
                     e.apply(t, &command(c)).unwrap();
                 }
-            }
             e.step(t, 1e-3);
         }
         t0 + ms * MS

@@ -189,12 +189,11 @@ impl LiveRig<'_> {
     /// separate robot-status channel; these are the controller's encoder readings (counts
     /// × resolution), never the true axis positions.
     fn refresh_encoders(&mut self) -> Result<(), crate::sim::SimError> {
-        if self.session.world().latest(self.world)? {
-            if let Some(g) = self.world.entities().get(GANTRY_ENTITY as usize) {
+        if self.session.world().latest(self.world)?
+            && let Some(g) = self.world.entities().get(GANTRY_ENTITY as usize) {
                 let e = &g.extra[EXTRA_ENCODER_M..EXTRA_ENCODER_M + 3];
                 self.encoder_tip = Some(Vector3::new(e[0], e[1], e[2]) + self.tool_offset_m);
             }
-        }
         Ok(())
     }
 }

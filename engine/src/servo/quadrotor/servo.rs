@@ -414,7 +414,7 @@ mod tests {
                 self.t_ns += MS;
                 let t = self.t_ns;
                 self.entity.step(t, 1e-3);
-                if t % (20 * MS) == 0 && self.vision {
+                if t.is_multiple_of(20 * MS) && self.vision {
                     let s = self.entity.state();
                     let q = s.q_world_body.quaternion();
                     let p = s.position_m + self.noise.vector3(5e-4);
