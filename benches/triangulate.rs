@@ -129,9 +129,10 @@ fn exhaustive(
                         weight: 1.0,
                     });
                     if let Ok(Some(t)) = dlt::triangulate_pixels(&obs, &o)
-                        && t.rms_px < 2.0 {
-                            kept.push((t.rms_px, idx));
-                        }
+                        && t.rms_px < 2.0
+                    {
+                        kept.push((t.rms_px, idx));
+                    }
                 }
             }
         }

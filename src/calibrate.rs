@@ -75,6 +75,11 @@ pub struct IntrinsicsArgs {
     /// Expected image size `WxH`; images of another size are an error.
     #[arg(long, value_parser = parse_size)]
     pub size: Option<(u32, u32)>,
+    /// Also write the detected target points of every image (JSON: per image its file
+    /// name, its points in board order or `null`, and why it was missed), e.g. to compare
+    /// them with another tool. Written only when the calibration succeeds.
+    #[arg(long)]
+    pub corners_out: Option<PathBuf>,
 }
 
 fn parse_size(s: &str) -> Result<(u32, u32), String> {
@@ -250,10 +255,16 @@ impl WandArgs {
 pub fn run(args: CalibrateArgs) -> Result<()> {
     match args.command {
         CalibrateCommand::Intrinsics(a) => {
+            let corners_out = a.corners_out.clone();
             let job = IntrinsicsJob::from(a);
             let search = intrinsics::find_targets(&job, &Bar::stderr())?;
             report::calibrate::targets_found(&search)?;
+            let corners = corners_out.map(|p| (p, intrinsics::points_json(&job, &search)));
             let outcome = intrinsics::calibrate(&job, search)?;
+            if let Some((path, json)) = corners {
+                ocellus_files::write(&path, json.as_bytes(), ocellus_files::Replace::Yes)
+                    .with_context(|| format!("cannot write --corners-out {}", path.display()))?;
+            }
             report::calibrate::intrinsics(&outcome)?;
         }
         CalibrateCommand::Wand(a) => {

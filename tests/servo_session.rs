@@ -39,9 +39,10 @@ fn a_session_tracks_the_sim_world_survives_a_lost_camera_and_cleans_up() {
             if let Some(m) = session.tracks().latest().unwrap() {
                 cameras.push(m.cameras_present.count_ones());
                 if let [p] = m.points()
-                    && p.flags & POINT_TENTATIVE == 0 {
-                        positions.push(p.position);
-                    }
+                    && p.flags & POINT_TENTATIVE == 0
+                {
+                    positions.push(p.position);
+                }
             }
             std::thread::sleep(std::time::Duration::from_millis(5));
         }

@@ -1,29 +1,36 @@
 //! Chessboard detection: the `rows × cols` inner corners of a chessboard in a GRAY8 image,
-//! ordered, with sub-pixel accuracy.
+//! ordered, with sub-pixel accuracy — on real photos (clutter around the board, uneven
+//! light, steep angles, small boards, boards near the image edge).
 //!
-//! 1. **Saddle response.** The image is smoothed (Gaussian, [`ChessboardOptions::sigma_px`])
-//!    and the Hessian taken by central differences; an inner corner is a saddle of the
-//!    intensity, where `det H = Ixx·Iyy − Ixy²` is strongly negative, so the response is
-//!    `R = Ixy² − Ixx·Iyy`. Local maxima of `R` above a fraction of the strongest one are
-//!    candidates, kept only if a ring around them reads dark–light–dark–light (exactly four
-//!    transitions: an X-junction, not an edge, an L-corner of the board's border or noise).
-//! 2. **Lattice growth.** From a strong seed and its two nearest non-collinear neighbours,
-//!    lattice cells are predicted from already found ones (linear extrapolation along a row
-//!    or column, or the parallelogram rule) and filled with the nearest unused candidate
-//!    within [`ChessboardOptions::search_fraction`] of the local step; growth repeats until
-//!    nothing is added. A seed succeeds when the lattice is exactly `rows × cols` (either
-//!    way round) and full.
-//! 3. **Sub-pixel refinement** of every corner on the raw image with
-//!    [`ocellus_triangulate::calibrate::subpix::corner_subpix`].
+//! 1. **Corners and grid** by the `calib-targets-chessboard` crate: ChESS X-junction
+//!    corners, clustered by their two edge directions, grown into a labelled lattice
+//!    `(u, v)` that is checked for projective consistency. It finds the board wherever it
+//!    is in the image, needs no white margin and labels a partly seen board as far as it
+//!    is seen. (Ocellus's own saddle-and-lattice detector, which this replaced, found the
+//!    board in 1 and 0 of the 13 views of each camera of OpenCV's stereo sample set; this
+//!    finds all 26, as OpenCV does — `tests/data/opencv-stereo-chessboard`.)
+//! 2. **The board in the lattice**: the `rows × cols` window (either way round) with the
+//!    most labelled corners; it must be complete, else the view is a miss with its reason
+//!    ([`BoardMiss`]). The lattice is made right-handed in the image (a board seen from
+//!    the front keeps its handedness).
+//! 3. **Which corner is first.** A board with one odd and one even side (9×6: what OpenCV
+//!    recommends) is told apart from its half-turn by the colour of its squares: the
+//!    square diagonally outside corner 0 is dark (as on a board OpenCV or
+//!    [`crate::synthetic::target`] draws, whose top-left square is black), so every camera
+//!    numbers the corners alike — what a stereo or rig calibration needs. Other boards
+//!    (both sides odd or both even) are symmetric under the half-turn; of their flips the
+//!    one whose first corner is nearest the image's top-left is returned.
+//! 4. **Sub-pixel refinement** of every corner on the raw image with
+//!    [`ocellus_triangulate::calibrate::subpix::corner_subpix`] (the gradient-orthogonality
+//!    refinement of OpenCV's `cornerSubPix`), its window bounded by the corner's nearest
+//!    lattice neighbour and by the image edge.
 //!
 //! Output order matches `grid_board_points(rows, cols, s)`: corner `r · cols + c` is the
-//! board point `(c · s, r · s)`; of the lattice's flips, the one whose first corner is
-//! nearest the image's top-left is returned (a chessboard is ambiguous under a half-turn;
-//! for intrinsics each view has its own pose, so any consistent lattice order is right).
-//! Pixel (0, 0)'s centre is at (0.0, 0.0).
+//! board point `(c · s, r · s)`. Pixel (0, 0)'s centre is at (0.0, 0.0).
 
-use std::collections::HashMap;
-
+use calib_targets_chessboard::{
+    ChessboardDetector, ChessboardParams, GrayImageView, default_chess_config, detect_corner_frame,
+};
 use nalgebra::Point2;
 use ocellus_triangulate::calibrate::subpix::{GrayImage, SubPixOptions, corner_subpix};
 
@@ -32,41 +39,23 @@ use crate::image::{ImageView, PixelFormat};
 /// Options of [`find_chessboard`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ChessboardOptions {
-    /// Smoothing before the Hessian, pixels. 1.5: suppresses sensor noise while keeping
-    /// the saddle of squares down to ≈ 8 px.
-    pub sigma_px: f64,
-    /// Candidates need at least this fraction of the strongest response. 0.05: inner
-    /// corners under uneven lighting and perspective stay far above it, flat noise below.
-    pub min_response_fraction: f64,
-    /// Non-maximum suppression radius, pixels. 3: corners closer than that are not
-    /// resolvable by the smoothed Hessian anyway.
-    pub nms_radius: usize,
-    /// Radius of the X-junction test ring, pixels. 4: inside squares of ≥ 10 px.
-    pub ring_radius: f64,
-    /// A cell accepts a candidate within this fraction of the local lattice step of its
-    /// prediction. 0.3: well below the half step to a neighbour.
-    pub search_fraction: f64,
-    /// Seeds tried (strongest first) before giving up.
-    pub max_seeds: usize,
-    /// Sub-pixel refinement; its half window is reduced to 40 % of the lattice step on
-    /// small boards. Half window 12 (25×25): the blurred core of a skewed corner biases
-    /// the gradient-orthogonality estimate less, the more edge pixels surround it.
+    /// Sub-pixel refinement. Half window 5 (11×11, OpenCV's usual `cornerSubPix` window);
+    /// it is further reduced to 40 % of the distance to the nearest lattice neighbour (so
+    /// no other corner enters it) and to what fits inside the image.
     pub subpix: SubPixOptions,
+    /// Minimum ChESS response of a corner. 0: a board far from the camera or out of focus
+    /// has weak corners, and the lattice check rejects the clutter this lets in.
+    pub min_corner_strength: f32,
 }
 
 impl Default for ChessboardOptions {
     fn default() -> Self {
         ChessboardOptions {
-            sigma_px: 1.5,
-            min_response_fraction: 0.05,
-            nms_radius: 3,
-            ring_radius: 4.0,
-            search_fraction: 0.3,
-            max_seeds: 30,
             subpix: SubPixOptions {
-                half_window: 12,
+                half_window: 5,
                 ..SubPixOptions::default()
             },
+            min_corner_strength: 0.0,
         }
     }
 }
@@ -98,320 +87,191 @@ pub enum ChessboardError {
     },
 }
 
-/// A float image, row-major, tightly packed.
-struct Plane {
-    w: usize,
-    h: usize,
-    v: Vec<f32>,
+/// Why a board was not found in an image.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum BoardMiss {
+    /// No chessboard corner pattern at all.
+    #[error("no chessboard pattern in the image ({corners} corner candidate(s))")]
+    NoGrid {
+        /// X-junction candidates found.
+        corners: usize,
+    },
+    /// A chessboard pattern, but not all of the board: covered, outside the image, or a
+    /// board of another size than the one given.
+    #[error(
+        "only {found} of the board's {needed} corners seen (the chessboard pattern found is \
+         {grid_u}x{grid_v} corners{hint})"
+    )]
+    Partial {
+        /// Corners of the best `rows × cols` window that were seen.
+        found: usize,
+        /// `rows · cols`.
+        needed: usize,
+        /// The labelled lattice's extent along its first axis.
+        grid_u: usize,
+        /// The labelled lattice's extent along its second axis.
+        grid_v: usize,
+        /// A hint when the lattice is complete but of another size.
+        hint: String,
+    },
 }
 
-impl Plane {
-    fn at(&self, x: usize, y: usize) -> f32 {
-        self.v[y * self.w + x]
-    }
+/// What [`find_chessboard`] found in one image.
+#[derive(Debug, Clone, PartialEq)]
+pub enum BoardSearch {
+    /// The board's corners, in board order.
+    Found(Vec<Point2<f64>>),
+    /// Not found, and why.
+    Missed(BoardMiss),
+}
 
-    fn bilinear(&self, x: f64, y: f64) -> Option<f64> {
-        if !(x >= 0.0 && y >= 0.0 && x <= (self.w - 1) as f64 && y <= (self.h - 1) as f64) {
-            return None;
+impl BoardSearch {
+    /// The corners, when found.
+    pub fn found(self) -> Option<Vec<Point2<f64>>> {
+        match self {
+            BoardSearch::Found(p) => Some(p),
+            BoardSearch::Missed(_) => None,
         }
-        let (x0, y0) = (x.floor() as usize, y.floor() as usize);
-        let (x1, y1) = ((x0 + 1).min(self.w - 1), (y0 + 1).min(self.h - 1));
-        let (fx, fy) = (x - x0 as f64, y - y0 as f64);
-        let top = f64::from(self.at(x0, y0)) * (1.0 - fx) + f64::from(self.at(x1, y0)) * fx;
-        let bot = f64::from(self.at(x0, y1)) * (1.0 - fx) + f64::from(self.at(x1, y1)) * fx;
-        Some(top * (1.0 - fy) + bot * fy)
     }
 }
 
-/// Separable Gaussian blur with clamped borders.
-fn smooth(image: &ImageView<'_>, sigma: f64) -> Plane {
-    let (w, h) = (image.width() as usize, image.height() as usize);
-    let r = (3.0 * sigma).ceil().max(1.0) as usize;
-    let mut k: Vec<f32> = (0..=2 * r)
-        .map(|i| {
-            let d = i as f64 - r as f64;
-            (-d * d / (2.0 * sigma * sigma)).exp() as f32
-        })
-        .collect();
-    let s: f32 = k.iter().sum();
-    for v in &mut k {
-        *v /= s;
+/// Lattice coordinates and the image position of each labelled corner.
+type Labelled = Vec<((i32, i32), Point2<f64>)>;
+
+/// Makes the lattice right-handed in the image (`u` × `v` pointing out of the screen with
+/// `y` down, like the board's `x` × `y` seen from the front) by mirroring `u` if needed.
+fn right_handed(mut pts: Labelled) -> Labelled {
+    let find = |pts: &Labelled, c: (i32, i32)| pts.iter().find(|q| q.0 == c).map(|q| q.1);
+    let mut cross = 0.0;
+    for &((u, v), p) in &pts {
+        if let (Some(pu), Some(pv)) = (find(&pts, (u + 1, v)), find(&pts, (u, v + 1))) {
+            let (a, b) = (pu - p, pv - p);
+            cross += a.x * b.y - a.y * b.x;
+        }
     }
-    let mut tmp = vec![0f32; w * h];
-    for y in 0..h {
-        let row = image.row(y as u32);
-        for x in 0..w {
-            let mut acc = 0f32;
-            for (i, kv) in k.iter().enumerate() {
-                let xx = (x + i).saturating_sub(r).min(w - 1);
-                acc += kv * f32::from(row[xx]);
+    if cross < 0.0 {
+        for q in &mut pts {
+            q.0.0 = -q.0.0;
+        }
+    }
+    pts
+}
+
+/// The four ways a `rows × cols` board can lie in the lattice (rotations by a quarter turn
+/// `k`), as the lattice cell of board corner `(r, c)` given the window's origin.
+fn board_cell(k: u8, r: usize, c: usize, rows: usize, cols: usize) -> (i32, i32) {
+    let (r, c, rows, cols) = (r as i32, c as i32, rows as i32, cols as i32);
+    match k {
+        0 => (c, r),
+        1 => (rows - 1 - r, c),
+        2 => (cols - 1 - c, rows - 1 - r),
+        _ => (r, cols - 1 - c),
+    }
+}
+
+/// Mean grey level of the 3×3 pixels around `p` (None outside the image).
+fn grey(img: &GrayImage<'_>, p: Point2<f64>) -> Option<f64> {
+    let mut sum = 0.0;
+    for dy in -1..=1 {
+        for dx in -1..=1 {
+            sum += img.sample(p.x + f64::from(dx), p.y + f64::from(dy))?;
+        }
+    }
+    Some(sum / 9.0)
+}
+
+/// Dark minus light: the mean grey of the cells whose parity should be dark (cell `(r, c)`
+/// between corners `(r, c)` and `(r + 1, c + 1)` is dark for even `r + c`) minus that of
+/// the others. Negative for the right corner numbering.
+fn parity_contrast(img: &GrayImage<'_>, corners: &[Point2<f64>], rows: usize, cols: usize) -> f64 {
+    let (mut even, mut odd, mut ne, mut no) = (0.0, 0.0, 0usize, 0usize);
+    for r in 0..rows - 1 {
+        for c in 0..cols - 1 {
+            let q = [
+                corners[r * cols + c],
+                corners[r * cols + c + 1],
+                corners[(r + 1) * cols + c],
+                corners[(r + 1) * cols + c + 1],
+            ];
+            let centre = Point2::new(
+                q.iter().map(|p| p.x).sum::<f64>() / 4.0,
+                q.iter().map(|p| p.y).sum::<f64>() / 4.0,
+            );
+            let Some(g) = grey(img, centre) else { continue };
+            if (r + c) % 2 == 0 {
+                even += g;
+                ne += 1;
+            } else {
+                odd += g;
+                no += 1;
             }
-            tmp[y * w + x] = acc;
         }
     }
-    let mut out = vec![0f32; w * h];
-    for y in 0..h {
-        for x in 0..w {
-            let mut acc = 0f32;
-            for (i, kv) in k.iter().enumerate() {
-                let yy = (y + i).saturating_sub(r).min(h - 1);
-                acc += kv * tmp[yy * w + x];
-            }
-            out[y * w + x] = acc;
-        }
+    if ne == 0 || no == 0 {
+        return 0.0;
     }
-    Plane { w, h, v: out }
+    even / ne as f64 - odd / no as f64
 }
 
-/// `R = Ixy² − Ixx·Iyy` (zero on the one-pixel border).
-fn saddle_response(p: &Plane) -> Plane {
-    let (w, h) = (p.w, p.h);
-    let mut out = vec![0f32; w * h];
-    for y in 1..h.saturating_sub(1) {
-        for x in 1..w.saturating_sub(1) {
-            let c = p.at(x, y);
-            let ixx = p.at(x + 1, y) - 2.0 * c + p.at(x - 1, y);
-            let iyy = p.at(x, y + 1) - 2.0 * c + p.at(x, y - 1);
-            let ixy = 0.25
-                * (p.at(x + 1, y + 1) - p.at(x + 1, y - 1) - p.at(x - 1, y + 1)
-                    + p.at(x - 1, y - 1));
-            out[y * w + x] = ixy * ixy - ixx * iyy;
+/// Predicts the missing lattice corner `cell` from its neighbours (the median of the
+/// straight-line and parallelogram predictions), refines it, and adds it when the refined
+/// corner stays within a quarter of the local step of the prediction.
+fn fill_corner(
+    gray: &GrayImage<'_>,
+    lattice: &mut std::collections::HashMap<(i32, i32), Point2<f64>>,
+    cell: (i32, i32),
+    opts: &ChessboardOptions,
+) -> bool {
+    let (u, v) = cell;
+    let at = |du: i32, dv: i32| lattice.get(&(u + du, v + dv)).copied();
+    let mut guesses: Vec<Point2<f64>> = Vec::new();
+    let mut steps: Vec<f64> = Vec::new();
+    for (du, dv) in [(1, 0), (-1, 0), (0, 1), (0, -1)] {
+        if let (Some(a), Some(b)) = (at(du, dv), at(2 * du, 2 * dv)) {
+            guesses.push(a + (a - b));
+            steps.push((a - b).norm());
         }
     }
-    Plane { w, h, v: out }
-}
-
-/// Whether a ring around `(x, y)` on the smoothed image crosses its mean exactly four
-/// times with dark and light arcs of comparable contrast (an X-junction).
-fn is_x_junction(p: &Plane, x: f64, y: f64, radius: f64) -> bool {
-    const SAMPLES: usize = 32;
-    let mut ring = [0f64; SAMPLES];
-    for (k, v) in ring.iter_mut().enumerate() {
-        let a = std::f64::consts::TAU * k as f64 / SAMPLES as f64;
-        match p.bilinear(x + radius * a.cos(), y + radius * a.sin()) {
-            Some(s) => *v = s,
-            None => return false,
+    for (du, dv) in [(1, 1), (1, -1), (-1, 1), (-1, -1)] {
+        if let (Some(a), Some(b), Some(d)) = (at(du, 0), at(0, dv), at(du, dv)) {
+            guesses.push(a + (b - d));
+            steps.push((a - d).norm().min((b - d).norm()));
         }
     }
-    let (lo, hi) = ring
-        .iter()
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), &v| {
-            (l.min(v), h.max(v))
-        });
-    if !(hi - lo > 20.0) {
+    if guesses.is_empty() {
         return false;
     }
-    let mid = 0.5 * (lo + hi);
-    let sign: Vec<bool> = ring.iter().map(|&v| v > mid).collect();
-    let transitions = (0..SAMPLES)
-        .filter(|&k| sign[k] != sign[(k + 1) % SAMPLES])
-        .count();
-    transitions == 4
-}
-
-/// Candidate corners `(x, y, response)`, strongest first, sub-pixel by a parabola fit.
-fn candidates(resp: &Plane, smooth: &Plane, opts: &ChessboardOptions) -> Vec<(Point2<f64>, f32)> {
-    let max = resp.v.iter().copied().fold(0f32, f32::max);
-    if !(max > 0.0) {
-        return Vec::new();
-    }
-    let floor = opts.min_response_fraction as f32 * max;
-    let r = opts.nms_radius.max(1);
-    let (w, h) = (resp.w, resp.h);
-    let mut out = Vec::new();
-    for y in r..h.saturating_sub(r) {
-        'px: for x in r..w.saturating_sub(r) {
-            let v = resp.at(x, y);
-            if v <= floor {
-                continue;
-            }
-            for yy in y - r..=y + r {
-                for xx in x - r..=x + r {
-                    let o = resp.at(xx, yy);
-                    // Strict on one side so that plateaus keep exactly one pixel.
-                    if o > v || (o == v && (yy, xx) < (y, x)) {
-                        continue 'px;
-                    }
-                }
-            }
-            let fit = |a: f32, b: f32, c: f32| {
-                let d = a - 2.0 * b + c;
-                if d < 0.0 {
-                    f64::from(0.5 * (a - c) / d).clamp(-0.5, 0.5)
-                } else {
-                    0.0
-                }
-            };
-            let dx = fit(resp.at(x - 1, y), v, resp.at(x + 1, y));
-            let dy = fit(resp.at(x, y - 1), v, resp.at(x, y + 1));
-            let p = Point2::new(x as f64 + dx, y as f64 + dy);
-            if is_x_junction(smooth, p.x, p.y, opts.ring_radius) {
-                out.push((p, v));
-            }
-        }
-    }
-    out.sort_by(|a, b| b.1.total_cmp(&a.1));
-    out
-}
-
-type Cell = (i32, i32);
-
-/// Grows a lattice from `seed`; returns cell → candidate index.
-fn grow(
-    pts: &[Point2<f64>],
-    seed: usize,
-    limit: i32,
-    opts: &ChessboardOptions,
-) -> Option<HashMap<Cell, usize>> {
-    let p0 = pts[seed];
-    let mut near: Vec<usize> = (0..pts.len()).filter(|&k| k != seed).collect();
-    near.sort_by(|&a, &b| (pts[a] - p0).norm().total_cmp(&(pts[b] - p0).norm()));
-    let &a = near.first()?;
-    let u = pts[a] - p0;
-    let &b = near.iter().skip(1).take(6).find(|&&k| {
-        let v = pts[k] - p0;
-        let cos = u.dot(&v) / (u.norm() * v.norm());
-        cos.abs() < 0.6 && v.norm() < 2.0 * u.norm()
-    })?;
-    let v = pts[b] - p0;
-    let mut grid: HashMap<Cell, usize> = HashMap::new();
-    let mut used = vec![false; pts.len()];
-    for (cell, k) in [((0, 0), seed), ((1, 0), a), ((0, 1), b)] {
-        grid.insert(cell, k);
-        used[k] = true;
-    }
-    let dirs: [Cell; 4] = [(1, 0), (-1, 0), (0, 1), (0, -1)];
-    loop {
-        let mut frontier: Vec<Cell> = Vec::new();
-        for &(i, j) in grid.keys() {
-            for (di, dj) in dirs {
-                let t = (i + di, j + dj);
-                if t.0.abs() <= limit && t.1.abs() <= limit && !grid.contains_key(&t) {
-                    frontier.push(t);
-                }
-            }
-        }
-        frontier.sort_unstable();
-        frontier.dedup();
-        let mut added = false;
-        for t in frontier {
-            let at = |c: Cell| grid.get(&c).map(|&k| pts[k]);
-            let mut sum = nalgebra::Vector2::zeros();
-            let mut n = 0.0;
-            let mut step = f64::INFINITY;
-            for (di, dj) in dirs {
-                if let (Some(p1), Some(p2)) =
-                    (at((t.0 - di, t.1 - dj)), at((t.0 - 2 * di, t.1 - 2 * dj)))
-                {
-                    sum += 2.0 * p1.coords - p2.coords;
-                    n += 1.0;
-                    step = step.min((p1 - p2).norm());
-                }
-            }
-            for (d1, d2) in [
-                ((1, 0), (0, 1)),
-                ((1, 0), (0, -1)),
-                ((-1, 0), (0, 1)),
-                ((-1, 0), (0, -1)),
-            ] {
-                let a1 = at((t.0 - d1.0, t.1 - d1.1));
-                let a2 = at((t.0 - d2.0, t.1 - d2.1));
-                let a12 = at((t.0 - d1.0 - d2.0, t.1 - d1.1 - d2.1));
-                if let (Some(a1), Some(a2), Some(a12)) = (a1, a2, a12) {
-                    sum += a1.coords + a2.coords - a12.coords;
-                    n += 1.0;
-                    step = step.min((a1 - a12).norm()).min((a2 - a12).norm());
-                }
-            }
-            if n == 0.0 {
-                // Next to the seed's first three cells: the seed's basis vectors.
-                for (di, dj) in dirs {
-                    if let Some(p) = at((t.0 - di, t.1 - dj)) {
-                        let d = u * f64::from(di) + v * f64::from(dj);
-                        sum += p.coords + d;
-                        n += 1.0;
-                        step = step.min(d.norm());
-                    }
-                }
-            }
-            if n == 0.0 || !step.is_finite() {
-                continue;
-            }
-            let pred = Point2::from(sum / n);
-            let radius = opts.search_fraction * step;
-            let best = (0..pts.len())
-                .filter(|&k| !used[k])
-                .map(|k| (k, (pts[k] - pred).norm()))
-                .min_by(|x, y| x.1.total_cmp(&y.1));
-            if let Some((k, d)) = best {
-                if d < radius {
-                    grid.insert(t, k);
-                    used[k] = true;
-                    added = true;
-                }
-            }
-        }
-        if !added {
-            return Some(grid);
-        }
-    }
-}
-
-/// The lattice as `rows × cols` row-major points, or `None` if it is not exactly that.
-fn order(
-    grid: &HashMap<Cell, usize>,
-    pts: &[Point2<f64>],
-    rows: usize,
-    cols: usize,
-) -> Option<Vec<Point2<f64>>> {
-    if grid.len() != rows * cols {
-        return None;
-    }
-    let imin = grid.keys().map(|c| c.0).min()?;
-    let imax = grid.keys().map(|c| c.0).max()?;
-    let jmin = grid.keys().map(|c| c.1).min()?;
-    let jmax = grid.keys().map(|c| c.1).max()?;
-    let (ni, nj) = ((imax - imin + 1) as usize, (jmax - jmin + 1) as usize);
-    // (row, col) of a cell.
-    let rc: Box<dyn Fn(Cell) -> (usize, usize)> = if (ni, nj) == (cols, rows) {
-        Box::new(move |c: Cell| ((c.1 - jmin) as usize, (c.0 - imin) as usize))
-    } else if (ni, nj) == (rows, cols) {
-        Box::new(move |c: Cell| ((c.0 - imin) as usize, (c.1 - jmin) as usize))
-    } else {
-        return None;
+    let median = |mut x: Vec<f64>| {
+        x.sort_by(f64::total_cmp);
+        x[x.len() / 2]
     };
-    let mut out = vec![Point2::origin(); rows * cols];
-    for (&c, &k) in grid {
-        let (r, col) = rc(c);
-        out[r * cols + col] = pts[k];
+    let guess = Point2::new(
+        median(guesses.iter().map(|p| p.x).collect()),
+        median(guesses.iter().map(|p| p.y).collect()),
+    );
+    let step = median(steps);
+    let limit = (0.4 * step).floor();
+    if limit < 2.0 {
+        return false;
     }
-    // Of the four flips, the one whose first corner is nearest the top-left.
-    let idx = |r: usize, c: usize, f: usize| {
-        let r = if f & 1 == 1 { rows - 1 - r } else { r };
-        let c = if f & 2 == 2 { cols - 1 - c } else { c };
-        r * cols + c
-    };
-    let f = (0..4).min_by(|&a, &b| {
-        let pa = out[idx(0, 0, a)];
-        let pb = out[idx(0, 0, b)];
-        (pa.x + pa.y).total_cmp(&(pb.x + pb.y))
-    })?;
-    Some(
-        (0..rows)
-            .flat_map(|r| (0..cols).map(move |c| (r, c)))
-            .map(|(r, c)| out[idx(r, c, f)])
-            .collect(),
-    )
+    let mut sp = opts.subpix;
+    sp.half_window = sp.half_window.min(limit as usize);
+    match corner_subpix(gray, guess, &sp) {
+        Ok(Some(q)) if (q - guess).norm() <= 0.25 * step => {
+            lattice.insert(cell, q);
+            true
+        }
+        _ => false,
+    }
 }
 
 /// Finds the `rows × cols` inner corners of a chessboard (see the module docs).
-/// `Ok(None)` when the board is not (entirely) found.
 pub fn find_chessboard(
     image: &ImageView<'_>,
     rows: usize,
     cols: usize,
     opts: &ChessboardOptions,
-) -> Result<Option<Vec<Point2<f64>>>, ChessboardError> {
+) -> Result<BoardSearch, ChessboardError> {
     if image.format() != PixelFormat::Gray8 {
         return Err(ChessboardError::WrongPixelFormat {
             format: image.format(),
@@ -420,84 +280,209 @@ pub fn find_chessboard(
     if rows < 2 || cols < 2 {
         return Err(ChessboardError::TooSmall { rows, cols });
     }
-    if !(opts.sigma_px > 0.0 && opts.sigma_px <= 20.0) {
+    if !(opts.min_corner_strength >= 0.0 && opts.min_corner_strength.is_finite()) {
         return Err(ChessboardError::InvalidOption {
-            field: "sigma_px",
-            reason: "must be in (0, 20]",
+            field: "min_corner_strength",
+            reason: "must be a finite non-negative response",
         });
     }
-    if !(opts.search_fraction > 0.0 && opts.search_fraction < 0.5) {
-        return Err(ChessboardError::InvalidOption {
-            field: "search_fraction",
-            reason: "must be in (0, 0.5)",
-        });
-    }
-    if !(opts.ring_radius >= 1.0 && opts.ring_radius.is_finite()) {
-        return Err(ChessboardError::InvalidOption {
-            field: "ring_radius",
-            reason: "must be at least 1 pixel",
-        });
-    }
-    let smoothed = smooth(image, opts.sigma_px);
-    let resp = saddle_response(&smoothed);
-    let cands = candidates(&resp, &smoothed, opts);
-    let pts: Vec<Point2<f64>> = cands.iter().map(|c| c.0).collect();
-    if pts.len() < rows * cols {
-        return Ok(None);
-    }
-    let limit = (rows + cols) as i32;
-    let mut ordered = None;
-    for seed in 0..pts.len().min(opts.max_seeds) {
-        if let Some(grid) = grow(&pts, seed, limit, opts) {
-            if let Some(o) = order(&grid, &pts, rows, cols) {
-                ordered = Some(o);
-                break;
+    let (w, h) = (image.width() as usize, image.height() as usize);
+    // The corner detector wants a tightly packed buffer.
+    let packed: std::borrow::Cow<'_, [u8]> = if image.stride() == w {
+        std::borrow::Cow::Borrowed(&image.data()[..w * h])
+    } else {
+        std::borrow::Cow::Owned(
+            (0..h as u32)
+                .flat_map(|y| image.row(y)[..w].to_vec())
+                .collect(),
+        )
+    };
+    let view = GrayImageView {
+        width: w,
+        height: h,
+        data: &packed,
+    };
+    let frame = detect_corner_frame(&view, &default_chess_config());
+    let mut params = ChessboardParams::default();
+    params.min_corner_strength = opts.min_corner_strength;
+    let detector = ChessboardDetector::new(params).map_err(|_| ChessboardError::InvalidOption {
+        field: "min_corner_strength",
+        reason: "rejected by the grid detector",
+    })?;
+    // The largest labelled component: a board split by a reflection or an occluder comes
+    // back in pieces, and only the largest can hold the whole board.
+    let Some(det) = detector
+        .detect_all(&frame.corners)
+        .into_iter()
+        .max_by_key(|d| d.corners.len())
+    else {
+        return Ok(BoardSearch::Missed(BoardMiss::NoGrid {
+            corners: frame.corners.len(),
+        }));
+    };
+    let labelled = right_handed(
+        det.corners
+            .iter()
+            .map(|c| {
+                (
+                    (c.grid.u, c.grid.v),
+                    Point2::new(f64::from(c.position.x), f64::from(c.position.y)),
+                )
+            })
+            .collect(),
+    );
+    let lattice: std::collections::HashMap<(i32, i32), Point2<f64>> =
+        labelled.iter().copied().collect();
+    let (umin, umax) = (
+        labelled.iter().map(|q| q.0.0).min().unwrap_or(0),
+        labelled.iter().map(|q| q.0.0).max().unwrap_or(0),
+    );
+    let (vmin, vmax) = (
+        labelled.iter().map(|q| q.0.1).min().unwrap_or(0),
+        labelled.iter().map(|q| q.0.1).max().unwrap_or(0),
+    );
+    // The window (origin, rotation) holding the most labelled corners.
+    let mut best: Option<(usize, (i32, i32), u8)> = None;
+    for k in 0..4u8 {
+        let (wu, wv) = if k % 2 == 0 {
+            (cols, rows)
+        } else {
+            (rows, cols)
+        };
+        for u0 in umin..=(umax - wu as i32 + 1).max(umin) {
+            for v0 in vmin..=(vmax - wv as i32 + 1).max(vmin) {
+                let n = (0..rows)
+                    .flat_map(|r| (0..cols).map(move |c| (r, c)))
+                    .filter(|&(r, c)| {
+                        let (du, dv) = board_cell(k, r, c, rows, cols);
+                        lattice.contains_key(&(u0 + du, v0 + dv))
+                    })
+                    .count();
+                if best.is_none_or(|b| n > b.0) {
+                    best = Some((n, (u0, v0), k));
+                }
             }
         }
     }
-    let Some(ordered) = ordered else {
-        return Ok(None);
+    let needed = rows * cols;
+    let (grid_u, grid_v) = ((umax - umin + 1) as usize, (vmax - vmin + 1) as usize);
+    let Ok(gray) = GrayImage::new(image.data(), w, h, image.stride()) else {
+        return Ok(BoardSearch::Missed(BoardMiss::NoGrid { corners: 0 }));
     };
-    // Each corner's window is bounded by its own nearest lattice neighbour (0.4 of that
-    // step keeps the other corners out): on a tilted board the near side's big squares
-    // get big windows (less noise) while the far side's small ones stay clean.
+    // A few corners of the board may be missing from the lattice (a weak corner, a
+    // reflection): each is predicted from its lattice neighbours and refined; the view
+    // counts only when every one of them is found.
+    let max_missing = needed / 10;
+    let mut filled = None;
+    if let Some((n, origin, k)) = best.filter(|b| b.0 + max_missing >= needed) {
+        let mut window: std::collections::HashMap<(i32, i32), Point2<f64>> = (0..rows)
+            .flat_map(|r| (0..cols).map(move |c| (r, c)))
+            .filter_map(|(r, c)| {
+                let (du, dv) = board_cell(k, r, c, rows, cols);
+                let cell = (origin.0 + du, origin.1 + dv);
+                lattice.get(&cell).map(|&p| (cell, p))
+            })
+            .collect();
+        let missing: Vec<(i32, i32)> = (0..rows)
+            .flat_map(|r| (0..cols).map(move |c| (r, c)))
+            .map(|(r, c)| {
+                let (du, dv) = board_cell(k, r, c, rows, cols);
+                (origin.0 + du, origin.1 + dv)
+            })
+            .filter(|cell| !window.contains_key(cell))
+            .collect();
+        debug_assert_eq!(missing.len(), needed - n);
+        if missing
+            .iter()
+            .all(|&cell| fill_corner(&gray, &mut window, cell, opts))
+        {
+            filled = Some((window, origin, k));
+        }
+    }
+    let Some((lattice, origin, k)) = filled else {
+        let found = best.map_or(0, |b| b.0);
+        let complete = labelled.len() == grid_u * grid_v;
+        let sorted = |a: usize, b: usize| (a.min(b), a.max(b));
+        let hint = if complete && sorted(grid_u, grid_v) != sorted(rows, cols) {
+            format!("; is the board {grid_v}x{grid_u} rather than {rows}x{cols}?")
+        } else {
+            String::new()
+        };
+        return Ok(BoardSearch::Missed(BoardMiss::Partial {
+            found,
+            needed,
+            grid_u,
+            grid_v,
+            hint,
+        }));
+    };
+    let at = |k: u8, r: usize, c: usize| {
+        let (du, dv) = board_cell(k, r, c, rows, cols);
+        lattice[&(origin.0 + du, origin.1 + dv)]
+    };
+    let ordered = |k: u8| -> Vec<Point2<f64>> {
+        (0..rows)
+            .flat_map(|r| (0..cols).map(move |c| (r, c)))
+            .map(|(r, c)| at(k, r, c))
+            .collect()
+    };
+    // The window found fixes the board up to a half-turn (k or k + 2).
+    let half_turn = (k + 2) % 4;
+    let mut corners = ordered(k);
+    if (rows + cols) % 2 == 1 {
+        if parity_contrast(&gray, &corners, rows, cols) > 0.0 {
+            corners = ordered(half_turn);
+        }
+    } else {
+        let other = ordered(half_turn);
+        if other[0].x + other[0].y < corners[0].x + corners[0].y {
+            corners = other;
+        }
+    }
+    // Each corner's window is bounded by its nearest lattice neighbour (0.4 of that step
+    // keeps the other corners out) and by the image edge.
     let local_step = |r: usize, c: usize| -> f64 {
-        let p = ordered[r * cols + c];
+        let p = corners[r * cols + c];
         let mut step = f64::INFINITY;
         let mut near = |q: Point2<f64>| step = step.min((q - p).norm());
         if c + 1 < cols {
-            near(ordered[r * cols + c + 1]);
+            near(corners[r * cols + c + 1]);
         }
         if c > 0 {
-            near(ordered[r * cols + c - 1]);
+            near(corners[r * cols + c - 1]);
         }
         if r + 1 < rows {
-            near(ordered[(r + 1) * cols + c]);
+            near(corners[(r + 1) * cols + c]);
         }
         if r > 0 {
-            near(ordered[(r - 1) * cols + c]);
+            near(corners[(r - 1) * cols + c]);
         }
         step
     };
-    let Ok(gray) = GrayImage::new(
-        image.data(),
-        image.width() as usize,
-        image.height() as usize,
-        image.stride(),
-    ) else {
-        return Ok(None);
-    };
-    let mut refined = Vec::with_capacity(ordered.len());
-    for (k, &p) in ordered.iter().enumerate() {
+    let mut refined = Vec::with_capacity(corners.len());
+    for (i, &p) in corners.iter().enumerate() {
         let mut sp = opts.subpix;
-        let step = local_step(k / cols, k % cols);
-        sp.half_window = sp.half_window.min((0.4 * step).floor().max(2.0) as usize);
+        let step = local_step(i / cols, i % cols);
+        // The window (sampled ± half window, gradients ± 1 px more) must stay inside.
+        let edge =
+            p.x.min(p.y)
+                .min(w as f64 - 1.0 - p.x)
+                .min(h as f64 - 1.0 - p.y)
+                - 2.0;
+        let limit = (0.4 * step).min(edge).floor();
+        if limit < 2.0 {
+            // Too close to the edge for a window: the corner detector's own sub-pixel
+            // position stands.
+            refined.push(p);
+            continue;
+        }
+        sp.half_window = sp.half_window.min(limit as usize);
         match corner_subpix(&gray, p, &sp) {
             Ok(Some(q)) => refined.push(q),
-            _ => return Ok(None),
+            _ => refined.push(p),
         }
     }
-    Ok(Some(refined))
+    Ok(BoardSearch::Found(refined))
 }
 
 #[cfg(test)]
@@ -558,8 +543,14 @@ mod tests {
         Point2::new(q.x / q.z, q.y / q.z)
     }
 
-    /// (RMS, max) error of the found corners against the truth, up to the lattice flips.
-    fn errors(found: &[Point2<f64>], h: &Matrix3<f64>, rows: usize, cols: usize) -> (f64, f64) {
+    /// (RMS, max) error of the found corners against the truth, up to the lattice flips
+    /// (and the flip).
+    fn errors(
+        found: &[Point2<f64>],
+        h: &Matrix3<f64>,
+        rows: usize,
+        cols: usize,
+    ) -> (f64, f64, usize) {
         (0..4)
             .map(|f| {
                 let mut worst = 0.0f64;
@@ -576,7 +567,7 @@ mod tests {
                         sq += e * e;
                     }
                 }
-                ((sq / (rows * cols) as f64).sqrt(), worst)
+                ((sq / (rows * cols) as f64).sqrt(), worst, f)
             })
             .min_by(|a, b| a.1.total_cmp(&b.1))
             .unwrap()
@@ -594,14 +585,19 @@ mod tests {
             let img = render(h, *rows, *cols, 2.0, k as u64);
             let found = find_chessboard(&img.view(), *rows, *cols, &ChessboardOptions::default())
                 .unwrap()
+                .found()
                 .unwrap_or_else(|| panic!("case {k}: board not found"));
             assert_eq!(found.len(), rows * cols);
-            let (rms, max) = errors(&found, h, *rows, *cols);
-            eprintln!("case {k}: corner error RMS {rms:.4} px, max {max:.4} px");
+            let (rms, max, flip) = errors(&found, h, *rows, *cols);
+            eprintln!("case {k}: corner error RMS {rms:.4} px, max {max:.4} px, flip {flip}");
             assert!(
                 rms < 0.05 && max < 0.12,
                 "case {k}: corner error RMS {rms}, max {max} px"
             );
+            if (rows + cols) % 2 == 1 {
+                // One odd and one even side: the squares' colours fix the first corner.
+                assert_eq!(flip, 0, "case {k}: corners numbered from the wrong end");
+            }
             // Row-major along the board: consecutive points one square apart.
             let d = (found[1] - found[0]).norm();
             assert!(d > 15.0 && d < 60.0, "case {k}: step {d}");
@@ -613,10 +609,18 @@ mod tests {
         let h = homography(0.0, 0.1, (150.0, 110.0), 40.0);
         let img = render(&h, 6, 8, 1.0, 7);
         let opts = ChessboardOptions::default();
-        assert_eq!(find_chessboard(&img.view(), 7, 8, &opts).unwrap(), None);
-        assert_eq!(find_chessboard(&img.view(), 5, 8, &opts).unwrap(), None);
+        let missed = |r| match r {
+            Ok(BoardSearch::Missed(why)) => why,
+            other => panic!("expected a miss, got {other:?}"),
+        };
+        let why = missed(find_chessboard(&img.view(), 7, 8, &opts));
+        assert!(why.to_string().contains("is the board 6x8"), "{why}");
+        missed(find_chessboard(&img.view(), 5, 9, &opts));
         let flat = crate::image::ImageBuf::new(64, 48, PixelFormat::Gray8).unwrap();
-        assert_eq!(find_chessboard(&flat.view(), 3, 3, &opts).unwrap(), None);
+        assert!(matches!(
+            missed(find_chessboard(&flat.view(), 3, 3, &opts)),
+            BoardMiss::NoGrid { .. }
+        ));
         assert!(matches!(
             find_chessboard(&flat.view(), 1, 3, &opts),
             Err(ChessboardError::TooSmall { .. })
@@ -627,9 +631,10 @@ mod tests {
     fn a_partly_hidden_board_is_none() {
         let h = homography(0.0, 0.0, (-60.0, 110.0), 40.0);
         let img = render(&h, 6, 8, 1.0, 3);
-        assert_eq!(
-            find_chessboard(&img.view(), 6, 8, &ChessboardOptions::default()).unwrap(),
-            None
+        let r = find_chessboard(&img.view(), 6, 8, &ChessboardOptions::default()).unwrap();
+        assert!(
+            matches!(r, BoardSearch::Missed(BoardMiss::Partial { .. })),
+            "{r:?}"
         );
     }
 }

@@ -94,17 +94,18 @@ impl FrameStream {
             }
             if let Some((start, end)) = stamp_range(s)? {
                 if let Some((prev_path, prev_end)) = previous
-                    && start <= prev_end {
-                        return Err(RecordingError::Segment {
-                            path: s.path().to_owned(),
-                            reason: format!(
-                                "its first frame (exposure {start} ns) is not after the last of \
+                    && start <= prev_end
+                {
+                    return Err(RecordingError::Segment {
+                        path: s.path().to_owned(),
+                        reason: format!(
+                            "its first frame (exposure {start} ns) is not after the last of \
                                  {} ({prev_end} ns), recorded before it: two recordings of camera \
                                  {camera:?} overlap in time",
-                                prev_path.display()
-                            ),
-                        });
-                    }
+                            prev_path.display()
+                        ),
+                    });
+                }
                 previous = Some((s.path(), end));
             }
             starts.push(total);

@@ -306,31 +306,32 @@ fn main() -> anyhow::Result<()> {
                     .min_by(|a, b| a.1.total_cmp(&b.1))
                     .filter(|b| b.1 <= MATCH_RADIUS_M);
                 if let Some((id, _)) = best
-                    && last_id[fk].is_some_and(|o| o != id) {
-                        let old = last_id[fk].unwrap_or(0);
-                        let old_alive = out.points.iter().find(|p| p.id == old);
-                        let kind = match old_alive {
-                            Some(p) if p.flags.contains(PointFlags::BODY_MEMBER) => {
-                                "old-id-now-body-member"
-                            }
-                            Some(p) if (p.position - tp).norm() <= MATCH_RADIUS_M => {
-                                "two-tracks-near-marker"
-                            }
-                            Some(_) => "old-track-wandered-off",
-                            None if id > old => "lost-reacquired-new-id",
-                            None => "took-older-id",
-                        };
-                        *counts.entry(kind).or_default() += 1;
-                        println!(
-                            "SWITCH frame {k} (t={:.2}s) marker {fk}: #{old} -> #{id} [{kind}]",
-                            t as f64 * 1e-9
-                        );
-                        if !a.quiet {
-                            for l in &history[fk] {
-                                println!("{l}");
-                            }
+                    && last_id[fk].is_some_and(|o| o != id)
+                {
+                    let old = last_id[fk].unwrap_or(0);
+                    let old_alive = out.points.iter().find(|p| p.id == old);
+                    let kind = match old_alive {
+                        Some(p) if p.flags.contains(PointFlags::BODY_MEMBER) => {
+                            "old-id-now-body-member"
+                        }
+                        Some(p) if (p.position - tp).norm() <= MATCH_RADIUS_M => {
+                            "two-tracks-near-marker"
+                        }
+                        Some(_) => "old-track-wandered-off",
+                        None if id > old => "lost-reacquired-new-id",
+                        None => "took-older-id",
+                    };
+                    *counts.entry(kind).or_default() += 1;
+                    println!(
+                        "SWITCH frame {k} (t={:.2}s) marker {fk}: #{old} -> #{id} [{kind}]",
+                        t as f64 * 1e-9
+                    );
+                    if !a.quiet {
+                        for l in &history[fk] {
+                            println!("{l}");
                         }
                     }
+                }
             }
         }
         for fk in 0..FREE_MARKERS {
@@ -348,9 +349,10 @@ fn main() -> anyhow::Result<()> {
                 .min_by(|a, b| a.1.total_cmp(&b.1))
                 .filter(|b| b.1 <= MATCH_RADIUS_M);
             if let Some((id, _)) = best
-                && k - k0 >= warmup {
-                    last_id[fk] = Some(id);
-                }
+                && k - k0 >= warmup
+            {
+                last_id[fk] = Some(id);
+            }
         }
     }
     let r = acc.report();

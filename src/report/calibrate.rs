@@ -59,7 +59,12 @@ fn intrinsics_text(o: &IntrinsicsOutcome) -> String {
     let r = &o.report;
     let mut s = String::new();
     for m in &o.missed {
-        let _ = writeln!(s, "  {}: target not found", file_name(m));
+        let _ = writeln!(
+            s,
+            "  {}: target not found: {}",
+            file_name(&m.path),
+            m.reason
+        );
     }
     let _ = writeln!(s, "per-view reprojection RMS:");
     for (i, v) in o.views.iter().enumerate() {

@@ -553,9 +553,10 @@ impl Matcher {
             }
         }
         if let Some(v) = &self.opts.volume
-            && !v.contains(&p.point) {
-                return None;
-            }
+            && !v.contains(&p.point)
+        {
+            return None;
+        }
         let t = dlt::with_errors(&obs, p.point, p.ambiguity, p.max_ray_angle_rad).ok()?;
         let worst = t.errors_px.iter().copied().fold(0.0, f64::max);
         (worst <= self.opts.max_error_px).then_some(t)

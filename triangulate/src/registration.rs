@@ -189,13 +189,14 @@ fn validate(
         });
     }
     if let Some(w) = weights
-        && w.len() != src.len() {
-            return Err(RegistrationError::LengthMismatch {
-                what: "weights",
-                got: w.len(),
-                expected: src.len(),
-            });
-        }
+        && w.len() != src.len()
+    {
+        return Err(RegistrationError::LengthMismatch {
+            what: "weights",
+            got: w.len(),
+            expected: src.len(),
+        });
+    }
     for (set, points) in [(PointSet::Source, src), (PointSet::Destination, dst)] {
         if let Some(index) = points
             .iter()

@@ -554,9 +554,10 @@ impl Grbl {
         self.write_raw(&[STATUS_QUERY], "writing a status query")?;
         loop {
             if self.status_seq != seq
-                && let Some(s) = self.status {
-                    return Ok(s);
-                }
+                && let Some(s) = self.status
+            {
+                return Ok(s);
+            }
             let left = timeout.saturating_sub(start.elapsed());
             if left.is_zero() {
                 return Err(self.timeout("status report", timeout));

@@ -68,7 +68,7 @@ pub enum CalibrateError {
     #[error(
         "{dir}: the target ({target}) was found in {found} of {images} image(s); at least \
          {required} are needed — check --rows/--cols (inner corners for a chessboard, \
-         circles for a grid) and that the whole target is in view"
+         circles for a grid) and that the whole target is in view{why}"
     )]
     TooFewTargetViews {
         /// The image directory.
@@ -81,6 +81,8 @@ pub enum CalibrateError {
         images: usize,
         /// Minimum.
         required: usize,
+        /// Why, in the first images that missed it (empty, or ` (e.g. ...)`).
+        why: String,
     },
     /// The intrinsic calibration failed.
     #[error("intrinsic calibration of camera `{camera}`: {source}")]

@@ -19,7 +19,7 @@
 use std::path::{Path, PathBuf};
 
 use nalgebra::Point2;
-use ocellus_capture::chessboard::{ChessboardOptions, find_chessboard};
+use ocellus_capture::chessboard::{BoardSearch, ChessboardOptions, find_chessboard};
 use ocellus_capture::detect::{Detections, Detector, DetectorConfig, Mode};
 use ocellus_capture::image::{ImageBuf, PixelFormat};
 use ocellus_triangulate::calibrate::circle_grid::{grid_board_points, order_circle_grid};
@@ -212,6 +212,17 @@ pub struct ImageResult {
     pub path: PathBuf,
     /// The target points, if found.
     pub pixels: Option<Vec<Point2<f64>>>,
+    /// Why the target was not found (when it was not).
+    pub miss: Option<String>,
+}
+
+/// An image in which the target was not found, and why.
+#[derive(Debug, Clone, Serialize)]
+pub struct MissedView {
+    /// The image.
+    pub path: PathBuf,
+    /// Why, e.g. `only 40 of the board's 54 corners seen (...)`.
+    pub reason: String,
 }
 
 /// The first step of [`run`]: where the target was found in the images.
@@ -245,8 +256,8 @@ pub struct IntrinsicsOutcome {
     pub images: usize,
     /// The images in which the target was found: view `i` of the report is `views[i]`.
     pub views: Vec<PathBuf>,
-    /// The images in which the target was not found.
-    pub missed: Vec<PathBuf>,
+    /// The images in which the target was not found, and why.
+    pub missed: Vec<MissedView>,
     /// Focal length x, pixels.
     pub fx: f64,
     /// Focal length y, pixels.
@@ -325,31 +336,55 @@ pub fn find_targets(
             }
             _ => size = Some(this),
         }
-        let pixels = match job.target {
-            Target::Circles => find_circle_grid(&img, job.rows, job.cols),
-            Target::Chessboard => find_chessboard(
+        let (pixels, miss) = match job.target {
+            Target::Circles => match find_circle_grid(&img, job.rows, job.cols) {
+                Some(p) => (Some(p), None),
+                None => (None, Some(format!("no complete {target} in the image"))),
+            },
+            Target::Chessboard => match find_chessboard(
                 &img.view(),
                 job.rows,
                 job.cols,
                 &ChessboardOptions::default(),
-            )
-            .ok()
-            .flatten(),
+            ) {
+                Ok(BoardSearch::Found(p)) => (Some(p), None),
+                Ok(BoardSearch::Missed(why)) => (None, Some(why.to_string())),
+                Err(e) => {
+                    return Err(CalibrateError::Image {
+                        path: path.clone(),
+                        reason: e.to_string(),
+                    });
+                }
+            },
         };
         results.push(ImageResult {
             path: path.clone(),
             pixels,
+            miss,
         });
     }
     progress.finish();
     let found = results.iter().filter(|r| r.pixels.is_some()).count();
     let Some(image_size) = size.filter(|_| found >= MIN_TARGET_VIEWS) else {
+        let why: Vec<String> = results
+            .iter()
+            .filter_map(|r| {
+                let name = r.path.file_name()?.to_string_lossy().into_owned();
+                r.miss.as_ref().map(|m| format!("{name}: {m}"))
+            })
+            .take(3)
+            .collect();
         return Err(CalibrateError::TooFewTargetViews {
             dir: job.images.clone(),
             target,
             found,
             images: files.len(),
             required: MIN_TARGET_VIEWS,
+            why: if why.is_empty() {
+                String::new()
+            } else {
+                format!(" (e.g. {})", why.join("; "))
+            },
         });
     };
     Ok(TargetSearch {
@@ -358,6 +393,51 @@ pub fn find_targets(
         image_size,
         existing,
     })
+}
+
+/// The target points of every image of `search` as JSON (`--corners-out`): the target,
+/// and per image its file name, its points in board order (`[[x, y], …]`, pixel (0, 0)'s
+/// centre at (0, 0)) or `null`, and why it was missed.
+pub fn points_json(job: &IntrinsicsJob, search: &TargetSearch) -> String {
+    #[derive(Serialize)]
+    struct Image<'a> {
+        file: String,
+        points: Option<Vec<[f64; 2]>>,
+        missed: Option<&'a str>,
+    }
+    #[derive(Serialize)]
+    struct Doc<'a> {
+        target: &'a str,
+        rows: usize,
+        cols: usize,
+        spacing: f64,
+        image_size: (u32, u32),
+        images: Vec<Image<'a>>,
+    }
+    let doc = Doc {
+        target: &search.target,
+        rows: job.rows,
+        cols: job.cols,
+        spacing: job.spacing,
+        image_size: search.image_size,
+        images: search
+            .images
+            .iter()
+            .map(|r| Image {
+                file: r
+                    .path
+                    .file_name()
+                    .map(|n| n.to_string_lossy().into_owned())
+                    .unwrap_or_default(),
+                points: r
+                    .pixels
+                    .as_ref()
+                    .map(|p| p.iter().map(|q| [q.x, q.y]).collect()),
+                missed: r.miss.as_deref(),
+            })
+            .collect(),
+    };
+    serde_json::to_string_pretty(&doc).unwrap_or_default()
 }
 
 /// Calibrates from the views of `search` and writes the camera into `--out`.
@@ -404,7 +484,13 @@ pub fn calibrate(
         target: search.target,
         images: search.images.len(),
         views: used.iter().map(|r| r.path.clone()).collect(),
-        missed: missed.iter().map(|r| r.path.clone()).collect(),
+        missed: missed
+            .iter()
+            .map(|r| MissedView {
+                path: r.path.clone(),
+                reason: r.miss.clone().unwrap_or_default(),
+            })
+            .collect(),
         fx: k.fx(),
         fy: k.fy(),
         cx: k.cx(),

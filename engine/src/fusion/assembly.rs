@@ -162,10 +162,11 @@ impl<T> FrameSetAssembler<T> {
         self.newest_ns[camera] =
             Some(self.newest_ns[camera].map_or(exposure_ns, |n| n.max(exposure_ns)));
         if let Some(r) = self.resolved_ns
-            && exposure_ns <= r + self.cfg.tolerance_ns {
-                self.stats.late_frames += 1;
-                return Ok(false);
-            }
+            && exposure_ns <= r + self.cfg.tolerance_ns
+        {
+            self.stats.late_frames += 1;
+            return Ok(false);
+        }
         let tol = self.cfg.tolerance_ns;
         if let Some(p) = self
             .pending

@@ -228,7 +228,9 @@ impl FusionPipeline {
         }
         let full = self.force_full
             || self.cfg.full_sweep_every <= 1
-            || self.sets.is_multiple_of(u64::from(self.cfg.full_sweep_every));
+            || self
+                .sets
+                .is_multiple_of(u64::from(self.cfg.full_sweep_every));
         // Windows around the predictions, projected into each camera.
         self.tracker.predict_at(t_ns, &mut self.predictions);
         if !full {

@@ -85,12 +85,13 @@ fn refuse_foreign_publishers(
     let mut pids = Vec::new();
     let _ = iceoryx2::node::Node::<ipc::Service>::list(config, |state| {
         if let iceoryx2::node::NodeState::Alive(view) = state
-            && let Ok(pid) = view.id().pid::<ipc::Service>() {
-                let pid = pid.value();
-                if pid != me && !pids.contains(&pid) {
-                    pids.push(pid);
-                }
+            && let Ok(pid) = view.id().pid::<ipc::Service>()
+        {
+            let pid = pid.value();
+            if pid != me && !pids.contains(&pid) {
+                pids.push(pid);
             }
+        }
         CallbackProgression::Continue
     });
     pids.sort_unstable();
@@ -531,9 +532,10 @@ impl Launch {
     /// ended, is an error.
     pub fn poll(&mut self) -> Result<(), LaunchError> {
         if !self.children.housekeeping()
-            && let Some(e) = self.children.failure.take() {
-                return Err(e);
-            }
+            && let Some(e) = self.children.failure.take()
+        {
+            return Err(e);
+        }
         if self.fusion.as_ref().is_some_and(|f| f.handle.is_finished()) {
             let why = match self.fusion.take().map(FusionThread::join) {
                 Some(Ok(_)) => "it ended (a termination signal?)".to_owned(),

@@ -212,9 +212,10 @@ fn flush<W: Write>(
                     t.ambiguity,
                     t.max_ray_angle_rad,
                 )
-                    && better.rms_px <= t.rms_px {
-                        t = better;
-                    }
+                && better.rms_px <= t.rms_px
+            {
+                t = better;
+            }
         }
         write!(
             writer,

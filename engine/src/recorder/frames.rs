@@ -131,30 +131,32 @@ pub fn incomplete_reason(
 ) -> Option<String> {
     let mut parts = Vec::new();
     if let Some(r) = session
-        && let Some(e) = &r.error {
-            parts.push(format!(
-                "the session recording holds the first {} frame sets, {} were not written \
+        && let Some(e) = &r.error
+    {
+        parts.push(format!(
+            "the session recording holds the first {} frame sets, {} were not written \
                  ({e})",
-                r.records, r.dropped_writer_stopped
-            ));
-        }
+            r.records, r.dropped_writer_stopped
+        ));
+    }
     if let Some(f) = frames
-        && !f.incomplete.is_empty() {
-            let counts: Vec<String> = f
-                .cameras
-                .iter()
-                .filter(|c| f.incomplete.contains(&c.camera))
-                .map(|c| match c.unrecorded {
-                    Some(u) => format!("{} ({} recorded, {u} not)", c.camera, c.frames),
-                    None => format!("{} ({} recorded)", c.camera, c.frames),
-                })
-                .collect();
-            parts.push(format!(
-                "the frame recording of {} stopped on a write error (see the capture \
+        && !f.incomplete.is_empty()
+    {
+        let counts: Vec<String> = f
+            .cameras
+            .iter()
+            .filter(|c| f.incomplete.contains(&c.camera))
+            .map(|c| match c.unrecorded {
+                Some(u) => format!("{} ({} recorded, {u} not)", c.camera, c.frames),
+                None => format!("{} ({} recorded)", c.camera, c.frames),
+            })
+            .collect();
+        parts.push(format!(
+            "the frame recording of {} stopped on a write error (see the capture \
                  processes' messages): {}",
-                f.incomplete.join(", "),
-                counts.join(", ")
-            ));
-        }
+            f.incomplete.join(", "),
+            counts.join(", ")
+        ));
+    }
     (!parts.is_empty()).then(|| parts.join("; "))
 }

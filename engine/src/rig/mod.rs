@@ -660,13 +660,14 @@ impl Rig {
             return Err(self.invalid(field, value, reason));
         }
         if let Some(prefix) = &f.transport.prefix
-            && config_with_prefix(prefix).is_err() {
-                return Err(self.invalid(
-                    "transport.prefix",
-                    format!("{prefix:?}"),
-                    "not a valid iceoryx2 file-name prefix",
-                ));
-            }
+            && config_with_prefix(prefix).is_err()
+        {
+            return Err(self.invalid(
+                "transport.prefix",
+                format!("{prefix:?}"),
+                "not a valid iceoryx2 file-name prefix",
+            ));
+        }
         // The sim scene's provider is the world's service, checked with `[sim]` below.
         if let Err(e) = f.scene.provider() {
             return Err(self.invalid("scene", "", e.to_string()));
@@ -711,9 +712,10 @@ impl Rig {
             }
         }
         if let Some(servo) = &f.servo
-            && let Err(e) = servo.validate(f) {
-                return Err(self.invalid(e.field, e.value, e.reason));
-            }
+            && let Err(e) = servo.validate(f)
+        {
+            return Err(self.invalid(e.field, e.value, e.reason));
+        }
         if f.cameras.is_empty() {
             return Err(self.invalid("cameras", "[]", "a rig needs at least one camera"));
         }
@@ -768,15 +770,14 @@ impl Rig {
             ));
         }
         if let Some(e) = cam.exposure_us
-            && (e == 0 || u64::from(e) * 1000 >= period_ns) {
-                return Err(self.invalid(
-                    format!("cameras[{i}].exposure_us"),
-                    e,
-                    format!(
-                        "must be positive and shorter than the trigger period ({period_ns} ns)"
-                    ),
-                ));
-            }
+            && (e == 0 || u64::from(e) * 1000 >= period_ns)
+        {
+            return Err(self.invalid(
+                format!("cameras[{i}].exposure_us"),
+                e,
+                format!("must be positive and shorter than the trigger period ({period_ns} ns)"),
+            ));
+        }
         match &cam.source {
             SourceSettings::Synthetic(s) => {
                 if s.render.motion_blur.exposure_ns != MotionBlurSettings::default().exposure_ns {

@@ -193,9 +193,10 @@ impl ServoSettings {
             ));
         }
         if let Some(h) = self.hold_at_m
-            && !(finite(&h) && (0..3).all(|i| lo[i] <= h[i] && h[i] <= hi[i])) {
-                return Err(bad("hold_at_m", h, "must be inside the workspace box"));
-            }
+            && !(finite(&h) && (0..3).all(|i| lo[i] <= h[i] && h[i] <= hi[i]))
+        {
+            return Err(bad("hold_at_m", h, "must be inside the workspace box"));
+        }
         if !(1..=100).contains(&self.max_age_frames) {
             return Err(bad(
                 "max_age_frames",

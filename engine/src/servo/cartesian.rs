@@ -221,13 +221,14 @@ impl CartesianOptions {
             );
         }
         if let Some(k) = self.kill_cameras_at_s
-            && !(k.is_finite() && k >= 0.0 && k < self.seconds) {
-                return bad(
-                    "--kill-cameras-at-s",
-                    k.to_string(),
-                    "must be within the run (0 to --seconds)",
-                );
-            }
+            && !(k.is_finite() && k >= 0.0 && k < self.seconds)
+        {
+            return bad(
+                "--kill-cameras-at-s",
+                k.to_string(),
+                "must be within the run (0 to --seconds)",
+            );
+        }
         Ok(())
     }
 }

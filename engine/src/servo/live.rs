@@ -915,9 +915,10 @@ impl Drop for LiveServo {
     fn drop(&mut self) {
         self.stop.store(true, Ordering::Relaxed);
         if let Some(t) = self.thread.take()
-            && t.is_finished() {
-                let _ = t.join();
-            }
+            && t.is_finished()
+        {
+            let _ = t.join();
+        }
     }
 }
 

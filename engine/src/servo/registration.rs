@@ -442,10 +442,13 @@ pub fn run(
             enc_sum += e;
             enc_n += 1;
             if let Some((stamp, v)) = t.vision_tip_world
-                && stamp >= settled_ns && stamp > last_stamp && v.iter().all(|x| x.is_finite()) {
-                    last_stamp = stamp;
-                    seen.push(v);
-                }
+                && stamp >= settled_ns
+                && stamp > last_stamp
+                && v.iter().all(|x| x.is_finite())
+            {
+                last_stamp = stamp;
+                seen.push(v);
+            }
         }
         if seen.len() < plan.samples || enc_n == 0 {
             return Err(RegistrationError::NotSeen {

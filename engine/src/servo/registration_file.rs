@@ -206,9 +206,10 @@ impl RegistrationFile {
             }
         }
         if let Some(r) = self.rms_mm
-            && !(r.is_finite() && r >= 0.0) {
-                return Err(bad("rms_mm".into(), r.to_string(), "must be ≥ 0"));
-            }
+            && !(r.is_finite() && r >= 0.0)
+        {
+            return Err(bad("rms_mm".into(), r.to_string(), "must be ≥ 0"));
+        }
         let r = &self.rotation;
         let m = Matrix3::new(
             r[0][0], r[0][1], r[0][2], r[1][0], r[1][1], r[1][2], r[2][0], r[2][1], r[2][2],

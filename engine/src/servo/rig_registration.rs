@@ -90,10 +90,11 @@ impl<C: Clock> RegistrationRig for SimRegistrationRig<'_, C> {
             None => None,
         };
         if self.world.latest(self.buffer).map_err(|e| rig(&e))?
-            && let Some(g) = self.buffer.entities().get(self.entity) {
-                let e = &g.extra[EXTRA_ENCODER_M..EXTRA_ENCODER_M + 3];
-                self.encoder_tip = Some(Vector3::new(e[0], e[1], e[2]) + self.tool_offset_m);
-            }
+            && let Some(g) = self.buffer.entities().get(self.entity)
+        {
+            let e = &g.extra[EXTRA_ENCODER_M..EXTRA_ENCODER_M + 3];
+            self.encoder_tip = Some(Vector3::new(e[0], e[1], e[2]) + self.tool_offset_m);
+        }
         Ok(RigTick {
             now_ns: t.now_ns,
             vision_tip_world: vision,

@@ -183,16 +183,17 @@ impl GantryEntity {
     /// One step of the robot's own controller at time `t_ns`.
     fn servo_step(&mut self, t_ns: u64) {
         if let (Setpoint::Follow { .. }, Some(last)) = (self.setpoint, self.last_command_ns)
-            && t_ns.saturating_sub(last) > self.link_timeout_ns {
-                let hold = self.encoder_tip_m();
-                self.setpoint = Setpoint::Hold(hold);
-                self.link_timeouts += 1;
-                self.servo.reset();
-                tracing::warn!(
-                    timeout_s = self.link_timeout_ns as f64 * 1e-9,
-                    "gantry: no command within the link timeout, holding on the encoders"
-                );
-            }
+            && t_ns.saturating_sub(last) > self.link_timeout_ns
+        {
+            let hold = self.encoder_tip_m();
+            self.setpoint = Setpoint::Hold(hold);
+            self.link_timeouts += 1;
+            self.servo.reset();
+            tracing::warn!(
+                timeout_s = self.link_timeout_ns as f64 * 1e-9,
+                "gantry: no command within the link timeout, holding on the encoders"
+            );
+        }
         let target = match self.setpoint {
             Setpoint::Hold(p) => Reference {
                 position_m: p,

@@ -53,10 +53,11 @@ impl SimProcess {
     /// An error if the process has exited (it should run until [`SimProcess::stop`]).
     pub fn check(&mut self) -> Result<(), String> {
         if let Some(c) = self.child.as_mut()
-            && let Ok(Some(status)) = c.try_wait() {
-                self.child = None;
-                return Err(format!("exited early: {status}"));
-            }
+            && let Ok(Some(status)) = c.try_wait()
+        {
+            self.child = None;
+            return Err(format!("exited early: {status}"));
+        }
         Ok(())
     }
 

@@ -409,9 +409,10 @@ mod tests {
         for k in 1..=ms {
             let t = t0 + k * MS;
             if let Some(c) = c
-                && k % 20 == 0 {
-                    e.apply(t, &command(c)).unwrap();
-                }
+                && k % 20 == 0
+            {
+                e.apply(t, &command(c)).unwrap();
+            }
             e.step(t, 1e-3);
         }
         t0 + ms * MS

@@ -212,9 +212,10 @@ impl Tracker {
         views: Option<&Views<'_, D>>,
     ) -> Result<(), TrackerError> {
         if let Some(previous_ns) = self.last_t_ns
-            && t_ns <= previous_ns {
-                return Err(TrackerError::TimeNotIncreasing { t_ns, previous_ns });
-            }
+            && t_ns <= previous_ns
+        {
+            return Err(TrackerError::TimeNotIncreasing { t_ns, previous_ns });
+        }
         if points.len() > MAX_POINTS {
             return Err(TrackerError::TooManyPoints {
                 points: points.len(),

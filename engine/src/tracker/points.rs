@@ -259,9 +259,10 @@ impl PointTracker {
         // Third pass: confirmed tracks still without a point take single-camera rays.
         self.rays.clear();
         if let Some((v, used)) = views
-            && self.cfg.max_single_view_frames > 0 {
-                self.find_rays(v, used);
-            }
+            && self.cfg.max_single_view_frames > 0
+        {
+            self.find_rays(v, used);
+        }
         let (m, n) = (self.cfg.confirm_hits, self.cfg.confirm_window);
         let window = if n >= 8 { u8::MAX } else { (1u8 << n) - 1 };
         for (i, tr) in self.tracks.iter_mut().enumerate() {

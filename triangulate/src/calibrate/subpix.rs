@@ -88,7 +88,7 @@ impl<'a> GrayImage<'a> {
     }
 
     /// Bilinear sample; `None` outside `[0, w−1] × [0, h−1]`.
-    fn sample(&self, x: f64, y: f64) -> Option<f64> {
+    pub fn sample(&self, x: f64, y: f64) -> Option<f64> {
         if !(x >= 0.0 && y >= 0.0 && x <= (self.width - 1) as f64 && y <= (self.height - 1) as f64)
         {
             return None;

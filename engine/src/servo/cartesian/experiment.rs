@@ -190,10 +190,11 @@ impl LiveRig<'_> {
     /// × resolution), never the true axis positions.
     fn refresh_encoders(&mut self) -> Result<(), crate::sim::SimError> {
         if self.session.world().latest(self.world)?
-            && let Some(g) = self.world.entities().get(GANTRY_ENTITY as usize) {
-                let e = &g.extra[EXTRA_ENCODER_M..EXTRA_ENCODER_M + 3];
-                self.encoder_tip = Some(Vector3::new(e[0], e[1], e[2]) + self.tool_offset_m);
-            }
+            && let Some(g) = self.world.entities().get(GANTRY_ENTITY as usize)
+        {
+            let e = &g.extra[EXTRA_ENCODER_M..EXTRA_ENCODER_M + 3];
+            self.encoder_tip = Some(Vector3::new(e[0], e[1], e[2]) + self.tool_offset_m);
+        }
         Ok(())
     }
 }

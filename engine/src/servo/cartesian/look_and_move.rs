@@ -661,11 +661,13 @@ mod tests {
             let now = 1_000_000_000 + tick * 20_000_000;
             m.now_ns = now;
             if let Some((at_s, d)) = bump
-                && !bumped && tick as f64 * 0.02 >= at_s {
-                    m.goal += d;
-                    m.position = m.goal;
-                    bumped = true;
-                }
+                && !bumped
+                && tick as f64 * 0.02 >= at_s
+            {
+                m.goal += d;
+                m.position = m.goal;
+                bumped = true;
+            }
             // The camera exposed 8 ms ago; the tip is seen where the machine is at that
             // instant (at rest: its position; moving: somewhere on the way).
             let exposure = now - 8_000_000;

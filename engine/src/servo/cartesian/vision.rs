@@ -168,9 +168,10 @@ impl VisionReader {
         }
         let target = best.map(|(id, x, _)| (id, x));
         if let Some((_, x)) = target
-            && x.iter().all(|v| v.is_finite()) {
-                self.last_target = Some((stamp, x));
-            }
+            && x.iter().all(|v| v.is_finite())
+        {
+            self.last_target = Some((stamp, x));
+        }
         VisionSample {
             exposure_ns: stamp,
             target,

@@ -188,9 +188,10 @@ impl QuadrotorOptions {
             );
         }
         if let Some(g) = self.gust_n
-            && !(g.is_finite() && g.abs() <= 10.0) {
-                return bad("gust", g.to_string(), "must be finite, at most 10 N");
-            }
+            && !(g.is_finite() && g.abs() <= 10.0)
+        {
+            return bad("gust", g.to_string(), "must be finite, at most 10 N");
+        }
         for (f, v) in [
             ("gust-at-s", self.gust_at_s),
             ("kill-camera-at-s", self.kill_camera_at_s),
@@ -198,9 +199,10 @@ impl QuadrotorOptions {
             ("land-after-s", Some(self.land_after_s)),
         ] {
             if let Some(v) = v
-                && !(v.is_finite() && v >= 0.0) {
-                    return bad(f, v.to_string(), "must be finite and >= 0");
-                }
+                && !(v.is_finite() && v >= 0.0)
+            {
+                return bad(f, v.to_string(), "must be finite and >= 0");
+            }
         }
         Ok(())
     }
@@ -477,21 +479,25 @@ pub fn run_quadrotor(opts: &QuadrotorOptions) -> Result<QuadrotorSummary, Quadro
         let t_s = (t.now_ns - start) as f64 * 1e-9;
         session.poll()?;
         if let Some(at) = opts.kill_camera_at_s
-            && killed_one.is_none() && t_s >= at {
-                session.kill_camera(0)?;
-                killed_one = Some(t_s);
-                tracing::warn!(at_s = t_s, "fault injection: camera 0 killed");
-            }
+            && killed_one.is_none()
+            && t_s >= at
+        {
+            session.kill_camera(0)?;
+            killed_one = Some(t_s);
+            tracing::warn!(at_s = t_s, "fault injection: camera 0 killed");
+        }
         if let Some(at) = opts.lose_cameras_at_s
-            && lost_all.is_none() && t_s >= at {
-                for c in 0..opts.cameras {
-                    if session.camera_pid(c).is_some() {
-                        session.kill_camera(c)?;
-                    }
+            && lost_all.is_none()
+            && t_s >= at
+        {
+            for c in 0..opts.cameras {
+                if session.camera_pid(c).is_some() {
+                    session.kill_camera(c)?;
                 }
-                lost_all = Some(t_s);
-                tracing::warn!(at_s = t_s, "fault injection: every camera killed");
             }
+            lost_all = Some(t_s);
+            tracing::warn!(at_s = t_s, "fault injection: every camera killed");
+        }
         let msg = session.tracks().latest()?;
         let now = ocellus_clock::monotonic_ns();
         let dt = period_s * (1 + t.skipped) as f64;
