@@ -5,6 +5,7 @@
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
+use ocellus_engine::calibrate::board_rig::{self, BoardRigJob};
 use ocellus_engine::calibrate::intrinsics::{self, IntrinsicsJob, Target};
 use ocellus_engine::calibrate::live::LiveOptions;
 use ocellus_engine::calibrate::wand::{self, DEFAULT_MIN_PAIR_SAMPLES, WandInput, WandJob};
@@ -35,6 +36,9 @@ pub enum CalibrateCommand {
     Intrinsics(IntrinsicsArgs),
     /// All cameras' extrinsics from a wand recording (bundle adjustment).
     Wand(WandArgs),
+    /// A rig's extrinsics (and each camera's intrinsics) from images of a chessboard seen
+    /// by several cameras at once; an alternative to the wand.
+    Rig(RigArgs),
     /// The world origin and axes from an L-frame (or floor) recording.
     World(WorldArgs),
 }
@@ -89,6 +93,37 @@ fn parse_size(s: &str) -> Result<(u32, u32), String> {
     match (w.trim().parse::<u32>(), h.trim().parse::<u32>()) {
         (Ok(w), Ok(h)) if w > 0 && h > 0 => Ok((w, h)),
         _ => Err(format!("`{s}`: expected WIDTHxHEIGHT, e.g. 1280x1024")),
+    }
+}
+
+/// Arguments of `ocellus calibrate rig`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct RigArgs {
+    /// A camera and its image directory, `NAME=DIR`; once per camera (at least two).
+    /// Images of different cameras with the same frame number (the last digits of the
+    /// file name: left07.jpg, right07.jpg) are one shot.
+    #[arg(long = "camera", value_parser = parse_camera_dir, required = true)]
+    pub cameras: Vec<(String, PathBuf)>,
+    /// Inner-corner rows of the chessboard.
+    #[arg(long)]
+    pub rows: usize,
+    /// Inner-corner columns of the chessboard.
+    #[arg(long)]
+    pub cols: usize,
+    /// Square side, in the calibration's unit.
+    #[arg(long)]
+    pub spacing: f64,
+    /// Calibration file to write (replaced on success).
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+fn parse_camera_dir(s: &str) -> Result<(String, PathBuf), String> {
+    match s.split_once('=') {
+        Some((name, dir)) if !name.is_empty() && !dir.is_empty() => {
+            Ok((name.to_owned(), PathBuf::from(dir)))
+        }
+        _ => Err(format!("`{s}`: expected NAME=DIR, e.g. left=shots/left")),
     }
 }
 
@@ -274,6 +309,17 @@ pub fn run(args: CalibrateArgs) -> Result<()> {
             report::calibrate::wand_collection(&collected.collection.summary)?;
             let outcome = wand::solve(&job, collected)?;
             report::calibrate::wand(&outcome)?;
+        }
+        CalibrateCommand::Rig(a) => {
+            let job = BoardRigJob {
+                cameras: a.cameras,
+                rows: a.rows,
+                cols: a.cols,
+                spacing: a.spacing,
+                out: a.out,
+            };
+            let outcome = board_rig::run(&job, &Bar::stderr())?;
+            report::calibrate::board_rig(&outcome)?;
         }
         CalibrateCommand::World(a) => {
             let outcome = world::run(&WorldJob::from(a))?;

@@ -227,9 +227,15 @@ enum Command {
         /// Refine each point by Levenberg–Marquardt on its reprojection error.
         #[arg(long)]
         refine: bool,
-        /// Largest per-view reprojection error a point may keep, pixels.
-        #[arg(long, default_value_t = 2.0)]
-        max_error_px: f64,
+        /// Largest per-view reprojection error a point may keep, pixels. Default: 2, or 4×
+        /// the calibration's recorded reprojection RMS when that is larger.
+        #[arg(long)]
+        max_error_px: Option<f64>,
+        /// Largest distance of a pair of detections from each other's epipolar line to
+        /// be matched, pixels. Default: twice --max-error-px, so that no point the
+        /// reprojection test would keep is refused before it is triangulated.
+        #[arg(long)]
+        epipolar_gate_px: Option<f64>,
         /// Tracking volume `xmin,ymin,zmin,xmax,ymax,zmax` (calibration units); points
         /// outside are dropped as ghosts.
         #[arg(long, value_parser = parse_volume)]
@@ -937,6 +943,7 @@ fn cli_main() -> Result<()> {
             out,
             refine,
             max_error_px,
+            epipolar_gate_px,
             volume,
         } => {
             let job = TriangulateJob {
@@ -945,9 +952,20 @@ fn cli_main() -> Result<()> {
                 out,
                 refine,
                 max_error_px,
+                epipolar_gate_px,
                 volume,
             };
             let report = offline_triangulate::run(&job).context("ocellus triangulate failed")?;
+            eline!(
+                "gates: reprojection {:.2} px, epipolar {:.2} px ({})",
+                report.max_error_px,
+                report.epipolar_gate_px,
+                match (job.max_error_px, report.residual_px) {
+                    (Some(_), _) => "as given".to_owned(),
+                    (None, Some(r)) => format!("calibration residual {r:.3} px"),
+                    (None, None) => "defaults: no residual recorded in the calibration".to_owned(),
+                }
+            );
             eline!(
                 "{} observations in {} frames → {} points written to {} ({} observations unmatched)",
                 report.observations,

@@ -263,3 +263,139 @@ fn real_stereo_sample_photos_calibrate_like_opencv() {
 fn num_at(v: &serde_json::Value, i: usize) -> f64 {
     v[i].as_f64().unwrap()
 }
+
+/// Runs `calibrate intrinsics` on `images` for a `rows × cols` board; returns (success,
+/// stderr).
+fn try_calibrate(images: &Path, rows: &str, cols: &str, out: &Path) -> (bool, String) {
+    let o = Command::new(env!("CARGO_BIN_EXE_ocellus"))
+        .args(["calibrate", "intrinsics", "--target", "chessboard"])
+        .args([
+            "--rows",
+            rows,
+            "--cols",
+            cols,
+            "--spacing",
+            "25",
+            "--camera",
+            "left",
+        ])
+        .arg("--images")
+        .arg(images)
+        .arg("--out")
+        .arg(out)
+        .arg("--corners-out")
+        .arg(out.with_extension("json"))
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&o.stderr).into_owned();
+    eprintln!("{stderr}");
+    (o.status.success(), stderr)
+}
+
+/// Bad input on real photos: a clear error naming the cause, and nothing written.
+#[test]
+fn bad_input_on_real_photos_is_refused_and_writes_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let set = Path::new(env!("CARGO_MANIFEST_DIR")).join(SET);
+    let make = |name: &str, files: &[&str]| {
+        let d = dir.path().join(name);
+        std::fs::create_dir_all(&d).unwrap();
+        for f in files {
+            std::fs::copy(set.join(f), d.join(f)).unwrap();
+        }
+        d
+    };
+    let out = dir.path().join("calibration.toml");
+    let nothing_written = || {
+        assert!(!out.exists(), "{} was written", out.display());
+        assert!(
+            !out.with_extension("json").exists(),
+            "the corners were written"
+        );
+    };
+    let four = ["left01.jpg", "left02.jpg", "left03.jpg", "left04.jpg"];
+
+    // A board definition that does not match the print: 5×9 and 6×8 are inside the 6×9
+    // board (a full row or column left over); 7×9 and 6×10 are bigger than it.
+    let views = make("four", &four);
+    for (rows, cols, says) in [
+        ("5", "9", "larger than 5x9"),
+        ("6", "8", "larger than 6x8"),
+        ("7", "9", "of the board's 63 corners seen"),
+        ("6", "10", "of the board's 60 corners seen"),
+    ] {
+        let (ok, stderr) = try_calibrate(&views, rows, cols, &out);
+        assert!(
+            !ok && stderr.contains("found in 0 of 4"),
+            "{rows}x{cols}: {stderr}"
+        );
+        assert!(stderr.contains(says), "{rows}x{cols}: {stderr}");
+        nothing_written();
+    }
+
+    // Two views: too few.
+    let two = make("two", &four[..2]);
+    let (ok, stderr) = try_calibrate(&two, "6", "9", &out);
+    assert!(!ok && stderr.contains("found in 2 of 2") && stderr.contains("at least 3"));
+    assert!(stderr.contains("record more views"), "{stderr}");
+    nothing_written();
+
+    // No board anywhere: grey noise.
+    let none = dir.path().join("none");
+    std::fs::create_dir_all(&none).unwrap();
+    let mut rng = ocellus_testkit::Rng::xorshift64(7);
+    for k in 0..3 {
+        let img = image::GrayImage::from_fn(640, 480, |_, _| {
+            image::Luma([(128.0 + 40.0 * rng.gauss()).clamp(0.0, 255.0) as u8])
+        });
+        img.save(none.join(format!("noise{k}.png"))).unwrap();
+    }
+    let (ok, stderr) = try_calibrate(&none, "6", "9", &out);
+    assert!(!ok && stderr.contains("found in 0 of 3"), "{stderr}");
+    assert!(
+        stderr.contains("noise0.png: "),
+        "the first image's reason: {stderr}"
+    );
+    nothing_written();
+
+    // A rig needs a board whose corner 0 every camera finds alike: not a symmetric one.
+    let o = Command::new(env!("CARGO_BIN_EXE_ocellus"))
+        .args([
+            "calibrate",
+            "rig",
+            "--rows",
+            "6",
+            "--cols",
+            "8",
+            "--spacing",
+            "25",
+        ])
+        .arg("--camera")
+        .arg(format!("left={}", views.display()))
+        .arg("--camera")
+        .arg(format!("right={}", views.display()))
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && stderr.contains("one odd and one even side"),
+        "{stderr}"
+    );
+    assert!(!out.exists());
+
+    // Mixed image sizes: one view at half size.
+    let mixed = make("mixed", &four);
+    let small = image::open(set.join("left05.jpg")).unwrap().to_luma8();
+    image::imageops::resize(&small, 320, 240, image::imageops::FilterType::Triangle)
+        .save(mixed.join("left05.png"))
+        .unwrap();
+    let (ok, stderr) = try_calibrate(&mixed, "6", "9", &out);
+    assert!(!ok, "{stderr}");
+    assert!(
+        stderr.contains("left05.png") && stderr.contains("320x240, expected 640x480"),
+        "{stderr}"
+    );
+    nothing_written();
+}

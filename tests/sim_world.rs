@@ -200,3 +200,43 @@ fn a_sim_scene_without_a_sim_section_or_with_bad_entities_is_refused_by_field() 
     let e = Rig::from_toml_str(&bad, &path).unwrap_err().to_string();
     assert!(e.contains("sim.entities[0].motion"), "{e}");
 }
+
+/// The matcher's gates in the live stage: from the calibration's recorded residual, or
+/// from `[fusion]`; a bad value is refused by field.
+#[test]
+fn the_stage_derives_its_gates_from_the_calibration_unless_the_rig_sets_them() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut metadata = toml::Table::new();
+    // A rough calibration: 1.5 px per-camera reprojection RMS.
+    metadata.insert(
+        "wand".into(),
+        toml::Value::Table(
+            toml::from_str("per_camera_rms_px = { cam0 = 0.4, cam1 = 1.5 }").unwrap(),
+        ),
+    );
+    Calibration {
+        cameras: ocellus_engine::sim::cameras::demo_cameras(2).unwrap(),
+        metadata,
+    }
+    .save(dir.path().join("calibration.toml"))
+    .unwrap();
+    let cams: String = ["cam0", "cam1"].iter().map(|c| camera_toml(c, 1)).collect();
+    let path = dir.path().join("rig.toml");
+    let gates = |fusion: &str| {
+        let text = format!("{RIG}\n[fusion]\n{fusion}\n{cams}");
+        let rig = Rig::from_toml_str(&text, &path).map_err(|e| e.to_string())?;
+        let c = StageConfig::for_rig(&rig, 0).pipeline.correspondence;
+        Ok::<_, String>((c.max_error_px, c.epipolar_gate_px, c.reprojection_gate_px))
+    };
+    // 4 × 1.5 px, and twice that for the pairs.
+    assert_eq!(gates(""), Ok((6.0, 12.0, 6.0)));
+    assert_eq!(gates("max_error_px = 3.0"), Ok((3.0, 6.0, 3.0)));
+    assert_eq!(
+        gates("max_error_px = 1.0\nepipolar_gate_px = 2.5"),
+        Ok((1.0, 2.5, 3.0))
+    );
+    let e = gates("epipolar_gate_px = -1.0").unwrap_err();
+    assert!(e.contains("fusion.epipolar_gate_px"), "{e}");
+    let e = gates("max_error_px = nan").unwrap_err();
+    assert!(e.contains("fusion.max_error_px"), "{e}");
+}

@@ -114,6 +114,31 @@ pub enum BoardMiss {
         /// A hint when the lattice is complete but of another size.
         hint: String,
     },
+    /// The chessboard in the image has more corners than the board given: a full row or
+    /// column of corners lies just outside it.
+    #[error(
+        "the chessboard pattern is larger than {rows}x{cols} inner corners (about \
+         {grid_v}x{grid_u} found): --rows/--cols count the inner corners, where four squares \
+         meet"
+    )]
+    Larger {
+        /// The labelled lattice's extent along its first axis.
+        grid_u: usize,
+        /// The labelled lattice's extent along its second axis.
+        grid_v: usize,
+        /// Rows given.
+        rows: usize,
+        /// Columns given.
+        cols: usize,
+    },
+}
+
+impl BoardMiss {
+    /// Whether the image shows a chessboard that does not match the board given.
+    pub fn wrong_board(&self) -> bool {
+        matches!(self, BoardMiss::Larger { .. })
+            || matches!(self, BoardMiss::Partial { hint, .. } if !hint.is_empty())
+    }
 }
 
 /// What [`find_chessboard`] found in one image.
@@ -250,7 +275,14 @@ fn fill_corner(
         median(guesses.iter().map(|p| p.y).collect()),
     );
     let step = median(steps);
-    let limit = (0.4 * step).floor();
+    let (w, h) = (gray.width() as f64, gray.height() as f64);
+    let edge = guess
+        .x
+        .min(guess.y)
+        .min(w - 1.0 - guess.x)
+        .min(h - 1.0 - guess.y)
+        - 2.0;
+    let limit = (0.4 * step).min(edge).floor();
     if limit < 2.0 {
         return false;
     }
@@ -349,8 +381,9 @@ pub fn find_chessboard(
         } else {
             (rows, cols)
         };
-        for u0 in umin..=(umax - wu as i32 + 1).max(umin) {
-            for v0 in vmin..=(vmax - wv as i32 + 1).max(vmin) {
+        // One line past the lattice on either side: a missing outer row can be filled.
+        for u0 in umin - 1..=(umax - wu as i32 + 2).max(umin) {
+            for v0 in vmin - 1..=(vmax - wv as i32 + 2).max(vmin) {
                 let n = (0..rows)
                     .flat_map(|r| (0..cols).map(move |c| (r, c)))
                     .filter(|&(r, c)| {
@@ -369,6 +402,34 @@ pub fn find_chessboard(
     let Ok(gray) = GrayImage::new(image.data(), w, h, image.stride()) else {
         return Ok(BoardSearch::Missed(BoardMiss::NoGrid { corners: 0 }));
     };
+    // A full row or column of corners just outside the window: the printed board is
+    // bigger than `rows × cols` (counting the board's edge squares as corners would put
+    // every point one square off). Clutter adds a stray corner or two, never a row.
+    if let Some((_, (u0, v0), k)) = best.filter(|b| b.0 + needed / 10 >= needed) {
+        let (wu, wv) = if k % 2 == 0 {
+            (cols, rows)
+        } else {
+            (rows, cols)
+        };
+        let (wu, wv) = (wu as i32, wv as i32);
+        let count = |cells: &mut dyn Iterator<Item = (i32, i32)>| {
+            cells.filter(|c| lattice.contains_key(c)).count() as i32
+        };
+        let sides = [
+            (count(&mut (v0..v0 + wv).map(|v| (u0 - 1, v))), wv),
+            (count(&mut (v0..v0 + wv).map(|v| (u0 + wu, v))), wv),
+            (count(&mut (u0..u0 + wu).map(|u| (u, v0 - 1))), wu),
+            (count(&mut (u0..u0 + wu).map(|u| (u, v0 + wv))), wu),
+        ];
+        if sides.iter().any(|&(n, len)| 5 * n >= 4 * len) {
+            return Ok(BoardSearch::Missed(BoardMiss::Larger {
+                grid_u,
+                grid_v,
+                rows,
+                cols,
+            }));
+        }
+    }
     // A few corners of the board may be missing from the lattice (a weak corner, a
     // reflection): each is predicted from its lattice neighbours and refined; the view
     // counts only when every one of them is found.
@@ -616,6 +677,14 @@ mod tests {
         let why = missed(find_chessboard(&img.view(), 7, 8, &opts));
         assert!(why.to_string().contains("is the board 6x8"), "{why}");
         missed(find_chessboard(&img.view(), 5, 9, &opts));
+        // A smaller board than the print: a full row or column of corners left over.
+        for (r, c) in [(5, 8), (6, 7), (4, 6)] {
+            let why = missed(find_chessboard(&img.view(), r, c, &opts));
+            assert!(
+                matches!(why, BoardMiss::Larger { .. }) && why.wrong_board(),
+                "{r}x{c}: {why}"
+            );
+        }
         let flat = crate::image::ImageBuf::new(64, 48, PixelFormat::Gray8).unwrap();
         assert!(matches!(
             missed(find_chessboard(&flat.view(), 3, 3, &opts)),

@@ -5,6 +5,7 @@ use std::fmt::Write as _;
 use std::io::Write as _;
 use std::path::Path;
 
+use ocellus_engine::calibrate::board_rig::BoardRigOutcome;
 use ocellus_engine::calibrate::coverage::DEFAULT_GRID;
 use ocellus_engine::calibrate::intrinsics::{IntrinsicsOutcome, TargetSearch};
 use ocellus_engine::calibrate::wand::{MAX_WAND_DETECTIONS, WandCollectionSummary, WandOutcome};
@@ -88,16 +89,28 @@ fn intrinsics_text(o: &IntrinsicsOutcome) -> String {
         r.rejected_views.len(),
         r.iterations
     );
+    let sd = &r.std_dev;
+    let pm = |v: Option<f64>| v.map_or(" (fixed)".to_owned(), |v| format!(" ± {v:.5}"));
     let _ = writeln!(
         s,
-        "fx {:.3}  fy {:.3}  cx {:.3}  cy {:.3}  size {}x{}",
-        o.fx, o.fy, o.cx, o.cy, o.image_size.0, o.image_size.1
+        "fx {:.3} ± {:.3}  fy {:.3} ± {:.3}  cx {:.3} ± {:.3}  cy {:.3} ± {:.3}  size {}x{}",
+        o.fx, sd.fx, o.fy, sd.fy, o.cx, sd.cx, o.cy, sd.cy, o.image_size.0, o.image_size.1
     );
     let _ = writeln!(
         s,
-        "distortion k1 {:.5}  k2 {:.5}  p1 {:.5}  p2 {:.5}  k3 {:.5}",
-        d[0], d[1], d[2], d[3], d[4]
+        "distortion k1 {:.5}{}  k2 {:.5}{}  p1 {:.5}{}  p2 {:.5}{}  k3 {:.5}{}",
+        d[0],
+        pm(sd.distortion[0]),
+        d[1],
+        pm(sd.distortion[1]),
+        d[2],
+        pm(sd.distortion[2]),
+        d[3],
+        pm(sd.distortion[3]),
+        d[4],
+        pm(sd.distortion[4])
     );
+    let _ = writeln!(s, "(± one standard deviation, from the fit's covariance)");
     let cov = &r.coverage;
     let _ = writeln!(
         s,
@@ -138,10 +151,63 @@ fn intrinsics_text(o: &IntrinsicsOutcome) -> String {
             IntrinsicsWarning::NotConverged => {
                 "the optimiser hit its iteration cap; the result may be inaccurate".to_owned()
             }
+            IntrinsicsWarning::K3Fixed { reason } => format!(
+                "k3 held at 0 ({reason}): a free k3 would fit noise; add views with the \
+                 target near the image's corners and edges to estimate it"
+            ),
         };
         let _ = writeln!(s, "warning: {msg}");
     }
     s
+}
+
+/// `ocellus calibrate rig`: per camera its board views, intrinsics and rig residual.
+pub fn board_rig(o: &BoardRigOutcome) -> std::io::Result<()> {
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "rig from {} shots seen by two or more cameras{}; overall RMS {:.3} px; root camera {}",
+        o.shots,
+        if o.shared_shots > o.shots {
+            format!(
+                " (every {:.1}th of {})",
+                o.shared_shots as f64 / o.shots as f64,
+                o.shared_shots
+            )
+        } else {
+            String::new()
+        },
+        o.rms_px,
+        o.root
+    );
+    for c in &o.cameras {
+        let _ = writeln!(
+            s,
+            "  {}: board in {} of {} images; intrinsics fx {:.2} fy {:.2} cx {:.2} cy {:.2} \
+             (RMS {:.3} px); rig RMS {} over {} corners; centre ({:.4}, {:.4}, {:.4})",
+            c.name,
+            c.found,
+            c.images,
+            c.k[0],
+            c.k[1],
+            c.k[2],
+            c.k[3],
+            c.intrinsics_rms_px,
+            c.rig_rms_px
+                .map_or("-".to_owned(), |v| format!("{v:.3} px")),
+            c.observations,
+            c.centre[0],
+            c.centre[1],
+            c.centre[2]
+        );
+    }
+    let _ = writeln!(
+        s,
+        "wrote {} cameras to {}",
+        o.cameras.len(),
+        o.out.display()
+    );
+    print(&s)
 }
 
 /// `ocellus calibrate intrinsics`: the report and the file written.

@@ -43,11 +43,45 @@ const NONE: u16 = u16::MAX;
 /// Most detections one camera may contribute per frame.
 pub const MAX_DETECTIONS_PER_CAMERA: usize = 4096;
 
+/// The default largest reprojection error a point may keep, pixels: 2.
+pub const DEFAULT_MAX_ERROR_PX: f64 = 2.0;
+
+/// With a recorded calibration residual `r` (per-camera reprojection RMS), the largest
+/// reprojection error kept is at least this many `r`: 4 (a true point's error is rarely
+/// beyond 4 RMS; real calibrations have `r` of 0.3–1.5 px, where a fixed 2 px dropped
+/// good points).
+pub const RESIDUAL_GATE_FACTOR: f64 = 4.0;
+
+/// The matcher's two gates, from what the user gave and the calibration's own residual:
+/// `(max_error_px, epipolar_gate_px)`.
+///
+/// - `max_error_px`: as given, else the larger of [`DEFAULT_MAX_ERROR_PX`] and
+///   [`RESIDUAL_GATE_FACTOR`] × the residual (when recorded);
+/// - `epipolar_gate_px`: as given, else twice `max_error_px`. A two-view point's distance
+///   from the epipolar line is about the sum of its two reprojection errors, so with this
+///   gate no pair whose point would pass the reprojection test is refused before it is
+///   triangulated.
+pub fn gates(
+    max_error_px: Option<f64>,
+    epipolar_gate_px: Option<f64>,
+    residual_px: Option<f64>,
+) -> (f64, f64) {
+    let max_error = max_error_px.unwrap_or_else(|| {
+        residual_px
+            .filter(|r| r.is_finite())
+            .map_or(DEFAULT_MAX_ERROR_PX, |r| {
+                DEFAULT_MAX_ERROR_PX.max(RESIDUAL_GATE_FACTOR * r)
+            })
+    });
+    (max_error, epipolar_gate_px.unwrap_or(2.0 * max_error))
+}
+
 /// Options of the matcher.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CorrespondenceOptions {
-    /// Largest epipolar distance for a seed pair, pixels. 2 px: ~10σ of a 0.2 px detector
-    /// plus calibration error on a good rig.
+    /// Largest epipolar distance for a seed pair, pixels. Default 4 px, twice
+    /// `max_error_px` (see [`gates`]): a pair whose point would pass the reprojection test
+    /// is never refused here.
     pub epipolar_gate_px: f64,
     /// Search radius around a hypothesis' projection in further cameras, pixels.
     pub reprojection_gate_px: f64,
@@ -85,14 +119,28 @@ impl TrackingVolume {
 
 impl Default for CorrespondenceOptions {
     fn default() -> Self {
+        let (max_error_px, epipolar_gate_px) = gates(None, None, None);
         CorrespondenceOptions {
-            epipolar_gate_px: 2.0,
+            epipolar_gate_px,
             reprojection_gate_px: 3.0,
-            max_error_px: 2.0,
+            max_error_px,
             min_views: 2,
             max_unexplained_views: 2,
             volume: None,
             dlt: DltOptions::default(),
+        }
+    }
+}
+
+impl CorrespondenceOptions {
+    /// These options with the two gates of [`gates`] (`max_error_px`, `epipolar_gate_px`),
+    /// and the search radius in further cameras widened to at least `max_error_px`.
+    pub fn with_gates(self, (max_error_px, epipolar_gate_px): (f64, f64)) -> Self {
+        CorrespondenceOptions {
+            max_error_px,
+            epipolar_gate_px,
+            reprojection_gate_px: self.reprojection_gate_px.max(max_error_px),
+            ..self
         }
     }
 }
@@ -716,6 +764,59 @@ mod tests {
             truth.push(d.iter().map(|x| x.1).collect());
         }
         (dets, truth)
+    }
+
+    #[test]
+    fn gates_follow_the_calibration_residual_unless_given() {
+        assert_eq!(gates(None, None, None), (2.0, 4.0));
+        // A good calibration keeps the floor; a rough one widens both gates.
+        assert_eq!(gates(None, None, Some(0.2)), (2.0, 4.0));
+        assert_eq!(gates(None, None, Some(1.5)), (6.0, 12.0));
+        assert_eq!(gates(Some(1.0), None, Some(1.5)), (1.0, 2.0));
+        assert_eq!(gates(None, Some(3.0), Some(1.5)), (6.0, 3.0));
+        assert_eq!(gates(None, None, Some(f64::NAN)), (2.0, 4.0));
+    }
+
+    /// A point whose two views are each off by 1.5 px (under the 2 px reprojection gate)
+    /// lies ~3 px from its epipolar line: the default gates keep it, where the former fixed
+    /// 2 px epipolar gate refused it before it was ever triangulated.
+    #[test]
+    fn a_point_within_the_reprojection_gate_is_not_refused_by_the_epipolar_gate() {
+        let cams = rig(2);
+        let p = Point3::new(0.05, -0.02, 0.9);
+        let a = cams[0].project(&p).unwrap();
+        let b = cams[1].project(&p).unwrap();
+        // The epipolar line of `a` in camera 1 near `b`: two points of camera 0's ray
+        // through `p`, projected; `b` moved 3 px across it.
+        let c0 = cams[0].pose().centre_world();
+        let q = c0 + (p - c0) * 1.05;
+        let line = (cams[1].project(&q).unwrap() - b).normalize();
+        let normal = Vector2::new(-line.y, line.x);
+        let dets = vec![vec![a], vec![b + 3.0 * normal]];
+        let mut out = Vec::new();
+        let mut strict = Matcher::new(
+            &cams,
+            CorrespondenceOptions {
+                epipolar_gate_px: 2.0,
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        strict.solve(&dets, &mut out).unwrap();
+        let strict_found = out.len();
+        let mut matcher = Matcher::new(&cams, CorrespondenceOptions::default()).unwrap();
+        matcher.solve(&dets, &mut out).unwrap();
+        assert_eq!(out.len(), 1, "the default gates keep the point");
+        let m = &out[0];
+        assert!(
+            m.triangulation.errors_px.iter().all(|&e| e <= 2.0),
+            "{:?}",
+            m.triangulation
+        );
+        assert_eq!(
+            strict_found, 0,
+            "a 2 px epipolar gate refuses it (the old default)"
+        );
     }
 
     #[test]

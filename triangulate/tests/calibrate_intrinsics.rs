@@ -26,6 +26,11 @@ fn truth() -> CameraModel {
 /// An 11×8 board, 30 mm spacing; `n` views at 0.45–0.8 m, tilted up to ~40°, placed over
 /// the image; every point of a view in the image.
 fn views(n: usize, sigma_px: f64, seed: u64) -> Vec<TargetView> {
+    views_tilted(n, sigma_px, seed, 0.7)
+}
+
+/// As [`views`], tilted up to `tilt` rad about x and y.
+fn views_tilted(n: usize, sigma_px: f64, seed: u64, tilt: f64) -> Vec<TargetView> {
     let cam = truth();
     let mut rng = Rng::xorshift64(seed);
     let board: Vec<Point2<f64>> = (0..8)
@@ -34,8 +39,8 @@ fn views(n: usize, sigma_px: f64, seed: u64) -> Vec<TargetView> {
     let mut out = Vec::new();
     while out.len() < n {
         let r = Rotation3::from_euler_angles(
-            rng.range(-0.7, 0.7),
-            rng.range(-0.7, 0.7),
+            rng.range(-tilt, tilt),
+            rng.range(-tilt, tilt),
             rng.range(-0.5, 0.5),
         );
         let z = rng.range(0.45, 0.8);
@@ -113,9 +118,76 @@ fn fifteen_views_recover_the_intrinsics_within_0_2_percent() {
         assert!(d < 0.5, "distortion differs by {d} px at ({u}, {v})");
     }
     assert!((cal.distortion.k1 - tr.distortion().k1).abs() < 0.01);
+    // The standard deviations are honest: each error within 4 σ, and small.
+    let sd = cal.report.std_dev;
+    for (name, a, b, s) in [
+        ("fx", k.fx(), kt.fx(), sd.fx),
+        ("fy", k.fy(), kt.fy(), sd.fy),
+        ("cx", k.cx(), kt.cx(), sd.cx),
+        ("cy", k.cy(), kt.cy(), sd.cy),
+    ] {
+        eprintln!("{name}: error {:.3} px, σ {s:.3} px", a - b);
+        assert!(
+            (a - b).abs() < 4.0 * s && s < 1e-3 * kt.fx(),
+            "{name}: {a} vs {b}, σ {s}"
+        );
+    }
+    assert!(sd.skew.is_none() && sd.distortion.iter().all(Option::is_some));
+    assert!(
+        !cal.report
+            .warnings
+            .iter()
+            .any(|w| matches!(w, IntrinsicsWarning::K3Fixed { .. }))
+    );
     assert!(cal.report.rms_px < 0.3);
     assert!(cal.report.rejected_views.is_empty());
     assert_eq!(cal.view_poses.iter().flatten().count(), 15);
+}
+
+#[test]
+fn few_views_hold_k3_at_zero_unless_asked() {
+    let vs = views(4, 0.2, 5);
+    let cal = calibrate_intrinsics(&vs, SIZE, &IntrinsicsOptions::default()).unwrap();
+    assert_eq!(cal.distortion.to_opencv()[4], 0.0);
+    assert!(cal.report.std_dev.distortion[4].is_none());
+    assert!(
+        cal.report.warnings.iter().any(
+            |w| matches!(w, IntrinsicsWarning::K3Fixed { reason } if reason.contains("only 4 views"))
+        ),
+        "{:?}",
+        cal.report.warnings
+    );
+    assert!((cal.intrinsics.fx() - 1010.0).abs() < 10.0);
+    // Asked to estimate it regardless, it is estimated.
+    let opts = IntrinsicsOptions {
+        guard_k3: false,
+        ..Default::default()
+    };
+    let free = calibrate_intrinsics(&vs, SIZE, &opts).unwrap();
+    assert_ne!(free.distortion.to_opencv()[4], 0.0);
+    assert!(free.report.std_dev.distortion[4].is_some());
+}
+
+#[test]
+fn views_that_do_not_determine_the_focal_length_are_refused() {
+    // Three boards, little tilted (under 14°), seen with 2 px of noise: the focal length
+    // trades off against the distance, and its uncertainty is absurd. (Tilted even less,
+    // Zhang's closed form already fails: also an error, tested below.)
+    let vs = views_tilted(3, 2.0, 9, 0.25);
+    match calibrate_intrinsics(&vs, SIZE, &IntrinsicsOptions::default()) {
+        Err(e @ IntrinsicsError::Undetermined { .. }) => {
+            let msg = e.to_string();
+            eprintln!("{msg}");
+            assert!(
+                msg.contains("do not determine f") && msg.contains("tilted"),
+                "{msg}"
+            );
+        }
+        other => panic!("expected a refusal, got {other:?}"),
+    }
+    let flat = views_tilted(6, 0.3, 9, 0.01);
+    let e = calibrate_intrinsics(&flat, SIZE, &IntrinsicsOptions::default()).unwrap_err();
+    assert!(e.to_string().contains("tilted"), "{e}");
 }
 
 #[test]

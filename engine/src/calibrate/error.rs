@@ -67,8 +67,15 @@ pub enum CalibrateError {
     /// Too few images showed the target.
     #[error(
         "{dir}: the target ({target}) was found in {found} of {images} image(s); at least \
-         {required} are needed — check --rows/--cols (inner corners for a chessboard, \
-         circles for a grid) and that the whole target is in view{why}"
+         {required} are needed{}",
+        if found == images {
+            " — record more views of the target".to_owned()
+        } else {
+            format!(
+                " — check --rows/--cols (inner corners for a chessboard, circles for a \
+                 grid) and that the whole target is in view{why}"
+            )
+        }
     )]
     TooFewTargetViews {
         /// The image directory.
@@ -91,6 +98,12 @@ pub enum CalibrateError {
         camera: String,
         /// Why.
         source: IntrinsicsError,
+    },
+    /// The board-based rig calibration failed.
+    #[error("rig calibration: {reason}")]
+    Rig {
+        /// Why.
+        reason: String,
     },
     /// A command-line value is invalid.
     #[error("--{flag} {value}: {reason}")]

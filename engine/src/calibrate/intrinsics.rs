@@ -366,25 +366,22 @@ pub fn find_targets(
     progress.finish();
     let found = results.iter().filter(|r| r.pixels.is_some()).count();
     let Some(image_size) = size.filter(|_| found >= MIN_TARGET_VIEWS) else {
-        let why: Vec<String> = results
-            .iter()
-            .filter_map(|r| {
-                let name = r.path.file_name()?.to_string_lossy().into_owned();
-                r.miss.as_ref().map(|m| format!("{name}: {m}"))
-            })
-            .take(3)
-            .collect();
+        let mut misses = results.iter().filter_map(|r| {
+            let name = r.path.file_name()?.to_string_lossy().into_owned();
+            r.miss.as_ref().map(|m| format!("{name}: {m}"))
+        });
+        let why = match (misses.next(), misses.count()) {
+            (None, _) => String::new(),
+            (Some(first), 0) => format!(" ({first})"),
+            (Some(first), more) => format!(" (e.g. {first}; and {more} more image(s))"),
+        };
         return Err(CalibrateError::TooFewTargetViews {
             dir: job.images.clone(),
             target,
             found,
             images: files.len(),
             required: MIN_TARGET_VIEWS,
-            why: if why.is_empty() {
-                String::new()
-            } else {
-                format!(" (e.g. {})", why.join("; "))
-            },
+            why,
         });
     };
     Ok(TargetSearch {

@@ -6,6 +6,7 @@
 //! - [`intrinsics`]: `K` and distortion of one camera from images of a planar target
 //!   (circle grid or chessboard);
 //! - [`wand`]: every camera's extrinsics from a wand recording;
+//! - [`board_rig`]: a rig of cameras from images of a chessboard seen by several at once;
 //! - [`world`]: the world origin and axes from an L-frame or floor recording.
 //!
 //! Recordings come through [`recording::DetectionRecording`]: the `frame,camera,x,y` CSV,
@@ -14,6 +15,7 @@
 //! command writes its calibration file atomically and only on success, with its report in
 //! `[metadata]`; a failure is a [`CalibrateError`] naming what is wrong and what to do.
 
+pub mod board_rig;
 pub mod coverage;
 pub mod error;
 pub mod frame_recordings;

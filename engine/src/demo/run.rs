@@ -208,6 +208,7 @@ pub fn rig_file(
         fusion: FusionSettings {
             max_skew_us: Some(DEMO_MAX_SKEW_US),
             min_cameras: 2,
+            ..FusionSettings::default()
         },
         rigid_bodies,
         sim,

@@ -87,11 +87,21 @@ pub struct StageConfig {
 impl StageConfig {
     /// The stage settings a rig file asks for: frame-set tolerance from `[fusion]
     /// max_skew_us` (default half a trigger period), a deadline of 0.8 periods after a
-    /// set's first frame, `[fusion] min_cameras`, the rig's detector and its
+    /// set's first frame, `[fusion] min_cameras`, the matcher's gates from `[fusion]
+    /// max_error_px / epipolar_gate_px` or the calibration's recorded residual
+    /// ([`ocellus_triangulate::correspondence::gates`]), the rig's detector and its
     /// `[[rigid_bodies]]` (IDs 1, 2, … in file order).
     pub fn for_rig(rig: &crate::rig::Rig, warmup_sets: u64) -> StageConfig {
         let file = rig.file();
         let period_ns = rig.period_ns();
+        let correspondence = ocellus_triangulate::correspondence::CorrespondenceOptions::default()
+            .with_gates(ocellus_triangulate::correspondence::gates(
+                file.fusion.max_error_px,
+                file.fusion.epipolar_gate_px,
+                ocellus_triangulate::calibrate::report::recorded_residual_px(
+                    &rig.calibration().metadata,
+                ),
+            ));
         StageConfig {
             rig: rig.name().to_owned(),
             cameras: rig.camera_names().map(str::to_owned).collect(),
@@ -112,6 +122,7 @@ impl StageConfig {
                         markers: b.markers_m.clone(),
                     })
                     .collect(),
+                correspondence,
                 ..PipelineConfig::default()
             },
             warmup_sets,

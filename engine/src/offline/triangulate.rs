@@ -16,9 +16,10 @@ use std::io::Write;
 use ocellus_files::{Output, Replace};
 use std::path::PathBuf;
 
+use ocellus_triangulate::calibrate::report::recorded_residual_px;
 use ocellus_triangulate::calibration_file::{Calibration, CalibrationError};
 use ocellus_triangulate::correspondence::{
-    CorrespondenceError, CorrespondenceOptions, MatchedPoint, Matcher, TrackingVolume,
+    CorrespondenceError, CorrespondenceOptions, MatchedPoint, Matcher, TrackingVolume, gates,
 };
 use ocellus_triangulate::dlt::PixelObservation;
 use ocellus_triangulate::refine::{self, RefineOptions};
@@ -36,15 +37,25 @@ pub struct TriangulateJob {
     pub out: PathBuf,
     /// Refine each point by Levenberg–Marquardt on its reprojection error.
     pub refine: bool,
-    /// Largest per-view reprojection error a point may keep, pixels.
-    pub max_error_px: f64,
+    /// Largest per-view reprojection error a point may keep, pixels; `None`: from the
+    /// calibration's recorded residual ([`gates`]).
+    pub max_error_px: Option<f64>,
+    /// Largest epipolar distance of a seed pair, pixels; `None`: twice the reprojection
+    /// gate ([`gates`]).
+    pub epipolar_gate_px: Option<f64>,
     /// Optional tracking volume; points outside it are dropped as ghosts.
     pub volume: Option<TrackingVolume>,
 }
 
 /// What a run did.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct TriangulateReport {
+    /// The reprojection gate used, pixels.
+    pub max_error_px: f64,
+    /// The epipolar gate used, pixels.
+    pub epipolar_gate_px: f64,
+    /// The calibration's recorded residual the gates were derived from, if any.
+    pub residual_px: Option<f64>,
     /// Observation rows read.
     pub observations: u64,
     /// Frames processed.
@@ -111,14 +122,14 @@ pub enum TriangulateToolError {
 /// Runs the tool. The output appears only if the whole input was processed.
 pub fn run(job: &TriangulateJob) -> Result<TriangulateReport, TriangulateToolError> {
     let calib = Calibration::load(&job.calibration).map_err(Box::new)?;
+    let residual_px = recorded_residual_px(&calib.metadata);
+    let (max_error_px, epipolar_gate_px) =
+        gates(job.max_error_px, job.epipolar_gate_px, residual_px);
     let opts = CorrespondenceOptions {
-        max_error_px: job.max_error_px,
-        reprojection_gate_px: job
-            .max_error_px
-            .max(CorrespondenceOptions::default().reprojection_gate_px),
         volume: job.volume,
         ..CorrespondenceOptions::default()
-    };
+    }
+    .with_gates((max_error_px, epipolar_gate_px));
     let mut matcher = Matcher::new(&calib.cameras, opts)
         .map_err(|source| TriangulateToolError::Settings { source })?;
     for c in &calib.cameras {
@@ -142,7 +153,12 @@ pub fn run(job: &TriangulateJob) -> Result<TriangulateReport, TriangulateToolErr
     let mut out = Output::create(&job.out, Replace::Yes)?;
     let report = process(job, &mut reader, &mut out, &mut matcher)?;
     out.commit()?;
-    Ok(report)
+    Ok(TriangulateReport {
+        max_error_px,
+        epipolar_gate_px,
+        residual_px,
+        ..report
+    })
 }
 
 fn process<R: std::io::Read, W: Write>(

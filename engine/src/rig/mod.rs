@@ -447,6 +447,13 @@ pub struct FusionSettings {
     pub max_skew_us: Option<u32>,
     /// Fewest cameras of a frame set. Default 2: the least a DLT needs.
     pub min_cameras: usize,
+    /// Largest per-view reprojection error a point may keep, pixels. Default none: 2, or
+    /// 4× the calibration's recorded reprojection RMS when that is larger
+    /// (`ocellus_triangulate::correspondence::gates`).
+    pub max_error_px: Option<f64>,
+    /// Largest epipolar distance of a matched pair, pixels. Default none: twice
+    /// `max_error_px`.
+    pub epipolar_gate_px: Option<f64>,
 }
 
 impl Default for FusionSettings {
@@ -454,6 +461,8 @@ impl Default for FusionSettings {
         FusionSettings {
             max_skew_us: None,
             min_cameras: 2,
+            max_error_px: None,
+            epipolar_gate_px: None,
         }
     }
 }
@@ -686,6 +695,20 @@ impl Rig {
                 }
             }
             _ => {}
+        }
+        for (field, value) in [
+            ("fusion.max_error_px", f.fusion.max_error_px),
+            ("fusion.epipolar_gate_px", f.fusion.epipolar_gate_px),
+        ] {
+            if let Some(v) = value
+                && !(v.is_finite() && v > 0.0 && v <= 1000.0)
+            {
+                return Err(self.invalid(
+                    field,
+                    v,
+                    "must be a positive number of pixels (at most 1000)",
+                ));
+            }
         }
         if f.fusion.min_cameras < 2 {
             return Err(self.invalid(

@@ -139,6 +139,7 @@ fn rig_file(spec: &SessionSpec, names: &[String]) -> RigFile {
         fusion: FusionSettings {
             max_skew_us: Some((1e6 / spec.rate_hz / 5.0) as u32),
             min_cameras: 2,
+            ..FusionSettings::default()
         },
         rigid_bodies: spec.rigid_bodies.clone(),
         sim: Some(spec.sim.clone()),

@@ -26,6 +26,25 @@ pub const OUTLIER_VIEW_FLOOR_PX: f64 = 0.5;
 /// cells. Distortion is only constrained where corners were seen.
 pub const MIN_COVERAGE_FRACTION: f64 = 0.75;
 
+/// With fewer accepted views than this, `k3` is held at zero (unless the caller asked to
+/// estimate it regardless): 8. `k3` only differs from `k1, k2` far out in the image, and
+/// a handful of views fits it to noise (3 real views gave `k3 = −66`: 0.11 px on them,
+/// 4.7 px on other views of the same camera).
+pub const MIN_VIEWS_FOR_K3: usize = 8;
+
+/// `k3` is held at zero when its standard deviation exceeds this: 0.5. A normal lens has
+/// `|k3|` well below 1; an uncertainty of that order means the data cannot tell it from
+/// `k1, k2`. (On OpenCV's 13-view stereo sample it is ±0.09 and ±0.02.)
+pub const MAX_K3_STD: f64 = 0.5;
+
+/// A calibration is refused when `fx` or `fy` is more uncertain than this fraction of its
+/// value (one standard deviation): 2 %. A usable calibration has well under 0.5 %.
+pub const MAX_FOCAL_REL_STD: f64 = 0.02;
+
+/// A calibration is refused when the principal point is more uncertain than this fraction
+/// of the image size (one standard deviation): 3 %.
+pub const MAX_PRINCIPAL_REL_STD: f64 = 0.03;
+
 /// One view of the planar target.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct TargetView {
@@ -42,6 +61,10 @@ pub struct IntrinsicsOptions {
     pub fix_skew: bool,
     /// Hold `k3` at zero (default false: estimate all five like OpenCV).
     pub fix_k3: bool,
+    /// When `k3` is not fixed: hold it at zero anyway if the data cannot determine it
+    /// (fewer than [`MIN_VIEWS_FOR_K3`] views, poor coverage, or a standard deviation
+    /// above [`MAX_K3_STD`]), as OpenCV users do with `CALIB_FIX_K3`. Default true.
+    pub guard_k3: bool,
     /// Hold `p1, p2` at zero.
     pub fix_tangential: bool,
     /// Hold all distortion at zero (a pinhole fit).
@@ -62,6 +85,7 @@ impl Default for IntrinsicsOptions {
         IntrinsicsOptions {
             fix_skew: true,
             fix_k3: false,
+            guard_k3: true,
             fix_tangential: false,
             fix_distortion: false,
             max_iterations: 100,
@@ -97,7 +121,10 @@ pub enum IntrinsicsError {
         source: HomographyError,
     },
     /// Zhang's closed form failed.
-    #[error("closed-form intrinsics: {0}")]
+    #[error(
+        "closed-form intrinsics: {0} — the views do not determine the camera; record views \
+         of the target tilted 20–45° in different directions"
+    )]
     Zhang(#[from] ZhangError),
     /// The image size is zero.
     #[error("image size {width}x{height} is invalid")]
@@ -118,6 +145,29 @@ pub enum IntrinsicsError {
     /// The refined parameters are not a valid camera.
     #[error("refined intrinsics are invalid: {0}")]
     Camera(#[from] CameraError),
+    /// The fit's normal equations are singular (or a target point does not project): the
+    /// views do not determine the camera at all.
+    #[error(
+        "the views do not determine the camera (the fit is singular) — record more views of \
+         the target, tilted 20–45° in different directions and covering the whole image"
+    )]
+    Singular,
+    /// The data does not determine the camera: a parameter's uncertainty is absurd.
+    #[error(
+        "the views do not determine {parameter}: {value:.2} ± {std_dev:.2} (more than \
+         {limit}) — record more views of the target, tilted 20–45° in different directions \
+         and covering the whole image"
+    )]
+    Undetermined {
+        /// The parameter, e.g. `fx`.
+        parameter: &'static str,
+        /// Its value.
+        value: f64,
+        /// Its standard deviation.
+        std_dev: f64,
+        /// The limit exceeded, in words.
+        limit: String,
+    },
 }
 
 /// Something the user should know about an otherwise successful calibration.
@@ -144,6 +194,30 @@ pub enum IntrinsicsWarning {
     },
     /// The optimiser hit its iteration cap.
     NotConverged,
+    /// `k3` was held at zero because the data could not determine it.
+    K3Fixed {
+        /// Why, e.g. `only 5 views`.
+        reason: String,
+    },
+}
+
+/// One standard deviation of each estimated parameter, from the covariance of the final
+/// fit (`σ² (JᵀJ)⁻¹`, `σ²` the residual variance per coordinate); `None` for a
+/// parameter held fixed.
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize)]
+pub struct IntrinsicsStdDev {
+    /// Focal length x, pixels.
+    pub fx: f64,
+    /// Focal length y, pixels.
+    pub fy: f64,
+    /// Principal point x, pixels.
+    pub cx: f64,
+    /// Principal point y, pixels.
+    pub cy: f64,
+    /// Skew, pixels.
+    pub skew: Option<f64>,
+    /// Distortion in OpenCV order `k1, k2, p1, p2, k3`.
+    pub distortion: [Option<f64>; 5],
 }
 
 /// Image coverage of the accepted views' points.
@@ -173,6 +247,8 @@ pub struct IntrinsicsReport {
     pub iterations: usize,
     /// Warnings to show.
     pub warnings: Vec<IntrinsicsWarning>,
+    /// The parameters' standard deviations.
+    pub std_dev: IntrinsicsStdDev,
 }
 
 /// The result of [`calibrate_intrinsics`].
@@ -292,6 +368,76 @@ fn view_rms(
     (s / v.board.len().max(1) as f64).sqrt()
 }
 
+/// `JᵀJ` and `Jᵀr` over the free globals and all poses; `None` if a point does not
+/// project.
+fn normal_equations(
+    fit: &Fit,
+    views: &[&TargetView],
+    free: &Free,
+) -> Option<(DMatrix<f64>, DVector<f64>)> {
+    let ng = free.global();
+    let n = ng + 6 * views.len();
+    let mut a = DMatrix::<f64>::zeros(n, n);
+    let mut g = DVector::<f64>::zeros(n);
+    let mut idx: Vec<usize> = Vec::with_capacity(ng + 6);
+    for (vi, (v, pose)) in views.iter().zip(&fit.poses).enumerate() {
+        let cam = params(&fit.k, &fit.dist, pose);
+        idx.clear();
+        idx.extend(0..ng);
+        idx.extend((0..6).map(|i| ng + 6 * vi + i));
+        for (b, px) in v.board.iter().zip(&v.pixels) {
+            let j = cam.project_with_jacobian(&board3(b))?;
+            let r = j.pixel - px;
+            let mut row = DMatrix::<f64>::zeros(2, ng + 6);
+            for (c, &k) in free.k.iter().enumerate() {
+                row.set_column(c, &j.d_k.column(k));
+            }
+            for (c, &d) in free.dist.iter().enumerate() {
+                row.set_column(free.k.len() + c, &j.d_dist.column(d));
+            }
+            for c in 0..6 {
+                row.set_column(ng + c, &j.d_pose.column(c));
+            }
+            let jtj = row.transpose() * &row;
+            let jtr = row.transpose() * DVector::from_column_slice(r.as_slice());
+            for (p, &ip) in idx.iter().enumerate() {
+                g[ip] += jtr[p];
+                for (q, &iq) in idx.iter().enumerate() {
+                    a[(ip, iq)] += jtj[(p, q)];
+                }
+            }
+        }
+    }
+    Some((a, g))
+}
+
+/// The free parameters' standard deviations at `fit` (see [`IntrinsicsStdDev`]); `None`
+/// when the normal matrix is singular or there are no spare degrees of freedom.
+fn std_devs(fit: &Fit, views: &[&TargetView], free: &Free) -> Option<IntrinsicsStdDev> {
+    let (a, _) = normal_equations(fit, views, free)?;
+    let points: usize = views.iter().map(|v| v.board.len()).sum();
+    let dof = (2 * points).checked_sub(a.nrows()).filter(|&d| d > 0)?;
+    let sigma2 = cost(fit, views) / dof as f64;
+    let inv = a.cholesky()?.inverse();
+    let sd = |i: usize| (sigma2 * inv[(i, i)]).max(0.0).sqrt();
+    let mut k = [None; 5];
+    for (c, &i) in free.k.iter().enumerate() {
+        k[i] = Some(sd(c));
+    }
+    let mut distortion = [None; 5];
+    for (c, &i) in free.dist.iter().enumerate() {
+        distortion[i] = Some(sd(free.k.len() + c));
+    }
+    Some(IntrinsicsStdDev {
+        fx: k[0]?,
+        fy: k[1]?,
+        cx: k[2]?,
+        cy: k[3]?,
+        skew: k[4],
+        distortion,
+    })
+}
+
 /// Levenberg–Marquardt over the free globals and all poses.
 fn refine(fit: &mut Fit, views: &[&TargetView], free: &Free, max_iterations: usize) {
     let ng = free.global();
@@ -300,39 +446,9 @@ fn refine(fit: &mut Fit, views: &[&TargetView], free: &Free, max_iterations: usi
     let mut lambda = 1e-3;
     for _ in 0..max_iterations {
         fit.iterations += 1;
-        let mut a = DMatrix::<f64>::zeros(n, n);
-        let mut g = DVector::<f64>::zeros(n);
-        let mut idx: Vec<usize> = Vec::with_capacity(ng + 6);
-        for (vi, (v, pose)) in views.iter().zip(&fit.poses).enumerate() {
-            let cam = params(&fit.k, &fit.dist, pose);
-            idx.clear();
-            idx.extend(0..ng);
-            idx.extend((0..6).map(|i| ng + 6 * vi + i));
-            for (b, px) in v.board.iter().zip(&v.pixels) {
-                let Some(j) = cam.project_with_jacobian(&board3(b)) else {
-                    return;
-                };
-                let r = j.pixel - px;
-                let mut row = DMatrix::<f64>::zeros(2, ng + 6);
-                for (c, &k) in free.k.iter().enumerate() {
-                    row.set_column(c, &j.d_k.column(k));
-                }
-                for (c, &d) in free.dist.iter().enumerate() {
-                    row.set_column(free.k.len() + c, &j.d_dist.column(d));
-                }
-                for c in 0..6 {
-                    row.set_column(ng + c, &j.d_pose.column(c));
-                }
-                let jtj = row.transpose() * &row;
-                let jtr = row.transpose() * DVector::from_column_slice(r.as_slice());
-                for (p, &ip) in idx.iter().enumerate() {
-                    g[ip] += jtr[p];
-                    for (q, &iq) in idx.iter().enumerate() {
-                        a[(ip, iq)] += jtj[(p, q)];
-                    }
-                }
-            }
-        }
+        let Some((a, g)) = normal_equations(fit, views, free) else {
+            return;
+        };
         let mut damped = a.clone();
         for i in 0..n {
             damped[(i, i)] += lambda * a[(i, i)].max(1e-12);
@@ -473,7 +589,7 @@ pub fn calibrate_intrinsics(
             reason: "board pose from homography",
         })?);
     }
-    let free = Free::new(opts);
+    let mut free = Free::new(opts);
     let mut fit = Fit {
         k,
         dist: [0.0; 5],
@@ -514,12 +630,7 @@ pub fn calibrate_intrinsics(
             views: rejected.clone(),
         });
     }
-    if !fit.converged {
-        warnings.push(IntrinsicsWarning::NotConverged);
-    }
     let vs: Vec<&TargetView> = active.iter().map(|&i| &views[i]).collect();
-    let total_points: usize = vs.iter().map(|v| v.board.len()).sum();
-    let rms_px = (cost(&fit, &vs) / total_points.max(1) as f64).sqrt();
     let cov = coverage(&vs, image_size, opts.coverage_grid);
     if cov.fraction < MIN_COVERAGE_FRACTION {
         let (gc, _) = cov.grid;
@@ -534,6 +645,95 @@ pub fn calibrate_intrinsics(
             fraction: cov.fraction,
             empty_cells,
         });
+    }
+    // The lens guard: hold k3 at zero when the data cannot determine it.
+    if opts.guard_k3 && !opts.fix_k3 && !opts.fix_distortion {
+        let k3_sd = std_devs(&fit, &vs, &free).and_then(|sd| sd.distortion[4]);
+        let reason = if vs.len() < MIN_VIEWS_FOR_K3 {
+            Some(format!(
+                "only {} views, a free k3 needs {MIN_VIEWS_FOR_K3}",
+                vs.len()
+            ))
+        } else if cov.fraction < MIN_COVERAGE_FRACTION {
+            Some(format!(
+                "the target covered only {:.0} % of the image",
+                100.0 * cov.fraction
+            ))
+        } else {
+            match k3_sd {
+                Some(sd) if sd <= MAX_K3_STD => None,
+                Some(sd) => Some(format!(
+                    "k3 = {:.3} ± {sd:.3} is not determined by the views",
+                    fit.dist[4]
+                )),
+                None => Some("k3 is not determined by the views".to_owned()),
+            }
+        };
+        if let Some(reason) = reason {
+            free = Free::new(&IntrinsicsOptions {
+                fix_k3: true,
+                ..opts.clone()
+            });
+            fit.dist[4] = 0.0;
+            fit.converged = false;
+            refine(&mut fit, &vs, &free, opts.max_iterations);
+            for (&i, p) in active.iter().zip(&fit.poses) {
+                per_view_rms_px[i] = Some(view_rms(&fit.k, &fit.dist, p, &views[i]));
+            }
+            warnings.push(IntrinsicsWarning::K3Fixed { reason });
+        }
+    }
+    if !fit.converged {
+        warnings.push(IntrinsicsWarning::NotConverged);
+    }
+    let total_points: usize = vs.iter().map(|v| v.board.len()).sum();
+    let rms_px = (cost(&fit, &vs) / total_points.max(1) as f64).sqrt();
+    // Refuse a camera the views do not determine rather than write it.
+    let std_dev = std_devs(&fit, &vs, &free).ok_or(IntrinsicsError::Singular)?;
+    let (w, h) = (f64::from(image_size.0), f64::from(image_size.1));
+    for (parameter, value, sd, limit, what) in [
+        (
+            "fx",
+            fit.k[0],
+            std_dev.fx,
+            MAX_FOCAL_REL_STD * fit.k[0],
+            "of its value",
+        ),
+        (
+            "fy",
+            fit.k[1],
+            std_dev.fy,
+            MAX_FOCAL_REL_STD * fit.k[1],
+            "of its value",
+        ),
+        (
+            "cx",
+            fit.k[2],
+            std_dev.cx,
+            MAX_PRINCIPAL_REL_STD * w,
+            "of the image width",
+        ),
+        (
+            "cy",
+            fit.k[3],
+            std_dev.cy,
+            MAX_PRINCIPAL_REL_STD * h,
+            "of the image height",
+        ),
+    ] {
+        if !(sd <= limit) {
+            let fraction = if parameter.starts_with('f') {
+                MAX_FOCAL_REL_STD
+            } else {
+                MAX_PRINCIPAL_REL_STD
+            };
+            return Err(IntrinsicsError::Undetermined {
+                parameter,
+                value,
+                std_dev: sd,
+                limit: format!("{:.0} % {what}", 100.0 * fraction),
+            });
+        }
     }
     let intrinsics = Intrinsics::new(fit.k[0], fit.k[1], fit.k[2], fit.k[3], fit.k[4])?;
     let mut view_poses = vec![None; views.len()];
@@ -552,6 +752,7 @@ pub fn calibrate_intrinsics(
             coverage: cov,
             iterations: fit.iterations,
             warnings,
+            std_dev,
         },
     })
 }

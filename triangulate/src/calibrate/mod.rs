@@ -9,6 +9,8 @@
 //!   `K`, the OpenCV distortion and all board poses, outlier views, image coverage.
 //! - [`essential`]: the essential matrix of a camera pair (8-point, RANSAC) and its
 //!   decomposition into `R, t` with the cheirality check.
+//! - [`board_rig`]: rig extrinsics from a board seen by several cameras at once (board
+//!   poses per shot, chained pair poses, Levenberg–Marquardt with the board rigid).
 //! - [`pose_graph`]: the pair graph, its maximum spanning tree and the chained poses.
 //! - [`bundle`]: sparse bundle adjustment (Schur complement on the point blocks, Huber
 //!   loss, wand-length residuals).
@@ -21,6 +23,7 @@
 //! Conventions are those of [`crate::camera`]: `x_cam = R · x_world + t`, pixel (0, 0)'s
 //! centre at (0.0, 0.0), lengths in the calibration's unit.
 
+pub mod board_rig;
 pub mod bundle;
 pub mod circle_grid;
 pub mod essential;

@@ -13,11 +13,42 @@ use super::wand::WandReport;
 
 /// Metadata key of a wand calibration's report.
 pub const WAND_KEY: &str = "wand";
+/// Metadata key of a board-based rig calibration's report (`ocellus calibrate rig`).
+pub const BOARD_KEY: &str = "board";
 /// Metadata key of the intrinsic calibrations' reports (a table per camera).
 pub const INTRINSICS_KEY: &str = "intrinsics";
 
 fn int(n: usize) -> Value {
     Value::Integer(i64::try_from(n).unwrap_or(i64::MAX))
+}
+
+/// The calibration's own residual as recorded in its `[metadata]`: the largest per-camera
+/// reprojection RMS of the extrinsic calibration (`[metadata.wand] per_camera_rms_px`, or
+/// `[metadata.board]` of a board-based rig calibration),
+/// or, for a file with intrinsics only, the largest `[metadata.intrinsics.<camera>]
+/// rms_px`. `None` when nothing is recorded (a hand-written or simulated calibration).
+pub fn recorded_residual_px(metadata: &Table) -> Option<f64> {
+    let largest = |values: &mut dyn Iterator<Item = f64>| {
+        values
+            .filter(|v| v.is_finite() && *v >= 0.0)
+            .fold(None, |m: Option<f64>, v| Some(m.map_or(v, |m| m.max(v))))
+    };
+    let float = |v: &Value| v.as_float().or_else(|| v.as_integer().map(|i| i as f64));
+    let extrinsic = [WAND_KEY, BOARD_KEY].iter().find_map(|key| {
+        metadata
+            .get(*key)
+            .and_then(|w| w.get("per_camera_rms_px"))
+            .and_then(Value::as_table)
+            .and_then(|t| largest(&mut t.values().filter_map(float)))
+    });
+    extrinsic.or_else(|| {
+        metadata
+            .get(INTRINSICS_KEY)
+            .and_then(Value::as_table)
+            .and_then(|t| {
+                largest(&mut t.values().filter_map(|c| c.get("rms_px")).filter_map(float))
+            })
+    })
 }
 
 /// The wand report as a table.
@@ -112,10 +143,31 @@ pub fn intrinsics_table(r: &IntrinsicsReport) -> Table {
                 IntrinsicsWarning::ViewsRejected { views } => format!("views rejected: {views:?}"),
                 IntrinsicsWarning::ViewsSkipped { views } => format!("views skipped: {views:?}"),
                 IntrinsicsWarning::NotConverged => "optimiser did not converge".to_owned(),
+                IntrinsicsWarning::K3Fixed { reason } => format!("k3 held at 0: {reason}"),
             })
         })
         .collect();
     t.insert("warnings".into(), Value::Array(warnings));
+    // One standard deviation per estimated parameter (fixed ones left out).
+    let sd = &r.std_dev;
+    let mut std = Table::new();
+    for (key, v) in [
+        ("fx", Some(sd.fx)),
+        ("fy", Some(sd.fy)),
+        ("cx", Some(sd.cx)),
+        ("cy", Some(sd.cy)),
+        ("skew", sd.skew),
+        ("k1", sd.distortion[0]),
+        ("k2", sd.distortion[1]),
+        ("p1", sd.distortion[2]),
+        ("p2", sd.distortion[3]),
+        ("k3", sd.distortion[4]),
+    ] {
+        if let Some(v) = v {
+            std.insert(key.into(), Value::Float(v));
+        }
+    }
+    t.insert("std_dev".into(), Value::Table(std));
     t
 }
 

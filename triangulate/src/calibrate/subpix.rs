@@ -4,8 +4,14 @@
 //! At the true corner `q`, the image gradient `gᵢ` at every point `pᵢ` near it is either
 //! zero (inside a square) or orthogonal to `pᵢ − q` (on an edge through the corner), so
 //! `gᵢᵀ (pᵢ − q) = 0`. Least squares over a window, Gaussian-weighted:
-//! `q = (Σ w g gᵀ)⁻¹ Σ w g gᵀ p` (window sampled every half pixel, bilinear), iterated with the window re-centred
-//! until the step is below [`SubPixOptions::epsilon_px`].
+//! `q = (Σ w g gᵀ)⁻¹ Σ w g gᵀ p`, iterated with the window re-centred until the step is
+//! below [`SubPixOptions::epsilon_px`]. As OpenCV's: the window is sampled at whole-pixel
+//! offsets from the current estimate (bilinear), gradients are central differences, and
+//! the weight is `exp(−(dx² + dy²) / h²)` for half window `h`. On real photos this
+//! matters: a narrower weight (σ = h/2, sampled every half pixel, as this module had)
+//! gave 0.20 / 0.22 px calibration RMS on OpenCV's stereo sample where OpenCV gets 0.196 /
+//! 0.207, and 14 % more scatter in the triangulated corner spacing; with OpenCV's weight
+//! the figures agree (`tests/calibrate_real_photos.rs`).
 
 use nalgebra::{Matrix2, Point2, Vector2};
 
@@ -87,6 +93,16 @@ impl<'a> GrayImage<'a> {
         f64::from(self.data[y * self.stride + x])
     }
 
+    /// Width, pixels.
+    pub fn width(&self) -> usize {
+        self.width
+    }
+
+    /// Height, pixels.
+    pub fn height(&self) -> usize {
+        self.height
+    }
+
     /// Bilinear sample; `None` outside `[0, w−1] × [0, h−1]`.
     pub fn sample(&self, x: f64, y: f64) -> Option<f64> {
         if !(x >= 0.0 && y >= 0.0 && x <= (self.width - 1) as f64 && y <= (self.height - 1) as f64)
@@ -150,17 +166,15 @@ pub fn corner_subpix(
         });
     }
     let h = opts.half_window as i64;
-    // (window sampled every half pixel below)
-    let sigma = opts.half_window as f64 / 2.0;
+    // OpenCV's weight exp(−r²/h²): σ = h/√2.
+    let sigma = opts.half_window as f64 / std::f64::consts::SQRT_2;
     let mut q = initial;
     for _ in 0..opts.max_iterations.max(1) {
         let mut g_sum = Matrix2::zeros();
         let mut b = Vector2::zeros();
-        // Half-pixel sampling: a sharp edge's gradient is ~2 px wide, and sampling it on
-        // the integer grid alone biases the weighted mean by up to ~0.1 px.
-        for ky in -2 * h..=2 * h {
-            for kx in -2 * h..=2 * h {
-                let (dx, dy) = (0.5 * kx as f64, 0.5 * ky as f64);
+        for ky in -h..=h {
+            for kx in -h..=h {
+                let (dx, dy) = (kx as f64, ky as f64);
                 let p = Point2::new(q.x + dx, q.y + dy);
                 let (Some(l), Some(r), Some(u), Some(d)) = (
                     image.sample(p.x - 1.0, p.y),
@@ -238,7 +252,10 @@ mod tests {
             let q = corner_subpix(&img, start, &SubPixOptions::default())
                 .unwrap()
                 .unwrap();
-            assert!((q - c).norm() < 0.03, "{q} vs {c}");
+            // OpenCV's whole-pixel sampling: 0.031, 0.030, 0.022 px on these sharp
+            // (0.8 px) synthetic edges — half-pixel sampling got under 0.03, but on real
+            // photos OpenCV's scheme gives the better calibration (module docs).
+            assert!((q - c).norm() < 0.04, "{q} vs {c}");
         }
     }
 
