@@ -232,8 +232,8 @@ enum Command {
         #[arg(long)]
         max_error_px: Option<f64>,
         /// Largest distance of a pair of detections from each other's epipolar line to
-        /// be matched, pixels. Default: twice --max-error-px, so that no point the
-        /// reprojection test would keep is refused before it is triangulated.
+        /// be matched, pixels. Default: 2, or 8× the calibration's recorded reprojection
+        /// RMS, or twice --max-error-px when that is given, whichever is largest.
         #[arg(long)]
         epipolar_gate_px: Option<f64>,
         /// Tracking volume `xmin,ymin,zmin,xmax,ymax,zmax` (calibration units); points

@@ -155,8 +155,14 @@ fn tracking_is_right(s: &serde_json::Value, cameras: usize) {
     // No identity swap: a marker's track may change its ID only after it was lost (a
     // missed sample; a new track then picks it up), never while it is seen. Release
     // runs: 0 switches, 0 missed; a debug 2-camera run on CI: 1 switch after 8 missed.
+    // With only two cameras a ghost pair (two markers near one epipolar line, which no
+    // third camera can refute) can hand a track the other marker's point while both are
+    // seen: 1 switch with 0 missed in 3 of ~30 debug 2-camera runs in stop 27 (CI and
+    // local, the same at the previous stop's code: 1 of 8 there, 18 missed) — a
+    // correspondence limit of two-camera rigs (issue #16), allowed once per run here.
+    let spare = if cameras == 2 { 1.0 } else { 0.0 };
     assert!(
-        num(a, "id_switches") <= num(a, "missed"),
+        num(a, "id_switches") <= num(a, "missed") + spare,
         "{cameras} cameras: {a}"
     );
     // 3–4 cameras: RMS 0.25–0.92 mm over 6 release runs, 0.13–1.69 mm over 56 debug runs

@@ -228,9 +228,9 @@ fn the_stage_derives_its_gates_from_the_calibration_unless_the_rig_sets_them() {
         let c = StageConfig::for_rig(&rig, 0).pipeline.correspondence;
         Ok::<_, String>((c.max_error_px, c.epipolar_gate_px, c.reprojection_gate_px))
     };
-    // 4 × 1.5 px, and twice that for the pairs.
+    // 4 × 1.5 px, and 8 × for the pairs.
     assert_eq!(gates(""), Ok((6.0, 12.0, 6.0)));
-    assert_eq!(gates("max_error_px = 3.0"), Ok((3.0, 6.0, 3.0)));
+    assert_eq!(gates("max_error_px = 3.0"), Ok((3.0, 12.0, 3.0)));
     assert_eq!(
         gates("max_error_px = 1.0\nepipolar_gate_px = 2.5"),
         Ok((1.0, 2.5, 3.0))

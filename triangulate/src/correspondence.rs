@@ -46,42 +46,60 @@ pub const MAX_DETECTIONS_PER_CAMERA: usize = 4096;
 /// The default largest reprojection error a point may keep, pixels: 2.
 pub const DEFAULT_MAX_ERROR_PX: f64 = 2.0;
 
+/// The default largest epipolar distance of a matched pair, pixels: 2 (~10σ of a 0.2 px
+/// detector on a good rig; tight, because with two cameras a wider gate lets more ghost
+/// pairs through — a demo run with 4 px swapped an identity).
+pub const DEFAULT_EPIPOLAR_GATE_PX: f64 = 2.0;
+
 /// With a recorded calibration residual `r` (per-camera reprojection RMS), the largest
 /// reprojection error kept is at least this many `r`: 4 (a true point's error is rarely
 /// beyond 4 RMS; real calibrations have `r` of 0.3–1.5 px, where a fixed 2 px dropped
 /// good points).
 pub const RESIDUAL_GATE_FACTOR: f64 = 4.0;
 
+/// With a recorded residual `r`, the epipolar gate is at least this many `r`: 8. A true
+/// pair's distance from the epipolar line is about the sum of its two reprojection
+/// errors, so this is twice the reprojection gate's factor: a pair whose point would
+/// pass the reprojection test at `4 r` is not refused before it is triangulated.
+pub const RESIDUAL_EPIPOLAR_FACTOR: f64 = 8.0;
+
 /// The matcher's two gates, from what the user gave and the calibration's own residual:
 /// `(max_error_px, epipolar_gate_px)`.
 ///
 /// - `max_error_px`: as given, else the larger of [`DEFAULT_MAX_ERROR_PX`] and
 ///   [`RESIDUAL_GATE_FACTOR`] × the residual (when recorded);
-/// - `epipolar_gate_px`: as given, else twice `max_error_px`. A two-view point's distance
-///   from the epipolar line is about the sum of its two reprojection errors, so with this
-///   gate no pair whose point would pass the reprojection test is refused before it is
-///   triangulated.
+/// - `epipolar_gate_px`: as given, else the larger of [`DEFAULT_EPIPOLAR_GATE_PX`],
+///   [`RESIDUAL_EPIPOLAR_FACTOR`] × the residual, and — when `max_error_px` was given —
+///   twice it (widening the reprojection gate by hand widens the pair gate with it).
 pub fn gates(
     max_error_px: Option<f64>,
     epipolar_gate_px: Option<f64>,
     residual_px: Option<f64>,
 ) -> (f64, f64) {
+    let residual = residual_px.filter(|r| r.is_finite() && *r >= 0.0);
     let max_error = max_error_px.unwrap_or_else(|| {
-        residual_px
-            .filter(|r| r.is_finite())
-            .map_or(DEFAULT_MAX_ERROR_PX, |r| {
-                DEFAULT_MAX_ERROR_PX.max(RESIDUAL_GATE_FACTOR * r)
-            })
+        residual.map_or(DEFAULT_MAX_ERROR_PX, |r| {
+            DEFAULT_MAX_ERROR_PX.max(RESIDUAL_GATE_FACTOR * r)
+        })
     });
-    (max_error, epipolar_gate_px.unwrap_or(2.0 * max_error))
+    let epipolar = epipolar_gate_px.unwrap_or_else(|| {
+        let mut g = DEFAULT_EPIPOLAR_GATE_PX;
+        if let Some(r) = residual {
+            g = g.max(RESIDUAL_EPIPOLAR_FACTOR * r);
+        }
+        if let Some(m) = max_error_px {
+            g = g.max(2.0 * m);
+        }
+        g
+    });
+    (max_error, epipolar)
 }
 
 /// Options of the matcher.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CorrespondenceOptions {
-    /// Largest epipolar distance for a seed pair, pixels. Default 4 px, twice
-    /// `max_error_px` (see [`gates`]): a pair whose point would pass the reprojection test
-    /// is never refused here.
+    /// Largest epipolar distance for a seed pair, pixels. Default 2 px
+    /// ([`DEFAULT_EPIPOLAR_GATE_PX`]); [`gates`] widens it for a rough calibration.
     pub epipolar_gate_px: f64,
     /// Search radius around a hypothesis' projection in further cameras, pixels.
     pub reprojection_gate_px: f64,
@@ -768,18 +786,21 @@ mod tests {
 
     #[test]
     fn gates_follow_the_calibration_residual_unless_given() {
-        assert_eq!(gates(None, None, None), (2.0, 4.0));
-        // A good calibration keeps the floor; a rough one widens both gates.
-        assert_eq!(gates(None, None, Some(0.2)), (2.0, 4.0));
+        assert_eq!(gates(None, None, None), (2.0, 2.0));
+        // A good calibration keeps the floors; a rough one widens both gates.
+        assert_eq!(gates(None, None, Some(0.2)), (2.0, 2.0));
+        assert_eq!(gates(None, None, Some(0.45)), (2.0, 3.6));
         assert_eq!(gates(None, None, Some(1.5)), (6.0, 12.0));
-        assert_eq!(gates(Some(1.0), None, Some(1.5)), (1.0, 2.0));
+        assert_eq!(gates(Some(1.0), None, Some(1.5)), (1.0, 12.0));
+        assert_eq!(gates(Some(3.0), None, None), (3.0, 6.0));
         assert_eq!(gates(None, Some(3.0), Some(1.5)), (6.0, 3.0));
-        assert_eq!(gates(None, None, Some(f64::NAN)), (2.0, 4.0));
+        assert_eq!(gates(None, None, Some(f64::NAN)), (2.0, 2.0));
     }
 
-    /// A point whose two views are each off by 1.5 px (under the 2 px reprojection gate)
-    /// lies ~3 px from its epipolar line: the default gates keep it, where the former fixed
-    /// 2 px epipolar gate refused it before it was ever triangulated.
+    /// A point 3 px from its epipolar line whose reprojection errors are under the 2 px
+    /// gate (≈ 1.5 px each), on a calibration whose recorded residual is 0.45 px (the
+    /// issue's real rig: corners of 1.1–1.7 px error dropped): the derived gates keep it,
+    /// where the fixed 2 px epipolar gate refused it before it was ever triangulated.
     #[test]
     fn a_point_within_the_reprojection_gate_is_not_refused_by_the_epipolar_gate() {
         let cams = rig(2);
@@ -804,9 +825,10 @@ mod tests {
         .unwrap();
         strict.solve(&dets, &mut out).unwrap();
         let strict_found = out.len();
-        let mut matcher = Matcher::new(&cams, CorrespondenceOptions::default()).unwrap();
+        let derived = CorrespondenceOptions::default().with_gates(gates(None, None, Some(0.45)));
+        let mut matcher = Matcher::new(&cams, derived).unwrap();
         matcher.solve(&dets, &mut out).unwrap();
-        assert_eq!(out.len(), 1, "the default gates keep the point");
+        assert_eq!(out.len(), 1, "the derived gates keep the point");
         let m = &out[0];
         assert!(
             m.triangulation.errors_px.iter().all(|&e| e <= 2.0),

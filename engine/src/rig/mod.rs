@@ -451,8 +451,9 @@ pub struct FusionSettings {
     /// 4× the calibration's recorded reprojection RMS when that is larger
     /// (`ocellus_triangulate::correspondence::gates`).
     pub max_error_px: Option<f64>,
-    /// Largest epipolar distance of a matched pair, pixels. Default none: twice
-    /// `max_error_px`.
+    /// Largest epipolar distance of a matched pair, pixels. Default none: 2, or 8× the
+    /// calibration's recorded reprojection RMS, or twice `max_error_px` when that is set,
+    /// whichever is largest.
     pub epipolar_gate_px: Option<f64>,
 }
 
