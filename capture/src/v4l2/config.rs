@@ -196,7 +196,7 @@ impl V4l2Config {
                 ));
             }
         }
-        if self.width % 2 != 0
+        if !self.width.is_multiple_of(2)
             && (self.pixel_format == CameraPixelFormat::Yuyv || self.output == OutputFormat::Yuyv)
         {
             return Err(bad(
