@@ -5,6 +5,7 @@
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
+use ocellus_engine::calibrate::board_print::{self, BoardPrintJob, Page, PrintBoard};
 use ocellus_engine::calibrate::board_rig::{self, BoardRigJob};
 use ocellus_engine::calibrate::intrinsics::{self, IntrinsicsJob, Target};
 use ocellus_engine::calibrate::live::LiveOptions;
@@ -36,6 +37,8 @@ pub enum CalibrateCommand {
     Intrinsics(IntrinsicsArgs),
     /// All cameras' extrinsics from a wand recording (bundle adjustment).
     Wand(WandArgs),
+    /// A printable calibration board (chessboard or ChArUco), SVG or PNG.
+    Board(BoardArgs),
     /// A rig's extrinsics (and each camera's intrinsics) from images of a chessboard seen
     /// by several cameras at once; an alternative to the wand.
     Rig(RigArgs),
@@ -50,6 +53,9 @@ pub enum TargetArg {
     Circles,
     /// A chessboard (`--rows × --cols` inner corners).
     Chessboard,
+    /// A ChArUco board (`--rows × --cols` squares, OpenCV's squaresY × squaresX;
+    /// `--spacing` the square side, `--marker-size` the marker side, `--dictionary`).
+    Charuco,
 }
 
 /// Arguments of `ocellus calibrate intrinsics`.
@@ -61,10 +67,11 @@ pub struct IntrinsicsArgs {
     /// The target type.
     #[arg(long, value_enum)]
     pub target: TargetArg,
-    /// Rows of circles, or of inner corners of a chessboard.
+    /// Rows of circles, of inner corners of a chessboard, or of squares of a ChArUco board.
     #[arg(long)]
     pub rows: usize,
-    /// Columns of circles, or of inner corners of a chessboard.
+    /// Columns of circles, of inner corners of a chessboard, or of squares of a ChArUco
+    /// board.
     #[arg(long)]
     pub cols: usize,
     /// Centre-to-centre (corner-to-corner) spacing, in the calibration's unit.
@@ -79,6 +86,12 @@ pub struct IntrinsicsArgs {
     /// Expected image size `WxH`; images of another size are an error.
     #[arg(long, value_parser = parse_size)]
     pub size: Option<(u32, u32)>,
+    /// ChArUco marker side, in the calibration's unit (with `--target charuco`).
+    #[arg(long, required_if_eq("target", "charuco"))]
+    pub marker_size: Option<f64>,
+    /// ChArUco marker dictionary, OpenCV's name (with `--target charuco`).
+    #[arg(long, default_value = "DICT_4X4_50")]
+    pub dictionary: String,
     /// Also write the detected target points of every image (JSON: per image its file
     /// name, its points in board order or `null`, and why it was missed), e.g. to compare
     /// them with another tool. Written only when the calibration succeeds.
@@ -94,6 +107,50 @@ fn parse_size(s: &str) -> Result<(u32, u32), String> {
         (Ok(w), Ok(h)) if w > 0 && h > 0 => Ok((w, h)),
         _ => Err(format!("`{s}`: expected WIDTHxHEIGHT, e.g. 1280x1024")),
     }
+}
+
+/// Arguments of `ocellus calibrate board`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct BoardArgs {
+    /// Write the board to this file: `.svg` or `.png`.
+    #[arg(long)]
+    pub print: PathBuf,
+    /// `chessboard` or `charuco`.
+    #[arg(long, value_enum)]
+    pub target: TargetArg,
+    /// Inner-corner rows (chessboard) or squares down (ChArUco).
+    #[arg(long)]
+    pub rows: usize,
+    /// Inner-corner columns (chessboard) or squares across (ChArUco).
+    #[arg(long)]
+    pub cols: usize,
+    /// Square side, millimetres.
+    #[arg(long)]
+    pub spacing: f64,
+    /// ChArUco marker side, millimetres.
+    #[arg(long, required_if_eq("target", "charuco"))]
+    pub marker_size: Option<f64>,
+    /// ChArUco marker dictionary, OpenCV's name.
+    #[arg(long, default_value = "DICT_4X4_50")]
+    pub dictionary: String,
+    /// Page: a4 or letter.
+    #[arg(long, default_value = "a4")]
+    pub page: PageArg,
+    /// Landscape rather than portrait.
+    #[arg(long)]
+    pub landscape: bool,
+    /// PNG resolution, dots per inch.
+    #[arg(long, default_value_t = 300)]
+    pub dpi: u32,
+}
+
+/// `calibrate board --page`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum PageArg {
+    /// ISO A4.
+    A4,
+    /// US Letter.
+    Letter,
 }
 
 /// Arguments of `ocellus calibrate rig`.
@@ -219,6 +276,7 @@ impl From<TargetArg> for Target {
         match t {
             TargetArg::Circles => Target::Circles,
             TargetArg::Chessboard => Target::Chessboard,
+            TargetArg::Charuco => Target::Charuco,
         }
     }
 }
@@ -243,6 +301,7 @@ impl From<IntrinsicsArgs> for IntrinsicsJob {
             out: a.out,
             camera: a.camera,
             size: a.size,
+            charuco: a.marker_size.map(|m| (m, a.dictionary)),
         }
     }
 }
@@ -309,6 +368,41 @@ pub fn run(args: CalibrateArgs) -> Result<()> {
             report::calibrate::wand_collection(&collected.collection.summary)?;
             let outcome = wand::solve(&job, collected)?;
             report::calibrate::wand(&outcome)?;
+        }
+        CalibrateCommand::Board(a) => {
+            let board = match a.target {
+                TargetArg::Chessboard => PrintBoard::Chessboard {
+                    rows: a.rows,
+                    cols: a.cols,
+                },
+                TargetArg::Charuco => PrintBoard::Charuco {
+                    squares_x: a.cols,
+                    squares_y: a.rows,
+                    marker_mm: a.marker_size.unwrap_or(0.0),
+                    dictionary: a.dictionary,
+                },
+                TargetArg::Circles => anyhow::bail!("--target circles cannot be printed yet"),
+            };
+            let o = board_print::run(&BoardPrintJob {
+                board,
+                square_mm: a.spacing,
+                page: match a.page {
+                    PageArg::A4 => Page::A4,
+                    PageArg::Letter => Page::Letter,
+                },
+                landscape: a.landscape,
+                dpi: a.dpi,
+                out: a.print,
+            })?;
+            println!(
+                "wrote a {:.0} x {:.0} mm board on {:?}{} to {}: print at 100 % and measure a \
+                 square for --spacing",
+                o.board_mm.0,
+                o.board_mm.1,
+                o.page,
+                if o.landscape { " (landscape)" } else { "" },
+                o.out.display()
+            );
         }
         CalibrateCommand::Rig(a) => {
             let job = BoardRigJob {

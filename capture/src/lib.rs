@@ -4,6 +4,7 @@
 //! Depends on the geometry crate (`triangulate`) for the camera model and on the leaf
 //! clock crate (`ocellus-clock`) for `CLOCK_MONOTONIC` stamps and the injectable clock.
 
+pub mod charuco;
 pub mod chessboard;
 pub mod detect;
 pub mod frame_dir;

@@ -140,6 +140,7 @@ pub fn run(
             out: job.out.clone(),
             camera: name.clone(),
             size: None,
+            charuco: None,
         };
         progress.message(&format!("camera {name}: detecting the board"));
         let search = find_targets(&ij, progress)?;

@@ -19,6 +19,9 @@
 use std::path::{Path, PathBuf};
 
 use nalgebra::Point2;
+use ocellus_capture::charuco::{
+    CharucoBoard, CharucoSearch, MAX_CHARUCO_HALF_WINDOW, find_charuco,
+};
 use ocellus_capture::chessboard::{BoardSearch, ChessboardOptions, find_chessboard};
 use ocellus_capture::detect::{Detections, Detector, DetectorConfig, Mode};
 use ocellus_capture::image::{ImageBuf, PixelFormat};
@@ -27,6 +30,7 @@ use ocellus_triangulate::calibrate::intrinsics::{
     IntrinsicsOptions, IntrinsicsReport, TargetView, calibrate_intrinsics,
 };
 use ocellus_triangulate::calibrate::report::insert_intrinsics;
+use ocellus_triangulate::calibrate::subpix::SubPixOptions;
 use ocellus_triangulate::calibration_file::Calibration;
 use serde::Serialize;
 
@@ -48,6 +52,9 @@ pub enum Target {
     Circles,
     /// A chessboard with `rows × cols` inner corners.
     Chessboard,
+    /// A ChArUco board of `rows × cols` squares (OpenCV's `squaresY × squaresX`), with
+    /// [`IntrinsicsJob::charuco`]'s markers; partly seen boards count.
+    Charuco,
 }
 
 impl Target {
@@ -56,6 +63,7 @@ impl Target {
         match self {
             Target::Circles => format!("{rows}x{cols} circle grid"),
             Target::Chessboard => format!("chessboard with {rows}x{cols} inner corners"),
+            Target::Charuco => format!("ChArUco board of {rows}x{cols} squares"),
         }
     }
 }
@@ -79,6 +87,29 @@ pub struct IntrinsicsJob {
     pub camera: String,
     /// Expected image size `(width, height)`; images of another size are an error.
     pub size: Option<(u32, u32)>,
+    /// For [`Target::Charuco`]: the marker side (calibration unit) and the ArUco
+    /// dictionary's OpenCV name.
+    pub charuco: Option<(f64, String)>,
+}
+
+impl IntrinsicsJob {
+    /// The ChArUco board of a [`Target::Charuco`] job.
+    pub fn charuco_board(&self) -> Result<CharucoBoard, CalibrateError> {
+        let Some((marker, dictionary)) = &self.charuco else {
+            return Err(CalibrateError::Argument {
+                flag: "marker-size",
+                value: String::new(),
+                reason: "a ChArUco board needs --marker-size and --dictionary".into(),
+            });
+        };
+        Ok(CharucoBoard {
+            squares_x: self.cols,
+            squares_y: self.rows,
+            square: self.spacing,
+            marker: *marker,
+            dictionary: dictionary.clone(),
+        })
+    }
 }
 
 /// The image files of `dir`, sorted by name.
@@ -212,6 +243,9 @@ pub struct ImageResult {
     pub path: PathBuf,
     /// The target points, if found.
     pub pixels: Option<Vec<Point2<f64>>>,
+    /// Their board points when they are not the whole grid (a partly seen ChArUco
+    /// board), and the corners' IDs.
+    pub board: Option<(Vec<Point2<f64>>, Vec<u32>)>,
     /// Why the target was not found (when it was not).
     pub miss: Option<String>,
 }
@@ -316,6 +350,10 @@ pub fn find_targets(
     };
     let files = list_images(&job.images)?;
     let target = job.target.describe(job.rows, job.cols);
+    let charuco = match job.target {
+        Target::Charuco => Some(job.charuco_board()?),
+        _ => None,
+    };
     progress.message("detecting the target");
     let mut size: Option<(u32, u32)> = job.size;
     let mut results = Vec::with_capacity(files.len());
@@ -336,11 +374,40 @@ pub fn find_targets(
             }
             _ => size = Some(this),
         }
+        let mut board = None;
         let (pixels, miss) = match job.target {
             Target::Circles => match find_circle_grid(&img, job.rows, job.cols) {
                 Some(p) => (Some(p), None),
                 None => (None, Some(format!("no complete {target} in the image"))),
             },
+            Target::Charuco => {
+                let b = charuco.as_ref().ok_or_else(|| CalibrateError::Argument {
+                    flag: "marker-size",
+                    value: String::new(),
+                    reason: "a ChArUco board needs --marker-size and --dictionary".into(),
+                })?;
+                let subpix = SubPixOptions {
+                    half_window: MAX_CHARUCO_HALF_WINDOW,
+                    ..ChessboardOptions::default().subpix
+                };
+                match find_charuco(&img.view(), b, &subpix) {
+                    Ok(CharucoSearch::Found(c)) => {
+                        board = Some((
+                            c.iter().map(|c| c.board).collect(),
+                            c.iter().map(|c| c.id).collect(),
+                        ));
+                        (Some(c.iter().map(|c| c.pixel).collect()), None)
+                    }
+                    Ok(CharucoSearch::Missed(why)) => (None, Some(why)),
+                    Err(e) => {
+                        return Err(CalibrateError::Argument {
+                            flag: "rows/--cols/--spacing/--marker-size/--dictionary",
+                            value: format!("{}x{} squares", job.rows, job.cols),
+                            reason: e.to_string(),
+                        });
+                    }
+                }
+            }
             Target::Chessboard => match find_chessboard(
                 &img.view(),
                 job.rows,
@@ -360,6 +427,7 @@ pub fn find_targets(
         results.push(ImageResult {
             path: path.clone(),
             pixels,
+            board,
             miss,
         });
     }
@@ -400,6 +468,8 @@ pub fn points_json(job: &IntrinsicsJob, search: &TargetSearch) -> String {
     struct Image<'a> {
         file: String,
         points: Option<Vec<[f64; 2]>>,
+        #[serde(skip_serializing_if = "Option::is_none")]
+        ids: Option<&'a [u32]>,
         missed: Option<&'a str>,
     }
     #[derive(Serialize)]
@@ -430,6 +500,7 @@ pub fn points_json(job: &IntrinsicsJob, search: &TargetSearch) -> String {
                     .pixels
                     .as_ref()
                     .map(|p| p.iter().map(|q| [q.x, q.y]).collect()),
+                ids: r.board.as_ref().map(|b| b.1.as_slice()),
                 missed: r.miss.as_deref(),
             })
             .collect(),
@@ -449,7 +520,10 @@ pub fn calibrate(
         .iter()
         .filter_map(|r| {
             r.pixels.as_ref().map(|p| TargetView {
-                board: board.clone(),
+                board: r
+                    .board
+                    .as_ref()
+                    .map_or_else(|| board.clone(), |b| b.0.clone()),
                 pixels: p.clone(),
             })
         })

@@ -6,6 +6,7 @@
 //! - [`intrinsics`]: `K` and distortion of one camera from images of a planar target
 //!   (circle grid or chessboard);
 //! - [`wand`]: every camera's extrinsics from a wand recording;
+//! - [`board_print`]: a printable chessboard or ChArUco board (SVG, PNG);
 //! - [`board_rig`]: a rig of cameras from images of a chessboard seen by several at once;
 //! - [`world`]: the world origin and axes from an L-frame or floor recording.
 //!
@@ -15,6 +16,7 @@
 //! command writes its calibration file atomically and only on success, with its report in
 //! `[metadata]`; a failure is a [`CalibrateError`] naming what is wrong and what to do.
 
+pub mod board_print;
 pub mod board_rig;
 pub mod coverage;
 pub mod error;
