@@ -39,8 +39,8 @@ pub enum CalibrateCommand {
     Wand(WandArgs),
     /// A printable calibration board (chessboard or ChArUco), SVG or PNG.
     Board(BoardArgs),
-    /// A rig's extrinsics (and each camera's intrinsics) from images of a chessboard seen
-    /// by several cameras at once; an alternative to the wand.
+    /// A rig's extrinsics (and each camera's intrinsics) from images of a chessboard or
+    /// ChArUco board seen by several cameras at once; an alternative to the wand.
     Rig(RigArgs),
     /// The world origin and axes from an L-frame (or floor) recording.
     World(WorldArgs),
@@ -51,6 +51,16 @@ pub enum CalibrateCommand {
 pub enum TargetArg {
     /// A symmetric grid of circles (`--rows × --cols` circles).
     Circles,
+    /// A chessboard (`--rows × --cols` inner corners).
+    Chessboard,
+    /// A ChArUco board (`--rows × --cols` squares, OpenCV's squaresY × squaresX;
+    /// `--spacing` the square side, `--marker-size` the marker side, `--dictionary`).
+    Charuco,
+}
+
+/// A board target (`calibrate rig`, `calibrate board`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum BoardTargetArg {
     /// A chessboard (`--rows × --cols` inner corners).
     Chessboard,
     /// A ChArUco board (`--rows × --cols` squares, OpenCV's squaresY × squaresX;
@@ -117,7 +127,7 @@ pub struct BoardArgs {
     pub print: PathBuf,
     /// `chessboard` or `charuco`.
     #[arg(long, value_enum)]
-    pub target: TargetArg,
+    pub target: BoardTargetArg,
     /// Inner-corner rows (chessboard) or squares down (ChArUco).
     #[arg(long)]
     pub rows: usize,
@@ -161,15 +171,24 @@ pub struct RigArgs {
     /// file name: left07.jpg, right07.jpg) are one shot.
     #[arg(long = "camera", value_parser = parse_camera_dir, required = true)]
     pub cameras: Vec<(String, PathBuf)>,
-    /// Inner-corner rows of the chessboard.
+    /// The board: `chessboard` or `charuco`.
+    #[arg(long, value_enum, default_value = "chessboard")]
+    pub target: BoardTargetArg,
+    /// Inner-corner rows of the chessboard, or squares down of the ChArUco board.
     #[arg(long)]
     pub rows: usize,
-    /// Inner-corner columns of the chessboard.
+    /// Inner-corner columns of the chessboard, or squares across of the ChArUco board.
     #[arg(long)]
     pub cols: usize,
     /// Square side, in the calibration's unit.
     #[arg(long)]
     pub spacing: f64,
+    /// ChArUco marker side, in the calibration's unit (with `--target charuco`).
+    #[arg(long, required_if_eq("target", "charuco"))]
+    pub marker_size: Option<f64>,
+    /// ChArUco marker dictionary, OpenCV's name (with `--target charuco`).
+    #[arg(long, default_value = "DICT_4X4_50")]
+    pub dictionary: String,
     /// Calibration file to write (replaced on success).
     #[arg(long)]
     pub out: PathBuf,
@@ -371,17 +390,16 @@ pub fn run(args: CalibrateArgs) -> Result<()> {
         }
         CalibrateCommand::Board(a) => {
             let board = match a.target {
-                TargetArg::Chessboard => PrintBoard::Chessboard {
+                BoardTargetArg::Chessboard => PrintBoard::Chessboard {
                     rows: a.rows,
                     cols: a.cols,
                 },
-                TargetArg::Charuco => PrintBoard::Charuco {
+                BoardTargetArg::Charuco => PrintBoard::Charuco {
                     squares_x: a.cols,
                     squares_y: a.rows,
                     marker_mm: a.marker_size.unwrap_or(0.0),
                     dictionary: a.dictionary,
                 },
-                TargetArg::Circles => anyhow::bail!("--target circles cannot be printed yet"),
             };
             let o = board_print::run(&BoardPrintJob {
                 board,
@@ -405,11 +423,16 @@ pub fn run(args: CalibrateArgs) -> Result<()> {
             );
         }
         CalibrateCommand::Rig(a) => {
+            let charuco = match a.target {
+                BoardTargetArg::Chessboard => None,
+                BoardTargetArg::Charuco => a.marker_size.map(|m| (m, a.dictionary)),
+            };
             let job = BoardRigJob {
                 cameras: a.cameras,
                 rows: a.rows,
                 cols: a.cols,
                 spacing: a.spacing,
+                charuco,
                 out: a.out,
             };
             let outcome = board_rig::run(&job, &Bar::stderr())?;

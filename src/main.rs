@@ -501,7 +501,13 @@ fn cli_main() -> Result<()> {
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+                // The board detectors log every failed search as a warning; a miss is
+                // reported per image by the calibration itself.
+                .unwrap_or_else(|_| {
+                    tracing_subscriber::EnvFilter::new(
+                        "info,calib_targets_charuco=error,calib_targets_chessboard=error",
+                    )
+                }),
         )
         .with_writer(std::io::stderr)
         .init();

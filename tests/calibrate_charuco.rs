@@ -479,3 +479,156 @@ fn charuco_intrinsics_from_views_opencv_draws() {
     );
     assert!(worst < 0.005, "worst {worst}");
 }
+
+/// A two-camera rig from views of a ChArUco board OpenCV draws, seen through two known
+/// cameras (150 mm apart, one turned 12° towards the other), the board sometimes partly
+/// out of one camera's view: `calibrate rig --target charuco` recovers the rig.
+#[test]
+fn charuco_rig_from_views_opencv_draws() {
+    let Some(python) = common::python_peer("charuco_rig_from_views_opencv_draws", &["cv2"]) else {
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let views = dir.path().join("views");
+    python.run(
+        "charuco_rig_views.py",
+        &[
+            views.as_os_str(),
+            "7".as_ref(),
+            "5".as_ref(),
+            "30".as_ref(),
+            "22".as_ref(),
+            "DICT_4X4_50".as_ref(),
+            "30".as_ref(),
+            "3".as_ref(),
+        ],
+    );
+    let truth: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(views.join("truth.json")).unwrap()).unwrap();
+    assert!(truth["both"].as_u64().unwrap() >= 20, "{truth}");
+    let out = dir.path().join("calibration.toml");
+    let a = format!("a={}", views.join("a").display());
+    let b = format!("b={}", views.join("b").display());
+    let o = ocellus(&[
+        "calibrate",
+        "rig",
+        "--camera",
+        &a,
+        "--camera",
+        &b,
+        "--target",
+        "charuco",
+        "--rows",
+        "5",
+        "--cols",
+        "7",
+        "--spacing",
+        "30",
+        "--marker-size",
+        "22",
+        "--dictionary",
+        "DICT_4X4_50",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success());
+    // The detectors' own per-search warnings are not shown; misses are reported per image.
+    assert!(!String::from_utf8_lossy(&o.stderr).contains("WARN"));
+    let cal = ocellus_triangulate::calibration_file::Calibration::load(&out).unwrap();
+    let cam_b = cal.camera("b").unwrap().1;
+    // Camera b's centre in camera a's frame: (150, 0, 0) mm.
+    let c = cam_b.centre_world();
+    let centre_error = (c - nalgebra::Point3::new(150.0, 0.0, 0.0)).norm();
+    // Its rotation against the truth, degrees.
+    let rv = &truth["b_rvec"];
+    let r_true = nalgebra::Rotation3::new(nalgebra::Vector3::new(
+        rv[0].as_f64().unwrap(),
+        rv[1].as_f64().unwrap(),
+        rv[2].as_f64().unwrap(),
+    ));
+    let angle = (cam_b.pose().rotation().inverse() * r_true)
+        .angle()
+        .to_degrees();
+    eprintln!(
+        "b centre {:.2} {:.2} {:.2} mm: {centre_error:.2} mm from the truth; rotation {angle:.3} deg off",
+        c.x, c.y, c.z
+    );
+    // OpenCV's calibrateCamera on OpenCV's own corners of these views has principal
+    // points 3 to 9 px off (few views of a small board), which bounds what any rig fit
+    // can do: measured 0.56 mm and 0.31 deg.
+    assert!(
+        centre_error < 1.5 && angle < 0.5,
+        "{centre_error} mm, {angle} deg"
+    );
+}
+
+/// A board aniposelib draws (what anipose users print) is read with aniposelib's corner
+/// IDs: every corner, at aniposelib's object point for that ID (its origin is corner 0,
+/// OpenCV's and ours the board's outer corner: one square apart on both axes).
+#[test]
+fn aniposelib_boards_are_read_with_its_corner_ids() {
+    let Some(python) = common::python_peer(
+        "aniposelib_boards_are_read_with_its_corner_ids",
+        &["cv2", "aniposelib"],
+    ) else {
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let png = dir.path().join("anipose.png");
+    let json = dir.path().join("anipose.json");
+    // 7x5 squares of 30 mm, 22 mm markers, 4x4 bits, 50 markers (DICT_4X4_50).
+    python.run(
+        "charuco_opencv.py",
+        &[
+            "anipose".as_ref(),
+            png.as_os_str(),
+            "7".as_ref(),
+            "5".as_ref(),
+            "30".as_ref(),
+            "22".as_ref(),
+            "4".as_ref(),
+            "50".as_ref(),
+            json.as_os_str(),
+        ],
+    );
+    let doc: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let objp = doc["object_points"].as_array().unwrap();
+    let board = CharucoBoard {
+        squares_x: 7,
+        squares_y: 5,
+        square: 30.0,
+        marker: 22.0,
+        dictionary: "DICT_4X4_50".into(),
+    };
+    let CharucoSearch::Found(found) = find_charuco(&gray(&png).view(), &board, &subpix()).unwrap()
+    else {
+        panic!("aniposelib's board not found");
+    };
+    assert_eq!(found.len(), objp.len());
+    for c in &found {
+        let p = &objp[c.id as usize];
+        let theirs = Point2::new(p[0].as_f64().unwrap() + 30.0, p[1].as_f64().unwrap() + 30.0);
+        assert!(
+            (c.board - theirs).norm() < 1e-9,
+            "corner {}: ours {}, aniposelib {theirs}",
+            c.id,
+            c.board
+        );
+    }
+    // In the drawing (100 px per square, one square of margin) corner (c, r) is at pixel
+    // ((c + 2) · 100 − 0.5, (r + 2) · 100 − 0.5).
+    for c in &found {
+        let (col, row) = (c.id % 6, c.id / 6);
+        let expected = Point2::new(
+            (col + 2) as f64 * 100.0 - 0.5,
+            (row + 2) as f64 * 100.0 - 0.5,
+        );
+        assert!(
+            (c.pixel - expected).norm() < 0.1,
+            "corner {}: {} vs {expected}",
+            c.id,
+            c.pixel
+        );
+    }
+}

@@ -1,5 +1,5 @@
-//! `ocellus calibrate rig`: a rig of 2–N cameras from images of a chessboard seen by
-//! several cameras at once — the seed system's stereo workflow and anipose's board
+//! `ocellus calibrate rig`: a rig of 2–N cameras from images of a chessboard or a
+//! ChArUco board seen by several cameras at once — the seed system's stereo workflow and anipose's board
 //! calibration; an alternative to the wand (`calibrate world` still sets the floor).
 //!
 //! Per camera a directory of images; images of different cameras with the same frame
@@ -7,8 +7,10 @@
 //! `cam0/000123.png` and `cam1/000123.png`) were taken at the same moment. Each camera's
 //! intrinsics are calibrated from its own images
 //! ([`super::intrinsics::find_targets`], [`calibrate_intrinsics`]); the per-view board
-//! poses then seed [`calibrate_board_rig`]. The board must have one odd and one even side
-//! (9×6): its squares' colours then fix corner 0 in every camera. The file written has
+//! poses then seed [`calibrate_board_rig`]. A chessboard must have one odd and one even
+//! side (9×6): its squares' colours then fix corner 0 in every camera. A ChArUco board's
+//! markers name its corners, so any board works and a view that sees only part of it
+//! counts with the corners it has. The file written has
 //! every camera with its pose in the frame of the root camera (the one paired with most
 //! others), its intrinsics
 //! report under `[metadata.intrinsics.<camera>]` and the rig's under `[metadata.board]`
@@ -34,12 +36,14 @@ use super::progress::ProgressSink;
 pub struct BoardRigJob {
     /// `(camera name, image directory)`, at least two.
     pub cameras: Vec<(String, PathBuf)>,
-    /// Inner-corner rows of the chessboard.
+    /// Inner-corner rows of the chessboard, or squares down of the ChArUco board.
     pub rows: usize,
-    /// Inner-corner columns.
+    /// Inner-corner columns, or squares across.
     pub cols: usize,
     /// Square side, in the calibration's unit.
     pub spacing: f64,
+    /// A ChArUco board: `(marker side, dictionary)`; a chessboard when `None`.
+    pub charuco: Option<(f64, String)>,
     /// Calibration file to write (replaced).
     pub out: PathBuf,
 }
@@ -104,7 +108,7 @@ pub fn run(
             reason: "a rig needs at least two cameras (--camera NAME=DIR, once per camera)".into(),
         });
     }
-    if (job.rows + job.cols).is_multiple_of(2) {
+    if job.charuco.is_none() && (job.rows + job.cols).is_multiple_of(2) {
         return Err(CalibrateError::Argument {
             flag: "rows/--cols",
             value: format!("{}x{}", job.rows, job.cols),
@@ -133,14 +137,18 @@ pub fn run(
     for (name, dir) in &job.cameras {
         let ij = IntrinsicsJob {
             images: dir.clone(),
-            target: Target::Chessboard,
+            target: if job.charuco.is_some() {
+                Target::Charuco
+            } else {
+                Target::Chessboard
+            },
             rows: job.rows,
             cols: job.cols,
             spacing: job.spacing,
             out: job.out.clone(),
             camera: name.clone(),
             size: None,
-            charuco: None,
+            charuco: job.charuco.clone(),
         };
         progress.message(&format!("camera {name}: detecting the board"));
         let search = find_targets(&ij, progress)?;
@@ -165,16 +173,26 @@ pub fn run(
                 });
             }
         }
+        // Each found view with its board points: the whole grid, or a ChArUco view's
+        // identified corners.
         let found: Vec<_> = search
             .images
             .iter()
-            .filter_map(|r| r.pixels.as_ref().map(|p| (r, p)))
+            .filter_map(|r| {
+                r.pixels.as_ref().map(|p| {
+                    let points = r
+                        .board
+                        .as_ref()
+                        .map_or_else(|| board.clone(), |b| b.0.clone());
+                    (r, p, points)
+                })
+            })
             .collect();
         let views: Vec<_> = found
             .iter()
             .map(
-                |(_, p)| ocellus_triangulate::calibrate::intrinsics::TargetView {
-                    board: board.clone(),
+                |(_, p, b)| ocellus_triangulate::calibrate::intrinsics::TargetView {
+                    board: b.clone(),
                     pixels: (*p).clone(),
                 },
             )
@@ -189,7 +207,7 @@ pub fn run(
             source,
         })?;
         let mut shots = Vec::new();
-        for ((r, p), pose) in found.iter().zip(&cal.view_poses) {
+        for ((r, p, b), pose) in found.iter().zip(&cal.view_poses) {
             let (Some(pose), Some(f)) = (pose, frame_number(&r.path)) else {
                 continue;
             };
@@ -198,7 +216,7 @@ pub fn run(
             shots.push(BoardShot {
                 shot,
                 board_to_camera: *pose,
-                board: board.clone(),
+                board: b.clone(),
                 pixels: (*p).clone(),
             });
         }
@@ -249,10 +267,16 @@ pub fn run(
     t.insert("root_camera".into(), Value::String(root.clone()));
     t.insert(
         "board".into(),
-        Value::String(format!(
-            "chessboard {}x{} inner corners, spacing {}",
-            job.rows, job.cols, job.spacing
-        )),
+        Value::String(match &job.charuco {
+            None => format!(
+                "chessboard {}x{} inner corners, spacing {}",
+                job.rows, job.cols, job.spacing
+            ),
+            Some((marker, dictionary)) => format!(
+                "charuco {}x{} squares (across x down), square {}, marker {marker}, {dictionary}",
+                job.cols, job.rows, job.spacing
+            ),
+        }),
     );
     metadata.insert(BOARD_KEY.into(), Value::Table(t));
     let out = Calibration {

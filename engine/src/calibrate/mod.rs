@@ -7,7 +7,7 @@
 //!   (circle grid or chessboard);
 //! - [`wand`]: every camera's extrinsics from a wand recording;
 //! - [`board_print`]: a printable chessboard or ChArUco board (SVG, PNG);
-//! - [`board_rig`]: a rig of cameras from images of a chessboard seen by several at once;
+//! - [`board_rig`]: a rig of cameras from images of a chessboard or ChArUco board seen by several at once;
 //! - [`world`]: the world origin and axes from an L-frame or floor recording.
 //!
 //! Recordings come through [`recording::DetectionRecording`]: the `frame,camera,x,y` CSV,
