@@ -396,7 +396,24 @@ pub fn run(opts: &CaptureOptions) -> Result<CaptureReport, CaptureError> {
     // A launcher killed by SIGKILL left its node and ports: free them first.
     let _ = node.try_cleanup_dead_nodes();
     drop(node);
-    crate::supervisor::remove_idle_global_mgmt(&config.global.prefix.to_string());
+    let prefix = config.global.prefix.to_string();
+    if crate::signals::orphaned() {
+        // Every capture process of the dead launcher exits at once and each tries the
+        // dead node's cleanup; one that finds it held by another skips it, and a cleanup
+        // can be cut short. Until the domain is idle (or the grace is over), try again
+        // from a short-lived node of our own: the last one out leaves nothing behind.
+        let deadline = std::time::Instant::now() + crate::supervisor::ORPHAN_IDLE_GRACE;
+        while !crate::supervisor::remove_idle_global_mgmt_now(&prefix)
+            && std::time::Instant::now() < deadline
+        {
+            if let Ok(n) = create_node::<ipc::Service>(&config) {
+                let _ = n.try_cleanup_dead_nodes();
+            }
+            std::thread::sleep(std::time::Duration::from_millis(50));
+        }
+    } else {
+        crate::supervisor::remove_idle_global_mgmt(&prefix);
+    }
     tracing::info!(
         camera = %opts.camera,
         frames,

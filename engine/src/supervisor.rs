@@ -263,7 +263,22 @@ const IDLE_GRACE: std::time::Duration = std::time::Duration::from_millis(100);
 /// The same when the launcher has died ([`crate::signals::orphaned`]): then the last
 /// child out is the only one to remove the counter, and all of them exit at once (a debug
 /// build's processes took longer than 100 ms to go, and the counter stayed).
-const ORPHAN_IDLE_GRACE: std::time::Duration = std::time::Duration::from_secs(3);
+pub const ORPHAN_IDLE_GRACE: std::time::Duration = std::time::Duration::from_secs(3);
+
+/// Removes the domain's node counter if nothing else of the domain is left, without
+/// waiting; returns whether the domain is idle now (nothing of it left, or only the
+/// counter, now removed).
+pub fn remove_idle_global_mgmt_now(prefix: &str) -> bool {
+    match domain_counters_if_idle(prefix) {
+        Some(counters) => {
+            for p in &counters {
+                let _ = std::fs::remove_file(p);
+            }
+            true
+        }
+        None => false,
+    }
+}
 
 /// Removes iceoryx2 0.10's per-domain node counter (`<prefix>…_node.<version>.global_mgmt`,
 /// never owned by one node, so no process removes it) once nothing else of the domain is
