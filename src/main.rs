@@ -413,6 +413,37 @@ enum BenchCommand {
         #[arg(long)]
         json: bool,
     },
+    /// The correspondence stage alone on pre-generated detections (a ring of distorted
+    /// cameras, moving markers, noise, occlusion, false detections; no rendering, no
+    /// processes): per-frame p50/p99/max, cost per observation against the 4-camera ×
+    /// 10-marker size of the same run, recall and ghost rate.
+    Fusion {
+        /// Camera counts, comma-separated (each 2 to 16); every count is run with every
+        /// marker count.
+        #[arg(long, value_delimiter = ',', default_value = "4,8,16")]
+        cameras: Vec<usize>,
+        /// Marker counts, comma-separated.
+        #[arg(long, value_delimiter = ',', default_value = "10,50,100")]
+        markers: Vec<usize>,
+        /// Probability a marker inside a camera's view is hidden from it.
+        #[arg(long, default_value_t = 0.0)]
+        occlusion: f64,
+        /// False detections per camera and frame, mean.
+        #[arg(long, default_value_t = 1.5)]
+        false_detections: f64,
+        /// Detection noise, pixels (σ).
+        #[arg(long, default_value_t = 0.25)]
+        noise_px: f64,
+        /// Frames timed per size.
+        #[arg(long, default_value_t = 300)]
+        frames: usize,
+        /// Seed of the scene.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Print one JSON object per size (the reference size first) instead of a table.
+        #[arg(long)]
+        json: bool,
+    },
     /// The receiving peer of `bench ipc` (started by it).
     #[command(hide = true)]
     IpcPeer {
@@ -931,6 +962,81 @@ fn cli_main() -> Result<()> {
                     receive.name()
                 );
                 println!("{}", report.table());
+            }
+            Ok(())
+        }
+        Command::Bench {
+            bench:
+                BenchCommand::Fusion {
+                    cameras,
+                    markers,
+                    occlusion,
+                    false_detections,
+                    noise_px,
+                    frames,
+                    seed,
+                    json,
+                },
+        } => {
+            use ocellus_engine::bench::fusion;
+            let cfg = fusion::FusionBenchConfig {
+                sizes: cameras
+                    .iter()
+                    .flat_map(|&c| markers.iter().map(move |&m| (c, m)))
+                    .collect(),
+                occlusion,
+                false_per_camera: false_detections,
+                noise_px,
+                frames,
+                seed,
+                ..fusion::FusionBenchConfig::default()
+            };
+            let report = fusion::run(&cfg).context("ocellus bench fusion failed")?;
+            let rows = std::iter::once(&report.reference).chain(&report.sizes);
+            if json {
+                for r in rows {
+                    println!("{}", r.to_json());
+                }
+            } else {
+                println!(
+                    "correspondence alone, {frames} frames per size, occlusion {occlusion}, \
+                     {false_detections} false detections per camera, noise {noise_px} px; \
+                     ratio: cost per observation over the first row's (same run)"
+                );
+                println!(
+                    "{:>4} {:>5} {:>7} {:>9} {:>9} {:>9} {:>8} {:>6} {:>7} {:>8} {:>7}",
+                    "cams",
+                    "marks",
+                    "obs/fr",
+                    "p50 µs",
+                    "p99 µs",
+                    "max µs",
+                    "ns/obs",
+                    "ratio",
+                    "recall",
+                    "2-ray",
+                    "ghosts"
+                );
+                for r in rows {
+                    println!(
+                        "{:>4} {:>5} {:>7.1} {:>9.1} {:>9.1} {:>9.1} {:>8.1} {:>6.2} {:>7.4} {:>8} {:>7.4}",
+                        r.cameras,
+                        r.markers,
+                        r.observations_per_frame,
+                        r.p50_us,
+                        r.p99_us,
+                        r.max_us,
+                        r.per_observation_ns,
+                        r.per_observation_ratio,
+                        r.recall,
+                        if r.occluded_two_view == 0 {
+                            "-".to_owned()
+                        } else {
+                            format!("{:.3}", r.occluded_two_view_recall)
+                        },
+                        r.ghost_rate
+                    );
+                }
             }
             Ok(())
         }

@@ -1,4 +1,5 @@
 //! `ocellus bench …`: measurements of the runtime's own parts, each reported against a
 //! baseline measured in the same run (docs/WIRE.md).
 
+pub mod fusion;
 pub mod ipc;
