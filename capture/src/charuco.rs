@@ -186,15 +186,7 @@ pub fn find_charuco(
     }
     let spec = board.detector_spec()?;
     let (w, h) = (image.width() as usize, image.height() as usize);
-    let packed: std::borrow::Cow<'_, [u8]> = if image.stride() == w {
-        std::borrow::Cow::Borrowed(&image.data()[..w * h])
-    } else {
-        std::borrow::Cow::Owned(
-            (0..h as u32)
-                .flat_map(|y| image.row(y)[..w].to_vec())
-                .collect(),
-        )
-    };
+    let packed = image.packed();
     let view = GrayImageView {
         width: w,
         height: h,

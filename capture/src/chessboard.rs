@@ -320,15 +320,7 @@ pub fn find_chessboard(
     }
     let (w, h) = (image.width() as usize, image.height() as usize);
     // The corner detector wants a tightly packed buffer.
-    let packed: std::borrow::Cow<'_, [u8]> = if image.stride() == w {
-        std::borrow::Cow::Borrowed(&image.data()[..w * h])
-    } else {
-        std::borrow::Cow::Owned(
-            (0..h as u32)
-                .flat_map(|y| image.row(y)[..w].to_vec())
-                .collect(),
-        )
-    };
+    let packed = image.packed();
     let view = GrayImageView {
         width: w,
         height: h,

@@ -148,6 +148,20 @@ impl<'a> ImageView<'a> {
         let start = y as usize * self.stride;
         &self.data[start..start + self.width as usize * self.format.bytes_per_pixel()]
     }
+    /// The pixels with tightly packed rows: borrowed when the rows already are, else a
+    /// copy without the row padding (for libraries that take no stride).
+    pub fn packed(&self) -> std::borrow::Cow<'a, [u8]> {
+        let row = self.width as usize * self.format.bytes_per_pixel();
+        if self.stride == row {
+            std::borrow::Cow::Borrowed(&self.data[..row * self.height as usize])
+        } else {
+            std::borrow::Cow::Owned(
+                (0..self.height)
+                    .flat_map(|y| self.row(y).iter().copied())
+                    .collect(),
+            )
+        }
+    }
 }
 
 /// An owned image with tightly packed rows.
