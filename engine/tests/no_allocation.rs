@@ -413,6 +413,66 @@ fn matching_100_markers_allocates_nothing_after_reserve() {
     assert_eq!(allocations, 0, "the matcher allocated {allocations} times");
 }
 
+/// The matcher on the demo's 16-camera ring with 100 markers and false detections: its
+/// per-camera pixel grids, epipolar index and seed lists, sized by `reserve`, allocate
+/// nothing per frame.
+#[test]
+fn matching_16_cameras_allocates_nothing_after_reserve() {
+    use ocellus_testkit::Rng;
+    use ocellus_triangulate::correspondence::{CorrespondenceOptions, Matcher};
+    let cams = demo_cameras(16).unwrap();
+    let mut rng = Rng::xorshift64_star(0x16);
+    let mut frames = Vec::new();
+    for _ in 0..4 {
+        let points: Vec<_> = (0..100)
+            .map(|_| {
+                let p = rng.point_in_cube(0.8);
+                nalgebra::Point3::new(p.x, p.y, 1.0 + p.z)
+            })
+            .collect();
+        let dets: Vec<Vec<nalgebra::Point2<f64>>> = cams
+            .iter()
+            .map(|c| {
+                let (w, h) = c.size();
+                let mut v: Vec<_> = points
+                    .iter()
+                    .filter_map(|p| c.project(p).ok())
+                    .filter(|px| c.in_image(*px))
+                    .map(|px| {
+                        nalgebra::Point2::new(
+                            px.x + rng.normal(0.0, 0.2),
+                            px.y + rng.normal(0.0, 0.2),
+                        )
+                    })
+                    .collect();
+                for _ in 0..2 {
+                    v.push(nalgebra::Point2::new(
+                        rng.range(0.0, f64::from(w) - 1.0),
+                        rng.range(0.0, f64::from(h) - 1.0),
+                    ));
+                }
+                rng.shuffle(&mut v);
+                v
+            })
+            .collect();
+        frames.push(dets);
+    }
+    let mut m = Matcher::new(&cams, CorrespondenceOptions::default()).unwrap();
+    m.reserve(128);
+    let mut out = Vec::with_capacity(256);
+    let mut matched = 0;
+    let ((), allocations) = counted(|| {
+        for _ in 0..2 {
+            for f in &frames {
+                m.solve(f, &mut out).unwrap();
+                matched += out.len();
+            }
+        }
+    });
+    assert!(matched >= 8 * 90, "{matched} points in 8 frames");
+    assert_eq!(allocations, 0, "the matcher allocated {allocations} times");
+}
+
 #[test]
 fn grbl_status_parsing_allocates_nothing() {
     use ocellus_control::grbl::{parse_line, parse_status};

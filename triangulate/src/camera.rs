@@ -498,6 +498,40 @@ impl CameraModel {
         Ok(self.intrinsics.to_pixel(self.distortion.distort(n)))
     }
 
+    /// [`CameraModel::project`] without the error: `None` for non-finite points and for
+    /// points on or behind the image plane. It allocates nothing (the error names the
+    /// camera), for hot paths that project many candidate points, most of them wrong.
+    #[inline]
+    pub fn project_quiet(&self, p_world: &Point3<f64>) -> Option<Point2<f64>> {
+        if !p_world.coords.iter().all(|v| v.is_finite()) {
+            return None;
+        }
+        let pc = self.pose.to_camera(p_world);
+        if !(pc.z > 0.0) {
+            return None;
+        }
+        let n = Vector2::new(pc.x / pc.z, pc.y / pc.z);
+        Some(self.intrinsics.to_pixel(self.distortion.distort(n)))
+    }
+
+    /// [`CameraModel::undistort`] without the error (`None` where it fails), allocating
+    /// nothing.
+    #[inline]
+    pub fn undistort_quiet(&self, px: Point2<f64>) -> Option<Vector2<f64>> {
+        if !(px.x.is_finite() && px.y.is_finite()) {
+            return None;
+        }
+        let nd = self.intrinsics.to_normalised(px);
+        let tol = UNDISTORT_TOLERANCE_PX / self.intrinsics.fx.max(self.intrinsics.fy);
+        self.distortion.undistort(nd, self.r_max, tol).ok()
+    }
+
+    /// The camera's orientation in the world: `R_cam_worldᵀ`, turning a camera-frame
+    /// direction into a world one.
+    pub fn world_from_camera(&self) -> Rotation3<f64> {
+        self.pose.r_cam_world.inverse()
+    }
+
     /// Undistorts a raw pixel to undistorted normalised coordinates `(X/Z, Y/Z)`,
     /// converged so that re-projecting it lands within [`UNDISTORT_TOLERANCE_PX`] of the
     /// input. Fails for non-finite pixels and outside the lens model's valid region.
@@ -548,6 +582,7 @@ impl CameraModel {
 
 #[cfg(test)]
 mod tests {
+
     use super::*;
     use approx::assert_relative_eq;
     use proptest::prelude::*;
@@ -562,6 +597,28 @@ mod tests {
                 .unwrap(),
         )
         .unwrap()
+    }
+
+    #[test]
+    fn quiet_projection_and_undistortion_agree_with_the_checked_ones() {
+        let k = Intrinsics::new(500.0, 500.0, 319.5, 239.5, 0.0).unwrap();
+        let lens = Distortion::from_opencv([-0.3, 0.08, 0.0, 0.0, 0.0]);
+        let cam = CameraModel::new("c", (640, 480), k, lens, Pose::identity()).unwrap();
+        for p in [
+            Point3::new(0.1, -0.2, 1.5),
+            Point3::new(0.0, 0.0, -1.0),
+            Point3::new(f64::NAN, 0.0, 1.0),
+            Point3::new(1.0, 1.0, 0.0),
+        ] {
+            assert_eq!(cam.project_quiet(&p), cam.project(&p).ok(), "{p:?}");
+        }
+        for px in [
+            Point2::new(320.0, 240.0),
+            Point2::new(-5000.0, 9000.0),
+            Point2::new(f64::INFINITY, 0.0),
+        ] {
+            assert_eq!(cam.undistort_quiet(px), cam.undistort(px).ok(), "{px:?}");
+        }
     }
 
     #[test]

@@ -6,13 +6,21 @@
 //! the `(camera, detection)` pairs it used:
 //!
 //! 1. Every detection is undistorted once (detections outside the lens model's valid
-//!    region are skipped and counted).
-//! 2. **Epipolar gate**: for each camera pair, detection pairs whose epipolar distance is
-//!    below `epipolar_gate_px` seed a two-view hypothesis (DLT).
+//!    region are skipped and counted), turned into a world ray, and put in its camera's
+//!    pixel grid (16 px cells).
+//! 2. **Epipolar gate**: for each camera pair, best-conditioned pairs first, detection
+//!    pairs whose epipolar distance is below `epipolar_gate_px` seed a two-view hypothesis
+//!    (DLT). The candidates come from an index of the second camera's detections by the
+//!    angle of their epipolar plane around the baseline (`epipolar.rs`), not from every
+//!    detection pair; per detection and pair the [`SEEDS_PER_DETECTION`] nearest to the
+//!    line are grown, and a seed whose point lies well outside the volume is dropped.
 //! 3. **Hypotheses over camera subsets**: each seed is projected into every other camera
 //!    and takes the nearest detection within `reprojection_gate_px`; the grown set is
 //!    re-triangulated and views whose reprojection error exceeds `max_error_px` are
-//!    dropped, worst first, while two remain. Identical view sets are merged.
+//!    dropped, worst first, while two remain. Identical view sets are merged. The
+//!    detections of a hypothesis with ≥ 4 views seed nothing more (they may still join
+//!    other hypotheses), so a marker is grown about once, not once per camera pair: the
+//!    work grows with the markers, not with the pairs times the detection pairs.
 //! 4. **Greedy assignment, best first**: hypotheses are ranked by number of views (more is
 //!    better), then by RMS reprojection error, and accepted in that order; each detection
 //!    is used at most once. A hypothesis some of whose detections a better point took
@@ -34,8 +42,14 @@
 use arrayvec::ArrayVec;
 use nalgebra::{Matrix3, Point2, Vector2, Vector3};
 
-use crate::camera::{CameraError, CameraModel};
-use crate::dlt::{self, DltOptions, MAX_VIEWS, NormalisedView, PixelObservation, Triangulation};
+use crate::camera::CameraModel;
+use crate::dlt::{self, DltOptions, MAX_VIEWS, NormalisedView, Triangulation};
+
+mod epipolar;
+mod grid;
+
+use epipolar::{Basis, EpipolarIndex};
+use grid::PixelGrid;
 
 /// Index of "no detection".
 const NONE: u16 = u16::MAX;
@@ -242,11 +256,32 @@ pub struct MatchStats {
     pub undistort_failures: usize,
     /// Seed pairs that passed the epipolar gate.
     pub seeds: usize,
+    /// Exact epipolar tests made: the candidate pairs the epipolar index gave.
+    pub pair_tests: usize,
+    /// Seeds grown into hypotheses (each projects into every camera and runs a DLT or
+    /// more): the bulk of the cost.
+    pub grows: usize,
+    /// Seeds inside the gate beyond the [`SEEDS_PER_DETECTION`] nearest, not grown.
+    pub seed_overflow: usize,
     /// Distinct hypotheses after growing and merging.
     pub hypotheses: usize,
     /// Candidates rejected as ghosts or for their error.
     pub rejected: usize,
 }
+
+/// Per detection and camera pair, at most this many epipolar candidates (the nearest to
+/// the line) are grown: 4. A true partner is almost always the nearest; a detection with
+/// more candidates sits in a crowd where the others are ghosts.
+pub const SEEDS_PER_DETECTION: usize = 4;
+
+/// A grown hypothesis of this many views retires its detections as seeds: 4. Each
+/// marker seen by ≥ 4 cameras is then grown about once, not once per camera pair (6 for
+/// 4 views, 120 for 16). Not 3: a ghost with an accidental third view (a wrong seed pair
+/// whose point lands within the gate of some detection of a third camera; at 4 cameras ×
+/// 100 markers a few per frame) would retire real detections, and a real 3-view marker
+/// whose detections it took would never be seeded (4 × 100 bench: 0.13 % ghosts with 3,
+/// 0.01 % with 4). A 4-view ghost needs two accidental views.
+const RETIRE_VIEWS: usize = 4;
 
 #[derive(Debug, Clone, Copy)]
 struct Hypothesis {
@@ -256,7 +291,8 @@ struct Hypothesis {
     rms_px: f64,
 }
 
-/// Essential matrix of a camera pair: `x_jᵀ E x_i = 0` for normalised points.
+/// A camera pair: its essential matrix `x_jᵀ E x_i = 0` for normalised points, and the
+/// frame of its baseline for the epipolar index.
 #[derive(Debug, Clone, Copy)]
 struct Pair {
     i: usize,
@@ -264,6 +300,9 @@ struct Pair {
     e: Matrix3<f64>,
     /// Pixels per normalised unit in camera j (for the gate).
     f_j: f64,
+    basis: Basis,
+    /// Half width of the epipolar index's angle window, radians (≥ π/2: everything).
+    window: f64,
 }
 
 /// Reusable correspondence solver for one rig.
@@ -271,23 +310,52 @@ struct Pair {
 pub struct Matcher {
     cameras: Vec<CameraModel>,
     poses: Vec<nalgebra::Matrix3x4<f64>>,
+    /// `R_cam_worldᵀ` per camera: camera-frame directions to world.
+    to_world: Vec<Matrix3<f64>>,
+    /// Camera pairs, best conditioned first (the order seeds are taken in).
     pairs: Vec<Pair>,
     opts: CorrespondenceOptions,
+    /// The volume widened by 5 % per side: a seed's two-view point outside it is dropped
+    /// before it is grown (its final point is checked against the volume itself).
+    seed_volume: Option<TrackingVolume>,
     /// Undistorted normalised detections per camera (`None` where undistortion failed).
     norm: Vec<Vec<Option<Vector2<f64>>>>,
-    hyps: Vec<Hypothesis>,
+    /// World-frame ray directions `R_cᵀ (x, y, 1)` (zero where undistortion failed).
+    rays: Vec<Vec<Vector3<f64>>>,
+    /// Detections inside a grown hypothesis of ≥ 3 views: they seed nothing more (each
+    /// marker is seeded about once), though a later hypothesis may still take them.
+    retired: Vec<Vec<bool>>,
+    /// Detections taken by an accepted point.
     used: Vec<Vec<bool>>,
-    /// Per camera pair, an `n_i × n_j` grid: seed pair already inside a grown hypothesis.
-    covered: Vec<bool>,
-    /// Start of each pair's grid in `covered`.
-    covered_offset: Vec<usize>,
-    /// Index into `pairs` of camera pair `(i, j)`, `i < j`.
-    pair_index: [[u16; MAX_VIEWS]; MAX_VIEWS],
+    grids: Vec<PixelGrid>,
+    index: EpipolarIndex,
+    hyps: Vec<Hypothesis>,
     stats: MatchStats,
 }
 
 fn skew(t: &Vector3<f64>) -> Matrix3<f64> {
     Matrix3::new(0.0, -t.z, t.y, t.z, 0.0, -t.x, -t.y, t.x, 0.0)
+}
+
+/// The point nearest every camera's optical axis (least squares), where a ring of
+/// cameras looks: the centre of attention when no volume is given.
+fn attention_centre(cameras: &[CameraModel]) -> Vector3<f64> {
+    let mut a = Matrix3::zeros();
+    let mut b = Vector3::zeros();
+    let mut mean = Vector3::zeros();
+    for cam in cameras {
+        let c = cam.centre_world().coords;
+        let d = cam.world_from_camera() * Vector3::z();
+        let m = Matrix3::identity() - d * d.transpose();
+        a += m;
+        b += m * c;
+        mean += c + d;
+    }
+    mean /= cameras.len() as f64;
+    match a.try_inverse() {
+        Some(inv) if a.determinant().abs() > 1e-9 => inv * b,
+        _ => mean,
+    }
 }
 
 impl Matcher {
@@ -332,11 +400,14 @@ impl Matcher {
                 reason: "a point needs at least 2 views",
             });
         }
+        let centre = match opts.volume {
+            Some(v) => (v.min.coords + v.max.coords) * 0.5,
+            None => attention_centre(cameras),
+        };
         let mut pairs = Vec::new();
-        let mut pair_index = [[u16::MAX; MAX_VIEWS]; MAX_VIEWS];
+        let mut score = Vec::new();
         for i in 0..cameras.len() {
             for j in (i + 1)..cameras.len() {
-                pair_index[i][j] = pairs.len() as u16;
                 let (ri, ti) = (
                     cameras[i].pose().rotation(),
                     cameras[i].pose().translation(),
@@ -349,48 +420,90 @@ impl Matcher {
                 let r_ji = rj * ri.inverse();
                 let t_ji = tj - r_ji * ti;
                 let k = cameras[j].intrinsics();
+                let f_j = 0.5 * (k.fx() + k.fy());
+                let (ci, cj) = (
+                    cameras[i].centre_world().coords,
+                    cameras[j].centre_world().coords,
+                );
+                let g = opts.epipolar_gate_px / f_j / epipolar::NEAR_EPIPOLE_S;
                 pairs.push(Pair {
                     i,
                     j,
                     e: skew(&t_ji) * r_ji.matrix(),
-                    f_j: 0.5 * (k.fx() + k.fy()),
+                    f_j,
+                    basis: Basis::new(ci, cj, centre),
+                    // A hair wider than the bound, for rounding.
+                    window: if g < 0.99 {
+                        g.asin() * (1.0 + 1e-6) + 1e-12
+                    } else {
+                        std::f64::consts::PI
+                    },
                 });
+                // Conditioning: the sine of the angle the pair subtends at the centre.
+                let (di, dj) = (ci - centre, cj - centre);
+                let s = di.cross(&dj).norm() / (di.norm() * dj.norm()).max(f64::MIN_POSITIVE);
+                score.push(if s.is_finite() { s } else { 0.0 });
             }
         }
+        let mut order: Vec<usize> = (0..pairs.len()).collect();
+        order.sort_by(|&a, &b| score[b].total_cmp(&score[a]).then(a.cmp(&b)));
+        let pairs: Vec<Pair> = order.iter().map(|&p| pairs[p]).collect();
+        let seed_volume = opts.volume.map(|v| {
+            let pad = (v.max - v.min) * 0.05;
+            TrackingVolume {
+                min: v.min - pad,
+                max: v.max + pad,
+            }
+        });
         Ok(Matcher {
             poses: cameras.iter().map(|c| c.pose().matrix3x4()).collect(),
+            to_world: cameras
+                .iter()
+                .map(|c| *c.world_from_camera().matrix())
+                .collect(),
+            grids: cameras
+                .iter()
+                .map(|c| {
+                    let (w, h) = c.size();
+                    PixelGrid::new(w, h)
+                })
+                .collect(),
             cameras: cameras.to_vec(),
             pairs,
             opts,
+            seed_volume,
             norm: vec![Vec::new(); cameras.len()],
-            hyps: Vec::new(),
+            rays: vec![Vec::new(); cameras.len()],
+            retired: vec![Vec::new(); cameras.len()],
             used: vec![Vec::new(); cameras.len()],
-            covered: Vec::new(),
-            covered_offset: Vec::new(),
-            pair_index,
+            index: EpipolarIndex::default(),
+            hyps: Vec::new(),
             stats: MatchStats::default(),
         })
     }
 
     /// Sizes the buffers for frames of up to `detections_per_camera` detections in every
     /// camera (capped at [`MAX_DETECTIONS_PER_CAMERA`]), so that [`Matcher::solve`] on
-    /// such frames does not allocate: the pair grid (`pairs × n²` bytes) and room for
-    /// `4 · n · cameras` hypotheses (48 bytes each) — about 200 KiB for 4 cameras × 128
-    /// detections, 2.3 MiB for 16. A frame with more hypotheses than that (many
-    /// ambiguous seeds) grows the list once, to its new high-water mark.
+    /// such frames does not allocate: per camera its detections' rays, flags and pixel
+    /// grid, one epipolar index, and room for `4 · n · cameras` hypotheses (48 bytes
+    /// each) — about 100 KiB for 4 cameras × 128 detections, 400 KiB for 16. A frame with
+    /// more hypotheses than that (many ambiguous seeds) grows the list once, to its new
+    /// high-water mark.
     pub fn reserve(&mut self, detections_per_camera: usize) {
         let n = detections_per_camera.min(MAX_DETECTIONS_PER_CAMERA);
         for v in &mut self.norm {
             v.reserve(n.saturating_sub(v.len()));
         }
-        for v in &mut self.used {
+        for v in &mut self.rays {
             v.reserve(n.saturating_sub(v.len()));
         }
-        let grid = self.pairs.len() * n * n;
-        self.covered
-            .reserve(grid.saturating_sub(self.covered.len()));
-        self.covered_offset
-            .reserve(self.pairs.len().saturating_sub(self.covered_offset.len()));
+        for v in self.used.iter_mut().chain(self.retired.iter_mut()) {
+            v.reserve(n.saturating_sub(v.len()));
+        }
+        for g in &mut self.grids {
+            g.reserve(n);
+        }
+        self.index.reserve(n);
         // Hypotheses: one per seed pair that grew into a new point; a few per detection.
         let hyps = 4 * n * self.cameras.len();
         self.hyps.reserve(hyps.saturating_sub(self.hyps.len()));
@@ -427,7 +540,7 @@ impl Matcher {
                 cameras: n_cams,
             });
         }
-        // 1. Undistort once.
+        // 1. Undistort once; rays and pixel grids.
         for (c, dets) in detections.iter().enumerate() {
             let dets = dets.as_ref();
             let cam = &self.cameras[c];
@@ -437,68 +550,109 @@ impl Matcher {
                     count: dets.len(),
                 });
             }
-            let norm = &mut self.norm[c];
-            norm.clear();
-            for (k, px) in dets.iter().enumerate() {
-                if !(px.x.is_finite() && px.y.is_finite()) {
-                    return Err(CorrespondenceError::NonFiniteDetection {
-                        camera: cam.name().to_owned(),
-                        index: k,
-                        x: px.x,
-                        y: px.y,
-                    });
-                }
-                match cam.undistort(*px) {
-                    Ok(n) => norm.push(Some(n)),
-                    Err(CameraError::Undistort { .. }) => {
-                        self.stats.undistort_failures += 1;
-                        norm.push(None);
-                    }
-                    Err(_) => norm.push(None),
-                }
+            if let Some((k, px)) = dets
+                .iter()
+                .enumerate()
+                .find(|(_, px)| !(px.x.is_finite() && px.y.is_finite()))
+            {
+                return Err(CorrespondenceError::NonFiniteDetection {
+                    camera: cam.name().to_owned(),
+                    index: k,
+                    x: px.x,
+                    y: px.y,
+                });
             }
-            let used = &mut self.used[c];
-            used.clear();
-            used.resize(dets.len(), false);
+            let (norm, rays) = (&mut self.norm[c], &mut self.rays[c]);
+            norm.clear();
+            rays.clear();
+            for px in dets {
+                let n = cam.undistort_quiet(*px);
+                if n.is_none() {
+                    self.stats.undistort_failures += 1;
+                }
+                norm.push(n);
+                rays.push(n.map_or(Vector3::zeros(), |n| {
+                    self.to_world[c] * Vector3::new(n.x, n.y, 1.0)
+                }));
+            }
+            for flags in [&mut self.used[c], &mut self.retired[c]] {
+                flags.clear();
+                flags.resize(dets.len(), false);
+            }
+            let norm = &self.norm[c];
+            self.grids[c].build(dets, |k| norm[k].is_some());
         }
 
-        // 2–3. Seeds and hypotheses. A seed pair that already sits inside a grown
-        // hypothesis would grow into the same one again (a 4-view marker is seeded by six
-        // pairs): skip it.
+        // 2–3. Seeds and hypotheses, pair by pair, best-conditioned pairs first.
         self.hyps.clear();
-        self.covered_offset.clear();
-        let mut total = 0;
-        for pair in &self.pairs {
-            self.covered_offset.push(total);
-            total += self.norm[pair.i].len() * self.norm[pair.j].len();
-        }
-        self.covered.clear();
-        self.covered.resize(total, false);
         for p in 0..self.pairs.len() {
-            let Pair { i, j, e, f_j } = self.pairs[p];
-            let n_j = self.norm[j].len();
+            let pair = self.pairs[p];
+            let (i, j) = (pair.i, pair.j);
+            {
+                let (norm_j, retired_j) = (&self.norm[j], &self.retired[j]);
+                self.index.build(&pair.basis, &self.rays[j], |b| {
+                    norm_j[b].is_some() && !retired_j[b]
+                });
+            }
             for a in 0..self.norm[i].len() {
+                if self.retired[i][a] {
+                    continue;
+                }
                 let Some(xa) = self.norm[i][a] else { continue };
-                let line = e * Vector3::new(xa.x, xa.y, 1.0);
+                let line = pair.e * Vector3::new(xa.x, xa.y, 1.0);
                 let ln = (line.x * line.x + line.y * line.y).sqrt();
                 if !(ln > 0.0) {
                     continue;
                 }
-                for b in 0..self.norm[j].len() {
-                    let Some(xb) = self.norm[j][b] else { continue };
-                    let dist_px = (line.x * xb.x + line.y * xb.y + line.z).abs() / ln * f_j;
-                    if dist_px > self.opts.epipolar_gate_px {
-                        continue;
+                let (phi_a, _) = pair.basis.angle(&self.rays[i][a]);
+                // The nearest few candidates, by distance to the line (then index).
+                let mut best: ArrayVec<(f64, u16), SEEDS_PER_DETECTION> = ArrayVec::new();
+                let (mut tests, mut seeds, mut overflow) = (0, 0, 0);
+                let norm_j = &self.norm[j];
+                let gate = self.opts.epipolar_gate_px;
+                self.index.candidates(phi_a, pair.window, |b| {
+                    tests += 1;
+                    let Some(xb) = norm_j[b] else { return };
+                    let dist_px = (line.x * xb.x + line.y * xb.y + line.z).abs() / ln * pair.f_j;
+                    if !(dist_px <= gate) {
+                        return;
                     }
-                    self.stats.seeds += 1;
-                    if self.covered[self.covered_offset[p] + a * n_j + b] {
+                    seeds += 1;
+                    let at = best
+                        .iter()
+                        .position(|&(d, k)| (dist_px, b as u16) < (d, k))
+                        .unwrap_or(best.len());
+                    if best.is_full() {
+                        overflow += 1;
+                        if at == best.len() {
+                            return;
+                        }
+                        best.pop();
+                    }
+                    best.insert(at, (dist_px, b as u16));
+                });
+                self.stats.pair_tests += tests;
+                self.stats.seeds += seeds;
+                self.stats.seed_overflow += overflow;
+                for &(_, b) in &best {
+                    if self.retired[i][a] {
+                        break;
+                    }
+                    if self.retired[j][b as usize] {
                         continue;
                     }
                     let mut det = [NONE; MAX_VIEWS];
                     det[i] = a as u16;
-                    det[j] = b as u16;
+                    det[j] = b;
+                    self.stats.grows += 1;
                     if let Some(h) = self.grow(det, detections) {
-                        self.mark_covered(&h.det);
+                        if h.n_views as usize >= RETIRE_VIEWS {
+                            for (c, &d) in h.det.iter().enumerate().take(n_cams) {
+                                if d != NONE {
+                                    self.retired[c][d as usize] = true;
+                                }
+                            }
+                        }
                         self.hyps.push(h);
                     }
                 }
@@ -567,25 +721,6 @@ impl Matcher {
         Ok(())
     }
 
-    /// Marks every camera pair of a grown hypothesis as covered.
-    fn mark_covered(&mut self, det: &[u16; MAX_VIEWS]) {
-        let n = self.cameras.len();
-        for c1 in 0..n {
-            if det[c1] == NONE {
-                continue;
-            }
-            for c2 in (c1 + 1)..n {
-                if det[c2] == NONE {
-                    continue;
-                }
-                let p = self.pair_index[c1][c2] as usize;
-                let n2 = self.norm[c2].len();
-                self.covered[self.covered_offset[p] + det[c1] as usize * n2 + det[c2] as usize] =
-                    true;
-            }
-        }
-    }
-
     /// Triangulates the views in `det` from their normalised points.
     fn linear(&self, det: &[u16; MAX_VIEWS]) -> Option<dlt::DltPoint> {
         let mut views: ArrayVec<NormalisedView, MAX_VIEWS> = ArrayVec::new();
@@ -608,24 +743,32 @@ impl Matcher {
         detections: &[D],
     ) -> Option<Triangulation> {
         let p = self.linear(det)?;
-        let mut obs: ArrayVec<PixelObservation<'_>, MAX_VIEWS> = ArrayVec::new();
-        for (c, &d) in det.iter().enumerate().take(self.cameras.len()) {
-            if d != NONE {
-                obs.push(PixelObservation {
-                    camera: &self.cameras[c],
-                    pixel: detections[c].as_ref()[d as usize],
-                    weight: 1.0,
-                });
-            }
-        }
         if let Some(v) = &self.opts.volume
             && !v.contains(&p.point)
         {
             return None;
         }
-        let t = dlt::with_errors(&obs, p.point, p.ambiguity, p.max_ray_angle_rad).ok()?;
-        let worst = t.errors_px.iter().copied().fold(0.0, f64::max);
-        (worst <= self.opts.max_error_px).then_some(t)
+        let mut errors_px = ArrayVec::new();
+        let mut sum_sq = 0.0;
+        for (c, &d) in det.iter().enumerate().take(self.cameras.len()) {
+            if d != NONE {
+                let px = self.cameras[c].project_quiet(&p.point)?;
+                let e = (px - detections[c].as_ref()[d as usize]).norm();
+                if !(e <= self.opts.max_error_px) {
+                    return None;
+                }
+                sum_sq += e * e;
+                errors_px.push(e);
+            }
+        }
+        let rms_px = (sum_sq / errors_px.len().max(1) as f64).sqrt();
+        Some(Triangulation {
+            point: p.point,
+            errors_px,
+            rms_px,
+            ambiguity: p.ambiguity,
+            max_ray_angle_rad: p.max_ray_angle_rad,
+        })
     }
 
     /// Grows a seed into a hypothesis over all cameras.
@@ -635,24 +778,21 @@ impl Matcher {
         detections: &[D],
     ) -> Option<Hypothesis> {
         let seed = self.linear(&det)?;
+        if let Some(v) = &self.seed_volume
+            && !v.contains(&seed.point)
+        {
+            return None;
+        }
         for c in 0..self.cameras.len() {
             if det[c] != NONE {
                 continue;
             }
-            let Ok(px) = self.cameras[c].project(&seed.point) else {
+            let Some(px) = self.cameras[c].project_quiet(&seed.point) else {
                 continue;
             };
-            let mut best = (self.opts.reprojection_gate_px, NONE);
-            for (k, d) in detections[c].as_ref().iter().enumerate() {
-                if self.norm[c][k].is_none() {
-                    continue;
-                }
-                let dist = (d - px).norm();
-                if dist <= best.0 {
-                    best = (dist, k as u16);
-                }
-            }
-            det[c] = best.1;
+            det[c] = self.grids[c]
+                .nearest(detections[c].as_ref(), px, self.opts.reprojection_gate_px)
+                .map_or(NONE, |k| k as u16);
         }
         // Drop the worst view while any exceeds the error bound.
         loop {
@@ -667,9 +807,9 @@ impl Matcher {
                 if det[c] == NONE {
                     continue;
                 }
-                let err = match self.cameras[c].project(&p.point) {
-                    Ok(px) => (px - detections[c].as_ref()[det[c] as usize]).norm(),
-                    Err(_) => f64::INFINITY,
+                let err = match self.cameras[c].project_quiet(&p.point) {
+                    Some(px) => (px - detections[c].as_ref()[det[c] as usize]).norm(),
+                    None => f64::INFINITY,
                 };
                 sum_sq += err * err;
                 if err > worst.0 {
@@ -703,17 +843,14 @@ impl Matcher {
             if det[c] != NONE {
                 continue;
             }
-            let Ok(px) = self.cameras[c].project(&point.point) else {
+            let Some(px) = self.cameras[c].project_quiet(&point.point) else {
                 continue;
             };
             if !self.cameras[c].in_image(px) {
                 continue;
             }
-            let seen = detections[c]
-                .as_ref()
-                .iter()
-                .any(|d| (d - px).norm() <= self.opts.reprojection_gate_px);
-            if !seen {
+            if !self.grids[c].any_within(detections[c].as_ref(), px, self.opts.reprojection_gate_px)
+            {
                 count += 1;
             }
         }
@@ -893,6 +1030,65 @@ mod tests {
         assert!(
             total_found as f64 >= 0.97 * total as f64,
             "{total_found}/{total}"
+        );
+    }
+
+    /// 16 cameras × 100 markers (2 false detections each): the work grows with the
+    /// markers, not with the camera pairs times the detection pairs — each marker is
+    /// grown about once (`grows ≤ 2m + 8C`), and the exact epipolar tests stay within a
+    /// small multiple of the detections per pair (`pair_tests ≤ n² + 4·P·n`; all pairs
+    /// would be `P·n²` = 1.2 M) — and it still finds every marker, unmixed.
+    #[test]
+    fn work_grows_with_the_markers_at_16_cameras() {
+        let cams = rig(16);
+        let mut rng = Rng::lcg(16);
+        let opts = CorrespondenceOptions {
+            volume: Some(TrackingVolume {
+                min: Point3::new(-1.0, -1.0, 0.0),
+                max: Point3::new(1.0, 1.0, 1.8),
+            }),
+            ..Default::default()
+        };
+        let mut matcher = Matcher::new(&cams, opts).unwrap();
+        let mut out = Vec::new();
+        let (mut found, mut total, mut views, mut mixed) = (0, 0, 0, 0);
+        for _trial in 0..3 {
+            let pts = markers(100, &mut rng);
+            let (dets, truth) = observe(&cams, &pts, 2, 0.2, &mut rng);
+            matcher.solve(&dets, &mut out).unwrap();
+            let stats = matcher.stats();
+            let n = dets.iter().map(Vec::len).max().unwrap();
+            let pairs = 16 * 15 / 2;
+            assert!(stats.grows <= 2 * 100 + 8 * 16, "{stats:?}");
+            assert!(
+                stats.pair_tests <= n * n + 4 * pairs * n,
+                "{stats:?} n = {n}"
+            );
+            for m in &out {
+                let ids: Vec<_> = m
+                    .views
+                    .iter()
+                    .map(|&(c, d)| truth[c as usize][d as usize])
+                    .collect();
+                // The marker most views come from; with 100 markers two of them
+                // sometimes project within a pixel of each other in one camera, and
+                // that view may be the other's (as good a fit).
+                let id = ids
+                    .iter()
+                    .max_by_key(|&&x| ids.iter().filter(|&&y| y == x).count())
+                    .unwrap()
+                    .expect("a false detection in a majority");
+                assert!((m.triangulation.point - pts[id]).norm() < 0.01);
+                views += ids.len();
+                mixed += ids.iter().filter(|&&x| x != Some(id)).count();
+            }
+            total += pts.len();
+            found += out.len();
+        }
+        assert!(found as f64 >= 0.99 * total as f64, "{found}/{total}");
+        assert!(
+            mixed * 200 <= views,
+            "{mixed} of {views} views from another marker"
         );
     }
 
