@@ -184,15 +184,31 @@ fn recovers_markers_from_noisy_cluttered_observations_on_2_3_4_cameras() {
             );
             assert!(rms_mm < bound_mm, "{n} cameras: RMS {rms_mm} mm");
             if n >= 3 {
-                // Nothing but markers: every output row lies on a true marker.
+                // Nothing but markers from three views or more; two-view points are
+                // taken on the evidence (a marker hidden from the other cameras is the
+                // normal case), so a pair of false detections that happen to be
+                // epipolar-consistent inside the volume now and then passes: under 2 %
+                // of the rows here (one false detection per camera and frame; the
+                // matcher's own tests and `bench fusion` hold it under 0.5 % on larger
+                // samples).
+                let mut ghosts = 0;
                 for r in &rows {
                     let d = (0..markers)
                         .map(|m| (marker(r.frame, m) - r.p).norm())
                         .fold(f64::INFINITY, f64::min);
-                    assert!(d < 0.02, "{n} cameras: ghost at {:?} ({})", r.p, r.cameras);
+                    let views = r.cameras.split(';').count();
+                    assert!(views >= 2);
                     assert!(r.error_px < 2.0);
-                    assert!(r.cameras.split(';').count() >= 2);
+                    if d >= 0.02 {
+                        assert_eq!(views, 2, "{n} cameras: ghost at {:?} ({})", r.p, r.cameras);
+                        ghosts += 1;
+                    }
                 }
+                assert!(
+                    ghosts * 50 <= rows.len(),
+                    "{n} cameras: {ghosts} ghosts in {} rows",
+                    rows.len()
+                );
             }
         }
     }

@@ -21,16 +21,21 @@
 //!    detections of a hypothesis with ≥ 4 views seed nothing more (they may still join
 //!    other hypotheses), so a marker is grown about once, not once per camera pair: the
 //!    work grows with the markers, not with the pairs times the detection pairs.
-//! 4. **Greedy assignment, best first**: hypotheses are ranked by number of views (more is
-//!    better), then by RMS reprojection error, and accepted in that order; each detection
-//!    is used at most once. A hypothesis some of whose detections a better point took
-//!    keeps its other views and is re-evaluated on them (≥ `min_views`): the blob where
-//!    two markers merge in one camera goes to one of them, and the other is still
-//!    triangulated from the cameras that saw it apart.
-//! 5. **Ghosts**: a two-view point that projects in front of, and inside the image of,
-//!    `max_unexplained_views` or more other cameras that saw nothing near it is rejected;
-//!    so is any point with a view error above `max_error_px`, and, when a tracking volume
-//!    is given, any point outside it.
+//! 4. **Greedy assignment, best first**, in two phases. First the points of ≥ 3 views,
+//!    ranked by number of views (more is better), then by RMS reprojection error; each
+//!    detection is used at most once. A hypothesis some of whose detections a better
+//!    point took keeps its other views and is re-evaluated on them: the blob where two
+//!    markers merge in one camera goes to one of them, and the other is still
+//!    triangulated from the cameras that saw it apart. Then the two-view candidates.
+//! 5. **Two-view points and ghosts**: with two cameras, two-view points are taken by
+//!    error like the rest. With more, a two-view point may be a marker hidden from the
+//!    other cameras (occlusion is the normal case) or a ghost of two unrelated
+//!    detections; each candidate is weighed on the evidence (`correspondence/evidence.rs`:
+//!    the epipolar density inside the volume, its reprojection χ², the free detections
+//!    left, and each camera that should see it and does not, at `occlusion_prior`) and
+//!    taken while the odds favour a marker and no rival sharing a detection is nearly as
+//!    likely. Any point with a view error above `max_error_px`, and, when a tracking
+//!    volume is given, any point outside it, is rejected.
 //!
 //! Output order is deterministic: by the first `(camera, detection)` pair of each point.
 //! [`Matcher::solve`] allocates nothing once its buffers have reached the frame's size:
@@ -46,6 +51,7 @@ use crate::camera::CameraModel;
 use crate::dlt::{self, DltOptions, MAX_VIEWS, NormalisedView, Triangulation};
 
 mod epipolar;
+mod evidence;
 mod grid;
 
 use epipolar::{Basis, EpipolarIndex};
@@ -64,6 +70,12 @@ pub const DEFAULT_MAX_ERROR_PX: f64 = 2.0;
 /// detector on a good rig; tight, because with two cameras a wider gate lets more ghost
 /// pairs through — a demo run with 4 px swapped an identity).
 pub const DEFAULT_EPIPOLAR_GATE_PX: f64 = 2.0;
+
+/// The default false detections expected per camera and frame: 2.
+pub const DEFAULT_FALSE_PER_CAMERA: f64 = 2.0;
+
+/// The default probability that a marker in a camera's view is hidden from it: 0.2.
+pub const DEFAULT_OCCLUSION_PRIOR: f64 = 0.2;
 
 /// With a recorded calibration residual `r` (per-camera reprojection RMS), the largest
 /// reprojection error kept is at least this many `r`: 4 (a true point's error is rarely
@@ -122,9 +134,17 @@ pub struct CorrespondenceOptions {
     /// Fewest views a point needs (≥ 2).
     pub min_views: usize,
     /// A two-view point visible to at least this many other cameras that saw nothing near
-    /// it is taken for a ghost. 2: a marker seen by only two cameras while two more look
-    /// straight at it and see nothing is far likelier a ghost than doubly occluded.
-    pub max_unexplained_views: usize,
+    /// it is rejected outright, whatever its evidence. `None` (the default): no such veto;
+    /// occlusion is the normal case, and the evidence (`correspondence/evidence.rs`) weighs
+    /// each camera that missed it by [`CorrespondenceOptions::occlusion_prior`].
+    pub max_unexplained_views: Option<usize>,
+    /// False detections (reflections) expected per camera and frame, for the two-view
+    /// evidence: default 2. More makes a lone two-view point less likely to be a marker.
+    pub false_per_camera: f64,
+    /// Probability that a marker inside a camera's view is hidden from it, for the
+    /// two-view evidence: default 0.2. Each camera that should see a two-view point and
+    /// does not multiplies its odds by this.
+    pub occlusion_prior: f64,
     /// The tracking volume, if known: points outside it are ghosts. Two false detections
     /// that happen to lie on each other's epipolar lines meet somewhere only those two
     /// cameras see; a volume bound is the only geometric test left for them.
@@ -157,7 +177,9 @@ impl Default for CorrespondenceOptions {
             reprojection_gate_px: 3.0,
             max_error_px,
             min_views: 2,
-            max_unexplained_views: 2,
+            max_unexplained_views: None,
+            false_per_camera: DEFAULT_FALSE_PER_CAMERA,
+            occlusion_prior: DEFAULT_OCCLUSION_PRIOR,
             volume: None,
             dlt: DltOptions::default(),
         }
@@ -267,6 +289,9 @@ pub struct MatchStats {
     pub hypotheses: usize,
     /// Candidates rejected as ghosts or for their error.
     pub rejected: usize,
+    /// Two-view candidates left out because a rival sharing a detection was nearly as
+    /// likely.
+    pub ambiguous: usize,
 }
 
 /// Per detection and camera pair, at most this many epipolar candidates (the nearest to
@@ -282,6 +307,13 @@ pub const SEEDS_PER_DETECTION: usize = 4;
 /// whose detections it took would never be seeded (4 × 100 bench: 0.13 % ghosts with 3,
 /// 0.01 % with 4). A 4-view ghost needs two accidental views.
 const RETIRE_VIEWS: usize = 4;
+
+/// A two-view candidate of the greedy's second phase and its evidence.
+#[derive(Debug, Clone, Copy)]
+struct TwoView {
+    det: [u16; MAX_VIEWS],
+    llr: f64,
+}
 
 #[derive(Debug, Clone, Copy)]
 struct Hypothesis {
@@ -330,6 +362,7 @@ pub struct Matcher {
     grids: Vec<PixelGrid>,
     index: EpipolarIndex,
     hyps: Vec<Hypothesis>,
+    two_view: Vec<TwoView>,
     stats: MatchStats,
 }
 
@@ -392,6 +425,20 @@ impl Matcher {
                     });
                 }
             }
+        }
+        if !(opts.false_per_camera.is_finite() && opts.false_per_camera > 0.0) {
+            return Err(CorrespondenceError::InvalidOption {
+                field: "false_per_camera",
+                value: opts.false_per_camera,
+                reason: "must be finite and positive",
+            });
+        }
+        if !(opts.occlusion_prior > 0.0 && opts.occlusion_prior < 1.0) {
+            return Err(CorrespondenceError::InvalidOption {
+                field: "occlusion_prior",
+                value: opts.occlusion_prior,
+                reason: "must be a probability strictly between 0 and 1",
+            });
         }
         if opts.min_views < 2 {
             return Err(CorrespondenceError::InvalidOption {
@@ -478,6 +525,7 @@ impl Matcher {
             used: vec![Vec::new(); cameras.len()],
             index: EpipolarIndex::default(),
             hyps: Vec::new(),
+            two_view: Vec::new(),
             stats: MatchStats::default(),
         })
     }
@@ -507,6 +555,8 @@ impl Matcher {
         // Hypotheses: one per seed pair that grew into a new point; a few per detection.
         let hyps = 4 * n * self.cameras.len();
         self.hyps.reserve(hyps.saturating_sub(self.hyps.len()));
+        self.two_view
+            .reserve(hyps.saturating_sub(self.two_view.len()));
     }
 
     /// The rig's cameras.
@@ -674,7 +724,10 @@ impl Matcher {
                 .then(x.det.cmp(&y.det))
         });
 
-        // 4–5. Greedy assignment with ghost rejection.
+        // 4. Greedy assignment, in two phases. A: points of ≥ 3 free views, best first.
+        //    A hypothesis cut down to two free views (a better point took the rest) joins
+        //    the two-view candidates. B: two-view candidates, on the evidence.
+        self.two_view.clear();
         for h in 0..self.hyps.len() {
             let mut hyp = self.hyps[h];
             // Views whose detection a better point took are dropped: a detection two
@@ -694,31 +747,155 @@ impl Matcher {
                 continue;
             }
             hyp.n_views = n_free as u8;
+            if n_free == 2 {
+                self.two_view.push(TwoView {
+                    det: hyp.det,
+                    llr: 0.0,
+                });
+                continue;
+            }
             let Some(point) = self.evaluate(&hyp.det, detections) else {
                 self.stats.rejected += 1;
                 continue;
             };
-            if hyp.n_views == 2
-                && self.unexplained_views(&hyp.det, &point, detections)
-                    >= self.opts.max_unexplained_views
+            self.accept(&hyp.det, point, out);
+        }
+        self.two_view_phase(detections, out);
+        out.sort_unstable_by_key(|m| m.views[0]);
+        Ok(())
+    }
+
+    /// Takes `det` as a point.
+    fn accept(
+        &mut self,
+        det: &[u16; MAX_VIEWS],
+        point: Triangulation,
+        out: &mut Vec<MatchedPoint>,
+    ) {
+        let mut views = ArrayVec::new();
+        for (c, &d) in det.iter().enumerate().take(self.cameras.len()) {
+            if d != NONE {
+                self.used[c][d as usize] = true;
+                views.push((c as u16, d));
+            }
+        }
+        out.push(MatchedPoint {
+            triangulation: point,
+            views,
+        });
+    }
+
+    /// Phase B of the greedy assignment: the two-view candidates whose detections are
+    /// still free, scored by [`evidence::llr`] (rigs of ≥ 3 cameras) and taken in
+    /// descending order while the evidence favours a marker and no rival sharing a
+    /// detection is nearly as likely. With two cameras every point is a two-view point and
+    /// there is no camera to miss it: they are taken by error, as the hypotheses were
+    /// ranked.
+    fn two_view_phase<D: AsRef<[Point2<f64>]>>(
+        &mut self,
+        detections: &[D],
+        out: &mut Vec<MatchedPoint>,
+    ) {
+        let n_cams = self.cameras.len();
+        let mut free = [0usize; MAX_VIEWS];
+        for (c, f) in free.iter_mut().enumerate().take(n_cams) {
+            *f = (0..self.norm[c].len())
+                .filter(|&k| self.norm[c][k].is_some() && !self.used[c][k])
+                .count();
+        }
+        let sigma = self.opts.max_error_px / (RESIDUAL_GATE_FACTOR * std::f64::consts::SQRT_2);
+        let ln_p_occ = self.opts.occlusion_prior.ln();
+        let mut kept = 0;
+        for t in 0..self.two_view.len() {
+            let cand = self.two_view[t];
+            let mut cams = ArrayVec::<(usize, usize), 2>::new();
+            for (c, &d) in cand.det.iter().enumerate().take(n_cams) {
+                if d != NONE {
+                    cams.push((c, d as usize));
+                }
+            }
+            let [(c1, d1), (c2, _)] = [cams[0], cams[1]];
+            if cams.iter().any(|&(c, d)| self.used[c][d]) {
+                continue;
+            }
+            let Some(point) = self.evaluate(&cand.det, detections) else {
+                self.stats.rejected += 1;
+                continue;
+            };
+            let unexplained = self.unexplained_views(&cand.det, &point, detections);
+            if self
+                .opts
+                .max_unexplained_views
+                .is_some_and(|max| unexplained >= max)
             {
                 self.stats.rejected += 1;
                 continue;
             }
-            let mut views = ArrayVec::new();
-            for c in 0..n_cams {
-                if hyp.det[c] != NONE {
-                    self.used[c][hyp.det[c] as usize] = true;
-                    views.push((c as u16, hyp.det[c]));
+            let llr = if n_cams == 2 {
+                // Ranked as the hypotheses were: by error.
+                -point.rms_px
+            } else {
+                let t_chi2: f64 = point.errors_px.iter().map(|e| (e / sigma).powi(2)).sum();
+                let (w, h) = self.cameras[c2].size();
+                let segment = evidence::segment_px(
+                    &self.cameras[c2],
+                    &self.cameras[c1].centre_world(),
+                    &self.rays[c1][d1],
+                    self.opts.volume.as_ref(),
+                );
+                let prior = evidence::prior(free[c1], self.opts.false_per_camera)
+                    .min(evidence::prior(free[c2], self.opts.false_per_camera));
+                let llr = evidence::llr(
+                    f64::from(w) * f64::from(h),
+                    segment,
+                    sigma,
+                    t_chi2,
+                    prior,
+                    unexplained,
+                    ln_p_occ,
+                );
+                if !(llr >= 0.0) {
+                    self.stats.rejected += 1;
+                    continue;
+                }
+                llr
+            };
+            self.two_view[kept] = TwoView { det: cand.det, llr };
+            kept += 1;
+        }
+        self.two_view.truncate(kept);
+        self.two_view
+            .sort_unstable_by(|x, y| y.llr.total_cmp(&x.llr).then(x.det.cmp(&y.det)));
+        for t in 0..self.two_view.len() {
+            let cand = self.two_view[t];
+            let free_now = |m: &Self, det: &[u16; MAX_VIEWS]| {
+                det.iter()
+                    .enumerate()
+                    .take(n_cams)
+                    .all(|(c, &d)| d == NONE || !m.used[c][d as usize])
+            };
+            if !free_now(self, &cand.det) {
+                continue;
+            }
+            if n_cams > 2 {
+                // A rival: another candidate still free, sharing a detection, nearly as
+                // likely (they are sorted, so rivals after this one are below it).
+                let rival = self.two_view.iter().enumerate().any(|(u, other)| {
+                    u != t
+                        && other.llr > cand.llr - evidence::AMBIGUITY_NATS
+                        && (0..n_cams).any(|c| cand.det[c] != NONE && cand.det[c] == other.det[c])
+                        && free_now(self, &other.det)
+                });
+                if rival {
+                    self.stats.ambiguous += 1;
+                    continue;
                 }
             }
-            out.push(MatchedPoint {
-                triangulation: point,
-                views,
-            });
+            let Some(point) = self.evaluate(&cand.det, detections) else {
+                continue;
+            };
+            self.accept(&cand.det, point, out);
         }
-        out.sort_unstable_by_key(|m| m.views[0]);
-        Ok(())
     }
 
     /// Triangulates the views in `det` from their normalised points.
@@ -993,6 +1170,7 @@ mod tests {
         let mut out = Vec::new();
         let mut total_found = 0;
         let mut total = 0;
+        let mut ghosts = 0;
         for _trial in 0..30 {
             let pts = markers(10, &mut rng);
             let (dets, truth) = observe(&cams, &pts, 2, 0.2, &mut rng);
@@ -1005,15 +1183,13 @@ mod tests {
                     .iter()
                     .map(|&(c, d)| truth[c as usize][d as usize])
                     .collect();
-                assert!(
-                    ids.iter().all(|&id| id.is_some() && id == ids[0]),
-                    "mixed views {ids:?} at {:?} views {:?} in-image {:?}",
-                    m.triangulation.point,
-                    m.views,
-                    cams.iter()
-                        .map(|c| c.project(&m.triangulation.point).map(|p| c.in_image(p)))
-                        .collect::<Vec<_>>()
-                );
+                if !ids.iter().all(|&id| id.is_some() && id == ids[0]) {
+                    // A two-view ghost the evidence let through (two false detections
+                    // on each other's epipolar lines, in the volume): rare, counted.
+                    assert_eq!(m.views.len(), 2, "mixed views {ids:?}");
+                    ghosts += 1;
+                    continue;
+                }
                 let id = ids[0].unwrap();
                 assert!((m.triangulation.point - pts[id]).norm() < 0.01);
                 total_found += 1;
@@ -1030,6 +1206,10 @@ mod tests {
         assert!(
             total_found as f64 >= 0.97 * total as f64,
             "{total_found}/{total}"
+        );
+        assert!(
+            ghosts * 100 <= total_found,
+            "{ghosts} ghosts, {total_found} points"
         );
     }
 
@@ -1143,8 +1323,13 @@ mod tests {
         }
     }
 
+    /// A marker seen by two of four cameras while the other two look straight at it and
+    /// see nothing: occluded, as markers are behind a body or a hand. Alone in the frame
+    /// and exact, the evidence takes it (it was refused as a ghost before: "other cameras
+    /// should see it"); the old veto is still there for who asks for it
+    /// (`max_unexplained_views: Some(2)`).
     #[test]
-    fn two_view_point_unexplained_by_two_cameras_is_taken_for_a_ghost() {
+    fn an_isolated_two_view_point_hidden_from_two_cameras_is_taken() {
         let cams = rig(4);
         let p = Point3::new(0.05, -0.1, 0.9);
         let dets: Vec<Vec<Point2<f64>>> = (0..4)
@@ -1160,24 +1345,122 @@ mod tests {
             assert!(cam.in_image(cam.project(&p).unwrap()));
         }
         let mut out = Vec::new();
-        let mut strict = Matcher::new(&cams, CorrespondenceOptions::default()).unwrap();
-        strict.solve(&dets, &mut out).unwrap();
-        assert!(out.is_empty(), "{out:?}");
-        assert_eq!(strict.stats().rejected, 1);
-        let lenient = CorrespondenceOptions {
-            max_unexplained_views: 3,
+        let mut m = Matcher::new(&cams, CorrespondenceOptions::default()).unwrap();
+        m.solve(&dets, &mut out).unwrap();
+        assert_eq!(out.len(), 1, "{:?}", m.stats());
+        assert!((out[0].triangulation.point - p).norm() < 1e-9);
+        let veto = CorrespondenceOptions {
+            max_unexplained_views: Some(2),
             ..Default::default()
         };
-        let mut lenient = Matcher::new(&cams, lenient).unwrap();
-        lenient.solve(&dets, &mut out).unwrap();
-        assert_eq!(out.len(), 1);
-        assert!((out[0].triangulation.point - p).norm() < 1e-9);
+        let mut veto = Matcher::new(&cams, veto).unwrap();
+        veto.solve(&dets, &mut out).unwrap();
+        assert!(out.is_empty(), "{out:?}");
+        assert_eq!(veto.stats().rejected, 1);
         // With one of the two other cameras seeing it, it is a three-view point.
         let mut dets3 = dets.clone();
         dets3[2].push(cams[2].project(&p).unwrap());
-        strict.solve(&dets3, &mut out).unwrap();
+        veto.solve(&dets3, &mut out).unwrap();
         assert_eq!(out.len(), 1);
         assert_eq!(out[0].views.len(), 3);
+    }
+
+    /// Two candidate points sharing camera 0's detection, equally good (camera 1 holds two
+    /// detections on the same epipolar line, both consistent): neither is twenty times
+    /// likelier, so neither is taken.
+    #[test]
+    fn two_equally_likely_two_view_rivals_are_both_left_out() {
+        let cams = rig(4);
+        let p = Point3::new(0.05, -0.1, 0.9);
+        let c0 = cams[0].centre_world();
+        let q = c0 + (p - c0) * 1.15;
+        assert!(cams[1].in_image(cams[1].project(&q).unwrap()));
+        let dets: Vec<Vec<Point2<f64>>> = vec![
+            vec![cams[0].project(&p).unwrap()],
+            vec![cams[1].project(&p).unwrap(), cams[1].project(&q).unwrap()],
+            vec![],
+            vec![],
+        ];
+        let mut out = Vec::new();
+        let mut m = Matcher::new(&cams, CorrespondenceOptions::default()).unwrap();
+        m.solve(&dets, &mut out).unwrap();
+        assert!(out.is_empty(), "{out:?}");
+        assert!(m.stats().ambiguous >= 2, "{:?}", m.stats());
+        // Without the rival, the point is taken.
+        let lone = vec![dets[0].clone(), vec![dets[1][0]], vec![], vec![]];
+        m.solve(&lone, &mut out).unwrap();
+        assert_eq!(out.len(), 1);
+    }
+
+    /// The evidence is counted against false detections: 500 frames of 4 cameras with
+    /// 15 % occlusion and 2 false detections per camera, with the volume. Markers seen by
+    /// exactly two cameras while inside more views are mostly recovered, and ghosts stay
+    /// rare.
+    #[test]
+    fn occluded_two_view_points_are_recovered_and_ghosts_stay_rare() {
+        let cams = rig(4);
+        let mut rng = Rng::lcg(23);
+        let opts = CorrespondenceOptions {
+            volume: Some(TrackingVolume {
+                min: Point3::new(-0.7, -0.7, 0.3),
+                max: Point3::new(0.7, 0.7, 1.5),
+            }),
+            ..Default::default()
+        };
+        let mut matcher = Matcher::new(&cams, opts).unwrap();
+        let mut out = Vec::new();
+        let (mut occluded, mut occluded_found, mut points, mut ghosts) = (0, 0, 0, 0);
+        for _ in 0..500 {
+            let pts = markers(10, &mut rng);
+            let (mut dets, mut truth) = observe(&cams, &pts, 2, 0.2, &mut rng);
+            // Hide 15 % of the views.
+            let mut seen = vec![0usize; pts.len()];
+            let mut in_view = vec![0usize; pts.len()];
+            for c in 0..cams.len() {
+                let mut k = 0;
+                while k < dets[c].len() {
+                    if let Some(m) = truth[c][k] {
+                        in_view[m] += 1;
+                        if rng.uniform() < 0.15 {
+                            dets[c].remove(k);
+                            truth[c].remove(k);
+                            continue;
+                        }
+                        seen[m] += 1;
+                    }
+                    k += 1;
+                }
+            }
+            matcher.solve(&dets, &mut out).unwrap();
+            points += out.len();
+            ghosts += out
+                .iter()
+                .filter(|q| {
+                    pts.iter()
+                        .all(|p| (q.triangulation.point - p).norm() > 0.01)
+                })
+                .count();
+            for (m, p) in pts.iter().enumerate() {
+                if seen[m] == 2 && in_view[m] >= 3 {
+                    occluded += 1;
+                    occluded_found += usize::from(
+                        out.iter()
+                            .any(|q| (q.triangulation.point - p).norm() <= 0.01),
+                    );
+                }
+            }
+        }
+        let recall = occluded_found as f64 / occluded as f64;
+        let ghost_rate = ghosts as f64 / points as f64;
+        assert!(occluded > 200, "{occluded}");
+        assert!(
+            recall >= 0.9,
+            "occluded two-view recall {recall} ({occluded})"
+        );
+        assert!(
+            ghost_rate <= 0.005,
+            "ghost rate {ghost_rate} ({ghosts}/{points})"
+        );
     }
 
     #[test]

@@ -177,8 +177,16 @@ pub struct CorrespondenceFile {
     pub max_error_px: f64,
     /// Fewest views.
     pub min_views: usize,
-    /// Ghost test.
-    pub max_unexplained_views: usize,
+    /// Two-view veto (unexplained views); absent: none (the evidence decides).
+    #[serde(default)]
+    pub max_unexplained_views: Option<usize>,
+    /// Two-view evidence: false detections expected per camera; absent in sessions
+    /// recorded before it existed (the default then).
+    #[serde(default = "default_false_per_camera")]
+    pub false_per_camera: f64,
+    /// Two-view evidence: occlusion prior; absent in older sessions (the default then).
+    #[serde(default = "default_occlusion_prior")]
+    pub occlusion_prior: f64,
     /// DLT smallest ray angle, rad.
     pub min_ray_angle_rad: f64,
     /// Tracking volume `[xmin, ymin, zmin, xmax, ymax, zmax]`, absent if none.
@@ -501,6 +509,14 @@ impl DetectorFile {
     }
 }
 
+fn default_false_per_camera() -> f64 {
+    ocellus_triangulate::correspondence::DEFAULT_FALSE_PER_CAMERA
+}
+
+fn default_occlusion_prior() -> f64 {
+    ocellus_triangulate::correspondence::DEFAULT_OCCLUSION_PRIOR
+}
+
 impl From<&CorrespondenceOptions> for CorrespondenceFile {
     fn from(c: &CorrespondenceOptions) -> Self {
         let CorrespondenceOptions {
@@ -509,6 +525,8 @@ impl From<&CorrespondenceOptions> for CorrespondenceFile {
             max_error_px,
             min_views,
             max_unexplained_views,
+            false_per_camera,
+            occlusion_prior,
             volume,
             dlt,
         } = c;
@@ -519,6 +537,8 @@ impl From<&CorrespondenceOptions> for CorrespondenceFile {
             max_error_px: *max_error_px,
             min_views: *min_views,
             max_unexplained_views: *max_unexplained_views,
+            false_per_camera: *false_per_camera,
+            occlusion_prior: *occlusion_prior,
             min_ray_angle_rad: *min_ray_angle_rad,
             volume: volume.map(|v| {
                 let TrackingVolume { min, max } = v;
@@ -536,6 +556,8 @@ impl CorrespondenceFile {
             max_error_px: self.max_error_px,
             min_views: self.min_views,
             max_unexplained_views: self.max_unexplained_views,
+            false_per_camera: self.false_per_camera,
+            occlusion_prior: self.occlusion_prior,
             volume: self.volume.map(|v| TrackingVolume {
                 min: nalgebra::Point3::new(v[0], v[1], v[2]),
                 max: nalgebra::Point3::new(v[3], v[4], v[5]),

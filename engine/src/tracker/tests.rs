@@ -860,7 +860,7 @@ fn run_rig(frames: usize, visible: Visibility) -> Vec<RigFrame> {
     let body = wand();
     let model = markers(&body);
     let opts = CorrespondenceOptions {
-        max_unexplained_views: 10,
+        max_unexplained_views: Some(10),
         ..CorrespondenceOptions::default()
     };
     let mut matcher = Matcher::new(&cams, opts).unwrap();
