@@ -440,6 +440,14 @@ enum BenchCommand {
         /// Seed of the scene.
         #[arg(long, default_value_t = 1)]
         seed: u64,
+        /// Also run the tracker and count ID switches (up to the tracker's 64 tracks).
+        #[arg(long)]
+        tracked: bool,
+        /// The swarm scene: identical single markers on a 0.6 m lattice (≤ 27), each
+        /// within 0.2 m of its node (≥ 0.2 m apart) at up to 2 m/s and 1.2 g, every ~5 s
+        /// hidden from all but two cameras for 0.6–1.0 s. Implies `--tracked`.
+        #[arg(long)]
+        swarm: bool,
         /// Print one JSON object per size (the reference size first) instead of a table.
         #[arg(long)]
         json: bool,
@@ -975,6 +983,8 @@ fn cli_main() -> Result<()> {
                     noise_px,
                     frames,
                     seed,
+                    tracked,
+                    swarm,
                     json,
                 },
         } => {
@@ -989,6 +999,8 @@ fn cli_main() -> Result<()> {
                 noise_px,
                 frames,
                 seed,
+                tracked: tracked || swarm,
+                swarm,
                 ..fusion::FusionBenchConfig::default()
             };
             let report = fusion::run(&cfg).context("ocellus bench fusion failed")?;
@@ -1017,6 +1029,7 @@ fn cli_main() -> Result<()> {
                     "2-ray",
                     "ghosts"
                 );
+
                 for r in rows {
                     println!(
                         "{:>4} {:>5} {:>7.1} {:>9.1} {:>9.1} {:>9.1} {:>8.1} {:>6.2} {:>7.4} {:>8} {:>7.4}",
@@ -1036,6 +1049,9 @@ fn cli_main() -> Result<()> {
                         },
                         r.ghost_rate
                     );
+                    if let (Some(sw), Some(tr)) = (r.id_switches, r.track_recall) {
+                        println!("{:>10} tracked: {sw} ID switches, track recall {tr:.4}", "");
+                    }
                 }
             }
             Ok(())

@@ -269,7 +269,42 @@ pub struct MatchedPoint {
     pub triangulation: Triangulation,
     /// `(camera index, detection index)` pairs, by ascending camera index.
     pub views: ArrayVec<(u16, u16), MAX_VIEWS>,
+    /// The variance of the point along its worst direction per px² of detection noise,
+    /// unit²/px², from its views' geometry (the largest eigenvalue of `(Σ Jᵀ J)⁻¹`, `J` the
+    /// pinhole projection's Jacobian in each view): multiply by the detector's noise² for
+    /// the point's variance. A two-view point is far less certain in depth than a
+    /// four-view one; the tracker weighs it by this. Infinite when degenerate.
+    pub dilution: f64,
+    /// The track whose prediction found this point ([`Matcher::solve_guided`]); 0 when
+    /// the combinatorial search found it.
+    pub track: u32,
 }
+
+/// A confirmed track's prediction for [`Matcher::solve_guided`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Guide {
+    /// The track's ID (≠ 0).
+    pub track: u32,
+    /// Predicted position at the frame's stamp, world frame.
+    pub position: nalgebra::Point3<f64>,
+    /// Per-axis standard deviation of the prediction, unit.
+    pub sigma: f64,
+}
+
+/// A guided detection is searched for within this many pixels of the prediction's
+/// projection at most: 20. A track less certain than that is no guide in that camera.
+pub const GUIDE_MAX_RADIUS_PX: f64 = 20.0;
+
+/// `√χ²₂(0.999)`: the image gate around a prediction, in standard deviations.
+const GUIDE_GATE_SIGMAS: f64 = 3.717;
+
+/// `χ²₃(0.999)`: the 3-D gate of a guided point around its prediction (as the tracker's
+/// `gate_chi2`).
+const GUIDE_GATE_CHI2_3D: f64 = 16.27;
+
+/// Claim of a detection by no guide, and by more than one.
+const UNCLAIMED: u32 = 0;
+const CONTESTED: u32 = u32::MAX;
 
 /// What one [`Matcher::solve`] call saw, for diagnostics.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -292,6 +327,8 @@ pub struct MatchStats {
     /// Two-view candidates left out because a rival sharing a detection was nearly as
     /// likely.
     pub ambiguous: usize,
+    /// Points found from a track's prediction ([`Matcher::solve_guided`]).
+    pub guided: usize,
 }
 
 /// Per detection and camera pair, at most this many epipolar candidates (the nearest to
@@ -363,6 +400,9 @@ pub struct Matcher {
     index: EpipolarIndex,
     hyps: Vec<Hypothesis>,
     two_view: Vec<TwoView>,
+    /// Per camera and detection, the guide (index + 1) whose gate holds it, or
+    /// [`UNCLAIMED`] / [`CONTESTED`].
+    claims: Vec<Vec<u32>>,
     stats: MatchStats,
 }
 
@@ -388,6 +428,35 @@ fn attention_centre(cameras: &[CameraModel]) -> Vector3<f64> {
     match a.try_inverse() {
         Some(inv) if a.determinant().abs() > 1e-9 => inv * b,
         _ => mean,
+    }
+}
+
+/// [`MatchedPoint::dilution`] of a point `x` seen by `views` of `cameras`.
+pub fn dilution(
+    cameras: &[CameraModel],
+    views: impl Iterator<Item = usize>,
+    x: &nalgebra::Point3<f64>,
+) -> f64 {
+    let mut info = Matrix3::zeros();
+    for c in views {
+        let cam = &cameras[c];
+        let pc = cam.pose().to_camera(x);
+        if !(pc.z > 0.0) {
+            return f64::INFINITY;
+        }
+        let k = cam.intrinsics();
+        let f = 0.5 * (k.fx() + k.fy());
+        let (u, v) = (pc.x / pc.z, pc.y / pc.z);
+        let j = nalgebra::Matrix2x3::new(1.0, 0.0, -u, 0.0, 1.0, -v)
+            * cam.pose().rotation().matrix()
+            * (f / pc.z);
+        info += j.transpose() * j;
+    }
+    let lambda_min = info.symmetric_eigenvalues().min();
+    if lambda_min > 0.0 && lambda_min.is_finite() {
+        1.0 / lambda_min
+    } else {
+        f64::INFINITY
     }
 }
 
@@ -526,6 +595,7 @@ impl Matcher {
             index: EpipolarIndex::default(),
             hyps: Vec::new(),
             two_view: Vec::new(),
+            claims: vec![Vec::new(); cameras.len()],
             stats: MatchStats::default(),
         })
     }
@@ -546,6 +616,9 @@ impl Matcher {
             v.reserve(n.saturating_sub(v.len()));
         }
         for v in self.used.iter_mut().chain(self.retired.iter_mut()) {
+            v.reserve(n.saturating_sub(v.len()));
+        }
+        for v in &mut self.claims {
             v.reserve(n.saturating_sub(v.len()));
         }
         for g in &mut self.grids {
@@ -579,6 +652,24 @@ impl Matcher {
     pub fn solve<D: AsRef<[Point2<f64>]>>(
         &mut self,
         detections: &[D],
+        out: &mut Vec<MatchedPoint>,
+    ) -> Result<(), CorrespondenceError> {
+        self.solve_guided(detections, &[], out)
+    }
+
+    /// [`Matcher::solve`], guided by the predictions of confirmed tracks: each
+    /// prediction is projected into every camera and takes the nearest detection within
+    /// its gate (`3.7 σ` of the projected prediction and detection noise, at most
+    /// [`GUIDE_MAX_RADIUS_PX`]); a detection in two predictions' gates goes to neither.
+    /// A track with ≥ 2 such views is triangulated directly (worst views dropped as in the
+    /// search) and kept if the point lies within the 3-D gate of its prediction; its
+    /// detections are then taken, and only the rest go through the combinatorial search.
+    /// A tracked marker seen by two cameras of many is thus found from its two rays
+    /// however many cameras miss it, and identical markers keep their tracks.
+    pub fn solve_guided<D: AsRef<[Point2<f64>]>>(
+        &mut self,
+        detections: &[D],
+        guides: &[Guide],
         out: &mut Vec<MatchedPoint>,
     ) -> Result<(), CorrespondenceError> {
         out.clear();
@@ -631,6 +722,11 @@ impl Matcher {
             }
             let norm = &self.norm[c];
             self.grids[c].build(dets, |k| norm[k].is_some());
+        }
+
+        // Guided points first: their detections seed nothing and join nothing.
+        if !guides.is_empty() {
+            self.guided(detections, guides, out);
         }
 
         // 2–3. Seeds and hypotheses, pair by pair, best-conditioned pairs first.
@@ -758,18 +854,19 @@ impl Matcher {
                 self.stats.rejected += 1;
                 continue;
             };
-            self.accept(&hyp.det, point, out);
+            self.accept(&hyp.det, point, 0, out);
         }
         self.two_view_phase(detections, out);
         out.sort_unstable_by_key(|m| m.views[0]);
         Ok(())
     }
 
-    /// Takes `det` as a point.
+    /// Takes `det` as a point (of `track`, 0 if none).
     fn accept(
         &mut self,
         det: &[u16; MAX_VIEWS],
         point: Triangulation,
+        track: u32,
         out: &mut Vec<MatchedPoint>,
     ) {
         let mut views = ArrayVec::new();
@@ -779,10 +876,107 @@ impl Matcher {
                 views.push((c as u16, d));
             }
         }
+        let dilution = dilution(
+            &self.cameras,
+            views.iter().map(|&(c, _)| c as usize),
+            &point.point,
+        );
         out.push(MatchedPoint {
             triangulation: point,
             views,
+            dilution,
+            track,
         });
+    }
+
+    /// The per-axis detection noise the gates stand for, pixels: `max_error_px` is 4 RMS
+    /// of a 2-D error, so `max_error_px / (4√2)` per axis.
+    fn sigma_px(&self) -> f64 {
+        self.opts.max_error_px / (RESIDUAL_GATE_FACTOR * std::f64::consts::SQRT_2)
+    }
+
+    /// The guided step of [`Matcher::solve_guided`].
+    fn guided<D: AsRef<[Point2<f64>]>>(
+        &mut self,
+        detections: &[D],
+        guides: &[Guide],
+        out: &mut Vec<MatchedPoint>,
+    ) {
+        let n_cams = self.cameras.len();
+        let sigma_px = self.sigma_px();
+        for c in 0..n_cams {
+            self.claims[c].clear();
+            self.claims[c].resize(self.norm[c].len(), UNCLAIMED);
+        }
+        // Each guide claims its nearest detection in each camera's gate.
+        for (g, guide) in guides.iter().enumerate() {
+            for c in 0..n_cams {
+                if let Some(k) = self.guide_candidate(c, guide, sigma_px, detections) {
+                    let claim = &mut self.claims[c][k];
+                    *claim = if *claim == UNCLAIMED {
+                        g as u32 + 1
+                    } else {
+                        CONTESTED
+                    };
+                }
+            }
+        }
+        for (g, guide) in guides.iter().enumerate() {
+            let mut det = [NONE; MAX_VIEWS];
+            for (c, d) in det.iter_mut().enumerate().take(n_cams) {
+                if let Some(k) = self.guide_candidate(c, guide, sigma_px, detections)
+                    && self.claims[c][k] == g as u32 + 1
+                {
+                    *d = k as u16;
+                }
+            }
+            let Some(h) = self.prune(det, detections) else {
+                continue;
+            };
+            let Some(point) = self.evaluate(&h.det, detections) else {
+                continue;
+            };
+            let dil = dilution(
+                &self.cameras,
+                (0..n_cams).filter(|&c| h.det[c] != NONE),
+                &point.point,
+            );
+            let var = guide.sigma * guide.sigma + dil * sigma_px * sigma_px;
+            if !((point.point - guide.position).norm_squared() <= GUIDE_GATE_CHI2_3D * var) {
+                continue;
+            }
+            for c in 0..n_cams {
+                if h.det[c] != NONE {
+                    self.retired[c][h.det[c] as usize] = true;
+                }
+            }
+            self.stats.guided += 1;
+            self.accept(&h.det, point, guide.track, out);
+        }
+    }
+
+    /// The detection of camera `c` nearest `guide`'s projection within its gate.
+    fn guide_candidate<D: AsRef<[Point2<f64>]>>(
+        &self,
+        c: usize,
+        guide: &Guide,
+        sigma_px: f64,
+        detections: &[D],
+    ) -> Option<usize> {
+        let cam = &self.cameras[c];
+        let px = cam.project_quiet(&guide.position)?;
+        if !cam.in_image(px) {
+            return None;
+        }
+        let z = cam.pose().to_camera(&guide.position).z;
+        let k = cam.intrinsics();
+        let f = 0.5 * (k.fx() + k.fy());
+        let s = ((f * guide.sigma / z).powi(2) + sigma_px * sigma_px).sqrt();
+        let radius = GUIDE_GATE_SIGMAS * s;
+        if !(radius <= GUIDE_MAX_RADIUS_PX) {
+            return None;
+        }
+        self.grids[c].nearest(detections[c].as_ref(), px, radius)
     }
 
     /// Phase B of the greedy assignment: the two-view candidates whose detections are
@@ -894,7 +1088,7 @@ impl Matcher {
             let Some(point) = self.evaluate(&cand.det, detections) else {
                 continue;
             };
-            self.accept(&cand.det, point, out);
+            self.accept(&cand.det, point, 0, out);
         }
     }
 
@@ -971,7 +1165,16 @@ impl Matcher {
                 .nearest(detections[c].as_ref(), px, self.opts.reprojection_gate_px)
                 .map_or(NONE, |k| k as u16);
         }
-        // Drop the worst view while any exceeds the error bound.
+        self.prune(det, detections)
+    }
+
+    /// Drops the worst view of `det` while any exceeds the error bound; `None` below
+    /// `min_views`.
+    fn prune<D: AsRef<[Point2<f64>]>>(
+        &self,
+        mut det: [u16; MAX_VIEWS],
+        detections: &[D],
+    ) -> Option<Hypothesis> {
         loop {
             let n_views = det.iter().filter(|&&d| d != NONE).count();
             if n_views < self.opts.min_views {
@@ -1461,6 +1664,73 @@ mod tests {
             ghost_rate <= 0.005,
             "ghost rate {ghost_rate} ({ghosts}/{points})"
         );
+    }
+
+    /// A tracked marker seen by two of 16 cameras while the other 14 look at it: the
+    /// search takes it for a ghost (14 cameras should see it), its track's prediction
+    /// finds it, with the track's ID; a prediction 5 cm off finds nothing.
+    #[test]
+    fn a_guided_marker_seen_by_two_of_sixteen_cameras_is_found_with_its_track() {
+        let cams = rig(16);
+        let p = Point3::new(0.05, -0.1, 0.9);
+        let dets: Vec<Vec<Point2<f64>>> = (0..16)
+            .map(|c| {
+                if c == 0 || c == 5 {
+                    vec![cams[c].project(&p).unwrap()]
+                } else {
+                    vec![]
+                }
+            })
+            .collect();
+        let mut out = Vec::new();
+        let mut m = Matcher::new(&cams, CorrespondenceOptions::default()).unwrap();
+        m.solve(&dets, &mut out).unwrap();
+        assert!(out.is_empty(), "{out:?}");
+        let guide = Guide {
+            track: 7,
+            position: p + Vector3::new(0.002, -0.001, 0.001),
+            sigma: 0.003,
+        };
+        m.solve_guided(&dets, &[guide], &mut out).unwrap();
+        assert_eq!(out.len(), 1);
+        assert_eq!(out[0].track, 7);
+        assert_eq!(m.stats().guided, 1);
+        assert!((out[0].triangulation.point - p).norm() < 1e-9);
+        let far = Guide {
+            position: p + Vector3::new(0.05, 0.0, 0.0),
+            ..guide
+        };
+        m.solve_guided(&dets, &[far], &mut out).unwrap();
+        assert!(out.is_empty(), "{out:?}");
+    }
+
+    /// Two predictions whose gates hold the same detection of one camera: it goes to
+    /// neither, so neither track takes a point from it; the search still finds the marker
+    /// (its views are ≥ 3).
+    #[test]
+    fn a_detection_in_two_guides_gates_goes_to_neither() {
+        let cams = rig(4);
+        let p = Point3::new(0.0, 0.0, 0.9);
+        let dets: Vec<Vec<Point2<f64>>> =
+            cams.iter().map(|c| vec![c.project(&p).unwrap()]).collect();
+        let mut m = Matcher::new(&cams, CorrespondenceOptions::default()).unwrap();
+        let mut out = Vec::new();
+        let a = Guide {
+            track: 1,
+            position: p,
+            sigma: 0.002,
+        };
+        let b = Guide {
+            track: 2,
+            position: p + Vector3::new(0.001, 0.0, 0.0),
+            ..a
+        };
+        m.solve_guided(&dets, &[a, b], &mut out).unwrap();
+        assert_eq!(out.len(), 1);
+        assert_eq!(out[0].track, 0, "found by the search, not by a guide");
+        assert_eq!(m.stats().guided, 0);
+        m.solve_guided(&dets, &[a], &mut out).unwrap();
+        assert_eq!((out.len(), out[0].track, out[0].views.len()), (1, 1, 4));
     }
 
     #[test]

@@ -28,17 +28,23 @@ use hdrhistogram::Histogram;
 use nalgebra::{Point2, Point3};
 use ocellus_triangulate::camera::CameraModel;
 use ocellus_triangulate::correspondence::{
-    CorrespondenceOptions, MatchedPoint, Matcher, TrackingVolume,
+    CorrespondenceOptions, Guide, MatchedPoint, Matcher, TrackingVolume,
 };
 use serde::Serialize;
 
 use crate::sim::cameras::demo_cameras;
+use crate::tracker::output::TrackerOutput;
+use crate::tracker::{Predictions, Tracker, TrackerConfig, Views};
 
 /// The reference size every size is compared with: 4 cameras, 10 markers.
 pub const REFERENCE: (usize, usize) = (4, 10);
 
 /// A marker counts as reconstructed with an output point this close, metres: 10 mm.
 pub const RECALL_RADIUS_M: f64 = 0.010;
+
+/// A marker's track is the nearest confirmed track this close, metres: 30 mm (the
+/// filtered position lags a fast marker by a few mm, and a coasting one more).
+pub const TRACK_RADIUS_M: f64 = 0.030;
 
 /// What to measure.
 #[derive(Debug, Clone, PartialEq)]
@@ -57,6 +63,12 @@ pub struct FusionBenchConfig {
     pub warmup: usize,
     /// Seed of the scene.
     pub seed: u64,
+    /// Also run the tracker on the matcher's points and count ID switches.
+    pub tracked: bool,
+    /// The swarm scene instead of free markers: markers on a 0.6 m lattice, each moving
+    /// within 0.2 m of its node (so ≥ 0.2 m apart) at up to 2 m/s and 1.2 g, and every
+    /// ~5 s hidden from all but two cameras for 0.6–1.0 s.
+    pub swarm: bool,
 }
 
 impl Default for FusionBenchConfig {
@@ -69,6 +81,8 @@ impl Default for FusionBenchConfig {
             frames: 300,
             warmup: 20,
             seed: 1,
+            tracked: false,
+            swarm: false,
         }
     }
 }
@@ -106,6 +120,12 @@ pub struct FusionBenchSize {
     pub ghost_rate: f64,
     /// Output points per frame, mean.
     pub points_per_frame: f64,
+    /// With `tracked`: times a marker's nearest confirmed track (within 30 mm) changed its
+    /// ID; `null` without.
+    pub id_switches: Option<usize>,
+    /// With `tracked`: of the frame-markers seen by ≥ 2 cameras after the first second,
+    /// the share with a confirmed track within 30 mm.
+    pub track_recall: Option<f64>,
 }
 
 impl FusionBenchSize {
@@ -207,27 +227,18 @@ fn scene(
     frames: usize,
 ) -> Vec<Frame> {
     let mut rng = Rng(cfg.seed ^ ((cams.len() as u64) << 32) ^ markers as u64);
-    let motions: Vec<Motion> = (0..markers)
-        .map(|_| {
-            let mut m = Motion {
-                centre: [0.0; 3],
-                amplitude: [0.0; 3],
-                omega: [0.0; 3],
-                phase: [0.0; 3],
-            };
-            for k in 0..3 {
-                let half = 0.5 * (VOLUME_MAX[k] - VOLUME_MIN[k]);
-                let mid = 0.5 * (VOLUME_MAX[k] + VOLUME_MIN[k]);
-                m.amplitude[k] = rng.range(0.1, 0.5) * half;
-                m.centre[k] = mid + rng.range(-1.0, 1.0) * (half - m.amplitude[k]);
-                // Speed per axis up to amplitude · ω ≤ 2/√3 m/s, so |v| ≤ 2 m/s.
-                let vmax = 2.0 / 3f64.sqrt();
-                m.omega[k] = rng.range(0.2, 1.0) * vmax / m.amplitude[k];
-                m.phase[k] = rng.range(0.0, std::f64::consts::TAU);
-            }
-            m
-        })
-        .collect();
+    let motions: Vec<Motion> = if cfg.swarm {
+        swarm_motions(markers, &mut rng)
+    } else {
+        free_motions(markers, &mut rng)
+    };
+    let bursts: Vec<Vec<Burst>> = if cfg.swarm {
+        (0..markers)
+            .map(|_| bursts(cams.len(), frames as f64 * PERIOD_S, &mut rng))
+            .collect()
+    } else {
+        vec![Vec::new(); markers]
+    };
     (0..frames)
         .map(|f| {
             let t = f as f64 * PERIOD_S;
@@ -235,7 +246,8 @@ fn scene(
             let mut seen = vec![(0usize, 0usize); markers];
             let detections = cams
                 .iter()
-                .map(|cam| {
+                .enumerate()
+                .map(|(c, cam)| {
                     let mut list = Vec::with_capacity(markers + 4);
                     for (m, p) in points.iter().enumerate() {
                         let Ok(px) = cam.project(p) else { continue };
@@ -244,6 +256,12 @@ fn scene(
                         }
                         seen[m].1 += 1;
                         if rng.uniform() < cfg.occlusion {
+                            continue;
+                        }
+                        if bursts[m]
+                            .iter()
+                            .any(|b| t >= b.start && t < b.end && !b.visible.contains(&c))
+                        {
                             continue;
                         }
                         let noisy = Point2::new(
@@ -277,6 +295,110 @@ fn scene(
                 markers: points,
                 seen,
             }
+        })
+        .collect()
+}
+
+/// A spell during which a marker is hidden from every camera but `visible`.
+#[derive(Debug, Clone)]
+struct Burst {
+    start: f64,
+    end: f64,
+    visible: [usize; 2],
+}
+
+/// Every ~5 s (random phase) a spell of 0.6–1.0 s during which only two random cameras
+/// see the marker.
+fn bursts(cameras: usize, duration_s: f64, rng: &mut Rng) -> Vec<Burst> {
+    let mut out = Vec::new();
+    let mut t = rng.range(0.5, 5.0);
+    while t < duration_s {
+        let a = (rng.next_u64() % cameras as u64) as usize;
+        let b = (a + 1 + (rng.next_u64() % (cameras as u64 - 1)) as usize) % cameras;
+        let len = rng.range(0.6, 1.0);
+        out.push(Burst {
+            start: t,
+            end: t + len,
+            visible: [a, b],
+        });
+        t += rng.range(4.0, 6.0);
+    }
+    out
+}
+
+/// The swarm: one marker per node of a 3×3×3 lattice of pitch [`SWARM_PITCH_M`] around
+/// (0, 0, 1) m (nodes in random order), each moving per axis within
+/// [`SWARM_AMPLITUDE_M`] of its node at up to 2 m/s: any two stay ≥ 0.6 − 2 · 0.2 =
+/// 0.2 m apart, all inside the volume.
+fn swarm_motions(markers: usize, rng: &mut Rng) -> Vec<Motion> {
+    let mut nodes: Vec<[f64; 3]> = Vec::with_capacity(27);
+    for i in -1..=1 {
+        for j in -1..=1 {
+            for k in -1..=1 {
+                nodes.push([
+                    f64::from(i) * SWARM_PITCH_M,
+                    f64::from(j) * SWARM_PITCH_M,
+                    1.0 + f64::from(k) * SWARM_PITCH_M,
+                ]);
+            }
+        }
+    }
+    for i in (1..nodes.len()).rev() {
+        let j = (rng.next_u64() % (i as u64 + 1)) as usize;
+        nodes.swap(i, j);
+    }
+    nodes
+        .iter()
+        .take(markers)
+        .map(|node| {
+            let mut m = Motion {
+                centre: *node,
+                amplitude: [0.0; 3],
+                omega: [0.0; 3],
+                phase: [0.0; 3],
+            };
+            for k in 0..3 {
+                m.amplitude[k] = rng.range(0.6, 1.0) * SWARM_AMPLITUDE_M;
+                // Per axis ≤ 2/√3 m/s and ≤ 6.67 m/s², so |v| ≤ 2 m/s and |a| ≤ 11.5 m/s²
+                // (1.2 g: a small quadrotor manoeuvring hard).
+                let vmax = 2.0 / 3f64.sqrt();
+                let amax = 6.67;
+                let omega = (vmax / m.amplitude[k]).min((amax / m.amplitude[k]).sqrt());
+                m.omega[k] = rng.range(0.6, 1.0) * omega;
+                m.phase[k] = rng.range(0.0, std::f64::consts::TAU);
+            }
+            m
+        })
+        .collect()
+}
+
+/// Lattice pitch of the swarm scene, metres.
+const SWARM_PITCH_M: f64 = 0.6;
+/// Largest excursion per axis of a swarm marker from its node, metres.
+const SWARM_AMPLITUDE_M: f64 = 0.2;
+/// Most markers of the swarm scene (its lattice nodes).
+pub const SWARM_MAX_MARKERS: usize = 27;
+
+fn free_motions(markers: usize, rng: &mut Rng) -> Vec<Motion> {
+    (0..markers)
+        .map(|_| {
+            let mut m = Motion {
+                centre: [0.0; 3],
+                amplitude: [0.0; 3],
+                omega: [0.0; 3],
+                phase: [0.0; 3],
+            };
+            for k in 0..3 {
+                let half = 0.5 * (VOLUME_MAX[k] - VOLUME_MIN[k]);
+                let mid = 0.5 * (VOLUME_MAX[k] + VOLUME_MIN[k]);
+                m.amplitude[k] = rng.range(0.1, 0.5) * half;
+                m.centre[k] = mid + rng.range(-1.0, 1.0) * (half - m.amplitude[k]);
+                // Speed per axis up to amplitude · ω ≤ 2/√3 m/s, so |v| ≤ 2 m/s.
+                let vmax = 2.0 / 3f64.sqrt();
+                m.omega[k] = rng.range(0.2, 1.0) * vmax / m.amplitude[k];
+                m.phase[k] = rng.range(0.0, std::f64::consts::TAU);
+            }
+            m
         })
         .collect()
 }
@@ -318,12 +440,63 @@ fn measure(
     let (mut observations, mut recalled, mut eligible, mut occ2, mut occ2_recalled) =
         (0usize, 0usize, 0usize, 0usize, 0usize);
     let (mut points, mut ghosts) = (0usize, 0usize);
+    let mut tracker = if cfg.tracked {
+        Some(
+            Tracker::new(TrackerConfig::default(), &[])
+                .map_err(|e| FusionBenchError::Setup(e.to_string()))?,
+        )
+    } else {
+        None
+    };
+    let mut tracked = TrackerOutput::default();
+    let mut predictions = Predictions::new();
+    let mut guides: Vec<Guide> = Vec::with_capacity(crate::tracker::MAX_TRACKS);
+    let mut last_id: Vec<Option<u32>> = vec![None; markers];
+    let (mut id_switches, mut track_eligible, mut track_hits) = (0usize, 0usize, 0usize);
     for (k, frame) in frames.iter().enumerate() {
+        let t_ns = k as u64 * (PERIOD_S * 1e9) as u64;
+        guides.clear();
+        if let Some(tracker) = tracker.as_ref() {
+            tracker.predict_at(t_ns, &mut predictions);
+            guides.extend(predictions.iter().filter(|p| p.id != 0).map(|p| Guide {
+                track: p.id,
+                position: p.position,
+                sigma: p.sigma,
+            }));
+        }
         let start = Instant::now();
         matcher
-            .solve(&frame.detections, &mut out)
+            .solve_guided(&frame.detections, &guides, &mut out)
             .map_err(|e| FusionBenchError::Setup(e.to_string()))?;
         let ns = start.elapsed().as_nanos();
+        if let Some(tracker) = tracker.as_mut() {
+            let views = Views {
+                cameras: &cams,
+                detections: &frame.detections,
+            };
+            tracker
+                .update_with_views(t_ns, &out, &views, &mut tracked)
+                .map_err(|e| FusionBenchError::Setup(e.to_string()))?;
+            for (m, p) in frame.markers.iter().enumerate() {
+                let nearest = tracked
+                    .points
+                    .iter()
+                    .filter(|q| q.id != 0)
+                    .map(|q| ((q.position - p).norm(), q.id))
+                    .filter(|&(d, _)| d <= TRACK_RADIUS_M)
+                    .min_by(|a, b| a.0.total_cmp(&b.0));
+                if let Some((_, id)) = nearest {
+                    if last_id[m].is_some_and(|l| l != id) {
+                        id_switches += 1;
+                    }
+                    last_id[m] = Some(id);
+                }
+                if k as f64 * PERIOD_S >= 1.0 && frame.seen[m].0 >= 2 {
+                    track_eligible += 1;
+                    track_hits += usize::from(nearest.is_some());
+                }
+            }
+        }
         if k < cfg.warmup {
             continue;
         }
@@ -383,6 +556,8 @@ fn measure(
         occluded_two_view_recall: ratio(occ2_recalled, occ2),
         ghost_rate: ratio(ghosts, points),
         points_per_frame: points as f64 / n,
+        id_switches: cfg.tracked.then_some(id_switches),
+        track_recall: cfg.tracked.then(|| ratio(track_hits, track_eligible)),
     })
 }
 
@@ -429,6 +604,22 @@ pub fn run(cfg: &FusionBenchConfig) -> Result<FusionBenchReport, FusionBenchErro
                 flag: "markers",
                 value: m.to_string(),
                 reason: "1 to 1000 markers".into(),
+            });
+        }
+    }
+    for &(_, m) in &cfg.sizes {
+        if cfg.swarm && m > SWARM_MAX_MARKERS {
+            return Err(FusionBenchError::Argument {
+                flag: "markers",
+                value: m.to_string(),
+                reason: format!("the swarm scene has {SWARM_MAX_MARKERS} lattice nodes"),
+            });
+        }
+        if cfg.tracked && m > crate::tracker::MAX_TRACKS {
+            return Err(FusionBenchError::Argument {
+                flag: "markers",
+                value: m.to_string(),
+                reason: format!("the tracker holds {} tracks", crate::tracker::MAX_TRACKS),
             });
         }
     }
@@ -489,6 +680,28 @@ mod tests {
         assert!(s.ghost_rate < 0.01, "{s:?}");
         assert!(s.observations_per_frame > 40.0, "{s:?}");
         assert!(s.p50_us > 0.0 && s.p99_us >= s.p50_us && s.max_us >= s.p99_us);
+    }
+
+    /// The swarm: 20 identical single markers, ≥ 0.2 m apart, up to 2 m/s, 60 s at
+    /// 100 Hz on 4 cameras, each hidden from all but two cameras for 0.6–1.0 s every ~5 s,
+    /// 1.5 false detections per camera: every marker keeps its track's ID (before the
+    /// track-guided matching and the geometric measurement variance: 677 switches).
+    #[test]
+    fn the_swarm_keeps_every_id_for_60_s() {
+        let cfg = FusionBenchConfig {
+            sizes: vec![(4, 20)],
+            frames: 6000,
+            warmup: 0,
+            tracked: true,
+            swarm: true,
+            ..FusionBenchConfig::default()
+        };
+        let r = run(&cfg).unwrap();
+        let s = &r.sizes[0];
+        assert_eq!(s.id_switches, Some(0), "{s:?}");
+        assert!(s.track_recall.unwrap() >= 0.999, "{s:?}");
+        assert!(s.occluded_two_view > 1000, "{s:?}");
+        assert!(s.ghost_rate <= 0.005, "{s:?}");
     }
 
     #[test]

@@ -18,7 +18,7 @@ use ocellus_capture::detect::{DetectError, Detections, Detector, DetectorConfig,
 use ocellus_capture::image::ImageView;
 use ocellus_triangulate::camera::CameraModel;
 use ocellus_triangulate::correspondence::{
-    CorrespondenceError, CorrespondenceOptions, MatchedPoint, Matcher,
+    CorrespondenceError, CorrespondenceOptions, Guide, MatchedPoint, Matcher,
 };
 use rayon::prelude::*;
 
@@ -133,6 +133,8 @@ pub struct FusionPipeline {
     tracker: Tracker,
     out: TrackerOutput,
     predictions: Predictions,
+    /// The confirmed tracks' predictions at the set being fused, for the matcher.
+    guides: ArrayVec<Guide, { crate::tracker::MAX_TRACKS }>,
     cfg: PipelineConfig,
     sets: u64,
     force_full: bool,
@@ -173,6 +175,7 @@ impl FusionPipeline {
             tracker,
             out: TrackerOutput::default(),
             predictions: Predictions::new(),
+            guides: ArrayVec::new(),
             cfg,
             sets: 0,
             force_full: true,
@@ -319,7 +322,20 @@ impl FusionPipeline {
         msg: &mut TracksMessage,
         mut triangulated: impl FnMut(),
     ) -> Result<(), FusionError> {
-        self.matcher.solve(&self.points2d, &mut self.matched)?;
+        // Track-guided correspondence: the confirmed tracks' predictions at this set's
+        // stamp find their markers first. Computed here, not taken from `detect`, so a
+        // replay (recorded detections, no `detect`) matches exactly as the live run did.
+        self.tracker.predict_at(t_ns, &mut self.predictions);
+        self.guides.clear();
+        for p in self.predictions.iter().filter(|p| p.id != 0) {
+            self.guides.push(Guide {
+                track: p.id,
+                position: p.position,
+                sigma: p.sigma,
+            });
+        }
+        self.matcher
+            .solve_guided(&self.points2d, &self.guides, &mut self.matched)?;
         triangulated();
         let views = Views {
             cameras: &self.cameras,

@@ -162,13 +162,24 @@ pub(crate) struct PointTracker {
 }
 
 /// Measurement variance of a point (per axis): `measurement_sigma`, inflated by the
-/// triangulation's RMS error above `reference_rms_px`.
+/// triangulation's RMS error above `reference_rms_px`, and at least the variance of the
+/// point's geometry along its worst direction (its [`MatchedPoint::dilution`] at the
+/// detector noise `ray_sigma_px`): a two-view point's depth, or a point far from its
+/// cameras, is several times less certain than `measurement_sigma` (2–6 mm against
+/// 0.5 mm for two views on the demo ring), and weighed as 0.5 mm it falls out of its own
+/// track's gate — the track lost, a new ID for the marker (`bench fusion --swarm`: 191 ID
+/// switches in 60 s with two-view points, 18 with them alone inflated, 0 with all).
 pub(crate) fn measurement_variance(cfg: &TrackerConfig, p: &MatchedPoint) -> f64 {
     let mut s = cfg.measurement_sigma;
     if let Some(r) = cfg.reference_rms_px {
         s *= (p.triangulation.rms_px / r).max(1.0);
     }
-    s * s
+    let geometry = if p.dilution.is_finite() {
+        p.dilution * cfg.ray_sigma_px * cfg.ray_sigma_px
+    } else {
+        0.0
+    };
+    (s * s).max(geometry)
 }
 
 pub(crate) fn dt_s(from_ns: u64, to_ns: u64) -> f64 {
@@ -220,8 +231,10 @@ impl PointTracker {
             for (j, p) in points.iter().take(n_points).enumerate() {
                 let r = measurement_variance(&self.cfg, p);
                 let d2 = tr.filter.mahalanobis2(&p.triangulation.point, r);
+                // A point found from a track's prediction is that track's or nobody's.
+                let other = p.track != 0 && p.track != tr.id;
                 self.assignment
-                    .set(i, j, if d2.is_finite() { d2 } else { gate });
+                    .set(i, j, if d2.is_finite() && !other { d2 } else { gate });
             }
         }
         self.assignment

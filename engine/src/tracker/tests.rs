@@ -30,6 +30,8 @@ fn mp(p: Point3<f64>) -> MatchedPoint {
             max_ray_angle_rad: 0.5,
         },
         views,
+        dilution: 0.0,
+        track: 0,
     }
 }
 
