@@ -79,7 +79,8 @@ enum Command {
         /// Seconds of tracking.
         #[arg(long, default_value_t = 10.0, value_parser = parse_seconds)]
         seconds: f64,
-        /// Number of cameras (2–4).
+        /// Number of cameras (2–16), on a ring around the volume; beyond 4, a small
+        /// machine may not render them all at 100 Hz (the summary shows the rate reached).
         #[arg(long, default_value_t = 4)]
         cameras: usize,
         /// Write the summary as JSON to this file.

@@ -181,9 +181,13 @@ fn tracking_is_right(s: &serde_json::Value, cameras: usize) {
 #[test]
 fn bad_demo_options_are_refused_clearly() {
     let out = Command::new(env!("CARGO_BIN_EXE_ocellus"))
-        .args(["demo", "--cameras", "7"])
+        .args(["demo", "--cameras", "17"])
         .output()
         .unwrap();
     assert!(!out.status.success());
-    assert!(String::from_utf8_lossy(&out.stderr).contains("--cameras 7"));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("--cameras 17") && err.contains("2 to 16"),
+        "{err}"
+    );
 }

@@ -35,6 +35,11 @@ pub const WARMUP_SETS: u64 = 50;
 /// trigger period, well above the cameras' 0–300 µs trigger skew.
 pub const DEMO_MAX_SKEW_US: u32 = 2000;
 
+/// Most cameras of the demo ring: 16 (the frame-set assembly's limit). One capture
+/// process renders each at 100 Hz; beyond 4 a 2-core machine runs short of CPU (the
+/// status line and the summary show the fused rate and the drops it reaches).
+pub const DEMO_MAX_CAMERAS: usize = crate::fusion::assembly::MAX_CAMERAS;
+
 /// How long to wait for the first frame set before giving up.
 pub const FIRST_SET_TIMEOUT_NS: u64 = 20_000_000_000;
 
@@ -43,7 +48,7 @@ pub const FIRST_SET_TIMEOUT_NS: u64 = 20_000_000_000;
 pub struct DemoOptions {
     /// Seconds of tracking after the first frame set.
     pub seconds: f64,
-    /// Number of cameras (2–4).
+    /// Number of cameras (2–[`DEMO_MAX_CAMERAS`]), on a ring around the volume.
     pub cameras: usize,
     /// The `ocellus` executable to start capture processes from.
     pub exe: PathBuf,
@@ -323,9 +328,9 @@ impl<P: FnMut(&str)> Hooks for DemoHooks<P> {
 /// Runs the demo and returns its summary (written if asked); `progress` gets the status
 /// line about once a second.
 pub fn run(opts: &DemoOptions, progress: impl FnMut(&str)) -> Result<DemoSummary, DemoError> {
-    if !(2..=4).contains(&opts.cameras) {
+    if !(2..=DEMO_MAX_CAMERAS).contains(&opts.cameras) {
         return Err(DemoError::Options(format!(
-            "--cameras {} is out of range: the demo rig has 2 to 4 cameras",
+            "--cameras {} is out of range: the demo rig has 2 to {DEMO_MAX_CAMERAS} cameras",
             opts.cameras
         )));
     }
