@@ -997,7 +997,7 @@ impl Matcher {
                 .filter(|&k| self.norm[c][k].is_some() && !self.used[c][k])
                 .count();
         }
-        let sigma = self.opts.max_error_px / (RESIDUAL_GATE_FACTOR * std::f64::consts::SQRT_2);
+        let sigma = self.sigma_px();
         let ln_p_occ = self.opts.occlusion_prior.ln();
         let mut kept = 0;
         for t in 0..self.two_view.len() {
@@ -1265,6 +1265,17 @@ mod tests {
             .collect()
     }
 
+    /// Default options with the tests' tracking volume (x, y ∈ [−1, 1], z ∈ [0, 1.8]).
+    fn in_volume() -> CorrespondenceOptions {
+        CorrespondenceOptions {
+            volume: Some(TrackingVolume {
+                min: Point3::new(-1.0, -1.0, 0.0),
+                max: Point3::new(1.0, 1.0, 1.8),
+            }),
+            ..Default::default()
+        }
+    }
+
     type Detections = Vec<Vec<Point2<f64>>>;
     type Truth = Vec<Vec<Option<usize>>>;
 
@@ -1362,14 +1373,7 @@ mod tests {
     fn finds_every_marker_in_a_cluttered_4_camera_scene() {
         let cams = rig(4);
         let mut rng = Rng::lcg(7);
-        let opts = CorrespondenceOptions {
-            volume: Some(TrackingVolume {
-                min: Point3::new(-1.0, -1.0, 0.0),
-                max: Point3::new(1.0, 1.0, 1.8),
-            }),
-            ..Default::default()
-        };
-        let mut matcher = Matcher::new(&cams, opts).unwrap();
+        let mut matcher = Matcher::new(&cams, in_volume()).unwrap();
         let mut out = Vec::new();
         let mut total_found = 0;
         let mut total = 0;
@@ -1425,14 +1429,7 @@ mod tests {
     fn work_grows_with_the_markers_at_16_cameras() {
         let cams = rig(16);
         let mut rng = Rng::lcg(16);
-        let opts = CorrespondenceOptions {
-            volume: Some(TrackingVolume {
-                min: Point3::new(-1.0, -1.0, 0.0),
-                max: Point3::new(1.0, 1.0, 1.8),
-            }),
-            ..Default::default()
-        };
-        let mut matcher = Matcher::new(&cams, opts).unwrap();
+        let mut matcher = Matcher::new(&cams, in_volume()).unwrap();
         let mut out = Vec::new();
         let (mut found, mut total, mut views, mut mixed) = (0, 0, 0, 0);
         for _trial in 0..3 {
