@@ -31,6 +31,16 @@
 //!   it (re-identification by merge): the older ID survives — if the coasting track is
 //!   the older, it takes the newcomer's point (position only) and keeps its velocity.
 //!
+//! **Passing markers** (issue #16): two markers that pass closer than their blobs'
+//! size (the demo's hands pass 26 mm apart with 25 mm balls) make one blob in every
+//! camera for ~10 frames, and its point lies between them. Taken as either marker's
+//! measurement it drags that track onto the other's path, and the two IDs swap as they
+//! part. So a point that is the only one near two neighbouring tracks (each other's
+//! nearest, measured apart; predicted within 6 separations, 10 once hidden) and lies
+//! between their predictions measures neither and starts nothing: both coast on their
+//! predictions, and such frames do not count as missed (for at most `max_coast_frames`
+//! of them; `max_coast_ns` still holds).
+//!
 //! **Single-view support** (issue #4, two- and three-camera rigs): a marker hidden in all
 //! cameras but one — most often merged into another marker's blob in the second camera —
 //! makes no 3-D point, and with two cameras that lasts long enough (> 100 ms) to cost a
@@ -95,6 +105,17 @@ struct RayUpdate {
 /// A coasting track is merged into a measured one only within this many missed frames.
 const MERGE_MAX_MISSED: u32 = 3;
 
+/// A track remembers the nearest other confirmed track measured in the same frame within
+/// this distance (and beyond twice the separation), m: the marker it may pass next.
+const NEIGHBOUR_RADIUS_M: f64 = 0.1;
+
+/// Whether `a` and `b` are two markers: one was, within `window_ns` before `t_ns`, the
+/// other's nearest neighbour, both measured apart in one frame.
+fn known_apart(a: &Track, b: &Track, t_ns: u64, window_ns: u64) -> bool {
+    let fresh = |x: &Track| t_ns.saturating_sub(x.neighbour_ns) <= window_ns;
+    (a.neighbour == b.id && b.id != 0 && fresh(a)) || (b.neighbour == a.id && a.id != 0 && fresh(b))
+}
+
 /// "No track" in the point → track map.
 pub(crate) const NO_TRACK: u16 = u16::MAX;
 
@@ -113,6 +134,13 @@ pub(crate) struct Track {
     pub merged: bool,
     /// Hit history, newest in bit 0.
     pub history: u8,
+    /// ID of the nearest other confirmed track measured in a frame this one was measured
+    /// too, further than twice the separation and within [`NEIGHBOUR_RADIUS_M`] (0: none),
+    /// and the stamp of that frame.
+    pub neighbour: u32,
+    pub neighbour_ns: u64,
+    /// Frames it coasted hidden in a merged blob with its neighbour since its last point.
+    pub shadowed: u32,
     /// Frames since the track started (saturating).
     pub age: u8,
     /// This frame's measurement: RMS error (px) and camera mask; `None` when coasting.
@@ -227,19 +255,33 @@ impl PointTracker {
         let n_tracks = self.tracks.len();
         let n_points = points.len().min(MAX_POINTS);
         let gate = self.cfg.gate_chi2;
+        let sep2 = self.cfg.min_marker_separation * self.cfg.min_marker_separation;
+        // Merged blobs: a point between two passing markers (known apart, predicted
+        // closer than 6 separations) and between their predictions is their blobs merged in every
+        // camera — a measurement of neither. Both coast through; it starts no track.
+        let mut blob = [false; MAX_POINTS];
+        let mut shadowed = [false; MAX_TRACKS];
+        self.find_merged_blobs(t_ns, &points[..n_points], &mut blob, &mut shadowed);
         for (i, tr) in self.tracks.iter().enumerate() {
             for (j, p) in points.iter().take(n_points).enumerate() {
                 let r = measurement_variance(&self.cfg, p);
                 let d2 = tr.filter.mahalanobis2(&p.triangulation.point, r);
                 // A point found from a track's prediction is that track's or nobody's.
                 let other = p.track != 0 && p.track != tr.id;
-                self.assignment
-                    .set(i, j, if d2.is_finite() && !other { d2 } else { gate });
+                self.assignment.set(
+                    i,
+                    j,
+                    if d2.is_finite() && !other && !blob[j] {
+                        d2
+                    } else {
+                        gate
+                    },
+                );
             }
         }
         self.assignment
             .solve(n_tracks, n_points, gate, &mut self.row_to_col);
-        let mut point_taken = [false; MAX_POINTS];
+        let mut point_taken = blob;
         for &j in self.row_to_col.iter().take(n_tracks) {
             if j != UNASSIGNED {
                 point_taken[j as usize] = true;
@@ -248,7 +290,6 @@ impl PointTracker {
         // Second pass: confirmed tracks without a point take the nearest free point within
         // the marker separation (a biased measurement of the same marker), nearest pair
         // first.
-        let sep2 = self.cfg.min_marker_separation * self.cfg.min_marker_separation;
         loop {
             let mut best: Option<(usize, usize, f64)> = None;
             for (i, tr) in self.tracks.iter().enumerate() {
@@ -277,6 +318,7 @@ impl PointTracker {
             self.find_rays(v, used);
         }
         let (m, n) = (self.cfg.confirm_hits, self.cfg.confirm_window);
+        let max_shadowed = self.cfg.max_coast_frames;
         let window = if n >= 8 { u8::MAX } else { (1u8 << n) - 1 };
         for (i, tr) in self.tracks.iter_mut().enumerate() {
             let j = self.row_to_col[i];
@@ -312,10 +354,16 @@ impl PointTracker {
                     tr.point = j;
                     stats.claimed += 1;
                 }
+                // Hidden in a merged blob with its neighbour: seen, if not measured, for
+                // up to `max_coast_frames` frames more (`max_coast_ns` still holds).
+                None if shadowed[i] && tr.shadowed < max_shadowed => {
+                    tr.shadowed += 1;
+                }
                 None => tr.missed = tr.missed.saturating_add(1),
             }
             if p.is_some() {
                 tr.single_view = 0;
+                tr.shadowed = 0;
             }
         }
         // Single-view measurements of the tracks the points left.
@@ -352,6 +400,32 @@ impl PointTracker {
                 self.tracks[i].id = self.next_id;
                 self.next_id = self.next_id.saturating_add(1);
                 stats.confirmed += 1;
+            }
+        }
+        // Neighbours: each measured confirmed track notes the nearest other one measured
+        // apart in this frame, the marker it may pass next.
+        let (near2, far2) = (4.0 * sep2, NEIGHBOUR_RADIUS_M * NEIGHBOUR_RADIUS_M);
+        let max_coast = self.cfg.max_coast_ns;
+        for a in 0..self.tracks.len() {
+            let ta = &self.tracks[a];
+            if !ta.confirmed() || ta.point == NO_TRACK {
+                continue;
+            }
+            let nearest = self
+                .tracks
+                .iter()
+                .filter(|tb| tb.confirmed() && tb.point != NO_TRACK && tb.id != ta.id)
+                .map(|tb| {
+                    (
+                        tb.id,
+                        (tb.filter.position - ta.filter.position).norm_squared(),
+                    )
+                })
+                .filter(|&(_, d2)| d2 > near2 && d2 <= far2)
+                .min_by(|x, y| x.1.total_cmp(&y.1));
+            if let Some((id, _)) = nearest {
+                self.tracks[a].neighbour = id;
+                self.tracks[a].neighbour_ns = t_ns;
             }
         }
         // Merge: a coasting confirmed track on top of a measured one is the same marker;
@@ -400,7 +474,6 @@ impl PointTracker {
                 }
             }
         }
-        let max_coast = self.cfg.max_coast_ns;
         let max_missed = self.cfg.max_coast_frames;
         let max_single = self.cfg.max_single_view_frames;
         let before = self.tracks.len();
@@ -445,6 +518,9 @@ impl PointTracker {
                 missed: 0,
                 merged: false,
                 history: 1,
+                neighbour: 0,
+                neighbour_ns: 0,
+                shadowed: 0,
                 age: 1,
                 measured: Some((p.triangulation.rms_px, camera_mask(p))),
                 body: None,
@@ -466,6 +542,69 @@ impl PointTracker {
         for (slot, tr) in self.tracks.iter().enumerate() {
             if let Some(p) = self.point_track.get_mut(tr.point as usize) {
                 *p = slot as u16;
+            }
+        }
+    }
+
+    /// Flags in `blob` the points that are two passing markers' merged blobs: for each
+    /// pair of confirmed tracks known apart ([`known_apart`]) and predicted closer than
+    /// six separations (ten once hidden in a blob), a point between their predictions: in the middle 60 % of the
+    /// segment joining them, less than half its length from it, and the only point near
+    /// them (two points there are the two markers resolved). (A marker seen while its
+    /// neighbour is hidden makes a point near its own prediction, not between; a real
+    /// point taken for a blob costs one frame of coasting, a blob taken for a point can
+    /// swap two IDs.)
+    fn find_merged_blobs(
+        &self,
+        t_ns: u64,
+        points: &[MatchedPoint],
+        blob: &mut [bool],
+        shadowed: &mut [bool],
+    ) {
+        let sep = self.cfg.min_marker_separation;
+        let max_coast = self.cfg.max_coast_ns;
+        for (a, ta) in self.tracks.iter().enumerate() {
+            if !ta.confirmed() || ta.neighbour == 0 {
+                continue;
+            }
+            for (b, tb) in self.tracks.iter().enumerate().skip(a + 1) {
+                if !tb.confirmed() || !known_apart(ta, tb, t_ns, max_coast) {
+                    continue;
+                }
+                let (pa, pb) = (ta.filter.position, tb.filter.position);
+                let d = (pa - pb).norm();
+                // Hysteresis: a pair already hidden in a blob stays a pair further out (their
+                // coasting predictions part faster than the blob resolves).
+                let reach = if ta.shadowed > 0 || tb.shadowed > 0 {
+                    10.0
+                } else {
+                    6.0
+                };
+                if d >= reach * sep {
+                    continue;
+                }
+                let u = (pb - pa) / d;
+                let mid = nalgebra::center(&pa, &pb);
+                let mut between = None;
+                let mut nearby = 0;
+                for (j, p) in points.iter().enumerate() {
+                    let z = p.triangulation.point;
+                    if (z - mid).norm() <= 0.5 * d + 2.0 * sep {
+                        nearby += 1;
+                    }
+                    let w = z - pa;
+                    let along = w.dot(&u);
+                    let across = (w - u * along).norm();
+                    if (0.2 * d..=0.8 * d).contains(&along) && across < 0.5 * d {
+                        between = Some(j);
+                    }
+                }
+                // One point for two markers; two points near them are both resolved.
+                if let (Some(j), 1) = (between, nearby) {
+                    blob[j] = true;
+                    shadowed[a] = true;
+                    shadowed[b] = true;
+                }
             }
         }
     }

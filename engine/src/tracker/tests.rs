@@ -185,6 +185,90 @@ fn crossing_markers_never_switch_ids() {
     assert_eq!(total, 0);
 }
 
+/// Two markers at velocities `v` (m/s) pass `gap` apart at the closest; while they are
+/// closer than 40 mm their blobs merge in every camera: one point between them, in a
+/// third of the frames none. Returns, per marker, the confirmed ID nearest to it before
+/// and after the encounter (while ≥ 50 mm apart), and the highest ID handed out.
+fn run_passing(
+    seed: u64,
+    gap: f64,
+    v: [Vector3<f64>; 2],
+) -> ([Option<u32>; 2], [Option<u32>; 2], u32) {
+    let mut rng = Rng::xorshift64(seed);
+    let mut tracker = Tracker::new(config(), &[]).unwrap();
+    let mut out = TrackerOutput::default();
+    let c = Point3::new(0.0, 0.0, 1.0);
+    let (mut before, mut after) = ([None; 2], [None; 2]);
+    let mut max_id = 0;
+    for k in 0..200u64 {
+        let t = (k as f64 - 100.0) * 0.01;
+        let across = v[0].cross(&v[1]).normalize() * 0.5 * gap;
+        let truth = [c + v[0] * t + across, c + v[1] * t - across];
+        let d = (truth[0] - truth[1]).norm();
+        let mut pts = Vec::new();
+        if d >= 0.04 {
+            for p in &truth {
+                pts.push(mp(p + rng.gauss_vector3(SIGMA)));
+            }
+            rng.shuffle(&mut pts);
+        } else if rng.uniform() > 0.33 {
+            let mid = nalgebra::center(&truth[0], &truth[1]);
+            pts.push(mp(mid + rng.gauss_vector3(SIGMA)));
+        }
+        tracker
+            .update(1_000_000_000 + k * PERIOD_NS, &pts, &mut out)
+            .unwrap();
+        max_id = out.points.iter().map(|p| p.id).fold(max_id, u32::max);
+        if d < 0.05 {
+            continue;
+        }
+        for (i, p) in truth.iter().enumerate() {
+            let id = nearest(&out, p, 0.01).map(|o| o.id);
+            if t < 0.0 {
+                before[i] = id;
+            } else {
+                after[i] = id;
+            }
+        }
+    }
+    (before, after, max_id)
+}
+
+#[test]
+fn markers_passing_with_merged_blobs_keep_their_ids() {
+    // The demo's hands pass 26 mm apart; at 2.9 m their 25 mm balls then make one blob
+    // in every camera for ~10 frames. One track takes the point between them (or neither
+    // does) and the other coasts: it must not be merged into the first as a duplicate of
+    // the same marker, since both were measured apart just before. (A pass merged for
+    // longer than `max_coast_frames` costs the coasting track its ID.)
+    // The demo's pass (t = 27.3 s, every 100 s): 0.39 and 0.32 m/s, 110° apart.
+    let (va, vb) = (
+        Vector3::new(0.31, -0.05, -0.23),
+        Vector3::new(-0.15, 0.28, -0.04),
+    );
+    let turn = UnitQuaternion::from_euler_angles(0.4, -0.2, 1.1);
+    for (s, (gap, v)) in [
+        (0.026, [va, vb]),
+        (0.026, [turn * va, turn * vb]),
+        (0.03, [va * 2.0, vb * 2.0]),
+        (0.026, [va * 0.7, vb * 0.7]),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let speed = format!("{:.2}/{:.2} m/s", v[0].norm(), v[1].norm());
+        for seed in 0..10u64 {
+            let (before, after, max_id) = run_passing(700 + 10 * s as u64 + seed, gap, v);
+            assert!(
+                before.iter().all(Option::is_some),
+                "{gap} m, {speed}, seed {seed}: {before:?}"
+            );
+            assert_eq!(before, after, "{gap} m, {speed}, seed {seed}");
+            assert_eq!(max_id, 2, "{gap} m, {speed}, seed {seed}: a new ID");
+        }
+    }
+}
+
 /// A marker on a gentle curve.
 fn curve(t: f64) -> Point3<f64> {
     Point3::new(-0.5 + 1.0 * t, 0.2 * (1.5 * t).sin(), 1.0 + 0.05 * t * t)
