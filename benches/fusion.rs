@@ -29,7 +29,7 @@ const PERIOD_NS: u64 = 10_000_000;
 
 fn bench(c: &mut Criterion) {
     let cams = demo_cameras(CAMERAS).unwrap();
-    let scene = DemoScene { epoch_ns: 0 };
+    let scene = DemoScene::new(0);
     let mut truth = Vec::new();
     let frames: Vec<Vec<ImageBuf>> = (0..SETS)
         .map(|k| {

@@ -28,7 +28,7 @@ use ocellus_engine::recorder::format::encode_set;
 use ocellus_engine::recorder::{
     RecordOutcome, RecordedSet, Replay, SessionRecorder, SessionRecording,
 };
-use ocellus_engine::sim::mocap::{DemoScene, SCENE_MARKERS};
+use ocellus_engine::sim::mocap::DemoScene;
 use ocellus_engine::wire::{RigidBodyPose, TrackedPoint, TracksMessage};
 use ocellus_triangulate::calibration_file::Calibration;
 
@@ -194,14 +194,14 @@ fn demo_recording(dir: &Path, cal: &Calibration) -> u64 {
     stage.pipeline = pipeline_cfg.clone();
     let mut pipeline = FusionPipeline::new(&cal.cameras, pipeline_cfg).unwrap();
     let mut r = SessionRecorder::create(dir, cal, &stage).unwrap();
-    let scene = DemoScene { epoch_ns: 0 };
+    let scene = DemoScene::new(0);
     let mut dets: Vec<Vec<Point2<f64>>> = vec![Vec::new(); CAMERAS];
     let mut msg = TracksMessage::default();
     for k in 0..500u64 {
         let t = 1_000_000_000 + k * 10_000_000;
         for (c, cam) in cal.cameras.iter().enumerate() {
             dets[c].clear();
-            for m in 0..SCENE_MARKERS {
+            for m in 0..scene.marker_count() {
                 if let Ok(px) = cam.project(&scene.marker(m, t)) {
                     let (w, h) = cam.size();
                     if px.x >= 0.0 && px.y >= 0.0 && px.x < f64::from(w) && px.y < f64::from(h) {

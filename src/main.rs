@@ -83,6 +83,10 @@ enum Command {
         /// machine may not render them all at 100 Hz (the summary shows the rate reached).
         #[arg(long, default_value_t = 4)]
         cameras: usize,
+        /// Free markers (1–48) besides the rigid bodies: three waved through the middle,
+        /// the others swaying on rings around it (docs/SIM.md).
+        #[arg(long, default_value_t = ocellus_engine::sim::mocap::DEFAULT_FREE_MARKERS)]
+        markers: usize,
         /// Write the summary as JSON to this file.
         #[arg(long)]
         summary: Option<PathBuf>,
@@ -605,6 +609,7 @@ fn cli_main() -> Result<()> {
         Command::Demo {
             seconds,
             cameras,
+            markers,
             summary,
             rig_dir,
             record,
@@ -623,6 +628,7 @@ fn cli_main() -> Result<()> {
                     record,
                     record_frames,
                     servo: !no_servo,
+                    markers,
                 },
                 |line| status.show(line),
             )

@@ -199,8 +199,8 @@ pub fn demo(s: &DemoSummary) -> std::io::Result<()> {
     }
     writeln!(
         out,
-        "\nocellus demo: {} cameras, {:.0} Hz trigger, {:.1} s tracked",
-        s.cameras, s.trigger_hz, s.seconds
+        "\nocellus demo: {} cameras, {} free markers, {:.0} Hz trigger, {:.1} s tracked",
+        s.cameras, s.markers, s.trigger_hz, s.seconds
     )?;
     writeln!(
         out,
@@ -217,8 +217,8 @@ pub fn demo(s: &DemoSummary) -> std::io::Result<()> {
     let a = &s.accuracy;
     writeln!(
         out,
-        "  accuracy vs ground truth: free markers {:.3} mm RMS ({} samples, {} missed), {} ID switches",
-        a.rms_error_mm, a.free_samples, a.missed, a.id_switches
+        "  accuracy vs ground truth: free markers {:.3} mm RMS ({} samples, {} missed, {} passing another marker), {} ID switches",
+        a.rms_error_mm, a.free_samples, a.missed, a.ambiguous, a.id_switches
     )?;
     writeln!(
         out,

@@ -9,7 +9,7 @@
 //!
 //! ```text
 //! cargo run --release -p ocellus-engine --example id_switches -- \
-//!     --cameras 2 --seconds 30 --start 100 [--quiet]
+//!     --cameras 2 [--markers 3] --seconds 30 --start 100 [--quiet]
 //! ```
 //!
 //! `--start` is the scene time of the first frame set, seconds (the live demo starts at
@@ -26,7 +26,7 @@ use anyhow::{Context, bail};
 use nalgebra::Point3;
 use ocellus_capture::image::ImageBuf;
 use ocellus_capture::synthetic::{MarkerTruth, SyntheticRenderer, Visibility};
-use ocellus_engine::demo::accuracy::{Accuracy, FREE_MARKERS, MATCH_RADIUS_M};
+use ocellus_engine::demo::accuracy::{Accuracy, MATCH_RADIUS_M};
 use ocellus_engine::demo::run::write_rig;
 use ocellus_engine::fusion::pipeline::{FusionPipeline, PipelineConfig};
 use ocellus_engine::rig::Rig;
@@ -41,6 +41,7 @@ const HISTORY: usize = 14;
 
 struct Args {
     cameras: usize,
+    markers: usize,
     seconds: f64,
     start: f64,
     quiet: bool,
@@ -52,6 +53,7 @@ struct Args {
 fn args() -> anyhow::Result<Args> {
     let mut a = Args {
         cameras: 2,
+        markers: ocellus_engine::sim::mocap::DEFAULT_FREE_MARKERS,
         seconds: 10.0,
         start: 100.0,
         quiet: false,
@@ -64,6 +66,7 @@ fn args() -> anyhow::Result<Args> {
         let mut val = || it.next().with_context(|| format!("{k} needs a value"));
         match k.as_str() {
             "--cameras" => a.cameras = val()?.parse()?,
+            "--markers" => a.markers = val()?.parse()?,
             "--seconds" => a.seconds = val()?.parse()?,
             "--start" => a.start = val()?.parse()?,
             "--quiet" => a.quiet = true,
@@ -105,7 +108,15 @@ fn main() -> anyhow::Result<()> {
     let (rig_path, _) = write_rig(&dir, a.cameras)?;
     let rig = Rig::load(&rig_path)?;
     let cams = rig.calibration().cameras.clone();
-    let scene = DemoScene { epoch_ns: 0 };
+    let scene = DemoScene::with_free_markers(0, a.markers);
+    let free_markers = scene.free_markers;
+    // As [`Accuracy`]: no ID is compared while another marker of the scene is within
+    // twice the match radius.
+    let ambiguous = |fk: usize, t: u64| {
+        let p = scene.free_marker(fk, t);
+        (0..scene.marker_count())
+            .any(|j| j != fk && (scene.marker(j, t) - p).norm() < 2.0 * MATCH_RADIUS_M)
+    };
     let mut renderers = Vec::new();
     let mut schedules = Vec::new();
     for name in rig.camera_names().map(str::to_owned).collect::<Vec<_>>() {
@@ -144,8 +155,8 @@ fn main() -> anyhow::Result<()> {
     let k0 = (a.start * 100.0) as u64;
     let frames = (a.seconds * 100.0) as u64;
     let warmup = 50;
-    let mut history: Vec<VecDeque<String>> = vec![VecDeque::new(); FREE_MARKERS];
-    let mut last_id: [Option<u32>; FREE_MARKERS] = [None; FREE_MARKERS];
+    let mut history: Vec<VecDeque<String>> = vec![VecDeque::new(); free_markers];
+    let mut last_id: Vec<Option<u32>> = vec![None; free_markers];
     let mut counts = std::collections::BTreeMap::<&'static str, u32>::new();
     let (mut ghosts, mut ghost_frames, mut merged_frames) = (0u64, 0u64, 0u64);
     for k in k0..k0 + frames {
@@ -191,7 +202,7 @@ fn main() -> anyhow::Result<()> {
         }
         let after = acc.report().id_switches;
         let out = pipeline.tracker_output();
-        for fk in 0..FREE_MARKERS {
+        for fk in 0..free_markers {
             let truth_p = scene.free_marker(fk, t);
             let mut line = String::new();
             let _ = write!(line, "  f{k} m{fk}:");
@@ -298,8 +309,11 @@ fn main() -> anyhow::Result<()> {
                 })
                 .map(|p| (p.id, Point3::from(p.position)))
                 .collect();
-            for fk in 0..FREE_MARKERS {
+            for fk in 0..free_markers {
                 let tp = scene.free_marker(fk, t);
+                if ambiguous(fk, t) {
+                    continue;
+                }
                 let best = cand
                     .iter()
                     .map(|(id, p)| (*id, (p - tp).norm()))
@@ -334,8 +348,11 @@ fn main() -> anyhow::Result<()> {
                 }
             }
         }
-        for fk in 0..FREE_MARKERS {
+        for fk in 0..free_markers {
             let tp = scene.free_marker(fk, t);
+            if ambiguous(fk, t) {
+                continue;
+            }
             let best = msg
                 .points()
                 .iter()

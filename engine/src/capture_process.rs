@@ -182,7 +182,7 @@ pub fn open_source(
                             }
                         })?,
                     ),
-                    None => Box::new(crate::sim::mocap::DemoScene { epoch_ns: 0 }),
+                    None => Box::new(crate::sim::mocap::DemoScene::new(0)),
                 };
             let source = SyntheticSource::new(
                 renderer,

@@ -61,7 +61,7 @@ fn a_fusion_frame_set_from_render_to_record_allocates_nothing() {
         // The detection runs inline on this (counted) thread, not on other workers.
         assert_eq!(rayon::current_num_threads(), 1);
         let cams = demo_cameras(4).unwrap();
-        let scene = DemoScene { epoch_ns: 0 };
+        let scene = DemoScene::new(0);
         let mut renderers: Vec<SyntheticRenderer> = cams
             .iter()
             .enumerate()

@@ -12,7 +12,7 @@ use ocellus_engine::wire::TracksMessage;
 
 fn run(n: usize, frames: u64) -> ocellus_engine::demo::accuracy::AccuracyReport {
     let cams = demo_cameras(n).unwrap();
-    let scene = DemoScene { epoch_ns: 0 };
+    let scene = DemoScene::new(0);
     let mut renderers: Vec<SyntheticRenderer> = cams
         .iter()
         .enumerate()

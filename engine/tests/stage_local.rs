@@ -80,7 +80,7 @@ fn publish(
         })
         .collect();
     ready.store(true, Ordering::Release);
-    let scene = DemoScene { epoch_ns: 0 };
+    let scene = DemoScene::new(0);
     let mut truth = Vec::new();
     for k in 0..frames {
         let t = start_ns + k * PERIOD_NS;
@@ -132,7 +132,7 @@ fn run_stage(rig: &str, cams_n: usize, frames: u64, vanishing: Option<usize>) ->
     // A tracks subscriber, as a servo would hold one, sees what the stage publishes.
     let client_node = create_node::<local::Service>(&config).unwrap();
     let client = TracksClient::<local::Service>::create(&client_node, rig).unwrap();
-    let mut accuracy = Accuracy::new(DemoScene { epoch_ns: 0 });
+    let mut accuracy = Accuracy::new(DemoScene::new(0));
     let mut messages = 0u64;
     let report = stage::run::<local::Service>(
         &config,

@@ -4,7 +4,13 @@
 //! mean mid-exposure of its frames): every free truth marker takes the nearest confirmed
 //! track within [`MATCH_RADIUS_M`]; its distance goes into the RMS, a truth marker with
 //! no track nearby counts as missed, and a truth marker whose nearest track ID changes
-//! counts as an ID switch. The rigid body's pose is compared in position (mm) and in
+//! counts as an ID switch. While a free marker is closer than twice the match radius to
+//! another marker of the scene (the demo's hands pass 26 mm apart, and as close to the
+//! body's markers, their blobs merged in every camera), the nearest track says nothing
+//! about identity — one point between them may be nearest to both, or a body's track may
+//! take it — so its ID is not compared (those samples are counted as `ambiguous`); as they
+//! part it is compared with the ID it had before, so a swap or a lost track that outlasts
+//! the encounter is counted. The rigid body's pose is compared in position (mm) and in
 //! rotation angle (degrees).
 //!
 //! The gantry's tool plate (rigid body 2) and its target are not demo markers: plate
@@ -21,11 +27,8 @@ use crate::sim::mocap::{BODY_ID, DemoScene};
 use crate::wire::{POINT_BODY_MEMBER, POINT_TENTATIVE, POSE_NONE, TracksMessage};
 
 /// A track further than this from a truth marker is not that marker (20 mm: 20× the
-/// expected error, half the closest approach of two demo markers).
+/// expected error; IDs are compared only while no other marker is within twice it).
 pub const MATCH_RADIUS_M: f64 = 0.02;
-
-/// Number of free markers in the demo scene.
-pub const FREE_MARKERS: usize = 3;
 
 /// The figures of a run.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
@@ -38,6 +41,9 @@ pub struct AccuracyReport {
     pub missed: u64,
     /// Times a free marker's track ID changed.
     pub id_switches: u64,
+    /// Free-marker samples whose ID was not compared: another marker of the scene was
+    /// within twice [`MATCH_RADIUS_M`].
+    pub ambiguous: u64,
     /// RMS position error of the rigid body, mm.
     pub rigid_body_rms_mm: f64,
     /// RMS rotation error of the rigid body, degrees.
@@ -52,7 +58,10 @@ pub struct AccuracyReport {
 #[derive(Debug, Clone)]
 pub struct Accuracy {
     scene: DemoScene,
-    ids: [Option<u32>; FREE_MARKERS],
+    /// The last track ID of each free marker.
+    ids: Vec<Option<u32>>,
+    /// This frame's truth of each scene marker, the free ones first (scratch).
+    truth: Vec<Point3<f64>>,
     sq_m2: f64,
     body_sq_m2: f64,
     body_sq_deg2: f64,
@@ -64,7 +73,8 @@ impl Accuracy {
     pub fn new(scene: DemoScene) -> Self {
         Accuracy {
             scene,
-            ids: [None; FREE_MARKERS],
+            ids: vec![None; scene.free_markers],
+            truth: Vec::with_capacity(scene.marker_count()),
             sq_m2: 0.0,
             body_sq_m2: 0.0,
             body_sq_deg2: 0.0,
@@ -80,14 +90,28 @@ impl Accuracy {
             .filter(|p| p.flags & (POINT_TENTATIVE | POINT_BODY_MEMBER) == 0)
             .map(|p| (p.id, Point3::from(p.position)))
             .collect();
-        for k in 0..FREE_MARKERS {
-            let truth = self.scene.free_marker(k, t_ns);
+        let n = self.ids.len();
+        self.truth.clear();
+        self.truth
+            .extend((0..self.scene.marker_count()).map(|k| self.scene.marker(k, t_ns)));
+        let apart2 = (2.0 * MATCH_RADIUS_M).powi(2);
+        for k in 0..n {
+            let truth = self.truth[k];
+            let ambiguous = self
+                .truth
+                .iter()
+                .enumerate()
+                .any(|(j, o)| j != k && (o - truth).norm_squared() < apart2);
             let best = candidates
                 .iter()
                 .map(|(id, p)| (*id, (p - truth).norm()))
                 .min_by(|a, b| a.1.total_cmp(&b.1));
             self.report.free_samples += 1;
             match best {
+                Some((_, d)) if d <= MATCH_RADIUS_M && ambiguous => {
+                    self.sq_m2 += d * d;
+                    self.report.ambiguous += 1;
+                }
                 Some((id, d)) if d <= MATCH_RADIUS_M => {
                     self.sq_m2 += d * d;
                     if self.ids[k].is_some_and(|old| old != id) {
@@ -127,5 +151,62 @@ impl Accuracy {
             r.rigid_body_rms_deg = (self.body_sq_deg2 / n).sqrt();
         }
         r
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::wire::TrackedPoint;
+
+    /// A message with confirmed tracks `ids[k]` exactly on free marker `marker[k]`.
+    fn message(scene: &DemoScene, t_ns: u64, tracks: &[(u32, usize)]) -> TracksMessage {
+        let mut msg = TracksMessage::default();
+        for (n, &(id, k)) in tracks.iter().enumerate() {
+            msg.points[n] = TrackedPoint {
+                id,
+                position: scene.free_marker(k, t_ns).coords.into(),
+                body_id: u32::MAX,
+                ..TrackedPoint::default()
+            };
+        }
+        msg.n_points = tracks.len() as u32;
+        msg
+    }
+
+    #[test]
+    fn ids_are_not_compared_while_two_markers_pass_but_a_lasting_swap_counts() {
+        let scene = DemoScene::new(0);
+        let mut acc = Accuracy::new(scene);
+        let s = |t: f64| (t * 1e9) as u64;
+        // Hands 0 and 2 pass 26 mm apart at 27.34 s (and every 100 s).
+        let pass = s(27.34);
+        let gap = (scene.free_marker(0, pass) - scene.free_marker(2, pass)).norm();
+        assert!(gap < 2.0 * MATCH_RADIUS_M, "{gap}");
+        let own = [(10, 0), (11, 1), (12, 2)];
+        acc.record(&message(&scene, s(20.0), &own), s(20.0));
+        // In the pass the two tracks sit on each other's marker for a frame: nearest
+        // track says nothing there.
+        acc.record(&message(&scene, pass, &[(12, 0), (11, 1), (10, 2)]), pass);
+        acc.record(&message(&scene, s(28.0), &own), s(28.0));
+        let r = acc.report();
+        assert_eq!((r.id_switches, r.ambiguous, r.missed), (0, 2, 0));
+        assert_eq!(r.free_samples, 9);
+        // A swap that outlasts the pass is two switches.
+        acc.record(
+            &message(&scene, s(29.0), &[(12, 0), (11, 1), (10, 2)]),
+            s(29.0),
+        );
+        assert_eq!(acc.report().id_switches, 2);
+        // With more markers, each is compared.
+        let big = DemoScene::with_free_markers(0, 30);
+        let mut acc = Accuracy::new(big);
+        let all: Vec<(u32, usize)> = (0..30).map(|k| (100 + k as u32, k)).collect();
+        acc.record(&message(&big, s(20.0), &all), s(20.0));
+        let mut swapped = all.clone();
+        (swapped[5].0, swapped[6].0) = (all[6].0, all[5].0);
+        acc.record(&message(&big, s(20.01), &swapped), s(20.01));
+        assert_eq!(acc.report().id_switches, 2);
+        assert_eq!(acc.report().free_samples, 60);
     }
 }

@@ -64,6 +64,9 @@ pub struct DemoOptions {
     pub record_frames: bool,
     /// Run the gantry and its closed loop ([`crate::demo::servo`]); `--no-servo` clears it.
     pub servo: bool,
+    /// Free markers of the scene (1–[`crate::sim::mocap::MAX_FREE_MARKERS`]; default 3,
+    /// [`crate::sim::mocap::DemoScene::free_marker`]).
+    pub markers: usize,
 }
 
 /// Errors of the demo.
@@ -103,6 +106,8 @@ pub enum DemoError {
 pub struct DemoSummary {
     /// Cameras.
     pub cameras: usize,
+    /// Free markers of the scene.
+    pub markers: usize,
     /// Trigger rate, Hz.
     pub trigger_hz: f64,
     /// Seconds measured (after the warm-up, to the last frame set).
@@ -266,7 +271,7 @@ pub fn write_sim_rig(
     n: usize,
     servo: bool,
 ) -> Result<(PathBuf, Vec<String>), DemoError> {
-    let g = generate_sim(Some(dir), n, servo)?;
+    let g = generate_sim(Some(dir), n, servo, crate::sim::mocap::DEFAULT_FREE_MARKERS)?;
     Ok((
         g.rig.path().to_owned(),
         g.rig.camera_names().map(str::to_owned).collect(),
@@ -277,11 +282,12 @@ fn generate_sim(
     dir: Option<&Path>,
     n: usize,
     servo: bool,
+    free_markers: usize,
 ) -> Result<generated::GeneratedRig, DemoError> {
     generate(
         dir,
         n,
-        Some(crate::demo::servo::sim_settings(servo)),
+        Some(crate::demo::servo::sim_settings(servo, free_markers)),
         servo.then(|| crate::demo::servo::layout().gantry.plate_markers_m),
     )
 }
@@ -340,7 +346,19 @@ pub fn run(opts: &DemoOptions, progress: impl FnMut(&str)) -> Result<DemoSummary
             "--record-frames records into the session directory: give --record DIR too".into(),
         ));
     }
-    let g = generate_sim(opts.rig_dir.as_deref(), opts.cameras, opts.servo)?;
+    let max_markers = crate::sim::mocap::MAX_FREE_MARKERS;
+    if !(1..=max_markers).contains(&opts.markers) {
+        return Err(DemoError::Options(format!(
+            "--markers {} is out of range: the demo scene has 1 to {max_markers} free markers",
+            opts.markers
+        )));
+    }
+    let g = generate_sim(
+        opts.rig_dir.as_deref(),
+        opts.cameras,
+        opts.servo,
+        opts.markers,
+    )?;
     let mut launch = Launch::start_in(
         g.rig,
         &LaunchSpec {
@@ -371,7 +389,7 @@ pub fn run(opts: &DemoOptions, progress: impl FnMut(&str)) -> Result<DemoSummary
         None
     };
     let mut hooks = DemoHooks {
-        accuracy: Accuracy::new(DemoScene { epoch_ns: 0 }),
+        accuracy: Accuracy::new(DemoScene::with_free_markers(0, opts.markers)),
         started_ns: monotonic_ns(),
         seconds_ns: (opts.seconds * 1e9) as u64,
         first_set_ns: None,
@@ -427,6 +445,7 @@ pub fn run(opts: &DemoOptions, progress: impl FnMut(&str)) -> Result<DemoSummary
     let acc = hooks.accuracy.report();
     let summary = DemoSummary {
         cameras: opts.cameras,
+        markers: opts.markers,
         trigger_hz: 1e9 / period_ns as f64,
         seconds: span_s,
         fused_hz: if span_s > 0.0 {

@@ -76,9 +76,12 @@ pub fn layout() -> Layout {
 }
 
 /// The demo's sim world: with the servo, target (0), gantry (1) and the scripted mocap
-/// markers (2); without, the mocap markers alone.
-pub fn sim_settings(servo: bool) -> SimSettings {
-    let mocap = EntitySettings::Mocap(MocapSettings { epoch_ns: 0 });
+/// markers (2) with `free_markers` free markers; without, the mocap markers alone.
+pub fn sim_settings(servo: bool, free_markers: usize) -> SimSettings {
+    let mocap = EntitySettings::Mocap(MocapSettings {
+        epoch_ns: 0,
+        free_markers,
+    });
     let entities = if servo {
         let l = layout();
         vec![
@@ -306,8 +309,14 @@ mod tests {
     #[test]
     fn the_reach_is_below_the_demo_markers_and_in_every_view() {
         let l = layout();
-        assert!(sim_settings(true).validate().is_ok());
-        assert!(sim_settings(false).validate().is_ok());
+        let free = crate::sim::mocap::DEFAULT_FREE_MARKERS;
+        let max = crate::sim::mocap::MAX_FREE_MARKERS;
+        assert!(sim_settings(true, free).validate().is_ok());
+        assert!(sim_settings(false, free).validate().is_ok());
+        assert!(sim_settings(true, max).validate().is_ok());
+        let err = sim_settings(true, max + 1).validate().unwrap_err();
+        assert_eq!(err.0, "sim.entities[2].free_markers");
+        assert!(sim_settings(true, 0).validate().is_err());
         let truth = l.true_robot_from_world();
         let (lo, hi) = l.workspace_robot_m();
         let plate_top = l
@@ -326,9 +335,9 @@ mod tests {
         }
         let top = corners.iter().map(|c| c.z).fold(f64::MIN, f64::max);
         // The lowest demo marker over a minute of the scene.
-        let scene = DemoScene { epoch_ns: 0 };
+        let scene = DemoScene::with_free_markers(0, crate::sim::mocap::MAX_FREE_MARKERS);
         let lowest = (0..6000u64)
-            .flat_map(|k| (0..7).map(move |m| (m, k * 10_000_000)))
+            .flat_map(|k| (0..scene.marker_count()).map(move |m| (m, k * 10_000_000)))
             .map(|(m, t)| scene.marker(m, t).z)
             .fold(f64::MAX, f64::min);
         // The tip's reach and the target stay ~10 cm below every demo marker.
@@ -359,8 +368,11 @@ mod tests {
             let p = c + TARGET_CIRCLE.0 * Vector3::new(a.cos(), a.sin(), 0.0);
             assert!(region.contains(&p), "{p}");
         }
-        for m in 0..7 {
-            assert!(!region.contains(&scene.marker(m, 0).coords));
+        for k in 0..600u64 {
+            for m in 0..scene.marker_count() {
+                let p = scene.marker(m, k * 100_000_000).coords;
+                assert!(!region.contains(&p), "marker {m} in the target region: {p}");
+            }
         }
     }
 }

@@ -62,6 +62,14 @@ pub struct MocapSettings {
     /// of a demo run, and its accuracy report, use the same absolute clock). Default 0.
     #[serde(default)]
     pub epoch_ns: u64,
+    /// Free markers of the scene, 1 to 48: the three "hands", then markers on rings around
+    /// them (`ocellus demo --markers M`; docs/SIM.md). Default 3.
+    #[serde(default = "default_free_markers")]
+    pub free_markers: usize,
+}
+
+fn default_free_markers() -> usize {
+    crate::sim::mocap::DEFAULT_FREE_MARKERS
 }
 
 /// A target marker.
@@ -224,7 +232,15 @@ impl SimSettings {
                 EntitySettings::Quadrotor(q) => q
                     .validate()
                     .map_err(|(f, r)| (format!("sim.entities[{i}].{f}"), r))?,
-                EntitySettings::Mocap(_) => {}
+                EntitySettings::Mocap(m) => {
+                    let max = crate::sim::mocap::MAX_FREE_MARKERS;
+                    if !(1..=max).contains(&m.free_markers) {
+                        return Err((
+                            format!("sim.entities[{i}].free_markers"),
+                            format!("{} must be 1 to {max}", m.free_markers),
+                        ));
+                    }
+                }
             }
         }
         Ok(())
