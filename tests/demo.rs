@@ -128,9 +128,11 @@ fn demo_runs_with_4_3_and_2_cameras_with_and_without_servo_and_reports_its_figur
     no_servo_runs_the_demo_without_the_gantry();
 }
 
-/// Sequential with the runs above (one demo at a time on a 2-core machine).
+/// Sequential with the runs above (one demo at a time on a 2-core machine). With ten
+/// free markers: the three hands and seven on the rings around them.
 fn no_servo_runs_the_demo_without_the_gantry() {
-    let s = demo(3, 2.5, &["--no-servo"]);
+    let s = demo(3, 2.5, &["--no-servo", "--markers", "10"]);
+    assert_eq!(s["markers"], 10, "{s}");
     assert!(s["servo"].is_null(), "{s}");
     assert!(s["servo_rms_mm"].is_null(), "{s}");
     tracking_is_right(&s, 3);
@@ -143,8 +145,11 @@ fn no_servo_runs_the_demo_without_the_gantry() {
 fn tracking_is_right(s: &serde_json::Value, cameras: usize) {
     let a = &s["accuracy"];
     let samples = num(a, "free_samples");
-    // 3 markers per fused set; a 2.5 s run fuses ~200 sets after its warm-up.
-    assert!(samples >= 150.0, "{cameras} cameras: too few samples: {a}");
+    // 3 or more markers per fused set; a 2.5 s run fuses ~200 sets after its warm-up.
+    assert!(
+        samples >= 50.0 * num(s, "markers"),
+        "{cameras} cameras: too few samples: {a}"
+    );
     // With two cameras a marker hidden in either view cannot be triangulated: debug runs
     // missed 0–2.8 % (0/1053, 8/603, 17/603); held to 10 %. With three or four, 2 %.
     let missed_share = if cameras == 2 { 0.10 } else { 0.02 };
@@ -190,4 +195,16 @@ fn bad_demo_options_are_refused_clearly() {
         err.contains("--cameras 17") && err.contains("2 to 16"),
         "{err}"
     );
+    for bad in ["0", "49"] {
+        let out = Command::new(env!("CARGO_BIN_EXE_ocellus"))
+            .args(["demo", "--markers", bad])
+            .output()
+            .unwrap();
+        assert!(!out.status.success());
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            err.contains(&format!("--markers {bad}")) && err.contains("1 to 48"),
+            "{err}"
+        );
+    }
 }
