@@ -456,6 +456,11 @@ enum BenchCommand {
         /// Print one JSON object per size (the reference size first) instead of a table.
         #[arg(long)]
         json: bool,
+        /// Instead of measuring, write each size's scene (the reference size too) as
+        /// input of `ocellus triangulate`: DIR/<cameras>x<markers>/calibration.toml and
+        /// observations.csv; prints the commands that time them.
+        #[arg(long)]
+        write_observations: Option<PathBuf>,
     },
     /// The receiving peer of `bench ipc` (started by it).
     #[command(hide = true)]
@@ -993,6 +998,7 @@ fn cli_main() -> Result<()> {
                     tracked,
                     swarm,
                     json,
+                    write_observations,
                 },
         } => {
             use ocellus_engine::bench::fusion;
@@ -1010,6 +1016,18 @@ fn cli_main() -> Result<()> {
                 swarm,
                 ..fusion::FusionBenchConfig::default()
             };
+            if let Some(dir) = write_observations {
+                let (dirs, volume) = fusion::write_observations(&cfg, &dir)
+                    .context("ocellus bench fusion --write-observations failed")?;
+                for d in dirs {
+                    println!(
+                        "ocellus triangulate --calibration {0}/calibration.toml --points \
+                         {0}/observations.csv --out {0}/points.csv --volume={volume}",
+                        d.display()
+                    );
+                }
+                return Ok(());
+            }
             let report = fusion::run(&cfg).context("ocellus bench fusion failed")?;
             let rows = std::iter::once(&report.reference).chain(&report.sizes);
             if json {

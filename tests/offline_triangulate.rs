@@ -214,6 +214,57 @@ fn recovers_markers_from_noisy_cluttered_observations_on_2_3_4_cameras() {
     }
 }
 
+/// `bench fusion --write-observations` hands the benchmark's scene to the offline tool
+/// (to time the same work there): the files it writes are read as a user's, and the
+/// markers come out of them — every frame of 8 cameras × 20 markers has its 20 points.
+#[test]
+fn the_fusion_benchmark_scene_is_triangulated_offline() {
+    let dir = tempfile::tempdir().unwrap();
+    let o = ocellus(&[
+        "bench",
+        "fusion",
+        "--cameras",
+        "8",
+        "--markers",
+        "20",
+        "--frames",
+        "30",
+        "--write-observations",
+        dir.path().to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let printed = String::from_utf8_lossy(&o.stdout);
+    // The reference size and the one asked for, each with the command that times it.
+    assert_eq!(printed.lines().count(), 2, "{printed}");
+    let sub = dir.path().join("8x20");
+    assert!(dir.path().join("4x10/observations.csv").is_file());
+    let volume = printed
+        .lines()
+        .find(|l| l.contains("8x20"))
+        .and_then(|l| l.split_whitespace().find(|w| w.starts_with("--volume=")))
+        .unwrap()
+        .to_owned();
+    let out = sub.join("points.csv");
+    let o = run_tool(
+        &sub.join("calibration.toml"),
+        &sub.join("observations.csv"),
+        &out,
+        &[&volume],
+    );
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let rows = read_points(&out);
+    let mut per_frame = [0usize; 30];
+    for r in &rows {
+        per_frame[r.frame] += 1;
+    }
+    // Markers seen by two cameras or more are all there, ghosts are rare (1.5 false
+    // detections per camera and frame).
+    for (f, n) in per_frame.iter().enumerate() {
+        assert!((19..=21).contains(n), "frame {f}: {n} points");
+    }
+    assert!(rows.len() >= 30 * 20 - 3, "{} rows", rows.len());
+}
+
 #[test]
 fn bad_rows_name_the_line_and_leave_no_output() {
     let dir = tempfile::tempdir().unwrap();

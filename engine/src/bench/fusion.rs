@@ -563,6 +563,75 @@ fn measure(
 
 /// Runs the benchmark: the reference size, then each size of `cfg`.
 pub fn run(cfg: &FusionBenchConfig) -> Result<FusionBenchReport, FusionBenchError> {
+    check(cfg)?;
+    let mut reference = measure(REFERENCE.0, REFERENCE.1, cfg)?;
+    reference.per_observation_ratio = 1.0;
+    let mut sizes = Vec::with_capacity(cfg.sizes.len());
+    for &(c, m) in &cfg.sizes {
+        let mut s = measure(c, m, cfg)?;
+        s.per_observation_ratio = s.per_observation_ns / reference.per_observation_ns;
+        sizes.push(s);
+    }
+    Ok(FusionBenchReport { reference, sizes })
+}
+
+/// Writes the scene of the reference size and of each size of `cfg` as input of the
+/// offline `ocellus triangulate`, so that the same work can be timed there: for each,
+/// `DIR/<cameras>x<markers>/calibration.toml` (the ring) and `observations.csv`
+/// (`frame,camera,x,y`, the `cfg.frames` timed frames, detections in the order the
+/// benchmark gives them). Returns the directories written and the `--volume` argument
+/// that gives the matcher the benchmark's volume.
+pub fn write_observations(
+    cfg: &FusionBenchConfig,
+    dir: &std::path::Path,
+) -> Result<(Vec<std::path::PathBuf>, String), FusionBenchError> {
+    use std::fmt::Write as _;
+    check(cfg)?;
+    let io = |path: &std::path::Path, e: &dyn std::fmt::Display| {
+        FusionBenchError::Setup(format!("{}: {e}", path.display()))
+    };
+    let mut written = Vec::new();
+    let sizes = std::iter::once(&REFERENCE).chain(cfg.sizes.iter().filter(|&&s| s != REFERENCE));
+    for &(c, m) in sizes {
+        let cams = demo_cameras(c).map_err(|e| FusionBenchError::Setup(e.to_string()))?;
+        let sub = dir.join(format!("{c}x{m}"));
+        std::fs::create_dir_all(&sub).map_err(|e| io(&sub, &e))?;
+        let calibration = sub.join("calibration.toml");
+        ocellus_triangulate::calibration_file::Calibration {
+            cameras: cams.clone(),
+            metadata: Default::default(),
+        }
+        .save(&calibration)
+        .map_err(|e| io(&calibration, &e))?;
+        let frames = scene(&cams, m, cfg, cfg.warmup + cfg.frames);
+        let mut csv = String::from("frame,camera,x,y\n");
+        for (k, frame) in frames.iter().skip(cfg.warmup).enumerate() {
+            for (cam, dets) in cams.iter().zip(&frame.detections) {
+                for d in dets {
+                    let _ = writeln!(csv, "{k},{},{:.4},{:.4}", cam.name(), d.x, d.y);
+                }
+            }
+        }
+        let obs = sub.join("observations.csv");
+        ocellus_files::write(&obs, csv.as_bytes(), ocellus_files::Replace::Yes)
+            .map_err(|e| io(&obs, &e))?;
+        written.push(sub);
+    }
+    let margin = 0.2;
+    let volume = format!(
+        "{},{},{},{},{},{}",
+        VOLUME_MIN[0] - margin,
+        VOLUME_MIN[1] - margin,
+        VOLUME_MIN[2] - margin,
+        VOLUME_MAX[0] + margin,
+        VOLUME_MAX[1] + margin,
+        VOLUME_MAX[2] + margin
+    );
+    Ok((written, volume))
+}
+
+/// The ranges of `cfg`'s settings.
+fn check(cfg: &FusionBenchConfig) -> Result<(), FusionBenchError> {
     if !(0.0..1.0).contains(&cfg.occlusion) {
         return Err(FusionBenchError::Argument {
             flag: "occlusion",
@@ -623,15 +692,7 @@ pub fn run(cfg: &FusionBenchConfig) -> Result<FusionBenchReport, FusionBenchErro
             });
         }
     }
-    let mut reference = measure(REFERENCE.0, REFERENCE.1, cfg)?;
-    reference.per_observation_ratio = 1.0;
-    let mut sizes = Vec::with_capacity(cfg.sizes.len());
-    for &(c, m) in &cfg.sizes {
-        let mut s = measure(c, m, cfg)?;
-        s.per_observation_ratio = s.per_observation_ns / reference.per_observation_ns;
-        sizes.push(s);
-    }
-    Ok(FusionBenchReport { reference, sizes })
+    Ok(())
 }
 
 #[cfg(test)]
