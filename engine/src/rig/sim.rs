@@ -68,8 +68,17 @@ pub struct MocapSettings {
     pub free_markers: usize,
 }
 
+/// Free markers of the default demo scene: the three "hands" of
+/// `crate::sim::mocap::DemoScene::free_marker`.
+pub const DEFAULT_FREE_MARKERS: usize = 3;
+
+/// Most free markers of the demo scene: 48, so that with the body (4), the gantry's tool
+/// plate (4) and its target (1) the sim world's 64 markers and the `tracks` message's 64
+/// points hold all of them.
+pub const MAX_FREE_MARKERS: usize = 48;
+
 fn default_free_markers() -> usize {
-    crate::sim::mocap::DEFAULT_FREE_MARKERS
+    DEFAULT_FREE_MARKERS
 }
 
 /// A target marker.
@@ -233,7 +242,7 @@ impl SimSettings {
                     .validate()
                     .map_err(|(f, r)| (format!("sim.entities[{i}].{f}"), r))?,
                 EntitySettings::Mocap(m) => {
-                    let max = crate::sim::mocap::MAX_FREE_MARKERS;
+                    let max = MAX_FREE_MARKERS;
                     if !(1..=max).contains(&m.free_markers) {
                         return Err((
                             format!("sim.entities[{i}].free_markers"),

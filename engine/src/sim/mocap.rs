@@ -42,13 +42,7 @@ pub fn body_config() -> crate::tracker::RigidBodyConfig {
     }
 }
 
-/// Free markers of the default scene: the three "hands" of [`DemoScene::free_marker`].
-pub const DEFAULT_FREE_MARKERS: usize = 3;
-
-/// Most free markers of the scene: 48, so that with the body (4), the gantry's tool plate
-/// (4) and its target (1) the sim world's 64 markers and the `tracks` message's 64 points
-/// hold all of them.
-pub const MAX_FREE_MARKERS: usize = 48;
+pub use crate::rig::sim::{DEFAULT_FREE_MARKERS, MAX_FREE_MARKERS};
 
 /// Rings of the markers beyond the first three: heights (m) and radius (m). The rings
 /// stand around the volume the hands and the body sweep (radius ≤ 0.7 m, z 0.55–1.5 m)
