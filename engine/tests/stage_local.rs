@@ -45,6 +45,18 @@ fn stage_config(rig: &str, cams: &[CameraModel]) -> StageConfig {
     }
 }
 
+/// The demo scene with its clock 10 s behind at `start_ns`: the run sees scene time
+/// 10–11.5 s, the same stretch on every machine. The demo's scene time is otherwise the
+/// machine's uptime, and a run starting at uptime ≈ 26 s (mod 100) meets the hands' pass
+/// (27.3 s of every 100), where two markers make one blob in every camera for ~10
+/// frames; under a loaded debug run that cost an ID before and after the tracker's
+/// passing-marker fix (issue #16, reproduced with `unshare -T --monotonic`). The pass is
+/// the tracker's to test (`tracker::tests::markers_passing_with_merged_blobs_keep_their_ids`,
+/// the `id_switches` probe); this test is the stage's.
+fn test_scene(start_ns: u64) -> DemoScene {
+    DemoScene::new(start_ns.saturating_sub(10_000_000_000))
+}
+
 /// Renders the demo scene for every camera at `frames` trigger times from `start_ns` and
 /// publishes each frame once its exposure has "ended" (real time, paced like a camera).
 /// Camera `vanishing` (if any) stops publishing after `frames / 2`.
@@ -80,7 +92,7 @@ fn publish(
         })
         .collect();
     ready.store(true, Ordering::Release);
-    let scene = DemoScene::new(0);
+    let scene = test_scene(start_ns);
     let mut truth = Vec::new();
     for k in 0..frames {
         let t = start_ns + k * PERIOD_NS;
@@ -132,7 +144,7 @@ fn run_stage(rig: &str, cams_n: usize, frames: u64, vanishing: Option<usize>) ->
     // A tracks subscriber, as a servo would hold one, sees what the stage publishes.
     let client_node = create_node::<local::Service>(&config).unwrap();
     let client = TracksClient::<local::Service>::create(&client_node, rig).unwrap();
-    let mut accuracy = Accuracy::new(DemoScene::new(0));
+    let mut accuracy = Accuracy::new(test_scene(start_ns));
     let mut messages = 0u64;
     let report = stage::run::<local::Service>(
         &config,
