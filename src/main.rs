@@ -189,6 +189,14 @@ enum Command {
         #[command(subcommand)]
         servo: ServoCommand,
     },
+    /// Checks a rig's [realtime] settings on this machine as this user: applies each
+    /// role's (capture, fusion, servo) on a thread of its own and lock_memory, and says
+    /// which took and why not; exits 1 if any was refused (docs/LATENCY.md).
+    Realtime {
+        /// The rig file (docs/RIG.md).
+        #[arg(long)]
+        rig: PathBuf,
+    },
     /// Offline: 2-D marker detection on one image (PNG, JPEG, PGM); writes `x,y,area`.
     Detect {
         /// The image file.
@@ -462,6 +470,50 @@ enum BenchCommand {
         #[arg(long)]
         write_observations: Option<PathBuf>,
     },
+    /// Photon to output: a sim-world LED in front of the demo rig's cameras switches on
+    /// at known times; per onset the delay to the first frame that shows it, to the
+    /// first tracks message with it, and to a subscriber's receipt, split into exposure
+    /// phase, readout, transport, detection, fusion and output, against what the rig
+    /// predicts (docs/LATENCY.md).
+    Latency {
+        /// Seconds of measurement.
+        #[arg(long, default_value_t = 30.0, value_parser = parse_seconds)]
+        seconds: f64,
+        /// Cameras of the demo rig (2 to 16).
+        #[arg(long, default_value_t = 4)]
+        cameras: usize,
+        /// Every camera's readout latency, µs (end of exposure → frame delivered);
+        /// default the demo cameras' 1000.
+        #[arg(long)]
+        readout_us: Option<u32>,
+        /// Keep the generated rig in this directory.
+        #[arg(long)]
+        rig_dir: Option<PathBuf>,
+        /// The generated rig's [fusion] full_sweep_every: 1 finds the light in the first
+        /// frame set that shows it; 10 (the rigs' default) adds the wait for the next
+        /// whole-frame sweep that a marker appearing anywhere sees.
+        #[arg(long, default_value_t = 1)]
+        full_sweep_every: u32,
+        /// Your rig instead of the generated one: a sim rig with an LED entity, or real
+        /// cameras looking at the LED of --led.
+        #[arg(long)]
+        rig: Option<PathBuf>,
+        /// A real LED: `serial:PORT:dtr` or `serial:PORT:rts` (the modem-control line it
+        /// hangs on; docs/LATENCY.md has the wiring). Needs --rig.
+        #[arg(long)]
+        led: Option<String>,
+        /// Where the LED is in a camera's image, `CAMERA:X,Y` (repeatable); needed for a
+        /// real LED unless --led-position is given.
+        #[arg(long)]
+        led_pixel: Vec<String>,
+        /// Where the LED is in the world, `X,Y,Z` metres: the tracks are searched for it
+        /// there (without it a real LED's delay is measured to the first frame only).
+        #[arg(long, value_delimiter = ',', num_args = 3)]
+        led_position: Option<Vec<f64>>,
+        /// Print the report as JSON instead of a table.
+        #[arg(long)]
+        json: bool,
+    },
     /// The receiving peer of `bench ipc` (started by it).
     #[command(hide = true)]
     IpcPeer {
@@ -512,6 +564,26 @@ impl Drop for OrphanDir {
 }
 
 /// `--seconds` of a run: finite, positive, at most `launch::MAX_RUN_SECONDS`.
+/// `cam_a:320.5,240` → the camera and the pixel.
+fn parse_led_pixel(s: &str) -> anyhow::Result<(String, f64, f64)> {
+    let (cam, xy) = s
+        .rsplit_once(':')
+        .ok_or_else(|| anyhow::anyhow!("--led-pixel {s:?}: CAMERA:X,Y"))?;
+    let (x, y) = xy
+        .split_once(',')
+        .ok_or_else(|| anyhow::anyhow!("--led-pixel {s:?}: CAMERA:X,Y"))?;
+    let coord = |v: &str| {
+        v.trim()
+            .parse::<f64>()
+            .map_err(|e| anyhow::anyhow!("--led-pixel {s:?}: {v:?}: {e}"))
+    };
+    let (x, y) = (coord(x)?, coord(y)?);
+    if cam.is_empty() || !x.is_finite() || !y.is_finite() {
+        anyhow::bail!("--led-pixel {s:?}: CAMERA:X,Y with finite pixel coordinates");
+    }
+    Ok((cam.to_owned(), x, y))
+}
+
 fn parse_seconds(text: &str) -> Result<f64, String> {
     let s: f64 = text
         .parse()
@@ -915,6 +987,22 @@ fn cli_main() -> Result<()> {
             }
             Ok(())
         }
+        Command::Realtime { rig } => {
+            let rig = ocellus_engine::rig::Rig::load(&rig)?;
+            let outcomes = ocellus_engine::realtime::check(&rig.file().realtime);
+            for o in &outcomes {
+                println!("{o}");
+            }
+            let refused = outcomes.iter().filter(|o| !o.applied).count();
+            if refused > 0 {
+                anyhow::bail!(
+                    "{refused} of {} [realtime] settings of {} refused on this machine",
+                    outcomes.len(),
+                    rig.path().display()
+                );
+            }
+            Ok(())
+        }
         Command::Detect {
             image,
             mode,
@@ -1078,6 +1166,62 @@ fn cli_main() -> Result<()> {
                         println!("{:>10} tracked: {sw} ID switches, track recall {tr:.4}", "");
                     }
                 }
+            }
+            Ok(())
+        }
+        Command::Bench {
+            bench:
+                BenchCommand::Latency {
+                    seconds,
+                    cameras,
+                    readout_us,
+                    rig_dir,
+                    full_sweep_every,
+                    rig,
+                    led,
+                    led_pixel,
+                    led_position,
+                    json,
+                },
+        } => {
+            use ocellus_engine::bench::latency::Light;
+            let light = match led {
+                Some(spec) => {
+                    let (port, line) = ocellus_engine::bench::serial_led::parse_spec(&spec)
+                        .map_err(|e| anyhow::anyhow!("--led {e}"))?;
+                    Light::Serial { port, line }
+                }
+                None => Light::Sim,
+            };
+            let led_pixels = led_pixel
+                .iter()
+                .map(|s| parse_led_pixel(s))
+                .collect::<anyhow::Result<Vec<_>>>()?;
+            let led_position_m = match led_position.as_deref() {
+                Some(&[x, y, z]) if [x, y, z].iter().all(|v| v.is_finite()) => Some([x, y, z]),
+                Some(v) => anyhow::bail!("--led-position {v:?}: three finite numbers X,Y,Z"),
+                None => None,
+            };
+            let opts = ocellus_engine::bench::latency::LatencyBenchOptions {
+                seconds,
+                rig,
+                light,
+                led_pixels,
+                led_position_m,
+                cameras,
+                readout_us,
+                rig_dir,
+                full_sweep_every,
+                exe: std::env::current_exe().context("cannot find the ocellus executable")?,
+            };
+            let mut status = report::StatusLine::stderr();
+            let r = ocellus_engine::bench::latency::run(&opts, |l| status.show(l))
+                .context("ocellus bench latency failed")?;
+            drop(status);
+            if json {
+                println!("{}", r.to_json());
+            } else {
+                report::latency_bench(&r)?;
             }
             Ok(())
         }

@@ -5,9 +5,11 @@ pub mod calibrate;
 
 use std::io::{IsTerminal, Write};
 
+use ocellus_engine::bench::latency::LatencyBenchReport;
 use ocellus_engine::demo::run::DemoSummary;
 use ocellus_engine::live::RunSummary;
 use ocellus_engine::metrics::LatencySummary;
+use ocellus_engine::realtime::RealtimeReport;
 use ocellus_engine::recorder::frames::FramesReport;
 use ocellus_engine::servo::live::LiveServoSummary;
 
@@ -50,8 +52,8 @@ impl Drop for StatusLine {
 fn latency_table(out: &mut impl Write, l: &LatencySummary) -> std::io::Result<()> {
     writeln!(
         out,
-        "  {:<26} {:>9} {:>9} {:>9} {:>9}",
-        "latency (µs)", "p50", "p99", "p99.9", "max"
+        "  {:<26} {:>9} {:>9} {:>9} {:>9} {:>8}",
+        "latency (µs)", "p50", "p99", "p99.9", "max", "stalls"
     )?;
     for (name, p) in [
         ("exposure → published", &l.exposure_to_published),
@@ -63,9 +65,54 @@ fn latency_table(out: &mut impl Write, l: &LatencySummary) -> std::io::Result<()
     ] {
         writeln!(
             out,
-            "  {name:<26} {:>9.0} {:>9.0} {:>9.0} {:>9.0}",
-            p.p50, p.p99, p.p999, p.max
+            "  {name:<26} {:>9.0} {:>9.0} {:>9.0} {:>9.0} {:>8}",
+            p.p50,
+            p.p99,
+            p.p999,
+            p.max,
+            p.stalls.unwrap_or(0)
         )?;
+    }
+    writeln!(
+        out,
+        "  (whole run, corrected for coordinated omission; a stall is a frame set more \
+         than {:.1} ms above its stage's median)",
+        l.stall_threshold_us as f64 / 1000.0
+    )?;
+    Ok(())
+}
+
+/// The `[realtime]` lines: each process's hot threads as `/proc` shows them at the end,
+/// then every refused setting with its reason.
+fn realtime_lines(out: &mut impl Write, r: &RealtimeReport) -> std::io::Result<()> {
+    writeln!(out, "  realtime (as the threads ran, from /proc):")?;
+    for p in &r.observed {
+        write!(out, "    {:<22}", p.process)?;
+        let hot = p.threads.iter().filter(|t| {
+            t.tid == p.pid
+                || t.name.starts_with("fusion")
+                || t.name.starts_with("servo")
+                || t.policy != "SCHED_OTHER"
+        });
+        for (k, t) in hot.enumerate() {
+            let name = if t.tid == p.pid { "main" } else { &t.name };
+            let prio = if t.priority > 0 {
+                format!(" {}", t.priority)
+            } else {
+                String::new()
+            };
+            write!(
+                out,
+                "{}{name} {}{prio} cpus {}",
+                if k == 0 { "" } else { "; " },
+                t.policy,
+                t.cpus
+            )?;
+        }
+        writeln!(out, "; {} KiB locked", p.locked_kib)?;
+    }
+    for o in r.outcomes.iter().filter(|o| !o.applied) {
+        writeln!(out, "    {o}")?;
     }
     Ok(())
 }
@@ -132,6 +179,61 @@ fn shm_warning(out: &mut impl Write, leftovers: usize) -> std::io::Result<()> {
     Ok(())
 }
 
+/// The table of `ocellus bench latency`.
+pub fn latency_bench(r: &LatencyBenchReport) -> std::io::Result<()> {
+    let mut out = std::io::stdout().lock();
+    writeln!(
+        out,
+        "ocellus bench latency: {} cameras, {:.0} Hz, exposure {} µs, readout {} µs, {:.1} s",
+        r.cameras, r.trigger_hz, r.exposure_us, r.readout_latency_us, r.seconds
+    )?;
+    writeln!(
+        out,
+        "  {} onsets of the LED: {} tracked ({} with their first frame), {} missed; {} stray frames (another marker on the LED's pixel while it was off)",
+        r.pulses, r.tracked, r.framed, r.missed, r.stray_frames
+    )?;
+    writeln!(
+        out,
+        "  {:<34} {:>9} {:>9} {:>9}",
+        "delay from the onset (µs)", "p50", "p99", "max"
+    )?;
+    let s = &r.tracks_split_us;
+    for (name, p) in [
+        ("onset → first frame published", &r.onset_to_frame_us),
+        ("onset → tracks sent", &r.onset_to_tracks_us),
+        ("onset → tracks received", &r.onset_to_output_us),
+        ("  exposure phase (onset → mid)", &s.exposure_phase),
+        ("  readout (mid → published)", &s.readout),
+        ("  transport (→ set complete)", &s.transport),
+        ("  detection", &s.detection),
+        ("  fusion (→ tracks sent)", &s.fusion),
+        ("  output (sent → received)", &s.output),
+    ] {
+        writeln!(
+            out,
+            "  {name:<34} {:>9.0} {:>9.0} {:>9.0}",
+            p.p50, p.p99, p.max
+        )?;
+    }
+    let e = &r.expected;
+    writeln!(
+        out,
+        "  expected from the rig: phase {:.0} + readout {:.0} = onset → frame {:.0} µs; sweep and \
+         confirmation wait {:.0} (every {} sets, {} hits) + readout + pipeline {:.0} (measured) = onset → tracks {:.0} µs; \
+         p50s within one period ({:.0} µs): {}",
+        e.exposure_phase_us,
+        e.readout_us,
+        e.onset_to_frame_us,
+        e.tracks_phase_us,
+        e.full_sweep_every,
+        e.confirm_hits,
+        e.pipeline_us,
+        e.onset_to_tracks_us,
+        e.period_us,
+        if e.p50_within_one_period { "yes" } else { "NO" }
+    )
+}
+
 /// The exit table of `ocellus run`.
 pub fn run(s: &RunSummary) -> std::io::Result<()> {
     let mut out = std::io::stdout().lock();
@@ -163,6 +265,7 @@ pub fn run(s: &RunSummary) -> std::io::Result<()> {
         )?;
     }
     latency_table(&mut out, &s.latency_us)?;
+    realtime_lines(&mut out, &s.realtime)?;
     if let Some(r) = &s.recording {
         writeln!(
             out,
@@ -214,6 +317,7 @@ pub fn demo(s: &DemoSummary) -> std::io::Result<()> {
         s.capture_restarts
     )?;
     latency_table(&mut out, &s.latency_us)?;
+    realtime_lines(&mut out, &s.realtime)?;
     let a = &s.accuracy;
     writeln!(
         out,

@@ -44,6 +44,7 @@ use ocellus_capture::synthetic::{SynthError, SyntheticRenderer};
 use ocellus_capture::synthetic_source::SyntheticSource;
 use ocellus_capture::transport::{FramePublisher, FrameStamps, TransportError, create_node};
 
+use crate::rig::realtime::Role;
 use crate::rig::{
     ReplaySpeedSetting, ReplayStampsSetting, Rig, RigCamera, RigError, SourceSettings,
 };
@@ -94,6 +95,9 @@ pub struct CaptureReport {
     /// With `--record`: time the camera loop spent handing each frame to the recorder
     /// (copy into the pool, hand-off), ns.
     pub record_call_ns: Option<Histogram<u64>>,
+    /// What became of the rig's `[realtime]` capture settings (and `lock_memory`) in this
+    /// process.
+    pub realtime: Vec<crate::realtime::Outcome>,
 }
 
 /// Errors of the capture process; each names the camera.
@@ -307,6 +311,18 @@ pub fn run(opts: &CaptureOptions) -> Result<CaptureReport, CaptureError> {
         ),
         None => None,
     };
+    // The frame loop is this thread: the rig's `[realtime] capture` settings go on it now
+    // that the source and the publisher exist (their memory is what `lock_memory` locks).
+    let settings = &rig.file().realtime;
+    let mut realtime: Vec<_> = crate::realtime::lock_memory(settings, Role::Capture)
+        .into_iter()
+        .collect();
+    realtime.extend(crate::realtime::apply_thread(
+        settings,
+        Role::Capture,
+        &opts.camera,
+    ));
+    crate::realtime::log(&realtime);
     let mut frames = 0u64;
     let mut skipped = 0u64;
     let mut last_sequence: Option<u64> = None;
@@ -431,6 +447,7 @@ pub fn run(opts: &CaptureOptions) -> Result<CaptureReport, CaptureError> {
         end,
         recording,
         record_call_ns,
+        realtime,
     })
 }
 

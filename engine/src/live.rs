@@ -18,6 +18,7 @@ use serde::Serialize;
 use crate::fusion::stage::{self, Status};
 use crate::launch::{Hooks, Launch, LaunchError, LaunchSpec, RecordSpec};
 use crate::metrics::LatencySummary;
+use crate::realtime::RealtimeReport;
 use crate::rig::Rig;
 use crate::servo::live::{LivePlan, LiveServo, LiveServoSummary};
 
@@ -120,6 +121,9 @@ pub struct RunSummary {
     pub latency_us: LatencySummary,
     /// Files of this run's iceoryx2 domain left in /dev/shm after shutdown (should be 0).
     pub shm_leftovers: usize,
+    /// The rig's `[realtime]`: each setting applied or refused, and what every process's
+    /// threads ran with at the end (docs/LATENCY.md).
+    pub realtime: RealtimeReport,
     /// With `--record`: frame sets recorded, and dropped by the recorder.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub recording: Option<crate::recorder::RecordingReport>,
@@ -227,6 +231,15 @@ pub fn run(opts: &RunOptions, progress: impl FnMut(&str)) -> Result<RunOutcome, 
     let rig_name = launch.rig().name().to_owned();
     let names = launch.stage().cameras.clone();
     let trigger_hz = 1e9 / launch.rig().period_ns() as f64;
+    // What the hot threads ran with, read while they still run.
+    let mut outcomes = result
+        .as_ref()
+        .map(|r| r.realtime.clone())
+        .unwrap_or_default();
+    if let Some(Ok(s)) = &servo {
+        outcomes.extend(s.realtime.iter().cloned());
+    }
+    let realtime = launch.realtime_report(outcomes);
     let (launched, _) = launch.finish();
     let report = match result {
         Ok(r) => r,
@@ -292,6 +305,7 @@ pub fn run(opts: &RunOptions, progress: impl FnMut(&str)) -> Result<RunOutcome, 
         capture_restarts: launched.capture_restarts,
         latency_us: LatencySummary::from_metrics(&report.metrics),
         shm_leftovers: launched.shm_leftovers,
+        realtime,
         recording,
         frames,
         recording_incomplete,

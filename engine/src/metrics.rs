@@ -6,6 +6,11 @@
 //! histogram; `record_correct` back-fills them at the frame period (HdrHistogram's
 //! coordinated-omission correction), so p99 reflects what a consumer polling at the frame
 //! rate would have seen.
+//!
+//! Beside each corrected histogram a plain one counts the *stalls*: frame sets whose
+//! interval exceeded its own median by more than the stall threshold (one frame period
+//! by default). A stall is one event however long it lasted, which the back-filled
+//! histogram cannot say.
 
 use hdrhistogram::Histogram;
 use serde::Serialize;
@@ -81,6 +86,10 @@ pub struct Percentiles {
     pub max: f64,
     /// Samples recorded (including coordinated-omission back-fill).
     pub count: u64,
+    /// Frame sets (measured, not back-filled) more than [`LatencyMetrics`]'s stall
+    /// threshold above the median; only for the stage intervals.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub stalls: Option<u64>,
 }
 
 impl Percentiles {
@@ -95,58 +104,102 @@ impl Percentiles {
             p999: h.value_at_quantile(0.999) as f64,
             max: h.max() as f64,
             count: h.len(),
+            stalls: None,
         }
     }
 }
 
-/// One histogram per [`Interval`].
+/// One histogram per [`Interval`], corrected for coordinated omission, and one of the
+/// measured samples only (for the stall count).
 #[derive(Debug, Clone)]
 pub struct LatencyMetrics {
     hists: Vec<Histogram<u64>>,
+    raw: Vec<Histogram<u64>>,
     period_us: u64,
+    stall_us: u64,
 }
 
 impl LatencyMetrics {
     /// Histograms (3 significant digits, 1 µs … 10 s) for a pipeline running at
     /// `period_ns` per frame set.
+    /// `period_ns` per frame set; a stall is a frame set one period above the median.
     pub fn new(period_ns: u64) -> Result<Self, hdrhistogram::CreationError> {
-        let hists = Interval::ALL
-            .iter()
-            .map(|_| Histogram::new_with_bounds(1, MAX_LATENCY_US, 3))
-            .collect::<Result<_, _>>()?;
+        Self::with_stall_threshold(period_ns, period_ns)
+    }
+
+    /// As [`LatencyMetrics::new`], a stall being a frame set more than `stall_ns` above
+    /// its interval's median.
+    pub fn with_stall_threshold(
+        period_ns: u64,
+        stall_ns: u64,
+    ) -> Result<Self, hdrhistogram::CreationError> {
+        let make = || {
+            Interval::ALL
+                .iter()
+                .map(|_| Histogram::new_with_bounds(1, MAX_LATENCY_US, 3))
+                .collect::<Result<Vec<_>, _>>()
+        };
         Ok(LatencyMetrics {
-            hists,
+            hists: make()?,
+            raw: make()?,
             period_us: (period_ns / 1000).max(1),
+            stall_us: (stall_ns / 1000).max(1),
         })
+    }
+
+    /// The stall threshold above the median, µs.
+    pub fn stall_threshold_us(&self) -> u64 {
+        self.stall_us
     }
 
     /// Records one frame set's stamps.
     pub fn record(&mut self, stamps: &StageStamps) {
-        for (h, iv) in self.hists.iter_mut().zip(Interval::ALL) {
+        for ((h, raw), iv) in self.hists.iter_mut().zip(&mut self.raw).zip(Interval::ALL) {
             let us = (iv.of(stamps) / 1000).clamp(1, MAX_LATENCY_US);
-            // Cannot fail: the value is within the histogram's bounds.
+            // Cannot fail: the value is within the histograms' bounds.
             let _ = h.record_correct(us, self.period_us);
+            let _ = raw.record(us);
         }
     }
 
-    /// Percentiles of `interval`.
+    /// Percentiles of `interval`, with its stall count.
     pub fn percentiles(&self, interval: Interval) -> Percentiles {
         let idx = Interval::ALL
             .iter()
             .position(|&i| i == interval)
             .unwrap_or(0);
-        Percentiles::of(&self.hists[idx])
+        let raw = &self.raw[idx];
+        let stalls = if raw.is_empty() {
+            0
+        } else {
+            let above = raw.value_at_quantile(0.5).saturating_add(self.stall_us);
+            // Values within the histogram's precision of the bound count as equal to it.
+            let from = raw.next_non_equivalent(above);
+            if from > raw.max() {
+                0
+            } else {
+                raw.count_between(from, raw.max())
+            }
+        };
+        Percentiles {
+            stalls: Some(stalls),
+            ..Percentiles::of(&self.hists[idx])
+        }
     }
 
     /// Clears every histogram (e.g. after warm-up).
     pub fn reset(&mut self) {
         self.hists.iter_mut().for_each(Histogram::reset);
+        self.raw.iter_mut().for_each(Histogram::reset);
     }
 }
 
 /// Latency figures of the summary, µs.
 #[derive(Debug, Clone, Serialize)]
 pub struct LatencySummary {
+    /// A stall (each interval's `stalls`) is a frame set more than this far above the
+    /// interval's median, µs: one frame period.
+    pub stall_threshold_us: u64,
     /// Mid-exposure → tracks published.
     pub exposure_to_tracks: Percentiles,
     /// Frame set complete at the fusion stage → tracks published.
@@ -165,6 +218,7 @@ impl LatencySummary {
     /// The figures of a run's histograms.
     pub fn from_metrics(m: &LatencyMetrics) -> Self {
         LatencySummary {
+            stall_threshold_us: m.stall_threshold_us(),
             exposure_to_tracks: m.percentiles(Interval::ExposureToTracks),
             received_to_tracks: m.percentiles(Interval::ReceivedToTracks),
             exposure_to_published: m.percentiles(Interval::ExposureToPublished),
@@ -215,5 +269,25 @@ mod tests {
         // The stall hides ~9 frame periods; they are counted, so p99 sees them.
         assert!(p.count >= 98 + 10, "{p:?}");
         assert!(p.p99 > 50_000.0, "{p:?}");
+        // And it is one stall, not ten.
+        assert_eq!(p.stalls, Some(1), "{p:?}");
+    }
+
+    #[test]
+    fn stalls_are_counted_above_the_median_plus_the_threshold() {
+        let mut m = LatencyMetrics::with_stall_threshold(10_000_000, 2_000_000).unwrap();
+        let mut s = StageStamps::default();
+        // 3 ms typical; 4.9 ms is within 2 ms of it, 5.2 and 9 ms are not.
+        for (us, n) in [(3000u64, 200), (4900, 5), (5200, 3), (9000, 2)] {
+            for _ in 0..n {
+                s.sent_ns = us * 1000;
+                m.record(&s);
+            }
+        }
+        let p = m.percentiles(Interval::ExposureToTracks);
+        assert_eq!(p.stalls, Some(5), "{p:?}");
+        assert_eq!(m.stall_threshold_us(), 2000);
+        m.reset();
+        assert_eq!(m.percentiles(Interval::ExposureToTracks).stalls, Some(0));
     }
 }

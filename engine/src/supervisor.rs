@@ -115,6 +115,7 @@ impl Supervisor {
             cmd.env("RUST_LOG", "warn");
         }
         crate::signals::die_with_parent(&mut cmd);
+        crate::realtime::unpinned_children(&mut cmd);
         let child = cmd.spawn().map_err(|source| SupervisorError::Spawn {
             camera: slot.camera.clone(),
             exe: self.exe.clone(),

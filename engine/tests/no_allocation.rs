@@ -92,6 +92,7 @@ fn a_fusion_frame_set_from_render_to_record_allocates_nothing() {
             min_cameras: 2,
             pipeline: cfg,
             warmup_sets: 0,
+            realtime: Default::default(),
         };
         let dir = tempfile::tempdir().unwrap();
         let mut recorder =

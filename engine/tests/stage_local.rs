@@ -42,6 +42,7 @@ fn stage_config(rig: &str, cams: &[CameraModel]) -> StageConfig {
             ..PipelineConfig::default()
         },
         warmup_sets: 5,
+        realtime: Default::default(),
     }
 }
 

@@ -3,3 +3,5 @@
 
 pub mod fusion;
 pub mod ipc;
+pub mod latency;
+pub mod serial_led;

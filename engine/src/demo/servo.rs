@@ -261,12 +261,20 @@ impl DemoServo {
         tool_body_id: u32,
         period_ns: u64,
         max_seconds: f64,
+        realtime: crate::rig::realtime::RealtimeSettings,
     ) -> Result<Self, CartesianError> {
         let stop = Arc::new(AtomicBool::new(false));
         let flag = stop.clone();
         let thread = std::thread::Builder::new()
             .name("servo".into())
-            .spawn(move || servo_thread(&config, &rig, tool_body_id, period_ns, max_seconds, &flag))
+            .spawn(move || {
+                crate::realtime::log(&crate::realtime::apply_thread(
+                    &realtime,
+                    crate::rig::realtime::Role::Servo,
+                    "servo",
+                ));
+                servo_thread(&config, &rig, tool_body_id, period_ns, max_seconds, &flag)
+            })
             .map_err(|e| CartesianError::Output {
                 path: "(servo thread)".into(),
                 reason: e.to_string(),

@@ -55,7 +55,7 @@ impl Default for PipelineConfig {
         PipelineConfig {
             detector: DetectorConfig::default(),
             roi_half_size: 24,
-            full_sweep_every: 10,
+            full_sweep_every: crate::rig::DEFAULT_FULL_SWEEP_EVERY,
             correspondence: CorrespondenceOptions::default(),
             tracker: TrackerConfig::default(),
             rigid_bodies: Vec::new(),

@@ -24,6 +24,8 @@ use crate::fusion::assembly::{
 };
 use crate::fusion::pipeline::{FusionError, FusionPipeline, PipelineConfig};
 use crate::metrics::{Interval, LatencyMetrics, Percentiles};
+use crate::realtime::Outcome;
+use crate::rig::realtime::{RealtimeSettings, Role};
 use crate::wire::TracksMessage;
 
 /// Name of a rig's tracks service (pub-sub of [`TracksMessage`] plus an event service of
@@ -61,6 +63,9 @@ pub enum StageError {
     /// Histogram set-up failed.
     #[error("latency histograms")]
     Metrics(#[source] hdrhistogram::CreationError),
+    /// The detection workers could not be started.
+    #[error("fusion: cannot start the detection workers: {0}")]
+    Workers(String),
 }
 
 /// Settings of one run of the stage.
@@ -82,6 +87,9 @@ pub struct StageConfig {
     pub pipeline: PipelineConfig,
     /// Frame sets processed before the statistics start (warm-up), counted as usual.
     pub warmup_sets: u64,
+    /// The rig's `[realtime]`: the stage applies its `fusion` settings to its own thread
+    /// and its detection workers (and `lock_memory` to the process).
+    pub realtime: RealtimeSettings,
 }
 
 impl StageConfig {
@@ -123,9 +131,11 @@ impl StageConfig {
                     })
                     .collect(),
                 correspondence,
+                full_sweep_every: file.fusion.full_sweep_every,
                 ..PipelineConfig::default()
             },
             warmup_sets,
+            realtime: file.realtime.clone(),
         }
     }
 }
@@ -194,6 +204,9 @@ pub struct StageReport {
     pub camera_dropped: Vec<u64>,
     /// Latency histograms (after warm-up).
     pub metrics: LatencyMetrics,
+    /// What became of the rig's `[realtime]` fusion settings in the stage's thread and
+    /// its detection workers, and of `lock_memory`.
+    pub realtime: Vec<Outcome>,
 }
 
 impl StageReport {
@@ -301,6 +314,18 @@ pub fn run<S: Service>(
 where
     Listener<S>: SynchronousMultiplexing,
 {
+    // This thread and its detection workers are the fusion stage's hot path: the rig's
+    // `[realtime] fusion` settings go on them before anything is allocated.
+    let mut realtime: Vec<Outcome> = crate::realtime::lock_memory(&stage.realtime, Role::Fusion)
+        .into_iter()
+        .collect();
+    realtime.extend(crate::realtime::apply_thread(
+        &stage.realtime,
+        Role::Fusion,
+        "fusion",
+    ));
+    crate::realtime::log(&realtime);
+    let (workers, worker_outcomes) = detection_workers(&stage.realtime, stage.cameras.len())?;
     let node = create_node::<S>(config)?;
     let subscribers: Vec<FrameSubscriber<S>> = stage
         .cameras
@@ -380,7 +405,7 @@ where
             break Err(e);
         }
         while let Some(set) = assembler.poll(monotonic_ns()) {
-            process_set(&set, &mut pipeline, &mut msg, sets, &tracks)?;
+            process_set(&set, &mut pipeline, &mut msg, sets, &tracks, &workers)?;
             if sets >= stage.warmup_sets {
                 metrics.record(&msg.stamps);
             }
@@ -436,7 +461,53 @@ where
         camera_frames: stats.iter().map(|s| s.frames).collect(),
         camera_dropped: stats.iter().map(|s| s.dropped).collect(),
         metrics,
+        realtime: {
+            realtime.extend(
+                worker_outcomes
+                    .lock()
+                    .map(|v| v.clone())
+                    .unwrap_or_default(),
+            );
+            realtime
+        },
     })
+}
+
+/// The rayon pool that detects on every camera in parallel: one worker per camera up to
+/// the CPUs available, each applying the `[realtime] fusion` settings as it starts (their
+/// outcomes land in the returned list, which fills as the workers start).
+type WorkerOutcomes = std::sync::Arc<std::sync::Mutex<Vec<Outcome>>>;
+
+fn detection_workers(
+    settings: &RealtimeSettings,
+    cameras: usize,
+) -> Result<(rayon::ThreadPool, WorkerOutcomes), StageError> {
+    let cpus = settings.fusion.cpus.as_ref().map_or_else(
+        || std::thread::available_parallelism().map_or(1, usize::from),
+        Vec::len,
+    );
+    let outcomes = WorkerOutcomes::default();
+    let (settings, sink) = (settings.clone(), outcomes.clone());
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(cameras.min(cpus).max(1))
+        .thread_name(|i| format!("fusion-detect-{i}"))
+        .start_handler(move |i| {
+            let out = crate::realtime::apply_thread(
+                &settings,
+                Role::Fusion,
+                &format!("fusion-detect-{i}"),
+            );
+            // Only refusals are news once the stage's own thread has logged the settings.
+            out.iter()
+                .filter(|o| !o.applied)
+                .for_each(|o| tracing::warn!("realtime: {o}"));
+            if let Ok(mut v) = sink.lock() {
+                v.extend(out);
+            }
+        })
+        .build()
+        .map_err(|e| StageError::Workers(e.to_string()))?;
+    Ok((pool, outcomes))
 }
 
 fn process_set<S: Service>(
@@ -445,6 +516,7 @@ fn process_set<S: Service>(
     msg: &mut TracksMessage,
     index: u64,
     tracks: &TracksPort<S>,
+    workers: &rayon::ThreadPool,
 ) -> Result<(), StageError> {
     let n = pipeline.cameras().len();
     let mut views: arrayvec::ArrayVec<
@@ -473,7 +545,7 @@ fn process_set<S: Service>(
     msg.stamps.exposure_ns = t;
     msg.stamps.published_ns = published;
     msg.stamps.received_ns = set.last_arrival_ns;
-    pipeline.detect(&views, t)?;
+    workers.install(|| pipeline.detect(&views, t))?;
     msg.stamps.detected_ns = monotonic_ns();
     let mut triangulated = 0;
     pipeline.fuse(t, msg, || triangulated = monotonic_ns())?;

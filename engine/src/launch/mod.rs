@@ -32,6 +32,7 @@ use iceoryx2::config::Config;
 
 use crate::fusion::pipeline::FusionPipeline;
 use crate::fusion::stage::{self, StageConfig, StageError, StageReport, Status};
+use crate::realtime::{ProcessState, RealtimeReport};
 use crate::recorder::frames::FramesReport;
 use crate::recorder::{RecorderOptions, RecordingReport, SessionError, SessionRecorder};
 use crate::rig::{Rig, RigError, SceneSettings};
@@ -106,6 +107,10 @@ fn refuse_foreign_publishers(
 /// The longest `--seconds` a run accepts (about 11.6 days): a stop time is
 /// `start + seconds · 1e9` ns, and `1e20` used to overflow into nonsense or zero.
 pub const MAX_RUN_SECONDS: f64 = 1e6;
+
+/// How far into [`Launch::run_fusion`] the run's threads are read from `/proc` for the
+/// `[realtime]` report, s: every hot thread has applied its settings by then.
+pub const OBSERVE_AFTER_S: f64 = 2.0;
 
 /// `Err(message)` unless `seconds` is a usable run length (finite, positive, at most
 /// [`MAX_RUN_SECONDS`]).
@@ -266,6 +271,9 @@ pub struct Launch {
     frames_dir: Option<PathBuf>,
     fusion: Option<FusionThread>,
     children: Children,
+    /// Reads what the run's threads run with from `/proc`, once, a few seconds into the
+    /// run (off the fusion thread: reading `/proc` takes milliseconds).
+    observer: Option<JoinHandle<Vec<ProcessState>>>,
     // Dropped after the children: the domain, then the generated rig's directory.
     domain: Option<DomainCleanup>,
     _temp_dir: Option<tempfile::TempDir>,
@@ -294,6 +302,38 @@ impl Children {
             rig: self.rig_path.clone(),
             reason,
         }
+    }
+
+    /// This process (the fusion stage's), each capture process and the sim world, with
+    /// their PIDs.
+    fn processes(&self, cameras: &[String]) -> Vec<(String, u32)> {
+        let mut out = vec![("fusion (this process)".to_owned(), std::process::id())];
+        if let Some(s) = &self.supervisor {
+            out.extend(
+                cameras
+                    .iter()
+                    .enumerate()
+                    .filter_map(|(i, c)| Some((format!("capture {c}"), s.pid(i)?))),
+            );
+        }
+        if let Some(pid) = self.sim.as_ref().and_then(SimProcess::pid) {
+            out.push(("sim world".to_owned(), pid));
+        }
+        out
+    }
+
+    /// Reads [`Children::processes`]' state on a thread of its own.
+    fn observe(&self, cameras: &[String]) -> Option<JoinHandle<Vec<ProcessState>>> {
+        let procs = self.processes(cameras);
+        std::thread::Builder::new()
+            .name("realtime-observe".into())
+            .spawn(move || {
+                procs
+                    .iter()
+                    .filter_map(|(name, pid)| crate::realtime::observe(name, *pid))
+                    .collect()
+            })
+            .ok()
     }
 
     /// Restarts capture processes that died and checks the sim world; `false` once a part
@@ -405,6 +445,7 @@ impl Launch {
             record_ns,
             frames_dir,
             fusion: None,
+            observer: None,
             config,
             rig,
         };
@@ -461,6 +502,29 @@ impl Launch {
         self.children.supervisor.as_ref()?.pid(i)
     }
 
+    /// The run's `[realtime]` report: the rig's settings, `outcomes` (what the launcher's
+    /// threads applied: the stage's, the servo's), and what was in effect for this
+    /// process, each capture process and the sim world, read from `/proc`
+    /// [`OBSERVE_AFTER_S`] into [`Launch::run_fusion`] (or now, if it ran shorter). Call it
+    /// before [`Launch::finish`].
+    pub fn realtime_report(&mut self, outcomes: Vec<crate::realtime::Outcome>) -> RealtimeReport {
+        let observed = match self.observer.take().map(JoinHandle::join) {
+            Some(Ok(v)) => v,
+            // A run shorter than the observer's delay: as things are now.
+            _ => self
+                .children
+                .processes(&self.stage.cameras)
+                .iter()
+                .filter_map(|(name, pid)| crate::realtime::observe(name, *pid))
+                .collect(),
+        };
+        RealtimeReport {
+            settings: self.rig.file().realtime.clone(),
+            outcomes,
+            observed,
+        }
+    }
+
     /// Runs the fusion stage on this thread until `hooks` or a termination signal stop
     /// it, or a part fails (then [`LaunchReport::failure`] says which): every tracks
     /// message is recorded (with `--record`) and handed to `hooks`; about once a second
@@ -473,6 +537,7 @@ impl Launch {
             recorder,
             record_ns,
             children,
+            observer,
             ..
         } = self;
         let failed = std::cell::Cell::new(children.failure.is_some());
@@ -495,6 +560,9 @@ impl Launch {
                 hooks.borrow_mut().on_status(status);
                 if !children.housekeeping() {
                     failed.set(true);
+                }
+                if status.elapsed_s >= OBSERVE_AFTER_S && observer.is_none() {
+                    *observer = children.observe(&stage.cameras);
                 }
             },
         )

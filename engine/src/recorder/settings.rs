@@ -317,6 +317,9 @@ impl SessionFile {
             min_cameras,
             pipeline,
             warmup_sets,
+            // How the recording's threads were scheduled is the run's summary, not the
+            // session's settings: a replay schedules its own.
+            realtime: _,
         } = stage;
         SessionFile {
             format: SESSION_FORMAT.to_owned(),
@@ -357,6 +360,7 @@ impl SessionFile {
             min_cameras: *min_cameras,
             pipeline: self.pipeline.to_config(),
             warmup_sets: *warmup_sets,
+            realtime: Default::default(),
         }
     }
 }
@@ -730,6 +734,7 @@ mod tests {
                 }],
             },
             warmup_sets: 3,
+            realtime: Default::default(),
         }
     }
 

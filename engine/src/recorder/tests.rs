@@ -32,6 +32,7 @@ fn stage(cal: &Calibration) -> StageConfig {
         min_cameras: 2,
         pipeline: PipelineConfig::default(),
         warmup_sets: 0,
+        realtime: Default::default(),
     }
 }
 

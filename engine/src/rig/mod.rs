@@ -11,6 +11,7 @@
 //! validates everything once, at start-up; an error names the file, the field (as a dotted
 //! path such as `cameras[1].offset_us`) and the value. A [`Rig`] that exists is valid.
 
+pub mod realtime;
 pub mod servo;
 pub mod sim;
 
@@ -157,6 +158,10 @@ pub struct RigFile {
     /// rig"); none by default.
     #[serde(default)]
     pub servo: Option<servo::ServoSettings>,
+    /// Scheduling, CPU placement and memory locking of the hot threads
+    /// ([`realtime::RealtimeSettings`]); the defaults need no privileges.
+    #[serde(default)]
+    pub realtime: realtime::RealtimeSettings,
     /// The cameras, each named as in the calibration file.
     pub cameras: Vec<CameraSettings>,
 }
@@ -455,7 +460,16 @@ pub struct FusionSettings {
     /// calibration's recorded reprojection RMS, or twice `max_error_px` when that is set,
     /// whichever is largest.
     pub epipolar_gate_px: Option<f64>,
+    /// Detection looks for new markers in the whole frame every this many frame sets
+    /// (and whenever a track is lost); in between only around the tracked markers.
+    /// Default 10: a marker that appears is found within 0.1 s at 100 Hz. 1 sweeps every
+    /// frame: a light that switches on is found in the first frame that shows it, at the
+    /// cost of full-frame detection on every frame (docs/LATENCY.md).
+    pub full_sweep_every: u32,
 }
+
+/// Default of [`FusionSettings::full_sweep_every`].
+pub const DEFAULT_FULL_SWEEP_EVERY: u32 = 10;
 
 impl Default for FusionSettings {
     fn default() -> Self {
@@ -464,6 +478,7 @@ impl Default for FusionSettings {
             min_cameras: 2,
             max_error_px: None,
             epipolar_gate_px: None,
+            full_sweep_every: DEFAULT_FULL_SWEEP_EVERY,
         }
     }
 }
@@ -711,6 +726,13 @@ impl Rig {
                 ));
             }
         }
+        if !(1..=1000).contains(&f.fusion.full_sweep_every) {
+            return Err(self.invalid(
+                "fusion.full_sweep_every",
+                f.fusion.full_sweep_every,
+                "must be 1 to 1000 frame sets",
+            ));
+        }
         if f.fusion.min_cameras < 2 {
             return Err(self.invalid(
                 "fusion.min_cameras",
@@ -738,6 +760,9 @@ impl Rig {
         if let Some(servo) = &f.servo
             && let Err(e) = servo.validate(f)
         {
+            return Err(self.invalid(e.field, e.value, e.reason));
+        }
+        if let Err(e) = f.realtime.validate() {
             return Err(self.invalid(e.field, e.value, e.reason));
         }
         if f.cameras.is_empty() {

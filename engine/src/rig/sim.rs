@@ -52,6 +52,111 @@ pub enum EntitySettings {
     /// The `ocellus demo` world's scripted mocap markers (three free markers and the demo
     /// rigid body, [`crate::sim::mocap::DemoScene`]) at absolute CLOCK_MONOTONIC time.
     Mocap(MocapSettings),
+    /// A marker that switches on and off at known times: the light of `ocellus bench
+    /// latency` ([`crate::sim::led::LedEntity`]).
+    Led(LedSettings),
+}
+
+/// A blinking marker (`kind = "led"`): pulse `k ≥ 1` of the schedule switches on at
+/// `start + k · interval_s + u_k · jitter_s` (`u_k` uniform in [0, 1), from `seed`) and
+/// stays on for `on_s`. The jitter spreads the onsets over the cameras' trigger phase, so
+/// that the measured delay is not that of one phase.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LedSettings {
+    /// Centre, world frame, m.
+    pub position_m: [f64; 3],
+    /// Sphere radius, m. Default 0.01.
+    #[serde(default = "default_led_radius_m")]
+    pub radius_m: f64,
+    /// Time between pulse windows, s (0.05..=60). Default 0.5.
+    #[serde(default = "default_led_interval_s")]
+    pub interval_s: f64,
+    /// On time of a pulse, s; at most half the interval. Default 0.15.
+    #[serde(default = "default_led_on_s")]
+    pub on_s: f64,
+    /// Onset jitter within a window, s; `on_s + jitter_s` at most 0.9 of the interval.
+    /// Default 0.25.
+    #[serde(default = "default_led_jitter_s")]
+    pub jitter_s: f64,
+    /// Seed of the jitter. Default 1.
+    #[serde(default = "default_led_seed")]
+    pub seed: u64,
+}
+
+fn default_led_radius_m() -> f64 {
+    0.01
+}
+fn default_led_interval_s() -> f64 {
+    0.5
+}
+fn default_led_on_s() -> f64 {
+    0.15
+}
+fn default_led_jitter_s() -> f64 {
+    0.25
+}
+fn default_led_seed() -> u64 {
+    1
+}
+
+impl LedSettings {
+    /// An LED at `position_m` with the default schedule.
+    pub fn at(position_m: [f64; 3]) -> Self {
+        LedSettings {
+            position_m,
+            radius_m: default_led_radius_m(),
+            interval_s: default_led_interval_s(),
+            on_s: default_led_on_s(),
+            jitter_s: default_led_jitter_s(),
+            seed: default_led_seed(),
+        }
+    }
+
+    /// Checks the ranges: `(field, reason)`.
+    pub fn validate(&self) -> Result<(), (String, String)> {
+        if !self.position_m.iter().all(|v| v.is_finite()) {
+            return Err((
+                "position_m".into(),
+                format!("{:?} must be finite", self.position_m),
+            ));
+        }
+        if !(self.radius_m.is_finite() && self.radius_m > 0.0 && self.radius_m < 0.5) {
+            return Err((
+                "radius_m".into(),
+                format!("{} must be in (0, 0.5) m", self.radius_m),
+            ));
+        }
+        if !(self.interval_s.is_finite() && (0.05..=60.0).contains(&self.interval_s)) {
+            return Err((
+                "interval_s".into(),
+                format!("{} must be in [0.05, 60] s", self.interval_s),
+            ));
+        }
+        if !(self.on_s.is_finite() && self.on_s > 0.0 && self.on_s <= 0.5 * self.interval_s) {
+            return Err((
+                "on_s".into(),
+                format!(
+                    "{} must be positive and at most half of interval_s",
+                    self.on_s
+                ),
+            ));
+        }
+        if !(self.jitter_s.is_finite()
+            && self.jitter_s >= 0.0
+            && self.on_s + self.jitter_s <= 0.9 * self.interval_s)
+        {
+            return Err((
+                "jitter_s".into(),
+                format!(
+                    "{} must be ≥ 0 with on_s + jitter_s at most 0.9 of interval_s (the LED is \
+                     off between pulses)",
+                    self.jitter_s
+                ),
+            ));
+        }
+        Ok(())
+    }
 }
 
 /// The demo's scripted markers (`kind = "mocap"`).
@@ -239,6 +344,9 @@ impl SimSettings {
                     .validate()
                     .map_err(|(field, reason)| (format!("sim.entities[{i}].{field}"), reason))?,
                 EntitySettings::Quadrotor(q) => q
+                    .validate()
+                    .map_err(|(f, r)| (format!("sim.entities[{i}].{f}"), r))?,
+                EntitySettings::Led(l) => l
                     .validate()
                     .map_err(|(f, r)| (format!("sim.entities[{i}].{f}"), r))?,
                 EntitySettings::Mocap(m) => {

@@ -22,6 +22,8 @@ use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU8, AtomicU64, Ordering};
 use std::thread::JoinHandle;
+
+use crate::rig::realtime::Role;
 use std::time::{Duration, Instant};
 
 use iceoryx2::prelude::ipc;
@@ -81,6 +83,8 @@ pub struct LivePlan {
     /// measured (the vision error is what the closed loop minimises, so it alone cannot
     /// show the loop is right).
     pub sim_target_entity: Option<u32>,
+    /// The rig's `[realtime]` (the servo thread applies its `servo` settings).
+    pub realtime: crate::rig::realtime::RealtimeSettings,
 }
 
 /// A refused `--register`/registration file.
@@ -185,6 +189,7 @@ impl LivePlan {
             register,
             sim_tool_offset_m,
             sim_target_entity,
+            realtime: rig.realtime.clone(),
             max_exposure_ns: rig
                 .cameras
                 .iter()
@@ -290,6 +295,8 @@ pub struct LiveServoSummary {
     /// Look-and-move (grbl actuator).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub look_and_move: Option<LookAndMoveReport>,
+    /// What became of the rig's `[realtime] servo` settings in the servo thread.
+    pub realtime: Vec<crate::realtime::Outcome>,
 }
 
 /// What the servo is doing, shared with the run's status line (atomics: the servo thread
@@ -676,6 +683,7 @@ fn summary(
         vision_error_mm,
         continuous,
         look_and_move,
+        realtime: Vec::new(),
     }
 }
 
@@ -826,6 +834,7 @@ impl LiveServo {
         let shared = status.clone();
         let mode = plan.settings.mode;
         let look_and_move_kind = matches!(plan.settings.actuator, ActuatorSettings::Grbl(_));
+        let plan_realtime = plan.realtime.clone();
         // Grbl's end of a run: a jog cancel, up to 5 s for Idle, a few answers.
         let stop_timeout = match &plan.settings.actuator {
             ActuatorSettings::Grbl(g) => {
@@ -857,9 +866,17 @@ impl LiveServo {
                     })
                 }
             };
+        let realtime = plan_realtime;
         let thread = std::thread::Builder::new()
             .name("servo".into())
-            .spawn(body)
+            .spawn(move || {
+                let outcomes = crate::realtime::apply_thread(&realtime, Role::Servo, "servo");
+                crate::realtime::log(&outcomes);
+                body().map(|mut s| {
+                    s.realtime = outcomes;
+                    s
+                })
+            })
             .map_err(|e| CartesianError::Output {
                 path: "(servo thread)".into(),
                 reason: e.to_string(),
@@ -989,6 +1006,7 @@ mod tests {
             sim_tool_offset_m: Vector3::zeros(),
             max_exposure_ns: 1_000_000,
             sim_target_entity: None,
+            realtime: Default::default(),
         }
     }
 

@@ -144,6 +144,7 @@ fn rig_file(spec: &SessionSpec, names: &[String]) -> RigFile {
         rigid_bodies: spec.rigid_bodies.clone(),
         sim: Some(spec.sim.clone()),
         servo: None,
+        realtime: crate::rig::realtime::RealtimeSettings::default(),
         cameras: synthetic_camera_settings(names, spec.noise_sigma, spec.distractors),
     }
 }

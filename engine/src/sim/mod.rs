@@ -7,6 +7,7 @@
 
 pub mod cameras;
 pub mod gantry;
+pub mod led;
 pub mod link;
 pub mod mocap;
 pub mod process;

@@ -44,6 +44,7 @@ impl SimProcess {
             cmd.env("RUST_LOG", "warn");
         }
         crate::signals::die_with_parent(&mut cmd);
+        crate::realtime::unpinned_children(&mut cmd);
         let child = cmd
             .spawn()
             .map_err(|e| format!("{} sim: {e}", exe.display()))?;

@@ -16,7 +16,9 @@ use ocellus_capture::synthetic::{Colour, Marker, SceneProvider};
 
 use crate::sim::SimError;
 use crate::sim::service::WorldSubscriber;
-use crate::wire::sim::{SIM_COLOUR_RED, SIM_MAX_MARKERS, SimMarker, SimWorldMessage};
+use crate::wire::sim::{
+    SIM_COLOUR_OFF, SIM_COLOUR_RED, SIM_MAX_MARKERS, SimMarker, SimWorldMessage,
+};
 
 /// World states kept (128 ms at 1 kHz).
 pub const HISTORY: usize = 128;
@@ -124,10 +126,10 @@ fn to_marker(m: &SimMarker, p: [f64; 3]) -> Marker {
     Marker {
         position_world_m: Point3::from(p),
         radius_m: m.radius_m,
-        colour: if m.colour == SIM_COLOUR_RED {
-            Colour::RED
-        } else {
-            Colour::WHITE
+        colour: match m.colour {
+            SIM_COLOUR_RED => Colour::RED,
+            SIM_COLOUR_OFF => Colour::grey(0.0),
+            _ => Colour::WHITE,
         },
     }
 }
@@ -228,7 +230,9 @@ impl SceneProvider for SimScene {
             for (ma, mb) in a.markers[..a.n].iter().zip(&b.markers[..b.n]) {
                 let p =
                     [0, 1, 2].map(|k| ma.position_m[k] + w * (mb.position_m[k] - ma.position_m[k]));
-                out.push(to_marker(mb, p));
+                // Position between the states, colour of the state at or before `t`: a
+                // light that switched on at state `b` is dark until `b`'s stamp.
+                out.push(to_marker(ma, p));
             }
         } else {
             let s = if w < 0.5 { a } else { b };

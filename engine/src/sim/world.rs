@@ -22,6 +22,8 @@ pub const ENTITY_QUADROTOR: u32 = 3;
 /// `EntityTruth::kind`: the demo's scripted mocap markers
 /// ([`crate::sim::mocap::MocapEntity`]).
 pub const ENTITY_MOCAP: u32 = 4;
+/// `EntityTruth::kind`: a blinking marker ([`crate::sim::led::LedEntity`]).
+pub const ENTITY_LED: u32 = 5;
 
 /// Longest integration sub-step, s: a stalled world catches up in steps no longer than
 /// this, so plant dynamics stay stable.
@@ -122,6 +124,7 @@ pub fn build_entity(s: &EntitySettings, start_ns: u64) -> Result<Box<dyn SimEnti
             q, start_ns,
         )?)),
         EntitySettings::Mocap(m) => Ok(Box::new(crate::sim::mocap::MocapEntity::new(m, start_ns))),
+        EntitySettings::Led(l) => Ok(Box::new(crate::sim::led::LedEntity::new(l, start_ns))),
     }
 }
 

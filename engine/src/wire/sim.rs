@@ -20,6 +20,9 @@ pub const SIM_TRUTH_EXTRA: usize = 12;
 pub const SIM_COLOUR_WHITE: u32 = 0;
 /// `SimMarker::colour`: red.
 pub const SIM_COLOUR_RED: u32 = 1;
+/// `SimMarker::colour`: dark (an LED that is off: it hides what is behind it and shines
+/// nothing).
+pub const SIM_COLOUR_OFF: u32 = 2;
 
 /// One marker sphere at the message's instant.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
