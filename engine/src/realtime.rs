@@ -300,13 +300,7 @@ fn set_priority(policy: Policy, priority: u8) -> Result<(), String> {
 /// (unlocked again afterwards). For `ocellus realtime --rig`: checking a rig before a
 /// session, not running it.
 pub fn check(settings: &RealtimeSettings) -> Vec<Outcome> {
-    let mut out: Vec<Outcome> = lock_memory(settings, Role::Fusion)
-        .map(|mut o| {
-            o.thread = "process".into();
-            o
-        })
-        .into_iter()
-        .collect();
+    let mut out: Vec<Outcome> = lock_memory(settings, Role::Fusion).into_iter().collect();
     if out.first().is_some_and(|o| o.applied) {
         let _ = rustix::mm::munlockall();
     }

@@ -387,8 +387,7 @@ pub fn run(
     };
     let light_name = match (&opts.light, &source) {
         (Light::Serial { port, line }, _) => format!("serial {} ({})", port.display(), line.name()),
-        (_, Source::Sim { index }) => format!("sim LED (entity {index})"),
-        (_, Source::Serial { .. }) => "serial".to_owned(),
+        (Light::Sim, _) => format!("sim LED (entity {})", sim_led.map_or(0, |(i, _)| i)),
     };
     let led_position = opts.led_position_m.or_else(|| {
         sim_led
