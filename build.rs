@@ -1,6 +1,6 @@
 //! Build script of the `ocellus` package: finds out whether the Python peers of the
 //! integration tests (`tests/python/requirements.txt`: aniposelib, OpenCV, pymavlink,
-//! iceoryx2, c3d) can be imported, and sets the `python_peers` cfg if so. Without them
+//! iceoryx2, c3d, motioncapture, natnet) can be imported, and sets the `python_peers` cfg if so. Without them
 //! the peer tests are `#[ignore]`d with the reason, so a plain `cargo test --workspace`
 //! reports them as ignored instead of counting them as passed. With
 //! `OCELLUS_REQUIRE_PYTHON_PEERS=1` (CI) they always run, and a missing peer fails them.
@@ -11,7 +11,8 @@
 use std::process::Command;
 
 /// What the peer tests import, all of it.
-const IMPORTS: &str = "import aniposelib, cv2, pymavlink, iceoryx2, c3d, numpy, toml";
+const IMPORTS: &str =
+    "import aniposelib, cv2, pymavlink, iceoryx2, c3d, numpy, toml, motioncapture, natnet";
 
 fn main() {
     println!("cargo::rustc-check-cfg=cfg(python_peers)");

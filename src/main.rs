@@ -105,6 +105,20 @@ enum Command {
         /// latency.
         #[arg(long)]
         no_servo: bool,
+        /// Serve the tracks over NatNet (OptiTrack's protocol; docs/OUTPUTS.md): command
+        /// port at ADDR:PORT (default 127.0.0.1:1510), frames unicast from port PORT+1 to
+        /// each connected client.
+        #[arg(long, value_name = "ADDR:PORT", num_args = 0..=1,
+              default_missing_value = "127.0.0.1:1510")]
+        natnet: Option<std::net::SocketAddr>,
+        /// Serve the rigid bodies as VRPN trackers at ADDR:PORT (default 127.0.0.1:3883).
+        #[arg(long, value_name = "ADDR:PORT", num_args = 0..=1,
+              default_missing_value = "127.0.0.1:3883")]
+        vrpn: Option<std::net::SocketAddr>,
+        /// Publish the tracks on ROS 2 topics in DDS domain DOMAIN (default 0), on this
+        /// host only (needs a build with `--features ros2`).
+        #[arg(long, value_name = "DOMAIN", num_args = 0..=1, default_missing_value = "0")]
+        ros2: Option<u16>,
     },
     /// Replays a session recording (`demo --record`) through the fusion pipeline and
     /// writes the tracks; bit-identical run after run.
@@ -692,8 +706,12 @@ fn cli_main() -> Result<()> {
             record,
             record_frames,
             no_servo,
+            natnet,
+            vrpn,
+            ros2,
         } => {
             let exe = std::env::current_exe().context("cannot find the ocellus executable")?;
+            let outputs = demo_outputs(natnet, vrpn, ros2);
             let mut status = report::StatusLine::stderr();
             let summary = ocellus_engine::demo::run::run(
                 &ocellus_engine::demo::run::DemoOptions {
@@ -706,6 +724,7 @@ fn cli_main() -> Result<()> {
                     record_frames,
                     servo: !no_servo,
                     markers,
+                    outputs,
                 },
                 |line| status.show(line),
             )
@@ -1336,4 +1355,37 @@ fn print_quadrotor_summary(s: &ocellus_engine::servo::quadrotor::experiment::Qua
             v.touchdown_speed_m_s
         );
     }
+}
+
+/// The outputs of `demo --natnet/--vrpn/--ros2`: each kind's defaults at the given
+/// address (docs/OUTPUTS.md).
+fn demo_outputs(
+    natnet: Option<std::net::SocketAddr>,
+    vrpn: Option<std::net::SocketAddr>,
+    ros2: Option<u16>,
+) -> Vec<ocellus_engine::rig::outputs::OutputSettings> {
+    use ocellus_engine::rig::outputs::OutputSettings;
+    let mut outputs = Vec::new();
+    if let Some(addr) = natnet
+        && let Some(OutputSettings::Natnet(mut s)) = OutputSettings::default_of("natnet")
+    {
+        s.address = addr.ip();
+        s.command_port = addr.port();
+        s.data_port = addr.port().wrapping_add(1).max(1);
+        outputs.push(OutputSettings::Natnet(s));
+    }
+    if let Some(addr) = vrpn
+        && let Some(OutputSettings::Vrpn(mut s)) = OutputSettings::default_of("vrpn")
+    {
+        s.address = addr.ip();
+        s.port = addr.port();
+        outputs.push(OutputSettings::Vrpn(s));
+    }
+    if let Some(domain) = ros2
+        && let Some(OutputSettings::Ros2(mut s)) = OutputSettings::default_of("ros2")
+    {
+        s.domain_id = domain;
+        outputs.push(OutputSettings::Ros2(s));
+    }
+    outputs
 }

@@ -73,12 +73,49 @@ fn latency_table(out: &mut impl Write, l: &LatencySummary) -> std::io::Result<()
             p.stalls.unwrap_or(0)
         )?;
     }
+    for (key, p) in &l.outputs {
+        let name = format!("tracks → {}", key.trim_start_matches("tracks_to_"));
+        writeln!(
+            out,
+            "  {name:<26} {:>9.0} {:>9.0} {:>9.0} {:>9.0} {:>8}",
+            p.p50, p.p99, p.p999, p.max, "",
+        )?;
+    }
     writeln!(
         out,
         "  (whole run, corrected for coordinated omission; a stall is a frame set more \
          than {:.1} ms above its stage's median)",
         l.stall_threshold_us as f64 / 1000.0
     )?;
+    Ok(())
+}
+
+/// One line per output (`[[outputs]]`, `demo --natnet/--vrpn/--ros2`).
+fn output_lines(
+    out: &mut impl Write,
+    outputs: &[ocellus_engine::outputs::OutputReport],
+) -> std::io::Result<()> {
+    for o in outputs {
+        let c = &o.counters;
+        write!(
+            out,
+            "  output {} ({}): {} frames sent, {} connections, {} clients at the end, \
+             {} malformed requests, {} send errors, {} clients dropped, {} frames missed",
+            o.name,
+            o.endpoint,
+            c.frames_sent,
+            c.connections,
+            c.clients,
+            c.malformed,
+            c.send_errors,
+            c.dropped_clients,
+            o.frames_missed
+        )?;
+        match &o.error {
+            Some(e) => writeln!(out, "; FAILED: {e}")?,
+            None => writeln!(out)?,
+        }
+    }
     Ok(())
 }
 
@@ -265,6 +302,7 @@ pub fn run(s: &RunSummary) -> std::io::Result<()> {
         )?;
     }
     latency_table(&mut out, &s.latency_us)?;
+    output_lines(&mut out, &s.outputs)?;
     realtime_lines(&mut out, &s.realtime)?;
     if let Some(r) = &s.recording {
         writeln!(
@@ -317,6 +355,7 @@ pub fn demo(s: &DemoSummary) -> std::io::Result<()> {
         s.capture_restarts
     )?;
     latency_table(&mut out, &s.latency_us)?;
+    output_lines(&mut out, &s.outputs)?;
     realtime_lines(&mut out, &s.realtime)?;
     let a = &s.accuracy;
     writeln!(

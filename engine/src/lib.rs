@@ -14,6 +14,7 @@ pub mod live;
 pub mod metrics;
 pub mod observations;
 pub mod offline;
+pub mod outputs;
 pub mod realtime;
 pub mod recorder;
 pub mod rig;

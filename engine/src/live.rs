@@ -119,6 +119,9 @@ pub struct RunSummary {
     pub capture_restarts: Vec<u32>,
     /// Latency, µs (HdrHistogram, coordinated-omission corrected at the frame period).
     pub latency_us: LatencySummary,
+    /// The rig's outputs (`[[outputs]]`, docs/OUTPUTS.md): endpoint, clients, frames sent,
+    /// send latency.
+    pub outputs: Vec<crate::outputs::OutputReport>,
     /// Files of this run's iceoryx2 domain left in /dev/shm after shutdown (should be 0).
     pub shm_leftovers: usize,
     /// The rig's `[realtime]`: each setting applied or refused, and what every process's
@@ -303,7 +306,13 @@ pub fn run(opts: &RunOptions, progress: impl FnMut(&str)) -> Result<RunOutcome, 
         camera_frames: report.camera_frames.clone(),
         camera_frames_dropped: report.camera_dropped.clone(),
         capture_restarts: launched.capture_restarts,
-        latency_us: LatencySummary::from_metrics(&report.metrics),
+        latency_us: LatencySummary::from_metrics(&report.metrics).with_outputs(
+            launched
+                .outputs
+                .iter()
+                .map(|o| (o.name.as_str(), o.tracks_to_sent_us)),
+        ),
+        outputs: launched.outputs.clone(),
         shm_leftovers: launched.shm_leftovers,
         realtime,
         recording,

@@ -212,6 +212,10 @@ pub struct LatencySummary {
     pub received_to_detected: Percentiles,
     /// Frame set complete → triangulation done.
     pub received_to_triangulated: Percentiles,
+    /// Per output (`[[outputs]]`), `tracks_to_<name>`: tracks published → that output's
+    /// last send of them returned (`crate::outputs`).
+    #[serde(flatten)]
+    pub outputs: std::collections::BTreeMap<String, Percentiles>,
 }
 
 impl LatencySummary {
@@ -225,7 +229,19 @@ impl LatencySummary {
             exposure_to_received: m.percentiles(Interval::ExposureToReceived),
             received_to_detected: m.percentiles(Interval::ReceivedToDetected),
             received_to_triangulated: m.percentiles(Interval::ReceivedToTriangulated),
+            outputs: Default::default(),
         }
+    }
+
+    /// With each output's `tracks_to_<name>` (name, figures).
+    pub fn with_outputs<'a>(
+        mut self,
+        outputs: impl IntoIterator<Item = (&'a str, Percentiles)>,
+    ) -> Self {
+        for (name, p) in outputs {
+            self.outputs.insert(format!("tracks_to_{name}"), p);
+        }
+        self
     }
 }
 

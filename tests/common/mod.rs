@@ -108,6 +108,14 @@ pub fn python_peer(test: &str, modules: &[&str]) -> Option<PythonPeer> {
 }
 
 impl PythonPeer {
+    /// A command that runs `tests/python/<script>` (to spawn it alongside others).
+    #[allow(dead_code)]
+    pub fn command(&self, script: &str) -> Command {
+        let mut c = Command::new(&self.interpreter);
+        c.arg(python_script(script));
+        c
+    }
+
     /// Runs `tests/python/<script>` with `args`; panics with its output if it fails.
     /// Returns its stdout.
     pub fn run(&self, script: &str, args: &[&OsStr]) -> String {

@@ -67,6 +67,9 @@ pub struct DemoOptions {
     /// Free markers of the scene (1–[`crate::sim::mocap::MAX_FREE_MARKERS`]; default 3,
     /// [`crate::sim::mocap::DemoScene::free_marker`]).
     pub markers: usize,
+    /// Outputs to run (`--natnet`, `--vrpn`, `--ros2`: each kind's defaults, on
+    /// loopback; docs/OUTPUTS.md).
+    pub outputs: Vec<crate::rig::outputs::OutputSettings>,
 }
 
 /// Errors of the demo.
@@ -143,6 +146,9 @@ pub struct DemoSummary {
     pub servo_rms_mm: Option<f64>,
     /// The closed loop's figures (null with `--no-servo`).
     pub servo: Option<DemoServoSummary>,
+    /// The outputs (`--natnet`, `--vrpn`, `--ros2`; docs/OUTPUTS.md): endpoint, clients,
+    /// frames sent, send latency.
+    pub outputs: Vec<crate::outputs::OutputReport>,
     /// Files of this run left in /dev/shm after shutdown (should be 0).
     pub shm_leftovers: usize,
     /// The rig's `[realtime]`: each setting applied or refused, and what every process's
@@ -227,6 +233,7 @@ pub fn rig_file(
         sim,
         servo: None,
         realtime: crate::rig::realtime::RealtimeSettings::default(),
+        outputs: Vec::new(),
         cameras: synthetic_camera_settings(names, 2.0, 1),
     }
 }
@@ -282,7 +289,13 @@ pub fn write_sim_rig(
     n: usize,
     servo: bool,
 ) -> Result<(PathBuf, Vec<String>), DemoError> {
-    let g = generate_sim(Some(dir), n, servo, crate::sim::mocap::DEFAULT_FREE_MARKERS)?;
+    let g = generate_sim(
+        Some(dir),
+        n,
+        servo,
+        crate::sim::mocap::DEFAULT_FREE_MARKERS,
+        &[],
+    )?;
     Ok((
         g.rig.path().to_owned(),
         g.rig.camera_names().map(str::to_owned).collect(),
@@ -330,12 +343,15 @@ fn generate_sim(
     n: usize,
     servo: bool,
     free_markers: usize,
+    outputs: &[crate::rig::outputs::OutputSettings],
 ) -> Result<generated::GeneratedRig, DemoError> {
-    generate(
+    generate_as(
         dir,
         n,
         Some(crate::demo::servo::sim_settings(servo, free_markers)),
         servo.then(|| crate::demo::servo::layout().gantry.plate_markers_m),
+        ("demo", RIG_HEADER),
+        |file| file.outputs = outputs.to_vec(),
     )
 }
 
@@ -405,6 +421,7 @@ pub fn run(opts: &DemoOptions, progress: impl FnMut(&str)) -> Result<DemoSummary
         opts.cameras,
         opts.servo,
         opts.markers,
+        &opts.outputs,
     )?;
     let mut launch = Launch::start_in(
         g.rig,
@@ -518,7 +535,13 @@ pub fn run(opts: &DemoOptions, progress: impl FnMut(&str)) -> Result<DemoSummary
         rigid_body_rms_deg: acc.rigid_body_rms_deg,
         id_switches: acc.id_switches,
         accuracy: acc,
-        latency_us: LatencySummary::from_metrics(&report.metrics),
+        latency_us: LatencySummary::from_metrics(&report.metrics).with_outputs(
+            launched
+                .outputs
+                .iter()
+                .map(|o| (o.name.as_str(), o.tracks_to_sent_us)),
+        ),
+        outputs: launched.outputs.clone(),
         servo_rms_mm: servo.as_ref().and_then(|s| s.rms_tracking_error_mm),
         servo,
         shm_leftovers: launched.shm_leftovers,

@@ -182,6 +182,9 @@ pub enum LaunchError {
     /// The fusion thread ended (or panicked) while the run went on.
     #[error("fusion stage stopped: {0}")]
     FusionStopped(String),
+    /// An output (`[[outputs]]`) could not start.
+    #[error(transparent)]
+    Output(#[from] crate::outputs::OutputError),
     /// SIGINT/SIGTERM.
     #[error("interrupted")]
     Interrupted,
@@ -248,6 +251,8 @@ pub struct LaunchReport {
     pub failure: Option<LaunchError>,
     /// Files of the run's iceoryx2 domain left in /dev/shm after shutdown (should be 0).
     pub shm_leftovers: usize,
+    /// The rig's outputs (`[[outputs]]`), in rig order.
+    pub outputs: Vec<crate::outputs::OutputReport>,
 }
 
 impl LaunchReport {
@@ -270,6 +275,8 @@ pub struct Launch {
     record_ns: Histogram<u64>,
     frames_dir: Option<PathBuf>,
     fusion: Option<FusionThread>,
+    /// The rig's outputs, each on its own thread with its own tracks subscription.
+    outputs: Option<crate::outputs::Outputs>,
     children: Children,
     /// Reads what the run's threads run with from `/proc`, once, a few seconds into the
     /// run (off the fusion thread: reading `/proc` takes milliseconds).
@@ -445,6 +452,7 @@ impl Launch {
             record_ns,
             frames_dir,
             fusion: None,
+            outputs: None,
             observer: None,
             config,
             rig,
@@ -452,6 +460,14 @@ impl Launch {
         refuse_foreign_publishers(&launch.config, launch.rig.name(), &launch.stage.cameras)?;
         crate::capture_process::preflight(&launch.rig, &launch.stage.cameras, &launch.config)
             .map_err(|e| LaunchError::Source(Box::new(e)))?;
+        // Before the cameras: a port in use fails the start-up before anything runs.
+        if !launch.rig.file().outputs.is_empty() {
+            launch.outputs = Some(crate::outputs::Outputs::start(
+                &launch.config,
+                &crate::outputs::RigInfo::of(&launch.rig),
+                &launch.rig.file().outputs,
+            )?);
+        }
         if matches!(launch.rig.file().scene, SceneSettings::Sim) {
             let private_dir = launch._temp_dir.as_ref().map(tempfile::TempDir::path);
             let sim = SimProcess::spawn(&spec.exe, launch.rig.path(), &launch.prefix, private_dir)
@@ -619,6 +635,11 @@ impl Launch {
     /// [`Launch::spawn_fusion`], the fusion thread's report comes back too.
     pub fn finish(mut self) -> (LaunchReport, Option<Result<StageReport, LaunchError>>) {
         let fusion = self.fusion.take().map(FusionThread::join);
+        let outputs = self
+            .outputs
+            .take()
+            .map(crate::outputs::Outputs::finish)
+            .unwrap_or_default();
         let (capture_restarts, frames_incomplete) = self.children.stop();
         let recording = self.recorder.take().map(SessionRecorder::finish);
         let record_call_ns = recording
@@ -636,6 +657,7 @@ impl Launch {
             frames_incomplete,
             failure: self.children.failure.take(),
             shm_leftovers: shm_files(&self.prefix),
+            outputs,
         };
         (report, fusion)
     }
@@ -646,6 +668,7 @@ impl Drop for Launch {
         if let Some(f) = self.fusion.take() {
             let _ = f.join();
         }
+        drop(self.outputs.take());
         self.children.stop();
     }
 }

@@ -11,6 +11,7 @@
 //! validates everything once, at start-up; an error names the file, the field (as a dotted
 //! path such as `cameras[1].offset_us`) and the value. A [`Rig`] that exists is valid.
 
+pub mod outputs;
 pub mod realtime;
 pub mod servo;
 pub mod sim;
@@ -162,6 +163,10 @@ pub struct RigFile {
     /// ([`realtime::RealtimeSettings`]); the defaults need no privileges.
     #[serde(default)]
     pub realtime: realtime::RealtimeSettings,
+    /// Where the tracks are streamed besides the iceoryx2 topic: NatNet, VRPN, ROS 2
+    /// (`docs/OUTPUTS.md`); none by default.
+    #[serde(default)]
+    pub outputs: Vec<outputs::OutputSettings>,
     /// The cameras, each named as in the calibration file.
     pub cameras: Vec<CameraSettings>,
 }
@@ -763,6 +768,10 @@ impl Rig {
             return Err(self.invalid(e.field, e.value, e.reason));
         }
         if let Err(e) = f.realtime.validate() {
+            return Err(self.invalid(e.field, e.value, e.reason));
+        }
+        let body_names: Vec<&str> = f.rigid_bodies.iter().map(|b| b.name.as_str()).collect();
+        if let Err(e) = outputs::validate(&f.outputs, &body_names) {
             return Err(self.invalid(e.field, e.value, e.reason));
         }
         if f.cameras.is_empty() {

@@ -145,6 +145,7 @@ fn rig_file(spec: &SessionSpec, names: &[String]) -> RigFile {
         sim: Some(spec.sim.clone()),
         servo: None,
         realtime: crate::rig::realtime::RealtimeSettings::default(),
+        outputs: Vec::new(),
         cameras: synthetic_camera_settings(names, spec.noise_sigma, spec.distractors),
     }
 }

@@ -1,0 +1,394 @@
+//! The outputs: the tracks streamed to the tools labs already use — a NatNet server
+//! ([`natnet`], OptiTrack's protocol: Motive clients, libmotioncapture/crazyswarm2), a VRPN
+//! tracker server ([`vrpn`]), and (with the `ros2` feature) a ROS 2 publisher. Configured
+//! in the rig's `[[outputs]]` (`crate::rig::outputs`), conventions in `docs/OUTPUTS.md`.
+//!
+//! Each output runs on a thread of its own with its own subscription to the rig's
+//! iceoryx2 `tracks` service, like any other client: fusion publishes and never waits for
+//! an output, and one output never waits for another. An output's sockets are
+//! non-blocking; a client too slow to take what it is sent is dropped (TCP) or loses
+//! datagrams (UDP), never delays the others. The time from a tracks message's `sent_ns`
+//! to the return of the output's last send of it is its histogram
+//! (`latency_us.tracks_to_<name>`).
+//!
+//! Sockets are bound when the outputs start, on the caller's thread, so a port in use
+//! fails the start-up with the output and address named.
+
+pub mod axes;
+pub mod natnet;
+pub mod vrpn;
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+use hdrhistogram::Histogram;
+use iceoryx2::config::Config;
+use iceoryx2::prelude::*;
+use serde::Serialize;
+
+use crate::fusion::stage::{open_tracks_service, tracks_service_name};
+use crate::metrics::{MAX_LATENCY_US, Percentiles};
+use crate::rig::Rig;
+use crate::rig::outputs::OutputSettings;
+use crate::wire::TracksMessage;
+
+/// How long an output thread sleeps at most between looks at its sockets, when no tracks
+/// arrive (a command or a connection is answered within this).
+pub const POLL_INTERVAL: Duration = Duration::from_millis(5);
+
+/// Errors of starting the outputs.
+#[derive(Debug, thiserror::Error)]
+pub enum OutputError {
+    /// A socket could not be created, configured or bound.
+    #[error("output {output:?}: {what} {address}: {source}")]
+    Socket {
+        /// The output's name.
+        output: String,
+        /// What was being done (`bind the command socket`, …).
+        what: &'static str,
+        /// The address.
+        address: String,
+        /// The error.
+        source: std::io::Error,
+    },
+    /// The output's thread could not be started.
+    #[error("output {output:?}: cannot start its thread: {source}")]
+    Thread {
+        /// The output's name.
+        output: String,
+        /// The error.
+        source: std::io::Error,
+    },
+    /// An output needs a feature this build lacks.
+    #[error(
+        "output {output:?}: kind = {kind:?} needs a build with `--features {kind}` \
+         (docs/OUTPUTS.md)"
+    )]
+    NotBuilt {
+        /// The output's name.
+        output: String,
+        /// Its kind.
+        kind: &'static str,
+    },
+    /// The output failed while it ran (its iceoryx2 subscription).
+    #[error("output {output:?}: {reason}")]
+    Failed {
+        /// The output's name.
+        output: String,
+        /// What failed.
+        reason: String,
+    },
+}
+
+/// A rigid body as the outputs name it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Body {
+    /// The tracker's ID (1, 2, … in rig order), the `tracks` message's `RigidBodyPose::id`.
+    pub id: u32,
+    /// Its name in the rig.
+    pub name: String,
+    /// Its markers in its own frame, metres.
+    pub markers_m: Vec<[f64; 3]>,
+}
+
+/// What every output knows of the rig.
+#[derive(Debug, Clone)]
+pub struct RigInfo {
+    /// The rig's name.
+    pub name: String,
+    /// The rigid bodies.
+    pub bodies: Vec<Body>,
+    /// Trigger rate, Hz.
+    pub rate_hz: f64,
+}
+
+impl RigInfo {
+    /// The outputs' view of `rig`.
+    pub fn of(rig: &Rig) -> Self {
+        RigInfo {
+            name: rig.name().to_owned(),
+            bodies: rig
+                .rigid_bodies()
+                .map(|(id, b)| Body {
+                    id,
+                    name: b.name.clone(),
+                    markers_m: b.markers_m.clone(),
+                })
+                .collect(),
+            rate_hz: 1e9 / rig.period_ns() as f64,
+        }
+    }
+}
+
+/// Counters every output keeps.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct OutputCounters {
+    /// Tracks messages sent (to at least one client; with no client, none is sent).
+    pub frames_sent: u64,
+    /// Datagrams or TCP writes that failed (an unreachable client, a full socket
+    /// buffer); each is also a frame that client did not get.
+    pub send_errors: u64,
+    /// Requests that were not understood (malformed or unknown), answered or ignored.
+    pub malformed: u64,
+    /// Clients that connected (NatNet: connect requests; VRPN: connections).
+    pub connections: u64,
+    /// Clients dropped: too slow (their queue full), gone, or misbehaving.
+    pub dropped_clients: u64,
+    /// Clients connected at the end.
+    pub clients: u64,
+}
+
+/// One output's protocol side, driven by [`run`]'s thread.
+pub trait Sink: Send {
+    /// Sends one tracks message to every client; returns how many it was sent to.
+    fn send(&mut self, msg: &TracksMessage, now_ns: u64) -> usize;
+    /// Serves the sockets: requests, connections, keep-alives. Called after every wake.
+    fn poll(&mut self, now_ns: u64);
+    /// The counters so far.
+    fn counters(&self) -> OutputCounters;
+    /// Where it listens, for the report (`udp 127.0.0.1:1510`).
+    fn endpoint(&self) -> String;
+}
+
+/// What an output reports when the run ends.
+#[derive(Debug, Clone, Serialize)]
+pub struct OutputReport {
+    /// The output's name.
+    pub name: String,
+    /// `natnet`, `vrpn`, `ros2`.
+    pub kind: &'static str,
+    /// Where it listened.
+    pub endpoint: String,
+    /// Its counters.
+    #[serde(flatten)]
+    pub counters: OutputCounters,
+    /// Tracks messages it never saw (its subscription lost them: frame-index gaps).
+    pub frames_missed: u64,
+    /// Tracks `sent_ns` → its last send of the message returned, µs.
+    pub tracks_to_sent_us: Percentiles,
+    /// Why it stopped early, if it did.
+    pub error: Option<String>,
+}
+
+struct Running {
+    name: String,
+    kind: &'static str,
+    handle: JoinHandle<Result<Finished, String>>,
+}
+
+struct Finished {
+    counters: OutputCounters,
+    endpoint: String,
+    missed: u64,
+    latency: Histogram<u64>,
+}
+
+/// The rig's outputs, running.
+pub struct Outputs {
+    stop: Arc<AtomicBool>,
+    running: Vec<Running>,
+}
+
+impl std::fmt::Debug for Outputs {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Outputs")
+            .field(
+                "outputs",
+                &self.running.iter().map(|r| &r.name).collect::<Vec<_>>(),
+            )
+            .finish()
+    }
+}
+
+/// The sink of one `[[outputs]]` entry, its sockets bound.
+pub fn sink(settings: &OutputSettings, rig: &RigInfo) -> Result<Box<dyn Sink>, OutputError> {
+    match settings {
+        OutputSettings::Natnet(s) => Ok(Box::new(natnet::Server::bind(settings.name(), s, rig)?)),
+        OutputSettings::Vrpn(s) => Ok(Box::new(vrpn::Server::bind(settings.name(), s, rig)?)),
+        OutputSettings::Ros2(_) => Err(OutputError::NotBuilt {
+            output: settings.name().to_owned(),
+            kind: "ros2",
+        }),
+    }
+}
+
+impl Outputs {
+    /// Binds every output of `outputs` and starts its thread, subscribed to the tracks of
+    /// the rig `rig` in the iceoryx2 domain of `config`.
+    pub fn start(
+        config: &Config,
+        rig: &RigInfo,
+        outputs: &[OutputSettings],
+    ) -> Result<Outputs, OutputError> {
+        let stop = Arc::new(AtomicBool::new(false));
+        let mut started = Outputs {
+            stop: stop.clone(),
+            running: Vec::new(),
+        };
+        for settings in outputs {
+            let sink = sink(settings, rig)?;
+            tracing::info!(output = settings.name(), endpoint = %sink.endpoint(), "output started");
+            let (config, rig_name, stop) = (config.clone(), rig.name.clone(), stop.clone());
+            let name = settings.name().to_owned();
+            let handle = std::thread::Builder::new()
+                .name(format!("out-{name}"))
+                .spawn(move || run(&config, &rig_name, sink, &stop))
+                .map_err(|source| OutputError::Thread {
+                    output: name.clone(),
+                    source,
+                })?;
+            started.running.push(Running {
+                name,
+                kind: settings.kind(),
+                handle,
+            });
+        }
+        Ok(started)
+    }
+
+    /// Whether there are none.
+    pub fn is_empty(&self) -> bool {
+        self.running.is_empty()
+    }
+
+    /// Stops every output and reports.
+    pub fn finish(mut self) -> Vec<OutputReport> {
+        self.stop.store(true, Ordering::Relaxed);
+        std::mem::take(&mut self.running)
+            .into_iter()
+            .map(|r| {
+                let result = r
+                    .handle
+                    .join()
+                    .unwrap_or_else(|_| Err("its thread panicked".into()));
+                match result {
+                    Ok(f) => OutputReport {
+                        name: r.name,
+                        kind: r.kind,
+                        endpoint: f.endpoint,
+                        counters: f.counters,
+                        frames_missed: f.missed,
+                        tracks_to_sent_us: Percentiles::of(&f.latency),
+                        error: None,
+                    },
+                    Err(e) => OutputReport {
+                        name: r.name,
+                        kind: r.kind,
+                        endpoint: String::new(),
+                        counters: OutputCounters::default(),
+                        frames_missed: 0,
+                        tracks_to_sent_us: Percentiles::default(),
+                        error: Some(e),
+                    },
+                }
+            })
+            .collect()
+    }
+}
+
+impl Drop for Outputs {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        for r in self.running.drain(..) {
+            let _ = r.handle.join();
+        }
+    }
+}
+
+/// An output's thread: wakes on the tracks service's event (or every
+/// [`POLL_INTERVAL`]), sends every new message, then serves the sockets.
+fn run(
+    config: &Config,
+    rig: &str,
+    mut sink: Box<dyn Sink>,
+    stop: &AtomicBool,
+) -> Result<Finished, String> {
+    let service = tracks_service_name(rig);
+    let node = ocellus_capture::transport::create_node::<ipc::Service>(config)
+        .map_err(|e| e.to_string())?;
+    let subscriber = open_tracks_service(&node, rig)
+        .map_err(|e| e.to_string())?
+        .subscriber_builder()
+        .create()
+        .map_err(|e| format!("{service}: create subscriber: {e:?}"))?;
+    let listener = node
+        .service_builder(
+            &ServiceName::new(&service).map_err(|e| format!("{service}: service name: {e:?}"))?,
+        )
+        .event()
+        .open_or_create()
+        .map_err(|e| format!("{service}: open_or_create event: {e:?}"))?
+        .listener_builder()
+        .create()
+        .map_err(|e| format!("{service}: create listener: {e:?}"))?;
+    let mut latency = Histogram::<u64>::new_with_bounds(1, MAX_LATENCY_US, 3)
+        .map_err(|e| format!("histogram: {e}"))?;
+    let mut next_index: Option<u64> = None;
+    let mut missed = 0u64;
+    while !stop.load(Ordering::Relaxed) {
+        if let Err(e) = listener.timed_wait(|_| {}, POLL_INTERVAL) {
+            return Err(format!("{service}: wait: {e:?}"));
+        }
+        loop {
+            let sample = match subscriber.receive() {
+                Ok(Some(s)) => s,
+                Ok(None) => break,
+                Err(e) => return Err(format!("{service}: receive: {e:?}")),
+            };
+            let msg: &TracksMessage = sample.payload();
+            if !msg.is_current() {
+                return Err(format!(
+                    "{service}: a message of another layout (magic {:#x}, version {}): a \
+                     mismatched publisher",
+                    msg.magic, msg.version
+                ));
+            }
+            if let Some(n) = next_index {
+                missed += msg.frame_index.saturating_sub(n);
+            }
+            next_index = Some(msg.frame_index + 1);
+            let now = ocellus_clock::monotonic_ns();
+            if sink.send(msg, now) > 0 {
+                let done = ocellus_clock::monotonic_ns();
+                let us = (done.saturating_sub(msg.stamps.sent_ns) / 1000).clamp(1, MAX_LATENCY_US);
+                let _ = latency.record(us);
+            }
+        }
+        sink.poll(ocellus_clock::monotonic_ns());
+    }
+    Ok(Finished {
+        counters: sink.counters(),
+        endpoint: sink.endpoint(),
+        missed,
+        latency,
+    })
+}
+
+/// `CLOCK_REALTIME − CLOCK_MONOTONIC`, ns: maps a stamp onto Unix time for the protocols
+/// that carry wall-clock time (VRPN's message times, ROS 2 stamps). Taken once when an
+/// output starts; an NTP step later on shifts those stamps by the step, never their
+/// spacing.
+pub fn unix_offset_ns() -> i128 {
+    let mono = ocellus_clock::monotonic_ns();
+    let unix = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as i128);
+    unix - i128::from(mono)
+}
+
+/// Rate-limits the warnings about bad requests: the first ten, then the 16th, 32nd, 64th…
+/// (a flood of garbage must not flood the log; the counters keep the exact number).
+#[derive(Debug, Default)]
+pub struct Complaints {
+    n: u64,
+}
+
+impl Complaints {
+    /// Counts one; whether to log it.
+    pub fn should_log(&mut self) -> bool {
+        self.n += 1;
+        self.n <= 10 || self.n.is_power_of_two()
+    }
+}

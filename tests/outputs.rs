@@ -1,0 +1,385 @@
+//! The NatNet and VRPN outputs against real third-party clients, on a live `ocellus demo
+//! --natnet --vrpn` (docs/OUTPUTS.md):
+//!
+//! - libmotioncapture (`pip install motioncapture`, the library behind crazyswarm2's
+//!   motion_capture_tracking) through its OptiTrack (NatNet) and VRPN clients reads every
+//!   rigid body by name, each pose equal to one the tracks topic published (0.01 mm,
+//!   0.01°), at close to the tracking rate;
+//! - the `natnet` package (PyPI) reads the model definitions, and per frame the rigid
+//!   bodies, the labeled and the unlabeled markers and the stamps of the tracks message
+//!   with the same frame index;
+//! - malformed NatNet requests and VRPN handshakes sent meanwhile are counted and change
+//!   nothing for the clients;
+//! - the summary reports each output and its `latency_us.tracks_to_<name>`.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
+mod common;
+
+use std::collections::HashMap;
+use std::io::Write;
+use std::net::{TcpListener, TcpStream, UdpSocket};
+use std::process::{Command, Stdio};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::time::{Duration, Instant};
+
+use iceoryx2::prelude::*;
+use ocellus_engine::wire::{
+    POINT_BODY_MEMBER, POINT_COASTING, POSE_KABSCH, POSE_RAYS, TracksMessage,
+};
+
+/// A UDP port `p` with `p + 1` free too (NatNet's command and data ports).
+fn natnet_ports() -> u16 {
+    loop {
+        let a = UdpSocket::bind("127.0.0.1:0").unwrap();
+        let p = a.local_addr().unwrap().port();
+        if p < 65_000 && UdpSocket::bind(("127.0.0.1", p + 1)).is_ok() {
+            return p;
+        }
+    }
+}
+
+/// A port free for both TCP and UDP (VRPN listens on both).
+fn vrpn_port() -> u16 {
+    loop {
+        let t = TcpListener::bind("127.0.0.1:0").unwrap();
+        let p = t.local_addr().unwrap().port();
+        if UdpSocket::bind(("127.0.0.1", p)).is_ok() {
+            return p;
+        }
+    }
+}
+
+/// Every tracks message of the demo's domain, until `stop`.
+fn record_tracks(
+    prefix: String,
+    stop: Arc<AtomicBool>,
+    seen: Arc<AtomicUsize>,
+) -> Vec<TracksMessage> {
+    let config = ocellus_capture::transport::config_with_prefix(&prefix).unwrap();
+    let node = ocellus_capture::transport::create_node::<ipc::Service>(&config).unwrap();
+    let subscriber = ocellus_engine::fusion::stage::open_tracks_service(&node, "demo")
+        .unwrap()
+        .subscriber_builder()
+        .create()
+        .unwrap();
+    let mut all = Vec::new();
+    while !stop.load(Ordering::Relaxed) {
+        while let Some(s) = subscriber.receive().unwrap() {
+            all.push(*s.payload());
+            seen.store(all.len(), Ordering::Relaxed);
+        }
+        std::thread::sleep(Duration::from_micros(300));
+    }
+    all
+}
+
+/// The angle between two orientations `[w, x, y, z]`, degrees: `2·atan2(|v|, |w|)` of
+/// `a⁻¹·b` (well conditioned near zero, unlike `acos` of the dot product).
+fn angle_deg(a: [f64; 4], b: [f64; 4]) -> f64 {
+    let [aw, ax, ay, az] = a;
+    let [bw, bx, by, bz] = b;
+    let (ax, ay, az) = (-ax, -ay, -az);
+    let w = aw * bw - ax * bx - ay * by - az * bz;
+    let x = aw * bx + ax * bw + ay * bz - az * by;
+    let y = aw * by - ax * bz + ay * bw + az * bx;
+    let z = aw * bz + ax * by - ay * bx + az * bw;
+    2.0 * (x * x + y * y + z * z).sqrt().atan2(w.abs()).to_degrees()
+}
+
+fn dist(a: &[f64], b: &[f64]) -> f64 {
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).powi(2))
+        .sum::<f64>()
+        .sqrt()
+}
+
+fn f64s(v: &serde_json::Value) -> Vec<f64> {
+    v.as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_f64().unwrap())
+        .collect()
+}
+
+/// Garbage for both servers: datagrams NatNet cannot parse, a VRPN request naming another
+/// host, a VRPN connection with a wrong cookie, and one that never sends anything (held
+/// open until the returned stream is dropped). Returns that silent connection.
+fn send_garbage(natnet: u16, vrpn: u16) -> TcpStream {
+    let u = UdpSocket::bind("127.0.0.1:0").unwrap();
+    for bad in [
+        &[1u8, 2][..],
+        &[0, 0, 200, 0, 1],
+        &[0xff, 0xff, 0, 0],
+        &[9; 700],
+    ] {
+        u.send_to(bad, ("127.0.0.1", natnet)).unwrap();
+    }
+    u.send_to(b"hello\0", ("127.0.0.1", vrpn)).unwrap();
+    u.send_to(b"10.9.8.7 5000\0", ("127.0.0.1", vrpn)).unwrap();
+    let mut bad = TcpStream::connect(("127.0.0.1", vrpn)).unwrap();
+    bad.write_all(b"GET / HTTP/1.0\r\n\r\n......").unwrap();
+    TcpStream::connect(("127.0.0.1", vrpn)).unwrap()
+}
+
+#[test]
+#[cfg_attr(
+    not(python_peers),
+    ignore = "needs the Python peers: pip install -r tests/python/requirements.txt"
+)]
+fn natnet_and_vrpn_clients_read_the_demo() {
+    let Some(python) = common::python_peer("outputs", &["motioncapture", "natnet", "numpy"]) else {
+        return;
+    };
+    let (nn, vr) = (natnet_ports(), vrpn_port());
+    let dir = tempfile::tempdir().unwrap();
+    let summary_path = dir.path().join("summary.json");
+    let demo = Command::new(env!("CARGO_BIN_EXE_ocellus"))
+        .args(["demo", "--seconds", "14", "--summary"])
+        .arg(&summary_path)
+        .args(["--natnet", &format!("127.0.0.1:{nn}")])
+        .args(["--vrpn", &format!("127.0.0.1:{vr}")])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let prefix = format!("ocellus_demo_{}_", demo.id());
+    let stop = Arc::new(AtomicBool::new(false));
+    let seen = Arc::new(AtomicUsize::new(0));
+    let recorder = {
+        let (stop, seen) = (stop.clone(), seen.clone());
+        std::thread::spawn(move || record_tracks(prefix, stop, seen))
+    };
+    // The servers are up once the demo's tracks flow (they start before the cameras).
+    let started = Instant::now();
+    while seen.load(Ordering::Relaxed) < 100 {
+        assert!(
+            started.elapsed() < Duration::from_secs(40),
+            "no tracks from the demo"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let silent = send_garbage(nn, vr);
+    let client = |args: &[String]| {
+        python
+            .command("outputs_client.py")
+            .args(args)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap()
+    };
+    let seconds = "4".to_owned();
+    let clients = [
+        (
+            "optitrack",
+            client(&[
+                "optitrack".into(),
+                "127.0.0.1".into(),
+                nn.to_string(),
+                seconds.clone(),
+            ]),
+        ),
+        (
+            "vrpn",
+            client(&["vrpn".into(), format!("127.0.0.1:{vr}"), seconds.clone()]),
+        ),
+        (
+            "natnet",
+            client(&[
+                "natnet".into(),
+                "127.0.0.1".into(),
+                nn.to_string(),
+                seconds.clone(),
+            ]),
+        ),
+    ];
+    let mut outputs: HashMap<&str, Vec<serde_json::Value>> = HashMap::new();
+    for (name, child) in clients {
+        let out = child.wait_with_output().unwrap();
+        let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
+        assert!(
+            out.status.success(),
+            "{name} client failed ({}):\n{}\n{}",
+            out.status,
+            &stdout[..stdout.len().min(2000)],
+            String::from_utf8_lossy(&out.stderr)
+        );
+        // libmotioncapture prints its own lines too ("Using unicast from server …").
+        let lines = stdout
+            .lines()
+            .filter(|l| l.starts_with('{'))
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect();
+        outputs.insert(name, lines);
+    }
+    drop(silent);
+    let demo_out = demo.wait_with_output().unwrap();
+    stop.store(true, Ordering::Relaxed);
+    let tracks = recorder.join().unwrap();
+    assert!(
+        demo_out.status.success(),
+        "demo failed:\n{}",
+        String::from_utf8_lossy(&demo_out.stderr)
+    );
+    assert!(tracks.len() > 500, "{} tracks messages", tracks.len());
+    let names = ["body", "tool"];
+
+    // libmotioncapture, both protocols: every pose is one the tracks topic published.
+    for kind in ["optitrack", "vrpn"] {
+        let samples = &outputs[kind];
+        let mut per_body: HashMap<String, Vec<(f64, Vec<f64>)>> = HashMap::new();
+        for s in samples {
+            let name = s["name"].as_str().unwrap().to_owned();
+            let id = names.iter().position(|n| *n == name).unwrap_or_else(|| {
+                panic!("{kind}: a body named {name:?}, not one of the rig's {names:?}")
+            }) as u32
+                + 1;
+            let p = f64s(&s["position"]);
+            let q = f64s(&s["rotation_wxyz"]);
+            let q = [q[0], q[1], q[2], q[3]];
+            let found = tracks.iter().flat_map(|m| m.bodies()).any(|b| {
+                b.id == id
+                    && (b.method == POSE_KABSCH || b.method == POSE_RAYS)
+                    && dist(&p, &b.position) < 1e-5
+                    && angle_deg(q, b.quaternion) < 0.01
+            });
+            assert!(
+                found,
+                "{kind}: {name} at {p:?} {q:?} is no pose the tracks topic published"
+            );
+            per_body
+                .entry(name)
+                .or_default()
+                .push((s["t"].as_f64().unwrap(), p));
+        }
+        for name in names {
+            let got = per_body
+                .get(name)
+                .unwrap_or_else(|| panic!("{kind}: no {name}"));
+            let mut distinct = got.clone();
+            distinct.dedup_by(|a, b| a.1 == b.1);
+            let span = got.last().unwrap().0 - got[0].0;
+            let rate = distinct.len() as f64 / span.max(1e-3);
+            // libmotioncapture's VRPN client polls at a fixed 100 Hz and returns nothing on
+            // every other call; its NatNet client waits for each frame.
+            let min_rate = if kind == "vrpn" { 30.0 } else { 50.0 };
+            assert!(
+                rate > min_rate,
+                "{kind}: {name} updated at {rate:.1} Hz ({} samples)",
+                got.len()
+            );
+        }
+    }
+
+    // natnet (PyPI): model definitions, and frames equal to the tracks messages.
+    let nat = &outputs["natnet"];
+    assert_eq!(nat[0]["server"], "Ocellus");
+    assert_eq!(nat[0]["protocol"], "4.1.0.0");
+    let defs = &nat[1];
+    let sets: Vec<&str> = defs["marker_sets"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| s[0].as_str().unwrap())
+        .collect();
+    assert_eq!(sets, names);
+    let bodies: Vec<(String, u64)> = defs["rigid_bodies"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|b| (b[0].as_str().unwrap().to_owned(), b[1].as_u64().unwrap()))
+        .collect();
+    assert_eq!(bodies, [("body".to_owned(), 1), ("tool".to_owned(), 2)]);
+    let by_index: HashMap<u64, &TracksMessage> =
+        tracks.iter().map(|m| (m.frame_index, m)).collect();
+    let mut compared = 0;
+    let (mut labeled, mut unlabeled) = (0, 0);
+    for f in &nat[2..] {
+        let Some(m) = by_index.get(&f["frame"].as_u64().unwrap()) else {
+            continue;
+        };
+        compared += 1;
+        assert_eq!(f["mid_exposure"].as_u64().unwrap(), m.stamps.exposure_ns);
+        assert_eq!(f["received"].as_u64().unwrap(), m.stamps.received_ns);
+        assert!(f["transmit"].as_u64().unwrap() >= m.stamps.sent_ns);
+        assert_eq!(f["legacy"].as_u64().unwrap(), 0);
+        for b in f["bodies"].as_array().unwrap() {
+            if !b[3].as_bool().unwrap() {
+                continue;
+            }
+            let pose = m
+                .bodies()
+                .iter()
+                .find(|p| u64::from(p.id) == b[0].as_u64().unwrap())
+                .unwrap();
+            assert!(dist(&f64s(&b[1]), &pose.position) < 1e-5, "{b} vs {pose:?}");
+            let r = f64s(&b[2]);
+            assert!(
+                angle_deg([r[3], r[0], r[1], r[2]], pose.quaternion) < 0.01,
+                "{b} vs {pose:?}"
+            );
+        }
+        let measured: Vec<_> = m
+            .points()
+            .iter()
+            .filter(|p| p.flags & POINT_COASTING == 0)
+            .collect();
+        let markers = f["markers"].as_array().unwrap();
+        assert_eq!(markers.len(), measured.len(), "frame {}", m.frame_index);
+        for (mk, p) in markers.iter().zip(&measured) {
+            assert!(dist(&f64s(&mk[4]), &p.position) < 1e-5, "{mk} vs {p:?}");
+            let is_unlabeled = mk[3].as_bool().unwrap();
+            assert_eq!(
+                is_unlabeled,
+                p.flags & POINT_BODY_MEMBER == 0,
+                "{mk} vs {p:?}"
+            );
+            if is_unlabeled {
+                assert_eq!(mk[0].as_u64().unwrap(), u64::from(p.id & 0xffff));
+                unlabeled += 1;
+            } else {
+                assert_eq!(mk[1].as_u64().unwrap(), u64::from(p.body_id));
+                labeled += 1;
+            }
+        }
+    }
+    assert!(
+        compared > 150,
+        "only {compared} NatNet frames matched a tracks message"
+    );
+    assert!(
+        labeled > 0 && unlabeled > 0,
+        "{labeled} labeled, {unlabeled} unlabeled markers"
+    );
+
+    // The summary: both outputs, their counters and send latency; the garbage counted.
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&summary_path).unwrap()).unwrap();
+    let outs = summary["outputs"].as_array().unwrap();
+    let out = |name: &str| outs.iter().find(|o| o["name"] == name).unwrap();
+    assert!(
+        out("natnet")["malformed"].as_u64().unwrap() >= 4,
+        "{}",
+        out("natnet")
+    );
+    assert!(
+        out("vrpn")["malformed"].as_u64().unwrap() >= 3,
+        "{}",
+        out("vrpn")
+    );
+    for name in ["natnet", "vrpn"] {
+        assert!(
+            out(name)["frames_sent"].as_u64().unwrap() > 200,
+            "{}",
+            out(name)
+        );
+        assert!(out(name)["error"].is_null(), "{}", out(name));
+        let l = &summary["latency_us"][format!("tracks_to_{name}")];
+        assert!(
+            l["count"].as_u64().unwrap() > 200 && l["p99"].as_f64().unwrap() > 0.0,
+            "{l}"
+        );
+    }
+}
