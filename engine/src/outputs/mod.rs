@@ -164,7 +164,8 @@ pub struct OutputReport {
     /// Its counters.
     #[serde(flatten)]
     pub counters: OutputCounters,
-    /// Tracks messages it never saw (its subscription lost them: frame-index gaps).
+    /// Gaps in the frame index of the tracks messages it got: frame sets fusion dropped,
+    /// or messages its subscription lost.
     pub frames_missed: u64,
     /// Tracks `sent_ns` → its last send of the message returned, µs.
     pub tracks_to_sent_us: Percentiles,

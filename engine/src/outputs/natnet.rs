@@ -411,6 +411,9 @@ pub struct Server {
     out: Writer,
     reply: Writer,
     last_frame: Vec<u8>,
+    /// The server info and model definitions, built once (the rig does not change).
+    server_info: Vec<u8>,
+    model_def: Option<Vec<u8>>,
 }
 
 impl Server {
@@ -450,7 +453,20 @@ impl Server {
             Some(m) => format!("udp {addr}, frames multicast to {m}"),
             None => format!("udp {addr}, frames unicast to port {}", s.data_port),
         };
+        let group = s.multicast;
+        let mut w = Writer::default();
+        server_info(&mut w, s.data_port, group);
+        let server_info_bytes = std::mem::take(&mut w.buf);
+        let model_def_bytes = model_def(&mut w, rig).then(|| std::mem::take(&mut w.buf));
+        if model_def_bytes.is_none() {
+            tracing::warn!(
+                output = name,
+                "NatNet: the model definitions do not fit in a datagram; not served"
+            );
+        }
         Ok(Server {
+            server_info: server_info_bytes,
+            model_def: model_def_bytes,
             name: name.to_owned(),
             socket,
             endpoint,
@@ -477,6 +493,10 @@ impl Server {
             Kind::Connected => SocketAddr::new(from.ip(), self.data_port),
             Kind::KeepAlive => from,
         };
+        // One entry per command address (a keep-alive must come from an address that had
+        // its server info); frames go once per distinct destination (`send`), so clients
+        // that reconnect from new command ports (libmotioncapture opens one per run) do
+        // not multiply the frames.
         if let Some(c) = self
             .clients
             .iter_mut()
@@ -489,17 +509,22 @@ impl Server {
             self.counters.connections += 1;
             tracing::info!(output = %self.name, client = %from, frames_to = %self.multicast.unwrap_or(dest), "NatNet client connected");
         }
-        if self.clients.len() >= MAX_CLIENTS
-            && let Some(oldest) = self
+        if self.clients.len() >= MAX_CLIENTS {
+            // Keep-alive entries go first (their clients re-announce themselves), then the
+            // one heard from longest ago.
+            let victim = self
                 .clients
                 .iter()
                 .enumerate()
-                .min_by_key(|(_, c)| c.heard_ns)
-                .map(|(i, _)| i)
-        {
-            let c = self.clients.swap_remove(oldest);
-            self.counters.dropped_clients += 1;
-            tracing::warn!(output = %self.name, client = %c.from, "NatNet: {MAX_CLIENTS} clients; the one heard from longest ago is dropped");
+                .min_by_key(|(_, c)| (c.kind == Kind::Connected, c.heard_ns))
+                .map(|(i, _)| i);
+            if let Some(i) = victim {
+                let c = self.clients.swap_remove(i);
+                self.counters.dropped_clients += 1;
+                if self.complaints.should_log() {
+                    tracing::warn!(output = %self.name, client = %c.from, "NatNet: {MAX_CLIENTS} clients; one dropped");
+                }
+            }
         }
         self.clients.push(Client {
             from,
@@ -507,6 +532,20 @@ impl Server {
             dest,
             heard_ns: now_ns,
         });
+    }
+
+    /// Sends the server info (or the model definitions) to `to`.
+    fn send_cached(&mut self, model: bool, to: SocketAddr) {
+        let bytes = if model {
+            self.model_def.as_deref()
+        } else {
+            Some(self.server_info.as_slice())
+        };
+        if let Some(b) = bytes
+            && self.socket.send_to(b, to).is_err()
+        {
+            self.counters.send_errors += 1;
+        }
     }
 
     fn reply_to(&mut self, to: SocketAddr) {
@@ -536,24 +575,12 @@ impl Server {
         let payload = &payload[..n];
         match id {
             NAT_CONNECT => {
-                server_info(
-                    &mut self.reply,
-                    self.data_port,
-                    self.multicast.map(|m| match m.ip() {
-                        IpAddr::V4(g) => g,
-                        IpAddr::V6(_) => Ipv4Addr::UNSPECIFIED,
-                    }),
-                );
-                self.reply_to(from);
+                self.send_cached(false, from);
                 if self.multicast.is_none() {
                     self.add(from, Kind::Connected, now_ns);
                 }
             }
-            NAT_REQUEST_MODELDEF => {
-                if model_def(&mut self.reply, &self.rig) {
-                    self.reply_to(from);
-                }
-            }
+            NAT_REQUEST_MODELDEF => self.send_cached(true, from),
             NAT_KEEPALIVE => {
                 // Only a client that has had its server info gets frames on this address.
                 if self.multicast.is_none() && self.clients.iter().any(|c| c.from == from) {
@@ -593,6 +620,18 @@ impl Server {
                 self.reply.u64(now_ns);
                 self.reply.finish();
                 self.reply_to(from);
+            }
+            // What a server sends (another server's or a reflected datagram): never
+            // answered, or two servers would answer each other forever.
+            NAT_SERVERINFO
+            | NAT_RESPONSE
+            | NAT_MODELDEF
+            | NAT_FRAMEOFDATA
+            | 8
+            | 11
+            | NAT_ECHORESPONSE
+            | NAT_UNRECOGNIZED_REQUEST => {
+                self.malformed(from, format_args!("a server's message {id}"));
             }
             _ => {
                 self.malformed(from, format_args!("unknown message {id}"));
@@ -637,7 +676,10 @@ impl Sink for Server {
                 Err(_) => self.counters.send_errors += 1,
             }
         } else {
-            for c in &self.clients {
+            for (i, c) in self.clients.iter().enumerate() {
+                if self.clients[..i].iter().any(|o| o.dest == c.dest) {
+                    continue;
+                }
                 match self.socket.send_to(&self.out.buf, c.dest) {
                     Ok(_) => sent += 1,
                     Err(_) => self.counters.send_errors += 1,

@@ -41,15 +41,22 @@ pub const COOKIE_LEN: usize = 24;
 pub const HEADER_LEN: usize = 24;
 /// Largest message accepted from a client (VRPN's own TCP buffer is 64000 bytes).
 pub const MAX_MESSAGE: usize = 64_000;
-/// Unsent bytes a client may have queued before it is dropped as too slow (~1 s of four
-/// bodies at 100 Hz).
+/// Unsent bytes a client may have queued before it is dropped as too slow (a few seconds
+/// of four bodies at 100 Hz).
 pub const MAX_BACKLOG: usize = 512 * 1024;
 /// Most clients at once.
 pub const MAX_CLIENTS: usize = 32;
 /// How long a connect-back may take, ns.
 pub const CONNECT_TIMEOUT_NS: u64 = 2_000_000_000;
 /// How long a client has to send its cookie, ns.
-pub const COOKIE_TIMEOUT_NS: u64 = 5_000_000_000;
+pub const COOKIE_TIMEOUT_NS: u64 = 2_000_000_000;
+/// Most clients still connecting or handshaking; a new one evicts the oldest (a flood of
+/// half-open connections cannot keep real clients out).
+pub const MAX_HANDSHAKING: usize = 8;
+/// Most connections accepted and requests read per wake.
+pub const MAX_PER_POLL: usize = 64;
+/// Most sender and type names kept per client (a client registers about twenty).
+pub const MAX_NAMES: usize = 512;
 
 /// System message types.
 const SENDER_DESCRIPTION: i32 = -1;
@@ -232,7 +239,7 @@ impl Server {
         stream: Option<TcpStream>,
         now_ns: u64,
     ) {
-        if self.clients.len() >= MAX_CLIENTS {
+        if !self.has_room() {
             tracing::warn!(output = %self.name, %peer, "VRPN: {MAX_CLIENTS} clients already; refused");
             self.counters.dropped_clients += 1;
             return;
@@ -255,8 +262,23 @@ impl Server {
         });
     }
 
+    /// Whether a new client fits: below [`MAX_CLIENTS`], after evicting the oldest
+    /// handshaking client if [`MAX_HANDSHAKING`] are.
+    fn has_room(&mut self) -> bool {
+        let handshaking = |c: &Client| !matches!(c.state, State::Live);
+        if self.clients.iter().filter(|c| handshaking(c)).count() >= MAX_HANDSHAKING
+            && let Some(i) = self.clients.iter().position(handshaking)
+        {
+            self.drop_client(
+                i,
+                Dropped::Malformed("evicted while handshaking (too many)".into()),
+            );
+        }
+        self.clients.len() < MAX_CLIENTS
+    }
+
     fn accept(&mut self, now_ns: u64) {
-        loop {
+        for _ in 0..MAX_PER_POLL {
             match self.tcp.accept() {
                 Ok((stream, peer)) => {
                     if stream.set_nonblocking(true).is_err() {
@@ -283,7 +305,7 @@ impl Server {
 
     fn requests(&mut self, now_ns: u64) {
         let mut buf = [0u8; 256];
-        loop {
+        for _ in 0..MAX_PER_POLL {
             let (n, from) = match self.udp.recv_from(&mut buf) {
                 Ok(r) => r,
                 Err(e) if e.kind() == ErrorKind::WouldBlock => break,
@@ -315,6 +337,10 @@ impl Server {
             }
             if self.clients.iter().any(|c| c.requested == Some(target)) {
                 continue; // a repeat while connecting or connected
+            }
+            if !self.has_room() {
+                self.counters.dropped_clients += 1;
+                continue;
             }
             match connect_nonblocking(target) {
                 Ok(socket) => self.admit(
@@ -366,9 +392,15 @@ impl Server {
             return Ok(());
         };
         let mut buf = [0u8; 4096];
+        // At end of stream what came before is still parsed (a bad cookie is malformed,
+        // not just gone), then the client is dropped.
+        let mut eof = false;
         loop {
             match stream.read(&mut buf) {
-                Ok(0) => return Err(Dropped::Gone),
+                Ok(0) => {
+                    eof = true;
+                    break;
+                }
                 Ok(n) => {
                     c.inbox.extend_from_slice(&buf[..n]);
                     if c.inbox.len() > MAX_MESSAGE + COOKIE_LEN {
@@ -384,6 +416,9 @@ impl Server {
         }
         if let State::Cookie { since } = c.state {
             if c.inbox.len() < COOKIE_LEN {
+                if eof {
+                    return Err(Dropped::Gone);
+                }
                 if now_ns.saturating_sub(since) > COOKIE_TIMEOUT_NS {
                     return Err(Dropped::Malformed("no VRPN cookie".into()));
                 }
@@ -428,8 +463,8 @@ impl Server {
                     } else {
                         &mut c.types
                     };
-                    if table.len() >= 4096 {
-                        return Err(Dropped::Malformed("more than 4096 names".into()));
+                    if table.len() >= MAX_NAMES {
+                        return Err(Dropped::Malformed(format!("more than {MAX_NAMES} names")));
                     }
                     table.retain(|(id, _)| *id != sender);
                     table.push((sender, name));
@@ -467,6 +502,9 @@ impl Server {
             used += padded;
         }
         c.inbox.drain(..used);
+        if eof {
+            return Err(Dropped::Gone);
+        }
         let t = self.unix_offset_ns + i128::from(now_ns);
         for ours in pongs {
             put_message(&mut c.outbox, t, ours, TYPE_PONG, &[]);
@@ -580,7 +618,11 @@ impl Sink for Server {
             self.frame = frame;
             match self.flush(i) {
                 Ok(()) => {
-                    sent += 1;
+                    // Sent when all of it is in the kernel; a backlog is sent later
+                    // (and not measured).
+                    if self.clients[i].outbox.is_empty() {
+                        sent += 1;
+                    }
                     i += 1;
                 }
                 Err(why) => {

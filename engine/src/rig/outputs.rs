@@ -19,8 +19,11 @@ pub const NATNET_DATA_PORT: u16 = 1511;
 pub const NATNET_MULTICAST_GROUP: Ipv4Addr = Ipv4Addr::new(239, 255, 42, 99);
 /// Default VRPN port.
 pub const VRPN_PORT: u16 = 3883;
-/// Most outputs of one rig.
+/// Most outputs of one rig (each takes one of the tracks service's subscriber slots).
 pub const MAX_OUTPUTS: usize = 8;
+/// Longest rigid-body name the outputs carry, bytes (VRPN's sender names are at most
+/// 99 bytes with their NUL; NatNet's are C strings).
+pub const MAX_NAME_BYTES: usize = 95;
 
 /// Which way is up in an output's coordinates.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -210,6 +213,20 @@ pub fn validate(outputs: &[OutputSettings], bodies: &[&str]) -> Result<(), Setti
             format!("at most {MAX_OUTPUTS} outputs"),
         ));
     }
+    if !outputs.is_empty()
+        && let Some(b) = bodies
+            .iter()
+            .find(|b| b.len() > MAX_NAME_BYTES || b.chars().any(|c| c.is_control()))
+    {
+        return Err(SettingError::new(
+            "outputs",
+            format!("{b:?}"),
+            format!(
+                "the outputs name each rigid body: a body's name must be at most \
+                 {MAX_NAME_BYTES} bytes without control characters (VRPN's limit)"
+            ),
+        ));
+    }
     let mut names = std::collections::HashSet::new();
     let mut ports: Vec<(IpAddr, u16, &'static str, String)> = Vec::new();
     for (i, o) in outputs.iter().enumerate() {
@@ -294,6 +311,14 @@ pub fn validate(outputs: &[OutputSettings], bodies: &[&str]) -> Result<(), Setti
             OutputSettings::Vrpn(s) => {
                 port("port", s.address, s.port, "tcp")?;
                 port("port", s.address, s.port, "udp")?;
+                if let Some(b) = bodies.iter().find(|b| **b == "VRPN Control") {
+                    return Err(SettingError::new(
+                        format!("outputs[{i}]"),
+                        format!("{b:?}"),
+                        "VRPN clients hide a tracker of this name (every connection's own \
+                         sender): rename the rigid body",
+                    ));
+                }
             }
             OutputSettings::Ros2(s) => {
                 if s.domain_id > 232 {
