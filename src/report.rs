@@ -252,6 +252,23 @@ pub fn latency_bench(r: &LatencyBenchReport) -> std::io::Result<()> {
             p.p50, p.p99, p.max
         )?;
     }
+    if let Some(n) = &r.natnet {
+        for (name, p) in [
+            ("onset → NatNet frame received", &n.onset_to_frame_us),
+            ("  tracks sent → NatNet received", &n.tracks_to_frame_us),
+        ] {
+            writeln!(
+                out,
+                "  {name:<34} {:>9.0} {:>9.0} {:>9.0}",
+                p.p50, p.p99, p.max
+            )?;
+        }
+        writeln!(
+            out,
+            "  (NatNet: a unicast client on loopback of the output at {}; {} onsets without their frame)",
+            n.command, n.missed
+        )?;
+    }
     let e = &r.expected;
     writeln!(
         out,

@@ -75,6 +75,19 @@ fn onsets_are_accounted_for_on_a_rig_with_a_known_readout_delay() {
     }
     assert!(f(&r["onset_to_tracks_us"]["p50"]) > f(&r["onset_to_frame_us"]["p50"]));
     assert!(f(&r["onset_to_output_us"]["p50"]) >= f(&r["onset_to_tracks_us"]["p50"]));
+    // The NatNet stage: every tracked onset's frame reached the bench's NatNet client,
+    // after its tracks message was sent.
+    let natnet = &r["natnet"];
+    assert!(n(&natnet["missed"]) <= 1, "{natnet}");
+    assert!(
+        n(&natnet["onset_to_frame_us"]["count"]) + 1 >= n(&r["tracked"]),
+        "{natnet}"
+    );
+    assert!(f(&natnet["tracks_to_frame_us"]["p50"]) >= 1.0, "{natnet}");
+    assert!(
+        f(&natnet["onset_to_frame_us"]["p50"]) >= f(&r["onset_to_tracks_us"]["p50"]),
+        "{natnet}"
+    );
     // What the rig predicts, within one trigger period.
     assert_eq!(
         r["expected"]["p50_within_one_period"], true,

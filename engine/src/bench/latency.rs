@@ -2,9 +2,11 @@
 //! times in front of the cameras; for every switch the benchmark measures the delay from
 //! the light's onset to (a) the first frame that shows it, (b) the first `tracks`
 //! message with a measured point on it, (c) that message arriving at a subscriber (this
-//! process: what any client of the `tracks` topic sees), and splits (b)/(c) into exposure
-//! phase, readout, transport, detection, fusion and output from the message's own stage
-//! stamps (docs/LATENCY.md).
+//! process: what any client of the `tracks` topic sees), (d) on the generated rig, the
+//! NatNet frame of that message arriving at a NatNet client (this process, unicast on
+//! loopback: the whole chain to a Motive-protocol client such as crazyswarm2), and
+//! splits (b)/(c) into exposure phase, readout, transport, detection, fusion and output
+//! from the message's own stage stamps (docs/LATENCY.md).
 //!
 //! In the sim world the light is an LED entity ([`crate::sim::led`]) of the demo rig;
 //! its onset is the stamp of the first world state that shows it lit, which the world's
@@ -141,6 +143,107 @@ pub struct FrameSplit {
     pub readout: Percentiles,
 }
 
+/// Onset → a NatNet client, µs.
+#[derive(Debug, Clone, Serialize)]
+pub struct NatNetStage {
+    /// Where the output listened.
+    pub command: String,
+    /// Onset → the NatNet frame of the first tracks message with the light received.
+    pub onset_to_frame_us: Percentiles,
+    /// That message sent → its NatNet frame received (the output's thread, encoding,
+    /// the loopback datagram, the client's wake-up).
+    pub tracks_to_frame_us: Percentiles,
+    /// Onsets whose NatNet frame never came (a datagram lost, or dropped by the output).
+    pub missed: u64,
+}
+
+/// A NatNet client of the bench: connects to the generated rig's output and stamps each
+/// frame's arrival on a thread of its own (blocked in `recv`, so the stamp is the
+/// client's wake-up, not the bench loop's).
+struct NatNetProbe {
+    command: std::net::SocketAddr,
+    socket: std::net::UdpSocket,
+    seen: std::sync::Arc<std::sync::Mutex<VecDeque<(u64, u64)>>>,
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl NatNetProbe {
+    /// Binds the data socket and picks a free command port for the output.
+    fn bind() -> std::io::Result<(NatNetProbe, crate::rig::outputs::OutputSettings)> {
+        use crate::rig::outputs::OutputSettings;
+        let socket = std::net::UdpSocket::bind("127.0.0.1:0")?;
+        let data_port = socket.local_addr()?.port();
+        let command_port = std::net::UdpSocket::bind("127.0.0.1:0")?
+            .local_addr()?
+            .port();
+        let Some(OutputSettings::Natnet(mut s)) = OutputSettings::default_of("natnet") else {
+            unreachable!("natnet is an output kind")
+        };
+        s.command_port = command_port;
+        s.data_port = data_port;
+        let probe = NatNetProbe {
+            command: std::net::SocketAddr::new(s.address, command_port),
+            socket,
+            seen: Default::default(),
+            stop: Default::default(),
+            thread: None,
+        };
+        Ok((probe, OutputSettings::Natnet(s)))
+    }
+
+    /// Connects (the output is up: it starts before the cameras) and starts the thread.
+    fn start(&mut self) -> std::io::Result<()> {
+        let socket = self.socket.try_clone()?;
+        socket.set_read_timeout(Some(Duration::from_millis(100)))?;
+        // From the data socket: the server answers there, and unicasts the frames to this
+        // address's IP at the data port, which is this socket.
+        self.socket.send_to(&[0, 0, 0, 0], self.command)?;
+        let (seen, stop) = (self.seen.clone(), self.stop.clone());
+        self.thread = Some(
+            std::thread::Builder::new()
+                .name("bench-natnet".into())
+                .spawn(move || {
+                    let mut buf = vec![0u8; 65_536];
+                    while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                        let Ok(n) = socket.recv(&mut buf) else {
+                            continue;
+                        };
+                        let t = monotonic_ns();
+                        if n >= 8 && buf[0] == 7 && buf[1] == 0 {
+                            let frame = u32::from_le_bytes([buf[4], buf[5], buf[6], buf[7]]);
+                            if let Ok(mut q) = seen.lock() {
+                                q.push_back((u64::from(frame), t));
+                                while q.len() > 1024 {
+                                    q.pop_front();
+                                }
+                            }
+                        }
+                    }
+                })?,
+        );
+        Ok(())
+    }
+
+    /// When the frame of tracks message `index` arrived, if it has.
+    fn arrival(&self, index: u64) -> Option<u64> {
+        let q = self.seen.lock().ok()?;
+        q.iter()
+            .rev()
+            .find(|(f, _)| *f == index & 0xffff_ffff)
+            .map(|(_, t)| *t)
+    }
+}
+
+impl Drop for NatNetProbe {
+    fn drop(&mut self) {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
 /// What the rig says the delays should be, µs.
 #[derive(Debug, Clone, Serialize)]
 pub struct Expected {
@@ -209,6 +312,10 @@ pub struct LatencyBenchReport {
     pub onset_to_tracks_us: Percentiles,
     /// Onset → that message received here, µs.
     pub onset_to_output_us: Percentiles,
+    /// The NatNet stage (generated rig only): onset → that message's NatNet frame
+    /// received by a NatNet client here, and tracks sent → that frame received, µs.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub natnet: Option<NatNetStage>,
     /// The first frame's split.
     pub frame_split_us: FrameSplit,
     /// The tracks message's split (sums to onset → output).
@@ -274,6 +381,10 @@ struct Pulse {
     /// (mid-exposure, published) of the first frame showing it.
     frame: Option<(u64, u64)>,
     done: bool,
+    /// (frame index, sent) of the first tracks message with it.
+    tracks: Option<(u64, u64)>,
+    /// Its NatNet frame was received.
+    natnet_done: bool,
 }
 
 impl Pulse {
@@ -283,6 +394,8 @@ impl Pulse {
             off_ns: 0,
             frame: None,
             done: false,
+            tracks: None,
+            natnet_done: false,
         }
     }
 }
@@ -338,12 +451,17 @@ pub fn run(
             crate::rig::MAX_READOUT_LATENCY_US
         )));
     }
+    let mut probe: Option<NatNetProbe> = None;
     let (rig, temp_dir) = match &opts.rig {
         Some(path) => (
             crate::rig::Rig::load(path).map_err(|e| LatencyBenchError::Options(e.to_string()))?,
             None,
         ),
         None => {
+            let (p, natnet) = NatNetProbe::bind().map_err(|e| {
+                LatencyBenchError::Transport(format!("the NatNet client's socket: {e}"))
+            })?;
+            probe = Some(p);
             if opts.light != Light::Sim {
                 return Err(LatencyBenchError::Options(
                     "a real LED stands in front of real cameras: give --rig RIG.toml".into(),
@@ -355,6 +473,7 @@ pub fn run(
                 LedSettings::at(LED_POSITION_M),
                 opts.readout_us,
                 opts.full_sweep_every,
+                vec![natnet],
             )?;
             (g.rig, g.temp_dir)
         }
@@ -461,6 +580,12 @@ pub fn run(
     let transport = |what: &str, e: &dyn std::fmt::Display| {
         LatencyBenchError::Transport(format!("{what}: {e}"))
     };
+    if let Some(p) = probe.as_mut() {
+        p.start().map_err(|e| transport("NatNet client", &e))?;
+    }
+    let mut h_natnet = hist()?;
+    let mut h_natnet_split = hist()?;
+    let mut natnet_missed = 0u64;
     let node =
         create_node::<ipc::Service>(launch.config()).map_err(|e| transport("create node", &e))?;
     let tracks =
@@ -666,6 +791,7 @@ pub fn run(
                 })
             {
                 p.done = true;
+                p.tracks = Some((msg.frame_index, msg.stamps.sent_ns));
                 let s = &msg.stamps;
                 record(&mut h_tracks, d(s.sent_ns, p.onset_ns));
                 record(&mut h_output, d(received, p.onset_ns));
@@ -683,6 +809,17 @@ pub fn run(
         }
         // Pulses done with: kept a while after being tracked, so that a later camera's
         // first lit frame still finds its own pulse (and not an older one).
+        if let Some(probe) = &probe {
+            for p in pulses.iter_mut().filter(|p| !p.natnet_done) {
+                if let Some((index, sent)) = p.tracks
+                    && let Some(at) = probe.arrival(index)
+                {
+                    p.natnet_done = true;
+                    record(&mut h_natnet, d(at, p.onset_ns));
+                    record(&mut h_natnet_split, d(at, sent));
+                }
+            }
+        }
         let now = monotonic_ns();
         while let Some(p) = pulses.front() {
             let settled = p.off_ns != 0 && now > p.off_ns + MATCH_TIMEOUT_NS;
@@ -690,6 +827,9 @@ pub fn run(
                 break;
             }
             if let Some(p) = pulses.pop_front() {
+                if probe.is_some() && p.tracks.is_some() && !p.natnet_done {
+                    natnet_missed += 1;
+                }
                 retire(&p, &mut retired);
             }
         }
@@ -786,6 +926,12 @@ pub fn run(
         onset_to_frame_us: onset_to_frame,
         onset_to_tracks_us: onset_to_tracks,
         onset_to_output_us: p(&h_output),
+        natnet: probe.as_ref().map(|pr| NatNetStage {
+            command: pr.command.to_string(),
+            onset_to_frame_us: p(&h_natnet),
+            tracks_to_frame_us: p(&h_natnet_split),
+            missed: natnet_missed,
+        }),
         frame_split_us: FrameSplit {
             exposure_phase: p(&h_frame_phase),
             readout: p(&h_frame_readout),

@@ -304,14 +304,15 @@ pub fn write_sim_rig(
 
 /// The demo rig of `n` cameras rendering the sim world with the demo's markers and an
 /// LED (`ocellus bench latency`), every camera's readout latency `readout_us` if given,
-/// a full-frame detection sweep every `full_sweep_every` sets; written into `dir`, or a
-/// private temporary directory.
+/// a full-frame detection sweep every `full_sweep_every` sets, and `outputs`; written
+/// into `dir`, or a private temporary directory.
 pub fn write_led_rig(
     dir: Option<&Path>,
     n: usize,
     led: crate::rig::sim::LedSettings,
     readout_us: Option<u32>,
     full_sweep_every: u32,
+    outputs: Vec<crate::rig::outputs::OutputSettings>,
 ) -> Result<generated::GeneratedRig, DemoError> {
     let mut sim = crate::demo::servo::sim_settings(false, crate::sim::mocap::DEFAULT_FREE_MARKERS);
     sim.entities.push(crate::rig::sim::EntitySettings::Led(led));
@@ -327,6 +328,7 @@ pub fn write_led_rig(
         |file| {
             file.name = "bench-latency".into();
             file.fusion.full_sweep_every = full_sweep_every;
+            file.outputs = outputs;
             if let Some(us) = readout_us {
                 for c in &mut file.cameras {
                     if let crate::rig::SourceSettings::Synthetic(s) = &mut c.source {

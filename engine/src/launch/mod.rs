@@ -554,6 +554,7 @@ impl Launch {
             record_ns,
             children,
             observer,
+            outputs,
             ..
         } = self;
         let failed = std::cell::Cell::new(children.failure.is_some());
@@ -576,6 +577,9 @@ impl Launch {
                 hooks.borrow_mut().on_status(status);
                 if !children.housekeeping() {
                     failed.set(true);
+                }
+                if let Some(o) = outputs.as_mut() {
+                    o.check();
                 }
                 if status.elapsed_s >= OBSERVE_AFTER_S && observer.is_none() {
                     *observer = children.observe(&stage.cameras);
@@ -615,6 +619,9 @@ impl Launch {
     /// restarted (killed ones are not); a part that failed, or a fusion thread that
     /// ended, is an error.
     pub fn poll(&mut self) -> Result<(), LaunchError> {
+        if let Some(o) = self.outputs.as_mut() {
+            o.check();
+        }
         if !self.children.housekeeping()
             && let Some(e) = self.children.failure.take()
         {

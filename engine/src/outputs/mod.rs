@@ -177,6 +177,7 @@ struct Running {
     name: String,
     kind: &'static str,
     handle: JoinHandle<Result<Finished, String>>,
+    reported: bool,
 }
 
 struct Finished {
@@ -244,6 +245,7 @@ impl Outputs {
                 name,
                 kind: settings.kind(),
                 handle,
+                reported: false,
             });
         }
         Ok(started)
@@ -252,6 +254,18 @@ impl Outputs {
     /// Whether there are none.
     pub fn is_empty(&self) -> bool {
         self.running.is_empty()
+    }
+
+    /// Says once, as an error in the log, that an output's thread ended while the run
+    /// goes on (its error is in the report at the end). Tracking and the other outputs
+    /// carry on: a dead stream must not stop a recording.
+    pub fn check(&mut self) {
+        for r in &mut self.running {
+            if !r.reported && r.handle.is_finished() {
+                r.reported = true;
+                tracing::error!(output = %r.name, "output stopped; the run goes on without it (the summary says why)");
+            }
+        }
     }
 
     /// Stops every output and reports.
