@@ -637,10 +637,13 @@ fn cli_main() -> Result<()> {
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()
                 // The board detectors log every failed search as a warning; a miss is
-                // reported per image by the calibration itself.
+                // reported per image by the calibration itself. RustDDS (the ROS 2
+                // output) logs discovery at info and warns many times a second about
+                // readers it has no locator for: its errors only.
                 .unwrap_or_else(|_| {
                     tracing_subscriber::EnvFilter::new(
-                        "info,calib_targets_charuco=error,calib_targets_chessboard=error",
+                        "info,calib_targets_charuco=error,calib_targets_chessboard=error,\
+                         rustdds=error,ros2_client=warn",
                     )
                 }),
         )

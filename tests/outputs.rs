@@ -135,13 +135,14 @@ fn natnet_and_vrpn_clients_read_the_demo() {
     let (nn, vr) = (natnet_ports(), vrpn_port());
     let dir = tempfile::tempdir().unwrap();
     let summary_path = dir.path().join("summary.json");
-    let demo = Command::new(env!("CARGO_BIN_EXE_ocellus"))
+    let mut demo = Command::new(env!("CARGO_BIN_EXE_ocellus"))
         .args(["demo", "--seconds", "20", "--summary"])
         .arg(&summary_path)
         .args(["--natnet", &format!("127.0.0.1:{nn}")])
         .args(["--vrpn", &format!("127.0.0.1:{vr}")])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
+        // Its log to a file: a pipe nobody reads until the end could block it.
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(dir.path().join("demo.log")).unwrap())
         .spawn()
         .unwrap();
     let prefix = format!("ocellus_demo_{}_", demo.id());
@@ -230,13 +231,13 @@ fn natnet_and_vrpn_clients_read_the_demo() {
         outputs.insert(name, lines);
     }
     drop(garbage);
-    let demo_out = demo.wait_with_output().unwrap();
+    let demo_status = demo.wait().unwrap();
     stop.store(true, Ordering::Relaxed);
     let tracks = recorder.join().unwrap();
     assert!(
-        demo_out.status.success(),
+        demo_status.success(),
         "demo failed:\n{}",
-        String::from_utf8_lossy(&demo_out.stderr)
+        std::fs::read_to_string(dir.path().join("demo.log")).unwrap_or_default()
     );
     assert!(tracks.len() > 500, "{} tracks messages", tracks.len());
     // The recorder's subscription holds 4 messages: on a loaded machine it may lose some,

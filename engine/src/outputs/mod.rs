@@ -16,6 +16,8 @@
 
 pub mod axes;
 pub mod natnet;
+#[cfg(feature = "ros2")]
+pub mod ros2;
 pub mod vrpn;
 
 use std::sync::Arc;
@@ -209,6 +211,9 @@ pub fn sink(settings: &OutputSettings, rig: &RigInfo) -> Result<Box<dyn Sink>, O
     match settings {
         OutputSettings::Natnet(s) => Ok(Box::new(natnet::Server::bind(settings.name(), s, rig)?)),
         OutputSettings::Vrpn(s) => Ok(Box::new(vrpn::Server::bind(settings.name(), s, rig)?)),
+        #[cfg(feature = "ros2")]
+        OutputSettings::Ros2(s) => Ok(Box::new(ros2::Publisher2::bind(settings.name(), s, rig)?)),
+        #[cfg(not(feature = "ros2"))]
         OutputSettings::Ros2(_) => Err(OutputError::NotBuilt {
             output: settings.name().to_owned(),
             kind: "ros2",

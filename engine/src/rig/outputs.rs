@@ -195,10 +195,11 @@ impl OutputSettings {
 }
 
 /// A ROS 2 name part (namespace segment, frame id, body name in a topic): letters,
-/// digits, `_`, not starting with a digit.
+/// digits, `_`, not starting with a digit, no `__`.
 pub fn is_ros_token(s: &str) -> bool {
     !s.is_empty()
         && !s.starts_with(|c: char| c.is_ascii_digit())
+        && !s.contains("__")
         && s.chars().all(|c| c.is_ascii_alphanumeric() || c == '_')
 }
 
