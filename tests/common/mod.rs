@@ -13,6 +13,7 @@ use std::process::Command;
 
 pub mod capture;
 pub mod grbl;
+pub mod tracks;
 
 /// This process's files in /dev/shm whose names start with `prefix` (an iceoryx2
 /// domain's).

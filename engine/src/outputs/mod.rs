@@ -84,6 +84,24 @@ pub enum OutputError {
     },
 }
 
+impl OutputError {
+    /// [`OutputError::Socket`] of output `output` doing `what` on `address`, for
+    /// `map_err`.
+    pub fn socket(
+        output: &str,
+        what: &'static str,
+        address: std::net::SocketAddr,
+    ) -> impl FnOnce(std::io::Error) -> OutputError + use<> {
+        let output = output.to_owned();
+        move |source| OutputError::Socket {
+            output,
+            what,
+            address: address.to_string(),
+            source,
+        }
+    }
+}
+
 /// A rigid body as the outputs name it.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Body {

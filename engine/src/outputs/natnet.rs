@@ -420,15 +420,7 @@ impl Server {
     /// Binds the command socket (and sets the multicast options).
     pub fn bind(name: &str, s: &NatNetSettings, rig: &RigInfo) -> Result<Server, OutputError> {
         let addr = SocketAddr::new(s.address, s.command_port);
-        let err = |what: &'static str| {
-            let name = name.to_owned();
-            move |source| OutputError::Socket {
-                output: name,
-                what,
-                address: addr.to_string(),
-                source,
-            }
-        };
+        let err = |what| OutputError::socket(name, what, addr);
         let socket = UdpSocket::bind(addr).map_err(err("bind the command socket"))?;
         socket
             .set_nonblocking(true)

@@ -184,15 +184,7 @@ impl Server {
     /// Binds UDP and TCP on the settings' address and port.
     pub fn bind(name: &str, s: &VrpnSettings, rig: &RigInfo) -> Result<Server, OutputError> {
         let addr = SocketAddr::new(s.address, s.port);
-        let err = |what: &'static str| {
-            let name = name.to_owned();
-            move |source| OutputError::Socket {
-                output: name,
-                what,
-                address: addr.to_string(),
-                source,
-            }
-        };
+        let err = |what| OutputError::socket(name, what, addr);
         let udp = UdpSocket::bind(addr).map_err(err("bind UDP"))?;
         udp.set_nonblocking(true).map_err(err("configure UDP"))?;
         let tcp = TcpListener::bind(addr).map_err(err("listen on TCP"))?;
