@@ -5,9 +5,13 @@
 //!
 //! | string | meaning |
 //! |---|---|
-//! | `udpout:HOST:PORT` | send to the vehicle (or a mavlink-router endpoint) at HOST:PORT from an ephemeral local port; replies come back to that port |
-//! | `udpin:HOST:PORT` | listen on HOST:PORT; we reply to the address of the latest datagram received (the vehicle speaks first) |
+//! | `udpout:HOST:PORT` | send to the vehicle (or a mavlink-router endpoint) at HOST:PORT from an ephemeral local port (on loopback when HOST is); only datagrams from HOST:PORT are read |
+//! | `udpin:HOST:PORT` | listen on HOST:PORT; the peer is the configured one ([`Peer::Only`]), or the first sender whose frame comes from the target system ([`Peer::FirstFrom`]), kept for the life of the link |
 //! | `serial:PATH:BAUD` | a serial port (telemetry radio, USB CDC, companion UART), 8N1, no flow control |
+//!
+//! Datagrams from anyone but the peer are dropped unread and counted
+//! ([`LinkCounters::foreign_datagrams`](super::LinkCounters)): another host or user cannot
+//! take a link over by sending to its port.
 
 use std::fmt;
 use std::io::{self, Read};
@@ -99,6 +103,25 @@ impl fmt::Display for Endpoint {
     }
 }
 
+/// Whom a UDP link talks to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Peer {
+    /// This address only (a udpout link's remote; a udpin link's configured peer).
+    Only(SocketAddr),
+    /// udpin without a configured peer: the first sender whose first frame carries this
+    /// system id (0: any), then that address only.
+    FirstFrom(u8),
+}
+
+/// The sender's system id of the MAVLink frame starting `datagram` (v2 `0xFD`, v1 `0xFE`).
+fn frame_system_id(datagram: &[u8]) -> Option<u8> {
+    match datagram {
+        [0xFD, _, _, _, _, sys, ..] => Some(*sys),
+        [0xFE, _, _, sys, ..] => Some(*sys),
+        _ => None,
+    }
+}
+
 /// Largest UDP payload; one `recv` must never truncate a datagram.
 pub(crate) const MAX_DATAGRAM: usize = 65_536;
 
@@ -107,10 +130,10 @@ pub(crate) const MAX_DATAGRAM: usize = 65_536;
 pub(crate) enum Transport {
     Udp {
         socket: UdpSocket,
-        /// Where frames go: fixed for udpout, the latest sender for udpin.
-        peer: Option<SocketAddr>,
-        /// Whether `peer` follows the latest sender (udpin).
-        learn_peer: bool,
+        /// Whom we talk to; `Peer::Only` once known.
+        peer: Peer,
+        /// Datagrams dropped because they came from someone else.
+        foreign: u64,
     },
     Serial {
         port: Box<dyn serialport::SerialPort>,
@@ -118,20 +141,36 @@ pub(crate) enum Transport {
 }
 
 impl Transport {
-    pub(crate) fn open(endpoint: &Endpoint) -> io::Result<Self> {
+    /// Opens `endpoint`. A udpin link talks to `peer` if given, else to the first sender
+    /// of a frame from `target_system`; a udpout link to its remote only (`peer`, if given,
+    /// must be that remote).
+    pub(crate) fn open(
+        endpoint: &Endpoint,
+        peer: Option<SocketAddr>,
+        target_system: u8,
+    ) -> io::Result<Self> {
         match endpoint {
             Endpoint::UdpOut { remote } => {
-                let any: SocketAddr = if remote.is_ipv4() {
-                    ([0, 0, 0, 0], 0).into()
-                } else {
-                    (std::net::Ipv6Addr::UNSPECIFIED, 0).into()
+                if peer.is_some_and(|p| p != *remote) {
+                    return Err(io::Error::new(
+                        io::ErrorKind::InvalidInput,
+                        format!("a udpout link's peer is its remote {remote}, not {peer:?}"),
+                    ));
+                }
+                // A loopback remote answers to a loopback address: nothing on the network
+                // can reach the socket.
+                let local: SocketAddr = match (remote.is_ipv4(), remote.ip().is_loopback()) {
+                    (true, true) => ([127, 0, 0, 1], 0).into(),
+                    (true, false) => ([0, 0, 0, 0], 0).into(),
+                    (false, true) => (std::net::Ipv6Addr::LOCALHOST, 0).into(),
+                    (false, false) => (std::net::Ipv6Addr::UNSPECIFIED, 0).into(),
                 };
-                let socket = UdpSocket::bind(any)?;
+                let socket = UdpSocket::bind(local)?;
                 socket.set_nonblocking(true)?;
                 Ok(Transport::Udp {
                     socket,
-                    peer: Some(*remote),
-                    learn_peer: false,
+                    peer: Peer::Only(*remote),
+                    foreign: 0,
                 })
             }
             Endpoint::UdpIn { bind } => {
@@ -139,8 +178,8 @@ impl Transport {
                 socket.set_nonblocking(true)?;
                 Ok(Transport::Udp {
                     socket,
-                    peer: None,
-                    learn_peer: true,
+                    peer: peer.map_or(Peer::FirstFrom(target_system), Peer::Only),
+                    foreign: 0,
                 })
             }
             Endpoint::Serial { path, baud } => {
@@ -162,7 +201,7 @@ impl Transport {
     pub(crate) fn send(&mut self, frame: &[u8]) -> io::Result<bool> {
         match self {
             Transport::Udp { socket, peer, .. } => match peer {
-                Some(to) => {
+                Peer::Only(to) => {
                     let n = socket.send_to(frame, *to)?;
                     if n == frame.len() {
                         Ok(true)
@@ -173,7 +212,7 @@ impl Transport {
                         ))
                     }
                 }
-                None => Ok(false),
+                Peer::FirstFrom(_) => Ok(false),
             },
             Transport::Serial { port } => {
                 let mut rest = frame;
@@ -211,11 +250,22 @@ impl Transport {
         }
     }
 
-    /// The address frames go to (UDP only; `None` before a udpin link has heard anyone).
+    /// The address frames go to (UDP only; `None` before a udpin link has heard its peer).
     pub(crate) fn peer(&self) -> Option<SocketAddr> {
         match self {
-            Transport::Udp { peer, .. } => *peer,
-            Transport::Serial { .. } => None,
+            Transport::Udp {
+                peer: Peer::Only(p),
+                ..
+            } => Some(*p),
+            _ => None,
+        }
+    }
+
+    /// Datagrams dropped because they came from someone other than the peer.
+    pub(crate) fn foreign(&self) -> u64 {
+        match self {
+            Transport::Udp { foreign, .. } => *foreign,
+            Transport::Serial { .. } => 0,
         }
     }
 }
@@ -226,16 +276,22 @@ impl Read for Transport {
             Transport::Udp {
                 socket,
                 peer,
-                learn_peer,
+                foreign,
             } => loop {
                 let (n, from) = socket.recv_from(buf)?;
                 if n == 0 {
                     continue; // an empty datagram is not end-of-stream
                 }
-                if *learn_peer {
-                    *peer = Some(from);
+                match *peer {
+                    Peer::Only(p) if p == from => return Ok(n),
+                    Peer::FirstFrom(sys)
+                        if frame_system_id(&buf[..n]).is_some_and(|s| sys == 0 || s == sys) =>
+                    {
+                        *peer = Peer::Only(from);
+                        return Ok(n);
+                    }
+                    _ => *foreign += 1,
                 }
-                return Ok(n);
             },
             Transport::Serial { port } => match port.read(buf) {
                 Ok(0) => Err(io::Error::new(
@@ -285,5 +341,82 @@ mod tests {
         assert!("udpin:no-port".parse::<Endpoint>().is_err());
         let ep = "udpout:127.0.0.1:14580".parse::<Endpoint>().unwrap();
         assert_eq!(ep.to_string(), "udpout:127.0.0.1:14580");
+    }
+
+    fn heartbeat_from(sys: u8) -> Vec<u8> {
+        // A MAVLink 2 header is enough for the peer check (the reader checks the rest).
+        vec![0xFD, 9, 0, 0, 0, sys, 1, 0, 0, 0]
+    }
+
+    fn read_all(t: &mut Transport) -> Vec<Vec<u8>> {
+        let mut out = Vec::new();
+        let mut buf = [0u8; 64];
+        std::thread::sleep(Duration::from_millis(50));
+        while let Ok(n) = t.read(&mut buf) {
+            out.push(buf[..n].to_vec());
+        }
+        out
+    }
+
+    #[test]
+    fn udpout_reads_only_its_remote_and_binds_loopback() {
+        let vehicle = UdpSocket::bind("127.0.0.1:0").unwrap();
+        let intruder = UdpSocket::bind("127.0.0.1:0").unwrap();
+        let ep = Endpoint::UdpOut {
+            remote: vehicle.local_addr().unwrap(),
+        };
+        let mut t = Transport::open(&ep, None, 1).unwrap();
+        let local = t.local_addr().unwrap();
+        assert!(local.ip().is_loopback(), "{local}");
+        intruder.send_to(&heartbeat_from(1), local).unwrap();
+        vehicle.send_to(&heartbeat_from(1), local).unwrap();
+        assert_eq!(read_all(&mut t).len(), 1);
+        assert_eq!(t.foreign(), 1);
+        assert_eq!(t.peer(), Some(vehicle.local_addr().unwrap()));
+        let other = "127.0.0.1:9".parse().unwrap();
+        assert!(Transport::open(&ep, Some(other), 1).is_err());
+    }
+
+    #[test]
+    fn udpin_locks_onto_the_first_sender_of_the_target_system() {
+        let ep = Endpoint::UdpIn {
+            bind: "127.0.0.1:0".parse().unwrap(),
+        };
+        let mut t = Transport::open(&ep, None, 1).unwrap();
+        let local = t.local_addr().unwrap();
+        assert!(!t.send(b"x").unwrap(), "no peer yet: nothing sent");
+        let vehicle = UdpSocket::bind("127.0.0.1:0").unwrap();
+        let intruder = UdpSocket::bind("127.0.0.1:0").unwrap();
+        intruder.send_to(&heartbeat_from(7), local).unwrap(); // another system: ignored
+        intruder.send_to(b"garbage", local).unwrap();
+        vehicle.send_to(&heartbeat_from(1), local).unwrap(); // the vehicle: locks
+        intruder.send_to(&heartbeat_from(1), local).unwrap(); // too late: ignored
+        assert_eq!(read_all(&mut t).len(), 1);
+        assert_eq!(t.foreign(), 3);
+        assert_eq!(t.peer(), Some(vehicle.local_addr().unwrap()));
+    }
+
+    #[test]
+    fn udpin_with_a_configured_peer_ignores_everyone_else() {
+        let vehicle = UdpSocket::bind("127.0.0.1:0").unwrap();
+        let intruder = UdpSocket::bind("127.0.0.1:0").unwrap();
+        let ep = Endpoint::UdpIn {
+            bind: "127.0.0.1:0".parse().unwrap(),
+        };
+        let mut t = Transport::open(&ep, Some(vehicle.local_addr().unwrap()), 1).unwrap();
+        let local = t.local_addr().unwrap();
+        assert!(
+            t.send(b"to the vehicle").unwrap(),
+            "the peer is known from the start"
+        );
+        let mut buf = [0u8; 64];
+        vehicle
+            .set_read_timeout(Some(Duration::from_secs(2)))
+            .unwrap();
+        assert_eq!(vehicle.recv(&mut buf).unwrap(), 14);
+        intruder.send_to(&heartbeat_from(1), local).unwrap();
+        vehicle.send_to(&heartbeat_from(1), local).unwrap();
+        assert_eq!(read_all(&mut t).len(), 1);
+        assert_eq!(t.foreign(), 1);
     }
 }

@@ -64,6 +64,11 @@ pub struct MavlinkConfig {
     /// Answer the vehicle's TIMESYNC requests (PX4 and ArduPilot use them to map our
     /// `time_usec` stamps onto their clock). Default on.
     pub answer_timesync: bool,
+    /// udpin: the only address the link talks to. Default none: the first sender of a
+    /// frame from `target_system`, kept for the life of the link. (udpout talks to its
+    /// remote only; serial has no addresses.)
+    #[serde(default)]
+    pub peer: Option<SocketAddr>,
 }
 
 impl Default for MavlinkConfig {
@@ -76,6 +81,7 @@ impl Default for MavlinkConfig {
             our_type: OurType::Gcs,
             heartbeat_interval_ns: DEFAULT_HEARTBEAT_INTERVAL_NS,
             answer_timesync: true,
+            peer: None,
         }
     }
 }
@@ -184,8 +190,15 @@ pub struct LinkCounters {
     pub parse_errors: u64,
     /// Heartbeats sent.
     pub heartbeats: u64,
+    /// The target autopilot's heartbeats received.
+    pub vehicle_heartbeats: u64,
     /// TIMESYNC requests answered.
     pub timesync_replies: u64,
+    /// UDP datagrams dropped unread because they came from someone other than the peer.
+    pub foreign_datagrams: u64,
+    /// Frames from a system other than the target, ignored (except TIMESYNC requests
+    /// addressed to us).
+    pub other_systems: u64,
 }
 
 /// An open MAVLink 2 link (unsigned frames), generic over the clock that stamps
@@ -220,10 +233,13 @@ impl<C: Clock> MavlinkLink<C> {
     pub fn open(endpoint: &Endpoint, cfg: MavlinkConfig, clock: C) -> Result<Self, MavlinkError> {
         cfg.validate()?;
         let name: Arc<str> = endpoint.to_string().into();
-        let transport = Transport::open(endpoint).map_err(|source| MavlinkError::Open {
-            endpoint: name.clone(),
-            source,
-        })?;
+        let transport =
+            Transport::open(endpoint, cfg.peer, cfg.target_system).map_err(|source| {
+                MavlinkError::Open {
+                    endpoint: name.clone(),
+                    source,
+                }
+            })?;
         Ok(Self {
             endpoint: name,
             cfg,
@@ -266,7 +282,7 @@ impl<C: Clock> MavlinkLink<C> {
         self.reader.get_ref().local_addr()
     }
 
-    /// Where frames go: the udpout remote, or the latest udpin sender.
+    /// Where frames go: the udpout remote, or the udpin peer once known.
     pub fn peer_addr(&self) -> Option<SocketAddr> {
         self.reader.get_ref().peer()
     }
@@ -367,10 +383,11 @@ impl<C: Clock> MavlinkLink<C> {
     /// Never blocks.
     pub fn poll(&mut self) -> Result<Option<Received>, MavlinkError> {
         loop {
-            let (header, msg) = match self
+            let read = self
                 .reader
-                .read_message::<MavMessage>(mavlink::MavlinkVersion::V2)
-            {
+                .read_message::<MavMessage>(mavlink::MavlinkVersion::V2);
+            self.counters.foreign_datagrams = self.reader.get_ref().foreign();
+            let (header, msg) = match read {
                 Ok(m) => m,
                 Err(MessageReadError::Io(e)) if e.kind() == io::ErrorKind::WouldBlock => {
                     return Ok(None);
@@ -415,6 +432,7 @@ impl<C: Clock> MavlinkLink<C> {
                     || self.cfg.target_component == 0
                 {
                     self.heartbeat = Some(v);
+                    self.counters.vehicle_heartbeats += 1;
                 }
                 Ok(Received::Heartbeat(v))
             }
@@ -443,10 +461,15 @@ impl<C: Clock> MavlinkLink<C> {
                 }
                 Ok(Received::Timesync)
             }
-            other => Ok(Received::Other {
-                system_id: header.system_id,
-                message_id: mavlink::Message::message_id(&other),
-            }),
+            other => {
+                if !self.is_from_target(&header) {
+                    self.counters.other_systems += 1;
+                }
+                Ok(Received::Other {
+                    system_id: header.system_id,
+                    message_id: mavlink::Message::message_id(&other),
+                })
+            }
         }
     }
 }
