@@ -119,6 +119,11 @@ enum Command {
         /// host only (needs a build with `--features ros2`).
         #[arg(long, value_name = "DOMAIN", num_args = 0..=1, default_missing_value = "0")]
         ros2: Option<u16>,
+        /// Stream the demo body's pose to a MAVLink autopilot's estimator as external
+        /// vision (ODOMETRY at 50 Hz; docs/VEHICLES.md): `udpout:HOST:PORT` (e.g. PX4
+        /// SITL's udpout:127.0.0.1:14540), `udpin:127.0.0.1:PORT` or `serial:PATH:BAUD`.
+        #[arg(long, value_name = "ENDPOINT")]
+        mavlink_pose: Option<String>,
     },
     /// Replays a session recording (`demo --record`) through the fusion pipeline and
     /// writes the tracks; bit-identical run after run.
@@ -712,9 +717,26 @@ fn cli_main() -> Result<()> {
             natnet,
             vrpn,
             ros2,
+            mavlink_pose,
         } => {
             let exe = std::env::current_exe().context("cannot find the ocellus executable")?;
             let outputs = demo_outputs(natnet, vrpn, ros2);
+            let vehicles = mavlink_pose
+                .map(|endpoint| ocellus_engine::rig::vehicles::VehicleSettings {
+                    name: None,
+                    body: "body".into(),
+                    endpoint,
+                    peer: None,
+                    system_id: ocellus_control::mavlink_link::DEFAULT_SYSTEM_ID,
+                    component_id: ocellus_control::mavlink_link::DEFAULT_COMPONENT_ID,
+                    target_system: ocellus_control::mavlink_link::DEFAULT_TARGET_SYSTEM,
+                    target_component: ocellus_control::mavlink_link::DEFAULT_TARGET_COMPONENT,
+                    companion: false,
+                    mode: ocellus_engine::rig::vehicles::VehicleMode::Pose,
+                    pose: ocellus_engine::rig::vehicles::PoseSettings::default(),
+                })
+                .into_iter()
+                .collect();
             let mut status = report::StatusLine::stderr();
             let summary = ocellus_engine::demo::run::run(
                 &ocellus_engine::demo::run::DemoOptions {
@@ -728,6 +750,7 @@ fn cli_main() -> Result<()> {
                     servo: !no_servo,
                     markers,
                     outputs,
+                    vehicles,
                 },
                 |line| status.show(line),
             )

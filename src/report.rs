@@ -74,7 +74,14 @@ fn latency_table(out: &mut impl Write, l: &LatencySummary) -> std::io::Result<()
         )?;
     }
     for (key, p) in &l.outputs {
-        let name = format!("tracks → {}", key.trim_start_matches("tracks_to_"));
+        let name = match (
+            key.strip_prefix("tracks_to_"),
+            key.strip_prefix("exposure_to_"),
+        ) {
+            (Some(n), _) => format!("tracks → {n} sent"),
+            (_, Some(n)) => format!("exposure → {n} sent"),
+            _ => key.clone(),
+        };
         writeln!(
             out,
             "  {name:<26} {:>9.0} {:>9.0} {:>9.0} {:>9.0} {:>8}",
@@ -97,6 +104,32 @@ fn output_lines(
 ) -> std::io::Result<()> {
     for o in outputs {
         let c = &o.counters;
+        if let Some(v) = &o.vehicle {
+            write!(
+                out,
+                "  vehicle {} ({}): {} poses sent, {} not measured, {} stale, {} non-finite, \
+                 {} resets, {} send errors; autopilot heartbeats {}{}, {} TIMESYNC answered, \
+                 {} foreign datagrams, {} frames of other systems ignored",
+                o.name,
+                o.endpoint,
+                v.poses_sent,
+                v.not_measured,
+                v.stale,
+                v.non_finite,
+                v.resets,
+                v.send_errors,
+                v.vehicle_heartbeats,
+                if v.vehicle_armed { " (armed)" } else { "" },
+                v.timesync_replies,
+                v.foreign_datagrams,
+                v.other_systems,
+            )?;
+            match &o.error {
+                Some(e) => writeln!(out, "; FAILED: {e}")?,
+                None => writeln!(out)?,
+            }
+            continue;
+        }
         write!(
             out,
             "  output {} ({}): {} frames sent, {} connections, {} clients at the end, \
@@ -129,6 +162,7 @@ fn realtime_lines(out: &mut impl Write, r: &RealtimeReport) -> std::io::Result<(
             t.tid == p.pid
                 || t.name.starts_with("fusion")
                 || t.name.starts_with("servo")
+                || t.name.starts_with("out-")
                 || t.policy != "SCHED_OTHER"
         });
         for (k, t) in hot.enumerate() {
@@ -320,6 +354,7 @@ pub fn run(s: &RunSummary) -> std::io::Result<()> {
     }
     latency_table(&mut out, &s.latency_us)?;
     output_lines(&mut out, &s.outputs)?;
+    output_lines(&mut out, &s.vehicles)?;
     realtime_lines(&mut out, &s.realtime)?;
     if let Some(r) = &s.recording {
         writeln!(
@@ -373,6 +408,7 @@ pub fn demo(s: &DemoSummary) -> std::io::Result<()> {
     )?;
     latency_table(&mut out, &s.latency_us)?;
     output_lines(&mut out, &s.outputs)?;
+    output_lines(&mut out, &s.vehicles)?;
     realtime_lines(&mut out, &s.realtime)?;
     let a = &s.accuracy;
     writeln!(

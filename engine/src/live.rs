@@ -122,6 +122,9 @@ pub struct RunSummary {
     /// The rig's outputs (`[[outputs]]`, docs/OUTPUTS.md): endpoint, clients, frames sent,
     /// send latency.
     pub outputs: Vec<crate::outputs::OutputReport>,
+    /// The vehicles (`[[vehicles]]`, `demo --mavlink-pose`; docs/VEHICLES.md): endpoint,
+    /// poses sent and refused, link counters, send latency.
+    pub vehicles: Vec<crate::outputs::OutputReport>,
     /// Files of this run's iceoryx2 domain left in /dev/shm after shutdown (should be 0).
     pub shm_leftovers: usize,
     /// The rig's `[realtime]`: each setting applied or refused, and what every process's
@@ -310,9 +313,20 @@ pub fn run(opts: &RunOptions, progress: impl FnMut(&str)) -> Result<RunOutcome, 
             launched
                 .outputs
                 .iter()
-                .map(|o| (o.name.as_str(), o.tracks_to_sent_us)),
+                .map(|o| (o.name.as_str(), o.tracks_to_sent_us, o.exposure_to_sent_us)),
         ),
-        outputs: launched.outputs.clone(),
+        outputs: launched
+            .outputs
+            .iter()
+            .filter(|o| o.vehicle.is_none())
+            .cloned()
+            .collect(),
+        vehicles: launched
+            .outputs
+            .iter()
+            .filter(|o| o.vehicle.is_some())
+            .cloned()
+            .collect(),
         shm_leftovers: launched.shm_leftovers,
         realtime,
         recording,

@@ -212,8 +212,9 @@ pub struct LatencySummary {
     pub received_to_detected: Percentiles,
     /// Frame set complete → triangulation done.
     pub received_to_triangulated: Percentiles,
-    /// Per output (`[[outputs]]`), `tracks_to_<name>`: tracks published → that output's
-    /// last send of them returned (`crate::outputs`).
+    /// Per output (`[[outputs]]`) and vehicle (`[[vehicles]]`), `tracks_to_<name>`:
+    /// tracks published → its last send of them returned (`crate::outputs`), and
+    /// `exposure_to_<name>`: mid-exposure → the same send.
     #[serde(flatten)]
     pub outputs: std::collections::BTreeMap<String, Percentiles>,
 }
@@ -233,13 +234,15 @@ impl LatencySummary {
         }
     }
 
-    /// With each output's `tracks_to_<name>` (name, figures).
+    /// With each output's `tracks_to_<name>` and `exposure_to_<name>` (name, figures).
     pub fn with_outputs<'a>(
         mut self,
-        outputs: impl IntoIterator<Item = (&'a str, Percentiles)>,
+        outputs: impl IntoIterator<Item = (&'a str, Percentiles, Percentiles)>,
     ) -> Self {
-        for (name, p) in outputs {
-            self.outputs.insert(format!("tracks_to_{name}"), p);
+        for (name, tracks_to, exposure_to) in outputs {
+            self.outputs.insert(format!("tracks_to_{name}"), tracks_to);
+            self.outputs
+                .insert(format!("exposure_to_{name}"), exposure_to);
         }
         self
     }

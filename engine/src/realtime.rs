@@ -304,7 +304,7 @@ pub fn check(settings: &RealtimeSettings) -> Vec<Outcome> {
     if out.first().is_some_and(|o| o.applied) {
         let _ = rustix::mm::munlockall();
     }
-    for role in [Role::Capture, Role::Fusion, Role::Servo] {
+    for role in Role::ALL {
         let s = settings.clone();
         let name = "check thread".to_owned();
         match std::thread::Builder::new()

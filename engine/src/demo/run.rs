@@ -70,6 +70,9 @@ pub struct DemoOptions {
     /// Outputs to run (`--natnet`, `--vrpn`, `--ros2`: each kind's defaults, on
     /// loopback; docs/OUTPUTS.md).
     pub outputs: Vec<crate::rig::outputs::OutputSettings>,
+    /// MAVLink vehicles (`--mavlink-pose`: the demo body's pose as external vision;
+    /// docs/VEHICLES.md).
+    pub vehicles: Vec<crate::rig::vehicles::VehicleSettings>,
 }
 
 /// Errors of the demo.
@@ -149,6 +152,9 @@ pub struct DemoSummary {
     /// The outputs (`--natnet`, `--vrpn`, `--ros2`; docs/OUTPUTS.md): endpoint, clients,
     /// frames sent, send latency.
     pub outputs: Vec<crate::outputs::OutputReport>,
+    /// The vehicles (`[[vehicles]]`, `demo --mavlink-pose`; docs/VEHICLES.md): endpoint,
+    /// poses sent and refused, link counters, send latency.
+    pub vehicles: Vec<crate::outputs::OutputReport>,
     /// Files of this run left in /dev/shm after shutdown (should be 0).
     pub shm_leftovers: usize,
     /// The rig's `[realtime]`: each setting applied or refused, and what every process's
@@ -234,6 +240,7 @@ pub fn rig_file(
         servo: None,
         realtime: crate::rig::realtime::RealtimeSettings::default(),
         outputs: Vec::new(),
+        vehicles: Vec::new(),
         cameras: synthetic_camera_settings(names, 2.0, 1),
     }
 }
@@ -295,6 +302,7 @@ pub fn write_sim_rig(
         servo,
         crate::sim::mocap::DEFAULT_FREE_MARKERS,
         &[],
+        &[],
     )?;
     Ok((
         g.rig.path().to_owned(),
@@ -346,6 +354,7 @@ fn generate_sim(
     servo: bool,
     free_markers: usize,
     outputs: &[crate::rig::outputs::OutputSettings],
+    vehicles: &[crate::rig::vehicles::VehicleSettings],
 ) -> Result<generated::GeneratedRig, DemoError> {
     generate_as(
         dir,
@@ -353,7 +362,10 @@ fn generate_sim(
         Some(crate::demo::servo::sim_settings(servo, free_markers)),
         servo.then(|| crate::demo::servo::layout().gantry.plate_markers_m),
         ("demo", RIG_HEADER),
-        |file| file.outputs = outputs.to_vec(),
+        |file| {
+            file.outputs = outputs.to_vec();
+            file.vehicles = vehicles.to_vec();
+        },
     )
 }
 
@@ -424,6 +436,7 @@ pub fn run(opts: &DemoOptions, progress: impl FnMut(&str)) -> Result<DemoSummary
         opts.servo,
         opts.markers,
         &opts.outputs,
+        &opts.vehicles,
     )?;
     let mut launch = Launch::start_in(
         g.rig,
@@ -541,9 +554,20 @@ pub fn run(opts: &DemoOptions, progress: impl FnMut(&str)) -> Result<DemoSummary
             launched
                 .outputs
                 .iter()
-                .map(|o| (o.name.as_str(), o.tracks_to_sent_us)),
+                .map(|o| (o.name.as_str(), o.tracks_to_sent_us, o.exposure_to_sent_us)),
         ),
-        outputs: launched.outputs.clone(),
+        outputs: launched
+            .outputs
+            .iter()
+            .filter(|o| o.vehicle.is_none())
+            .cloned()
+            .collect(),
+        vehicles: launched
+            .outputs
+            .iter()
+            .filter(|o| o.vehicle.is_some())
+            .cloned()
+            .collect(),
         servo_rms_mm: servo.as_ref().and_then(|s| s.rms_tracking_error_mm),
         servo,
         shm_leftovers: launched.shm_leftovers,

@@ -35,7 +35,7 @@ pub fn tracks_service_name(rig: &str) -> String {
 }
 
 /// Subscribers a tracks service admits (viewers, recorders, servo, Python clients).
-pub const TRACKS_MAX_SUBSCRIBERS: usize = 16;
+pub const TRACKS_MAX_SUBSCRIBERS: usize = 24;
 
 /// Errors of the live stage.
 #[derive(Debug, thiserror::Error)]

@@ -461,11 +461,13 @@ impl Launch {
         crate::capture_process::preflight(&launch.rig, &launch.stage.cameras, &launch.config)
             .map_err(|e| LaunchError::Source(Box::new(e)))?;
         // Before the cameras: a port in use fails the start-up before anything runs.
-        if !launch.rig.file().outputs.is_empty() {
+        if !launch.rig.file().outputs.is_empty() || !launch.rig.file().vehicles.is_empty() {
             launch.outputs = Some(crate::outputs::Outputs::start(
                 &launch.config,
                 &crate::outputs::RigInfo::of(&launch.rig),
                 &launch.rig.file().outputs,
+                &launch.rig.file().vehicles,
+                &launch.rig.file().realtime,
             )?);
         }
         if matches!(launch.rig.file().scene, SceneSettings::Sim) {
@@ -519,11 +521,17 @@ impl Launch {
     }
 
     /// The run's `[realtime]` report: the rig's settings, `outcomes` (what the launcher's
-    /// threads applied: the stage's, the servo's), and what was in effect for this
-    /// process, each capture process and the sim world, read from `/proc`
-    /// [`OBSERVE_AFTER_S`] into [`Launch::run_fusion`] (or now, if it ran shorter). Call it
-    /// before [`Launch::finish`].
-    pub fn realtime_report(&mut self, outcomes: Vec<crate::realtime::Outcome>) -> RealtimeReport {
+    /// threads applied: the stage's, the servo's; the output threads' are added here), and
+    /// what was in effect for this process, each capture process and the sim world, read
+    /// from `/proc` [`OBSERVE_AFTER_S`] into [`Launch::run_fusion`] (or now, if it ran
+    /// shorter). Call it before [`Launch::finish`].
+    pub fn realtime_report(
+        &mut self,
+        mut outcomes: Vec<crate::realtime::Outcome>,
+    ) -> RealtimeReport {
+        if let Some(o) = &self.outputs {
+            outcomes.extend(o.realtime_outcomes());
+        }
         let observed = match self.observer.take().map(JoinHandle::join) {
             Some(Ok(v)) => v,
             // A run shorter than the observer's delay: as things are now.

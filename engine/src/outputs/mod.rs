@@ -15,13 +15,14 @@
 //! fails the start-up with the output and address named.
 
 pub mod axes;
+pub mod mavlink;
 pub mod natnet;
 #[cfg(feature = "ros2")]
 pub mod ros2;
 pub mod vrpn;
 
-use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
@@ -32,8 +33,11 @@ use serde::Serialize;
 
 use crate::fusion::stage::{open_tracks_service, tracks_service_name};
 use crate::metrics::{MAX_LATENCY_US, Percentiles};
+use crate::realtime::Outcome;
 use crate::rig::Rig;
 use crate::rig::outputs::OutputSettings;
+use crate::rig::realtime::{RealtimeSettings, Role};
+use crate::rig::vehicles::VehicleSettings;
 use crate::wire::TracksMessage;
 
 /// How long an output thread sleeps at most between looks at its sockets, when no tracks
@@ -73,6 +77,14 @@ pub enum OutputError {
         output: String,
         /// Its kind.
         kind: &'static str,
+    },
+    /// A vehicle's MAVLink link could not be opened.
+    #[error("vehicle {vehicle:?}: {reason}")]
+    Vehicle {
+        /// The vehicle's name.
+        vehicle: String,
+        /// Why (the endpoint is named).
+        reason: String,
     },
     /// The output failed while it ran (its iceoryx2 subscription).
     #[error("output {output:?}: {reason}")]
@@ -170,6 +182,10 @@ pub trait Sink: Send {
     fn counters(&self) -> OutputCounters;
     /// Where it listens, for the report (`udp 127.0.0.1:1510`).
     fn endpoint(&self) -> String;
+    /// A vehicle's own counters (`[[vehicles]]`); `None` for the outputs.
+    fn vehicle(&self) -> Option<crate::outputs::mavlink::VehicleCounters> {
+        None
+    }
 }
 
 /// What an output reports when the run ends.
@@ -189,6 +205,11 @@ pub struct OutputReport {
     pub frames_missed: u64,
     /// Tracks `sent_ns` → its last send of the message returned, µs.
     pub tracks_to_sent_us: Percentiles,
+    /// Mid-exposure (the tracks' `exposure_ns`) → its last send of the message returned, µs.
+    pub exposure_to_sent_us: Percentiles,
+    /// A vehicle's counters (`[[vehicles]]`); none for an output.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub vehicle: Option<crate::outputs::mavlink::VehicleCounters>,
     /// Why it stopped early, if it did.
     pub error: Option<String>,
 }
@@ -202,15 +223,18 @@ struct Running {
 
 struct Finished {
     counters: OutputCounters,
+    vehicle: Option<crate::outputs::mavlink::VehicleCounters>,
     endpoint: String,
     missed: u64,
     latency: Histogram<u64>,
+    exposure: Histogram<u64>,
 }
 
 /// The rig's outputs, running.
 pub struct Outputs {
     stop: Arc<AtomicBool>,
     running: Vec<Running>,
+    realtime: Arc<Mutex<Vec<Outcome>>>,
 }
 
 impl std::fmt::Debug for Outputs {
@@ -240,38 +264,65 @@ pub fn sink(settings: &OutputSettings, rig: &RigInfo) -> Result<Box<dyn Sink>, O
 }
 
 impl Outputs {
-    /// Binds every output of `outputs` and starts its thread, subscribed to the tracks of
-    /// the rig `rig` in the iceoryx2 domain of `config`.
+    /// Binds every output of `outputs`, opens the link of every vehicle of `vehicles`, and
+    /// starts a thread for each, subscribed to the tracks of the rig `rig` in the iceoryx2
+    /// domain of `config`, scheduled as `realtime.outputs` says (what each thread got is
+    /// in [`Outputs::realtime_outcomes`]).
     pub fn start(
         config: &Config,
         rig: &RigInfo,
         outputs: &[OutputSettings],
+        vehicles: &[VehicleSettings],
+        realtime: &RealtimeSettings,
     ) -> Result<Outputs, OutputError> {
         let stop = Arc::new(AtomicBool::new(false));
         let mut started = Outputs {
             stop: stop.clone(),
             running: Vec::new(),
+            realtime: Arc::new(Mutex::new(Vec::new())),
         };
-        for settings in outputs {
-            let sink = sink(settings, rig)?;
-            tracing::info!(output = settings.name(), endpoint = %sink.endpoint(), "output started");
+        let sinks = outputs
+            .iter()
+            .map(|o| Ok((o.name(), o.kind(), sink(o, rig)?)))
+            .chain(
+                vehicles
+                    .iter()
+                    .map(|v| Ok((v.name(), "mavlink", crate::outputs::mavlink::sink(v, rig)?))),
+            );
+        for made in sinks {
+            let (name, kind, sink): (&str, &'static str, Box<dyn Sink>) = made?;
+            tracing::info!(output = name, kind, endpoint = %sink.endpoint(), "output started");
             let (config, rig_name, stop) = (config.clone(), rig.name.clone(), stop.clone());
-            let name = settings.name().to_owned();
+            let name = name.to_owned();
+            let (realtime, outcomes) = (realtime.clone(), started.realtime.clone());
+            let thread = format!("out-{name}");
             let handle = std::thread::Builder::new()
-                .name(format!("out-{name}"))
-                .spawn(move || run(&config, &rig_name, sink, &stop))
+                .name(thread.clone())
+                .spawn(move || {
+                    let applied = crate::realtime::apply_thread(&realtime, Role::Outputs, &thread);
+                    crate::realtime::log(&applied);
+                    if let Ok(mut all) = outcomes.lock() {
+                        all.extend(applied);
+                    }
+                    run(&config, &rig_name, sink, &stop)
+                })
                 .map_err(|source| OutputError::Thread {
                     output: name.clone(),
                     source,
                 })?;
             started.running.push(Running {
                 name,
-                kind: settings.kind(),
+                kind,
                 handle,
                 reported: false,
             });
         }
         Ok(started)
+    }
+
+    /// What each output thread's `[realtime]` settings got, once it has started.
+    pub fn realtime_outcomes(&self) -> Vec<Outcome> {
+        self.realtime.lock().map(|v| v.clone()).unwrap_or_default()
     }
 
     /// Whether there are none.
@@ -309,6 +360,8 @@ impl Outputs {
                         counters: f.counters,
                         frames_missed: f.missed,
                         tracks_to_sent_us: Percentiles::of(&f.latency),
+                        exposure_to_sent_us: Percentiles::of(&f.exposure),
+                        vehicle: f.vehicle,
                         error: None,
                     },
                     Err(e) => OutputReport {
@@ -318,6 +371,9 @@ impl Outputs {
                         counters: OutputCounters::default(),
                         frames_missed: 0,
                         tracks_to_sent_us: Percentiles::default(),
+                        exposure_to_sent_us: Percentiles::default(),
+                        vehicle: (r.kind == "mavlink")
+                            .then(crate::outputs::mavlink::VehicleCounters::default),
                         error: Some(e),
                     },
                 }
@@ -363,6 +419,7 @@ fn run(
         .map_err(|e| format!("{service}: create listener: {e:?}"))?;
     let mut latency = Histogram::<u64>::new_with_bounds(1, MAX_LATENCY_US, 3)
         .map_err(|e| format!("histogram: {e}"))?;
+    let mut exposure = latency.clone();
     let mut next_index: Option<u64> = None;
     let mut missed = 0u64;
     while !stop.load(Ordering::Relaxed) {
@@ -390,17 +447,20 @@ fn run(
             let now = ocellus_clock::monotonic_ns();
             if sink.send(msg, now) > 0 {
                 let done = ocellus_clock::monotonic_ns();
-                let us = (done.saturating_sub(msg.stamps.sent_ns) / 1000).clamp(1, MAX_LATENCY_US);
-                let _ = latency.record(us);
+                let us = |since: u64| (done.saturating_sub(since) / 1000).clamp(1, MAX_LATENCY_US);
+                let _ = latency.record(us(msg.stamps.sent_ns));
+                let _ = exposure.record(us(msg.stamps.exposure_ns));
             }
         }
         sink.poll(ocellus_clock::monotonic_ns());
     }
     Ok(Finished {
         counters: sink.counters(),
+        vehicle: sink.vehicle(),
         endpoint: sink.endpoint(),
         missed,
         latency,
+        exposure,
     })
 }
 

@@ -15,6 +15,7 @@ pub mod outputs;
 pub mod realtime;
 pub mod servo;
 pub mod sim;
+pub mod vehicles;
 
 use std::collections::HashSet;
 use std::path::{Path, PathBuf};
@@ -167,6 +168,10 @@ pub struct RigFile {
     /// (`docs/OUTPUTS.md`); none by default.
     #[serde(default)]
     pub outputs: Vec<outputs::OutputSettings>,
+    /// MAVLink vehicles among the rigid bodies, and what Ocellus sends each
+    /// (`docs/VEHICLES.md`); none by default.
+    #[serde(default)]
+    pub vehicles: Vec<vehicles::VehicleSettings>,
     /// The cameras, each named as in the calibration file.
     pub cameras: Vec<CameraSettings>,
 }
@@ -772,6 +777,10 @@ impl Rig {
         }
         let body_names: Vec<&str> = f.rigid_bodies.iter().map(|b| b.name.as_str()).collect();
         if let Err(e) = outputs::validate(&f.outputs, &body_names) {
+            return Err(self.invalid(e.field, e.value, e.reason));
+        }
+        let output_names: Vec<&str> = f.outputs.iter().map(|o| o.name()).collect();
+        if let Err(e) = vehicles::validate(&f.vehicles, &body_names, &output_names) {
             return Err(self.invalid(e.field, e.value, e.reason));
         }
         if f.cameras.is_empty() {

@@ -55,6 +55,13 @@ pub enum Role {
     Fusion,
     /// The servo thread.
     Servo,
+    /// The output threads (`[[outputs]]`: NatNet, VRPN, ROS 2).
+    Outputs,
+}
+
+impl Role {
+    /// Every role, in the order they are reported.
+    pub const ALL: [Role; 4] = [Role::Capture, Role::Fusion, Role::Servo, Role::Outputs];
 }
 
 impl Role {
@@ -64,6 +71,7 @@ impl Role {
             Role::Capture => "capture",
             Role::Fusion => "fusion",
             Role::Servo => "servo",
+            Role::Outputs => "outputs",
         }
     }
 }
@@ -108,6 +116,9 @@ pub struct RealtimeSettings {
     pub fusion: ThreadSettings,
     /// The servo thread.
     pub servo: ThreadSettings,
+    /// The output threads (`[[outputs]]`); a priority just below fusion's keeps a busy
+    /// CPU from delaying a stream by a scheduler tick.
+    pub outputs: ThreadSettings,
 }
 
 impl Default for RealtimeSettings {
@@ -120,6 +131,7 @@ impl Default for RealtimeSettings {
             capture: ThreadSettings::default(),
             fusion: ThreadSettings::default(),
             servo: ThreadSettings::default(),
+            outputs: ThreadSettings::default(),
         }
     }
 }
@@ -141,6 +153,7 @@ impl RealtimeSettings {
             Role::Capture => &self.capture,
             Role::Fusion => &self.fusion,
             Role::Servo => &self.servo,
+            Role::Outputs => &self.outputs,
         }
     }
 
@@ -160,7 +173,7 @@ impl RealtimeSettings {
                 format!("must be at most {MAX_TIMER_SLACK_NS} ns (0 keeps the system's)"),
             ));
         }
-        for role in [Role::Capture, Role::Fusion, Role::Servo] {
+        for role in Role::ALL {
             let t = self.thread(role);
             if let Some(p) = t.priority
                 && !(1..=MAX_PRIORITY).contains(&p)
@@ -209,7 +222,7 @@ mod tests {
         assert_eq!(s.timer_slack_ns, 1000);
         assert_eq!(s.prefault_stack_kib, 256);
         assert!(!s.lock_memory);
-        for r in [Role::Capture, Role::Fusion, Role::Servo] {
+        for r in Role::ALL {
             assert_eq!(s.thread(r), &ThreadSettings::default());
         }
     }
@@ -219,13 +232,15 @@ mod tests {
         let s = parse(
             "policy = \"rr\"\nlock_memory = true\nprefault_stack_kib = 512\ntimer_slack_ns = 1\n\
              [capture]\npriority = 80\ncpus = [1]\n[fusion]\npriority = 70\ncpus = [0, 1]\n\
-             [servo]\npriority = 90\n",
+             [servo]\npriority = 90\n[outputs]\npriority = 60\ncpus = [0]\n",
         )
         .unwrap();
         assert_eq!(s.policy, Policy::Rr);
         assert_eq!(s.capture.priority, Some(80));
         assert_eq!(s.fusion.cpus.as_deref(), Some(&[0, 1][..]));
         assert_eq!(s.servo.cpus, None);
+        assert_eq!(s.outputs.priority, Some(60));
+        assert_eq!(s.outputs.cpus.as_deref(), Some(&[0][..]));
     }
 
     #[test]
@@ -233,6 +248,8 @@ mod tests {
         for (text, field) in [
             ("[fusion]\npriority = 0", "realtime.fusion.priority"),
             ("[servo]\npriority = 100", "realtime.servo.priority"),
+            ("[outputs]\npriority = 0", "realtime.outputs.priority"),
+            ("[outputs]\ncpus = []", "realtime.outputs.cpus"),
             ("[capture]\ncpus = []", "realtime.capture.cpus"),
             ("[capture]\ncpus = [5000]", "realtime.capture.cpus"),
             ("timer_slack_ns = 2000000", "realtime.timer_slack_ns"),

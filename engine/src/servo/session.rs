@@ -146,6 +146,7 @@ fn rig_file(spec: &SessionSpec, names: &[String]) -> RigFile {
         servo: None,
         realtime: crate::rig::realtime::RealtimeSettings::default(),
         outputs: Vec::new(),
+        vehicles: Vec::new(),
         cameras: synthetic_camera_settings(names, spec.noise_sigma, spec.distractors),
     }
 }

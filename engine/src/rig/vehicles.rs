@@ -1,0 +1,465 @@
+//! The rig file's `[[vehicles]]`: rigid bodies that are MAVLink vehicles (PX4, ArduPilot),
+//! and what Ocellus sends each one (`docs/VEHICLES.md`). Read and validated here;
+//! `crate::outputs::mavlink` runs them.
+//!
+//! `mode = "pose"` streams the body's pose to the autopilot's own estimator (ODOMETRY or
+//! VISION_POSITION_ESTIMATE, the usual external-vision setup of a drone lab).
+
+use std::net::SocketAddr;
+
+use ocellus_control::mavlink_link::{
+    DEFAULT_COMPONENT_ID, DEFAULT_SYSTEM_ID, DEFAULT_TARGET_COMPONENT, DEFAULT_TARGET_SYSTEM,
+    Endpoint, EstimatorType, LocalFrame, MavlinkConfig, OurType, VisionConfig, VisionMessage,
+};
+use serde::{Deserialize, Serialize};
+
+use super::SettingError;
+
+/// Most vehicles of one rig (each takes one of the tracks service's subscriber slots,
+/// like an output).
+pub const MAX_VEHICLES: usize = 8;
+
+/// What Ocellus does for a vehicle.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum VehicleMode {
+    /// Stream the body's pose to the autopilot's estimator; the autopilot flies itself.
+    Pose,
+}
+
+/// Which message carries the pose.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PoseMessage {
+    /// ODOMETRY (#331): pose, covariances, reset counter. The default.
+    #[default]
+    Odometry,
+    /// VISION_POSITION_ESTIMATE (#102): position, Euler angles, covariance.
+    VisionPositionEstimate,
+}
+
+/// The local frame the position is sent in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PoseFrame {
+    /// `MAV_FRAME_LOCAL_FRD`: the rig's world, z down, heading not tied to north. The
+    /// default.
+    #[default]
+    Frd,
+    /// `MAV_FRAME_LOCAL_NED`: only when the world's +Y was surveyed to north.
+    Ned,
+}
+
+/// ODOMETRY `estimator_type`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PoseEstimator {
+    /// `MAV_ESTIMATOR_TYPE_VISION`: what PX4's EKF2 fuses. The default.
+    #[default]
+    Vision,
+    /// `MAV_ESTIMATOR_TYPE_MOCAP`: PX4 routes it to a topic EKF2 does not fuse.
+    Mocap,
+}
+
+/// `[vehicles.pose]`: the external-vision stream.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PoseSettings {
+    /// Which message. Default `odometry`.
+    pub message: PoseMessage,
+    /// Poses per second, by their exposure stamps, 1..=100. Default 50 (PX4's EKF2 wants
+    /// 30–50 Hz; ArduPilot ≥ 4 Hz).
+    pub rate_hz: f64,
+    /// Local frame id. Default `frd`.
+    pub frame: PoseFrame,
+    /// ODOMETRY `estimator_type`. Default `vision`.
+    pub estimator: PoseEstimator,
+    /// Smallest position σ sent, m: the covariance is the body's RMS marker residual, or
+    /// this if larger. Default 0.001.
+    pub min_sigma_m: f64,
+    /// A pose that moved further from the last one sent than `max_speed_m_s` allows plus
+    /// this is a jump of the world (a flipped or swapped fit, a new calibration): the
+    /// `reset_counter` goes up, so the autopilot resets rather than fuses it. Default 0.2 m.
+    pub reset_jump_m: f64,
+    /// The fastest the vehicle moves, m/s, for the jump test. Default 5.
+    pub max_speed_m_s: f64,
+    /// A pose whose exposure is older than this many trigger periods when it could be
+    /// sent is not sent (counted as stale). 1..=100, default 3.
+    pub max_age_frames: u32,
+}
+
+impl Default for PoseSettings {
+    fn default() -> Self {
+        PoseSettings {
+            message: PoseMessage::Odometry,
+            rate_hz: 50.0,
+            frame: PoseFrame::Frd,
+            estimator: PoseEstimator::Vision,
+            min_sigma_m: 0.001,
+            reset_jump_m: 0.2,
+            max_speed_m_s: 5.0,
+            max_age_frames: 3,
+        }
+    }
+}
+
+impl PoseSettings {
+    /// The MAVLink sender's settings.
+    pub fn vision_config(&self) -> VisionConfig {
+        VisionConfig {
+            message: match self.message {
+                PoseMessage::Odometry => VisionMessage::Odometry,
+                PoseMessage::VisionPositionEstimate => VisionMessage::VisionPositionEstimate,
+            },
+            local_frame: match self.frame {
+                PoseFrame::Frd => LocalFrame::Frd,
+                PoseFrame::Ned => LocalFrame::Ned,
+            },
+            estimator: match self.estimator {
+                PoseEstimator::Vision => EstimatorType::Vision,
+                PoseEstimator::Mocap => EstimatorType::Mocap,
+            },
+            max_rate_hz: self.rate_hz,
+        }
+    }
+}
+
+fn default_system_id() -> u8 {
+    DEFAULT_SYSTEM_ID
+}
+fn default_component_id() -> u8 {
+    DEFAULT_COMPONENT_ID
+}
+fn default_target_system() -> u8 {
+    DEFAULT_TARGET_SYSTEM
+}
+fn default_target_component() -> u8 {
+    DEFAULT_TARGET_COMPONENT
+}
+
+/// `[[vehicles]]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct VehicleSettings {
+    /// Name (the summary's `vehicles`, `latency_us.tracks_to_<name>`); default the body's.
+    #[serde(default)]
+    pub name: Option<String>,
+    /// The `[[rigid_bodies]]` name of the vehicle.
+    pub body: String,
+    /// `udpout:HOST:PORT` (send to the autopilot, e.g. PX4 SITL's 14540 or a
+    /// mavlink-router endpoint), `udpin:ADDR:PORT` (listen; a non-loopback address needs
+    /// `peer`), or `serial:PATH:BAUD` (a telemetry radio or the companion UART).
+    pub endpoint: String,
+    /// udpin: the only address datagrams are taken from. Default: the first sender of a
+    /// frame from `target_system`, for the life of the run.
+    #[serde(default)]
+    pub peer: Option<SocketAddr>,
+    /// Our MAVLink system id, default 255 (a GCS; ArduPilot's `SYSID_MYGCS`). On a
+    /// companion computer use the vehicle's.
+    #[serde(default = "default_system_id")]
+    pub system_id: u8,
+    /// Our component id, default 190 (a GCS); 191 on a companion computer.
+    #[serde(default = "default_component_id")]
+    pub component_id: u8,
+    /// The autopilot's system id (`MAV_SYS_ID`, `SYSID_THISMAV`), default 1. Frames from
+    /// other systems are ignored and counted.
+    #[serde(default = "default_target_system")]
+    pub target_system: u8,
+    /// The autopilot's component id, default 1.
+    #[serde(default = "default_target_component")]
+    pub target_component: u8,
+    /// Our HEARTBEAT says `MAV_TYPE_ONBOARD_CONTROLLER` instead of `MAV_TYPE_GCS`.
+    #[serde(default)]
+    pub companion: bool,
+    /// What Ocellus does for it.
+    pub mode: VehicleMode,
+    /// `[vehicles.pose]`: the pose stream (mode `pose`).
+    #[serde(default)]
+    pub pose: PoseSettings,
+}
+
+impl VehicleSettings {
+    /// The name: `name`, or the body's.
+    pub fn name(&self) -> &str {
+        self.name.as_deref().unwrap_or(&self.body)
+    }
+
+    /// The parsed endpoint (checked by [`validate`]).
+    pub fn parsed_endpoint(&self) -> Result<Endpoint, String> {
+        self.endpoint.parse::<Endpoint>().map_err(|e| e.to_string())
+    }
+
+    /// The MAVLink link's settings.
+    pub fn link_config(&self) -> MavlinkConfig {
+        MavlinkConfig {
+            system_id: self.system_id,
+            component_id: self.component_id,
+            target_system: self.target_system,
+            target_component: self.target_component,
+            our_type: if self.companion {
+                OurType::OnboardController
+            } else {
+                OurType::Gcs
+            },
+            peer: self.peer,
+            ..MavlinkConfig::default()
+        }
+    }
+}
+
+/// Checks `[[vehicles]]` against the rig's bodies and the output names (a vehicle's name
+/// shares the summary's `latency_us` with them); the error names the field
+/// (`vehicles[0].endpoint`).
+pub fn validate(
+    vehicles: &[VehicleSettings],
+    bodies: &[&str],
+    outputs: &[&str],
+) -> Result<(), SettingError> {
+    if vehicles.len() > MAX_VEHICLES {
+        return Err(SettingError::new(
+            "vehicles",
+            format!("{} entries", vehicles.len()),
+            format!("at most {MAX_VEHICLES} vehicles"),
+        ));
+    }
+    let mut names = std::collections::HashSet::new();
+    let mut taken_bodies = std::collections::HashSet::new();
+    let mut endpoints = std::collections::HashSet::new();
+    for (i, v) in vehicles.iter().enumerate() {
+        let field = |f: &str| format!("vehicles[{i}].{f}");
+        if !bodies.contains(&v.body.as_str()) {
+            return Err(SettingError::new(
+                field("body"),
+                format!("{:?}", v.body),
+                format!("is not a [[rigid_bodies]] name (the rig has {bodies:?})"),
+            ));
+        }
+        if !taken_bodies.insert(v.body.as_str()) {
+            return Err(SettingError::new(
+                field("body"),
+                format!("{:?}", v.body),
+                "is already another vehicle's body",
+            ));
+        }
+        let name = v.name();
+        if !names.insert(name.to_owned())
+            || outputs.contains(&name)
+            || name.is_empty()
+            || name.len() > 32
+            || !name
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
+        {
+            return Err(SettingError::new(
+                field("name"),
+                format!("{name:?}"),
+                "must be unique among the vehicles and outputs, 1–32 letters, digits, `_` or \
+                 `-` (it defaults to the body's name)",
+            ));
+        }
+        let endpoint = v
+            .parsed_endpoint()
+            .map_err(|e| SettingError::new(field("endpoint"), format!("{:?}", v.endpoint), e))?;
+        match &endpoint {
+            Endpoint::UdpIn { bind } => {
+                if !bind.ip().is_loopback() && v.peer.is_none() {
+                    return Err(SettingError::new(
+                        field("peer"),
+                        "none",
+                        format!(
+                            "a udpin endpoint on {} (not loopback) needs the autopilot's \
+                             address as `peer`: anyone on the network could speak first",
+                            bind.ip()
+                        ),
+                    ));
+                }
+            }
+            Endpoint::UdpOut { remote } => {
+                if v.peer.is_some_and(|p| p != *remote) {
+                    return Err(SettingError::new(
+                        field("peer"),
+                        format!("{:?}", v.peer),
+                        format!("a udpout endpoint talks to {remote} only; leave `peer` out"),
+                    ));
+                }
+                if remote.ip().is_unspecified() || remote.ip().is_multicast() {
+                    return Err(SettingError::new(
+                        field("endpoint"),
+                        format!("{:?}", v.endpoint),
+                        "udpout needs one vehicle's (or router's) address",
+                    ));
+                }
+            }
+            Endpoint::Serial { .. } => {
+                if v.peer.is_some() {
+                    return Err(SettingError::new(
+                        field("peer"),
+                        format!("{:?}", v.peer),
+                        "a serial link has no addresses; leave `peer` out",
+                    ));
+                }
+            }
+        }
+        if !endpoints.insert(v.endpoint.clone()) {
+            return Err(SettingError::new(
+                field("endpoint"),
+                format!("{:?}", v.endpoint),
+                "is already another vehicle's",
+            ));
+        }
+        if let Err(e) = v.link_config().validate() {
+            return Err(SettingError::new(field("ids"), v.name(), e.to_string()));
+        }
+        if v.target_system == 0 || v.target_component == 0 {
+            return Err(SettingError::new(
+                field("target_system"),
+                format!("{}/{}", v.target_system, v.target_component),
+                "a vehicle's system and component ids are 1..=255 (0 is broadcast)",
+            ));
+        }
+        let p = &v.pose;
+        let bad = |f: &str, value: String, reason: &str| {
+            Err(SettingError::new(
+                field(&format!("pose.{f}")),
+                value,
+                reason,
+            ))
+        };
+        if !(p.rate_hz.is_finite() && (1.0..=100.0).contains(&p.rate_hz)) {
+            return bad(
+                "rate_hz",
+                p.rate_hz.to_string(),
+                "must be 1..=100 Hz (PX4 wants 30–50, ArduPilot at least 4)",
+            );
+        }
+        if !(p.min_sigma_m.is_finite() && p.min_sigma_m > 0.0 && p.min_sigma_m <= 1.0) {
+            return bad(
+                "min_sigma_m",
+                p.min_sigma_m.to_string(),
+                "must be in (0, 1] m",
+            );
+        }
+        if !(p.reset_jump_m.is_finite() && p.reset_jump_m > 0.0) {
+            return bad(
+                "reset_jump_m",
+                p.reset_jump_m.to_string(),
+                "must be a positive distance, m",
+            );
+        }
+        if !(p.max_speed_m_s.is_finite() && p.max_speed_m_s > 0.0) {
+            return bad(
+                "max_speed_m_s",
+                p.max_speed_m_s.to_string(),
+                "must be a positive speed, m/s",
+            );
+        }
+        if !(1..=100).contains(&p.max_age_frames) {
+            return bad(
+                "max_age_frames",
+                p.max_age_frames.to_string(),
+                "must be 1..=100 trigger periods",
+            );
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[derive(Deserialize)]
+    struct Doc {
+        vehicles: Vec<VehicleSettings>,
+    }
+
+    fn parse(text: &str) -> Result<Vec<VehicleSettings>, String> {
+        let d: Doc = toml::from_str(text).map_err(|e| e.to_string())?;
+        validate(&d.vehicles, &["cf1", "cf2"], &["natnet"]).map_err(|e| e.to_string())?;
+        Ok(d.vehicles)
+    }
+
+    #[test]
+    fn a_pose_vehicle_with_defaults() {
+        let v = parse(
+            "[[vehicles]]\nbody = \"cf1\"\nendpoint = \"udpout:127.0.0.1:14540\"\nmode = \"pose\"\n",
+        )
+        .unwrap();
+        assert_eq!(v[0].name(), "cf1");
+        assert_eq!(v[0].pose, PoseSettings::default());
+        let c = v[0].link_config();
+        assert_eq!(
+            (c.system_id, c.component_id, c.target_system),
+            (255, 190, 1)
+        );
+        assert_eq!(v[0].pose.vision_config().max_rate_hz, 50.0);
+    }
+
+    #[test]
+    fn a_full_entry_parses() {
+        let v = parse(
+            "[[vehicles]]\nname = \"x500\"\nbody = \"cf2\"\nendpoint = \"udpin:0.0.0.0:14550\"\n\
+             peer = \"10.0.0.7:14555\"\nsystem_id = 1\ncomponent_id = 191\ncompanion = true\n\
+             mode = \"pose\"\n[vehicles.pose]\nmessage = \"vision_position_estimate\"\n\
+             rate_hz = 30\nframe = \"ned\"\nestimator = \"mocap\"\n",
+        )
+        .unwrap();
+        assert_eq!(v[0].name(), "x500");
+        assert_eq!(v[0].pose.message, PoseMessage::VisionPositionEstimate);
+        let c = v[0].link_config();
+        assert_eq!(c.our_type, OurType::OnboardController);
+        assert_eq!(c.peer, Some("10.0.0.7:14555".parse().unwrap()));
+    }
+
+    #[test]
+    fn bad_entries_name_the_field() {
+        let base = |extra: &str| {
+            format!(
+                "[[vehicles]]\nbody = \"cf1\"\nendpoint = \"udpout:127.0.0.1:14540\"\n\
+                 mode = \"pose\"\n{extra}"
+            )
+        };
+        for (text, field) in [
+            (
+                "[[vehicles]]\nbody = \"nope\"\nendpoint = \"udpout:127.0.0.1:1\"\nmode = \"pose\"\n"
+                    .to_owned(),
+                "vehicles[0].body",
+            ),
+            (
+                "[[vehicles]]\nbody = \"cf1\"\nendpoint = \"tcp:1.2.3.4:5\"\nmode = \"pose\"\n"
+                    .to_owned(),
+                "vehicles[0].endpoint",
+            ),
+            (
+                "[[vehicles]]\nbody = \"cf1\"\nendpoint = \"udpin:0.0.0.0:14550\"\nmode = \"pose\"\n"
+                    .to_owned(),
+                "vehicles[0].peer",
+            ),
+            (base("peer = \"127.0.0.1:9\"\n"), "vehicles[0].peer"),
+            (base("name = \"natnet\"\n"), "vehicles[0].name"),
+            (base("name = \"a b\"\n"), "vehicles[0].name"),
+            (base("system_id = 0\n"), "vehicles[0].ids"),
+            (base("target_system = 0\n"), "vehicles[0].target_system"),
+            (base("[vehicles.pose]\nrate_hz = 500\n"), "vehicles[0].pose.rate_hz"),
+            (base("[vehicles.pose]\nmin_sigma_m = 0\n"), "vehicles[0].pose.min_sigma_m"),
+            (base("[vehicles.pose]\nmax_age_frames = 0\n"), "vehicles[0].pose.max_age_frames"),
+            (
+                format!("{}{}", base(""), base("").replace("14540", "14541")),
+                "vehicles[1].body",
+            ),
+        ] {
+            let e = parse(&text).unwrap_err();
+            assert!(e.starts_with(field), "{text}\n→ {e}");
+        }
+        assert!(
+            parse(&base("[vehicles.pose]\nrate = 3\n"))
+                .unwrap_err()
+                .contains("unknown field")
+        );
+        assert!(
+            parse(&base("").replace("\"pose\"", "\"offboard\""))
+                .unwrap_err()
+                .contains("unknown variant")
+        );
+    }
+}
