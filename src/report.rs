@@ -103,7 +103,6 @@ fn output_lines(
     outputs: &[ocellus_engine::outputs::OutputReport],
 ) -> std::io::Result<()> {
     for o in outputs {
-        let c = &o.counters;
         if let Some(v) = &o.vehicle {
             write!(
                 out,
@@ -124,26 +123,23 @@ fn output_lines(
                 v.foreign_datagrams,
                 v.other_systems,
             )?;
-            match &o.error {
-                Some(e) => writeln!(out, "; FAILED: {e}")?,
-                None => writeln!(out)?,
-            }
-            continue;
+        } else {
+            let c = &o.counters;
+            write!(
+                out,
+                "  output {} ({}): {} frames sent, {} connections, {} clients at the end, \
+                 {} malformed requests, {} send errors, {} clients dropped, {} frames missed",
+                o.name,
+                o.endpoint,
+                c.frames_sent,
+                c.connections,
+                c.clients,
+                c.malformed,
+                c.send_errors,
+                c.dropped_clients,
+                o.frames_missed
+            )?;
         }
-        write!(
-            out,
-            "  output {} ({}): {} frames sent, {} connections, {} clients at the end, \
-             {} malformed requests, {} send errors, {} clients dropped, {} frames missed",
-            o.name,
-            o.endpoint,
-            c.frames_sent,
-            c.connections,
-            c.clients,
-            c.malformed,
-            c.send_errors,
-            c.dropped_clients,
-            o.frames_missed
-        )?;
         match &o.error {
             Some(e) => writeln!(out, "; FAILED: {e}")?,
             None => writeln!(out)?,
@@ -279,7 +275,14 @@ pub fn latency_bench(r: &LatencyBenchReport) -> std::io::Result<()> {
         ("  detection", &s.detection),
         ("  fusion (→ tracks sent)", &s.fusion),
         ("  output (sent → received)", &s.output),
-    ] {
+    ]
+    .into_iter()
+    .chain(r.natnet.iter().flat_map(|n| {
+        [
+            ("onset → NatNet frame received", &n.onset_to_frame_us),
+            ("  tracks sent → NatNet received", &n.tracks_to_frame_us),
+        ]
+    })) {
         writeln!(
             out,
             "  {name:<34} {:>9.0} {:>9.0} {:>9.0}",
@@ -287,16 +290,6 @@ pub fn latency_bench(r: &LatencyBenchReport) -> std::io::Result<()> {
         )?;
     }
     if let Some(n) = &r.natnet {
-        for (name, p) in [
-            ("onset → NatNet frame received", &n.onset_to_frame_us),
-            ("  tracks sent → NatNet received", &n.tracks_to_frame_us),
-        ] {
-            writeln!(
-                out,
-                "  {name:<34} {:>9.0} {:>9.0} {:>9.0}",
-                p.p50, p.p99, p.max
-            )?;
-        }
         writeln!(
             out,
             "  (NatNet: a unicast client on loopback of the output at {}; {} onsets without their frame)",

@@ -19,11 +19,9 @@ use std::collections::HashMap;
 use std::io::Write;
 use std::net::{TcpListener, TcpStream, UdpSocket};
 use std::process::{Command, Stdio};
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
-use common::tracks::{angle_deg, dist, f64s, record_tracks};
+use common::tracks::{DemoTracks, angle_deg, dist, f64s, wait_within};
 use ocellus_engine::wire::{
     POINT_BODY_MEMBER, POINT_COASTING, POSE_KABSCH, POSE_RAYS, TracksMessage,
 };
@@ -92,22 +90,9 @@ fn natnet_and_vrpn_clients_read_the_demo() {
         .stderr(std::fs::File::create(dir.path().join("demo.log")).unwrap())
         .spawn()
         .unwrap();
-    let prefix = format!("ocellus_demo_{}_", demo.id());
-    let stop = Arc::new(AtomicBool::new(false));
-    let seen = Arc::new(AtomicUsize::new(0));
-    let recorder = {
-        let (stop, seen) = (stop.clone(), seen.clone());
-        std::thread::spawn(move || record_tracks(prefix, stop, seen))
-    };
+    let recorder = DemoTracks::record(demo.id());
     // The servers are up once the demo's tracks flow (they start before the cameras).
-    let started = Instant::now();
-    while seen.load(Ordering::Relaxed) < 100 {
-        assert!(
-            started.elapsed() < Duration::from_secs(40),
-            "no tracks from the demo"
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    recorder.wait_for(100, Duration::from_secs(40));
     let garbage = send_garbage(nn, vr);
     // Output to files: three clients writing to pipes read one after the other would
     // block each other.
@@ -151,17 +136,8 @@ fn natnet_and_vrpn_clients_read_the_demo() {
     let mut outputs: HashMap<&str, Vec<serde_json::Value>> = HashMap::new();
     for (name, mut child) in clients {
         // libmotioncapture's NatNet client blocks for good without a server: a deadline.
-        let deadline = Instant::now() + Duration::from_secs(60);
-        let status = loop {
-            if let Some(s) = child.try_wait().unwrap() {
-                break s;
-            }
-            if Instant::now() > deadline {
-                let _ = child.kill();
-                panic!("the {name} client did not finish within 60 s");
-            }
-            std::thread::sleep(Duration::from_millis(50));
-        };
+        let status = wait_within(&mut child, Duration::from_secs(60))
+            .unwrap_or_else(|| panic!("the {name} client did not finish within 60 s"));
         let stdout = std::fs::read_to_string(dir.path().join(format!("{name}.out"))).unwrap();
         let stderr = std::fs::read_to_string(dir.path().join(format!("{name}.err"))).unwrap();
         assert!(
@@ -179,8 +155,7 @@ fn natnet_and_vrpn_clients_read_the_demo() {
     }
     drop(garbage);
     let demo_status = demo.wait().unwrap();
-    stop.store(true, Ordering::Relaxed);
-    let tracks = recorder.join().unwrap();
+    let tracks = recorder.finish();
     assert!(
         demo_status.success(),
         "demo failed:\n{}",

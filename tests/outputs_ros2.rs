@@ -16,11 +16,9 @@ mod common;
 
 use std::collections::HashMap;
 use std::process::{Command, Stdio};
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
-use common::tracks::{angle_deg, dist, f64s, record_tracks};
+use common::tracks::{DemoTracks, angle_deg, dist, f64s, wait_within};
 use ocellus_engine::wire::{POINT_COASTING, POSE_KABSCH, POSE_RAYS, TracksMessage};
 
 const REQUIRE: &str = "OCELLUS_REQUIRE_PYTHON_PEERS";
@@ -108,21 +106,8 @@ fn rclpy_reads_poses_markers_and_named_poses() {
         .stderr(std::fs::File::create(&demo_log).unwrap())
         .spawn()
         .unwrap();
-    let prefix = format!("ocellus_demo_{}_", demo.id());
-    let stop = Arc::new(AtomicBool::new(false));
-    let seen = Arc::new(AtomicUsize::new(0));
-    let recorder = {
-        let (stop, seen) = (stop.clone(), seen.clone());
-        std::thread::spawn(move || record_tracks(prefix, stop, seen))
-    };
-    let started = Instant::now();
-    while seen.load(Ordering::Relaxed) < 100 {
-        assert!(
-            started.elapsed() < Duration::from_secs(40),
-            "no tracks from the demo"
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    let recorder = DemoTracks::record(demo.id());
+    recorder.wait_for(100, Duration::from_secs(40));
     let out = std::fs::File::create(dir.path().join("ros2.out")).unwrap();
     let err = std::fs::File::create(dir.path().join("ros2.err")).unwrap();
     let script = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/python/ros2_client.py");
@@ -135,17 +120,8 @@ fn rclpy_reads_poses_markers_and_named_poses() {
         .stderr(err)
         .spawn()
         .unwrap();
-    let deadline = Instant::now() + Duration::from_secs(60);
-    let status = loop {
-        if let Some(s) = client.try_wait().unwrap() {
-            break s;
-        }
-        if Instant::now() > deadline {
-            let _ = client.kill();
-            panic!("the rclpy client did not finish within 60 s");
-        }
-        std::thread::sleep(Duration::from_millis(50));
-    };
+    let status = wait_within(&mut client, Duration::from_secs(60))
+        .unwrap_or_else(|| panic!("the rclpy client did not finish within 60 s"));
     let stdout = std::fs::read_to_string(dir.path().join("ros2.out")).unwrap();
     let stderr = std::fs::read_to_string(dir.path().join("ros2.err")).unwrap();
     assert!(
@@ -153,8 +129,7 @@ fn rclpy_reads_poses_markers_and_named_poses() {
         "rclpy client failed ({status}):\n{stderr}"
     );
     let demo_status = demo.wait().unwrap();
-    stop.store(true, Ordering::Relaxed);
-    let tracks = recorder.join().unwrap();
+    let tracks = recorder.finish();
     let log = std::fs::read_to_string(&demo_log).unwrap_or_default();
     assert!(demo_status.success(), "demo failed:\n{log}");
     let lines: Vec<serde_json::Value> = stdout

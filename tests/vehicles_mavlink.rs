@@ -19,11 +19,9 @@ mod common;
 use std::collections::HashMap;
 use std::net::UdpSocket;
 use std::process::{Command, Stdio};
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
-use common::tracks::{angle_deg, record_tracks};
+use common::tracks::{DemoTracks, angle_deg, wait_within};
 use nalgebra::{Matrix3, Rotation3, UnitQuaternion};
 use ocellus_engine::wire::{POSE_KABSCH, POSE_RAYS, TracksMessage};
 use serde_json::Value;
@@ -86,28 +84,13 @@ fn pymavlink_vehicle_gets_the_demo_body_as_external_vision() {
         .stderr(std::fs::File::create(dir.path().join("demo.log")).unwrap())
         .spawn()
         .unwrap();
-    let prefix = format!("ocellus_demo_{}_", demo.id());
-    let stop = Arc::new(AtomicBool::new(false));
-    let seen = Arc::new(AtomicUsize::new(0));
-    let recorder = {
-        let (stop, seen) = (stop.clone(), seen.clone());
-        std::thread::spawn(move || record_tracks(prefix, stop, seen))
-    };
-    let deadline = Instant::now() + Duration::from_secs(90);
-    let vehicle_status = loop {
-        if let Some(s) = vehicle.try_wait().unwrap() {
-            break s;
-        }
-        if Instant::now() > deadline {
-            let _ = vehicle.kill();
-            let _ = demo.kill();
-            panic!("the pymavlink vehicle did not finish within 90 s");
-        }
-        std::thread::sleep(Duration::from_millis(50));
+    let recorder = DemoTracks::record(demo.id());
+    let Some(vehicle_status) = wait_within(&mut vehicle, Duration::from_secs(90)) else {
+        let _ = demo.kill();
+        panic!("the pymavlink vehicle did not finish within 90 s");
     };
     let demo_status = demo.wait().unwrap();
-    stop.store(true, Ordering::Relaxed);
-    let tracks: Vec<TracksMessage> = recorder.join().unwrap();
+    let tracks: Vec<TracksMessage> = recorder.finish();
     let log = std::fs::read_to_string(dir.path().join("demo.log")).unwrap_or_default();
     assert!(demo_status.success(), "demo failed:\n{log}");
     assert!(

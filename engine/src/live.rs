@@ -291,6 +291,7 @@ pub fn run(opts: &RunOptions, progress: impl FnMut(&str)) -> Result<RunOutcome, 
         .map(RunError::from)
         .or(servo_error)
         .or(silent);
+    let (outputs, vehicles) = crate::outputs::outputs_and_vehicles(&launched.outputs);
     let summary = RunSummary {
         rig: rig_name,
         cameras: names,
@@ -315,18 +316,8 @@ pub fn run(opts: &RunOptions, progress: impl FnMut(&str)) -> Result<RunOutcome, 
                 .iter()
                 .map(|o| (o.name.as_str(), o.tracks_to_sent_us, o.exposure_to_sent_us)),
         ),
-        outputs: launched
-            .outputs
-            .iter()
-            .filter(|o| o.vehicle.is_none())
-            .cloned()
-            .collect(),
-        vehicles: launched
-            .outputs
-            .iter()
-            .filter(|o| o.vehicle.is_some())
-            .cloned()
-            .collect(),
+        outputs,
+        vehicles,
         shm_leftovers: launched.shm_leftovers,
         realtime,
         recording,

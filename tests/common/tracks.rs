@@ -1,9 +1,11 @@
 //! What the output tests share: a recorder of the demo's tracks topic and the comparisons
 //! of a client's poses with it.
 
+use std::process::{Child, ExitStatus};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
-use std::time::Duration;
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
 
 use iceoryx2::prelude::*;
 use ocellus_engine::wire::TracksMessage;
@@ -30,6 +32,61 @@ pub fn record_tracks(
         std::thread::sleep(Duration::from_micros(300));
     }
     all
+}
+
+/// A running demo's tracks topic, recorded on a thread of the test ([`record_tracks`]).
+pub struct DemoTracks {
+    stop: Arc<AtomicBool>,
+    seen: Arc<AtomicUsize>,
+    handle: JoinHandle<Vec<TracksMessage>>,
+}
+
+impl DemoTracks {
+    /// Records the tracks of the `ocellus demo` whose process id is `pid` (its iceoryx2
+    /// prefix is `ocellus_demo_<pid>_`).
+    pub fn record(pid: u32) -> Self {
+        let prefix = format!("ocellus_demo_{pid}_");
+        let stop = Arc::new(AtomicBool::new(false));
+        let seen = Arc::new(AtomicUsize::new(0));
+        let handle = {
+            let (stop, seen) = (stop.clone(), seen.clone());
+            std::thread::spawn(move || record_tracks(prefix, stop, seen))
+        };
+        DemoTracks { stop, seen, handle }
+    }
+
+    /// Waits until `n` messages have arrived (the demo's outputs are up by then: they
+    /// start before the cameras); panics after `timeout`.
+    pub fn wait_for(&self, n: usize, timeout: Duration) {
+        let started = Instant::now();
+        while self.seen.load(Ordering::Relaxed) < n {
+            assert!(started.elapsed() < timeout, "no tracks from the demo");
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+
+    /// Stops recording; every message recorded.
+    pub fn finish(self) -> Vec<TracksMessage> {
+        self.stop.store(true, Ordering::Relaxed);
+        self.handle.join().unwrap()
+    }
+}
+
+/// `child`'s exit status, or `None` — the child killed — if it has not exited within
+/// `timeout` (a client blocked on a server that never answers must not hang the test).
+pub fn wait_within(child: &mut Child, timeout: Duration) -> Option<ExitStatus> {
+    let deadline = Instant::now() + timeout;
+    loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            return Some(s);
+        }
+        if Instant::now() > deadline {
+            let _ = child.kill();
+            let _ = child.wait();
+            return None;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
 }
 
 /// The angle between two orientations `[w, x, y, z]`, degrees: `2·atan2(|v|, |w|)` of

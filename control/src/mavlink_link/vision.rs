@@ -72,32 +72,38 @@ impl MocapPose {
     }
 }
 
-/// Which message carries the pose.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+/// Which message carries the pose (`odometry`, `vision_position_estimate` in a rig).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum VisionMessage {
     /// ODOMETRY (#331): pose, velocity, covariances, reset counter, estimator type.
     /// Preferred by ArduPilot; the only one that carries velocity into PX4. Default.
+    #[default]
     Odometry,
     /// VISION_POSITION_ESTIMATE (#102): position + Euler angles + covariance.
     VisionPositionEstimate,
 }
 
-/// The local frame the position is expressed in (ODOMETRY `frame_id`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+/// The local frame the position is expressed in (ODOMETRY `frame_id`; `frd`, `ned`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
 pub enum LocalFrame {
     /// `MAV_FRAME_LOCAL_FRD` (20): x along our world north axis (ENU y), z down, heading
     /// not tied to true north. The honest choice for a mocap world; what ArduPilot
     /// requires and PX4 ≥ 1.14 accepts. Default.
+    #[default]
     Frd,
     /// `MAV_FRAME_LOCAL_NED` (1): only if the world's y axis really points north.
     Ned,
 }
 
-/// ODOMETRY `estimator_type`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+/// ODOMETRY `estimator_type` (`vision`, `mocap`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
 pub enum EstimatorType {
     /// `MAV_ESTIMATOR_TYPE_VISION` (2): PX4 routes it to `vehicle_visual_odometry`, the
     /// topic EKF2 fuses. Default.
+    #[default]
     Vision,
     /// `MAV_ESTIMATOR_TYPE_MOCAP` (6): PX4 routes it to `vehicle_mocap_odometry`, which
     /// EKF2 does *not* fuse. Only for setups that want that.

@@ -529,6 +529,7 @@ pub fn run(opts: &DemoOptions, progress: impl FnMut(&str)) -> Result<DemoSummary
     }
     let span_s = hooks.last_set_ns.saturating_sub(hooks.measured_from_ns) as f64 * 1e-9;
     let acc = hooks.accuracy.report();
+    let (outputs, vehicles) = crate::outputs::outputs_and_vehicles(&launched.outputs);
     let summary = DemoSummary {
         cameras: opts.cameras,
         markers: opts.markers,
@@ -556,18 +557,8 @@ pub fn run(opts: &DemoOptions, progress: impl FnMut(&str)) -> Result<DemoSummary
                 .iter()
                 .map(|o| (o.name.as_str(), o.tracks_to_sent_us, o.exposure_to_sent_us)),
         ),
-        outputs: launched
-            .outputs
-            .iter()
-            .filter(|o| o.vehicle.is_none())
-            .cloned()
-            .collect(),
-        vehicles: launched
-            .outputs
-            .iter()
-            .filter(|o| o.vehicle.is_some())
-            .cloned()
-            .collect(),
+        outputs,
+        vehicles,
         servo_rms_mm: servo.as_ref().and_then(|s| s.rms_tracking_error_mm),
         servo,
         shm_leftovers: launched.shm_leftovers,

@@ -214,6 +214,12 @@ pub struct OutputReport {
     pub error: Option<String>,
 }
 
+/// The reports of the outputs and of the vehicles, apart (the summaries list them as
+/// `outputs` and `vehicles`).
+pub fn outputs_and_vehicles(reports: &[OutputReport]) -> (Vec<OutputReport>, Vec<OutputReport>) {
+    reports.iter().cloned().partition(|o| o.vehicle.is_none())
+}
+
 struct Running {
     name: String,
     kind: &'static str,

@@ -27,53 +27,20 @@ pub enum VehicleMode {
     Pose,
 }
 
-/// Which message carries the pose.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum PoseMessage {
-    /// ODOMETRY (#331): pose, covariances, reset counter. The default.
-    #[default]
-    Odometry,
-    /// VISION_POSITION_ESTIMATE (#102): position, Euler angles, covariance.
-    VisionPositionEstimate,
-}
-
-/// The local frame the position is sent in.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum PoseFrame {
-    /// `MAV_FRAME_LOCAL_FRD`: the rig's world, z down, heading not tied to north. The
-    /// default.
-    #[default]
-    Frd,
-    /// `MAV_FRAME_LOCAL_NED`: only when the world's +Y was surveyed to north.
-    Ned,
-}
-
-/// ODOMETRY `estimator_type`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum PoseEstimator {
-    /// `MAV_ESTIMATOR_TYPE_VISION`: what PX4's EKF2 fuses. The default.
-    #[default]
-    Vision,
-    /// `MAV_ESTIMATOR_TYPE_MOCAP`: PX4 routes it to a topic EKF2 does not fuse.
-    Mocap,
-}
-
 /// `[vehicles.pose]`: the external-vision stream.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct PoseSettings {
-    /// Which message. Default `odometry`.
-    pub message: PoseMessage,
+    /// Which message: `odometry` (the default) or `vision_position_estimate`.
+    pub message: VisionMessage,
     /// Poses per second, by their exposure stamps, 1..=100. Default 50 (PX4's EKF2 wants
     /// 30–50 Hz; ArduPilot ≥ 4 Hz).
     pub rate_hz: f64,
-    /// Local frame id. Default `frd`.
-    pub frame: PoseFrame,
-    /// ODOMETRY `estimator_type`. Default `vision`.
-    pub estimator: PoseEstimator,
+    /// Local frame id: `frd` (`MAV_FRAME_LOCAL_FRD`, the default) or `ned` (only when the
+    /// world's +Y was surveyed to north).
+    pub frame: LocalFrame,
+    /// ODOMETRY `estimator_type`: `vision` (what PX4's EKF2 fuses, the default) or `mocap`.
+    pub estimator: EstimatorType,
     /// Smallest position σ sent, m: the covariance is the body's RMS marker residual, or
     /// this if larger. Default 0.001.
     pub min_sigma_m: f64,
@@ -91,10 +58,10 @@ pub struct PoseSettings {
 impl Default for PoseSettings {
     fn default() -> Self {
         PoseSettings {
-            message: PoseMessage::Odometry,
+            message: VisionMessage::Odometry,
             rate_hz: 50.0,
-            frame: PoseFrame::Frd,
-            estimator: PoseEstimator::Vision,
+            frame: LocalFrame::Frd,
+            estimator: EstimatorType::Vision,
             min_sigma_m: 0.001,
             reset_jump_m: 0.2,
             max_speed_m_s: 5.0,
@@ -107,18 +74,9 @@ impl PoseSettings {
     /// The MAVLink sender's settings.
     pub fn vision_config(&self) -> VisionConfig {
         VisionConfig {
-            message: match self.message {
-                PoseMessage::Odometry => VisionMessage::Odometry,
-                PoseMessage::VisionPositionEstimate => VisionMessage::VisionPositionEstimate,
-            },
-            local_frame: match self.frame {
-                PoseFrame::Frd => LocalFrame::Frd,
-                PoseFrame::Ned => LocalFrame::Ned,
-            },
-            estimator: match self.estimator {
-                PoseEstimator::Vision => EstimatorType::Vision,
-                PoseEstimator::Mocap => EstimatorType::Mocap,
-            },
+            message: self.message,
+            local_frame: self.frame,
+            estimator: self.estimator,
             max_rate_hz: self.rate_hz,
         }
     }
@@ -405,7 +363,7 @@ mod tests {
         )
         .unwrap();
         assert_eq!(v[0].name(), "x500");
-        assert_eq!(v[0].pose.message, PoseMessage::VisionPositionEstimate);
+        assert_eq!(v[0].pose.message, VisionMessage::VisionPositionEstimate);
         let c = v[0].link_config();
         assert_eq!(c.our_type, OurType::OnboardController);
         assert_eq!(c.peer, Some("10.0.0.7:14555".parse().unwrap()));
