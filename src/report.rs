@@ -107,8 +107,9 @@ fn output_lines(
             write!(
                 out,
                 "  vehicle {} ({}): {} poses sent, {} not measured, {} stale, {} non-finite, \
-                 {} resets, {} send errors; autopilot heartbeats {}{}, {} TIMESYNC answered, \
-                 {} foreign datagrams, {} frames of other systems ignored",
+                 {} resets, {} send errors, {} before the autopilot spoke; autopilot heartbeats \
+                 {}{}, {} TIMESYNC answered, {} foreign datagrams, {} frames of other systems \
+                 ignored",
                 o.name,
                 o.endpoint,
                 v.poses_sent,
@@ -117,6 +118,7 @@ fn output_lines(
                 v.non_finite,
                 v.resets,
                 v.send_errors,
+                v.no_peer,
                 v.vehicle_heartbeats,
                 if v.vehicle_armed { " (armed)" } else { "" },
                 v.timesync_replies,
@@ -406,8 +408,8 @@ pub fn demo(s: &DemoSummary) -> std::io::Result<()> {
     let a = &s.accuracy;
     writeln!(
         out,
-        "  accuracy vs ground truth: free markers {:.3} mm RMS ({} samples, {} missed, {} passing another marker), {} ID switches",
-        a.rms_error_mm, a.free_samples, a.missed, a.ambiguous, a.id_switches
+        "  accuracy vs ground truth: free markers {:.3} mm RMS ({} samples, {} missed, {} passing another marker), {} ID switches, {} false points",
+        a.rms_error_mm, a.free_samples, a.missed, a.ambiguous, a.id_switches, a.false_points
     )?;
     writeln!(
         out,

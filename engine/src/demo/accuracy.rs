@@ -52,6 +52,11 @@ pub struct AccuracyReport {
     pub rigid_body_samples: u64,
     /// Frame sets where the body had no pose.
     pub rigid_body_missed: u64,
+    /// Confirmed points (not body members) further than [`MATCH_RADIUS_M`] from every
+    /// marker of the scene, summed over the frame sets: ghosts, reflections taken for
+    /// markers, or a track left behind. Points in the ignored box (the gantry's reach,
+    /// whose target and plate are not demo markers) are not counted.
+    pub false_points: u64,
 }
 
 /// Accumulates the comparison over a run.
@@ -66,6 +71,8 @@ pub struct Accuracy {
     body_sq_m2: f64,
     body_sq_deg2: f64,
     report: AccuracyReport,
+    /// Points inside this box (min, max corner) are not counted as false.
+    ignored: Option<(Point3<f64>, Point3<f64>)>,
 }
 
 impl Accuracy {
@@ -79,7 +86,15 @@ impl Accuracy {
             body_sq_m2: 0.0,
             body_sq_deg2: 0.0,
             report: AccuracyReport::default(),
+            ignored: None,
         }
+    }
+
+    /// Points inside the box `min`–`max` are not counted as false points (the gantry's
+    /// reach: its target and tool plate are not markers of the demo scene).
+    pub fn ignoring(mut self, min: Point3<f64>, max: Point3<f64>) -> Self {
+        self.ignored = Some((min, max));
+        self
     }
 
     /// Compares one frame set's tracks, taken at `t_ns`.
@@ -122,6 +137,15 @@ impl Accuracy {
                 _ => self.report.missed += 1,
             }
         }
+        let r2 = MATCH_RADIUS_M * MATCH_RADIUS_M;
+        let ignored = |p: &Point3<f64>| {
+            self.ignored
+                .is_some_and(|(lo, hi)| (0..3).all(|k| p[k] >= lo[k] && p[k] <= hi[k]))
+        };
+        self.report.false_points += candidates
+            .iter()
+            .filter(|(_, p)| !ignored(p) && self.truth.iter().all(|t| (t - p).norm_squared() > r2))
+            .count() as u64;
         if let Some(b) = msg.bodies().iter().find(|b| b.id == BODY_ID) {
             if b.method == POSE_NONE {
                 self.report.rigid_body_missed += 1;
@@ -208,5 +232,31 @@ mod tests {
         acc.record(&message(&big, s(20.01), &swapped), s(20.01));
         assert_eq!(acc.report().id_switches, 2);
         assert_eq!(acc.report().free_samples, 60);
+    }
+
+    #[test]
+    fn a_point_far_from_every_marker_is_false_unless_in_the_ignored_box() {
+        let scene = DemoScene::new(0);
+        let t = 20_000_000_000;
+        let mut msg = message(&scene, t, &[(10, 0), (11, 1), (12, 2)]);
+        // A ghost 2 m out, and a point in the gantry's reach.
+        for (n, xyz) in [[-2.2, 1.3, 0.44], [0.0, 0.0, 0.2]].into_iter().enumerate() {
+            msg.points[3 + n] = TrackedPoint {
+                id: 20 + n as u32,
+                position: xyz,
+                body_id: u32::MAX,
+                ..TrackedPoint::default()
+            };
+        }
+        msg.n_points = 5;
+        let mut all = Accuracy::new(scene);
+        all.record(&msg, t);
+        assert_eq!(all.report().false_points, 2);
+        let mut reach = Accuracy::new(scene)
+            .ignoring(Point3::new(-0.4, -0.4, -0.2), Point3::new(0.4, 0.4, 0.5));
+        reach.record(&msg, t);
+        reach.record(&msg, t);
+        let r = reach.report();
+        assert_eq!((r.false_points, r.missed), (2, 0));
     }
 }

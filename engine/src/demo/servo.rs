@@ -61,6 +61,17 @@ pub const SIM_RATE_HZ: f64 = 1000.0;
 /// Longest wait for the first tracks, then for target and tool, s.
 pub const ACQUIRE_TIMEOUT_S: f64 = 20.0;
 
+/// A box around the gantry's reach, its tool plate and target (min, max corner, world
+/// m): the tip box with 15 cm to spare sideways and below, up to 0.5 m — below every
+/// demo marker (z ≥ 0.55 m).
+pub fn reach_box() -> (nalgebra::Point3<f64>, nalgebra::Point3<f64>) {
+    let c = WORKSPACE_CENTRE_WORLD_M;
+    (
+        nalgebra::Point3::new(c[0] - 0.4, c[1] - 0.4, c[2] - 0.4),
+        nalgebra::Point3::new(c[0] + 0.4, c[1] + 0.4, 0.5),
+    )
+}
+
 /// The demo's gantry and target.
 pub fn layout() -> Layout {
     let c = WORKSPACE_CENTRE_WORLD_M;

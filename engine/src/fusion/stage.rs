@@ -110,6 +110,10 @@ impl StageConfig {
                     &rig.calibration().metadata,
                 ),
             ));
+        let correspondence = ocellus_triangulate::correspondence::CorrespondenceOptions {
+            volume: file.fusion.volume.map(|v| v.tracking_volume()),
+            ..correspondence
+        };
         StageConfig {
             rig: rig.name().to_owned(),
             cameras: rig.camera_names().map(str::to_owned).collect(),
@@ -565,4 +569,41 @@ fn process_set<S: Service>(
         .notify()
         .map_err(iox(&tracks.service, "notify"))?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::Point3;
+
+    #[test]
+    fn the_rig_volume_reaches_the_matcher() {
+        let dir =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples/rigs/synthetic4");
+        let text = std::fs::read_to_string(dir.join("rig.toml")).unwrap();
+        let at = dir.join("test-rig.toml");
+        let without = crate::rig::Rig::from_toml_str(&text, &at).unwrap();
+        assert!(
+            StageConfig::for_rig(&without, 0)
+                .pipeline
+                .correspondence
+                .volume
+                .is_none()
+        );
+        let text = text.replacen(
+            "[[cameras]]",
+            "[fusion.volume]\nmin_m = [-1.0, -2.0, 0.0]\nmax_m = [1.0, 2.0, 2.5]\n[[cameras]]",
+            1,
+        );
+        let with = crate::rig::Rig::from_toml_str(&text, &at).unwrap();
+        let v = StageConfig::for_rig(&with, 0)
+            .pipeline
+            .correspondence
+            .volume
+            .unwrap();
+        assert_eq!(
+            (v.min, v.max),
+            (Point3::new(-1.0, -2.0, 0.0), Point3::new(1.0, 2.0, 2.5))
+        );
+    }
 }

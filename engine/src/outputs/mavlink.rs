@@ -35,8 +35,11 @@ pub struct VehicleCounters {
     pub rate_limited: u64,
     /// Jumps of the pose: `reset_counter` increments.
     pub resets: u64,
-    /// Sends that failed (an unreachable peer, a full buffer, a udpin peer not heard yet).
+    /// Sends that failed (an unreachable peer, a full buffer).
     pub send_errors: u64,
+    /// Poses not sent because a udpin link has not heard its autopilot yet (nobody to
+    /// send to: not an error).
+    pub no_peer: u64,
     /// Our HEARTBEATs sent.
     pub heartbeats_sent: u64,
     /// The autopilot's HEARTBEATs received.
@@ -217,6 +220,10 @@ impl Sink for PoseVehicle {
                 1
             }
             Ok(false) => 0,
+            Err(ocellus_control::mavlink_link::MavlinkError::NoPeer { .. }) => {
+                self.counters.no_peer += 1;
+                0
+            }
             Err(e) => {
                 self.counters.send_errors += 1;
                 self.complain("pose not sent", &e);

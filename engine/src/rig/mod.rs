@@ -476,6 +476,44 @@ pub struct FusionSettings {
     /// frame: a light that switches on is found in the first frame that shows it, at the
     /// cost of full-frame detection on every frame (docs/LATENCY.md).
     pub full_sweep_every: u32,
+    /// The tracking volume: a point triangulated outside it is a ghost (two false or
+    /// mismatched detections whose rays happen to meet) and is never reported. Default
+    /// none: every point the gates pass. Set it to the room's usable box; `ocellus demo`
+    /// writes its scene's.
+    pub volume: Option<VolumeSettings>,
+}
+
+/// An axis-aligned box in the world frame, metres.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct VolumeSettings {
+    /// Minimum corner `[x, y, z]`, m.
+    pub min_m: [f64; 3],
+    /// Maximum corner `[x, y, z]`, m.
+    pub max_m: [f64; 3],
+}
+
+impl VolumeSettings {
+    /// The matcher's [`ocellus_triangulate::correspondence::TrackingVolume`].
+    pub fn tracking_volume(&self) -> ocellus_triangulate::correspondence::TrackingVolume {
+        ocellus_triangulate::correspondence::TrackingVolume {
+            min: Point3::from(self.min_m),
+            max: Point3::from(self.max_m),
+        }
+    }
+
+    /// `Err((axis, reason))` unless every corner is finite and `min < max` on each axis.
+    fn validate(&self) -> Result<(), (usize, &'static str)> {
+        for k in 0..3 {
+            if !(self.min_m[k].is_finite() && self.max_m[k].is_finite()) {
+                return Err((k, "must be finite metres"));
+            }
+            if self.min_m[k] >= self.max_m[k] {
+                return Err((k, "min_m must be below max_m on every axis"));
+            }
+        }
+        Ok(())
+    }
 }
 
 /// Default of [`FusionSettings::full_sweep_every`].
@@ -489,6 +527,7 @@ impl Default for FusionSettings {
             max_error_px: None,
             epipolar_gate_px: None,
             full_sweep_every: DEFAULT_FULL_SWEEP_EVERY,
+            volume: None,
         }
     }
 }
@@ -741,6 +780,15 @@ impl Rig {
                 "fusion.full_sweep_every",
                 f.fusion.full_sweep_every,
                 "must be 1 to 1000 frame sets",
+            ));
+        }
+        if let Some(v) = &f.fusion.volume
+            && let Err((axis, reason)) = v.validate()
+        {
+            return Err(self.invalid(
+                format!("fusion.volume[{}]", ["x", "y", "z"][axis]),
+                format!("min_m {} max_m {}", v.min_m[axis], v.max_m[axis]),
+                reason,
             ));
         }
         if f.fusion.min_cameras < 2 {
@@ -1097,6 +1145,37 @@ source = { kind = "synthetic" }
         let text = MINIMAL.replace("kind = \"synthetic\"", "kind = \"webcam\"");
         let e = rig_from(&text).unwrap_err().to_string();
         assert!(e.contains("webcam"), "{e}");
+    }
+
+    #[test]
+    fn the_tracking_volume_is_read_and_a_bad_one_names_its_axis() {
+        let text = MINIMAL.replace(
+            "[[cameras]]",
+            "[fusion.volume]\nmin_m = [-1.0, -2.0, 0.0]\nmax_m = [1.0, 2.0, 2.5]\n[[cameras]]",
+        );
+        let rig = rig_from(&text).unwrap();
+        let v = rig.file().fusion.volume.unwrap().tracking_volume();
+        assert_eq!(
+            (v.min, v.max),
+            (Point3::new(-1.0, -2.0, 0.0), Point3::new(1.0, 2.0, 2.5))
+        );
+        assert!(!v.contains(&Point3::new(-2.2, 1.3, 0.4)));
+        for (min, max, axis) in [
+            ("[-1.0, 2.0, 0.0]", "[1.0, 2.0, 2.5]", "y"),
+            ("[-1.0, -2.0, nan]", "[1.0, 2.0, 2.5]", "z"),
+            ("[-1.0, -2.0, 0.0]", "[inf, 2.0, 2.5]", "x"),
+        ] {
+            let text = MINIMAL.replace(
+                "[[cameras]]",
+                &format!("[fusion.volume]\nmin_m = {min}\nmax_m = {max}\n[[cameras]]"),
+            );
+            let e = rig_from(&text).unwrap_err();
+            assert!(
+                matches!(&e, RigError::Invalid { field, .. } if *field == format!("fusion.volume[{axis}]")),
+                "{e}"
+            );
+        }
+        assert!(rig_from(MINIMAL).unwrap().file().fusion.volume.is_none());
     }
 
     #[test]

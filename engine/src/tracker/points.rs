@@ -50,7 +50,10 @@
 //! with the ray ([`CvFilter::update_ray`]): across the ray it is measured, along it the
 //! depth stays predicted (and uncertain). A detection claimed by two tracks goes to the
 //! closer. Such a track is flagged [`PointFlags::RAYS`] and lives at most
-//! [`TrackerConfig::max_single_view_frames`] frames in a row on rays alone. Tracks
+//! [`TrackerConfig::max_single_view_frames`] frames in a row on rays alone. Only a track
+//! measured by 3-D points in at least [`MIN_POINT_FRAMES_FOR_RAYS`] frames takes rays: a
+//! ghost of two stray detections that met for a few frames then coasts out as usual
+//! rather than living 50 frames more on one of them. Tracks
 //! labelled as rigid-body markers get none: the body's own ray fallback measures them.
 //! A detection near another track's projection ([`TrackerConfig::ray_exclusion_px`]) is
 //! nobody's ray: when two markers cross, their merged blob's ray passes between them.
@@ -151,6 +154,9 @@ pub(crate) struct Track {
     pub point: u16,
     /// Frames in a row measured by rays alone (no 3-D point).
     pub single_view: u32,
+    /// Frames measured by a 3-D point since the track started (saturating): single-view
+    /// support starts at [`MIN_POINT_FRAMES_FOR_RAYS`].
+    pub point_frames: u32,
     /// Measured by rays alone this frame.
     pub rays: bool,
     /// Labelled as a rigid-body marker in some frame (the body's own ray fallback
@@ -164,6 +170,12 @@ impl Track {
         self.id != 0
     }
 }
+
+/// Frames a track must have been measured by 3-D points before it may live on single-view
+/// rays: 10, 0.1 s at 100 Hz. In the demo a transient two-view ghost (a distractor
+/// epipolar-consistent with a marker for ~3 frames) otherwise lived ~50 frames more on
+/// the distractor's ray; a real marker hidden in one camera has been tracked far longer.
+pub const MIN_POINT_FRAMES_FOR_RAYS: u32 = 10;
 
 /// Camera bitmask of a point's views (camera indices were checked to be < 32).
 pub(crate) fn camera_mask(p: &MatchedPoint) -> u32 {
@@ -364,6 +376,7 @@ impl PointTracker {
             if p.is_some() {
                 tr.single_view = 0;
                 tr.shadowed = 0;
+                tr.point_frames = tr.point_frames.saturating_add(1);
             }
         }
         // Single-view measurements of the tracks the points left.
@@ -469,6 +482,7 @@ impl PointTracker {
                     tr.point = tn.point;
                     // Measured by a 3-D point now, not by rays.
                     tr.single_view = 0;
+                    tr.point_frames = tr.point_frames.saturating_add(1);
                     tr.rays = false;
                     self.tracks[n].merged = true;
                 }
@@ -526,6 +540,7 @@ impl PointTracker {
                 body: None,
                 point: j as u16,
                 single_view: 0,
+                point_frames: 1,
                 rays: false,
                 was_body: false,
             };
@@ -617,7 +632,10 @@ impl PointTracker {
         let sigma_px = self.cfg.ray_sigma_px;
         let excl_px = self.cfg.ray_exclusion_px;
         let wants_rays = |i: usize, tr: &Track| {
-            tr.confirmed() && !tr.was_body && self.row_to_col[i] == UNASSIGNED
+            tr.confirmed()
+                && !tr.was_body
+                && tr.point_frames >= MIN_POINT_FRAMES_FOR_RAYS
+                && self.row_to_col[i] == UNASSIGNED
         };
         if !self
             .tracks

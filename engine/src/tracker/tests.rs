@@ -1223,6 +1223,14 @@ fn config_is_validated_and_rejects_unknown_fields() {
 fn run_hidden_in_one_camera(
     config: TrackerConfig,
 ) -> (Vec<Option<u32>>, Vec<f64>, Vec<f64>, usize) {
+    run_hidden_in_camera_1(config, 20..60)
+}
+
+/// [`run_hidden_in_one_camera`] with A hidden in camera 1 during the frames `hidden`.
+fn run_hidden_in_camera_1(
+    config: TrackerConfig,
+    hidden: std::ops::Range<usize>,
+) -> (Vec<Option<u32>>, Vec<f64>, Vec<f64>, usize) {
     let cams: Vec<CameraModel> = rig().into_iter().take(2).collect();
     let mut matcher = Matcher::new(&cams, CorrespondenceOptions::default()).unwrap();
     let mut tracker = Tracker::new(config, &[]).unwrap();
@@ -1243,7 +1251,7 @@ fn run_hidden_in_one_camera(
         for (c, cam) in cams.iter().enumerate() {
             dets[c].clear();
             for (m, p) in [a, b].iter().enumerate() {
-                if m == 0 && c == 1 && (20..60).contains(&k) {
+                if m == 0 && c == 1 && hidden.contains(&k) {
                     continue;
                 }
                 let px = cam.project(p).unwrap();
@@ -1295,6 +1303,19 @@ fn a_marker_seen_by_one_of_two_cameras_keeps_its_id_on_rays() {
     assert!(worst < 3.0, "{across:?}");
     // Back in both cameras (frame 60 = index 55), the track is as accurate as before.
     assert!(errors[57..].iter().all(|&e| e < 2.0), "{:?}", &errors[57..]);
+}
+
+#[test]
+fn a_track_seen_in_3d_for_a_few_frames_only_gets_no_rays_and_coasts_out() {
+    // A is a two-view point for 4 frames (a transient ghost: a stray detection meeting a
+    // real one), then only camera 0 has it: no single-view support for so short a track.
+    let (ids, _, _, rays) = run_hidden_in_camera_1(config(), 4..100);
+    assert!(ids[0].is_some(), "confirmed before it is hidden: {ids:?}");
+    assert_eq!(rays, 0, "{ids:?}");
+    assert!(ids.iter().skip(20).all(Option::is_none), "{ids:?}");
+    // Seen for 10 frames, it takes them.
+    let (ids, _, _, rays) = run_hidden_in_camera_1(config(), 15..60);
+    assert!(rays >= 40, "{rays} {ids:?}");
 }
 
 #[test]
