@@ -963,13 +963,34 @@ fn cli_main() -> Result<()> {
             };
             let stats = ocellus_engine::sim::world::run(&opts)
                 .with_context(|| format!("ocellus sim --rig {} failed", opts.rig.display()))?;
+            let w = stats.world;
             eline!(
                 "sim world: {} steps, {} commands ({} refused), {} late steps",
-                stats.steps,
-                stats.commands,
-                stats.rejected_commands,
-                stats.late_steps
+                w.steps,
+                w.commands,
+                w.rejected_commands,
+                w.late_steps
             );
+            for (entity, a) in &stats.autopilots {
+                eline!(
+                    "sim autopilot of entity {entity}: commands {} accepted, {} refused; \
+                     set-points {} ({} flown, {} refused); vision {} fused, {} refused, {} resets; \
+                     {} offboard losses; {} foreign messages; estimate error {:.2} mm RMS, {:.2} mm max ({} samples)",
+                    a.commands_accepted,
+                    a.commands_refused,
+                    a.setpoints,
+                    a.setpoints_flown,
+                    a.setpoints_refused,
+                    a.vision_fused,
+                    a.vision_refused,
+                    a.vision_resets,
+                    a.offboard_losses,
+                    a.foreign_messages,
+                    a.estimate_rms_mm,
+                    a.estimate_max_mm,
+                    a.estimate_samples
+                );
+            }
             Ok(())
         }
         Command::Capture {

@@ -34,6 +34,12 @@ pub fn attitude_enu_flu_to_ned_frd(q_enu_flu: &UnitQuaternion<f64>) -> UnitQuate
     r_ned_enu() * q_enu_flu * r_flu_frd()
 }
 
+/// Attitude `q_ned_frd` (FRD body → NED world) → `q_enu_flu`, the inverse of
+/// [`attitude_enu_flu_to_ned_frd`] (both frame maps are their own inverse).
+pub fn attitude_ned_frd_to_enu_flu(q_ned_frd: &UnitQuaternion<f64>) -> UnitQuaternion<f64> {
+    r_ned_enu() * q_ned_frd * r_flu_frd()
+}
+
 /// Yaw about ENU z (from east, counter-clockwise) → NED heading (from north, clockwise),
 /// wrapped to (−π, π].
 pub fn yaw_enu_to_ned(yaw_enu_rad: f64) -> f64 {
@@ -73,5 +79,7 @@ mod tests {
         assert!((yaw_ned - std::f64::consts::FRAC_PI_2).abs() < 1e-12);
         assert!((yaw_enu_to_ned(0.0) - std::f64::consts::FRAC_PI_2).abs() < 1e-12);
         assert!((wrap_pi(3.0 * std::f64::consts::PI) - std::f64::consts::PI).abs() < 1e-12);
+        // And back.
+        assert!(attitude_ned_frd_to_enu_flu(&q_ned).angle_to(&q) < 1e-12);
     }
 }

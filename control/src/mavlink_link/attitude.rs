@@ -23,7 +23,7 @@ use super::error::{MavlinkError, check_finite};
 use super::link::MavlinkLink;
 use crate::actuator::Actuator;
 use crate::attitude::AttitudeCommand;
-use crate::frames::attitude_enu_flu_to_ned_frd;
+use crate::frames::{attitude_enu_flu_to_ned_frd, attitude_ned_frd_to_enu_flu};
 use ocellus_clock::Clock;
 
 const MSG: &str = "SET_ATTITUDE_TARGET";
@@ -111,6 +111,75 @@ pub fn set_attitude_target(
             | AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE,
         thrust_body: [0.0; 3],
     })
+}
+
+/// What an autopilot reads from a SET_ATTITUDE_TARGET that [`set_attitude_target`] (with
+/// [`YawRateMapping::EulerNed`]) wrote: the command, and the heading the attitude
+/// quaternion holds (about world z-up, from east), which PX4 takes as the heading
+/// set-point. The inverse of [`set_attitude_target`] for what it sends.
+///
+/// Refused: non-finite fields, a quaternion far from unit length, an ignored attitude
+/// (a rates-only set-point: the sim autopilot flies attitude + yaw rate only), a thrust
+/// outside `[0, 1]`.
+pub fn attitude_command_from_target(
+    m: &SET_ATTITUDE_TARGET_DATA,
+) -> Result<(AttitudeCommand, f64), MavlinkError> {
+    for (field, v) in [
+        ("q[0]", m.q[0]),
+        ("q[1]", m.q[1]),
+        ("q[2]", m.q[2]),
+        ("q[3]", m.q[3]),
+        ("body_yaw_rate", m.body_yaw_rate),
+        ("thrust", m.thrust),
+    ] {
+        check_finite(MSG, field, f64::from(v))?;
+    }
+    let bad = |field: &'static str, value: String, reason: &'static str| MavlinkError::Refused {
+        message: MSG,
+        field,
+        value,
+        reason,
+    };
+    if m.type_mask
+        .contains(AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE)
+    {
+        return Err(bad(
+            "type_mask",
+            format!("{:#x}", m.type_mask.bits()),
+            "the attitude is ignored: only attitude + yaw rate + thrust set-points are flown",
+        ));
+    }
+    let q = nalgebra::Quaternion::new(
+        f64::from(m.q[0]),
+        f64::from(m.q[1]),
+        f64::from(m.q[2]),
+        f64::from(m.q[3]),
+    );
+    if (q.norm() - 1.0).abs() > 1e-3 {
+        return Err(bad("q", format!("{:?}", m.q), "must be a unit quaternion"));
+    }
+    if !(0.0..=1.0).contains(&m.thrust) {
+        return Err(bad("thrust", m.thrust.to_string(), "must be within [0, 1]"));
+    }
+    let q_enu_flu = attitude_ned_frd_to_enu_flu(&UnitQuaternion::from_quaternion(q));
+    let (roll, pitch, yaw) = q_enu_flu.euler_angles();
+    let yaw_rate = if m
+        .type_mask
+        .contains(AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE)
+    {
+        0.0
+    } else {
+        -f64::from(m.body_yaw_rate)
+    };
+    Ok((
+        AttitudeCommand {
+            roll_rad: roll,
+            pitch_rad: pitch,
+            yaw_rate_rad_s: yaw_rate,
+            thrust: f64::from(m.thrust),
+        },
+        yaw,
+    ))
 }
 
 /// A flight controller behind a MAVLink link, commanded in attitude
@@ -343,5 +412,58 @@ mod tests {
             ),
             Err(MavlinkError::NonFinite { .. })
         ));
+    }
+
+    #[test]
+    fn an_autopilot_reads_back_what_was_sent() {
+        for (c, yaw) in [
+            (cmd(0.1, -0.2, 0.3, 0.55), 0.7),
+            (cmd(-0.3, 0.25, -1.0, 0.1), -2.9),
+            (cmd(0.0, 0.0, 0.0, 1.0), std::f64::consts::FRAC_PI_2),
+        ] {
+            let m = set_attitude_target(&c, yaw, YawRateMapping::EulerNed, 5, 1, 1).unwrap();
+            let (back, heading) = attitude_command_from_target(&m).unwrap();
+            assert_relative_eq!(back.roll_rad, c.roll_rad, epsilon = 1e-6);
+            assert_relative_eq!(back.pitch_rad, c.pitch_rad, epsilon = 1e-6);
+            assert_relative_eq!(back.yaw_rate_rad_s, c.yaw_rate_rad_s, epsilon = 1e-6);
+            assert_relative_eq!(back.thrust, c.thrust, epsilon = 1e-6);
+            assert_relative_eq!(crate::frames::wrap_pi(heading - yaw), 0.0, epsilon = 1e-6);
+        }
+        let good = set_attitude_target(
+            &cmd(0.0, 0.0, 0.0, 0.5),
+            0.0,
+            YawRateMapping::EulerNed,
+            0,
+            1,
+            1,
+        )
+        .unwrap();
+        let mut m = good.clone();
+        m.q[1] = f32::NAN;
+        assert!(
+            attitude_command_from_target(&m)
+                .unwrap_err()
+                .to_string()
+                .contains("q[1]")
+        );
+        let mut m = good.clone();
+        m.q = [2.0, 0.0, 0.0, 0.0];
+        assert!(attitude_command_from_target(&m).is_err());
+        let mut m = good.clone();
+        m.thrust = 1.5;
+        assert!(
+            attitude_command_from_target(&m)
+                .unwrap_err()
+                .to_string()
+                .contains("thrust")
+        );
+        let mut m = good.clone();
+        m.type_mask |= AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE;
+        assert!(
+            attitude_command_from_target(&m)
+                .unwrap_err()
+                .to_string()
+                .contains("type_mask")
+        );
     }
 }

@@ -28,6 +28,18 @@ pub enum MavlinkError {
         /// The valid range.
         reason: &'static str,
     },
+    /// A received message carries a value the receiver does not act on.
+    #[error("MAVLink {message} refused: {field} = {value} ({reason})")]
+    Refused {
+        /// The message.
+        message: &'static str,
+        /// The offending field.
+        field: &'static str,
+        /// The value received, formatted.
+        value: String,
+        /// Why it is refused.
+        reason: &'static str,
+    },
     /// The socket or serial port could not be opened.
     #[error("MAVLink {endpoint}: cannot open: {source}")]
     Open {

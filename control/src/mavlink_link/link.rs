@@ -43,6 +43,31 @@ pub enum OurType {
     Gcs,
     /// `MAV_TYPE_ONBOARD_CONTROLLER` (18): Ocellus on a companion computer.
     OnboardController,
+    /// `MAV_TYPE_QUADROTOR` (2) with `MAV_AUTOPILOT_PX4` (12): the far side of the link,
+    /// a simulated vehicle's autopilot (`ocellus sim`); its HEARTBEAT carries the state
+    /// set by [`MavlinkLink::set_autopilot_state`].
+    Autopilot,
+}
+
+/// What an [`OurType::Autopilot`] link's HEARTBEAT says.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AutopilotState {
+    /// `MAV_MODE_FLAG` bits (`SAFETY_ARMED` 128 when armed, `CUSTOM_MODE_ENABLED` 1).
+    pub base_mode: MavModeFlag,
+    /// PX4's custom mode: `main_mode << 16 | sub_mode << 24`.
+    pub custom_mode: u32,
+    /// `MAV_STATE` (standby on the ground, active in flight, critical in a failsafe).
+    pub system_status: MavState,
+}
+
+impl Default for AutopilotState {
+    fn default() -> Self {
+        Self {
+            base_mode: MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+            custom_mode: 0,
+            system_status: MavState::MAV_STATE_STANDBY,
+        }
+    }
 }
 
 /// Ids and rates of a link.
@@ -162,7 +187,10 @@ impl VehicleAttitude {
 }
 
 /// What a [`MavlinkLink::poll`] call received.
-#[derive(Debug, Clone, Copy, PartialEq)]
+///
+/// `Other` holds the whole message by value: a `Box` would allocate per frame received.
+#[allow(clippy::large_enum_variant)]
+#[derive(Debug, Clone, PartialEq)]
 pub enum Received {
     /// The target vehicle's HEARTBEAT (also stored, see [`MavlinkLink::vehicle_heartbeat`]).
     Heartbeat(VehicleHeartbeat),
@@ -170,12 +198,14 @@ pub enum Received {
     Attitude(VehicleAttitude),
     /// A TIMESYNC request, answered if [`MavlinkConfig::answer_timesync`].
     Timesync,
-    /// Some other message of the common dialect, by id.
+    /// Some other message of the common dialect.
     Other {
         /// Sender system id.
         system_id: u8,
-        /// Message id.
-        message_id: u32,
+        /// Sender component id.
+        component_id: u8,
+        /// The message.
+        message: MavMessage,
     },
 }
 
@@ -215,6 +245,7 @@ pub struct MavlinkLink<C: Clock> {
     heartbeat: Option<VehicleHeartbeat>,
     attitude: Option<VehicleAttitude>,
     counters: LinkCounters,
+    autopilot: AutopilotState,
 }
 
 impl<C: Clock> std::fmt::Debug for MavlinkLink<C> {
@@ -252,6 +283,7 @@ impl<C: Clock> MavlinkLink<C> {
             heartbeat: None,
             attitude: None,
             counters: LinkCounters::default(),
+            autopilot: AutopilotState::default(),
         })
     }
 
@@ -338,17 +370,37 @@ impl<C: Clock> MavlinkLink<C> {
         Ok(())
     }
 
+    /// Sets what an [`OurType::Autopilot`] link's HEARTBEAT says from now on (the other
+    /// types always announce an active component with no mode).
+    pub fn set_autopilot_state(&mut self, state: AutopilotState) {
+        self.autopilot = state;
+    }
+
     /// Sends our HEARTBEAT now.
     pub fn send_heartbeat(&mut self) -> Result<(), MavlinkError> {
+        let (mavtype, autopilot, state) = match self.cfg.our_type {
+            OurType::Gcs => (
+                MavType::MAV_TYPE_GCS,
+                MavAutopilot::MAV_AUTOPILOT_INVALID,
+                None,
+            ),
+            OurType::OnboardController => (
+                MavType::MAV_TYPE_ONBOARD_CONTROLLER,
+                MavAutopilot::MAV_AUTOPILOT_INVALID,
+                None,
+            ),
+            OurType::Autopilot => (
+                MavType::MAV_TYPE_QUADROTOR,
+                MavAutopilot::MAV_AUTOPILOT_PX4,
+                Some(self.autopilot),
+            ),
+        };
         let hb = HEARTBEAT_DATA {
-            custom_mode: 0,
-            mavtype: match self.cfg.our_type {
-                OurType::Gcs => MavType::MAV_TYPE_GCS,
-                OurType::OnboardController => MavType::MAV_TYPE_ONBOARD_CONTROLLER,
-            },
-            autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
-            base_mode: MavModeFlag::empty(),
-            system_status: MavState::MAV_STATE_ACTIVE,
+            custom_mode: state.map_or(0, |s| s.custom_mode),
+            mavtype,
+            autopilot,
+            base_mode: state.map_or(MavModeFlag::empty(), |s| s.base_mode),
+            system_status: state.map_or(MavState::MAV_STATE_ACTIVE, |s| s.system_status),
             mavlink_version: 3,
         };
         self.send_message(&hb)?;
@@ -467,7 +519,8 @@ impl<C: Clock> MavlinkLink<C> {
                 }
                 Ok(Received::Other {
                     system_id: header.system_id,
-                    message_id: mavlink::Message::message_id(&other),
+                    component_id: header.component_id,
+                    message: other,
                 })
             }
         }

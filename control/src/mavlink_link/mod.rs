@@ -36,12 +36,13 @@ mod link;
 mod vision;
 
 pub use attitude::{
-    AttitudeTargetConfig, MavlinkAttitude, YawRateMapping, YawSource, set_attitude_target,
+    AttitudeTargetConfig, MavlinkAttitude, YawRateMapping, YawSource, attitude_command_from_target,
+    set_attitude_target,
 };
 pub use endpoint::Endpoint;
 pub use error::MavlinkError;
 pub use link::{
-    DEFAULT_COMPONENT_ID, DEFAULT_HEARTBEAT_INTERVAL_NS, DEFAULT_SYSTEM_ID,
+    AutopilotState, DEFAULT_COMPONENT_ID, DEFAULT_HEARTBEAT_INTERVAL_NS, DEFAULT_SYSTEM_ID,
     DEFAULT_TARGET_COMPONENT, DEFAULT_TARGET_SYSTEM, DEFAULT_VEHICLE_TIMEOUT_NS, LinkCounters,
     MavlinkConfig, MavlinkLink, ONBOARD_COMPUTER_COMPONENT_ID, OurType, Received, VehicleAttitude,
     VehicleHeartbeat,

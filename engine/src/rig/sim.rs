@@ -657,6 +657,155 @@ pub struct QuadrotorSettings {
     /// Descent rate of that failsafe, m/s. Default 0.5.
     #[serde(default = "default_failsafe_descent_m_s")]
     pub failsafe_descent_m_s: f64,
+    /// A MAVLink endpoint on which the sim world plays this vehicle's autopilot (PX4's
+    /// messages and modes, `docs/SIM.md`, "A vehicle behind MAVLink"). Default none: the
+    /// vehicle takes the servo's attitude commands over iceoryx2.
+    #[serde(default)]
+    pub mavlink: Option<SimAutopilotSettings>,
+}
+
+/// The sim autopilot of a quadrotor (`[sim.entities.mavlink]`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SimAutopilotSettings {
+    /// `udpin:127.0.0.1:PORT` (it listens, as a flight controller behind
+    /// mavlink-router does; Ocellus' `[[vehicles]]` endpoint is then `udpout:` to it) or
+    /// `udpout:HOST:PORT`. A udpin endpoint off loopback needs `peer`.
+    pub endpoint: String,
+    /// Its system id (component 1, the autopilot). Default 1.
+    #[serde(default = "default_autopilot_system_id")]
+    pub system_id: u8,
+    /// The only system whose commands and set-points it takes: the ground station's
+    /// (Ocellus' `[[vehicles]] system_id`). Default 255.
+    #[serde(default = "default_gcs_system_id")]
+    pub gcs_system_id: u8,
+    /// udpin: the only address it talks to. Default none: the first sender of a frame
+    /// from `gcs_system_id`.
+    #[serde(default)]
+    pub peer: Option<std::net::SocketAddr>,
+    /// ATTITUDE rate, Hz (1–200). Default 50.
+    #[serde(default = "default_attitude_rate_hz")]
+    pub attitude_rate_hz: f64,
+    /// LOCAL_POSITION_NED rate (its estimate), Hz (1–200). Default 30.
+    #[serde(default = "default_position_rate_hz")]
+    pub position_rate_hz: f64,
+    /// External vision older than this no longer counts for arming, s. Default 0.5
+    /// (PX4 EKF2 drops a source after ~0.5 s without data).
+    #[serde(default = "default_vision_timeout_s")]
+    pub vision_timeout_s: f64,
+    /// Random-walk of the estimator's velocity error (the integrated IMU's drift),
+    /// m/s per √s. Default 0.02. Without vision the estimate wanders off by that.
+    #[serde(default = "default_velocity_drift")]
+    pub velocity_drift_m_s_per_sqrt_s: f64,
+    /// Seed of that drift. Default 1.
+    #[serde(default = "default_drift_seed")]
+    pub seed: u64,
+}
+
+fn default_autopilot_system_id() -> u8 {
+    1
+}
+fn default_gcs_system_id() -> u8 {
+    255
+}
+fn default_attitude_rate_hz() -> f64 {
+    50.0
+}
+fn default_position_rate_hz() -> f64 {
+    30.0
+}
+fn default_vision_timeout_s() -> f64 {
+    0.5
+}
+fn default_velocity_drift() -> f64 {
+    0.02
+}
+fn default_drift_seed() -> u64 {
+    1
+}
+
+impl SimAutopilotSettings {
+    /// Settings listening on `endpoint` with every default.
+    pub fn on(endpoint: impl Into<String>) -> Self {
+        SimAutopilotSettings {
+            endpoint: endpoint.into(),
+            system_id: default_autopilot_system_id(),
+            gcs_system_id: default_gcs_system_id(),
+            peer: None,
+            attitude_rate_hz: default_attitude_rate_hz(),
+            position_rate_hz: default_position_rate_hz(),
+            vision_timeout_s: default_vision_timeout_s(),
+            velocity_drift_m_s_per_sqrt_s: default_velocity_drift(),
+            seed: default_drift_seed(),
+        }
+    }
+
+    /// The parsed endpoint.
+    pub fn parsed_endpoint(&self) -> Result<ocellus_control::mavlink_link::Endpoint, String> {
+        self.endpoint
+            .parse::<ocellus_control::mavlink_link::Endpoint>()
+            .map_err(|e| e.to_string())
+    }
+
+    /// Checks every value; the error is `(field relative to the entity, reason)`.
+    pub fn validate(&self) -> Result<(), (String, String)> {
+        use ocellus_control::mavlink_link::Endpoint;
+        let err = |f: &str, r: String| Err((format!("mavlink.{f}"), r));
+        match self.parsed_endpoint() {
+            Err(e) => return err("endpoint", format!("{:?}: {e}", self.endpoint)),
+            Ok(Endpoint::UdpIn { bind }) if !bind.ip().is_loopback() && self.peer.is_none() => {
+                return err(
+                    "endpoint",
+                    format!(
+                        "{:?} listens off loopback: give `peer`, the only address it may talk to",
+                        self.endpoint
+                    ),
+                );
+            }
+            Ok(Endpoint::Serial { .. }) => {
+                return err(
+                    "endpoint",
+                    format!(
+                        "{:?}: the sim autopilot speaks UDP (udpin/udpout)",
+                        self.endpoint
+                    ),
+                );
+            }
+            Ok(_) => {}
+        }
+        if self.system_id == 0 {
+            return err("system_id", "0 is the broadcast id; use 1..=255".into());
+        }
+        if self.gcs_system_id == 0 || self.gcs_system_id == self.system_id {
+            return err(
+                "gcs_system_id",
+                format!(
+                    "{}: must be 1..=255 and not the vehicle's own system_id",
+                    self.gcs_system_id
+                ),
+            );
+        }
+        for (f, v) in [
+            ("attitude_rate_hz", self.attitude_rate_hz),
+            ("position_rate_hz", self.position_rate_hz),
+        ] {
+            if !(v.is_finite() && (1.0..=200.0).contains(&v)) {
+                return err(f, format!("{v} must be 1 to 200 Hz"));
+            }
+        }
+        let t = self.vision_timeout_s;
+        if !(t.is_finite() && t > 0.0 && t <= 5.0) {
+            return err("vision_timeout_s", format!("{t} must be in (0, 5] s"));
+        }
+        let d = self.velocity_drift_m_s_per_sqrt_s;
+        if !(d.is_finite() && (0.0..=1.0).contains(&d)) {
+            return err(
+                "velocity_drift_m_s_per_sqrt_s",
+                format!("{d} must be in [0, 1] m/s/√s"),
+            );
+        }
+        Ok(())
+    }
 }
 
 fn default_vehicle_markers() -> Vec<[f64; 3]> {
@@ -687,6 +836,7 @@ impl Default for QuadrotorSettings {
             gusts: Vec::new(),
             link_timeout_s: default_vehicle_link_timeout_s(),
             failsafe_descent_m_s: default_failsafe_descent_m_s(),
+            mavlink: None,
         }
     }
 }
@@ -755,6 +905,9 @@ impl QuadrotorSettings {
         let d = self.failsafe_descent_m_s;
         if !(d.is_finite() && d > 0.0 && d <= 3.0) {
             return err("failsafe_descent_m_s", format!("{d} must be in (0, 3] m/s"));
+        }
+        if let Some(m) = &self.mavlink {
+            m.validate()?;
         }
         Ok(())
     }

@@ -5,6 +5,7 @@
 //! command service, as they would reach a robot controller or an autopilot over a link.
 //! See `docs/SIM.md`.
 
+pub mod autopilot;
 pub mod cameras;
 pub mod gantry;
 pub mod led;

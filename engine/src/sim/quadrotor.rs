@@ -97,6 +97,27 @@ enum Mode {
     Disarmed,
     Armed,
     Failsafe,
+    /// A commanded landing (MAVLink NAV_LAND or AUTO.LAND): the failsafe's level descent,
+    /// not counted as a failsafe.
+    Land,
+}
+
+/// Seconds an armed vehicle that has not taken off stays armed (PX4's
+/// `COM_DISARM_PRFLT`, 10 s): a vehicle armed over MAVLink and left on the ground
+/// disarms itself.
+pub const PREFLIGHT_DISARM_S: f64 = 10.0;
+
+/// Why an arming, disarming or mode request over MAVLink was refused.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Refusal {
+    /// Arming is only possible on the ground, disarmed.
+    NotOnGround,
+    /// Already in that state.
+    AlreadyThere,
+    /// Disarming in flight needs the force flag (param2 = 21196).
+    InFlight,
+    /// The vehicle is disarmed.
+    Disarmed,
 }
 
 /// A quadrotor in the sim world (see the module docs).
@@ -127,6 +148,12 @@ pub struct QuadrotorEntity {
     active_gust: usize,
     commands: u64,
     ignored_commands: u64,
+    /// Flown over MAVLink ([`crate::sim::autopilot`]): armed and put in offboard by
+    /// commands, not by the first attitude command; the iceoryx2 command path is refused.
+    external: bool,
+    /// In offboard mode (external only): set-points are flown and their loss is the
+    /// failsafe.
+    offboard: bool,
 }
 
 impl QuadrotorEntity {
@@ -178,7 +205,107 @@ impl QuadrotorEntity {
             active_gust: 0,
             commands: 0,
             ignored_commands: 0,
+            external: false,
+            offboard: false,
         })
+    }
+
+    /// This vehicle is flown over MAVLink: from now on it arms, disarms, lands and
+    /// enters offboard only by [`arm`](Self::arm), [`disarm`](Self::request_disarm),
+    /// [`land`](Self::land) and [`set_offboard`](Self::set_offboard); the iceoryx2
+    /// attitude commands are refused.
+    pub fn fly_over_mavlink(&mut self) {
+        self.external = true;
+    }
+
+    /// Arms a disarmed vehicle resting on the ground (MAVLink ARM_DISARM, param1 = 1).
+    pub fn arm(&mut self, now_ns: u64) -> Result<(), Refusal> {
+        match self.mode {
+            Mode::Disarmed if self.on_ground() => {
+                self.mode = Mode::Armed;
+                self.armed_ns = Some(now_ns);
+                self.has_flown = false;
+                self.command = AttitudeCommand::default();
+                self.last_command_ns = now_ns;
+                tracing::info!("sim quadrotor: armed over MAVLink");
+                Ok(())
+            }
+            Mode::Disarmed => Err(Refusal::NotOnGround),
+            _ => Err(Refusal::AlreadyThere),
+        }
+    }
+
+    /// Disarms (MAVLink ARM_DISARM, param1 = 0): on the ground, or anywhere with
+    /// `force` (PX4's 21196: the rotors stop, the vehicle falls).
+    pub fn request_disarm(&mut self, force: bool) -> Result<(), Refusal> {
+        if self.mode == Mode::Disarmed {
+            return Err(Refusal::AlreadyThere);
+        }
+        if !force && !self.on_ground() {
+            return Err(Refusal::InFlight);
+        }
+        self.disarm();
+        Ok(())
+    }
+
+    /// Lands where it is (MAVLink NAV_LAND, or AUTO.LAND by DO_SET_MODE): level descent
+    /// at the failsafe's rate, disarmed at touchdown.
+    pub fn land(&mut self) -> Result<(), Refusal> {
+        match self.mode {
+            Mode::Disarmed => Err(Refusal::Disarmed),
+            Mode::Land => Err(Refusal::AlreadyThere),
+            _ if self.on_ground() && !self.has_flown => {
+                self.disarm();
+                Ok(())
+            }
+            _ => {
+                self.mode = Mode::Land;
+                self.offboard = false;
+                Ok(())
+            }
+        }
+    }
+
+    /// Enters or leaves offboard mode. Entering needs the vehicle armed (the caller
+    /// checks the set-point stream, as PX4 does); leaving it in flight lands.
+    pub fn set_offboard(&mut self, on: bool, now_ns: u64) -> Result<(), Refusal> {
+        if on {
+            if self.mode != Mode::Armed {
+                return Err(Refusal::Disarmed);
+            }
+            self.offboard = true;
+            self.last_command_ns = self.last_command_ns.max(now_ns);
+        } else if self.offboard {
+            self.offboard = false;
+            if !self.on_ground() || self.has_flown {
+                self.mode = Mode::Land;
+            }
+        }
+        Ok(())
+    }
+
+    /// An offboard set-point (MAVLink SET_ATTITUDE_TARGET): flown when armed in
+    /// offboard; otherwise counted as ignored. Returns whether it is flown.
+    pub fn offboard_command(&mut self, now_ns: u64, c: AttitudeCommand) -> bool {
+        if self.mode == Mode::Armed && self.offboard {
+            self.command = c;
+            self.last_command_ns = now_ns;
+            self.commands += 1;
+            true
+        } else {
+            self.ignored_commands += 1;
+            false
+        }
+    }
+
+    /// Whether it is in offboard mode (MAVLink only).
+    pub fn offboard(&self) -> bool {
+        self.offboard
+    }
+
+    /// Whether a commanded landing is under way.
+    pub fn landing(&self) -> bool {
+        self.mode == Mode::Land
     }
 
     /// The true state.
@@ -233,6 +360,7 @@ impl QuadrotorEntity {
 
     fn disarm(&mut self) {
         self.mode = Mode::Disarmed;
+        self.offboard = false;
         self.command = AttitudeCommand::default();
     }
 }
@@ -252,13 +380,19 @@ impl SimEntity for QuadrotorEntity {
                 ),
             });
         }
+        if self.external {
+            return Err(SimError::Command {
+                entity: command.entity,
+                reason: "this quadrotor is flown over MAVLink (its `mavlink` endpoint)".into(),
+            });
+        }
         let c = decode_command::<AttitudeCommand>(command)?;
         match self.mode {
             Mode::Disarmed if self.has_flown => {
                 self.ignored_commands += 1;
                 return Ok(());
             }
-            Mode::Failsafe => {
+            Mode::Failsafe | Mode::Land => {
                 self.ignored_commands += 1;
                 return Ok(());
             }
@@ -279,9 +413,11 @@ impl SimEntity for QuadrotorEntity {
         self.t_ns = t_ns;
         // Link watchdog of the autopilot.
         if self.mode == Mode::Armed
+            && (!self.external || self.offboard)
             && t_ns.saturating_sub(self.last_command_ns) > self.link_timeout_ns
         {
             self.mode = Mode::Failsafe;
+            self.offboard = false;
             self.failsafe_entries += 1;
             tracing::warn!(
                 timeout_s = self.link_timeout_ns as f64 * 1e-9,
@@ -312,7 +448,7 @@ impl SimEntity for QuadrotorEntity {
                 let c = self.command;
                 self.vehicle.advance(&c, dt_s);
             }
-            Mode::Failsafe => {
+            Mode::Failsafe | Mode::Land => {
                 let c = self.failsafe_command(before.velocity_m_s.z);
                 self.vehicle.advance(&c, dt_s);
             }
@@ -331,9 +467,22 @@ impl SimEntity for QuadrotorEntity {
                 speed_m_s = self.touchdown_speed_m_s,
                 "sim quadrotor: touchdown"
             );
-            if self.mode == Mode::Failsafe {
+            if matches!(self.mode, Mode::Failsafe | Mode::Land) {
                 self.disarm();
             }
+        }
+        // Pre-flight disarm: armed over MAVLink and never taken off.
+        if self.external
+            && self.mode == Mode::Armed
+            && !self.has_flown
+            && self
+                .armed_ns
+                .is_some_and(|a| t_ns.saturating_sub(a) as f64 * 1e-9 >= PREFLIGHT_DISARM_S)
+        {
+            tracing::info!(
+                "sim quadrotor: armed {PREFLIGHT_DISARM_S} s without take-off: disarmed"
+            );
+            self.disarm();
         }
         // Land detector.
         if touching && self.vehicle.quadrotor().on_ground() {
@@ -362,6 +511,10 @@ impl SimEntity for QuadrotorEntity {
                 colour: self.colour,
             });
         }
+    }
+
+    fn as_quadrotor_mut(&mut self) -> Option<&mut QuadrotorEntity> {
+        Some(self)
     }
 
     fn truth(&self, out: &mut EntityTruth) {

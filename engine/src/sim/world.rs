@@ -42,6 +42,10 @@ pub trait SimEntity: Send {
     fn markers(&self, index: u32, out: &mut dyn FnMut(SimMarker));
     /// Fills the entity's ground truth.
     fn truth(&self, out: &mut EntityTruth);
+    /// The quadrotor, if this entity is one (its sim autopilot drives it).
+    fn as_quadrotor_mut(&mut self) -> Option<&mut crate::sim::quadrotor::QuadrotorEntity> {
+        None
+    }
 }
 
 /// A marker moving on a prescribed path.
@@ -202,6 +206,14 @@ impl SimWorld {
         Self::new(entities, start_ns)
     }
 
+    /// Entity `index` if it is a quadrotor.
+    pub fn quadrotor_mut(
+        &mut self,
+        index: usize,
+    ) -> Option<&mut crate::sim::quadrotor::QuadrotorEntity> {
+        self.entities.get_mut(index)?.as_quadrotor_mut()
+    }
+
     /// Applies one command (errors are the caller's to count).
     pub fn apply(&mut self, now_ns: u64, c: &SimCommandMessage) -> Result<(), SimError> {
         let Some(e) = self.entities.get_mut(c.entity as usize) else {
@@ -298,8 +310,60 @@ pub struct SimOptions {
     pub seconds: Option<f64>,
 }
 
+/// What a sim world run counted.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct SimReport {
+    /// The world's counters.
+    pub world: WorldStats,
+    /// Each sim autopilot's (`[sim.entities.mavlink]`): entity index and counters.
+    pub autopilots: Vec<(usize, crate::sim::autopilot::AutopilotStats)>,
+}
+
+/// Opens a sim autopilot for every quadrotor with a `mavlink` endpoint and hands its
+/// entity over to it.
+pub fn open_autopilots(
+    settings: &SimSettings,
+    world: &mut SimWorld,
+    now_ns: u64,
+) -> Result<Vec<crate::sim::autopilot::SimAutopilot>, SimError> {
+    let mut out = Vec::new();
+    for (i, e) in settings.entities.iter().enumerate() {
+        if let EntitySettings::Quadrotor(q) = e
+            && let Some(m) = &q.mavlink
+        {
+            let ap = crate::sim::autopilot::SimAutopilot::open(i, m, q.start_m, now_ns)?;
+            if let Some(v) = world.quadrotor_mut(i) {
+                v.fly_over_mavlink();
+            }
+            tracing::info!(entity = i, endpoint = %m.endpoint, local = ?ap.local_addr(), "sim autopilot listening");
+            out.push(ap);
+        }
+    }
+    Ok(out)
+}
+
+/// Services every autopilot after the world advanced to `now_ns`; a link error is
+/// logged (at most 10 times per autopilot) and the world goes on.
+pub fn service_autopilots(
+    autopilots: &mut [crate::sim::autopilot::SimAutopilot],
+    world: &mut SimWorld,
+    now_ns: u64,
+    warned: &mut u64,
+) {
+    for ap in autopilots {
+        if let Some(v) = world.quadrotor_mut(ap.entity())
+            && let Err(e) = ap.service(v, now_ns)
+        {
+            *warned += 1;
+            if *warned <= 10 {
+                tracing::warn!(error = %e, entity = ap.entity(), "sim autopilot: link error");
+            }
+        }
+    }
+}
+
 /// Runs the sim world process until a signal or `seconds`; returns its counters.
-pub fn run(opts: &SimOptions) -> Result<WorldStats, SimError> {
+pub fn run(opts: &SimOptions) -> Result<SimReport, SimError> {
     let rig = crate::rig::Rig::load(&opts.rig)?;
     let settings = rig.file().sim.clone().ok_or_else(|| SimError::NoSim {
         rig: opts.rig.clone(),
@@ -311,6 +375,8 @@ pub fn run(opts: &SimOptions) -> Result<WorldStats, SimError> {
     let period_ns = (1e9 / settings.rate_hz) as u64;
     let start = ocellus_clock::monotonic_ns();
     let mut world = SimWorld::from_settings(&settings, start)?;
+    let mut autopilots = open_autopilots(&settings, &mut world, start)?;
+    let mut link_warnings = 0u64;
     let end = opts.seconds.map(|s| start + (s * 1e9) as u64);
     tracing::info!(
         rig = rig.name(),
@@ -339,15 +405,19 @@ pub fn run(opts: &SimOptions) -> Result<WorldStats, SimError> {
             }
             Ok(())
         })?;
-        let msg = world.advance_to(now)?;
-        publisher.send(msg)?;
+        world.advance_to(now)?;
+        service_autopilots(&mut autopilots, &mut world, now, &mut link_warnings);
+        publisher.send(world.message())?;
         next += period_ns;
         let now = ocellus_clock::monotonic_ns();
         if next > now {
             std::thread::sleep(Duration::from_nanos(next - now));
         }
     }
-    let stats = world.stats();
+    let stats = SimReport {
+        world: world.stats(),
+        autopilots: autopilots.iter().map(|a| (a.entity(), a.stats())).collect(),
+    };
     // Leave the domain; the last process of a killed launcher's run removes the counter.
     drop(publisher);
     drop(commands);
