@@ -751,27 +751,25 @@ impl SimAutopilotSettings {
     pub fn validate(&self) -> Result<(), (String, String)> {
         use ocellus_control::mavlink_link::Endpoint;
         let err = |f: &str, r: String| Err((format!("mavlink.{f}"), r));
-        match self.parsed_endpoint() {
-            Err(e) => return err("endpoint", format!("{:?}: {e}", self.endpoint)),
-            Ok(Endpoint::UdpIn { bind }) if !bind.ip().is_loopback() && self.peer.is_none() => {
-                return err(
-                    "endpoint",
-                    format!(
-                        "{:?} listens off loopback: give `peer`, the only address it may talk to",
-                        self.endpoint
-                    ),
-                );
-            }
-            Ok(Endpoint::Serial { .. }) => {
-                return err(
-                    "endpoint",
-                    format!(
-                        "{:?}: the sim autopilot speaks UDP (udpin/udpout)",
-                        self.endpoint
-                    ),
-                );
-            }
-            Ok(_) => {}
+        let endpoint = self.parsed_endpoint().map_err(|e| {
+            (
+                String::from("mavlink.endpoint"),
+                format!("{:?}: {e}", self.endpoint),
+            )
+        })?;
+        if let Err((f, value, reason)) =
+            super::vehicles::check_link(&endpoint, self.peer, &self.endpoint)
+        {
+            return err(f, format!("{value}: {reason}"));
+        }
+        if matches!(endpoint, Endpoint::Serial { .. }) {
+            return err(
+                "endpoint",
+                format!(
+                    "{:?}: the sim autopilot speaks UDP (udpin/udpout)",
+                    self.endpoint
+                ),
+            );
         }
         if self.system_id == 0 {
             return err("system_id", "0 is the broadcast id; use 1..=255".into());

@@ -218,46 +218,8 @@ pub fn validate(
         let endpoint = v
             .parsed_endpoint()
             .map_err(|e| SettingError::new(field("endpoint"), format!("{:?}", v.endpoint), e))?;
-        match &endpoint {
-            Endpoint::UdpIn { bind } => {
-                if !bind.ip().is_loopback() && v.peer.is_none() {
-                    return Err(SettingError::new(
-                        field("peer"),
-                        "none",
-                        format!(
-                            "a udpin endpoint on {} (not loopback) needs the autopilot's \
-                             address as `peer`: anyone on the network could speak first",
-                            bind.ip()
-                        ),
-                    ));
-                }
-            }
-            Endpoint::UdpOut { remote } => {
-                if v.peer.is_some_and(|p| p != *remote) {
-                    return Err(SettingError::new(
-                        field("peer"),
-                        format!("{:?}", v.peer),
-                        format!("a udpout endpoint talks to {remote} only; leave `peer` out"),
-                    ));
-                }
-                if remote.ip().is_unspecified() || remote.ip().is_multicast() {
-                    return Err(SettingError::new(
-                        field("endpoint"),
-                        format!("{:?}", v.endpoint),
-                        "udpout needs one vehicle's (or router's) address",
-                    ));
-                }
-            }
-            Endpoint::Serial { .. } => {
-                if v.peer.is_some() {
-                    return Err(SettingError::new(
-                        field("peer"),
-                        format!("{:?}", v.peer),
-                        "a serial link has no addresses; leave `peer` out",
-                    ));
-                }
-            }
-        }
+        check_link(&endpoint, v.peer, &v.endpoint)
+            .map_err(|(f, value, reason)| SettingError::new(field(f), value, reason))?;
         if !endpoints.insert(v.endpoint.clone()) {
             return Err(SettingError::new(
                 field("endpoint"),
@@ -320,6 +282,48 @@ pub fn validate(
         }
     }
     Ok(())
+}
+
+/// The address rules of a MAVLink link, shared by `[[vehicles]]` and the sim autopilot
+/// (`[sim.entities.mavlink]`): a udpin endpoint off loopback needs `peer` (anyone on the
+/// network could speak first), a udpout one talks to its one remote only, a serial link
+/// has no addresses. `Err((field, value, reason))`; `text` is the endpoint as written.
+pub fn check_link(
+    endpoint: &Endpoint,
+    peer: Option<std::net::SocketAddr>,
+    text: &str,
+) -> Result<(), (&'static str, String, String)> {
+    match endpoint {
+        Endpoint::UdpIn { bind } if !bind.ip().is_loopback() && peer.is_none() => Err((
+            "peer",
+            "none".into(),
+            format!(
+                "a udpin endpoint on {} (not loopback) needs the peer's address as `peer`: \
+                 anyone on the network could speak first",
+                bind.ip()
+            ),
+        )),
+        Endpoint::UdpOut { remote } if peer.is_some_and(|p| p != *remote) => Err((
+            "peer",
+            format!("{peer:?}"),
+            format!("a udpout endpoint talks to {remote} only; leave `peer` out"),
+        )),
+        Endpoint::UdpOut { remote }
+            if remote.ip().is_unspecified() || remote.ip().is_multicast() =>
+        {
+            Err((
+                "endpoint",
+                format!("{text:?}"),
+                "udpout needs one host's (the vehicle's or a router's) address".into(),
+            ))
+        }
+        Endpoint::Serial { .. } if peer.is_some() => Err((
+            "peer",
+            format!("{peer:?}"),
+            "a serial link has no addresses; leave `peer` out".into(),
+        )),
+        _ => Ok(()),
+    }
 }
 
 #[cfg(test)]

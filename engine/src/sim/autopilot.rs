@@ -207,8 +207,6 @@ pub struct SimAutopilot {
     link: MavlinkLink<MonotonicClock>,
     system_id: u8,
     gcs: u8,
-    main_mode: u8,
-    sub_mode: u8,
     last_setpoint_ns: Option<u64>,
     estimator: Estimator,
     vision_timeout_ns: u64,
@@ -271,8 +269,6 @@ impl SimAutopilot {
             link,
             system_id: s.system_id,
             gcs: s.gcs_system_id,
-            main_mode: PX4_MAIN_POSCTL,
-            sub_mode: 0,
             last_setpoint_ns: None,
             estimator: Estimator::new(
                 Vector3::from(start_m),
@@ -320,7 +316,7 @@ impl SimAutopilot {
         } else if q.landing() || q.failsafe() {
             (PX4_MAIN_AUTO, PX4_SUB_LAND)
         } else {
-            (self.main_mode, self.sub_mode)
+            (PX4_MAIN_POSCTL, 0)
         };
         AutopilotState {
             base_mode: base,
@@ -362,9 +358,6 @@ impl SimAutopilot {
             tracing::warn!(autopilot = %self.name, "sim autopilot: offboard set-points lost: failsafe");
         }
         self.was_offboard = q.offboard();
-        if !q.offboard() && self.main_mode == PX4_MAIN_OFFBOARD {
-            self.main_mode = PX4_MAIN_POSCTL;
-        }
         if now_ns >= self.next_heartbeat_ns {
             self.link.set_autopilot_state(self.state(q));
             match self.link.send_heartbeat() {
@@ -540,11 +533,7 @@ impl SimAutopilot {
                             return MavResult::MAV_RESULT_TEMPORARILY_REJECTED;
                         }
                         match q.set_offboard(true, now_ns) {
-                            Ok(()) => {
-                                self.main_mode = PX4_MAIN_OFFBOARD;
-                                self.was_offboard = true;
-                                MavResult::MAV_RESULT_ACCEPTED
-                            }
+                            Ok(()) => MavResult::MAV_RESULT_ACCEPTED,
                             Err(r) => refusal_result(r),
                         }
                     }
@@ -554,8 +543,6 @@ impl SimAutopilot {
                     },
                     PX4_MAIN_POSCTL if q.on_ground() => {
                         let _ = q.set_offboard(false, now_ns);
-                        self.main_mode = PX4_MAIN_POSCTL;
-                        self.sub_mode = 0;
                         MavResult::MAV_RESULT_ACCEPTED
                     }
                     // Position control in the air needs a pilot's sticks; other modes
