@@ -262,6 +262,41 @@ fn bench_detect(c: &mut Criterion) {
     g.bench_function("naive_two_pass_flood_fill", |b| {
         b.iter(|| naive.detect(black_box(&f.gray), THRESHOLD, &mut naive_out))
     });
+    // Sixteen static-reflection masks (`ocellus mask`), none over a marker: the cost of
+    // skipping them on every row they cover.
+    let mut masked = Detector::new(DetectorConfig::default(), 640).unwrap();
+    let mask: Vec<ocellus_capture::detect::Rect> = (0..16u32)
+        .map(|i| ocellus_capture::detect::Rect {
+            x0: 20 + 37 * i,
+            y0: 8 + 28 * i,
+            x1: 32 + 37 * i,
+            y1: 20 + 28 * i,
+        })
+        .filter(|r| {
+            f.gray_centres.iter().all(|&[x, y]| {
+                x + 12.0 < f64::from(r.x0)
+                    || x - 12.0 > f64::from(r.x1)
+                    || y + 12.0 < f64::from(r.y0)
+                    || y - 12.0 > f64::from(r.y1)
+            })
+        })
+        .collect();
+    masked.set_mask(&mask).unwrap();
+    let mut masked_out = Detections::new();
+    masked.detect(&f.gray.view(), &mut masked_out).unwrap();
+    assert_eq!(
+        masked_out.as_slice(),
+        out.as_slice(),
+        "the masks cover no marker"
+    );
+    eprintln!("{} mask rectangles clear of the markers", mask.len());
+    g.bench_function("ocellus_full_frame_masked", |b| {
+        b.iter(|| {
+            masked
+                .detect(black_box(&f.gray.view()), &mut masked_out)
+                .unwrap()
+        })
+    });
     g.finish();
 
     let red_cfg = DetectorConfig {

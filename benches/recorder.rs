@@ -53,6 +53,7 @@ fn stage(cal: &Calibration) -> StageConfig {
         pipeline: PipelineConfig::default(),
         warmup_sets: 0,
         realtime: Default::default(),
+        mask_updates: Default::default(),
     }
 }
 

@@ -72,6 +72,27 @@ enum Command {
         /// the result to the section's `registration` file, then servo with it.
         #[arg(long)]
         register: bool,
+        /// Serve the web UI at ADDR:PORT (default 127.0.0.1:8610; docs/UI.md): the 3-D
+        /// view, the rig's cameras and the health figures, live. Any address but loopback
+        /// needs the token the run prints.
+        #[arg(long, value_name = "ADDR:PORT", num_args = 0..=1,
+              default_missing_value = "127.0.0.1:8610")]
+        ui: Option<std::net::SocketAddr>,
+        /// Serve a control socket here for the offboard vehicles (`ocellus vehicle
+        /// --control PATH takeoff NAME`); the path must not exist (a killed run's stale
+        /// socket is replaced); removed at the end.
+        #[arg(long)]
+        control: Option<PathBuf>,
+    },
+    /// Command an offboard vehicle of a live `ocellus run --control PATH`
+    /// (docs/VEHICLES.md): `takeoff NAME`, `land NAME`, `goto NAME X Y Z`, `status`.
+    Vehicle {
+        /// The run's control socket.
+        #[arg(long)]
+        control: PathBuf,
+        /// The request: takeoff NAME | land NAME | goto NAME X Y Z | status.
+        #[arg(required = true, num_args = 1.., allow_negative_numbers = true)]
+        request: Vec<String>,
     },
     /// The embedded default: synthetic four-camera rig, one capture process per camera,
     /// fusion and tracking, then rates, latency and accuracy against ground truth.
@@ -105,6 +126,10 @@ enum Command {
         /// latency.
         #[arg(long)]
         no_servo: bool,
+        /// Serve the web UI at ADDR:PORT (default 127.0.0.1:8610; docs/UI.md).
+        #[arg(long, value_name = "ADDR:PORT", num_args = 0..=1,
+              default_missing_value = "127.0.0.1:8610")]
+        ui: Option<std::net::SocketAddr>,
         /// Serve the tracks over NatNet (OptiTrack's protocol; docs/OUTPUTS.md): command
         /// port at ADDR:PORT (default 127.0.0.1:1510), frames unicast from port PORT+1 to
         /// each connected client.
@@ -215,6 +240,34 @@ enum Command {
         /// The rig file (docs/RIG.md).
         #[arg(long)]
         rig: PathBuf,
+    },
+    /// Finds each camera's static reflections (blobs that stay put with nothing in the
+    /// volume) and adds rectangles masking them to the rig's `cameras[].masks`
+    /// (docs/RIG.md): the rig runs for --seconds without its outputs and vehicles.
+    Mask {
+        /// The rig file (docs/RIG.md); rewritten in place (comments kept) unless --dry-run.
+        #[arg(long)]
+        rig: PathBuf,
+        /// Seconds to watch, from the first frame set (a marker that pauses for a few
+        /// seconds is not a reflection: watch longer than anything lingers).
+        #[arg(long, default_value_t = 10.0)]
+        seconds: f64,
+        /// Share of the full-frame detection sweeps a blob must be seen in, at the same
+        /// place, to be masked (0–1).
+        #[arg(long, default_value_t = 0.5)]
+        min_share: f64,
+        /// Pixels added around each masked blob.
+        #[arg(long, default_value_t = 2)]
+        margin_px: u32,
+        /// Report what would be masked; leave the rig file as it is.
+        #[arg(long)]
+        dry_run: bool,
+        /// Write the report as JSON to this file.
+        #[arg(long)]
+        summary: Option<PathBuf>,
+        /// iceoryx2 `global.prefix` (overrides the rig's `transport.prefix`).
+        #[arg(long)]
+        iox_prefix: Option<String>,
     },
     /// Offline: 2-D marker detection on one image (PNG, JPEG, PGM); writes `x,y,area`.
     Detect {
@@ -397,7 +450,7 @@ enum ServoCommand {
         #[arg(long)]
         lose_cameras_at_s: Option<f64>,
         /// Without fresh poses: hover on the last estimate this long, then land, s.
-        #[arg(long, default_value_t = ocellus_engine::servo::quadrotor::servo::DEFAULT_LAND_AFTER_S)]
+        #[arg(long, default_value_t = ocellus_engine::flight::servo::DEFAULT_LAND_AFTER_S)]
         land_after_s: f64,
         /// Write the summary as JSON to this file.
         #[arg(long)]
@@ -670,6 +723,15 @@ fn cli_main() -> Result<()> {
             .context("cannot install the signal handler for partial outputs")?;
     }
     match cli.command {
+        Command::Vehicle { control, request } => {
+            let reply = ocellus_engine::outputs::control::send(&control, &request.join(" "))
+                .with_context(|| format!("control socket {}", control.display()))?;
+            if !reply.starts_with("ok") {
+                anyhow::bail!("{}", reply.trim_start_matches("error: "));
+            }
+            println!("{reply}");
+            Ok(())
+        }
         Command::Run {
             rig,
             seconds,
@@ -678,6 +740,8 @@ fn cli_main() -> Result<()> {
             record,
             record_frames,
             register,
+            ui,
+            control,
         } => {
             let exe = std::env::current_exe().context("cannot find the ocellus executable")?;
             let mut status = report::StatusLine::stderr();
@@ -691,6 +755,8 @@ fn cli_main() -> Result<()> {
                     record_frames,
                     register,
                     exe,
+                    control,
+                    extra_outputs: ui_output(ui),
                 },
                 |line| status.show(line),
             )
@@ -714,13 +780,15 @@ fn cli_main() -> Result<()> {
             record,
             record_frames,
             no_servo,
+            ui,
             natnet,
             vrpn,
             ros2,
             mavlink_pose,
         } => {
             let exe = std::env::current_exe().context("cannot find the ocellus executable")?;
-            let outputs = demo_outputs(natnet, vrpn, ros2);
+            let mut outputs = demo_outputs(natnet, vrpn, ros2);
+            outputs.extend(ui_output(ui));
             let vehicles = mavlink_pose
                 .map(|endpoint| ocellus_engine::rig::vehicles::VehicleSettings {
                     name: None,
@@ -734,6 +802,7 @@ fn cli_main() -> Result<()> {
                     companion: false,
                     mode: ocellus_engine::rig::vehicles::VehicleMode::Pose,
                     pose: ocellus_engine::rig::vehicles::PoseSettings::default(),
+                    offboard: Default::default(),
                 })
                 .into_iter()
                 .collect();
@@ -1066,6 +1135,71 @@ fn cli_main() -> Result<()> {
                     outcomes.len(),
                     rig.path().display()
                 );
+            }
+            Ok(())
+        }
+        Command::Mask {
+            rig,
+            seconds,
+            min_share,
+            margin_px,
+            dry_run,
+            summary,
+            iox_prefix,
+        } => {
+            let exe = std::env::current_exe().context("cannot find the ocellus executable")?;
+            let r = ocellus_engine::mask::run(&ocellus_engine::mask::MaskOptions {
+                rig,
+                seconds,
+                min_share,
+                margin_px,
+                dry_run,
+                iox_prefix,
+                exe,
+            })
+            .context("ocellus mask failed")?;
+            println!(
+                "{:<12} {:>7} {:>14} {:>13} {:>7}  new masks",
+                "camera", "sweeps", "blobs/sweep", "after masks", "static"
+            );
+            for c in &r.cameras {
+                let new: Vec<String> = c
+                    .static_blobs
+                    .iter()
+                    .map(|b| {
+                        format!(
+                            "{:?} at ({:.1}, {:.1}) in {:.0} %",
+                            b.rect,
+                            b.x,
+                            b.y,
+                            100.0 * b.share
+                        )
+                    })
+                    .collect();
+                println!(
+                    "{:<12} {:>7} {:>14.2} {:>13.2} {:>7}  {}",
+                    c.camera,
+                    c.sweeps,
+                    c.detections_per_sweep,
+                    c.detections_per_sweep_after,
+                    c.static_blobs.len(),
+                    if new.is_empty() {
+                        "-".to_owned()
+                    } else {
+                        new.join("; ")
+                    }
+                );
+            }
+            let found: usize = r.cameras.iter().map(|c| c.static_blobs.len()).sum();
+            if r.written {
+                println!("{found} masks added to {}", r.rig.display());
+            } else if found > 0 {
+                println!("--dry-run: {} is unchanged", r.rig.display());
+            } else {
+                println!("nothing stands still: {} is unchanged", r.rig.display());
+            }
+            if let Some(path) = summary {
+                r.write_json(&path).context("cannot write the report")?;
             }
             Ok(())
         }
@@ -1402,6 +1536,23 @@ fn print_quadrotor_summary(s: &ocellus_engine::servo::quadrotor::experiment::Qua
             v.touchdown_speed_m_s
         );
     }
+}
+
+/// The output of `--ui [ADDR:PORT]`.
+fn ui_output(
+    ui: Option<std::net::SocketAddr>,
+) -> Vec<ocellus_engine::rig::outputs::OutputSettings> {
+    use ocellus_engine::rig::outputs::OutputSettings;
+    ui.and_then(|addr| match OutputSettings::default_of("ui") {
+        Some(OutputSettings::Ui(mut s)) => {
+            s.address = addr.ip();
+            s.port = addr.port();
+            Some(OutputSettings::Ui(s))
+        }
+        _ => None,
+    })
+    .into_iter()
+    .collect()
 }
 
 /// The outputs of `demo --natnet/--vrpn/--ros2`: each kind's defaults at the given

@@ -146,6 +146,59 @@ fn output_lines(
             Some(e) => writeln!(out, "; FAILED: {e}")?,
             None => writeln!(out)?,
         }
+        if let Some(f) = o.vehicle.as_ref().and_then(|v| v.flight.as_ref()) {
+            flight_lines(out, f)?;
+        }
+    }
+    Ok(())
+}
+
+/// An offboard vehicle's flight, under its vehicle line.
+fn flight_lines(
+    out: &mut impl Write,
+    f: &ocellus_engine::outputs::offboard::FlightReport,
+) -> std::io::Result<()> {
+    writeln!(
+        out,
+        "    flight: {:?}{}, {:.1} s flown; {} set-points sent ({} from fresh poses, {} safe hover, {} not sent); ARM {} sent/{} refused/{} withheld ticks without a fresh pose; mode {} sent/{} refused; NAV_LAND {}; {} safe-hover entries, {} geofence breaches",
+        f.state,
+        f.reason.map(|r| format!(" ({r})")).unwrap_or_default(),
+        f.flight_s,
+        f.setpoints_sent,
+        f.commands,
+        f.safe_commands,
+        f.setpoint_errors,
+        f.arm_requests,
+        f.arm_refused,
+        f.arm_withheld,
+        f.mode_requests,
+        f.mode_refused,
+        f.land_requests,
+        f.safe_entries,
+        f.geofence_breaches,
+    )?;
+    let l = &f.exposure_to_setpoint_us;
+    writeln!(
+        out,
+        "    hover phase, estimate − set-point (disturbances included) {:.1} mm RMS; exposure → set-point sent p50 {:.0} µs, p99 {:.0} µs, max {:.0} µs",
+        f.hover_rms_mm, l.p50, l.p99, l.max
+    )?;
+    if let Some(t) = &f.truth {
+        writeln!(
+            out,
+            "    sim truth (entity {}): hover {:.1} mm RMS, {:.1} mm max over {} ticks; {} gusts, peak {:.0} mm, back within 2 cm {:.2} s after the gust; {}, {} touchdowns (last at {:.2} m/s), {} link failsafes",
+            t.entity,
+            t.hover_rms_mm,
+            t.hover_max_mm,
+            t.hover_samples,
+            t.gusts,
+            t.gust_peak_mm,
+            t.gust_recovery_s,
+            if t.landed { "landed" } else { "not landed" },
+            t.touchdowns,
+            t.touchdown_speed_m_s,
+            t.link_failsafes,
+        )?;
     }
     Ok(())
 }

@@ -152,6 +152,10 @@ fn tracking_is_right(s: &serde_json::Value, cameras: usize) {
     );
     // With two cameras a marker hidden in either view cannot be triangulated: debug runs
     // missed 0–2.8 % (0/1053, 8/603, 17/603); held to 10 %. With three or four, 2 %.
+    // Those runs saw the scene at the machine's uptime; one CI run fell on a stretch where
+    // two markers shared epipolar planes for long (45–80 missed of ~600, with as many
+    // ghosts). The demo's scene now starts with the run: 11 debug 2-camera runs, 6 of them
+    // three at a time, missed 0 of ~600 with 0 ghosts.
     let missed_share = if cameras == 2 { 0.10 } else { 0.02 };
     assert!(
         num(a, "missed") <= missed_share * samples,

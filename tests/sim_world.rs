@@ -107,6 +107,7 @@ fn fusion_tracks_what_the_sim_world_publishes() {
         },
         warmup_sets: 25,
         realtime: Default::default(),
+        mask_updates: Default::default(),
     };
     let truth = RefCell::new(Vec::<(u64, [f64; 3])>::new());
     let errors = RefCell::new(Vec::<f64>::new());

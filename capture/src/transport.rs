@@ -829,9 +829,11 @@ impl<S: Service> FrameSubscriber<S> {
             if left.is_zero() {
                 return Ok(None);
             }
-            self.listener
-                .timed_wait(|_| {}, left)
-                .map_err(self.iox_err("listener timed_wait"))?;
+            match self.listener.timed_wait(|_| {}, left) {
+                // A signal (SIGCONT after a SIGSTOP, …) ended the wait early: look again.
+                Ok(_) | Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => {}
+                Err(e) => return Err(self.iox_err("listener timed_wait")(e)),
+            }
         }
     }
 

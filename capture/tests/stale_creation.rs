@@ -77,4 +77,22 @@ fn a_description_left_in_creation_is_removed_and_the_service_can_be_made_again()
     drop(open().unwrap());
     std::fs::set_permissions(&other, std::fs::Permissions::from_mode(0o600)).unwrap();
     std::fs::remove_file(&other).unwrap();
+
+    // The node gone, only the domain's node counter is left (iceoryx2 0.10 leaves it to
+    // whoever knows the domain is idle, as the engine's launcher does): remove it, so
+    // that nothing of the test outlives it.
+    drop(node);
+    let left = || -> Vec<String> {
+        std::fs::read_dir("/dev/shm")
+            .unwrap()
+            .filter_map(Result::ok)
+            .map(|e| e.file_name().to_string_lossy().into_owned())
+            .filter(|n| n.starts_with(&prefix))
+            .collect()
+    };
+    for n in left() {
+        assert!(n.ends_with(".global_mgmt"), "{n} left by the dropped node");
+        std::fs::remove_file(std::path::Path::new("/dev/shm").join(n)).unwrap();
+    }
+    assert!(left().is_empty());
 }

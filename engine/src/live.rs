@@ -47,6 +47,10 @@ pub struct RunOptions {
     pub register: bool,
     /// The `ocellus` executable to start capture processes from.
     pub exe: PathBuf,
+    /// Serve the offboard vehicles' control socket here (`ocellus vehicle --control`).
+    pub control: Option<PathBuf>,
+    /// Outputs besides the rig's (`--ui`).
+    pub extra_outputs: Vec<crate::rig::outputs::OutputSettings>,
 }
 
 /// Errors of `ocellus run`.
@@ -215,6 +219,9 @@ pub fn run(opts: &RunOptions, progress: impl FnMut(&str)) -> Result<RunOutcome, 
                 frames: opts.record_frames,
             }),
             warmup_sets: WARMUP_SETS,
+            control: opts.control.clone(),
+            outputs: true,
+            extra_outputs: opts.extra_outputs.clone(),
         },
     )?;
     let servo = match plan {

@@ -269,6 +269,47 @@ fn set_cpus(cpus: &[usize]) -> Result<(), String> {
     })
 }
 
+/// How much a background thread yields to the run's others ([`background`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Background {
+    /// `SCHED_IDLE`: runs only on CPU time no other thread wants.
+    Idle,
+    /// `SCHED_OTHER` at this nice value (1–19): gets a share of a busy CPU, a small one.
+    Nice(i8),
+}
+
+/// Lowers the calling thread's scheduling for work that must never delay the hot path
+/// (the UI's camera thumbnails and its pages' sockets). Needs no privilege: a thread may
+/// always lower itself. Threads it starts afterwards inherit it.
+pub fn background(how: Background) -> Result<(), String> {
+    match how {
+        Background::Idle => {
+            let param = libc::sched_param { sched_priority: 0 };
+            // SAFETY: as in `set_priority`: sched_setscheduler(2) reads a valid local and
+            // changes only the calling thread's policy.
+            #[allow(unsafe_code)]
+            let rc = unsafe { libc::sched_setscheduler(0, libc::SCHED_IDLE, &param) };
+            if rc != 0 {
+                return Err(format!("SCHED_IDLE: {}", io::Error::last_os_error()));
+            }
+        }
+        Background::Nice(n) => {
+            // SAFETY: sched_setattr(2) would be as good; setpriority(2) with PRIO_PROCESS
+            // and the caller's thread id sets that thread's nice value (per thread on
+            // Linux), reading no memory of ours.
+            #[allow(unsafe_code)]
+            let rc = unsafe {
+                let tid = libc::gettid() as libc::id_t;
+                libc::setpriority(libc::PRIO_PROCESS, tid, i32::from(n.clamp(1, 19)))
+            };
+            if rc != 0 {
+                return Err(format!("nice {n}: {}", io::Error::last_os_error()));
+            }
+        }
+    }
+    Ok(())
+}
+
 fn set_priority(policy: Policy, priority: u8) -> Result<(), String> {
     let raw = match policy {
         Policy::Fifo => libc::SCHED_FIFO,

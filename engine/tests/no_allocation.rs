@@ -93,6 +93,7 @@ fn a_fusion_frame_set_from_render_to_record_allocates_nothing() {
             pipeline: cfg,
             warmup_sets: 0,
             realtime: Default::default(),
+            mask_updates: Default::default(),
         };
         let dir = tempfile::tempdir().unwrap();
         let mut recorder =

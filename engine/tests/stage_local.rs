@@ -43,6 +43,7 @@ fn stage_config(rig: &str, cams: &[CameraModel]) -> StageConfig {
         },
         warmup_sets: 5,
         realtime: Default::default(),
+        mask_updates: Default::default(),
     }
 }
 

@@ -15,6 +15,29 @@ pub mod capture;
 pub mod grbl;
 pub mod tracks;
 
+/// `examples/rigs/sim_quadrotor`: two sim PX4s flown in offboard mode.
+pub const SIM_QUADROTOR_EXAMPLE: &str =
+    concat!(env!("CARGO_MANIFEST_DIR"), "/examples/rigs/sim_quadrotor");
+
+/// A UDP port on loopback that was free a moment ago (bound, then released).
+pub fn free_udp_port() -> u16 {
+    std::net::UdpSocket::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+/// A TCP port on loopback that was free a moment ago (bound, then released).
+#[allow(dead_code)]
+pub fn free_tcp_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
 /// This process's files in /dev/shm whose names start with `prefix` (an iceoryx2
 /// domain's).
 pub fn shm_leftovers(prefix: &str) -> Vec<String> {

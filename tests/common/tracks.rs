@@ -31,6 +31,11 @@ pub fn record_tracks(
         }
         std::thread::sleep(Duration::from_micros(300));
     }
+    drop(subscriber);
+    drop(node);
+    // This node may have been the domain's last (the demo gone first): the domain's node
+    // counter is then ours to remove, as the launcher does, so that nothing outlives it.
+    ocellus_engine::supervisor::remove_idle_global_mgmt(&prefix);
     all
 }
 

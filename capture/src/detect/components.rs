@@ -15,6 +15,9 @@
 //! order in which runs are merged — which is why an ROI scan reproduces the full scan bit
 //! for bit.
 
+use arrayvec::ArrayVec;
+
+use super::MAX_MASK_RECTS;
 use super::roi::Rect;
 use super::threshold::Classify;
 use crate::image::ImageView;
@@ -160,11 +163,14 @@ impl Labeller {
     /// Labels the marker pixels of `rect` (inside `image`) and calls `sink` once per
     /// finished component, in the order components finish (by last row, then left to
     /// right).
+    ///
+    /// Pixels inside a rectangle of `mask` are background.
     pub fn scan<C: Classify, F: FnMut(&Component)>(
         &mut self,
         cls: &C,
         image: &ImageView<'_>,
         rect: Rect,
+        mask: &[Rect],
         sink: &mut F,
     ) {
         self.reserve(rect.x1 - rect.x0);
@@ -175,46 +181,90 @@ impl Labeller {
         self.aliased.clear();
         self.j = 0;
         let (xa, xb) = (rect.x0 as usize, rect.x1 as usize);
+        // The mask rectangles that meet the window: only those are looked at per row.
+        let mut near: ArrayVec<Rect, MAX_MASK_RECTS> = ArrayVec::new();
+        for m in mask {
+            if m.x0 < rect.x1 && rect.x0 < m.x1 && m.y0 < rect.y1 && rect.y0 < m.y1 {
+                near.push(*m);
+            }
+        }
+        // This row's masked columns, clipped to the window, sorted and merged.
+        let mut masked: ArrayVec<(usize, usize), MAX_MASK_RECTS> = ArrayVec::new();
         for y in rect.y0..rect.y1 {
             let row = image.row(y);
-            let mut open: Option<RunSums> = None;
-            let mut x = xa;
-            while x < xb {
-                let end = (x + C::CHUNK).min(xb);
-                if open.is_none() && cls.all_background(row, x, end) {
-                    x = end;
-                    continue;
-                }
-                for xi in x..end {
-                    let (w, v) = cls.pixel(row, xi);
-                    if w > 0 {
-                        let (w, xu) = (u64::from(w), xi as u64);
-                        let s = open.get_or_insert(RunSums {
-                            x0: xi as u32,
-                            count: 0,
-                            peak: 0,
-                            w: 0,
-                            wx: 0,
-                            wxx: 0,
-                        });
-                        s.count += 1;
-                        s.peak = s.peak.max(v);
-                        s.w += w;
-                        s.wx += w * xu;
-                        s.wxx += w * xu * xu;
-                    } else if let Some(s) = open.take() {
-                        self.add_run(&s, y);
+            masked.clear();
+            for m in near.iter().filter(|m| m.y0 <= y && y < m.y1) {
+                masked.push((m.x0.max(rect.x0) as usize, m.x1.min(rect.x1) as usize));
+            }
+            if masked.len() > 1 {
+                masked.sort_unstable();
+                let mut k = 0;
+                for i in 1..masked.len() {
+                    if masked[i].0 <= masked[k].1 {
+                        masked[k].1 = masked[k].1.max(masked[i].1);
+                    } else {
+                        k += 1;
+                        masked[k] = masked[i];
                     }
                 }
-                x = end;
+                masked.truncate(k + 1);
             }
-            if let Some(s) = open.take() {
-                self.add_run(&s, y);
+            // The unmasked spans of the row, each scanned as a whole row was (a masked
+            // pixel is background: a run ends at a mask's edge). Without masks this is one
+            // span, the whole window: the fast path is the unmasked scanner as it was.
+            let mut start = xa;
+            for &(m0, m1) in masked.iter() {
+                if m0 > start {
+                    self.scan_span(cls, row, y, start, m0);
+                }
+                start = start.max(m1);
+            }
+            if start < xb {
+                self.scan_span(cls, row, y, start, xb);
             }
             self.end_row(y, sink);
         }
         // Everything still open ends at the last row.
         self.end_row(rect.y1, sink);
+    }
+
+    /// Finds the runs of pixels `x0..x1` of row `y` and adds them.
+    #[inline(always)]
+    fn scan_span<C: Classify>(&mut self, cls: &C, row: &[u8], y: u32, x0: usize, x1: usize) {
+        let mut open: Option<RunSums> = None;
+        let mut x = x0;
+        while x < x1 {
+            let end = (x + C::CHUNK).min(x1);
+            if open.is_none() && cls.all_background(row, x, end) {
+                x = end;
+                continue;
+            }
+            for xi in x..end {
+                let (w, v) = cls.pixel(row, xi);
+                if w > 0 {
+                    let (w, xu) = (u64::from(w), xi as u64);
+                    let s = open.get_or_insert(RunSums {
+                        x0: xi as u32,
+                        count: 0,
+                        peak: 0,
+                        w: 0,
+                        wx: 0,
+                        wxx: 0,
+                    });
+                    s.count += 1;
+                    s.peak = s.peak.max(v);
+                    s.w += w;
+                    s.wx += w * xu;
+                    s.wxx += w * xu * xu;
+                } else if let Some(s) = open.take() {
+                    self.add_run(&s, y);
+                }
+            }
+            x = end;
+        }
+        if let Some(s) = open.take() {
+            self.add_run(&s, y);
+        }
     }
 
     fn find(&mut self, mut a: u32) -> u32 {

@@ -195,6 +195,30 @@ pub enum DetectError {
         /// [`MAX_WINDOWS`](super::MAX_WINDOWS).
         capacity: usize,
     },
+    /// More mask rectangles than [`MAX_MASK_RECTS`](super::MAX_MASK_RECTS).
+    #[error("{count} mask rectangles exceed the capacity of {capacity}")]
+    TooManyMaskRects {
+        /// Number given.
+        count: usize,
+        /// [`MAX_MASK_RECTS`](super::MAX_MASK_RECTS).
+        capacity: usize,
+    },
+    /// A mask rectangle is empty (`x0 ≥ x1` or `y0 ≥ y1`).
+    #[error(
+        "mask rectangle {index} = [{x0}, {y0}, {x1}, {y1}] is empty (need x0 < x1 and y0 < y1)"
+    )]
+    EmptyMaskRect {
+        /// Index into the rectangles.
+        index: usize,
+        /// First column.
+        x0: u32,
+        /// First row.
+        y0: u32,
+        /// One past the last column.
+        x1: u32,
+        /// One past the last row.
+        y1: u32,
+    },
     /// A predicted position is not finite.
     #[error("ROI prediction {index} = ({x}, {y}) is not finite")]
     InvalidPrediction {

@@ -59,6 +59,10 @@ pub const MAX_DETECTIONS: usize = 128;
 /// merging): 128, as [`MAX_DETECTIONS`].
 pub const MAX_WINDOWS: usize = 128;
 
+/// Most mask rectangles per detector ([`Detector::set_mask`]): 64, room for every static
+/// reflection of a busy room.
+pub const MAX_MASK_RECTS: usize = 64;
+
 /// Scans of the ROI windows at most per [`Detector::detect_roi`] call: each pass grows a
 /// window over the blobs cut by its edges (by the visible part's size on every side, so a
 /// blob seen 3 px wide is covered up to ≈ 80 px across by the fourth scan); blobs still
@@ -151,6 +155,7 @@ pub struct Detector {
     config: DetectorConfig,
     labeller: Labeller,
     windows: ArrayVec<Rect, MAX_WINDOWS>,
+    mask: ArrayVec<Rect, MAX_MASK_RECTS>,
 }
 
 impl Detector {
@@ -162,7 +167,40 @@ impl Detector {
             config,
             labeller: Labeller::with_width(max_width.min(MAX_IMAGE_SIDE)),
             windows: ArrayVec::new(),
+            mask: ArrayVec::new(),
         })
+    }
+
+    /// Masks `rects` (half-open pixel rectangles; parts outside the frame are ignored):
+    /// their pixels are background to every later scan, full-frame and ROI alike, so a
+    /// static reflection inside one is never detected. A marker that crosses a mask loses
+    /// its masked pixels (its blob shrinks or vanishes there), as in other motion-capture
+    /// systems: draw masks only a few pixels larger than the reflection. Replaces the
+    /// previous mask; an empty list removes it.
+    pub fn set_mask(&mut self, rects: &[Rect]) -> Result<(), DetectError> {
+        if rects.len() > MAX_MASK_RECTS {
+            return Err(DetectError::TooManyMaskRects {
+                count: rects.len(),
+                capacity: MAX_MASK_RECTS,
+            });
+        }
+        if let Some((index, r)) = rects.iter().enumerate().find(|(_, r)| r.is_empty()) {
+            return Err(DetectError::EmptyMaskRect {
+                index,
+                x0: r.x0,
+                y0: r.y0,
+                x1: r.x1,
+                y1: r.y1,
+            });
+        }
+        self.mask.clear();
+        self.mask.extend(rects.iter().copied());
+        Ok(())
+    }
+
+    /// The mask ([`Detector::set_mask`]).
+    pub fn mask(&self) -> &[Rect] {
+        &self.mask
     }
 
     /// The configuration.
@@ -283,18 +321,19 @@ impl Detector {
     ) {
         let cfg = self.config;
         let l = &mut self.labeller;
+        let m = &self.mask[..];
         match (cfg.mode, image.format()) {
             (Mode::Bright { threshold }, PixelFormat::Gray8) => {
-                scan_with(l, &BrightGray { threshold }, image, win, &cfg, out, grow);
+                scan_with(l, &BrightGray { threshold }, image, win, m, &cfg, out, grow);
             }
             (Mode::Bright { threshold }, PixelFormat::Yuyv) => {
-                scan_with(l, &BrightYuyv { threshold }, image, win, &cfg, out, grow);
+                scan_with(l, &BrightYuyv { threshold }, image, win, m, &cfg, out, grow);
             }
             (Mode::Colour(t), PixelFormat::Rgb24) => {
-                scan_with(l, &HsvRgb { range: t.hsv }, image, win, &cfg, out, grow);
+                scan_with(l, &HsvRgb { range: t.hsv }, image, win, m, &cfg, out, grow);
             }
             (Mode::Colour(t), PixelFormat::Yuyv) => {
-                scan_with(l, &YuvYuyv { range: t.yuv }, image, win, &cfg, out, grow);
+                scan_with(l, &YuvYuyv { range: t.yuv }, image, win, m, &cfg, out, grow);
             }
             // Ruled out by `check`.
             _ => {}
@@ -307,11 +346,13 @@ fn sort(out: &mut Detections) {
         .sort_unstable_by(|a, b| a.y.total_cmp(&b.y).then(a.x.total_cmp(&b.x)));
 }
 
+#[allow(clippy::too_many_arguments)]
 fn scan_with<C: Classify>(
     labeller: &mut Labeller,
     cls: &C,
     image: &ImageView<'_>,
     win: Rect,
+    mask: &[Rect],
     cfg: &DetectorConfig,
     out: &mut Detections,
     grow: &mut Option<Rect>,
@@ -343,7 +384,7 @@ fn scan_with<C: Classify>(
             out.overflow += 1;
         }
     };
-    labeller.scan(cls, image, win, &mut sink);
+    labeller.scan(cls, image, win, mask, &mut sink);
 }
 
 /// Centroid, roundness and the rest from a component's exact integer moments.

@@ -806,3 +806,189 @@ fn detection_is_deterministic() {
     let b = run(DetectorConfig::default(), &img);
     assert_eq!(a.as_slice(), b.as_slice());
 }
+
+// ---------------------------------------------------------------- masks
+
+/// The bounding rectangle of the disc at `(x, y, r)`, grown by `margin` pixels.
+fn around_disc((x, y, r): (f64, f64, f64), margin: f64) -> Rect {
+    Rect {
+        x0: (x - r - margin).floor().max(0.0) as u32,
+        y0: (y - r - margin).floor().max(0.0) as u32,
+        x1: (x + r + margin).ceil() as u32 + 1,
+        y1: (y + r + margin).ceil() as u32 + 1,
+    }
+}
+
+#[test]
+fn masked_blobs_vanish_and_the_others_are_untouched() {
+    let centres = [
+        (40.3, 30.2, 4.0),
+        (200.7, 100.1, 6.0),
+        (214.0, 100.0, 3.0), // right of the second, outside its mask
+        (300.2, 200.9, 3.5),
+        (636.0, 476.0, 5.0), // cut by the image border
+    ];
+    let img = multi_disc_frame(640, 480, &centres);
+    let mut det = Detector::new(DetectorConfig::default(), 640).unwrap();
+    let mut full = Detections::new();
+    det.detect(&img.view(), &mut full).unwrap();
+    assert_eq!(full.len(), centres.len());
+
+    // Two overlapping rectangles over the second disc, one over the first, one reaching
+    // past the image's corner over the last.
+    let second = around_disc(centres[1], 1.0);
+    let mask = [
+        around_disc(centres[0], 1.0),
+        Rect {
+            x1: second.x0 + 5,
+            ..second
+        },
+        Rect {
+            x0: second.x0 + 3,
+            ..second
+        },
+        Rect {
+            x0: 625,
+            y0: 465,
+            x1: 700,
+            y1: 700,
+        },
+    ];
+    assert!(mask[2].x1 < 214 - 3, "the third disc lies outside the mask");
+    det.set_mask(&mask).unwrap();
+    let mut masked = Detections::new();
+    det.detect(&img.view(), &mut masked).unwrap();
+    let kept: Vec<Detection> = full
+        .iter()
+        .copied()
+        .filter(|d| (d.x - 214.0).abs() < 1.0 || (d.x - 300.2).abs() < 1.0)
+        .collect();
+    assert_eq!(kept.len(), 2);
+    // Bit for bit what the unmasked scan found for them.
+    assert_eq!(masked.as_slice(), kept.as_slice());
+
+    // ROI mode obeys the mask too, windows over every disc.
+    let preds: Vec<[f64; 2]> = centres.iter().map(|&(x, y, _)| [x, y]).collect();
+    let mut roi = Detections::new();
+    det.detect_roi(&img.view(), &preds, 12, &mut roi).unwrap();
+    assert_eq!(roi.as_slice(), kept.as_slice());
+
+    // Half a disc masked: the other half is what is left of it.
+    let (x, y, r) = centres[3];
+    det.set_mask(&[Rect {
+        x0: 0,
+        y0: 0,
+        x1: x as u32 + 1,
+        y1: 480,
+    }])
+    .unwrap();
+    det.detect(&img.view(), &mut masked).unwrap();
+    let half = masked.iter().find(|d| (d.y - y).abs() < 2.0).unwrap();
+    assert!(half.x > x + 0.5 && half.x < x + r, "{half:?}");
+    assert!(half.bbox.x0 > x as u32, "{half:?}");
+
+    // An empty list removes the mask.
+    det.set_mask(&[]).unwrap();
+    det.detect(&img.view(), &mut masked).unwrap();
+    assert_eq!(masked.as_slice(), full.as_slice());
+}
+
+#[test]
+fn labelling_with_a_random_mask_matches_flood_fill_of_the_masked_image() {
+    let mut rng = Rng::xorshift64_star(17);
+    for _ in 0..20 {
+        let (w, h) = (97, 61);
+        let data: Vec<u8> = (0..w * h)
+            .map(|_| {
+                if rng.next_u64().is_multiple_of(3) {
+                    200
+                } else {
+                    10
+                }
+            })
+            .collect();
+        let img = ImageBuf::from_vec(data.clone(), w, h, PixelFormat::Gray8).unwrap();
+        let mask: Vec<Rect> = (0..6)
+            .map(|_| {
+                let x0 = (rng.next_u64() % u64::from(w)) as u32;
+                let y0 = (rng.next_u64() % u64::from(h)) as u32;
+                Rect {
+                    x0,
+                    y0,
+                    x1: x0 + 1 + (rng.next_u64() % 30) as u32,
+                    y1: y0 + 1 + (rng.next_u64() % 20) as u32,
+                }
+            })
+            .collect();
+        // The reference: the mask painted black, no mask given.
+        let mut painted = data;
+        for m in &mask {
+            for y in m.y0..m.y1.min(h) {
+                for x in m.x0..m.x1.min(w) {
+                    painted[(y * w + x) as usize] = 0;
+                }
+            }
+        }
+        let painted = ImageBuf::from_vec(painted, w, h, PixelFormat::Gray8).unwrap();
+        let mut det = Detector::new(permissive(100), w).unwrap();
+        let mut want = Detections::new();
+        det.detect(&painted.view(), &mut want).unwrap();
+        det.set_mask(&mask).unwrap();
+        let mut got = Detections::new();
+        det.detect(&img.view(), &mut got).unwrap();
+        let key = |d: &Detection| (d.area, d.weight, d.bbox.x0, d.bbox.y0, d.bbox.x1, d.bbox.y1);
+        let (mut a, mut b): (Vec<_>, Vec<_>) = (
+            want.iter().map(key).collect(),
+            got.iter().map(key).collect(),
+        );
+        a.sort_unstable();
+        b.sort_unstable();
+        assert_eq!(a, b);
+        assert_eq!(want.rejected(), got.rejected());
+    }
+}
+
+#[test]
+fn masked_detection_allocates_nothing_and_bad_masks_are_errors() {
+    let centres: Vec<(f64, f64, f64)> = (0..10)
+        .map(|i| (30.0 + 55.0 * f64::from(i), 40.0 + 37.0 * f64::from(i), 4.0))
+        .collect();
+    let img = multi_disc_frame(640, 480, &centres);
+    let mask: Vec<Rect> = (0..MAX_MASK_RECTS as u32)
+        .map(|i| Rect {
+            x0: i * 9,
+            y0: i * 7,
+            x1: i * 9 + 12,
+            y1: i * 7 + 10,
+        })
+        .collect();
+    let mut det = Detector::new(DetectorConfig::default(), 640).unwrap();
+    det.set_mask(&mask).unwrap();
+    let preds: Vec<[f64; 2]> = centres.iter().map(|&(x, y, _)| [x, y]).collect();
+    let mut out = Detections::new();
+    det.detect(&img.view(), &mut out).unwrap();
+    let before = ocellus_testkit::alloc::count();
+    for _ in 0..3 {
+        det.detect(&img.view(), &mut out).unwrap();
+        det.detect_roi(&img.view(), &preds, 8, &mut out).unwrap();
+    }
+    assert_eq!(ocellus_testkit::alloc::count() - before, 0);
+
+    let too_many = vec![mask[0]; MAX_MASK_RECTS + 1];
+    let err = det.set_mask(&too_many).unwrap_err();
+    assert!(err.to_string().contains("65 mask rectangles"), "{err}");
+    let empty = Rect {
+        x0: 5,
+        y0: 5,
+        x1: 5,
+        y1: 9,
+    };
+    let err = det.set_mask(&[mask[0], empty]).unwrap_err();
+    assert!(
+        err.to_string()
+            .contains("mask rectangle 1 = [5, 5, 5, 9] is empty"),
+        "{err}"
+    );
+    // A refused mask leaves the previous one in place.
+    assert_eq!(det.mask(), mask.as_slice());
+}

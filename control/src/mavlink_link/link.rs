@@ -10,7 +10,8 @@ use std::net::SocketAddr;
 use std::sync::Arc;
 
 use mavlink::dialects::common::{
-    HEARTBEAT_DATA, MavAutopilot, MavMessage, MavModeFlag, MavState, MavType, TIMESYNC_DATA,
+    COMMAND_LONG_DATA, HEARTBEAT_DATA, MavAutopilot, MavCmd, MavMessage, MavModeFlag, MavResult,
+    MavState, MavType, TIMESYNC_DATA,
 };
 use mavlink::error::MessageReadError;
 use mavlink::{MAVLinkV2MessageRaw, MavHeader, MavlinkReader, MessageData};
@@ -186,6 +187,32 @@ impl VehicleAttitude {
     }
 }
 
+/// A COMMAND_ACK from the target vehicle.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CommandAck {
+    /// When we received it, on the link's clock, ns.
+    pub received_ns: u64,
+    /// The command it answers.
+    pub command: MavCmd,
+    /// The result.
+    pub result: MavResult,
+}
+
+impl CommandAck {
+    /// `MAV_RESULT_ACCEPTED`.
+    pub fn accepted(&self) -> bool {
+        self.result == MavResult::MAV_RESULT_ACCEPTED
+    }
+
+    /// `MAV_RESULT_IN_PROGRESS`: neither accepted nor refused yet.
+    pub fn in_progress(&self) -> bool {
+        self.result == MavResult::MAV_RESULT_IN_PROGRESS
+    }
+}
+
+/// How many commands' latest acknowledgements a link keeps.
+const ACKS_KEPT: usize = 8;
+
 /// What a [`MavlinkLink::poll`] call received.
 ///
 /// `Other` holds the whole message by value: a `Box` would allocate per frame received.
@@ -196,6 +223,9 @@ pub enum Received {
     Heartbeat(VehicleHeartbeat),
     /// The target vehicle's ATTITUDE (also stored).
     Attitude(VehicleAttitude),
+    /// A COMMAND_ACK from the target vehicle addressed to us (also stored, see
+    /// [`MavlinkLink::command_ack`]).
+    CommandAck(CommandAck),
     /// A TIMESYNC request, answered if [`MavlinkConfig::answer_timesync`].
     Timesync,
     /// Some other message of the common dialect.
@@ -224,6 +254,10 @@ pub struct LinkCounters {
     pub vehicle_heartbeats: u64,
     /// TIMESYNC requests answered.
     pub timesync_replies: u64,
+    /// COMMAND_LONGs sent.
+    pub commands_sent: u64,
+    /// COMMAND_ACKs from the target received.
+    pub command_acks: u64,
     /// UDP datagrams dropped unread because they came from someone other than the peer.
     pub foreign_datagrams: u64,
     /// Frames from a system other than the target, ignored (except TIMESYNC requests
@@ -244,6 +278,7 @@ pub struct MavlinkLink<C: Clock> {
     next_heartbeat_ns: Option<u64>,
     heartbeat: Option<VehicleHeartbeat>,
     attitude: Option<VehicleAttitude>,
+    acks: [Option<CommandAck>; ACKS_KEPT],
     counters: LinkCounters,
     autopilot: AutopilotState,
 }
@@ -282,6 +317,7 @@ impl<C: Clock> MavlinkLink<C> {
             next_heartbeat_ns: None,
             heartbeat: None,
             attitude: None,
+            acks: [None; ACKS_KEPT],
             counters: LinkCounters::default(),
             autopilot: AutopilotState::default(),
         })
@@ -332,6 +368,64 @@ impl<C: Clock> MavlinkLink<C> {
     /// The target vehicle's latest ATTITUDE.
     pub fn vehicle_attitude(&self) -> Option<&VehicleAttitude> {
         self.attitude.as_ref()
+    }
+
+    /// The target's latest COMMAND_ACK for `command` (the latest of the last few
+    /// commands acknowledged are kept).
+    pub fn command_ack(&self, command: MavCmd) -> Option<&CommandAck> {
+        self.acks.iter().flatten().find(|a| a.command == command)
+    }
+
+    /// Forgets the acknowledgement of `command`, before sending it again.
+    pub fn clear_command_ack(&mut self, command: MavCmd) {
+        for a in &mut self.acks {
+            if a.is_some_and(|a| a.command == command) {
+                *a = None;
+            }
+        }
+    }
+
+    /// Sends COMMAND_LONG `command` with `params` (param1..param7) to the target, with
+    /// `confirmation` (0 on the first send, +1 on each retransmission).
+    pub fn send_command(
+        &mut self,
+        command: MavCmd,
+        params: [f32; 7],
+        confirmation: u8,
+    ) -> Result<(), MavlinkError> {
+        let c = COMMAND_LONG_DATA {
+            param1: params[0],
+            param2: params[1],
+            param3: params[2],
+            param4: params[3],
+            param5: params[4],
+            param6: params[5],
+            param7: params[6],
+            command,
+            target_system: self.cfg.target_system,
+            target_component: self.cfg.target_component,
+            confirmation,
+        };
+        self.send_message(&c)?;
+        self.counters.commands_sent += 1;
+        Ok(())
+    }
+
+    fn store_ack(&mut self, ack: CommandAck) {
+        let slot = self
+            .acks
+            .iter()
+            .position(|a| a.is_some_and(|a| a.command == ack.command))
+            .or_else(|| self.acks.iter().position(Option::is_none))
+            .unwrap_or_else(|| {
+                // All taken by other commands: replace the oldest.
+                self.acks
+                    .iter()
+                    .enumerate()
+                    .min_by_key(|(_, a)| a.map_or(0, |a| a.received_ns))
+                    .map_or(0, |(i, _)| i)
+            });
+        self.acks[slot] = Some(ack);
     }
 
     /// Whether the vehicle's last HEARTBEAT is younger than `timeout_ns`
@@ -497,6 +591,19 @@ impl<C: Clock> MavlinkLink<C> {
                 };
                 self.attitude = Some(v);
                 Ok(Received::Attitude(v))
+            }
+            MavMessage::COMMAND_ACK(a)
+                if self.is_from_target(&header)
+                    && (a.target_system == 0 || a.target_system == self.cfg.system_id) =>
+            {
+                let ack = CommandAck {
+                    received_ns: now,
+                    command: a.command,
+                    result: a.result,
+                };
+                self.store_ack(ack);
+                self.counters.command_acks += 1;
+                Ok(Received::CommandAck(ack))
             }
             MavMessage::TIMESYNC(t) => {
                 // A request has tc1 = 0; answer with our time, echoing ts1.

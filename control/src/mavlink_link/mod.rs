@@ -42,10 +42,10 @@ pub use attitude::{
 pub use endpoint::Endpoint;
 pub use error::MavlinkError;
 pub use link::{
-    AutopilotState, DEFAULT_COMPONENT_ID, DEFAULT_HEARTBEAT_INTERVAL_NS, DEFAULT_SYSTEM_ID,
-    DEFAULT_TARGET_COMPONENT, DEFAULT_TARGET_SYSTEM, DEFAULT_VEHICLE_TIMEOUT_NS, LinkCounters,
-    MavlinkConfig, MavlinkLink, ONBOARD_COMPUTER_COMPONENT_ID, OurType, Received, VehicleAttitude,
-    VehicleHeartbeat,
+    AutopilotState, CommandAck, DEFAULT_COMPONENT_ID, DEFAULT_HEARTBEAT_INTERVAL_NS,
+    DEFAULT_SYSTEM_ID, DEFAULT_TARGET_COMPONENT, DEFAULT_TARGET_SYSTEM, DEFAULT_VEHICLE_TIMEOUT_NS,
+    LinkCounters, MavlinkConfig, MavlinkLink, ONBOARD_COMPUTER_COMPONENT_ID, OurType, Received,
+    VehicleAttitude, VehicleHeartbeat,
 };
 pub use vision::{
     EstimatorType, LocalFrame, MocapPose, VisionConfig, VisionCounters, VisionMessage,

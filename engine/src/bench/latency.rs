@@ -573,6 +573,9 @@ pub fn run(
             iox_prefix: None,
             record: None,
             warmup_sets: crate::live::WARMUP_SETS,
+            control: None,
+            outputs: true,
+            extra_outputs: Vec::new(),
         },
         temp_dir,
     )?;

@@ -89,6 +89,9 @@ impl LiveRecording {
                 iox_prefix: opts.iox_prefix.clone(),
                 record: None,
                 warmup_sets: 0,
+                control: None,
+                outputs: false,
+                extra_outputs: Vec::new(),
             },
         )
         .map_err(|e| live_err(e.to_string()))?;

@@ -311,6 +311,9 @@ pub fn write_sim_rig(
         n,
         servo,
         crate::sim::mocap::DEFAULT_FREE_MARKERS,
+        // A rig kept for `ocellus run`, maybe after a reboot: the scene runs on the
+        // absolute clock (an epoch from this boot could lie in the next boot's future).
+        0,
         &[],
         &[],
     )?;
@@ -332,7 +335,11 @@ pub fn write_led_rig(
     full_sweep_every: u32,
     outputs: Vec<crate::rig::outputs::OutputSettings>,
 ) -> Result<generated::GeneratedRig, DemoError> {
-    let mut sim = crate::demo::servo::sim_settings(false, crate::sim::mocap::DEFAULT_FREE_MARKERS);
+    let mut sim = crate::demo::servo::sim_settings(
+        false,
+        crate::sim::mocap::DEFAULT_FREE_MARKERS,
+        monotonic_ns(),
+    );
     let led_position = led.position_m;
     sim.entities.push(crate::rig::sim::EntitySettings::Led(led));
     generate_as(
@@ -371,13 +378,18 @@ fn generate_sim(
     n: usize,
     servo: bool,
     free_markers: usize,
+    epoch_ns: u64,
     outputs: &[crate::rig::outputs::OutputSettings],
     vehicles: &[crate::rig::vehicles::VehicleSettings],
 ) -> Result<generated::GeneratedRig, DemoError> {
     generate_as(
         dir,
         n,
-        Some(crate::demo::servo::sim_settings(servo, free_markers)),
+        Some(crate::demo::servo::sim_settings(
+            servo,
+            free_markers,
+            epoch_ns,
+        )),
         servo.then(|| crate::demo::servo::layout().gantry.plate_markers_m),
         ("demo", RIG_HEADER),
         |file| {
@@ -448,11 +460,16 @@ pub fn run(opts: &DemoOptions, progress: impl FnMut(&str)) -> Result<DemoSummary
             opts.markers
         )));
     }
+    // The scene starts with the run: every demo run sees the same motion (with the
+    // absolute clock as its time, what a run saw depended on the machine's uptime, and
+    // some stretches of the scene are harder than others for two cameras).
+    let epoch_ns = monotonic_ns();
     let g = generate_sim(
         opts.rig_dir.as_deref(),
         opts.cameras,
         opts.servo,
         opts.markers,
+        epoch_ns,
         &opts.outputs,
         &opts.vehicles,
     )?;
@@ -466,6 +483,9 @@ pub fn run(opts: &DemoOptions, progress: impl FnMut(&str)) -> Result<DemoSummary
                 frames: opts.record_frames,
             }),
             warmup_sets: WARMUP_SETS,
+            control: None,
+            outputs: true,
+            extra_outputs: Vec::new(),
         },
         g.temp_dir,
     )?;
@@ -488,7 +508,7 @@ pub fn run(opts: &DemoOptions, progress: impl FnMut(&str)) -> Result<DemoSummary
     };
     let mut hooks = DemoHooks {
         accuracy: {
-            let acc = Accuracy::new(DemoScene::with_free_markers(0, opts.markers));
+            let acc = Accuracy::new(DemoScene::with_free_markers(epoch_ns, opts.markers));
             if opts.servo {
                 let (lo, hi) = crate::demo::servo::reach_box();
                 acc.ignoring(lo, hi)

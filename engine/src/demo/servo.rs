@@ -88,9 +88,10 @@ pub fn layout() -> Layout {
 
 /// The demo's sim world: with the servo, target (0), gantry (1) and the scripted mocap
 /// markers (2) with `free_markers` free markers; without, the mocap markers alone.
-pub fn sim_settings(servo: bool, free_markers: usize) -> SimSettings {
+/// The scene's time zero is `epoch_ns` (CLOCK_MONOTONIC; [`MocapSettings::epoch_ns`]).
+pub fn sim_settings(servo: bool, free_markers: usize, epoch_ns: u64) -> SimSettings {
     let mocap = EntitySettings::Mocap(MocapSettings {
-        epoch_ns: 0,
+        epoch_ns,
         free_markers,
     });
     let entities = if servo {
@@ -330,12 +331,12 @@ mod tests {
         let l = layout();
         let free = crate::sim::mocap::DEFAULT_FREE_MARKERS;
         let max = crate::sim::mocap::MAX_FREE_MARKERS;
-        assert!(sim_settings(true, free).validate().is_ok());
-        assert!(sim_settings(false, free).validate().is_ok());
-        assert!(sim_settings(true, max).validate().is_ok());
-        let err = sim_settings(true, max + 1).validate().unwrap_err();
+        assert!(sim_settings(true, free, 0).validate().is_ok());
+        assert!(sim_settings(false, free, 0).validate().is_ok());
+        assert!(sim_settings(true, max, 0).validate().is_ok());
+        let err = sim_settings(true, max + 1, 0).validate().unwrap_err();
         assert_eq!(err.0, "sim.entities[2].free_markers");
-        assert!(sim_settings(true, 0).validate().is_err());
+        assert!(sim_settings(true, 0, 0).validate().is_err());
         let truth = l.true_robot_from_world();
         let (lo, hi) = l.workspace_robot_m();
         let plate_top = l

@@ -48,6 +48,86 @@ pub struct PipelineConfig {
     pub tracker: TrackerConfig,
     /// Rigid bodies.
     pub rigid_bodies: Vec<RigidBodyConfig>,
+    /// Static-reflection masks, by camera name (the rig's `cameras[].masks`); cameras
+    /// without an entry have none.
+    pub masks: Vec<CameraMask>,
+}
+
+/// One camera's detection mask.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct CameraMask {
+    /// The camera's name.
+    pub camera: String,
+    /// Masked pixel rectangles ([`Detector::set_mask`]).
+    pub rects: Vec<ocellus_capture::detect::Rect>,
+}
+
+/// Mask changes made while a run is live (the web UI's mask editor), handed to the
+/// fusion stage, which takes them before its next frame set. Cloned handles share one
+/// queue. A run that records its session freezes it ([`MaskUpdates::freeze`]): the
+/// recording's settings are the masks it started with, so they must stay in force.
+#[derive(Debug, Clone, Default)]
+pub struct MaskUpdates {
+    queue: std::sync::Arc<std::sync::Mutex<Vec<CameraMask>>>,
+    pending: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    frozen: std::sync::Arc<std::sync::atomic::AtomicBool>,
+}
+
+impl MaskUpdates {
+    /// From now on, changes are refused (the run records its session).
+    pub fn freeze(&self) {
+        self.frozen
+            .store(true, std::sync::atomic::Ordering::Relaxed);
+    }
+
+    /// Whether changes are refused.
+    pub fn is_frozen(&self) -> bool {
+        self.frozen.load(std::sync::atomic::Ordering::Relaxed)
+    }
+
+    /// Queues one camera's new masks; false when frozen.
+    pub fn push(&self, mask: CameraMask) -> bool {
+        if self.is_frozen() {
+            return false;
+        }
+        match self.queue.lock() {
+            Ok(mut q) => {
+                q.retain(|m| m.camera != mask.camera);
+                q.push(mask);
+                self.pending
+                    .store(true, std::sync::atomic::Ordering::Release);
+                true
+            }
+            Err(_) => false,
+        }
+    }
+
+    /// The queued changes, oldest first, if there are any. Costs one atomic load when
+    /// there are none (the stage asks before every frame set).
+    pub fn take(&self) -> Option<Vec<CameraMask>> {
+        if !self
+            .pending
+            .swap(false, std::sync::atomic::Ordering::Acquire)
+        {
+            return None;
+        }
+        self.queue.lock().ok().map(|mut q| std::mem::take(&mut *q))
+    }
+}
+
+impl CameraMask {
+    /// The masks of a rig file's cameras (`cameras[].masks`), for the cameras that have
+    /// any.
+    pub fn of_rig(file: &crate::rig::RigFile) -> Vec<CameraMask> {
+        file.cameras
+            .iter()
+            .filter(|c| !c.masks.is_empty())
+            .map(|c| CameraMask {
+                camera: c.name.clone(),
+                rects: c.mask_rects(),
+            })
+            .collect()
+    }
 }
 
 impl Default for PipelineConfig {
@@ -59,6 +139,7 @@ impl Default for PipelineConfig {
             correspondence: CorrespondenceOptions::default(),
             tracker: TrackerConfig::default(),
             rigid_bodies: Vec::new(),
+            masks: Vec::new(),
         }
     }
 }
@@ -99,6 +180,12 @@ pub enum FusionError {
         /// Calibrated height.
         calib_height: u32,
     },
+    /// A mask names a camera the pipeline does not have.
+    #[error("a detection mask names camera '{camera}', which is not one of the pipeline's")]
+    MaskCamera {
+        /// The name.
+        camera: String,
+    },
     /// Correspondence refused the frame set.
     #[error(transparent)]
     Correspondence(#[from] CorrespondenceError),
@@ -119,6 +206,8 @@ pub struct DetectReport {
 struct Worker {
     detector: Detector,
     detections: Detections,
+    /// The last [`FusionPipeline::detect`] scanned a whole frame of this camera.
+    full_frame: bool,
     windows: ArrayVec<[f64; 2], MAX_WINDOWS>,
     result: Result<(), DetectError>,
 }
@@ -141,18 +230,51 @@ pub struct FusionPipeline {
 }
 
 impl FusionPipeline {
+    /// Replaces camera `camera`'s masks from the next [`FusionPipeline::detect`] on.
+    pub fn set_mask(
+        &mut self,
+        camera: &str,
+        rects: &[ocellus_capture::detect::Rect],
+    ) -> Result<(), FusionError> {
+        let Some(i) = self.cameras.iter().position(|c| c.name() == camera) else {
+            return Err(FusionError::MaskCamera {
+                camera: camera.to_owned(),
+            });
+        };
+        self.workers[i]
+            .detector
+            .set_mask(rects)
+            .map_err(|source| FusionError::Detect {
+                camera: camera.to_owned(),
+                source,
+            })
+    }
+
     /// A pipeline for `cameras` (the calibration's, in `cam_N` order).
     pub fn new(cameras: &[CameraModel], cfg: PipelineConfig) -> Result<Self, FusionError> {
+        if let Some(m) = cfg
+            .masks
+            .iter()
+            .find(|m| !cameras.iter().any(|c| c.name() == m.camera))
+        {
+            return Err(FusionError::MaskCamera {
+                camera: m.camera.clone(),
+            });
+        }
         let mut workers = Vec::with_capacity(cameras.len());
         for c in cameras {
-            let detector =
-                Detector::new(cfg.detector, c.size().0).map_err(|source| FusionError::Detect {
-                    camera: c.name().to_owned(),
-                    source,
-                })?;
+            let err = |source| FusionError::Detect {
+                camera: c.name().to_owned(),
+                source,
+            };
+            let mut detector = Detector::new(cfg.detector, c.size().0).map_err(err)?;
+            if let Some(m) = cfg.masks.iter().find(|m| m.camera == c.name()) {
+                detector.set_mask(&m.rects).map_err(err)?;
+            }
             workers.push(Worker {
                 detector,
                 detections: Detections::new(),
+                full_frame: false,
                 windows: ArrayVec::new(),
                 result: Ok(()),
             });
@@ -260,6 +382,7 @@ impl FusionPipeline {
             .par_iter_mut()
             .zip(frames.par_iter())
             .for_each(|(w, f)| {
+                w.full_frame = full && f.is_some();
                 w.result = match f {
                     None => {
                         w.detections.clear();
@@ -294,11 +417,22 @@ impl FusionPipeline {
         Ok(report)
     }
 
+    /// Camera `camera`'s blobs (with their bounding boxes) from the last
+    /// [`FusionPipeline::detect`], when it scanned that camera's whole frame; `None` after
+    /// an ROI scan, a missing frame, or recorded detections.
+    pub fn full_frame_blobs(&self, camera: usize) -> Option<&[ocellus_capture::detect::Detection]> {
+        let w = self.workers.get(camera)?;
+        w.full_frame.then_some(w.detections.as_slice())
+    }
+
     /// Replaces the current detections with recorded ones (for replay).
     pub fn set_detections<D: AsRef<[Point2<f64>]>>(
         &mut self,
         detections: &[D],
     ) -> Result<(), FusionError> {
+        for w in &mut self.workers {
+            w.full_frame = false;
+        }
         if detections.len() != self.cameras.len() {
             return Err(FusionError::CameraCount {
                 given: detections.len(),
@@ -407,4 +541,65 @@ pub fn write_message(out: &TrackerOutput, msg: &mut TracksMessage) {
     }
     msg.bodies[nb..].fill(RigidBodyPose::default());
     msg.n_bodies = nb as u32;
+}
+
+#[cfg(test)]
+mod mask_tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+    use ocellus_capture::detect::Rect;
+    use ocellus_capture::image::{ImageBuf, PixelFormat};
+
+    fn rect(x0: u32, y0: u32, x1: u32, y1: u32) -> Rect {
+        Rect { x0, y0, x1, y1 }
+    }
+
+    #[test]
+    fn masks_changed_while_running_take_effect_at_the_next_detection() {
+        let cameras = crate::sim::cameras::demo_cameras(2).unwrap();
+        let mut pipeline = FusionPipeline::new(&cameras, PipelineConfig::default()).unwrap();
+        let (w, h) = cameras[0].size();
+        let mut img = ImageBuf::new(w, h, PixelFormat::Gray8).unwrap();
+        for y in 96..=104u32 {
+            for x in 96..=104u32 {
+                img.data_mut()[(y * w + x) as usize] = 250;
+            }
+        }
+        let frames = [Some(img.view()), None];
+        pipeline.detect(&frames, 1_000_000_000).unwrap();
+        assert_eq!(pipeline.full_frame_blobs(0).unwrap().len(), 1);
+        pipeline
+            .set_mask("cam0", &[rect(90, 90, 111, 111)])
+            .unwrap();
+        pipeline.detect(&frames, 1_010_000_000).unwrap();
+        assert_eq!(pipeline.full_frame_blobs(0).unwrap().len(), 0);
+        pipeline.set_mask("cam0", &[]).unwrap();
+        pipeline.detect(&frames, 1_020_000_000).unwrap();
+        assert_eq!(pipeline.full_frame_blobs(0).unwrap().len(), 1);
+        assert!(matches!(
+            pipeline.set_mask("cam9", &[]),
+            Err(FusionError::MaskCamera { .. })
+        ));
+    }
+
+    #[test]
+    fn mask_updates_coalesce_per_camera_and_a_frozen_queue_refuses() {
+        let u = MaskUpdates::default();
+        assert!(u.take().is_none());
+        let m = |camera: &str, n: u32| CameraMask {
+            camera: camera.into(),
+            rects: vec![rect(0, 0, n, n)],
+        };
+        let other = u.clone();
+        assert!(other.push(m("a", 1)));
+        assert!(other.push(m("b", 2)));
+        assert!(other.push(m("a", 3)));
+        // The newest edit of each camera, in the order they were last made.
+        assert_eq!(u.take().unwrap(), vec![m("b", 2), m("a", 3)]);
+        assert!(u.take().is_none());
+        u.freeze();
+        assert!(other.is_frozen());
+        assert!(!other.push(m("a", 4)));
+        assert!(u.take().is_none());
+    }
 }

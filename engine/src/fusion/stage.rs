@@ -90,6 +90,8 @@ pub struct StageConfig {
     /// The rig's `[realtime]`: the stage applies its `fusion` settings to its own thread
     /// and its detection workers (and `lock_memory` to the process).
     pub realtime: RealtimeSettings,
+    /// Mask changes while the stage runs (the web UI's editor), taken before each set.
+    pub mask_updates: crate::fusion::pipeline::MaskUpdates,
 }
 
 impl StageConfig {
@@ -136,10 +138,12 @@ impl StageConfig {
                     .collect(),
                 correspondence,
                 full_sweep_every: file.fusion.full_sweep_every,
+                masks: crate::fusion::pipeline::CameraMask::of_rig(file),
                 ..PipelineConfig::default()
             },
             warmup_sets,
             realtime: file.realtime.clone(),
+            mask_updates: Default::default(),
         }
     }
 }
@@ -409,6 +413,20 @@ where
             break Err(e);
         }
         while let Some(set) = assembler.poll(monotonic_ns()) {
+            // Masks changed from the UI: in force from this set on.
+            if let Some(changes) = stage.mask_updates.take() {
+                for m in changes {
+                    match pipeline.set_mask(&m.camera, &m.rects) {
+                        Ok(()) => tracing::info!(
+                            camera = %m.camera,
+                            rects = m.rects.len(),
+                            set = sets,
+                            "fusion: masks changed"
+                        ),
+                        Err(e) => tracing::warn!("fusion: masks not changed: {e}"),
+                    }
+                }
+            }
             process_set(&set, &mut pipeline, &mut msg, sets, &tracks, &workers)?;
             if sets >= stage.warmup_sets {
                 metrics.record(&msg.stamps);

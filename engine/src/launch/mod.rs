@@ -188,6 +188,9 @@ pub enum LaunchError {
     /// SIGINT/SIGTERM.
     #[error("interrupted")]
     Interrupted,
+    /// The outputs asked on the command line clash with the rig's (a port in use).
+    #[error("{0}")]
+    Options(String),
 }
 
 /// What to record (`--record DIR [--record-frames]`).
@@ -210,6 +213,14 @@ pub struct LaunchSpec {
     pub record: Option<RecordSpec>,
     /// Frame sets left out of the statistics at the start.
     pub warmup_sets: u64,
+    /// The offboard vehicles' control socket (`ocellus run --control`).
+    pub control: Option<PathBuf>,
+    /// Start the rig's `[[outputs]]` and `[[vehicles]]`. Off where the rig runs for
+    /// another purpose (`calibrate wand --live`, `ocellus mask`): no server opens and no
+    /// vehicle is streamed to or flown.
+    pub outputs: bool,
+    /// Outputs started besides the rig's (`ocellus run --ui`), checked with them.
+    pub extra_outputs: Vec<crate::rig::outputs::OutputSettings>,
 }
 
 /// The caller's part of a fusion stage run on the calling thread.
@@ -461,13 +472,33 @@ impl Launch {
         crate::capture_process::preflight(&launch.rig, &launch.stage.cameras, &launch.config)
             .map_err(|e| LaunchError::Source(Box::new(e)))?;
         // Before the cameras: a port in use fails the start-up before anything runs.
-        if !launch.rig.file().outputs.is_empty() || !launch.rig.file().vehicles.is_empty() {
+        let mut outputs = launch.rig.file().outputs.clone();
+        outputs.extend(spec.extra_outputs.iter().cloned());
+        if !spec.extra_outputs.is_empty() {
+            let bodies: Vec<&str> = launch
+                .rig
+                .rigid_bodies()
+                .map(|(_, b)| b.name.as_str())
+                .collect();
+            crate::rig::outputs::validate(&outputs, &bodies).map_err(|e| {
+                LaunchError::Options(format!("{}: {e}", launch.rig.path().display()))
+            })?;
+        }
+        if spec.outputs && (!outputs.is_empty() || !launch.rig.file().vehicles.is_empty()) {
+            // The stage's masks follow the UI's edits, unless the run records its
+            // session (whose settings are the masks it started with).
+            if launch.recorder.is_some() {
+                launch.stage.mask_updates.freeze();
+            }
+            let mut info = crate::outputs::RigInfo::of(&launch.rig);
+            info.mask_updates = Some(launch.stage.mask_updates.clone());
             launch.outputs = Some(crate::outputs::Outputs::start(
                 &launch.config,
-                &crate::outputs::RigInfo::of(&launch.rig),
-                &launch.rig.file().outputs,
+                &info,
+                &outputs,
                 &launch.rig.file().vehicles,
                 &launch.rig.file().realtime,
+                spec.control.as_deref(),
             )?);
         }
         if matches!(launch.rig.file().scene, SceneSettings::Sim) {

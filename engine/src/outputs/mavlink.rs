@@ -21,7 +21,7 @@ use crate::rig::vehicles::{PoseSettings, VehicleMode, VehicleSettings};
 use crate::wire::{POSE_KABSCH, POSE_RAYS, TracksMessage};
 
 /// What a vehicle's stream did, for the summary.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
 pub struct VehicleCounters {
     /// Poses sent (ODOMETRY or VISION_POSITION_ESTIMATE).
     pub poses_sent: u64,
@@ -54,6 +54,9 @@ pub struct VehicleCounters {
     pub parse_errors: u64,
     /// Whether the autopilot said it was armed in its last HEARTBEAT.
     pub vehicle_armed: bool,
+    /// An offboard vehicle's flight (mode `offboard`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub flight: Option<super::offboard::FlightReport>,
 }
 
 /// One `[[vehicles]]` entry in `pose` mode, its link open.
@@ -84,9 +87,17 @@ impl std::fmt::Debug for PoseVehicle {
 
 /// The sink of one `[[vehicles]]` entry, its link open (a serial port or UDP socket that
 /// cannot be opened fails the start-up, naming the vehicle and the endpoint).
-pub fn sink(v: &VehicleSettings, rig: &RigInfo) -> Result<Box<dyn Sink>, OutputError> {
+/// An offboard vehicle with `control` takes the control socket's commands.
+pub fn sink(
+    v: &VehicleSettings,
+    rig: &RigInfo,
+    control: Option<super::control::VehicleEnd>,
+) -> Result<Box<dyn Sink>, OutputError> {
     match v.mode {
         VehicleMode::Pose => Ok(Box::new(PoseVehicle::open(v, rig)?)),
+        VehicleMode::Offboard => Ok(Box::new(
+            super::offboard::OffboardVehicle::open(v, rig)?.with_control(control),
+        )),
     }
 }
 
@@ -187,6 +198,31 @@ impl PoseVehicle {
         });
         self.last_measured = Some((pose.stamp_ns, pose.position_enu_m));
         jumped
+    }
+
+    /// The vehicle's name.
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+
+    /// The link (shared with the offboard set-points: one socket, one sequence).
+    pub fn link(&self) -> &MavlinkLink<MonotonicClock> {
+        &self.link
+    }
+
+    /// The link, to send on.
+    pub fn link_mut(&mut self) -> &mut MavlinkLink<MonotonicClock> {
+        &mut self.link
+    }
+
+    /// The last measured, finite pose's exposure stamp and position.
+    pub fn last_measured(&self) -> Option<(u64, Vector3<f64>)> {
+        self.last_measured
+    }
+
+    /// Whether the autopilot has been heard.
+    pub fn heard(&self) -> bool {
+        self.heard
     }
 
     fn complain(&mut self, what: &str, e: &MavlinkError) {
@@ -316,6 +352,13 @@ mod tests {
                 markers_m: vec![[0.05, 0.0, 0.0], [-0.05, 0.0, 0.0], [0.0, 0.05, 0.0]],
             }],
             rate_hz: 100.0,
+            volume: None,
+            sim_scene: false,
+            cameras: Vec::new(),
+            detector: Default::default(),
+            masks: Vec::new(),
+            path: None,
+            mask_updates: None,
         }
     }
 
@@ -337,6 +380,7 @@ mod tests {
             companion: false,
             mode: VehicleMode::Pose,
             pose: PoseSettings::default(),
+            offboard: Default::default(),
         };
         (PoseVehicle::open(&v, &rig()).unwrap(), autopilot)
     }

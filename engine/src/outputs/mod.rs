@@ -15,10 +15,13 @@
 //! fails the start-up with the output and address named.
 
 pub mod axes;
+pub mod control;
 pub mod mavlink;
 pub mod natnet;
+pub mod offboard;
 #[cfg(feature = "ros2")]
 pub mod ros2;
+pub mod ui;
 pub mod vrpn;
 
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -86,6 +89,16 @@ pub enum OutputError {
         /// Why (the endpoint is named).
         reason: String,
     },
+    /// The control socket could not be set up.
+    #[error("control socket {path}: cannot {what}: {source}")]
+    Control {
+        /// Its path.
+        path: String,
+        /// What was being done.
+        what: &'static str,
+        /// The error.
+        source: std::io::Error,
+    },
     /// The output failed while it ran (its iceoryx2 subscription).
     #[error("output {output:?}: {reason}")]
     Failed {
@@ -134,6 +147,22 @@ pub struct RigInfo {
     pub bodies: Vec<Body>,
     /// Trigger rate, Hz.
     pub rate_hz: f64,
+    /// The tracking volume (`[fusion.volume]`): the offboard vehicles' geofence.
+    pub volume: Option<crate::rig::VolumeSettings>,
+    /// The scene is the sim world: its ground truth can be read (the offboard vehicles'
+    /// true hover figures).
+    pub sim_scene: bool,
+    /// The calibrated cameras, in the calibration's order (the UI draws them).
+    pub cameras: Vec<ocellus_triangulate::camera::CameraModel>,
+    /// The rig's 2-D detection settings (the UI's camera panes detect with them).
+    pub detector: ocellus_capture::detect::DetectorConfig,
+    /// The cameras' static-reflection masks (`cameras[].masks`).
+    pub masks: Vec<crate::fusion::pipeline::CameraMask>,
+    /// The rig file (the UI's mask editor saves into it).
+    pub path: Option<std::path::PathBuf>,
+    /// The running fusion stage's mask changes (the UI's editor applies its edits there
+    /// too), when there is one.
+    pub mask_updates: Option<crate::fusion::pipeline::MaskUpdates>,
 }
 
 impl RigInfo {
@@ -150,6 +179,13 @@ impl RigInfo {
                 })
                 .collect(),
             rate_hz: 1e9 / rig.period_ns() as f64,
+            volume: rig.file().fusion.volume,
+            sim_scene: matches!(rig.file().scene, crate::rig::SceneSettings::Sim),
+            cameras: rig.calibration().cameras.clone(),
+            detector: rig.file().detection.detector_config(),
+            masks: crate::fusion::pipeline::CameraMask::of_rig(rig.file()),
+            path: Some(rig.path().to_owned()),
+            mask_updates: None,
         }
     }
 }
@@ -186,6 +222,16 @@ pub trait Sink: Send {
     fn vehicle(&self) -> Option<crate::outputs::mavlink::VehicleCounters> {
         None
     }
+    /// Whether it wants the sim world's ground truth (a sim scene's offboard vehicle).
+    fn wants_sim_truth(&self) -> bool {
+        false
+    }
+    /// The sim world's latest state, when it changed (only if [`Sink::wants_sim_truth`]),
+    /// before the sink's `send`/`poll` of that wake.
+    fn sim_truth(&mut self, _world: &crate::wire::sim::SimWorldMessage) {}
+    /// Called once when the run stops, before the counters are read (an offboard vehicle
+    /// in the air is told to land).
+    fn finish(&mut self, _now_ns: u64) {}
 }
 
 /// What an output reports when the run ends.
@@ -241,6 +287,7 @@ pub struct Outputs {
     stop: Arc<AtomicBool>,
     running: Vec<Running>,
     realtime: Arc<Mutex<Vec<Outcome>>>,
+    control: Option<control::ControlServer>,
 }
 
 impl std::fmt::Debug for Outputs {
@@ -254,11 +301,22 @@ impl std::fmt::Debug for Outputs {
     }
 }
 
-/// The sink of one `[[outputs]]` entry, its sockets bound.
-pub fn sink(settings: &OutputSettings, rig: &RigInfo) -> Result<Box<dyn Sink>, OutputError> {
+/// The sink of one `[[outputs]]` entry, its sockets bound; `config` is the run's iceoryx2
+/// domain (the UI reads the cameras' frames there).
+pub fn sink(
+    settings: &OutputSettings,
+    rig: &RigInfo,
+    config: &Config,
+) -> Result<Box<dyn Sink>, OutputError> {
     match settings {
         OutputSettings::Natnet(s) => Ok(Box::new(natnet::Server::bind(settings.name(), s, rig)?)),
         OutputSettings::Vrpn(s) => Ok(Box::new(vrpn::Server::bind(settings.name(), s, rig)?)),
+        OutputSettings::Ui(s) => Ok(Box::new(ui::Server::bind(
+            settings.name(),
+            s,
+            rig,
+            Some(config),
+        )?)),
         #[cfg(feature = "ros2")]
         OutputSettings::Ros2(s) => Ok(Box::new(ros2::Publisher2::bind(settings.name(), s, rig)?)),
         #[cfg(not(feature = "ros2"))]
@@ -273,29 +331,45 @@ impl Outputs {
     /// Binds every output of `outputs`, opens the link of every vehicle of `vehicles`, and
     /// starts a thread for each, subscribed to the tracks of the rig `rig` in the iceoryx2
     /// domain of `config`, scheduled as `realtime.outputs` says (what each thread got is
-    /// in [`Outputs::realtime_outcomes`]).
+    /// in [`Outputs::realtime_outcomes`]). With `control`, the offboard vehicles take
+    /// commands from a control socket there ([`control`]).
     pub fn start(
         config: &Config,
         rig: &RigInfo,
         outputs: &[OutputSettings],
         vehicles: &[VehicleSettings],
         realtime: &RealtimeSettings,
+        control: Option<&std::path::Path>,
     ) -> Result<Outputs, OutputError> {
         let stop = Arc::new(AtomicBool::new(false));
         let mut started = Outputs {
             stop: stop.clone(),
             running: Vec::new(),
             realtime: Arc::new(Mutex::new(Vec::new())),
+            control: None,
         };
-        let sinks = outputs
-            .iter()
-            .map(|o| Ok((o.name(), o.kind(), sink(o, rig)?)))
-            .chain(
-                vehicles
-                    .iter()
-                    .map(|v| Ok((v.name(), "mavlink", crate::outputs::mavlink::sink(v, rig)?))),
-            );
-        for made in sinks {
+        let mut handles = Vec::new();
+        let mut made = Vec::new();
+        for o in outputs {
+            made.push((o.name(), o.kind(), sink(o, rig, config)?));
+        }
+        for v in vehicles {
+            let end = (control.is_some() && v.mode == crate::rig::vehicles::VehicleMode::Offboard)
+                .then(|| {
+                    let (handle, end) = control::vehicle_channel(v.name());
+                    handles.push(handle);
+                    end
+                });
+            made.push((
+                v.name(),
+                "mavlink",
+                crate::outputs::mavlink::sink(v, rig, end)?,
+            ));
+        }
+        if let Some(path) = control {
+            started.control = Some(control::ControlServer::start(path, handles)?);
+        }
+        for made in made.into_iter().map(Ok::<_, OutputError>) {
             let (name, kind, sink): (&str, &'static str, Box<dyn Sink>) = made?;
             tracing::info!(output = name, kind, endpoint = %sink.endpoint(), "output started");
             let (config, rig_name, stop) = (config.clone(), rig.name.clone(), stop.clone());
@@ -350,6 +424,7 @@ impl Outputs {
 
     /// Stops every output and reports.
     pub fn finish(mut self) -> Vec<OutputReport> {
+        drop(self.control.take());
         self.stop.store(true, Ordering::Relaxed);
         std::mem::take(&mut self.running)
             .into_iter()
@@ -423,14 +498,36 @@ fn run(
         .listener_builder()
         .create()
         .map_err(|e| format!("{service}: create listener: {e:?}"))?;
+    // The sim world's truth, for a sink that wants it (its subscriber is not `Send`, so
+    // it lives here, on the thread).
+    let world = if sink.wants_sim_truth() {
+        match crate::sim::service::WorldSubscriber::create(&node, rig) {
+            Ok(w) => Some((w, Box::new(crate::wire::sim::SimWorldMessage::default()))),
+            Err(e) => {
+                tracing::warn!(error = %e, "output: no sim truth");
+                None
+            }
+        }
+    } else {
+        None
+    };
+    let mut world = world;
     let mut latency = Histogram::<u64>::new_with_bounds(1, MAX_LATENCY_US, 3)
         .map_err(|e| format!("histogram: {e}"))?;
     let mut exposure = latency.clone();
     let mut next_index: Option<u64> = None;
     let mut missed = 0u64;
     while !stop.load(Ordering::Relaxed) {
-        if let Err(e) = listener.timed_wait(|_| {}, POLL_INTERVAL) {
-            return Err(format!("{service}: wait: {e:?}"));
+        match listener.timed_wait(|_| {}, POLL_INTERVAL) {
+            // A signal (SIGCONT after a SIGSTOP, SIGWINCH, …) ended the wait early: a
+            // wake like any other.
+            Ok(_) | Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => {}
+            Err(e) => return Err(format!("{service}: wait: {e:?}")),
+        }
+        if let Some((w, buf)) = world.as_mut()
+            && matches!(w.latest(buf), Ok(true))
+        {
+            sink.sim_truth(buf);
         }
         loop {
             let sample = match subscriber.receive() {
@@ -460,6 +557,7 @@ fn run(
         }
         sink.poll(ocellus_clock::monotonic_ns());
     }
+    sink.finish(ocellus_clock::monotonic_ns());
     Ok(Finished {
         counters: sink.counters(),
         vehicle: sink.vehicle(),

@@ -738,6 +738,13 @@ mod tests {
                 },
             ],
             rate_hz: 100.0,
+            volume: None,
+            sim_scene: false,
+            cameras: Vec::new(),
+            detector: Default::default(),
+            masks: Vec::new(),
+            path: None,
+            mask_updates: None,
         }
     }
 

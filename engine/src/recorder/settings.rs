@@ -93,6 +93,19 @@ pub struct PipelineFile {
     /// Rigid bodies.
     #[serde(default)]
     pub rigid_bodies: Vec<RigidBodyFile>,
+    /// Detection masks by camera (absent in recordings made before masks existed).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub masks: Vec<MaskFile>,
+}
+
+/// [`crate::fusion::pipeline::CameraMask`].
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MaskFile {
+    /// Camera name.
+    pub camera: String,
+    /// `[x0, y0, x1, y1]` pixel rectangles, half-open.
+    pub rects: Vec<[u32; 4]>,
 }
 
 /// [`DetectorConfig`].
@@ -320,6 +333,9 @@ impl SessionFile {
             // How the recording's threads were scheduled is the run's summary, not the
             // session's settings: a replay schedules its own.
             realtime: _,
+            // A recording run refuses live mask changes (MaskUpdates::freeze): the masks
+            // are the pipeline's.
+            mask_updates: _,
         } = stage;
         SessionFile {
             format: SESSION_FORMAT.to_owned(),
@@ -361,6 +377,7 @@ impl SessionFile {
             pipeline: self.pipeline.to_config(),
             warmup_sets: *warmup_sets,
             realtime: Default::default(),
+            mask_updates: Default::default(),
         }
     }
 }
@@ -374,6 +391,7 @@ impl From<&PipelineConfig> for PipelineFile {
             correspondence,
             tracker,
             rigid_bodies,
+            masks,
         } = p;
         PipelineFile {
             roi_half_size: *roi_half_size,
@@ -390,6 +408,13 @@ impl From<&PipelineConfig> for PipelineFile {
                         name: name.clone(),
                         markers: markers.clone(),
                     }
+                })
+                .collect(),
+            masks: masks
+                .iter()
+                .map(|m| MaskFile {
+                    camera: m.camera.clone(),
+                    rects: m.rects.iter().map(|r| [r.x0, r.y0, r.x1, r.y1]).collect(),
                 })
                 .collect(),
         }
@@ -412,6 +437,18 @@ impl PipelineFile {
                     id: b.id,
                     name: b.name.clone(),
                     markers: b.markers.clone(),
+                })
+                .collect(),
+            masks: self
+                .masks
+                .iter()
+                .map(|m| crate::fusion::pipeline::CameraMask {
+                    camera: m.camera.clone(),
+                    rects: m
+                        .rects
+                        .iter()
+                        .map(|&[x0, y0, x1, y1]| ocellus_capture::detect::Rect { x0, y0, x1, y1 })
+                        .collect(),
                 })
                 .collect(),
         }
@@ -732,9 +769,19 @@ mod tests {
                     name: "wand".into(),
                     markers: vec![[0.0, 0.0, 0.0], [0.1, 1e-17, -0.05], [0.0, 0.2, 0.0]],
                 }],
+                masks: vec![crate::fusion::pipeline::CameraMask {
+                    camera: "b".into(),
+                    rects: vec![ocellus_capture::detect::Rect {
+                        x0: 1,
+                        y0: 2,
+                        x1: 30,
+                        y1: 40,
+                    }],
+                }],
             },
             warmup_sets: 3,
             realtime: Default::default(),
+            mask_updates: Default::default(),
         }
     }
 

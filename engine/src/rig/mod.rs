@@ -11,6 +11,7 @@
 //! validates everything once, at start-up; an error names the file, the field (as a dotted
 //! path such as `cameras[1].offset_us`) and the value. A [`Rig`] that exists is valid.
 
+pub mod edit;
 pub mod outputs;
 pub mod realtime;
 pub mod servo;
@@ -557,6 +558,22 @@ pub struct CameraSettings {
     pub exposure_us: Option<u32>,
     /// Where the frames come from.
     pub source: SourceSettings,
+    /// Static-reflection masks: half-open pixel rectangles `[x0, y0, x1, y1]` (`x0 < x1 ≤
+    /// width`, `y0 < y1 ≤ height` of the calibration's image), at most
+    /// [`ocellus_capture::detect::MAX_MASK_RECTS`]. Detection treats their pixels as
+    /// background; `ocellus mask` finds the reflections and writes them here. Default none.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub masks: Vec<[u32; 4]>,
+}
+
+impl CameraSettings {
+    /// The masks as detector rectangles.
+    pub fn mask_rects(&self) -> Vec<ocellus_capture::detect::Rect> {
+        self.masks
+            .iter()
+            .map(|&[x0, y0, x1, y1]| ocellus_capture::detect::Rect { x0, y0, x1, y1 })
+            .collect()
+    }
 }
 
 /// A camera's frame source.
@@ -828,7 +845,12 @@ impl Rig {
             return Err(self.invalid(e.field, e.value, e.reason));
         }
         let output_names: Vec<&str> = f.outputs.iter().map(|o| o.name()).collect();
-        if let Err(e) = vehicles::validate(&f.vehicles, &body_names, &output_names) {
+        if let Err(e) = vehicles::validate(
+            &f.vehicles,
+            &body_names,
+            &output_names,
+            f.fusion.volume.as_ref(),
+        ) {
             return Err(self.invalid(e.field, e.value, e.reason));
         }
         if f.cameras.is_empty() {
@@ -876,6 +898,32 @@ impl Rig {
                         .join(", ")
                 ),
             ));
+        }
+        if cam.masks.len() > ocellus_capture::detect::MAX_MASK_RECTS {
+            return Err(self.invalid(
+                format!("cameras[{i}].masks"),
+                cam.masks.len(),
+                format!(
+                    "at most {} rectangles per camera",
+                    ocellus_capture::detect::MAX_MASK_RECTS
+                ),
+            ));
+        }
+        if let Some((_, model)) = self.calibration.camera(&cam.name) {
+            let (w, h) = model.size();
+            for (k, &[x0, y0, x1, y1]) in cam.masks.iter().enumerate() {
+                if !(x0 < x1 && x1 <= w && y0 < y1 && y1 <= h) {
+                    return Err(self.invalid(
+                        format!("cameras[{i}].masks[{k}]"),
+                        format!("[{x0}, {y0}, {x1}, {y1}]"),
+                        format!(
+                            "a mask is [x0, y0, x1, y1] with x0 < x1 <= {w} and y0 < y1 <= {h} \
+                             (camera `{}` is {w}x{h} in the calibration)",
+                            cam.name
+                        ),
+                    ));
+                }
+            }
         }
         if u128::from(cam.offset_us.unsigned_abs()) * 1000 >= u128::from(period_ns) {
             return Err(self.invalid(

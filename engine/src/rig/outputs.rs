@@ -19,6 +19,29 @@ pub const NATNET_DATA_PORT: u16 = 1511;
 pub const NATNET_MULTICAST_GROUP: Ipv4Addr = Ipv4Addr::new(239, 255, 42, 99);
 /// Default VRPN port.
 pub const VRPN_PORT: u16 = 3883;
+
+/// The web UI's default port: 8610 (`ocellus run|demo --ui`).
+pub const UI_PORT: u16 = 8610;
+
+/// `[[outputs]] kind = "ui"`: the web UI (docs/UI.md).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct UiSettings {
+    /// Name of the output; default `ui`.
+    #[serde(default)]
+    pub name: Option<String>,
+    /// The address it binds (default 127.0.0.1). Any other address needs the run's token
+    /// (printed on the console) on every request.
+    #[serde(default = "loopback")]
+    pub address: IpAddr,
+    /// TCP port (default 8610).
+    #[serde(default = "ui_port")]
+    pub port: u16,
+}
+
+fn ui_port() -> u16 {
+    UI_PORT
+}
 /// Most outputs of one rig (each takes one of the tracks service's subscriber slots).
 pub const MAX_OUTPUTS: usize = 8;
 /// Longest rigid-body name the outputs carry, bytes (VRPN's sender names are at most
@@ -142,6 +165,8 @@ pub enum OutputSettings {
     Vrpn(VrpnSettings),
     /// A ROS 2 publisher.
     Ros2(Ros2Settings),
+    /// The web UI.
+    Ui(UiSettings),
 }
 
 impl OutputSettings {
@@ -151,6 +176,7 @@ impl OutputSettings {
             OutputSettings::Natnet(_) => "natnet",
             OutputSettings::Vrpn(_) => "vrpn",
             OutputSettings::Ros2(_) => "ros2",
+            OutputSettings::Ui(_) => "ui",
         }
     }
 
@@ -160,6 +186,7 @@ impl OutputSettings {
             OutputSettings::Natnet(s) => &s.name,
             OutputSettings::Vrpn(s) => &s.name,
             OutputSettings::Ros2(s) => &s.name,
+            OutputSettings::Ui(s) => &s.name,
         };
         name.as_deref().unwrap_or(self.kind())
     }
@@ -181,6 +208,11 @@ impl OutputSettings {
                 address: loopback(),
                 port: VRPN_PORT,
                 up_axis: UpAxis::Z,
+            }),
+            "ui" => OutputSettings::Ui(UiSettings {
+                name: None,
+                address: loopback(),
+                port: UI_PORT,
             }),
             "ros2" => OutputSettings::Ros2(Ros2Settings {
                 name: None,
@@ -308,6 +340,9 @@ pub fn validate(outputs: &[OutputSettings], bodies: &[&str]) -> Result<(), Setti
                         "must be 1–255",
                     ));
                 }
+            }
+            OutputSettings::Ui(s) => {
+                port("port", s.address, s.port, "tcp")?;
             }
             OutputSettings::Vrpn(s) => {
                 port("port", s.address, s.port, "tcp")?;

@@ -164,7 +164,9 @@ impl LedSettings {
 #[serde(deny_unknown_fields)]
 pub struct MocapSettings {
     /// The scene's time zero, ns of CLOCK_MONOTONIC (not the world's start: every process
-    /// of a demo run, and its accuracy report, use the same absolute clock). Default 0.
+    /// of a demo run, and its accuracy report, use the same absolute clock). Default 0
+    /// (the scene runs on the machine's uptime); `ocellus demo` sets it to the run's
+    /// start, so every demo run sees the same motion.
     #[serde(default)]
     pub epoch_ns: u64,
     /// Free markers of the scene, 1 to 48: the three "hands", then markers on rings around

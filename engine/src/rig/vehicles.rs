@@ -4,6 +4,9 @@
 //!
 //! `mode = "pose"` streams the body's pose to the autopilot's own estimator (ODOMETRY or
 //! VISION_POSITION_ESTIMATE, the usual external-vision setup of a drone lab).
+//! `mode = "offboard"` streams the pose too and flies the vehicle: Ocellus runs the
+//! position loop and sends attitude set-points (SET_ATTITUDE_TARGET) at 50 Hz, with the
+//! flight of `[vehicles.offboard]` (take-off, hover, a waypoint tour, landing).
 
 use std::net::SocketAddr;
 
@@ -25,6 +28,149 @@ pub const MAX_VEHICLES: usize = 8;
 pub enum VehicleMode {
     /// Stream the body's pose to the autopilot's estimator; the autopilot flies itself.
     Pose,
+    /// Stream the pose and fly it: Ocellus' position loop sends attitude set-points.
+    Offboard,
+}
+
+/// `[vehicles.offboard]`: the flight an offboard vehicle makes.
+///
+/// Flight time counts from the first set-point in OFFBOARD: the take-off ramp (from
+/// where the vehicle stood to the hover point in `takeoff_s`), then the waypoint tour (if
+/// any), then hover; at `land_after_s` (or when the run ends) NAV_LAND.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct OffboardSettings {
+    /// The hover point, world m. Default: `takeoff_height_m` above where the vehicle
+    /// stands when it takes off.
+    pub hover_m: Option<[f64; 3]>,
+    /// Without `hover_m`: how far above its start the vehicle hovers, m. Default 1.
+    pub takeoff_height_m: f64,
+    /// The take-off ramp's duration, s. Default 3.
+    pub takeoff_s: f64,
+    /// A tour through these points (relative to the hover point, m), stopping at each,
+    /// back to the hover point at the end. Default none.
+    pub waypoints_m: Vec<[f64; 3]>,
+    /// The tour's speed limit, m/s. Default 0.5.
+    pub max_speed_m_s: f64,
+    /// The tour's acceleration limit, m/s². Default 1.
+    pub max_accel_m_s2: f64,
+    /// The tour's jerk limit, m/s³. Default 4.
+    pub max_jerk_m_s3: f64,
+    /// Land (NAV_LAND) at this flight time, s. Default: hover until the run ends, then
+    /// land.
+    pub land_after_s: Option<f64>,
+    /// Take off at start-up, as soon as the body's pose is fresh and the autopilot is
+    /// heard. Default true; `false` waits for `ocellus vehicle --control PATH takeoff
+    /// NAME` (a run started with `--control PATH`).
+    pub auto_takeoff: bool,
+    /// The autopilot's hover thrust, 0..1 (PX4 `MPC_THR_HOVER`, ArduPilot
+    /// `MOT_THST_HOVER`). The vertical-speed integrator learns the rest. Default 0.5.
+    pub hover_thrust: f64,
+    /// Attitude set-points per second, 10..=100. Default 50.
+    pub setpoint_rate_hz: f64,
+    /// No fresh pose for `[vehicles.pose] max_age_frames` periods: hover level on the
+    /// last estimate for this long, then land, s. Default 2.
+    pub hold_s: f64,
+    /// The largest tilt the position loop commands, degrees. Default 30.
+    pub max_tilt_deg: f64,
+    /// `[vehicles.offboard.gains]`: the position cascade's gains (PX4's names).
+    pub gains: OffboardGains,
+}
+
+/// `[vehicles.offboard.gains]`: the cascade's gains, PX4's parameters and defaults.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct OffboardGains {
+    /// `MPC_XY_P`, 1/s. Default 0.95.
+    pub xy_p: f64,
+    /// `MPC_Z_P`, 1/s. Default 1.
+    pub z_p: f64,
+    /// `MPC_XY_VEL_P_ACC`, 1/s. Default 1.8.
+    pub xy_vel_p: f64,
+    /// `MPC_XY_VEL_I_ACC`, 1/s². Default 0.4.
+    pub xy_vel_i: f64,
+    /// `MPC_XY_VEL_D_ACC`. Default 0.2.
+    pub xy_vel_d: f64,
+    /// `MPC_Z_VEL_P_ACC`, 1/s. Default 4.
+    pub z_vel_p: f64,
+    /// `MPC_Z_VEL_I_ACC`, 1/s². Default 2.
+    pub z_vel_i: f64,
+    /// `MPC_Z_VEL_D_ACC`. Default 0.
+    pub z_vel_d: f64,
+}
+
+impl Default for OffboardGains {
+    fn default() -> Self {
+        let p = ocellus_control::position::PositionConfig::default();
+        OffboardGains {
+            xy_p: p.xy_p,
+            z_p: p.z_p,
+            xy_vel_p: p.vel_xy.kp,
+            xy_vel_i: p.vel_xy.ki,
+            xy_vel_d: p.vel_xy.kd,
+            z_vel_p: p.vel_z.kp,
+            z_vel_i: p.vel_z.ki,
+            z_vel_d: p.vel_z.kd,
+        }
+    }
+}
+
+impl OffboardGains {
+    /// `base` with these gains.
+    pub fn apply(
+        &self,
+        base: ocellus_control::position::PositionConfig,
+    ) -> ocellus_control::position::PositionConfig {
+        ocellus_control::position::PositionConfig {
+            xy_p: self.xy_p,
+            z_p: self.z_p,
+            vel_xy: ocellus_control::pid::PidConfig {
+                kp: self.xy_vel_p,
+                ki: self.xy_vel_i,
+                kd: self.xy_vel_d,
+                ..base.vel_xy
+            },
+            vel_z: ocellus_control::pid::PidConfig {
+                kp: self.z_vel_p,
+                ki: self.z_vel_i,
+                kd: self.z_vel_d,
+                ..base.vel_z
+            },
+            ..base
+        }
+    }
+}
+
+impl Default for OffboardSettings {
+    fn default() -> Self {
+        OffboardSettings {
+            hover_m: None,
+            takeoff_height_m: 1.0,
+            takeoff_s: 3.0,
+            waypoints_m: Vec::new(),
+            max_speed_m_s: 0.5,
+            max_accel_m_s2: 1.0,
+            max_jerk_m_s3: 4.0,
+            land_after_s: None,
+            auto_takeoff: true,
+            hover_thrust: 0.5,
+            setpoint_rate_hz: 50.0,
+            hold_s: 2.0,
+            max_tilt_deg: 30.0,
+            gains: OffboardGains::default(),
+        }
+    }
+}
+
+impl OffboardSettings {
+    /// The tour's limits.
+    pub fn limits(&self) -> ocellus_control::trajectory::MotionLimits {
+        ocellus_control::trajectory::MotionLimits {
+            max_speed_m_s: self.max_speed_m_s,
+            max_accel_m_s2: self.max_accel_m_s2,
+            max_jerk_m_s3: self.max_jerk_m_s3,
+        }
+    }
 }
 
 /// `[vehicles.pose]`: the external-vision stream.
@@ -131,9 +277,12 @@ pub struct VehicleSettings {
     pub companion: bool,
     /// What Ocellus does for it.
     pub mode: VehicleMode,
-    /// `[vehicles.pose]`: the pose stream (mode `pose`).
+    /// `[vehicles.pose]`: the pose stream (both modes).
     #[serde(default)]
     pub pose: PoseSettings,
+    /// `[vehicles.offboard]`: the flight (mode `offboard`).
+    #[serde(default)]
+    pub offboard: OffboardSettings,
 }
 
 impl VehicleSettings {
@@ -172,6 +321,7 @@ pub fn validate(
     vehicles: &[VehicleSettings],
     bodies: &[&str],
     outputs: &[&str],
+    geofence: Option<&super::VolumeSettings>,
 ) -> Result<(), SettingError> {
     if vehicles.len() > MAX_VEHICLES {
         return Err(SettingError::new(
@@ -280,6 +430,113 @@ pub fn validate(
                 "must be 1..=100 trigger periods",
             );
         }
+        if v.mode == VehicleMode::Offboard {
+            validate_offboard(&v.offboard, geofence).map_err(|(f, value, reason)| {
+                SettingError::new(field(&format!("offboard.{f}")), value, reason)
+            })?;
+        }
+    }
+    Ok(())
+}
+
+fn validate_offboard(
+    o: &OffboardSettings,
+    geofence: Option<&super::VolumeSettings>,
+) -> Result<(), (&'static str, String, String)> {
+    let Some(fence) = geofence else {
+        return Err((
+            "geofence",
+            "none".into(),
+            "an offboard vehicle needs the rig's [fusion.volume]: it is the geofence (a \
+             vehicle that leaves it lands) and where the hover point must lie"
+                .into(),
+        ));
+    };
+    let positive = |f: &'static str, v: f64, max: f64, unit: &str| {
+        if v.is_finite() && v > 0.0 && v <= max {
+            Ok(())
+        } else {
+            Err((f, v.to_string(), format!("must be in (0, {max}] {unit}")))
+        }
+    };
+    positive("takeoff_height_m", o.takeoff_height_m, 10.0, "m")?;
+    positive("takeoff_s", o.takeoff_s, 60.0, "s")?;
+    positive("max_speed_m_s", o.max_speed_m_s, 5.0, "m/s")?;
+    positive("max_accel_m_s2", o.max_accel_m_s2, 10.0, "m/s²")?;
+    positive("max_jerk_m_s3", o.max_jerk_m_s3, 100.0, "m/s³")?;
+    positive("hold_s", o.hold_s, 10.0, "s")?;
+    positive("max_tilt_deg", o.max_tilt_deg, 60.0, "degrees")?;
+    let g = &o.gains;
+    for (f, v) in [
+        ("gains.xy_p", g.xy_p),
+        ("gains.z_p", g.z_p),
+        ("gains.xy_vel_p", g.xy_vel_p),
+        ("gains.xy_vel_i", g.xy_vel_i),
+        ("gains.xy_vel_d", g.xy_vel_d),
+        ("gains.z_vel_p", g.z_vel_p),
+        ("gains.z_vel_i", g.z_vel_i),
+        ("gains.z_vel_d", g.z_vel_d),
+    ] {
+        if !(v.is_finite() && (0.0..=50.0).contains(&v)) {
+            return Err((f, v.to_string(), "must be in [0, 50]".into()));
+        }
+    }
+    if !(o.hover_thrust.is_finite() && o.hover_thrust > 0.05 && o.hover_thrust < 0.95) {
+        return Err((
+            "hover_thrust",
+            o.hover_thrust.to_string(),
+            "must be in (0.05, 0.95): the autopilot's hover thrust fraction".into(),
+        ));
+    }
+    if !(o.setpoint_rate_hz.is_finite() && (10.0..=100.0).contains(&o.setpoint_rate_hz)) {
+        return Err((
+            "setpoint_rate_hz",
+            o.setpoint_rate_hz.to_string(),
+            "must be 10..=100 Hz (PX4 leaves offboard below 2 Hz; 50 is usual)".into(),
+        ));
+    }
+    if let Some(t) = o.land_after_s
+        && !(t.is_finite() && t > o.takeoff_s)
+    {
+        return Err((
+            "land_after_s",
+            t.to_string(),
+            format!("must be after the take-off ({} s)", o.takeoff_s),
+        ));
+    }
+    let inside = |p: [f64; 3]| (0..3).all(|k| p[k] >= fence.min_m[k] && p[k] <= fence.max_m[k]);
+    if let Some(h) = o.hover_m {
+        if !h.iter().all(|v| v.is_finite()) || !inside(h) {
+            return Err((
+                "hover_m",
+                format!("{h:?}"),
+                format!(
+                    "must lie inside the geofence [fusion.volume] {:?} … {:?}",
+                    fence.min_m, fence.max_m
+                ),
+            ));
+        }
+        for w in &o.waypoints_m {
+            let p = [h[0] + w[0], h[1] + w[1], h[2] + w[2]];
+            if !p.iter().all(|v| v.is_finite()) || !inside(p) {
+                return Err((
+                    "waypoints_m",
+                    format!("{w:?}"),
+                    format!(
+                        "hover point + waypoint = {p:?} is outside the geofence \
+                         [fusion.volume] {:?} … {:?}",
+                        fence.min_m, fence.max_m
+                    ),
+                ));
+            }
+        }
+    }
+    if o.waypoints_m.len() > 64 || o.waypoints_m.iter().flatten().any(|v| !v.is_finite()) {
+        return Err((
+            "waypoints_m",
+            format!("{} points", o.waypoints_m.len()),
+            "at most 64 finite points".into(),
+        ));
     }
     Ok(())
 }
@@ -337,7 +594,12 @@ mod tests {
 
     fn parse(text: &str) -> Result<Vec<VehicleSettings>, String> {
         let d: Doc = toml::from_str(text).map_err(|e| e.to_string())?;
-        validate(&d.vehicles, &["cf1", "cf2"], &["natnet"]).map_err(|e| e.to_string())?;
+        let fence = super::super::VolumeSettings {
+            min_m: [-2.0, -2.0, 0.0],
+            max_m: [2.0, 2.0, 2.5],
+        };
+        validate(&d.vehicles, &["cf1", "cf2"], &["natnet"], Some(&fence))
+            .map_err(|e| e.to_string())?;
         Ok(d.vehicles)
     }
 
@@ -419,9 +681,49 @@ mod tests {
                 .contains("unknown field")
         );
         assert!(
-            parse(&base("").replace("\"pose\"", "\"offboard\""))
+            parse(&base("").replace("\"pose\"", "\"orbit\""))
                 .unwrap_err()
                 .contains("unknown variant")
         );
+    }
+
+    #[test]
+    fn offboard_entries_are_checked_against_the_geofence() {
+        let base = |extra: &str| {
+            format!(
+                "[[vehicles]]\nbody = \"cf1\"\nendpoint = \"udpout:127.0.0.1:14540\"\n\
+                 mode = \"offboard\"\n[vehicles.offboard]\n{extra}"
+            )
+        };
+        let v = parse(&base(
+            "hover_m = [0.5, 0.0, 1.2]\nwaypoints_m = [[0.5, 0, 0]]\n",
+        ))
+        .unwrap();
+        assert_eq!(v[0].mode, VehicleMode::Offboard);
+        assert_eq!(v[0].offboard.setpoint_rate_hz, 50.0);
+        for (extra, field) in [
+            (
+                "hover_m = [0.0, 0.0, 3.0]\n",
+                "vehicles[0].offboard.hover_m",
+            ),
+            (
+                "hover_m = [1.8, 0.0, 1.0]\nwaypoints_m = [[0.5, 0, 0]]\n",
+                "vehicles[0].offboard.waypoints_m",
+            ),
+            ("hover_thrust = 1.0\n", "vehicles[0].offboard.hover_thrust"),
+            (
+                "setpoint_rate_hz = 1\n",
+                "vehicles[0].offboard.setpoint_rate_hz",
+            ),
+            ("land_after_s = 1\n", "vehicles[0].offboard.land_after_s"),
+            ("takeoff_s = -1\n", "vehicles[0].offboard.takeoff_s"),
+        ] {
+            let e = parse(&base(extra)).unwrap_err();
+            assert!(e.starts_with(field), "{extra}\n→ {e}");
+        }
+        // No [fusion.volume]: no geofence, no offboard.
+        let d: Doc = toml::from_str(&base("")).unwrap();
+        let e = validate(&d.vehicles, &["cf1"], &[], None).unwrap_err();
+        assert_eq!(e.field, "vehicles[0].offboard.geofence");
     }
 }

@@ -4,18 +4,14 @@
 //! `control` crate that sends (roll, pitch, yaw rate, thrust) over a [`SimLink`], as the
 //! source experiment's ground computer did over its serial link.
 //!
-//! - [`estimator`]: rigid-body pose → position, velocity, yaw (fresh or not).
-//! - [`plan`]: take-off, optional waypoint tour, hover.
-//! - [`servo`]: one vehicle's loop tick: estimator → watchdog → cascade or safe action.
+//! - [`crate::flight`]: the estimator, the flight plan and one vehicle's loop tick
+//!   (shared with the rig's offboard vehicles).
 //! - [`experiment`]: the session, the 50 Hz loop over all vehicles, fault injection,
 //!   the summary and the plots.
 //!
 //! [`SimLink`]: crate::sim::link::SimLink
 
-pub mod estimator;
 pub mod experiment;
-pub mod plan;
-pub mod servo;
 
 /// Errors of the quadrotor experiment.
 #[derive(Debug, thiserror::Error)]
@@ -23,6 +19,9 @@ pub enum QuadrotorError {
     /// A bad option or configuration (names the field).
     #[error("servo quadrotor: {0}")]
     Config(String),
+    /// The flight loop refused its configuration.
+    #[error(transparent)]
+    Flight(#[from] crate::flight::FlightError),
     /// A controller or watchdog refused its configuration.
     #[error("servo quadrotor: {0}")]
     Control(#[from] ocellus_control::ControlError),

@@ -182,6 +182,9 @@ impl Session {
                 iox_prefix: Some(prefix),
                 record: None,
                 warmup_sets: 0,
+                control: None,
+                outputs: true,
+                extra_outputs: Vec::new(),
             },
             g.temp_dir,
         )?;

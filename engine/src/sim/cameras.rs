@@ -76,6 +76,7 @@ pub fn synthetic_camera_settings(
                     render,
                     readout_latency_us: 1000,
                 }),
+                masks: Vec::new(),
             }
         })
         .collect()

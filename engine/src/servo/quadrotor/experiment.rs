@@ -19,16 +19,16 @@ use ocellus_control::quadrotor::QuadrotorParams;
 use ocellus_control::trajectory::MotionLimits;
 use serde::Serialize;
 
+use crate::flight::estimator::{EstimatorConfig, EstimatorCounters};
+use crate::flight::plan::{FlightPlan, Phase};
+use crate::flight::servo::{
+    Action, DEFAULT_LAND_AFTER_S, ServoCounters, VehicleConfig, VehicleServo,
+};
 use crate::rig::RigidBodySettings;
 use crate::rig::sim::{EntitySettings, SimSettings};
 use crate::rig::sim::{GustSettings, MARKER_PATTERNS, QuadrotorSettings};
 use crate::servo::plot::{Figure, Line, Panel};
 use crate::servo::quadrotor::QuadrotorError;
-use crate::servo::quadrotor::estimator::{EstimatorConfig, EstimatorCounters};
-use crate::servo::quadrotor::plan::{FlightPlan, Phase};
-use crate::servo::quadrotor::servo::{
-    Action, DEFAULT_LAND_AFTER_S, ServoCounters, VehicleConfig, VehicleServo,
-};
 use crate::servo::session::{Session, SessionSpec};
 use crate::sim::link::SimLink;
 use crate::sim::quadrotor::{

@@ -23,9 +23,9 @@ use ocellus_control::watchdog::{
     SafeAction, SafetyCounters, SafetyPolicy, Verdict, Watchdog, WatchdogConfig,
 };
 
-use crate::servo::quadrotor::QuadrotorError;
-use crate::servo::quadrotor::estimator::{EstimatorConfig, VisionEstimator};
-use crate::servo::quadrotor::plan::{FlightPlan, Phase};
+use crate::flight::FlightError;
+use crate::flight::estimator::{EstimatorConfig, VisionEstimator};
+use crate::flight::plan::{FlightPlan, Phase};
 use crate::wire::TracksMessage;
 
 /// Default hover time on the last estimate before landing, s.
@@ -109,9 +109,9 @@ pub struct VehicleServo {
 
 impl VehicleServo {
     /// A servo flying `plan`.
-    pub fn new(cfg: &VehicleConfig, plan: FlightPlan) -> Result<Self, QuadrotorError> {
+    pub fn new(cfg: &VehicleConfig, plan: FlightPlan) -> Result<Self, FlightError> {
         if !(cfg.land_after_s.is_finite() && cfg.land_after_s >= 0.0) {
-            return Err(QuadrotorError::Config(format!(
+            return Err(FlightError::Config(format!(
                 "land_after_s = {}: must be finite and >= 0",
                 cfg.land_after_s
             )));
@@ -191,6 +191,21 @@ impl VehicleServo {
                 }
             }
         }
+    }
+
+    /// Flies `plan` from now on, its time starting at `now_ns` (a new destination in
+    /// flight; the controller's integrators carry on).
+    pub fn replan(&mut self, plan: FlightPlan, now_ns: u64) {
+        self.plan = plan;
+        if self.armed_ns.is_some() {
+            self.armed_ns = Some(now_ns);
+        }
+    }
+
+    /// Takes a tracks message into the estimator without ticking (for a caller that
+    /// ticks at a lower rate than the tracks arrive: `tick(now, None, dt)` then uses it).
+    pub fn observe(&mut self, msg: &TracksMessage) {
+        self.estimator.update(msg);
     }
 
     /// Flight time at `now_ns`: seconds since the first command, or 0 before.

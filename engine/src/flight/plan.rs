@@ -14,7 +14,7 @@
 use nalgebra::Vector3;
 use ocellus_control::trajectory::{MotionLimits, Ramp, Reference, Trajectory, Waypoints};
 
-use crate::servo::quadrotor::QuadrotorError;
+use crate::flight::FlightError;
 
 /// Seconds after a manoeuvre before the vehicle counts as hovering: 2 s, about three
 /// time constants of the PX4-default position loop (1/0.95 s).
@@ -50,14 +50,14 @@ impl FlightPlan {
         start_m: Vector3<f64>,
         hover_m: Vector3<f64>,
         takeoff_s: f64,
-    ) -> Result<Self, QuadrotorError> {
+    ) -> Result<Self, FlightError> {
         if !(hover_m.iter().all(|v| v.is_finite()) && hover_m.z > 0.0) {
-            return Err(QuadrotorError::Config(format!(
+            return Err(FlightError::Config(format!(
                 "hover point {hover_m:?} must be finite and above the ground"
             )));
         }
         let takeoff = Ramp::new(start_m, hover_m, 0.0, takeoff_s)
-            .map_err(|e| QuadrotorError::Config(format!("take-off: {e}")))?;
+            .map_err(|e| FlightError::Config(format!("take-off: {e}")))?;
         Ok(FlightPlan {
             takeoff,
             takeoff_s,
@@ -73,13 +73,13 @@ impl FlightPlan {
         mut self,
         points_rel_m: &[Vector3<f64>],
         limits: &MotionLimits,
-    ) -> Result<Self, QuadrotorError> {
+    ) -> Result<Self, FlightError> {
         let mut pts = Vec::with_capacity(points_rel_m.len() + 2);
         pts.push(self.hover_m);
         pts.extend(points_rel_m.iter().map(|p| self.hover_m + p));
         pts.push(self.hover_m);
         let w = Waypoints::with_limits(pts, limits)
-            .map_err(|e| QuadrotorError::Config(format!("waypoints: {e}")))?;
+            .map_err(|e| FlightError::Config(format!("waypoints: {e}")))?;
         self.tour = Some((self.takeoff_s + SETTLE_S, w));
         Ok(self)
     }

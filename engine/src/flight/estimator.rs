@@ -31,7 +31,7 @@
 use nalgebra::Vector3;
 use ocellus_control::watchdog::RawMeasurement;
 
-use crate::servo::quadrotor::QuadrotorError;
+use crate::flight::FlightError;
 use crate::wire::{
     POSE_KABSCH, POSE_NONE, POSE_PREDICTED, POSE_RAYS, RigidBodyPose, TracksMessage,
 };
@@ -66,7 +66,7 @@ impl Default for EstimatorConfig {
 
 impl EstimatorConfig {
     /// Checks every field.
-    pub fn validate(&self) -> Result<(), QuadrotorError> {
+    pub fn validate(&self) -> Result<(), FlightError> {
         for (field, v) in [
             ("accel_psd_m2_s3", self.accel_psd_m2_s3),
             ("sigma_m", self.sigma_m),
@@ -77,7 +77,7 @@ impl EstimatorConfig {
             ("reset_gap_s", self.reset_gap_s),
         ] {
             if !(v.is_finite() && v > 0.0) {
-                return Err(QuadrotorError::Config(format!(
+                return Err(FlightError::Config(format!(
                     "estimator.{field} = {v}: must be finite and > 0"
                 )));
             }
@@ -161,7 +161,7 @@ pub struct VisionEstimator {
 
 impl VisionEstimator {
     /// An estimator for rigid body `body_id` (the rig's body IDs count from 1).
-    pub fn new(body_id: u32, cfg: EstimatorConfig) -> Result<Self, QuadrotorError> {
+    pub fn new(body_id: u32, cfg: EstimatorConfig) -> Result<Self, FlightError> {
         cfg.validate()?;
         Ok(VisionEstimator {
             cfg,

@@ -1,0 +1,1177 @@
+//! The web UI (`ocellus run|demo --ui`, `[[outputs]] kind = "ui"`; docs/UI.md): a single
+//! page served from the binary itself — every asset embedded, three.js vendored — and a
+//! WebSocket that streams the tracks to it.
+//!
+//! It is an output like NatNet or VRPN: its [`Sink`] runs on the output's own thread,
+//! subscribed to the tracks topic, so fusion never waits for it. Each message is turned
+//! into one JSON text at most 60 times a second and offered to every connected page
+//! through a queue of [`QUEUE`] messages; a page that does not keep up loses its own
+//! updates (counted), never anyone else's, and one whose socket stays blocked for a
+//! second is dropped.
+//!
+//! HTTP is served by an acceptor thread and one short-lived thread per connection (at
+//! most [`MAX_CONNECTIONS`]): `GET` of the embedded files and `GET /ws` (the WebSocket
+//! upgrade). Requests are bounded (head ≤ 8 KiB, 2 s to send it). Bound to loopback, a
+//! request must name a loopback host (no DNS rebinding) and a WebSocket's `Origin` must
+//! be the page's own; bound to any other address, every request must also carry the
+//! run's token (`?token=…` once, then its cookie), which is printed on the console.
+//! Responses forbid loading anything from another host (`Content-Security-Policy`).
+
+use std::io::{Read, Write};
+use std::net::{IpAddr, SocketAddr, TcpListener, TcpStream};
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+use crossbeam::channel::{Receiver, Sender, TrySendError, bounded};
+use hdrhistogram::Histogram;
+
+use iceoryx2::config::Config;
+
+use crate::outputs::{OutputCounters, OutputError, RigInfo, Sink};
+use crate::rig::outputs::UiSettings;
+use crate::wire::{StageStamps, TracksMessage};
+
+/// Connections served at once (pages and asset requests together): 16.
+pub const MAX_CONNECTIONS: usize = 16;
+/// Messages queued per page: 4 (a page further behind loses updates).
+pub const QUEUE: usize = 4;
+/// Camera pane updates queued per page (a page further behind loses them).
+pub const CAMERA_QUEUE: usize = 8;
+/// Shortest interval between two updates, ns: 60 Hz.
+pub const MIN_INTERVAL_NS: u64 = 16_666_667;
+/// Largest request head, bytes.
+const MAX_HEAD: usize = 8192;
+/// Time to send a request head, and a write's limit.
+const IO_TIMEOUT: Duration = Duration::from_secs(2);
+/// A page whose socket takes longer than this to take an update is dropped.
+const WS_WRITE_TIMEOUT: Duration = Duration::from_secs(1);
+/// Frustum depth drawn for each camera, metres.
+const FRUSTUM_DEPTH_M: f64 = 0.4;
+
+/// An embedded file.
+struct Asset {
+    path: &'static str,
+    mime: &'static str,
+    body: &'static [u8],
+}
+
+const ASSETS: &[Asset] = &[
+    Asset {
+        path: "/",
+        mime: "text/html; charset=utf-8",
+        body: include_bytes!("assets/index.html"),
+    },
+    Asset {
+        path: "/style.css",
+        mime: "text/css; charset=utf-8",
+        body: include_bytes!("assets/style.css"),
+    },
+    Asset {
+        path: "/app.js",
+        mime: "text/javascript; charset=utf-8",
+        body: include_bytes!("assets/app.js"),
+    },
+    Asset {
+        path: "/three.module.min.js",
+        mime: "text/javascript; charset=utf-8",
+        body: include_bytes!("assets/three.module.min.js"),
+    },
+    Asset {
+        path: "/OrbitControls.js",
+        mime: "text/javascript; charset=utf-8",
+        body: include_bytes!("assets/OrbitControls.js"),
+    },
+    Asset {
+        path: "/CSS2DRenderer.js",
+        mime: "text/javascript; charset=utf-8",
+        body: include_bytes!("assets/CSS2DRenderer.js"),
+    },
+    Asset {
+        path: "/THREE_LICENSE",
+        mime: "text/plain; charset=utf-8",
+        body: include_bytes!("assets/THREE_LICENSE"),
+    },
+];
+
+const SECURITY_HEADERS: &str = "Cache-Control: no-store\r\n\
+X-Content-Type-Options: nosniff\r\n\
+X-Frame-Options: DENY\r\n\
+Referrer-Policy: no-referrer\r\n\
+Content-Security-Policy: default-src 'self'; script-src 'self'; style-src 'self'; \
+img-src 'self' data: blob:; connect-src 'self'; frame-ancestors 'none'; base-uri 'none'; \
+form-action 'none'\r\n";
+
+/// A page's end of the broadcast: the tracks, and the camera panes apart (so that
+/// thumbnails never crowd out the 3-D view's updates).
+struct Client {
+    tx: Sender<Arc<str>>,
+    cams: Sender<CameraUpdate>,
+}
+
+/// One camera pane's update ([`cameras`]): its JSON text, then its thumbnail.
+#[derive(Clone)]
+struct CameraUpdate {
+    text: Arc<str>,
+    thumb: Arc<[u8]>,
+}
+
+/// What the acceptor, the pages' threads and the sink share.
+struct Shared {
+    clients: Mutex<Vec<Client>>,
+    hello: Arc<str>,
+    token: String,
+    need_token: bool,
+    port: u16,
+    stop: AtomicBool,
+    active: AtomicUsize,
+    connections: AtomicU64,
+    malformed: AtomicU64,
+    dropped_clients: AtomicU64,
+    send_errors: AtomicU64,
+    /// The newest tracked points (id, position m, on a body), for the panes'
+    /// back-projections; written only while a page is open.
+    latest: Mutex<Vec<(u32, [f64; 3], bool)>>,
+    /// Per camera (calibration order), the frame sets fused without it.
+    missing: Vec<AtomicU64>,
+    /// Camera pane updates a page lost because it was behind.
+    thumbs_dropped: AtomicU64,
+    /// A tracks message has gone out: the camera panes' turn ([`cameras`]).
+    kick: (Sender<()>, Receiver<()>),
+    /// Each camera's name and frame size, in calibration order.
+    camera_sizes: Vec<(String, (u32, u32))>,
+    /// The rig file, where mask edits are saved.
+    rig_path: Option<std::path::PathBuf>,
+    /// Held while a mask edit is saved.
+    saving: Mutex<()>,
+    /// Per camera, masks saved from a page that its pane has not taken yet.
+    mask_edits: Mutex<Vec<Option<Vec<ocellus_capture::detect::Rect>>>>,
+    /// The fusion stage's mask changes, in a run with one.
+    mask_updates: Option<crate::fusion::pipeline::MaskUpdates>,
+}
+
+impl Shared {
+    /// Offers a pane update to every page.
+    fn broadcast_camera(&self, update: CameraUpdate) {
+        let Ok(clients) = self.clients.lock() else {
+            return;
+        };
+        for c in clients.iter() {
+            if let Err(TrySendError::Full(_)) = c.cams.try_send(update.clone()) {
+                self.thumbs_dropped.fetch_add(1, Ordering::Relaxed);
+            }
+        }
+    }
+}
+
+/// The UI output.
+pub struct Server {
+    url: String,
+    shared: Arc<Shared>,
+    acceptor: Option<JoinHandle<()>>,
+    cameras: Option<JoinHandle<()>>,
+    last_ns: u64,
+    text: String,
+    frames_sent: u64,
+    updates_dropped: u64,
+    health: Health,
+}
+
+impl std::fmt::Debug for Server {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ui::Server")
+            .field("url", &self.url)
+            .finish()
+    }
+}
+
+/// Latency and rate figures from the tracks' own stamps: what the run's summary computes
+/// from the same stamps (over every message, warm-up included).
+struct Health {
+    /// The summary's stages, in its order.
+    stages: Vec<Stage>,
+    sets: u64,
+    missed: u64,
+    last_frame: Option<u64>,
+    window: std::collections::VecDeque<u64>,
+}
+
+impl Health {
+    fn new() -> Self {
+        let h = || {
+            Histogram::<u64>::new_with_bounds(1, 60_000_000, 3)
+                .unwrap_or_else(|_| unreachable_histogram())
+        };
+        let stage = |name, key, from: fn(&StageStamps) -> u64, to: fn(&StageStamps) -> u64| Stage {
+            name,
+            key,
+            from,
+            to,
+            histogram: h(),
+            bins: [0; HISTOGRAM_BINS],
+        };
+        Health {
+            stages: vec![
+                stage(
+                    "exposure → published",
+                    "exposure_to_published",
+                    |s| s.exposure_ns,
+                    |s| s.published_ns,
+                ),
+                stage(
+                    "exposure → received",
+                    "exposure_to_received",
+                    |s| s.exposure_ns,
+                    |s| s.received_ns,
+                ),
+                stage(
+                    "received → detected",
+                    "received_to_detected",
+                    |s| s.received_ns,
+                    |s| s.detected_ns,
+                ),
+                stage(
+                    "received → triangulated",
+                    "received_to_triangulated",
+                    |s| s.received_ns,
+                    |s| s.triangulated_ns,
+                ),
+                stage(
+                    "received → tracks",
+                    "received_to_tracks",
+                    |s| s.received_ns,
+                    |s| s.tracked_ns,
+                ),
+                stage(
+                    "exposure → tracks",
+                    "exposure_to_tracks",
+                    |s| s.exposure_ns,
+                    |s| s.tracked_ns,
+                ),
+            ],
+            sets: 0,
+            missed: 0,
+            last_frame: None,
+            window: std::collections::VecDeque::with_capacity(1024),
+        }
+    }
+
+    fn record(&mut self, msg: &TracksMessage, now_ns: u64) {
+        for stage in &mut self.stages {
+            stage.record(&msg.stamps);
+        }
+        if let Some(last) = self.last_frame
+            && msg.frame_index > last
+        {
+            self.missed += msg.frame_index - last - 1;
+        }
+        self.last_frame = Some(msg.frame_index);
+        self.sets += 1;
+        self.window.push_back(now_ns);
+        while self
+            .window
+            .front()
+            .is_some_and(|&t| t + 1_000_000_000 < now_ns)
+        {
+            self.window.pop_front();
+        }
+    }
+
+    fn rate_hz(&self) -> f64 {
+        match (self.window.front(), self.window.back()) {
+            (Some(&a), Some(&b)) if b > a && self.window.len() > 1 => {
+                (self.window.len() - 1) as f64 * 1e9 / (b - a) as f64
+            }
+            _ => 0.0,
+        }
+    }
+}
+
+/// Bins of a stage's live histogram: powers of two of µs, from below 32 µs to 32 ms and
+/// above.
+pub const HISTOGRAM_BINS: usize = 12;
+
+/// One stage's latency, from two of the tracks' stamps.
+struct Stage {
+    name: &'static str,
+    key: &'static str,
+    from: fn(&StageStamps) -> u64,
+    to: fn(&StageStamps) -> u64,
+    histogram: Histogram<u64>,
+    /// Counts per power-of-two bin: bin 0 below 32 µs, bin i in [2^(i+4), 2^(i+5)) µs,
+    /// the last everything from 32 ms up.
+    bins: [u64; HISTOGRAM_BINS],
+}
+
+impl Stage {
+    fn record(&mut self, s: &StageStamps) {
+        let (from, to) = ((self.from)(s), (self.to)(s));
+        if from == 0 || to < from {
+            return;
+        }
+        let us = ((to - from) / 1000).clamp(1, 60_000_000);
+        let _ = self.histogram.record(us);
+        let bin = (63 - us.leading_zeros() as usize).saturating_sub(4);
+        self.bins[bin.min(HISTOGRAM_BINS - 1)] += 1;
+    }
+
+    fn quantile(&self, q: f64) -> u64 {
+        if self.histogram.is_empty() {
+            0
+        } else {
+            self.histogram.value_at_quantile(q)
+        }
+    }
+}
+
+/// `Histogram::new_with_bounds(1, 60 s, 3)` cannot fail; this is never called.
+fn unreachable_histogram() -> Histogram<u64> {
+    Histogram::<u64>::new(3).unwrap_or_else(|_| std::process::abort())
+}
+
+/// 128 random bits from the kernel, hex.
+fn new_token() -> std::io::Result<String> {
+    let mut bytes = [0u8; 16];
+    std::fs::File::open("/dev/urandom")?.read_exact(&mut bytes)?;
+    Ok(bytes.iter().map(|b| format!("{b:02x}")).collect())
+}
+
+impl Server {
+    /// Binds the UI's port and starts serving. With `frames` (the run's iceoryx2 domain),
+    /// the camera panes show the cameras' frames ([`cameras`]); without, they stay empty.
+    pub fn bind(
+        name: &str,
+        s: &UiSettings,
+        rig: &RigInfo,
+        frames: Option<&Config>,
+    ) -> Result<Server, OutputError> {
+        let addr = SocketAddr::new(s.address, s.port);
+        let err = |what| OutputError::socket(name, what, addr);
+        let listener = TcpListener::bind(addr).map_err(err("listen on TCP"))?;
+        listener
+            .set_nonblocking(true)
+            .map_err(err("configure TCP"))?;
+        let port = listener
+            .local_addr()
+            .map_err(err("read the address"))?
+            .port();
+        let token = new_token().map_err(err("make the access token for"))?;
+        let need_token = !s.address.is_loopback();
+        let host = match s.address {
+            IpAddr::V6(a) => format!("[{a}]:{port}"),
+            a => format!("{a}:{port}"),
+        };
+        // The URL the console shows carries the token (a page opened with it may change
+        // things: masks); the summary's endpoint does not.
+        let url = format!("http://{host}/");
+        let console_url = format!("http://{host}/?token={token}");
+        let shared = Arc::new(Shared {
+            clients: Mutex::new(Vec::new()),
+            hello: hello_json(rig).into(),
+            token,
+            need_token,
+            port,
+            stop: AtomicBool::new(false),
+            active: AtomicUsize::new(0),
+            connections: AtomicU64::new(0),
+            malformed: AtomicU64::new(0),
+            dropped_clients: AtomicU64::new(0),
+            send_errors: AtomicU64::new(0),
+            latest: Mutex::new(Vec::with_capacity(crate::wire::MAX_POINTS)),
+            missing: rig.cameras.iter().map(|_| AtomicU64::new(0)).collect(),
+            thumbs_dropped: AtomicU64::new(0),
+            kick: bounded(1),
+            camera_sizes: rig
+                .cameras
+                .iter()
+                .map(|c| (c.name().to_owned(), c.size()))
+                .collect(),
+            rig_path: rig.path.clone(),
+            saving: Mutex::new(()),
+            mask_edits: Mutex::new(vec![None; rig.cameras.len()]),
+            mask_updates: rig.mask_updates.clone(),
+        });
+        let acceptor = {
+            let shared = shared.clone();
+            std::thread::Builder::new()
+                .name(format!("{name}-http"))
+                .spawn(move || accept_loop(&listener, &shared))
+                .map_err(|source| OutputError::Thread {
+                    output: name.to_owned(),
+                    source,
+                })?
+        };
+        let cameras = match frames {
+            Some(config) => {
+                let (feed, config, rig_name) = (shared.clone(), config.clone(), rig.name.clone());
+                let (detector, rate_hz) = (rig.detector, rig.rate_hz);
+                let specs: Vec<cameras::CameraSpec> = rig
+                    .cameras
+                    .iter()
+                    .map(|c| cameras::CameraSpec {
+                        model: c.clone(),
+                        masks: rig
+                            .masks
+                            .iter()
+                            .find(|m| m.camera == c.name())
+                            .map(|m| m.rects.clone())
+                            .unwrap_or_default(),
+                    })
+                    .collect();
+                let spawned = std::thread::Builder::new()
+                    .name(format!("{name}-cams"))
+                    .spawn(move || {
+                        cameras::run(&config, &rig_name, rate_hz, detector, specs, &feed)
+                    });
+                match spawned {
+                    Ok(h) => Some(h),
+                    Err(source) => {
+                        shared.stop.store(true, Ordering::Relaxed);
+                        let _ = acceptor.join();
+                        return Err(OutputError::Thread {
+                            output: name.to_owned(),
+                            source,
+                        });
+                    }
+                }
+            }
+            None => None,
+        };
+        // The one line a user needs: where to point the browser.
+        eprintln!("ocellus: web UI at {console_url}");
+        Ok(Server {
+            url,
+            shared,
+            acceptor: Some(acceptor),
+            cameras,
+            last_ns: 0,
+            text: String::with_capacity(16 * 1024),
+            frames_sent: 0,
+            updates_dropped: 0,
+            health: Health::new(),
+        })
+    }
+
+    /// The page's address, without the token (the console shows the one with it).
+    pub fn url(&self) -> &str {
+        &self.url
+    }
+
+    /// Updates a page lost because it was behind.
+    pub fn updates_dropped(&self) -> u64 {
+        self.updates_dropped
+    }
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        self.shared.stop.store(true, Ordering::Relaxed);
+        if let Ok(mut c) = self.shared.clients.lock() {
+            c.clear();
+        }
+        for h in [self.acceptor.take(), self.cameras.take()]
+            .into_iter()
+            .flatten()
+        {
+            let _ = h.join();
+        }
+    }
+}
+
+impl Sink for Server {
+    fn send(&mut self, msg: &TracksMessage, now_ns: u64) -> usize {
+        self.health.record(msg, now_ns);
+        for (i, m) in self.shared.missing.iter().enumerate() {
+            if i < 32 && msg.cameras_present & (1 << i) == 0 {
+                m.fetch_add(1, Ordering::Relaxed);
+            }
+        }
+        // Every set, the camera panes' turn (if a page watches them).
+        let _ = self.shared.kick.0.try_send(());
+        if self.last_ns != 0 && now_ns.saturating_sub(self.last_ns) < MIN_INTERVAL_NS {
+            return 0;
+        }
+        if self.shared.clients.lock().map_or(true, |c| c.is_empty()) {
+            return 0;
+        }
+        if let Ok(mut latest) = self.shared.latest.lock() {
+            latest.clear();
+            let n = (msg.n_points as usize).min(msg.points.len());
+            latest.extend(
+                msg.points[..n]
+                    .iter()
+                    .map(|p| (p.id, p.position, p.body_id != u32::MAX)),
+            );
+        }
+        let Ok(mut clients) = self.shared.clients.lock() else {
+            return 0;
+        };
+        self.last_ns = now_ns;
+        tracks_json(&mut self.text, msg, &self.health);
+        let text: Arc<str> = Arc::from(self.text.as_str());
+        let mut sent = 0;
+        let mut dropped = 0;
+        clients.retain(|c| match c.tx.try_send(text.clone()) {
+            Ok(()) => {
+                sent += 1;
+                true
+            }
+            Err(TrySendError::Full(_)) => {
+                dropped += 1;
+                true
+            }
+            Err(TrySendError::Disconnected(_)) => false,
+        });
+        self.updates_dropped += dropped;
+        if sent > 0 {
+            self.frames_sent += 1;
+        }
+        sent
+    }
+
+    fn poll(&mut self, _now_ns: u64) {}
+
+    fn counters(&self) -> OutputCounters {
+        let s = &self.shared;
+        OutputCounters {
+            frames_sent: self.frames_sent,
+            // An update a page lost because its queue was full is a frame it did not get.
+            send_errors: s.send_errors.load(Ordering::Relaxed) + self.updates_dropped,
+            malformed: s.malformed.load(Ordering::Relaxed),
+            connections: s.connections.load(Ordering::Relaxed),
+            dropped_clients: s.dropped_clients.load(Ordering::Relaxed),
+            clients: s.clients.lock().map_or(0, |c| c.len() as u64),
+        }
+    }
+
+    fn endpoint(&self) -> String {
+        self.url.clone()
+    }
+}
+
+fn accept_loop(listener: &TcpListener, shared: &Arc<Shared>) {
+    // The pages' threads (started from this one, so they inherit it) yield to the run's
+    // hot path: a browser is served with what CPU is left.
+    if let Err(e) = crate::realtime::background(crate::realtime::Background::Nice(10)) {
+        tracing::warn!("ui: cannot lower the web server's priority: {e}");
+    }
+    while !shared.stop.load(Ordering::Relaxed) {
+        match listener.accept() {
+            Ok((stream, _peer)) => {
+                if shared.active.load(Ordering::Relaxed) >= MAX_CONNECTIONS {
+                    let mut stream = stream;
+                    let _ = stream.set_write_timeout(Some(IO_TIMEOUT));
+                    let _ = respond(
+                        &mut stream,
+                        "503 Service Unavailable",
+                        "text/plain",
+                        b"busy\n",
+                        "",
+                    );
+                    continue;
+                }
+                shared.active.fetch_add(1, Ordering::Relaxed);
+                let s = shared.clone();
+                let spawned = std::thread::Builder::new()
+                    .name("ui-conn".into())
+                    .spawn(move || {
+                        serve(stream, &s);
+                        s.active.fetch_sub(1, Ordering::Relaxed);
+                    });
+                if spawned.is_err() {
+                    shared.active.fetch_sub(1, Ordering::Relaxed);
+                }
+            }
+            Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
+                std::thread::sleep(Duration::from_millis(20));
+            }
+            Err(_) => std::thread::sleep(Duration::from_millis(50)),
+        }
+    }
+}
+
+/// A parsed request head.
+#[derive(Debug, PartialEq)]
+struct Request {
+    method: String,
+    path: String,
+    query: String,
+    headers: Vec<(String, String)>,
+}
+
+impl Request {
+    fn header(&self, name: &str) -> Option<&str> {
+        self.headers
+            .iter()
+            .find(|(n, _)| n == name)
+            .map(|(_, v)| v.as_str())
+    }
+
+    fn query_param(&self, name: &str) -> Option<&str> {
+        self.query.split('&').find_map(|kv| {
+            let (k, v) = kv.split_once('=')?;
+            (k == name).then_some(v)
+        })
+    }
+
+    fn cookie(&self, name: &str) -> Option<&str> {
+        self.header("cookie")?.split(';').find_map(|kv| {
+            let (k, v) = kv.trim().split_once('=')?;
+            (k == name).then_some(v)
+        })
+    }
+}
+
+/// Parses a request head (up to the blank line); `None` if it is not HTTP/1.x.
+fn parse_head(head: &str) -> Option<Request> {
+    let mut lines = head.split("\r\n");
+    let mut first = lines.next()?.split(' ');
+    let (method, target, version) = (first.next()?, first.next()?, first.next()?);
+    if first.next().is_some() || !version.starts_with("HTTP/1.") || !target.starts_with('/') {
+        return None;
+    }
+    let (path, query) = target.split_once('?').unwrap_or((target, ""));
+    let mut headers = Vec::new();
+    for line in lines.take_while(|l| !l.is_empty()) {
+        let (n, v) = line.split_once(':')?;
+        headers.push((n.trim().to_ascii_lowercase(), v.trim().to_owned()));
+        if headers.len() > 64 {
+            return None;
+        }
+    }
+    Some(Request {
+        method: method.to_owned(),
+        path: path.to_owned(),
+        query: query.to_owned(),
+        headers,
+    })
+}
+
+/// Reads a request head, byte by byte to its blank line (the WebSocket's first frame
+/// must stay in the socket).
+fn read_head(stream: &mut TcpStream) -> Option<String> {
+    let mut head = Vec::with_capacity(1024);
+    let mut byte = [0u8; 1];
+    while head.len() < MAX_HEAD {
+        match stream.read(&mut byte) {
+            Ok(1) => head.push(byte[0]),
+            _ => return None,
+        }
+        if head.ends_with(b"\r\n\r\n") {
+            return String::from_utf8(head).ok();
+        }
+    }
+    None
+}
+
+fn respond(
+    stream: &mut TcpStream,
+    status: &str,
+    mime: &str,
+    body: &[u8],
+    extra: &str,
+) -> std::io::Result<()> {
+    let head = format!(
+        "HTTP/1.1 {status}\r\nContent-Type: {mime}\r\nContent-Length: {}\r\n{SECURITY_HEADERS}{extra}Connection: close\r\n\r\n",
+        body.len()
+    );
+    stream.write_all(head.as_bytes())?;
+    stream.write_all(body)?;
+    stream.flush()
+}
+
+/// Constant-time comparison of two tokens.
+fn same_token(a: &str, b: &str) -> bool {
+    a.len() == b.len() && a.bytes().zip(b.bytes()).fold(0u8, |d, (x, y)| d | (x ^ y)) == 0
+}
+
+/// Whether `host` (a `Host` header) names this machine's loopback at `port`.
+fn loopback_host(host: &str, port: u16) -> bool {
+    ["127.0.0.1", "localhost", "[::1]"]
+        .iter()
+        .any(|h| host == format!("{h}:{port}"))
+}
+
+fn serve(mut stream: TcpStream, shared: &Shared) {
+    let _ = stream.set_nonblocking(false);
+    let _ = stream.set_read_timeout(Some(IO_TIMEOUT));
+    let _ = stream.set_write_timeout(Some(IO_TIMEOUT));
+    let _ = stream.set_nodelay(true);
+    shared.connections.fetch_add(1, Ordering::Relaxed);
+    let malformed = || {
+        shared.malformed.fetch_add(1, Ordering::Relaxed);
+    };
+    let Some(req) = read_head(&mut stream).as_deref().and_then(parse_head) else {
+        malformed();
+        let _ = respond(
+            &mut stream,
+            "400 Bad Request",
+            "text/plain",
+            b"bad request\n",
+            "",
+        );
+        return;
+    };
+    let host = req.header("host").unwrap_or("");
+    if !shared.need_token && !loopback_host(host, shared.port) {
+        malformed();
+        let _ = respond(
+            &mut stream,
+            "403 Forbidden",
+            "text/plain",
+            b"wrong host\n",
+            "",
+        );
+        return;
+    }
+    let mut set_cookie = String::new();
+    let token_ok = req
+        .query_param("token")
+        .or_else(|| req.cookie("ocellus_token"))
+        .is_some_and(|t| same_token(t, &shared.token));
+    if req
+        .query_param("token")
+        .is_some_and(|t| same_token(t, &shared.token))
+    {
+        // The page keeps the token for its later requests (and its changes: POST).
+        set_cookie = format!(
+            "Set-Cookie: ocellus_token={}; HttpOnly; SameSite=Strict; Path=/\r\n",
+            shared.token
+        );
+    }
+    if shared.need_token && !token_ok {
+        malformed();
+        let _ = respond(
+            &mut stream,
+            "401 Unauthorized",
+            "text/plain",
+            b"this UI needs the token printed on the run's console: open the URL it printed\n",
+            "",
+        );
+        return;
+    }
+    if req.method == "POST" && req.path == "/masks" {
+        post_masks(stream, &req, host, token_ok, shared);
+        return;
+    }
+    if req.method != "GET" {
+        malformed();
+        let _ = respond(
+            &mut stream,
+            "405 Method Not Allowed",
+            "text/plain",
+            b"GET only\n",
+            "Allow: GET\r\n",
+        );
+        return;
+    }
+    if req.path == "/ws" {
+        websocket(stream, &req, host, shared);
+        return;
+    }
+    match ASSETS.iter().find(|a| a.path == req.path) {
+        Some(a) => {
+            let _ = respond(&mut stream, "200 OK", a.mime, a.body, &set_cookie);
+        }
+        None => {
+            let _ = respond(
+                &mut stream,
+                "404 Not Found",
+                "text/plain",
+                b"not found\n",
+                "",
+            );
+        }
+    }
+}
+
+/// Largest request body (a mask edit), bytes.
+const MAX_BODY: usize = 16 * 1024;
+
+/// A mask edit from the page: one camera's rectangles, all of them.
+#[derive(serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct MaskEdit {
+    camera: String,
+    rects: Vec<[u32; 4]>,
+}
+
+/// `POST /masks`: sets one camera's masks in the rig file and in the camera's pane.
+/// Needs the run's token (the page's cookie from the URL printed on the console) and the
+/// page's own `Origin`.
+fn post_masks(mut stream: TcpStream, req: &Request, host: &str, token_ok: bool, shared: &Shared) {
+    let answer = |stream: &mut TcpStream, status: &str, body: serde_json::Value| {
+        let _ = respond(
+            stream,
+            status,
+            "application/json",
+            body.to_string().as_bytes(),
+            "",
+        );
+    };
+    let refuse = |stream: &mut TcpStream, status: &str, why: String| {
+        shared.malformed.fetch_add(1, Ordering::Relaxed);
+        answer(stream, status, serde_json::json!({ "error": why }));
+    };
+    // The body first (bounded): a refusal sent over an unread body would reach the page
+    // as a reset connection, not as the refusal.
+    let Some(len) = req
+        .header("content-length")
+        .and_then(|v| v.trim().parse::<usize>().ok())
+    else {
+        return refuse(
+            &mut stream,
+            "411 Length Required",
+            "no Content-Length".into(),
+        );
+    };
+    if len > MAX_BODY {
+        return refuse(
+            &mut stream,
+            "413 Content Too Large",
+            format!("{len} bytes; at most {MAX_BODY}"),
+        );
+    }
+    let mut body = vec![0u8; len];
+    if stream.read_exact(&mut body).is_err() {
+        return refuse(
+            &mut stream,
+            "400 Bad Request",
+            "the body was cut short".into(),
+        );
+    }
+    if !token_ok {
+        return refuse(
+            &mut stream,
+            "401 Unauthorized",
+            "changes need the run's token: open the URL with ?token= printed on the run's console"
+                .into(),
+        );
+    }
+    if req.header("origin") != Some(format!("http://{host}").as_str()) {
+        return refuse(
+            &mut stream,
+            "403 Forbidden",
+            "not from this UI's page".into(),
+        );
+    }
+    let edit: MaskEdit = match serde_json::from_slice(&body) {
+        Ok(e) => e,
+        Err(e) => return refuse(&mut stream, "400 Bad Request", format!("the body: {e}")),
+    };
+    let Some(index) = shared
+        .camera_sizes
+        .iter()
+        .position(|(n, _)| *n == edit.camera)
+    else {
+        return refuse(
+            &mut stream,
+            "400 Bad Request",
+            format!("camera: no camera {:?} in the rig", edit.camera),
+        );
+    };
+    let (w, h) = shared.camera_sizes[index].1;
+    if edit.rects.len() > ocellus_capture::detect::MAX_MASK_RECTS {
+        return refuse(
+            &mut stream,
+            "400 Bad Request",
+            format!(
+                "rects: {} rectangles; at most {}",
+                edit.rects.len(),
+                ocellus_capture::detect::MAX_MASK_RECTS
+            ),
+        );
+    }
+    if let Some((i, r)) = edit
+        .rects
+        .iter()
+        .enumerate()
+        .find(|(_, r)| !(r[0] < r[2] && r[1] < r[3] && r[2] <= w && r[3] <= h))
+    {
+        return refuse(
+            &mut stream,
+            "400 Bad Request",
+            format!(
+                "rects[{i}]: {r:?} is empty or outside the {w}×{h} frame of {}",
+                edit.camera
+            ),
+        );
+    }
+    let Some(path) = shared.rig_path.as_deref() else {
+        return refuse(
+            &mut stream,
+            "409 Conflict",
+            "this run has no rig file to save into".into(),
+        );
+    };
+    // One edit at a time: two pages saving at once must not interleave.
+    let Ok(_one) = shared.saving.lock() else {
+        return refuse(&mut stream, "500 Internal Server Error", "poisoned".into());
+    };
+    if let Err(e) = crate::rig::edit::save_camera_masks(path, &edit.camera, &edit.rects) {
+        return refuse(
+            &mut stream,
+            "409 Conflict",
+            format!("{}: {e}", path.display()),
+        );
+    }
+    let rects: Vec<ocellus_capture::detect::Rect> = edit
+        .rects
+        .iter()
+        .map(|r| ocellus_capture::detect::Rect {
+            x0: r[0],
+            y0: r[1],
+            x1: r[2],
+            y1: r[3],
+        })
+        .collect();
+    if let Ok(mut edits) = shared.mask_edits.lock()
+        && let Some(slot) = edits.get_mut(index)
+    {
+        *slot = Some(rects.clone());
+    }
+    // Fusion takes them before its next frame set, unless the run records (its session
+    // keeps the masks it started with).
+    let fusion = match &shared.mask_updates {
+        Some(u)
+            if u.push(crate::fusion::pipeline::CameraMask {
+                camera: edit.camera.clone(),
+                rects,
+            }) =>
+        {
+            "now"
+        }
+        Some(_) => {
+            "from the next start of the run (this run records its session, which keeps the masks it started with)"
+        }
+        None => "from the next start of the run",
+    };
+    tracing::info!(camera = %edit.camera, rects = edit.rects.len(), rig = %path.display(), "masks saved from the web UI");
+    answer(
+        &mut stream,
+        "200 OK",
+        serde_json::json!({
+            "saved": path.display().to_string(),
+            "camera": edit.camera,
+            "rects": edit.rects,
+            "fusion": fusion,
+        }),
+    );
+}
+
+fn websocket(mut stream: TcpStream, req: &Request, host: &str, shared: &Shared) {
+    let upgrade = req
+        .header("upgrade")
+        .is_some_and(|u| u.eq_ignore_ascii_case("websocket"));
+    let key = req.header("sec-websocket-key");
+    let version = req.header("sec-websocket-version");
+    // A page of another site must not read the tracks through the user's browser.
+    let origin_ok = req
+        .header("origin")
+        .is_none_or(|o| o == format!("http://{host}"));
+    let (true, Some(key), Some("13"), true) = (upgrade, key, version, origin_ok) else {
+        shared.malformed.fetch_add(1, Ordering::Relaxed);
+        let _ = respond(
+            &mut stream,
+            "400 Bad Request",
+            "text/plain",
+            b"not a WebSocket request from this page\n",
+            "",
+        );
+        return;
+    };
+    let accept = tungstenite::handshake::derive_accept_key(key.as_bytes());
+    let head = format!(
+        "HTTP/1.1 101 Switching Protocols\r\nUpgrade: websocket\r\nConnection: Upgrade\r\nSec-WebSocket-Accept: {accept}\r\n\r\n"
+    );
+    if stream.write_all(head.as_bytes()).is_err() {
+        return;
+    }
+    let _ = stream.set_write_timeout(Some(WS_WRITE_TIMEOUT));
+    let mut ws =
+        tungstenite::WebSocket::from_raw_socket(stream, tungstenite::protocol::Role::Server, None);
+    let (tx, rx): (Sender<Arc<str>>, Receiver<Arc<str>>) = bounded(QUEUE);
+    let (cams, cams_rx) = bounded::<CameraUpdate>(CAMERA_QUEUE);
+    // Registered before the hello goes out, so a page that has the hello is sure to get
+    // every update after it (they queue behind the hello).
+    match shared.clients.lock() {
+        Ok(mut c) => c.push(Client { tx, cams }),
+        Err(_) => return,
+    }
+    if ws
+        .send(tungstenite::Message::text(shared.hello.to_string()))
+        .is_err()
+    {
+        return;
+    }
+    while !shared.stop.load(Ordering::Relaxed) {
+        let sent = crossbeam::channel::select! {
+            recv(rx) -> text => match text {
+                Ok(text) => ws.send(tungstenite::Message::text(text.to_string())),
+                // The sink let go of this page (the run ends).
+                Err(_) => break,
+            },
+            recv(cams_rx) -> update => match update {
+                Ok(u) => ws
+                    .send(tungstenite::Message::text(u.text.to_string()))
+                    .and_then(|()| ws.send(tungstenite::Message::binary(u.thumb.to_vec()))),
+                Err(_) => break,
+            },
+            default(Duration::from_millis(250)) => continue,
+        };
+        if sent.is_err() {
+            shared.send_errors.fetch_add(1, Ordering::Relaxed);
+            shared.dropped_clients.fetch_add(1, Ordering::Relaxed);
+            break;
+        }
+    }
+    let _ = ws.close(None);
+    let _ = ws.flush();
+}
+
+fn push_f(out: &mut String, v: f64) {
+    use std::fmt::Write as _;
+    if v.is_finite() {
+        let _ = write!(out, "{v:.5}");
+    } else {
+        out.push_str("null");
+    }
+}
+
+/// The first message a page gets: the rig, its cameras (centre and the four corners of
+/// a frustum `FRUSTUM_DEPTH_M` deep, from the pinhole model), bodies and volume.
+fn hello_json(rig: &RigInfo) -> String {
+    let cameras: Vec<serde_json::Value> = rig
+        .cameras
+        .iter()
+        .map(|c| {
+            let (w, h) = c.size();
+            let k = c.intrinsics();
+            let r_inv = c.pose().rotation().inverse();
+            let centre = c.pose().centre_world();
+            let corner = |u: f64, v: f64| {
+                let ray = nalgebra::Vector3::new((u - k.cx()) / k.fx(), (v - k.cy()) / k.fy(), 1.0);
+                let p = centre + r_inv * (ray * FRUSTUM_DEPTH_M);
+                [p.x, p.y, p.z]
+            };
+            let (wf, hf) = (f64::from(w), f64::from(h));
+            serde_json::json!({
+                "name": c.name(),
+                "size": [w, h],
+                "centre": [centre.x, centre.y, centre.z],
+                "corners": [corner(0.0, 0.0), corner(wf, 0.0), corner(wf, hf), corner(0.0, hf)],
+            })
+        })
+        .collect();
+    let bodies: Vec<serde_json::Value> = rig
+        .bodies
+        .iter()
+        .map(|b| serde_json::json!({"id": b.id, "name": b.name, "markers": b.markers_m}))
+        .collect();
+    let volume = rig
+        .volume
+        .map(|v| serde_json::json!({"min": v.min_m, "max": v.max_m}));
+    serde_json::json!({
+        "type": "hello",
+        "rig": rig.name,
+        "rate_hz": rig.rate_hz,
+        "cameras": cameras,
+        "bodies": bodies,
+        "volume": volume,
+    })
+    .to_string()
+}
+
+/// One update: the points `[id, x, y, z, body_id (-1: none), flags, error_px,
+/// camera_mask]`, the bodies `[id, x, y, z, qw,
+/// qx, qy, qz]` and the health figures. Written into `out` (cleared), no allocation once
+/// it has grown.
+fn tracks_json(out: &mut String, msg: &TracksMessage, health: &Health) {
+    use std::fmt::Write as _;
+    out.clear();
+    let _ = write!(
+        out,
+        "{{\"type\":\"tracks\",\"frame\":{},\"exposure_ns\":{},\"cameras_present\":{},\"points\":[",
+        msg.frame_index, msg.stamps.exposure_ns, msg.cameras_present
+    );
+    let n = (msg.n_points as usize).min(msg.points.len());
+    for (i, p) in msg.points[..n].iter().enumerate() {
+        if i > 0 {
+            out.push(',');
+        }
+        let _ = write!(out, "[{},", p.id);
+        for v in p.position {
+            push_f(out, v);
+            out.push(',');
+        }
+        let body = if p.body_id == u32::MAX {
+            -1
+        } else {
+            i64::from(p.body_id)
+        };
+        let _ = write!(out, "{body},{},", p.flags);
+        push_f(out, p.error_px);
+        let _ = write!(out, ",{}]", p.camera_mask);
+    }
+    out.push_str("],\"bodies\":[");
+    let n = (msg.n_bodies as usize).min(msg.bodies.len());
+    for (i, b) in msg.bodies[..n].iter().enumerate() {
+        if i > 0 {
+            out.push(',');
+        }
+        let _ = write!(out, "[{}", b.id);
+        for v in b.position.iter().chain(&b.quaternion) {
+            out.push(',');
+            push_f(out, *v);
+        }
+        out.push(']');
+    }
+    let _ = write!(
+        out,
+        "],\"health\":{{\"fused_hz\":{:.2},\"sets\":{},\"missed\":{}",
+        health.rate_hz(),
+        health.sets,
+        health.missed,
+    );
+    // The two headline figures, then every stage with its histogram.
+    for key in ["exposure_to_tracks", "received_to_tracks"] {
+        if let Some(st) = health.stages.iter().find(|st| st.key == key) {
+            let _ = write!(
+                out,
+                ",\"{key}_us\":{{\"p50\":{},\"p99\":{}}}",
+                st.quantile(0.5),
+                st.quantile(0.99)
+            );
+        }
+    }
+    out.push_str(",\"stages\":[");
+    for (i, st) in health.stages.iter().enumerate() {
+        if i > 0 {
+            out.push(',');
+        }
+        let _ = write!(
+            out,
+            "{{\"name\":\"{}\",\"key\":\"{}\",\"count\":{},\"p50\":{},\"p99\":{},\"p999\":{},\"max\":{},\"bins\":[",
+            st.name,
+            st.key,
+            st.histogram.len(),
+            st.quantile(0.5),
+            st.quantile(0.99),
+            st.quantile(0.999),
+            st.histogram.max(),
+        );
+        for (k, b) in st.bins.iter().enumerate() {
+            if k > 0 {
+                out.push(',');
+            }
+            let _ = write!(out, "{b}");
+        }
+        out.push_str("]}");
+    }
+    out.push_str("]}}");
+}
+
+mod cameras;
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,188 @@
+//! `ocellus demo --ui` in a real browser (Debian's chromium, headless, driven by Python
+//! playwright: `tests/python/ui_browser.py`), against the tracks topic read beside it.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
+mod common;
+
+use std::path::PathBuf;
+
+/// The browser: `OCELLUS_CHROMIUM`, else Debian's `/usr/bin/chromium`.
+fn chromium() -> Option<PathBuf> {
+    std::env::var_os("OCELLUS_CHROMIUM")
+        .map(PathBuf::from)
+        .or_else(|| Some(PathBuf::from("/usr/bin/chromium")))
+        .filter(|p| p.exists())
+}
+
+#[test]
+#[cfg_attr(
+    not(python_peers),
+    ignore = "needs the Python peers: pip install -r tests/python/requirements.txt"
+)]
+fn the_page_shows_what_the_tracks_topic_says_and_asks_no_other_host() {
+    let Some(python) = common::python_peer("ui_browser", &["playwright", "iceoryx2", "toml"])
+    else {
+        return;
+    };
+    let Some(browser) = chromium() else {
+        let why = "no chromium (apt-get install chromium, or set OCELLUS_CHROMIUM)";
+        if std::env::var(common::REQUIRE_PYTHON_PEERS_ENV).as_deref() == Ok("1") {
+            panic!("ui_browser: {why}");
+        }
+        eprintln!("SKIPPED ui_browser: {why}");
+        return;
+    };
+    // Screenshots stay in the build directory for a person to look at.
+    let shots = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("ui-shots");
+    let port = common::free_tcp_port().to_string();
+    let out = python.run(
+        "ui_browser.py",
+        &[
+            "--exe".as_ref(),
+            env!("CARGO_BIN_EXE_ocellus").as_ref(),
+            "--port".as_ref(),
+            port.as_ref(),
+            "--chromium".as_ref(),
+            browser.as_os_str(),
+            "--shots".as_ref(),
+            shots.as_os_str(),
+        ],
+    );
+    let r: serde_json::Value = serde_json::from_str(out.lines().last().unwrap()).unwrap();
+    eprintln!("{r:#}");
+    assert_eq!(r["demo_exit"], 0, "{r}");
+    assert!(r["subscriber_errors"].as_array().unwrap().is_empty(), "{r}");
+    // Nothing of the run is left in /dev/shm.
+    assert_eq!(r["shm_left"], serde_json::json!([]), "{r}");
+    // The page draws the demo's rig: its four cameras, and WebGL ran.
+    assert_eq!(r["rig"], "demo");
+    assert_eq!(r["cameras"].as_array().unwrap().len(), 4, "{r}");
+    assert_eq!(r["webgl"], true, "{r}");
+    // The scene holds exactly the markers and bodies of the topic's message of the frame
+    // the page shows, every time it was compared.
+    assert!(r["compared"].as_u64().unwrap() >= 20, "{r}");
+    assert!(r["mismatches"].as_array().unwrap().is_empty(), "{r}");
+    // Every camera's pane took new frames while it was watched (1.5 s: ≥ 3 updates, a
+    // debug build beside a software-rendering browser on two cores; the release figure,
+    // 15 a second, is in docs/UI.md), its pixels changed, and it drew the frame's
+    // detections and the tracked points' back-projections.
+    for name in r["cameras"].as_array().unwrap() {
+        let p = &r["panes"][name.as_str().unwrap()];
+        let (before, after) = (&p["before"], &p["after"]);
+        assert!(
+            before.is_object() && after.is_object(),
+            "{name}: no pane: {p}"
+        );
+        assert!(
+            after["updates"].as_u64().unwrap() >= before["updates"].as_u64().unwrap() + 3,
+            "{name}: {p}"
+        );
+        assert!(
+            after["sequence"].as_u64().unwrap() > before["sequence"].as_u64().unwrap(),
+            "{name}: {p}"
+        );
+        assert_ne!(
+            before["checksum"], after["checksum"],
+            "{name}: same pixels: {p}"
+        );
+        assert!(after["checksum"].is_u64(), "{name}: {p}");
+        assert!(after["detections"].as_u64().unwrap() > 0, "{name}: {p}");
+        assert!(after["projected"].as_u64().unwrap() > 0, "{name}: {p}");
+        assert!(after["error"].is_null(), "{name}: {p}");
+        assert_eq!(after["restarts"], 0, "{name}: {p}");
+    }
+    // Nothing but the run's own origin: every asset is embedded.
+    assert!(r["foreign"].as_array().unwrap().is_empty(), "{r}");
+    assert_eq!(
+        r["websockets"],
+        serde_json::json!([format!("ws://127.0.0.1:{port}/ws")])
+    );
+    // A client that never reads loses its own updates; the page goes on getting its own
+    // (the demo's 100 Hz sets, at most 60 a second to a page: 3 s of it is ≥ 90 in a
+    // release build; a debug one on a loaded machine fuses slower).
+    assert!(r["updates_while_stuck"].as_u64().unwrap() >= 30, "{r}");
+    let ui = r["summary_outputs"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|o| o["kind"] == "ui")
+        .unwrap_or_else(|| panic!("no ui output in the summary: {r}"));
+    assert!(ui["connections"].as_u64().unwrap() >= 2, "{ui}");
+    assert!(
+        ui["send_errors"].as_u64().unwrap() > 0,
+        "the stuck client lost nothing: {ui}"
+    );
+    assert!(ui["error"].is_null(), "{ui}");
+    // The page's latency histograms are the summary's stages, from the same stamps: each
+    // bin count adds up to its histogram's, and each median is the summary's (the page's
+    // stop a few seconds before the run's end and include the warm-up).
+    let summary = &r["summary_latency"];
+    let stages = r["stages"].as_array().unwrap();
+    for key in [
+        "exposure_to_published",
+        "exposure_to_received",
+        "received_to_detected",
+        "received_to_triangulated",
+        "received_to_tracks",
+        "exposure_to_tracks",
+    ] {
+        let st = stages
+            .iter()
+            .find(|s| s["key"] == key)
+            .unwrap_or_else(|| panic!("no stage {key} on the page: {r}"));
+        assert!(st["count"].as_u64().unwrap() > 100, "{st}");
+        assert_eq!(st["count"], st["bins"], "{st}");
+        let (page, run) = (
+            st["p50"].as_f64().unwrap(),
+            summary[key]["p50"].as_f64().unwrap(),
+        );
+        assert!(
+            (page - run).abs() <= (0.5 * run).max(300.0),
+            "{key}: page p50 {page} µs, summary {run} µs"
+        );
+    }
+    // A mask drawn on the first pane (5–20 % across, 5–15 % down its 640 × 480 frame) was
+    // saved into the rig file, for that camera only, and the pane took it; the same edit
+    // without the token or from another site is refused.
+    assert_eq!(r["mask_save"]["status"], 200, "{r}");
+    // The demo does not record: fusion took the masks at once.
+    assert_eq!(r["mask_save"]["fusion"], "now", "{r}");
+    assert_eq!(r["pane_masks"], 1, "{r}");
+    let masks = &r["rig_masks"];
+    let first = r["cameras"][0].as_str().unwrap();
+    let rect: Vec<f64> = masks[first][0]
+        .as_array()
+        .unwrap_or_else(|| panic!("no mask saved: {r}"))
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    let near = |v: f64, want: f64| (v - want).abs() <= 6.0;
+    assert!(
+        near(rect[0], 32.0) && near(rect[1], 24.0) && near(rect[2], 128.0) && near(rect[3], 72.0),
+        "{rect:?}"
+    );
+    assert_eq!(masks[first].as_array().unwrap().len(), 1, "{r}");
+    for name in r["cameras"].as_array().unwrap().iter().skip(1) {
+        assert!(masks[name.as_str().unwrap()].is_null(), "{r}");
+    }
+    assert_eq!(r["post_refused"]["no_token"], 401, "{r}");
+    assert_eq!(r["post_refused"]["other_origin"], 403, "{r}");
+    // Clicking a marker in the list describes it.
+    assert!(
+        r["selected"].as_str().unwrap().starts_with("marker "),
+        "{r}"
+    );
+    // Shown within seconds of opening (the goal, 2 s, is a release figure: docs/UI.md).
+    assert!(r["shown_s"].as_f64().unwrap() < 15.0, "{r}");
+    for shot in ["ui-page.png", "ui-3d.png", "ui-cams.png"] {
+        let len = std::fs::metadata(shots.join(shot)).unwrap().len();
+        assert!(len > 10_000, "{shot}: {len} bytes");
+    }
+    let errors: Vec<&serde_json::Value> = r["console"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|m| m.as_str().unwrap_or("").contains("error"))
+        .collect();
+    assert!(errors.is_empty(), "{errors:?}");
+}
