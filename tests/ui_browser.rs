@@ -62,10 +62,11 @@ fn the_page_shows_what_the_tracks_topic_says_and_asks_no_other_host() {
     // the page shows, every time it was compared.
     assert!(r["compared"].as_u64().unwrap() >= 20, "{r}");
     assert!(r["mismatches"].as_array().unwrap().is_empty(), "{r}");
-    // Every camera's pane took new frames while it was watched (1.5 s: ≥ 3 updates, a
-    // debug build beside a software-rendering browser on two cores; the release figure,
-    // 15 a second, is in docs/UI.md), its pixels changed, and it drew the frame's
-    // detections and the tracked points' back-projections.
+    // Every camera's pane took new frames while it was watched (≥ 3 updates within 8 s: a
+    // debug build beside a software-rendering browser on two cores, the panes' thread
+    // under SCHED_IDLE; the release figure, 15 a second, is in docs/UI.md), its pixels
+    // changed, and it drew the frame's detections and the tracked points'
+    // back-projections.
     for name in r["cameras"].as_array().unwrap() {
         let p = &r["panes"][name.as_str().unwrap()];
         let (before, after) = (&p["before"], &p["after"]);

@@ -201,9 +201,22 @@ def main():
 
         # The camera panes: each shows new frames (its sequence and its pixels change),
         # with detections and back-projected tracks drawn over them.
+        # The panes' thread runs under SCHED_IDLE (it must never slow the run), so on a
+        # loaded machine it gets only what CPU is left: watch for up to 8 s until every
+        # pane has taken 3 new frames.
         panes_before = page.evaluate("() => ocellusState.panes")
-        time.sleep(1.5)
-        panes_after = page.evaluate("() => ocellusState.panes")
+        watch_until = time.monotonic() + 8.0
+        while True:
+            time.sleep(0.5)
+            panes_after = page.evaluate("() => ocellusState.panes")
+            grown = all(
+                panes_before.get(n) and panes_after.get(n)
+                and panes_after[n]["updates"] >= panes_before[n]["updates"] + 3
+                and panes_after[n]["checksum"] != panes_before[n]["checksum"]
+                for n in state["cameras"])
+            if grown or time.monotonic() > watch_until:
+                break
+        result["panes_watched_s"] = round(8.0 - (watch_until - time.monotonic()), 2)
         result["panes"] = {name: {"before": panes_before.get(name), "after": panes_after.get(name)}
                            for name in state["cameras"]}
 
