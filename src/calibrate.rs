@@ -8,9 +8,11 @@ use anyhow::{Context, Result};
 use ocellus_engine::calibrate::board_print::{self, BoardPrintJob, Page, PrintBoard};
 use ocellus_engine::calibrate::board_rig::{self, BoardRigJob};
 use ocellus_engine::calibrate::intrinsics::{self, IntrinsicsJob, Target};
-use ocellus_engine::calibrate::live::LiveOptions;
+use ocellus_engine::calibrate::live::{LiveOptions, LiveUi};
 use ocellus_engine::calibrate::wand::{self, DEFAULT_MIN_PAIR_SAMPLES, WandInput, WandJob};
 use ocellus_engine::calibrate::world::{self, WorldJob, WorldMethod};
+use ocellus_engine::outputs::ui::CalibrationFeed;
+use ocellus_engine::rig::outputs::UiSettings;
 
 use crate::progress::Bar;
 use crate::report;
@@ -224,6 +226,12 @@ pub struct WandArgs {
     /// Live: iceoryx2 prefix override (default: the rig's).
     #[arg(long, requires = "live")]
     pub iox_prefix: Option<String>,
+    /// Live: serve the web UI's calibration view at ADDR:PORT (default 127.0.0.1:8610;
+    /// docs/UI.md): every camera's coverage filling in, the samples per camera and pair,
+    /// the weakest pair, then the result, which stays on the page until Ctrl-C.
+    #[arg(long, value_name = "ADDR:PORT", num_args = 0..=1,
+          default_missing_value = "127.0.0.1:8610", requires = "live")]
+    pub ui: Option<std::net::SocketAddr>,
     /// Distance between the wand's two marker centres, in the calibration's unit (e.g.
     /// metres).
     #[arg(long)]
@@ -348,6 +356,14 @@ impl WandArgs {
                 seconds: self.seconds,
                 iox_prefix: self.iox_prefix,
                 exe: std::env::current_exe().context("cannot find the ocellus executable")?,
+                ui: self.ui.map(|addr| LiveUi {
+                    settings: UiSettings {
+                        name: None,
+                        address: addr.ip(),
+                        port: addr.port(),
+                    },
+                    feed: CalibrationFeed::new(),
+                }),
             }),
             (None, Some(path)) => WandInput::Recording(path),
             // clap requires one of the two.
@@ -362,6 +378,37 @@ impl WandArgs {
             refine_intrinsics: self.refine_intrinsics,
         })
     }
+}
+
+/// `calibrate wand`: collect, print what was collected, solve, print the result.
+fn wand_steps(job: &WandJob) -> Result<()> {
+    let collected = wand::collect(job, &Bar::stderr())?;
+    // Printed before the calibration runs: when it fails, these counts say why.
+    report::calibrate::wand_collection(&collected.collection.summary)?;
+    let outcome = wand::solve(job, collected)?;
+    report::calibrate::wand(&outcome)?;
+    Ok(())
+}
+
+/// With `--ui`: the result stays on the page until Ctrl-C (or SIGTERM/SIGHUP); a failure
+/// is shown for as long as it takes an open page to get it (at most a second), then the
+/// command ends with its error.
+fn show_until_interrupted(feed: &CalibrationFeed, ok: bool) -> Result<()> {
+    if !ok {
+        feed.delivered_within(std::time::Duration::from_secs(1));
+        feed.close();
+        return Ok(());
+    }
+    if feed.serving() > 0 {
+        // A fresh flag: the collection's Ctrl-C (which ended it early) is not this one.
+        let again = ocellus_engine::signals::next_request().context("cannot watch for Ctrl-C")?;
+        eprintln!("ocellus: the result is on the web UI; Ctrl-C ends");
+        while !again.load(std::sync::atomic::Ordering::Relaxed) {
+            std::thread::sleep(std::time::Duration::from_millis(50));
+        }
+    }
+    feed.close();
+    Ok(())
 }
 
 /// Runs `ocellus calibrate …`, printing the reports on stdout as each step ends.
@@ -382,11 +429,15 @@ pub fn run(args: CalibrateArgs) -> Result<()> {
         }
         CalibrateCommand::Wand(a) => {
             let job = a.job()?;
-            let collected = wand::collect(&job, &Bar::stderr())?;
-            // Printed before the calibration runs: when it fails, these counts say why.
-            report::calibrate::wand_collection(&collected.collection.summary)?;
-            let outcome = wand::solve(&job, collected)?;
-            report::calibrate::wand(&outcome)?;
+            let feed = match &job.input {
+                WandInput::Live(LiveOptions { ui: Some(ui), .. }) => Some(ui.feed.clone()),
+                _ => None,
+            };
+            let result = wand_steps(&job);
+            if let Some(feed) = feed {
+                show_until_interrupted(&feed, result.is_ok())?;
+            }
+            result?;
         }
         CalibrateCommand::Board(a) => {
             let board = match a.target {

@@ -6,31 +6,17 @@
 //!   (synthetic cameras filming a waved wand) and calibrates from their frames.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
-use std::path::{Path, PathBuf};
+mod common;
+
+use std::path::Path;
 use std::process::Command;
 
+use common::wand_rig::{rig_with_scene, wand_rig};
 use ocellus_testkit::wand;
 use ocellus_triangulate::calibration_file::Calibration;
 use ocellus_triangulate::camera::CameraModel;
 
 const CORNER: [f64; 3] = [0.1, -0.2, 0.9];
-
-/// A synthetic rig of `cams` filming `scene` (a TOML `[scene]` body).
-fn rig_with_scene(name: &str, cams: &[String], scene: &str) -> String {
-    let mut s = format!(
-        "name = \"{name}\"\ncalibration = \"calibration.toml\"\n[trigger]\nrate_hz = 50.0\n\
-         [scene]\n{scene}\n"
-    );
-    for (i, c) in cams.iter().enumerate() {
-        s.push_str(&format!(
-            "\n[[cameras]]\nname = \"{c}\"\n[cameras.source]\nkind = \"synthetic\"\n\
-             readout_latency_us = 1000\n[cameras.source.render]\nseed = {}\nnoise_sigma = 2.0\n\
-             [cameras.source.render.distractors]\ncount = 0\n",
-            i + 1
-        ));
-    }
-    s
-}
 
 /// The L-frame rig: three static markers, the corner at CORNER, legs along +x and +y.
 fn rig_text(cams: &[String]) -> String {
@@ -144,38 +130,6 @@ fn world_frame_from_a_directory_of_frame_recordings() {
     // 2-core VM); held to 2.2× / 3× the worst.
     assert!(worst_c < 3e-3, "centre error {worst_c} m");
     assert!(worst_r < 0.08, "rotation error {worst_r}°");
-}
-
-/// A 4-camera synthetic rig filming a waved 0.5 m wand: (rig file, intrinsics-only
-/// calibration to refine, the true cameras). The rig's own calibration (the fusion
-/// stage's start) is the truth.
-fn wand_rig(dir: &Path, name: &str) -> (PathBuf, PathBuf, Vec<CameraModel>) {
-    let truth = ocellus_engine::sim::cameras::demo_cameras(4).unwrap();
-    let names: Vec<String> = truth.iter().map(|c| c.name().to_owned()).collect();
-    let save = |path: &Path, cameras: Vec<CameraModel>| {
-        Calibration {
-            cameras,
-            metadata: Default::default(),
-        }
-        .save(path)
-        .unwrap();
-    };
-    save(&dir.join("calibration.toml"), truth.clone());
-    let initial = dir.join("initial.toml");
-    save(
-        &initial,
-        truth
-            .iter()
-            .map(|c| c.with_pose(ocellus_triangulate::camera::Pose::identity()))
-            .collect(),
-    );
-    let rig = dir.join("rig.toml");
-    std::fs::write(
-        &rig,
-        rig_with_scene(name, &names, "kind = \"wand\"\nlength_m = 0.5"),
-    )
-    .unwrap();
-    (rig, initial, truth)
 }
 
 /// Runs `ocellus calibrate wand` with `source` args and checks the result against `truth`.

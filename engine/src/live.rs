@@ -222,6 +222,7 @@ pub fn run(opts: &RunOptions, progress: impl FnMut(&str)) -> Result<RunOutcome, 
             control: opts.control.clone(),
             outputs: true,
             extra_outputs: opts.extra_outputs.clone(),
+            calibration: None,
         },
     )?;
     let servo = match plan {

@@ -436,6 +436,7 @@ pub fn run(opts: &MaskOptions) -> Result<MaskReport, MaskError> {
             control: None,
             outputs: false,
             extra_outputs: Vec::new(),
+            calibration: None,
         },
     )
     .map_err(|e| rig_err(e.to_string()))?;

@@ -60,6 +60,21 @@ pub fn stop_requested() -> bool {
     STOP.load(Ordering::SeqCst)
 }
 
+/// A flag the next SIGINT, SIGTERM or SIGHUP sets, from now on (an earlier one, which
+/// [`stop_requested`] keeps, does not count): e.g. to keep a result on show until the
+/// user is done with it. The handlers already installed still run.
+pub fn next_request() -> std::io::Result<std::sync::Arc<AtomicBool>> {
+    let flag = std::sync::Arc::new(AtomicBool::new(false));
+    for sig in [
+        signal_hook::consts::SIGINT,
+        signal_hook::consts::SIGTERM,
+        signal_hook::consts::SIGHUP,
+    ] {
+        signal_hook::flag::register(sig, flag.clone())?;
+    }
+    Ok(flag)
+}
+
 /// Makes the child `cmd` starts receive SIGTERM when this thread's process dies (Linux
 /// `PR_SET_PDEATHSIG`), and refuse to start if the parent has already gone by the time it
 /// runs. The death signal follows the *thread* that spawns: spawn from the launcher's

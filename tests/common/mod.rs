@@ -14,6 +14,7 @@ use std::process::Command;
 pub mod capture;
 pub mod grbl;
 pub mod tracks;
+pub mod wand_rig;
 
 /// `examples/rigs/sim_quadrotor`: two sim PX4s flown in offboard mode.
 pub const SIM_QUADROTOR_EXAMPLE: &str =

@@ -576,6 +576,7 @@ pub fn run(
             control: None,
             outputs: true,
             extra_outputs: Vec::new(),
+            calibration: None,
         },
         temp_dir,
     )?;

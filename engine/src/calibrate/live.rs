@@ -39,6 +39,17 @@ pub struct LiveOptions {
     pub iox_prefix: Option<String>,
     /// The `ocellus` executable that runs the capture processes.
     pub exe: PathBuf,
+    /// Serve the web UI's calibration view (`--ui`), fed with the collection's state.
+    pub ui: Option<LiveUi>,
+}
+
+/// The web UI of a live calibration (docs/UI.md, "Calibration view").
+#[derive(Debug, Clone)]
+pub struct LiveUi {
+    /// Where it listens.
+    pub settings: crate::rig::outputs::UiSettings,
+    /// What it shows; the page stays served until the last clone is dropped.
+    pub feed: crate::outputs::ui::CalibrationFeed,
 }
 
 /// Detections collected live from a rig's capture processes.
@@ -91,7 +102,12 @@ impl LiveRecording {
                 warmup_sets: 0,
                 control: None,
                 outputs: false,
-                extra_outputs: Vec::new(),
+                extra_outputs: opts
+                    .ui
+                    .iter()
+                    .map(|u| crate::rig::outputs::OutputSettings::Ui(u.settings.clone()))
+                    .collect(),
+                calibration: opts.ui.as_ref().map(|u| u.feed.clone()),
             },
         )
         .map_err(|e| live_err(e.to_string()))?;
@@ -227,6 +243,10 @@ impl DetectionRecording for LiveRecording {
                 Ok(false)
             }
         }
+    }
+
+    fn dropped(&self) -> u64 {
+        LiveRecording::dropped(self)
     }
 
     fn progress(&self) -> Option<(u64, u64)> {

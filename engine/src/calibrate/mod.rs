@@ -26,6 +26,7 @@ pub mod live;
 pub mod progress;
 pub mod recording;
 pub mod session_recording;
+pub mod view;
 pub mod wand;
 pub mod world;
 

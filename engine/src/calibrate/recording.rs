@@ -69,6 +69,10 @@ pub trait DetectionRecording {
     fn next_frame(&mut self, frame: &mut ObservationFrame) -> Result<bool, RecordingError>;
     /// `(done, total)` in recording-specific units, when known, for a progress bar.
     fn progress(&self) -> Option<(u64, u64)>;
+    /// Frames lost because the reader fell behind (a live collection's).
+    fn dropped(&self) -> u64 {
+        0
+    }
 }
 
 /// The `frame,camera,x,y` CSV as a recording.

@@ -28,6 +28,7 @@ use super::error::CalibrateError;
 use super::live::{LiveOptions, LiveRecording};
 use super::progress::ProgressSink;
 use super::recording::{DetectionRecording, open_recording};
+use super::view::WandView;
 use crate::observations::ObservationFrame;
 
 /// Most wand markers a camera may report in one frame: the wand's two.
@@ -91,11 +92,13 @@ pub struct WandCollection {
     pub summary: WandCollectionSummary,
 }
 
-/// Reads every frame of `recording` into wand samples for `cameras`.
+/// Reads every frame of `recording` into wand samples for `cameras`; `view` (the web UI's
+/// calibration view) is kept up to date as they come.
 pub fn collect_samples(
     recording: &mut dyn DetectionRecording,
     cameras: &[CameraModel],
     progress: &dyn ProgressSink,
+    mut view: Option<&mut WandView>,
 ) -> Result<WandCollection, CalibrateError> {
     let n = cameras.len();
     let mut samples = Vec::new();
@@ -130,12 +133,18 @@ pub fn collect_samples(
             .filter(|&k| !sample.per_camera[k].is_empty())
             .collect();
         if seen.is_empty() {
+            if let Some(v) = view.as_deref_mut() {
+                v.collecting(&c, recording.progress(), recording.dropped(), false);
+            }
             continue;
         }
         for (i, &a) in seen.iter().enumerate() {
             c.per_camera[a] += 1;
             for &px in &sample.per_camera[a] {
                 c.coverage[a].add(px);
+                if let Some(v) = view.as_deref_mut() {
+                    v.add(a, px);
+                }
             }
             for &b in &seen[i + 1..] {
                 c.pair_common[a][b] += 1;
@@ -147,6 +156,12 @@ pub fn collect_samples(
         if c.samples.is_multiple_of(25) {
             progress.message(&live_counts(&c));
         }
+        if let Some(v) = view.as_deref_mut() {
+            v.collecting(&c, recording.progress(), recording.dropped(), false);
+        }
+    }
+    if let Some(v) = view {
+        v.collecting(&c, recording.progress(), recording.dropped(), true);
     }
     progress.finish();
     Ok(WandCollection {
@@ -228,6 +243,8 @@ pub struct WandCollected {
     pub collection: WandCollection,
     /// The calibration supplying the intrinsics.
     initial: Calibration,
+    /// The web UI's calibration view (`--live` with `--ui`).
+    view: Option<WandView>,
 }
 
 /// What `ocellus calibrate wand` found and wrote.
@@ -257,6 +274,31 @@ pub fn collect(
         });
     }
     let initial = Calibration::load(&job.calibration)?;
+    let mut view = match &job.input {
+        WandInput::Live(LiveOptions { ui: Some(ui), .. }) => Some(WandView::new(
+            ui.feed.clone(),
+            &initial.cameras,
+            job.min_pair_samples,
+        )),
+        _ => None,
+    };
+    let result = collect_into(job, initial, view.as_mut(), progress);
+    if let (Err(e), Some(v)) = (&result, view.as_mut()) {
+        v.failed(&e.to_string());
+    }
+    result.map(|mut collected| {
+        collected.view = view;
+        collected
+    })
+}
+
+/// [`collect`] once the job is checked and the intrinsics read.
+fn collect_into(
+    job: &WandJob,
+    initial: Calibration,
+    view: Option<&mut WandView>,
+    progress: &dyn ProgressSink,
+) -> Result<WandCollected, CalibrateError> {
     let names: Vec<&str> = initial.cameras.iter().map(|c| c.name()).collect();
     let (mut recording, source, what): (Box<dyn DetectionRecording>, PathBuf, &str) =
         match &job.input {
@@ -272,7 +314,7 @@ pub fn collect(
             ),
         };
     progress.message(what);
-    let collection = collect_samples(recording.as_mut(), &initial.cameras, progress)?;
+    let collection = collect_samples(recording.as_mut(), &initial.cameras, progress, view)?;
     drop(recording);
     if collection.samples.is_empty() {
         let c = &collection.summary;
@@ -296,6 +338,7 @@ pub fn collect(
     Ok(WandCollected {
         collection,
         initial,
+        view: None,
     })
 }
 
@@ -304,7 +347,27 @@ pub fn solve(job: &WandJob, collected: WandCollected) -> Result<WandOutcome, Cal
     let WandCollected {
         collection,
         initial,
+        mut view,
     } = collected;
+    if let Some(v) = view.as_mut() {
+        v.solving();
+    }
+    let outcome = solve_collection(job, collection, initial);
+    if let Some(v) = view.as_mut() {
+        match &outcome {
+            Ok(o) => v.done(o),
+            Err(e) => v.failed(&e.to_string()),
+        }
+    }
+    outcome
+}
+
+/// [`solve`]'s calibration and file.
+fn solve_collection(
+    job: &WandJob,
+    collection: WandCollection,
+    initial: Calibration,
+) -> Result<WandOutcome, CalibrateError> {
     let result = calibrate(&initial.cameras, &collection, job)?;
     let origin_camera = initial.cameras.first().map(|c| c.name().to_owned());
     let mut out = Calibration {

@@ -486,6 +486,7 @@ pub fn run(opts: &DemoOptions, progress: impl FnMut(&str)) -> Result<DemoSummary
             control: None,
             outputs: true,
             extra_outputs: Vec::new(),
+            calibration: None,
         },
         g.temp_dir,
     )?;

@@ -219,8 +219,11 @@ pub struct LaunchSpec {
     /// another purpose (`calibrate wand --live`, `ocellus mask`): no server opens and no
     /// vehicle is streamed to or flown.
     pub outputs: bool,
-    /// Outputs started besides the rig's (`ocellus run --ui`), checked with them.
+    /// Outputs started besides the rig's (`ocellus run --ui`), checked with them; started
+    /// even where [`LaunchSpec::outputs`] is off (`calibrate wand --live --ui`).
     pub extra_outputs: Vec<crate::rig::outputs::OutputSettings>,
+    /// A live calibration's state, for the UI among the outputs to show.
+    pub calibration: Option<crate::outputs::ui::CalibrationFeed>,
 }
 
 /// The caller's part of a fusion stage run on the calling thread.
@@ -472,7 +475,15 @@ impl Launch {
         crate::capture_process::preflight(&launch.rig, &launch.stage.cameras, &launch.config)
             .map_err(|e| LaunchError::Source(Box::new(e)))?;
         // Before the cameras: a port in use fails the start-up before anything runs.
-        let mut outputs = launch.rig.file().outputs.clone();
+        // The rig's own outputs and vehicles only where the run is for tracking.
+        let (mut outputs, vehicles) = if spec.outputs {
+            (
+                launch.rig.file().outputs.clone(),
+                launch.rig.file().vehicles.as_slice(),
+            )
+        } else {
+            (Vec::new(), &[][..])
+        };
         outputs.extend(spec.extra_outputs.iter().cloned());
         if !spec.extra_outputs.is_empty() {
             let bodies: Vec<&str> = launch
@@ -484,7 +495,7 @@ impl Launch {
                 LaunchError::Options(format!("{}: {e}", launch.rig.path().display()))
             })?;
         }
-        if spec.outputs && (!outputs.is_empty() || !launch.rig.file().vehicles.is_empty()) {
+        if !outputs.is_empty() || !vehicles.is_empty() {
             // The stage's masks follow the UI's edits, unless the run records its
             // session (whose settings are the masks it started with).
             if launch.recorder.is_some() {
@@ -492,11 +503,12 @@ impl Launch {
             }
             let mut info = crate::outputs::RigInfo::of(&launch.rig);
             info.mask_updates = Some(launch.stage.mask_updates.clone());
+            info.calibration = spec.calibration.clone();
             launch.outputs = Some(crate::outputs::Outputs::start(
                 &launch.config,
                 &info,
                 &outputs,
-                &launch.rig.file().vehicles,
+                vehicles,
                 &launch.rig.file().realtime,
                 spec.control.as_deref(),
             )?);

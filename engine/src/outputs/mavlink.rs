@@ -359,6 +359,7 @@ mod tests {
             masks: Vec::new(),
             path: None,
             mask_updates: None,
+            calibration: None,
         }
     }
 

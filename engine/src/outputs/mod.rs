@@ -163,6 +163,9 @@ pub struct RigInfo {
     /// The running fusion stage's mask changes (the UI's editor applies its edits there
     /// too), when there is one.
     pub mask_updates: Option<crate::fusion::pipeline::MaskUpdates>,
+    /// A live calibration's state, which the UI shows (`calibrate wand --live --ui`);
+    /// its UI then serves on after the run, until the calibration is done with it.
+    pub calibration: Option<ui::CalibrationFeed>,
 }
 
 impl RigInfo {
@@ -186,6 +189,7 @@ impl RigInfo {
             masks: crate::fusion::pipeline::CameraMask::of_rig(rig.file()),
             path: Some(rig.path().to_owned()),
             mask_updates: None,
+            calibration: None,
         }
     }
 }

@@ -745,6 +745,7 @@ mod tests {
             masks: Vec::new(),
             path: None,
             mask_updates: None,
+            calibration: None,
         }
     }
 

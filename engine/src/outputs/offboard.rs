@@ -1176,6 +1176,7 @@ mod tests {
             masks: Vec::new(),
             path: None,
             mask_updates: None,
+            calibration: None,
         };
         let mut v = OffboardVehicle::open(&settings, &rig).unwrap();
         // Our heartbeat tells the autopilot where we are; it answers.

@@ -185,6 +185,7 @@ impl Session {
                 control: None,
                 outputs: true,
                 extra_outputs: Vec::new(),
+                calibration: None,
             },
             g.temp_dir,
         )?;

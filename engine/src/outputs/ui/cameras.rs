@@ -117,7 +117,7 @@ pub(super) fn run(
         .max(1.0) as usize;
     let mut next = 0usize;
     let mut last_shown: Vec<Option<Instant>> = vec![None; panes.len()];
-    while !shared.stop.load(Ordering::Relaxed) {
+    while !(shared.stop.load(Ordering::Relaxed) || shared.cams_stop.load(Ordering::Relaxed)) {
         let watched = shared.clients.lock().map_or(0, |c| c.len());
         if watched == 0 || panes.is_empty() {
             std::thread::sleep(Duration::from_millis(100));

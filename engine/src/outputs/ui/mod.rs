@@ -149,6 +149,10 @@ struct Shared {
     mask_edits: Mutex<Vec<Option<Vec<ocellus_capture::detect::Rect>>>>,
     /// The fusion stage's mask changes, in a run with one.
     mask_updates: Option<crate::fusion::pipeline::MaskUpdates>,
+    /// The live calibration's view (`calibrate wand --live --ui`), when there is one.
+    calibration: Option<Arc<FeedText>>,
+    /// Stops the camera panes' thread alone (the run's frames are gone, the page stays).
+    cams_stop: AtomicBool,
 }
 
 impl Shared {
@@ -176,6 +180,128 @@ pub struct Server {
     frames_sent: u64,
     updates_dropped: u64,
     health: Health,
+    /// A live calibration's view: the page is served on after the run (its frames and
+    /// tracks) ends, until the calibration lets go of it.
+    linger: Option<CalibrationFeed>,
+}
+
+/// The newest state of a live calibration, as the JSON text the page gets.
+#[derive(Default)]
+struct FeedText {
+    /// Bumped on every publish.
+    version: AtomicU64,
+    text: Mutex<Option<Arc<str>>>,
+    /// The newest version a page has been sent.
+    delivered: AtomicU64,
+}
+
+/// A UI server kept serving past its run.
+struct Kept {
+    shared: Arc<Shared>,
+    acceptor: Option<JoinHandle<()>>,
+}
+
+impl Drop for Kept {
+    fn drop(&mut self) {
+        stop_serving(&self.shared);
+        if let Some(h) = self.acceptor.take() {
+            let _ = h.join();
+        }
+    }
+}
+
+/// What `ocellus calibrate wand --live --ui` shows (docs/UI.md, "Calibration view"): the
+/// calibration publishes its state — one JSON text of `"type": "calibration"` — and
+/// every page gets the newest one (at least each time it changes, and on connecting).
+///
+/// A UI output started with a feed in its [`RigInfo::calibration`] keeps serving after
+/// its run ends (the collection is over, the solve and its result are still to come)
+/// until the last clone of the feed is dropped or [`CalibrationFeed::close`]d.
+#[derive(Clone, Default)]
+pub struct CalibrationFeed {
+    text: Arc<FeedText>,
+    kept: Arc<Mutex<Vec<Kept>>>,
+}
+
+impl std::fmt::Debug for CalibrationFeed {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("CalibrationFeed")
+            .field("version", &self.text.version.load(Ordering::Relaxed))
+            .finish()
+    }
+}
+
+impl CalibrationFeed {
+    /// A feed nothing has been published to.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Makes `text` (a JSON object with `"type": "calibration"`) the newest state.
+    pub fn publish(&self, text: String) {
+        if let Ok(mut t) = self.text.text.lock() {
+            *t = Some(Arc::from(text));
+            self.text.version.fetch_add(1, Ordering::Release);
+        }
+    }
+
+    /// The newest state published.
+    pub fn newest(&self) -> Option<String> {
+        self.text.text.lock().ok()?.as_deref().map(str::to_owned)
+    }
+
+    /// Waits up to `timeout` until a page has been sent the newest state (false: none
+    /// was, e.g. no page is open).
+    pub fn delivered_within(&self, timeout: Duration) -> bool {
+        let deadline = std::time::Instant::now() + timeout;
+        loop {
+            let v = self.text.version.load(Ordering::Acquire);
+            if self.text.delivered.load(Ordering::Acquire) >= v {
+                return true;
+            }
+            if std::time::Instant::now() >= deadline {
+                return false;
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+
+    /// Stops serving the pages kept open past their run.
+    pub fn close(&self) {
+        let kept = self.kept.lock().map(|mut k| std::mem::take(&mut *k));
+        drop(kept);
+    }
+
+    /// Servers kept serving past their run.
+    pub fn serving(&self) -> usize {
+        self.kept.lock().map_or(0, |k| k.len())
+    }
+
+    fn keep(&self, k: Kept) {
+        if let Ok(mut kept) = self.kept.lock() {
+            kept.push(k);
+        }
+    }
+
+    /// The newest text, if newer than `seen` (which it updates).
+    fn newer_than(text: &FeedText, seen: &mut u64) -> Option<Arc<str>> {
+        let v = text.version.load(Ordering::Acquire);
+        if v <= *seen {
+            return None;
+        }
+        let t = text.text.lock().ok()?.clone()?;
+        *seen = v;
+        Some(t)
+    }
+}
+
+/// Ends every page's thread and the acceptor's loop.
+fn stop_serving(shared: &Shared) {
+    shared.stop.store(true, Ordering::Relaxed);
+    shared.cams_stop.store(true, Ordering::Relaxed);
+    if let Ok(mut c) = shared.clients.lock() {
+        c.clear();
+    }
 }
 
 impl std::fmt::Debug for Server {
@@ -391,6 +517,8 @@ impl Server {
             saving: Mutex::new(()),
             mask_edits: Mutex::new(vec![None; rig.cameras.len()]),
             mask_updates: rig.mask_updates.clone(),
+            calibration: rig.calibration.as_ref().map(|f| f.text.clone()),
+            cams_stop: AtomicBool::new(false),
         });
         let acceptor = {
             let shared = shared.clone();
@@ -450,6 +578,7 @@ impl Server {
             frames_sent: 0,
             updates_dropped: 0,
             health: Health::new(),
+            linger: rig.calibration.clone(),
         })
     }
 
@@ -466,10 +595,20 @@ impl Server {
 
 impl Drop for Server {
     fn drop(&mut self) {
-        self.shared.stop.store(true, Ordering::Relaxed);
-        if let Ok(mut c) = self.shared.clients.lock() {
-            c.clear();
+        // The camera panes' thread goes with the run (its frames do): a calibration's
+        // page stays, served by the acceptor the feed keeps.
+        if let (Some(feed), Some(acceptor)) = (self.linger.take(), self.acceptor.take()) {
+            self.shared.cams_stop.store(true, Ordering::Relaxed);
+            if let Some(h) = self.cameras.take() {
+                let _ = h.join();
+            }
+            feed.keep(Kept {
+                shared: self.shared.clone(),
+                acceptor: Some(acceptor),
+            });
+            return;
         }
+        stop_serving(&self.shared);
         for h in [self.acceptor.take(), self.cameras.take()]
             .into_iter()
             .flatten()
@@ -1005,6 +1144,30 @@ fn websocket(mut stream: TcpStream, req: &Request, host: &str, shared: &Shared) 
     {
         return;
     }
+    // The live calibration's newest state, sent on connecting and whenever it changes.
+    let mut seen = 0;
+    let mut calibration = |ws: &mut tungstenite::WebSocket<TcpStream>| {
+        let Some(feed) = shared.calibration.as_deref() else {
+            return Ok(());
+        };
+        match CalibrationFeed::newer_than(feed, &mut seen) {
+            Some(text) => {
+                ws.send(tungstenite::Message::text(text.to_string()))?;
+                feed.delivered.fetch_max(seen, Ordering::AcqRel);
+                Ok(())
+            }
+            None => Ok(()),
+        }
+    };
+    if calibration(&mut ws).is_err() {
+        return;
+    }
+    // With a calibration to follow, a quiet socket looks for its news 10 times a second.
+    let idle = if shared.calibration.is_some() {
+        Duration::from_millis(100)
+    } else {
+        Duration::from_millis(250)
+    };
     while !shared.stop.load(Ordering::Relaxed) {
         let sent = crossbeam::channel::select! {
             recv(rx) -> text => match text {
@@ -1018,8 +1181,9 @@ fn websocket(mut stream: TcpStream, req: &Request, host: &str, shared: &Shared) 
                     .and_then(|()| ws.send(tungstenite::Message::binary(u.thumb.to_vec()))),
                 Err(_) => break,
             },
-            default(Duration::from_millis(250)) => continue,
+            default(idle) => Ok(()),
         };
+        let sent = sent.and_then(|()| calibration(&mut ws));
         if sent.is_err() {
             shared.send_errors.fetch_add(1, Ordering::Relaxed);
             shared.dropped_clients.fetch_add(1, Ordering::Relaxed);
@@ -1079,6 +1243,7 @@ fn hello_json(rig: &RigInfo) -> String {
         "cameras": cameras,
         "bodies": bodies,
         "volume": volume,
+        "calibration": rig.calibration.is_some(),
     })
     .to_string()
 }

@@ -21,6 +21,7 @@ fn rig() -> RigInfo {
         masks: Vec::new(),
         path: None,
         mask_updates: None,
+        calibration: None,
     }
 }
 

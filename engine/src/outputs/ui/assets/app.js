@@ -25,6 +25,11 @@ const state = {
   // Camera panes by camera name: the newest frame shown and what was drawn over it.
   panes: {},
   renders: 0,
+  // A live wand calibration (`calibrate wand --live --ui`): its newest state as it came,
+  // the states taken, and per camera the coverage cells drawn filled.
+  calibration: null,
+  calibrationUpdates: 0,
+  coverageDrawn: {},
 };
 window.ocellusState = state;
 
@@ -126,6 +131,7 @@ function onHello(h) {
   bodyInfo.clear();
   for (const b of h.bodies) bodyInfo.set(b.id, b);
   makePanes(h.cameras);
+  document.getElementById('calib').hidden = !h.calibration;
   dirty = true;
 }
 
@@ -410,6 +416,16 @@ function drawPane(p, m) {
       ctx.strokeRect(x0 * sx, y0 * sy, (x1 - x0) * sx, (y1 - y0) * sy);
     }
   }
+  // A calibration's coverage over the frame: the cells still without a sample are tinted.
+  const cov = coverageOf(p.name);
+  if (cov) {
+    const [cols, rows] = cov.grid;
+    const cw = W / cols, ch = H / rows;
+    ctx.fillStyle = 'rgba(224, 90, 90, 0.22)';
+    cov.counts.forEach((n, k) => {
+      if (n === 0) ctx.fillRect((k % cols) * cw, Math.floor(k / cols) * ch, cw, ch);
+    });
+  }
   ctx.strokeStyle = '#6fe07a';
   for (const [x, y, area] of m.detections) {
     ctx.beginPath();
@@ -447,6 +463,125 @@ function drawPane(p, m) {
     sets_without: m.sets_without,
     error: m.error,
   };
+}
+
+// --- the calibration view ----------------------------------------------------------------
+function coverageOf(name) {
+  const c = state.calibration;
+  if (!c || !c.coverage) return null;
+  const i = c.cameras.indexOf(name);
+  return i >= 0 ? c.coverage[i] : null;
+}
+
+const el = (tag, text, cls) => {
+  const e = document.createElement(tag);
+  if (text !== undefined) e.textContent = text;
+  if (cls) e.className = cls;
+  return e;
+};
+const covCanvases = new Map();
+function onCalibration(m) {
+  state.calibration = m;
+  state.calibrationUpdates += 1;
+  document.getElementById('calib').hidden = false;
+  const phase = document.getElementById('c-phase');
+  const secs = (ms) => (ms / 1000).toFixed(1) + ' s';
+  const text = {
+    collecting: 'collecting: ' + (m.samples || 0) + ' samples from ' + (m.frames || 0) + ' frame sets' +
+      (m.total_ms ? ' · ' + secs(m.elapsed_ms) + ' of ' + secs(m.total_ms) : '') +
+      (m.dropped ? ' · ' + m.dropped + ' dropped' : ''),
+    solving: 'solving: bundle adjustment of ' + (m.samples || 0) + ' samples…',
+    done: 'done: calibration written',
+    failed: 'failed: ' + m.error,
+  }[m.phase] || m.phase;
+  phase.textContent = text;
+  phase.className = m.phase;
+  const done = m.phase === 'collecting' && m.total_ms ? m.elapsed_ms / m.total_ms : 1;
+  document.getElementById('c-bar').style.width = (100 * Math.min(1, done)).toFixed(1) + '%';
+  if (!m.per_camera) return;
+  const names = m.cameras;
+  // Per camera: samples, coverage (the console's 4×4 cells), frames dropped as crowded.
+  const cams = document.getElementById('c-cameras');
+  const head = el('tr');
+  head.append(el('th', 'camera'), el('td', 'samples'), el('td', 'coverage'), el('td', 'crowded'));
+  cams.replaceChildren(head, ...names.map((n, i) => {
+    const tr = el('tr');
+    tr.append(el('th', n), el('td', String(m.per_camera[i])),
+      el('td', (100 * m.coverage_fraction[i]).toFixed(0) + ' %'), el('td', String(m.crowded[i])));
+    return tr;
+  }));
+  // The pair matrix (diagonal: the camera alone); pairs under the minimum in red, the
+  // weakest shaded.
+  const pairs = document.getElementById('c-pairs');
+  const top = el('tr');
+  top.append(el('th', ''), ...names.map((n) => el('th', n)));
+  const w = m.weakest;
+  pairs.replaceChildren(top, ...names.map((na, a) => {
+    const tr = el('tr');
+    tr.append(el('th', na));
+    names.forEach((_, b) => {
+      const v = a === b ? m.per_camera[a] : m.pair_common[a][b];
+      const weakest = w && ((w.a === a && w.b === b) || (w.a === b && w.b === a));
+      tr.append(el('td', String(v), (a !== b && v < m.min_pair_samples ? 'weak' : '') + (weakest ? ' weakest' : '')));
+    });
+    return tr;
+  }));
+  document.getElementById('c-weakest').textContent = w ?
+    'weakest pair ' + names[w.a] + '–' + names[w.b] + ': ' + w.samples + ' common samples' +
+      (w.samples < m.min_pair_samples ? ' (needs ' + m.min_pair_samples + ': wave where both see it)' : '') : '';
+  // Each camera's coverage: detections per cell on a log scale, empty cells red.
+  const box = document.getElementById('c-coverage');
+  names.forEach((n, i) => {
+    const g = m.coverage[i];
+    let c = covCanvases.get(n);
+    if (!c) {
+      const div = el('div', undefined, 'cov');
+      const canvas = el('canvas');
+      const cap = el('span');
+      div.append(canvas, cap);
+      box.append(div);
+      c = { canvas, cap };
+      covCanvases.set(n, c);
+    }
+    const [cols, rows] = g.grid;
+    const cell = 8;
+    c.canvas.width = cols * cell;
+    c.canvas.height = rows * cell;
+    const ctx = c.canvas.getContext('2d');
+    const most = Math.log(1 + Math.max(1, ...g.counts));
+    let filled = 0;
+    g.counts.forEach((k, j) => {
+      if (k > 0) filled += 1;
+      const a = k > 0 ? 0.25 + 0.75 * Math.log(1 + k) / most : 0;
+      ctx.fillStyle = k > 0 ? 'rgba(111, 224, 122, ' + a.toFixed(3) + ')' : '#3a2226';
+      ctx.fillRect((j % cols) * cell, Math.floor(j / cols) * cell, cell - 1, cell - 1);
+    });
+    c.cap.textContent = n + ' · ' + filled + '/' + g.counts.length + ' cells';
+    state.coverageDrawn[n] = filled;
+  });
+  // The result: per camera reprojection error and observations, the wand's length.
+  const res = document.getElementById('c-result');
+  if (m.phase === 'done' && m.result) {
+    const r = m.result;
+    const t = el('table');
+    const h = el('tr');
+    h.append(el('th', 'camera'), el('td', 'RMS px'), el('td', 'observations'));
+    t.append(h, ...r.cameras.map((n, i) => {
+      const tr = el('tr');
+      const rms = r.per_camera_rms_px[i];
+      tr.append(el('th', n), el('td', rms === null ? '–' : rms.toFixed(3)), el('td', String(r.per_camera_observations[i])));
+      return tr;
+    }));
+    const len = r.wand_length_mean === null ? 'no two-marker sample' :
+      'wand length mean ' + r.wand_length_mean.toFixed(5) + ', RMS error ' + r.wand_length_rms_error.toFixed(5);
+    res.replaceChildren(el('h2', 'Result'), t,
+      el('p', r.samples_used + ' of ' + r.samples_total + ' samples used, ' + r.iterations + ' iterations, root ' + r.root_camera),
+      el('p', len), el('p', 'written to ' + r.out + ' (' + (r.origin_camera || names[0]) + ' at the origin)', 'out'),
+      el('p', 'Ctrl-C in the terminal ends the command.', 'note'));
+  } else {
+    res.replaceChildren();
+  }
+  for (const p of panes) if (p && p.last) drawPane(p, p.last);
 }
 
 // --- the side panel --------------------------------------------------------------------
@@ -576,6 +711,7 @@ function connect() {
     if (m.type === 'hello') onHello(m);
     else if (m.type === 'tracks') onTracks(m);
     else if (m.type === 'camera') onPaneText(m);
+    else if (m.type === 'calibration') onCalibration(m);
   };
   ws.onclose = () => {
     state.connected = false;
