@@ -48,8 +48,9 @@ fn the_auto_mask_finds_the_demo_reflections_and_detection_then_skips_them() {
         "--no-servo",
         "--cameras",
         "3",
+        // Only to write the rig: long enough for the 50 warm-up sets on a loaded machine.
         "--seconds",
-        "0.5",
+        "2",
         "--rig-dir",
         rig_dir.to_str().unwrap(),
     ]);
