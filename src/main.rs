@@ -78,6 +78,10 @@ enum Command {
         #[arg(long, value_name = "ADDR:PORT", num_args = 0..=1,
               default_missing_value = "127.0.0.1:8610")]
         ui: Option<std::net::SocketAddr>,
+        /// With the web UI: its Record button writes each take into DIR (created if
+        /// missing) as DIR/take-001, DIR/take-002, … (session recordings, docs/UI.md).
+        #[arg(long, value_name = "DIR")]
+        takes: Option<PathBuf>,
         /// Serve a control socket here for the offboard vehicles (`ocellus vehicle
         /// --control PATH takeoff NAME`); the path must not exist (a killed run's stale
         /// socket is replaced); removed at the end.
@@ -130,6 +134,10 @@ enum Command {
         #[arg(long, value_name = "ADDR:PORT", num_args = 0..=1,
               default_missing_value = "127.0.0.1:8610")]
         ui: Option<std::net::SocketAddr>,
+        /// With the web UI: its Record button writes each take into DIR (created if
+        /// missing) as DIR/take-001, DIR/take-002, … (session recordings, docs/UI.md).
+        #[arg(long, value_name = "DIR")]
+        takes: Option<PathBuf>,
         /// Serve the tracks over NatNet (OptiTrack's protocol; docs/OUTPUTS.md): command
         /// port at ADDR:PORT (default 127.0.0.1:1510), frames unicast from port PORT+1 to
         /// each connected client.
@@ -741,6 +749,7 @@ fn cli_main() -> Result<()> {
             record_frames,
             register,
             ui,
+            takes,
             control,
         } => {
             let exe = std::env::current_exe().context("cannot find the ocellus executable")?;
@@ -757,6 +766,7 @@ fn cli_main() -> Result<()> {
                     exe,
                     control,
                     extra_outputs: ui_output(ui),
+                    takes,
                 },
                 |line| status.show(line),
             )
@@ -781,6 +791,7 @@ fn cli_main() -> Result<()> {
             record_frames,
             no_servo,
             ui,
+            takes,
             natnet,
             vrpn,
             ros2,
@@ -820,6 +831,7 @@ fn cli_main() -> Result<()> {
                     markers,
                     outputs,
                     vehicles,
+                    takes,
                 },
                 |line| status.show(line),
             )

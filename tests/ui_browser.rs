@@ -114,9 +114,10 @@ fn the_page_shows_what_the_tracks_topic_says_and_asks_no_other_host() {
         "the stuck client lost nothing: {ui}"
     );
     assert!(ui["error"].is_null(), "{ui}");
-    // The page's latency histograms are the summary's stages, from the same stamps: each
-    // bin count adds up to its histogram's, and each median is the summary's (the page's
-    // stop a few seconds before the run's end and include the warm-up).
+    // The page's latency histograms are the summary's stages, from the same stamps and
+    // computed the same way (warm-up left out, back-filled): read after the run ended,
+    // each bin count adds up to its histogram's, which is the summary's but for the
+    // sets the UI's subscriber lost, and each median is the summary's.
     let summary = &r["summary_latency"];
     let stages = r["stages"].as_array().unwrap();
     for key in [
@@ -133,12 +134,22 @@ fn the_page_shows_what_the_tracks_topic_says_and_asks_no_other_host() {
             .unwrap_or_else(|| panic!("no stage {key} on the page: {r}"));
         assert!(st["count"].as_u64().unwrap() > 100, "{st}");
         assert_eq!(st["count"], st["bins"], "{st}");
+        let (count, run_count) = (
+            st["count"].as_f64().unwrap(),
+            summary[key]["count"].as_f64().unwrap(),
+        );
+        // Less only by what the UI's own subscriber lost on a loaded machine (its health
+        // counts them as `missed`; 4 % here with the CI's tests beside it).
+        assert!(
+            count <= run_count && count >= 0.9 * run_count,
+            "{key}: page count {count}, summary {run_count}"
+        );
         let (page, run) = (
             st["p50"].as_f64().unwrap(),
             summary[key]["p50"].as_f64().unwrap(),
         );
         assert!(
-            (page - run).abs() <= (0.5 * run).max(300.0),
+            (page - run).abs() <= (0.05 * run).max(50.0),
             "{key}: page p50 {page} µs, summary {run} µs"
         );
     }
@@ -168,6 +179,50 @@ fn the_page_shows_what_the_tracks_topic_says_and_asks_no_other_host() {
     }
     assert_eq!(r["post_refused"]["no_token"], 401, "{r}");
     assert_eq!(r["post_refused"]["other_origin"], 403, "{r}");
+    // A take from the page (`--takes DIR`): started; a second start and a mask edit are
+    // refused while it records, and so is a stop without the token or from another
+    // site; stopped. It is a whole session recording: `ocellus replay` reads as many
+    // frame sets as the page said (its tracker starting afresh mid-run, the IDs are not
+    // the live ones), and its live tracks, exported, are the topic's.
+    assert_eq!(r["rec_visible"], true, "{r}");
+    assert_eq!(r["rec_start"]["status"], 200, "{r}");
+    assert_eq!(r["rec_start"]["recording"], "take-001", "{r}");
+    assert_eq!(r["rec_again"]["status"], 409, "{r}");
+    assert!(
+        r["rec_again"]["error"]
+            .as_str()
+            .unwrap()
+            .contains("take-001 is recording"),
+        "{r}"
+    );
+    assert_eq!(r["mask_while_recording"]["status"], 409, "{r}");
+    assert_eq!(r["record_refused"]["no_token"], 401, "{r}");
+    assert_eq!(r["record_refused"]["other_origin"], 403, "{r}");
+    assert_eq!(r["rec_stop"]["status"], 200, "{r}");
+    let written = &r["rec_stop"]["written"];
+    assert_eq!(written["name"], "take-001", "{r}");
+    assert!(written["records"].as_u64().unwrap() >= 50, "{r}");
+    assert!(written["error"].is_null(), "{r}");
+    assert_eq!(r["rec_state"]["takes"][0]["records"], written["records"]);
+    let shown = r["rec_text"].as_str().unwrap();
+    assert!(
+        shown.contains(&format!("take-001: {} frame sets", written["records"])),
+        "{shown}"
+    );
+    assert_eq!(r["summary_takes"][0]["name"], "take-001", "{r}");
+    assert_eq!(r["summary_takes"][0]["records"], written["records"], "{r}");
+    assert_eq!(r["replay_exit"], 0, "{r}");
+    assert_eq!(r["replay"]["sets"], written["records"], "{r}");
+    assert_eq!(r["replay"]["complete"], true, "{r}");
+    assert_eq!(r["export_exit"], 0, "{r}");
+    assert_eq!(r["take_frames"], written["records"], "{r}");
+    // The subscriber beside the page may have lost a few messages; not many.
+    let on_topic = r["take_frames_on_topic"].as_u64().unwrap();
+    assert!(
+        on_topic * 10 >= written["records"].as_u64().unwrap() * 9,
+        "{r}"
+    );
+    assert!(r["take_mismatches"].as_array().unwrap().is_empty(), "{r}");
     // Clicking a marker in the list describes it.
     assert!(
         r["selected"].as_str().unwrap().starts_with("marker "),

@@ -51,6 +51,9 @@ pub struct RunOptions {
     pub control: Option<PathBuf>,
     /// Outputs besides the rig's (`--ui`).
     pub extra_outputs: Vec<crate::rig::outputs::OutputSettings>,
+    /// Takes started and stopped from the web UI go into this directory (`--takes DIR`:
+    /// `DIR/take-001`, …; docs/UI.md "Recording").
+    pub takes: Option<PathBuf>,
 }
 
 /// Errors of `ocellus run`.
@@ -140,6 +143,9 @@ pub struct RunSummary {
     /// With `--record-frames`: what each camera's frame files hold.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub frames: Option<crate::recorder::frames::FramesReport>,
+    /// The takes recorded from the web UI (`--takes`), oldest first.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub takes: Vec<crate::recorder::takes::TakeReport>,
     /// Why the recording is incomplete (a writer stopped on an I/O error such as a full
     /// disk), `null` when it is complete or there is none; the command then exits with
     /// [`crate::recorder::EXIT_RECORDING_INCOMPLETE`].
@@ -223,6 +229,7 @@ pub fn run(opts: &RunOptions, progress: impl FnMut(&str)) -> Result<RunOutcome, 
             outputs: true,
             extra_outputs: opts.extra_outputs.clone(),
             calibration: None,
+            takes: opts.takes.clone(),
         },
     )?;
     let servo = match plan {
@@ -330,6 +337,7 @@ pub fn run(opts: &RunOptions, progress: impl FnMut(&str)) -> Result<RunOutcome, 
         realtime,
         recording,
         frames,
+        takes: launched.takes.clone(),
         recording_incomplete,
         servo,
         error: failure.as_ref().map(ToString::to_string),

@@ -437,6 +437,7 @@ pub fn run(opts: &MaskOptions) -> Result<MaskReport, MaskError> {
             outputs: false,
             extra_outputs: Vec::new(),
             calibration: None,
+            takes: None,
         },
     )
     .map_err(|e| rig_err(e.to_string()))?;

@@ -16,6 +16,7 @@ import json
 import math
 import os
 import re
+import signal
 import socket
 import subprocess
 import sys
@@ -87,15 +88,16 @@ def main():
     ap.add_argument("--port", type=int, required=True)
     ap.add_argument("--chromium", required=True)
     ap.add_argument("--shots", required=True)
-    ap.add_argument("--seconds", type=float, default=35)
+    ap.add_argument("--seconds", type=float, default=180)
     a = ap.parse_args()
 
     work = tempfile.mkdtemp()
     rig_dir = os.path.join(work, "rig")
     summary = os.path.join(work, "summary.json")
+    takes_dir = os.path.join(work, "takes")
     demo = subprocess.Popen(
         [a.exe, "demo", "--seconds", str(a.seconds), "--ui", f"127.0.0.1:{a.port}",
-         "--rig-dir", rig_dir, "--summary", summary],
+         "--rig-dir", rig_dir, "--summary", summary, "--takes", takes_dir],
         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
     )
     url = None
@@ -134,6 +136,8 @@ def main():
         page.on("websocket", lambda w: sockets.append(w.url))
         page.on("console", lambda m: console.append(m.text))
         page.on("pageerror", lambda e: console.append("page error: " + str(e)))
+        failed = []
+        page.on("requestfailed", lambda r: failed.append(f"{r.method} {r.url}: {r.failure}"))
         opened = time.monotonic()
         page.goto(url)
         # A function, not an expression: playwright would eval() an expression on each
@@ -231,15 +235,67 @@ def main():
         page.click("#markers li")
         result["selected"] = page.inner_text("#selected")
 
+        # A take: Record, a second start and a mask edit refused while it records, the
+        # same stop without the token or from another site refused, then Stop.
+        page.wait_for_function("() => window.ocellusState.recording !== null", timeout=10000)
+        result["rec_visible"] = page.locator("#rec").is_visible()
+        page.click("#rec-button")
+        try:
+            page.wait_for_function(
+                "() => ocellusState.recordResult && ocellusState.recording.active"
+                " && ocellusState.recording.active.records >= 50",
+                timeout=20000)
+        except Exception as e:
+            result["rec_timeout"] = str(e)[:300]
+            result["rec_state_at_timeout"] = page.evaluate("() => ocellusState.recording")
+        result["rec_start"] = page.evaluate("() => ocellusState.recordResult")
+        page_post = """async ([path, body]) => {
+            try {
+                const r = await fetch(path, {method: 'POST', headers: {'Content-Type': 'application/json'},
+                                             body: JSON.stringify(body)});
+                return Object.assign({status: r.status}, await r.json());
+            } catch (e) {
+                return {status: 0, error: String(e)};
+            }
+        }"""
+        result["rec_again"] = page.evaluate(page_post, ["/record", {"action": "start"}])
+        result["mask_while_recording"] = page.evaluate(page_post, ["/masks", {"camera": first, "rects": []}])
+
+        def post_record(headers):
+            c = http.client.HTTPConnection("127.0.0.1", a.port, timeout=10)
+            c.request("POST", "/record", body=json.dumps({"action": "stop"}),
+                      headers={"Content-Type": "application/json", **headers})
+            status = c.getresponse().status
+            c.close()
+            return status
+        result["record_refused"] = {
+            "no_token": post_record({"Origin": origin}),
+            "other_origin": post_record({"Origin": "http://evil.example", "Cookie": f"ocellus_token={token}"}),
+        }
+        page.click("#rec-button")
+        page.wait_for_function(
+            "() => ocellusState.recordResult && ocellusState.recordResult.action === 'stop'"
+            " && ocellusState.recording.active === null && ocellusState.recording.takes.length === 1",
+            timeout=20000)
+        result["rec_stop"] = page.evaluate("() => ocellusState.recordResult")
+        result["rec_state"] = page.evaluate("() => ocellusState.recording")
+        result["rec_text"] = page.inner_text("#rec")
+        result["requests_failed"] = failed
+
         os.makedirs(a.shots, exist_ok=True)
         page.screenshot(path=os.path.join(a.shots, "ui-page.png"))
         page.locator("#view").screenshot(path=os.path.join(a.shots, "ui-3d.png"))
         page.locator("#cams").screenshot(path=os.path.join(a.shots, "ui-cams.png"))
-        result["health"] = page.evaluate("ocellusState.health")
+        # The health figures once the run has ended: the page keeps the last ones it got,
+        # which cover the whole run, as the summary does.
+        # The demo runs until told (SIGINT, as Ctrl-C): the steps above take what they take
+        # on a loaded machine.
+        stuck.close()
+        demo.send_signal(signal.SIGINT)
+        demo.wait(timeout=120)
+        result["health"] = page.evaluate("() => ocellusState.health")
         result["stages"] = page.evaluate("() => ocellusState.stages")
         browser.close()
-    stuck.close()
-    demo.wait(timeout=120)
     stop.set()
     sub.join(timeout=5)
     # This script's node was the domain's last: its node counter (iceoryx2 0.10's
@@ -272,6 +328,38 @@ def main():
     result["summary_outputs"] = s.get("outputs", [])
     result["summary_fused_hz"] = s.get("fused_hz")
     result["summary_latency"] = s.get("latency_us", {})
+    result["summary_takes"] = s.get("takes", [])
+    # The take is a session recording: `ocellus replay` reads it whole.
+    take = os.path.join(takes_dir, "take-001")
+    replay_summary = os.path.join(work, "replay.json")
+    r = subprocess.run([a.exe, "replay", take, "--summary", replay_summary],
+                       capture_output=True, text=True, timeout=120)
+    result["replay_exit"] = r.returncode
+    result["replay_stderr"] = r.stderr[-2000:]
+    if r.returncode == 0:
+        with open(replay_summary) as f:
+            result["replay"] = json.load(f)
+    # Its live tracks, exported, against the topic's messages of the same frames.
+    csv_path = os.path.join(work, "take.csv")
+    r = subprocess.run([a.exe, "export", take, "--format", "csv", "--out", csv_path],
+                       capture_output=True, text=True, timeout=120)
+    result["export_exit"] = r.returncode
+    result["export_stderr"] = r.stderr[-2000:]
+    take_frames = {}
+    if r.returncode == 0:
+        with open(csv_path) as f:
+            next(f)
+            for line in f:
+                cols = line.rstrip("\n").split(",")
+                ids = take_frames.setdefault(int(cols[0]), [])
+                if all(math.isfinite(float(v)) for v in cols[3:6]):
+                    ids.append(int(cols[2]))
+    common = [k for k in take_frames if k in seen]
+    result["take_frames"] = len(take_frames)
+    result["take_frames_on_topic"] = len(common)
+    result["take_mismatches"] = [
+        {"frame": k, "take": sorted(take_frames[k]), "topic": seen[k][0]}
+        for k in common if sorted(take_frames[k]) != seen[k][0]][:5]
     print(json.dumps(result))
     return 0
 

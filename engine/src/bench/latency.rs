@@ -577,6 +577,7 @@ pub fn run(
             outputs: true,
             extra_outputs: Vec::new(),
             calibration: None,
+            takes: None,
         },
         temp_dir,
     )?;

@@ -108,6 +108,7 @@ impl LiveRecording {
                     .map(|u| crate::rig::outputs::OutputSettings::Ui(u.settings.clone()))
                     .collect(),
                 calibration: opts.ui.as_ref().map(|u| u.feed.clone()),
+                takes: None,
             },
         )
         .map_err(|e| live_err(e.to_string()))?;

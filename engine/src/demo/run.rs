@@ -73,6 +73,9 @@ pub struct DemoOptions {
     /// MAVLink vehicles (`--mavlink-pose`: the demo body's pose as external vision;
     /// docs/VEHICLES.md).
     pub vehicles: Vec<crate::rig::vehicles::VehicleSettings>,
+    /// Takes started and stopped from the web UI go into this directory (`--takes DIR`:
+    /// `DIR/take-001`, …; docs/UI.md "Recording").
+    pub takes: Option<PathBuf>,
 }
 
 /// Errors of the demo.
@@ -166,6 +169,9 @@ pub struct DemoSummary {
     /// With `--record-frames`: what each camera's frame files hold.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub frames: Option<crate::recorder::frames::FramesReport>,
+    /// The takes recorded from the web UI (`--takes`), oldest first.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub takes: Vec<crate::recorder::takes::TakeReport>,
     /// Why the recording is incomplete (a writer stopped on an I/O error such as a full
     /// disk), `null` when it is complete or there is none. The command then exits with
     /// [`crate::recorder::EXIT_RECORDING_INCOMPLETE`].
@@ -487,6 +493,7 @@ pub fn run(opts: &DemoOptions, progress: impl FnMut(&str)) -> Result<DemoSummary
             outputs: true,
             extra_outputs: Vec::new(),
             calibration: None,
+            takes: opts.takes.clone(),
         },
         g.temp_dir,
     )?;
@@ -612,6 +619,7 @@ pub fn run(opts: &DemoOptions, progress: impl FnMut(&str)) -> Result<DemoSummary
         realtime,
         recording,
         frames,
+        takes: launched.takes.clone(),
         recording_incomplete,
     };
     if let Some(path) = &opts.summary {

@@ -65,12 +65,25 @@ pub struct CameraMask {
 /// Mask changes made while a run is live (the web UI's mask editor), handed to the
 /// fusion stage, which takes them before its next frame set. Cloned handles share one
 /// queue. A run that records its session freezes it ([`MaskUpdates::freeze`]): the
-/// recording's settings are the masks it started with, so they must stay in force.
+/// recording's settings are the masks it started with, so they must stay in force. A take
+/// (a recording started from the UI, [`crate::recorder::takes`]) holds it for as long as
+/// it records ([`MaskUpdates::hold`]).
 #[derive(Debug, Clone, Default)]
 pub struct MaskUpdates {
-    queue: std::sync::Arc<std::sync::Mutex<Vec<CameraMask>>>,
+    queue: std::sync::Arc<std::sync::Mutex<MaskQueue>>,
     pending: std::sync::Arc<std::sync::atomic::AtomicBool>,
     frozen: std::sync::Arc<std::sync::atomic::AtomicBool>,
+}
+
+/// What [`MaskUpdates`] guards.
+#[derive(Debug, Default)]
+struct MaskQueue {
+    /// Changes the stage has not taken yet.
+    pending: Vec<CameraMask>,
+    /// Every change accepted since the start, the newest per camera.
+    accepted: Vec<CameraMask>,
+    /// A take records: changes are refused until it ends.
+    held: bool,
 }
 
 impl MaskUpdates {
@@ -80,25 +93,57 @@ impl MaskUpdates {
             .store(true, std::sync::atomic::Ordering::Relaxed);
     }
 
-    /// Whether changes are refused.
+    /// Whether changes are refused for the rest of the run.
     pub fn is_frozen(&self) -> bool {
         self.frozen.load(std::sync::atomic::Ordering::Relaxed)
     }
 
-    /// Queues one camera's new masks; false when frozen.
+    /// Refuses changes until [`MaskUpdates::release`], and returns every change accepted
+    /// so far (the newest per camera): with the run's starting masks, the masks in force
+    /// once the stage has taken what is pending ([`MaskUpdates::has_pending`]).
+    pub fn hold(&self) -> Vec<CameraMask> {
+        match self.queue.lock() {
+            Ok(mut q) => {
+                q.held = true;
+                q.accepted.clone()
+            }
+            Err(_) => Vec::new(),
+        }
+    }
+
+    /// Accepts changes again after [`MaskUpdates::hold`].
+    pub fn release(&self) {
+        if let Ok(mut q) = self.queue.lock() {
+            q.held = false;
+        }
+    }
+
+    /// Whether changes are held (a take records).
+    pub fn is_held(&self) -> bool {
+        self.queue.lock().map_or(true, |q| q.held)
+    }
+
+    /// Whether changes wait for the stage to take them.
+    pub fn has_pending(&self) -> bool {
+        self.pending.load(std::sync::atomic::Ordering::Acquire)
+    }
+
+    /// Queues one camera's new masks; false when frozen or held.
     pub fn push(&self, mask: CameraMask) -> bool {
         if self.is_frozen() {
             return false;
         }
         match self.queue.lock() {
-            Ok(mut q) => {
-                q.retain(|m| m.camera != mask.camera);
-                q.push(mask);
+            Ok(mut q) if !q.held => {
+                q.pending.retain(|m| m.camera != mask.camera);
+                q.accepted.retain(|m| m.camera != mask.camera);
+                q.accepted.push(mask.clone());
+                q.pending.push(mask);
                 self.pending
                     .store(true, std::sync::atomic::Ordering::Release);
                 true
             }
-            Err(_) => false,
+            _ => false,
         }
     }
 
@@ -111,7 +156,10 @@ impl MaskUpdates {
         {
             return None;
         }
-        self.queue.lock().ok().map(|mut q| std::mem::take(&mut *q))
+        self.queue
+            .lock()
+            .ok()
+            .map(|mut q| std::mem::take(&mut q.pending))
     }
 }
 

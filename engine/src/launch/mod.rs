@@ -185,6 +185,9 @@ pub enum LaunchError {
     /// An output (`[[outputs]]`) could not start.
     #[error(transparent)]
     Output(#[from] crate::outputs::OutputError),
+    /// The takes directory (`--takes`) is unusable.
+    #[error("--takes: {0}")]
+    Takes(#[from] crate::recorder::takes::TakeError),
     /// SIGINT/SIGTERM.
     #[error("interrupted")]
     Interrupted,
@@ -224,6 +227,9 @@ pub struct LaunchSpec {
     pub extra_outputs: Vec<crate::rig::outputs::OutputSettings>,
     /// A live calibration's state, for the UI among the outputs to show.
     pub calibration: Option<crate::outputs::ui::CalibrationFeed>,
+    /// Takes started and stopped from the UI go into this directory (`--takes DIR`,
+    /// [`crate::recorder::takes`]); only with [`Launch::run_fusion`].
+    pub takes: Option<PathBuf>,
 }
 
 /// The caller's part of a fusion stage run on the calling thread.
@@ -267,6 +273,8 @@ pub struct LaunchReport {
     pub shm_leftovers: usize,
     /// The rig's outputs (`[[outputs]]`), in rig order.
     pub outputs: Vec<crate::outputs::OutputReport>,
+    /// The takes recorded from the UI (`--takes`), oldest first.
+    pub takes: Vec<crate::recorder::takes::TakeReport>,
 }
 
 impl LaunchReport {
@@ -288,6 +296,11 @@ pub struct Launch {
     recorder: Option<SessionRecorder>,
     record_ns: Histogram<u64>,
     frames_dir: Option<PathBuf>,
+    /// The takes' control and the fusion thread's side of them (`--takes`).
+    takes: Option<(
+        crate::recorder::takes::Takes,
+        crate::recorder::takes::TakeSlot,
+    )>,
     fusion: Option<FusionThread>,
     /// The rig's outputs, each on its own thread with its own tracks subscription.
     outputs: Option<crate::outputs::Outputs>,
@@ -465,12 +478,22 @@ impl Launch {
             recorder,
             record_ns,
             frames_dir,
+            takes: None,
             fusion: None,
             outputs: None,
             observer: None,
             config,
             rig,
         };
+        if let Some(dir) = &spec.takes {
+            launch.takes = Some(crate::recorder::takes::Takes::new(
+                dir,
+                launch.rig.calibration(),
+                &launch.stage,
+                RecorderOptions::default(),
+                launch.stage.mask_updates.clone(),
+            )?);
+        }
         refuse_foreign_publishers(&launch.config, launch.rig.name(), &launch.stage.cameras)?;
         crate::capture_process::preflight(&launch.rig, &launch.stage.cameras, &launch.config)
             .map_err(|e| LaunchError::Source(Box::new(e)))?;
@@ -504,6 +527,8 @@ impl Launch {
             let mut info = crate::outputs::RigInfo::of(&launch.rig);
             info.mask_updates = Some(launch.stage.mask_updates.clone());
             info.calibration = spec.calibration.clone();
+            info.takes = launch.takes.as_ref().map(|(t, _)| t.clone());
+            info.warmup_sets = spec.warmup_sets;
             launch.outputs = Some(crate::outputs::Outputs::start(
                 &launch.config,
                 &info,
@@ -606,10 +631,12 @@ impl Launch {
             children,
             observer,
             outputs,
+            takes,
             ..
         } = self;
         let failed = std::cell::Cell::new(children.failure.is_some());
         let hooks = std::cell::RefCell::new(hooks);
+        let slot = std::cell::RefCell::new(takes.as_mut().map(|(_, slot)| slot));
         stage::run::<iceoryx2::prelude::ipc::Service>(
             config,
             stage,
@@ -622,9 +649,15 @@ impl Launch {
                     let dt = ocellus_clock::monotonic_ns().saturating_sub(t);
                     let _ = record_ns.record(dt.max(1));
                 }
+                if let Some(s) = slot.borrow_mut().as_mut() {
+                    s.on_tracks(msg, pipeline);
+                }
                 hooks.borrow_mut().on_tracks(msg, pipeline);
             },
             |status| {
+                if let Some(s) = slot.borrow_mut().as_mut() {
+                    s.commands();
+                }
                 hooks.borrow_mut().on_status(status);
                 if !children.housekeeping() {
                     failed.set(true);
@@ -700,6 +733,14 @@ impl Launch {
             .unwrap_or_default();
         let (capture_restarts, frames_incomplete) = self.children.stop();
         let recording = self.recorder.take().map(SessionRecorder::finish);
+        // A take that records ends with the run; then the outputs' view of them goes.
+        let takes = match self.takes.take() {
+            Some((control, slot)) => {
+                slot.finish();
+                control.reports()
+            }
+            None => Vec::new(),
+        };
         let record_call_ns = recording
             .is_some()
             .then(|| [0.5, 0.99].map(|q| self.record_ns.value_at_quantile(q)));
@@ -716,6 +757,7 @@ impl Launch {
             failure: self.children.failure.take(),
             shm_leftovers: shm_files(&self.prefix),
             outputs,
+            takes,
         };
         (report, fusion)
     }

@@ -360,6 +360,8 @@ mod tests {
             path: None,
             mask_updates: None,
             calibration: None,
+            takes: None,
+            warmup_sets: 0,
         }
     }
 

@@ -166,6 +166,11 @@ pub struct RigInfo {
     /// A live calibration's state, which the UI shows (`calibrate wand --live --ui`);
     /// its UI then serves on after the run, until the calibration is done with it.
     pub calibration: Option<ui::CalibrationFeed>,
+    /// The run's takes (`--takes`), which the UI starts and stops.
+    pub takes: Option<crate::recorder::takes::Takes>,
+    /// Frame sets at the start the run's statistics leave out (the UI's health figures
+    /// leave them out too).
+    pub warmup_sets: u64,
 }
 
 impl RigInfo {
@@ -190,6 +195,8 @@ impl RigInfo {
             path: Some(rig.path().to_owned()),
             mask_updates: None,
             calibration: None,
+            takes: None,
+            warmup_sets: 0,
         }
     }
 }

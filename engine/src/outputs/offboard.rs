@@ -1177,6 +1177,8 @@ mod tests {
             path: None,
             mask_updates: None,
             calibration: None,
+            takes: None,
+            warmup_sets: 0,
         };
         let mut v = OffboardVehicle::open(&settings, &rig).unwrap();
         // Our heartbeat tells the autopilot where we are; it answers.

@@ -34,6 +34,7 @@ pub mod frames;
 mod reader;
 pub mod replay;
 pub mod settings;
+pub mod takes;
 mod writer;
 
 #[cfg(test)]

@@ -186,6 +186,7 @@ impl Session {
                 outputs: true,
                 extra_outputs: Vec::new(),
                 calibration: None,
+                takes: None,
             },
             g.temp_dir,
         )?;

@@ -11,10 +11,12 @@
 //!
 //! HTTP is served by an acceptor thread and one short-lived thread per connection (at
 //! most [`MAX_CONNECTIONS`]): `GET` of the embedded files and `GET /ws` (the WebSocket
-//! upgrade). Requests are bounded (head ≤ 8 KiB, 2 s to send it). Bound to loopback, a
-//! request must name a loopback host (no DNS rebinding) and a WebSocket's `Origin` must
-//! be the page's own; bound to any other address, every request must also carry the
-//! run's token (`?token=…` once, then its cookie), which is printed on the console.
+//! upgrade), and `POST` of a page's changes (masks, takes). Requests are bounded (head
+//! ≤ 8 KiB, 2 s to send it once begun, 30 s for a connection's first byte). Bound to
+//! loopback, a request must name a loopback host (no DNS rebinding) and a WebSocket's
+//! `Origin` must be the page's own; bound to any other address, every request must also
+//! carry the run's token (`?token=…` once, then its cookie), which is printed on the
+//! console.
 //! Responses forbid loading anything from another host (`Content-Security-Policy`).
 
 use std::io::{Read, Write};
@@ -45,6 +47,9 @@ pub const MIN_INTERVAL_NS: u64 = 16_666_667;
 const MAX_HEAD: usize = 8192;
 /// Time to send a request head, and a write's limit.
 const IO_TIMEOUT: Duration = Duration::from_secs(2);
+/// Longest wait for a connection's first byte: longer than a browser keeps a connection
+/// it opened ahead of its requests unused (Chromium: 10 s).
+const IDLE_TIMEOUT: Duration = Duration::from_secs(30);
 /// A page whose socket takes longer than this to take an update is dropped.
 const WS_WRITE_TIMEOUT: Duration = Duration::from_secs(1);
 /// Frustum depth drawn for each camera, metres.
@@ -153,6 +158,8 @@ struct Shared {
     calibration: Option<Arc<FeedText>>,
     /// Stops the camera panes' thread alone (the run's frames are gone, the page stays).
     cams_stop: AtomicBool,
+    /// The run's takes (`--takes`): the page's Record button.
+    takes: Option<crate::recorder::takes::Takes>,
 }
 
 impl Shared {
@@ -313,10 +320,15 @@ impl std::fmt::Debug for Server {
 }
 
 /// Latency and rate figures from the tracks' own stamps: what the run's summary computes
-/// from the same stamps (over every message, warm-up included).
+/// from the same stamps, as it does (the warm-up's sets left out, a set later than a
+/// period back-filled as HdrHistogram's `record_correct` does).
 struct Health {
     /// The summary's stages, in its order.
     stages: Vec<Stage>,
+    /// Sets at the start the stages leave out (the summary's warm-up).
+    warmup_sets: u64,
+    /// The trigger period, µs (the back-fill's interval).
+    period_us: u64,
     sets: u64,
     missed: u64,
     last_frame: Option<u64>,
@@ -324,7 +336,7 @@ struct Health {
 }
 
 impl Health {
-    fn new() -> Self {
+    fn new(warmup_sets: u64, rate_hz: f64) -> Self {
         let h = || {
             Histogram::<u64>::new_with_bounds(1, 60_000_000, 3)
                 .unwrap_or_else(|_| unreachable_histogram())
@@ -376,6 +388,13 @@ impl Health {
                     |s| s.tracked_ns,
                 ),
             ],
+            warmup_sets,
+            period_us: if rate_hz > 0.0 {
+                // The summary's `period_ns / 1000`, truncated.
+                (1e6 / rate_hz + 1e-6).floor() as u64
+            } else {
+                0
+            },
             sets: 0,
             missed: 0,
             last_frame: None,
@@ -384,8 +403,10 @@ impl Health {
     }
 
     fn record(&mut self, msg: &TracksMessage, now_ns: u64) {
-        for stage in &mut self.stages {
-            stage.record(&msg.stamps);
+        if self.sets >= self.warmup_sets {
+            for stage in &mut self.stages {
+                stage.record(&msg.stamps, self.period_us);
+            }
         }
         if let Some(last) = self.last_frame
             && msg.frame_index > last
@@ -431,15 +452,33 @@ struct Stage {
 }
 
 impl Stage {
-    fn record(&mut self, s: &StageStamps) {
+    fn record(&mut self, s: &StageStamps, period_us: u64) {
         let (from, to) = ((self.from)(s), (self.to)(s));
         if from == 0 || to < from {
             return;
         }
         let us = ((to - from) / 1000).clamp(1, 60_000_000);
-        let _ = self.histogram.record(us);
-        let bin = (63 - us.leading_zeros() as usize).saturating_sub(4);
-        self.bins[bin.min(HISTOGRAM_BINS - 1)] += 1;
+        // As the summary's histograms: a set later than a period stands for the ones a
+        // steady stream would have had behind it (coordinated omission).
+        let _ = if period_us > 0 {
+            self.histogram.record_correct(us, period_us)
+        } else {
+            self.histogram.record(us)
+        };
+        // The bins count what the histogram does: the value, and its back-fill (value −
+        // period, − 2 periods, … while at least a period).
+        let mut v = us;
+        loop {
+            let bin = (63 - v.leading_zeros() as usize).saturating_sub(4);
+            self.bins[bin.min(HISTOGRAM_BINS - 1)] += 1;
+            if period_us == 0 || v <= period_us {
+                break;
+            }
+            v -= period_us;
+            if v < period_us {
+                break;
+            }
+        }
     }
 
     fn quantile(&self, q: f64) -> u64 {
@@ -519,6 +558,7 @@ impl Server {
             mask_updates: rig.mask_updates.clone(),
             calibration: rig.calibration.as_ref().map(|f| f.text.clone()),
             cams_stop: AtomicBool::new(false),
+            takes: rig.takes.clone(),
         });
         let acceptor = {
             let shared = shared.clone();
@@ -577,7 +617,7 @@ impl Server {
             text: String::with_capacity(16 * 1024),
             frames_sent: 0,
             updates_dropped: 0,
-            health: Health::new(),
+            health: Health::new(rig.warmup_sets, rig.rate_hz),
             linger: rig.calibration.clone(),
         })
     }
@@ -789,13 +829,26 @@ fn parse_head(head: &str) -> Option<Request> {
 
 /// Reads a request head, byte by byte to its blank line (the WebSocket's first frame
 /// must stay in the socket).
+/// Reads a request head: its first byte may take [`IDLE_TIMEOUT`] to come (a browser
+/// opens connections ahead of its requests and sends on them later; closing such a
+/// socket sooner would fail the POST it then carries), the whole head then
+/// [`IO_TIMEOUT`].
 fn read_head(stream: &mut TcpStream) -> Option<String> {
     let mut head = Vec::with_capacity(1024);
     let mut byte = [0u8; 1];
+    let _ = stream.set_read_timeout(Some(IDLE_TIMEOUT));
+    let mut since = None;
     while head.len() < MAX_HEAD {
         match stream.read(&mut byte) {
             Ok(1) => head.push(byte[0]),
             _ => return None,
+        }
+        let t0 = *since.get_or_insert_with(|| {
+            let _ = stream.set_read_timeout(Some(IO_TIMEOUT));
+            std::time::Instant::now()
+        });
+        if t0.elapsed() > IO_TIMEOUT {
+            return None;
         }
         if head.ends_with(b"\r\n\r\n") {
             return String::from_utf8(head).ok();
@@ -894,6 +947,10 @@ fn serve(mut stream: TcpStream, shared: &Shared) {
         post_masks(stream, &req, host, token_ok, shared);
         return;
     }
+    if req.method == "POST" && req.path == "/record" {
+        post_record(stream, &req, host, token_ok, shared);
+        return;
+    }
     if req.method != "GET" {
         malformed();
         let _ = respond(
@@ -936,63 +993,177 @@ struct MaskEdit {
     rects: Vec<[u32; 4]>,
 }
 
-/// `POST /masks`: sets one camera's masks in the rig file and in the camera's pane.
-/// Needs the run's token (the page's cookie from the URL printed on the console) and the
-/// page's own `Origin`.
-fn post_masks(mut stream: TcpStream, req: &Request, host: &str, token_ok: bool, shared: &Shared) {
-    let answer = |stream: &mut TcpStream, status: &str, body: serde_json::Value| {
-        let _ = respond(
-            stream,
-            status,
-            "application/json",
-            body.to_string().as_bytes(),
-            "",
-        );
-    };
-    let refuse = |stream: &mut TcpStream, status: &str, why: String| {
-        shared.malformed.fetch_add(1, Ordering::Relaxed);
-        answer(stream, status, serde_json::json!({ "error": why }));
-    };
+/// A JSON answer to a POST.
+fn answer(stream: &mut TcpStream, status: &str, body: serde_json::Value) {
+    let _ = respond(
+        stream,
+        status,
+        "application/json",
+        body.to_string().as_bytes(),
+        "",
+    );
+}
+
+/// A POST refused: `{"error": why}`, counted as malformed.
+fn refuse(stream: &mut TcpStream, shared: &Shared, status: &str, why: String) {
+    shared.malformed.fetch_add(1, Ordering::Relaxed);
+    answer(stream, status, serde_json::json!({ "error": why }));
+}
+
+/// The body of a POST that changes something, once it is known to come from this UI's
+/// page with the run's token (the page's cookie from the URL printed on the console)
+/// and its own `Origin`; `None` when refused (the refusal has been sent).
+fn change_body(
+    stream: &mut TcpStream,
+    req: &Request,
+    host: &str,
+    token_ok: bool,
+    shared: &Shared,
+) -> Option<Vec<u8>> {
     // The body first (bounded): a refusal sent over an unread body would reach the page
     // as a reset connection, not as the refusal.
     let Some(len) = req
         .header("content-length")
         .and_then(|v| v.trim().parse::<usize>().ok())
     else {
-        return refuse(
-            &mut stream,
+        refuse(
+            stream,
+            shared,
             "411 Length Required",
             "no Content-Length".into(),
         );
+        return None;
     };
     if len > MAX_BODY {
-        return refuse(
-            &mut stream,
+        refuse(
+            stream,
+            shared,
             "413 Content Too Large",
             format!("{len} bytes; at most {MAX_BODY}"),
         );
+        return None;
     }
     let mut body = vec![0u8; len];
     if stream.read_exact(&mut body).is_err() {
-        return refuse(
-            &mut stream,
+        refuse(
+            stream,
+            shared,
             "400 Bad Request",
             "the body was cut short".into(),
         );
+        return None;
     }
     if !token_ok {
-        return refuse(
-            &mut stream,
+        refuse(
+            stream,
+            shared,
             "401 Unauthorized",
             "changes need the run's token: open the URL with ?token= printed on the run's console"
                 .into(),
         );
+        return None;
     }
     if req.header("origin") != Some(format!("http://{host}").as_str()) {
-        return refuse(
-            &mut stream,
+        refuse(
+            stream,
+            shared,
             "403 Forbidden",
             "not from this UI's page".into(),
+        );
+        return None;
+    }
+    Some(body)
+}
+
+/// A start or stop of a take from the page.
+#[derive(serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RecordRequest {
+    action: String,
+}
+
+/// `POST /record` (`{"action": "start" | "stop"}`): starts the run's next take or stops
+/// the one that records ([`crate::recorder::takes`]); answers with the take, or its
+/// report. Needs the token and the page's `Origin`, as every change does.
+fn post_record(mut stream: TcpStream, req: &Request, host: &str, token_ok: bool, shared: &Shared) {
+    let Some(body) = change_body(&mut stream, req, host, token_ok, shared) else {
+        return;
+    };
+    let r: RecordRequest = match serde_json::from_slice(&body) {
+        Ok(r) => r,
+        Err(e) => {
+            return refuse(
+                &mut stream,
+                shared,
+                "400 Bad Request",
+                format!("the body: {e}"),
+            );
+        }
+    };
+    let Some(takes) = shared.takes.as_ref() else {
+        return refuse(
+            &mut stream,
+            shared,
+            "409 Conflict",
+            "this run records no takes: start it with --takes DIR".into(),
+        );
+    };
+    match r.action.as_str() {
+        "start" => match takes.start() {
+            Ok((name, dir)) => answer(
+                &mut stream,
+                "200 OK",
+                serde_json::json!({"recording": name, "dir": dir.display().to_string()}),
+            ),
+            Err(e) => refuse(&mut stream, shared, "409 Conflict", e.to_string()),
+        },
+        "stop" => match takes.stop() {
+            Ok(report) => {
+                eprintln!(
+                    "ocellus: {} written to {}: {} frame sets, {} dropped{}",
+                    report.name,
+                    report.recording.dir.display(),
+                    report.recording.records,
+                    report.recording.dropped,
+                    report
+                        .recording
+                        .error
+                        .as_deref()
+                        .map(|e| format!(" (incomplete: {e})"))
+                        .unwrap_or_default()
+                );
+                answer(
+                    &mut stream,
+                    "200 OK",
+                    serde_json::json!({"written": report}),
+                );
+            }
+            Err(e) => refuse(&mut stream, shared, "409 Conflict", e.to_string()),
+        },
+        other => refuse(
+            &mut stream,
+            shared,
+            "400 Bad Request",
+            format!("action: {other:?}; \"start\" or \"stop\""),
+        ),
+    }
+}
+
+/// `POST /masks`: sets one camera's masks in the rig file and in the camera's pane.
+/// Needs the run's token (the page's cookie from the URL printed on the console) and the
+/// page's own `Origin`.
+fn post_masks(mut stream: TcpStream, req: &Request, host: &str, token_ok: bool, shared: &Shared) {
+    let refuse = |stream: &mut TcpStream, status: &str, why: String| {
+        refuse(stream, shared, status, why);
+    };
+    let Some(body) = change_body(&mut stream, req, host, token_ok, shared) else {
+        return;
+    };
+    if let Some(take) = shared.takes.as_ref().and_then(|t| t.recording()) {
+        return refuse(
+            &mut stream,
+            "409 Conflict",
+            format!("{take} is recording with the masks it started with: stop it to change masks"),
         );
     }
     let edit: MaskEdit = match serde_json::from_slice(&body) {
@@ -1159,7 +1330,23 @@ fn websocket(mut stream: TcpStream, req: &Request, host: &str, shared: &Shared) 
             None => Ok(()),
         }
     };
-    if calibration(&mut ws).is_err() {
+    // The takes' state: when a take starts or ends, and twice a second while one records.
+    let mut takes_seen = None;
+    let mut takes_sent = std::time::Instant::now();
+    let mut takes = |ws: &mut tungstenite::WebSocket<TcpStream>| {
+        let Some(t) = shared.takes.as_ref() else {
+            return Ok(());
+        };
+        let v = t.version();
+        let due = t.recording().is_some() && takes_sent.elapsed() >= Duration::from_millis(500);
+        if takes_seen == Some(v) && !due {
+            return Ok(());
+        }
+        takes_seen = Some(v);
+        takes_sent = std::time::Instant::now();
+        ws.send(tungstenite::Message::text(t.status_json()))
+    };
+    if calibration(&mut ws).and_then(|()| takes(&mut ws)).is_err() {
         return;
     }
     // With a calibration to follow, a quiet socket looks for its news 10 times a second.
@@ -1183,7 +1370,9 @@ fn websocket(mut stream: TcpStream, req: &Request, host: &str, shared: &Shared) 
             },
             default(idle) => Ok(()),
         };
-        let sent = sent.and_then(|()| calibration(&mut ws));
+        let sent = sent
+            .and_then(|()| calibration(&mut ws))
+            .and_then(|()| takes(&mut ws));
         if sent.is_err() {
             shared.send_errors.fetch_add(1, Ordering::Relaxed);
             shared.dropped_clients.fetch_add(1, Ordering::Relaxed);
@@ -1244,6 +1433,7 @@ fn hello_json(rig: &RigInfo) -> String {
         "bodies": bodies,
         "volume": volume,
         "calibration": rig.calibration.is_some(),
+        "takes": rig.takes.as_ref().map(|t| t.dir().display().to_string()),
     })
     .to_string()
 }

@@ -22,6 +22,8 @@ fn rig() -> RigInfo {
         path: None,
         mask_updates: None,
         calibration: None,
+        takes: None,
+        warmup_sets: 0,
     }
 }
 

@@ -30,6 +30,10 @@ const state = {
   calibration: null,
   calibrationUpdates: 0,
   coverageDrawn: {},
+  // The run's takes (`--takes DIR`): their newest state, and the last answer to the
+  // Record button.
+  recording: null,
+  recordResult: null,
 };
 window.ocellusState = state;
 
@@ -132,6 +136,7 @@ function onHello(h) {
   for (const b of h.bodies) bodyInfo.set(b.id, b);
   makePanes(h.cameras);
   document.getElementById('calib').hidden = !h.calibration;
+  document.getElementById('rec').hidden = !h.takes;
   dirty = true;
 }
 
@@ -584,10 +589,51 @@ function onCalibration(m) {
   for (const p of panes) if (p && p.last) drawPane(p, p.last);
 }
 
+// --- recording takes ---------------------------------------------------------------------
+const recButton = document.getElementById('rec-button');
+function onRecording(m) {
+  state.recording = m;
+  const a = m.active;
+  recButton.textContent = a ? '■ Stop' : '● Record';
+  recButton.className = a ? 'on' : '';
+  const st = document.getElementById('rec-state');
+  st.className = a ? 'on' : '';
+  const secs = (ms) => (ms / 1000).toFixed(1) + ' s';
+  st.textContent = a ? 'recording ' + a.name + ' · ' + secs(a.duration_ms) + ' · ' + a.records + ' frame sets' +
+      (a.dropped ? ' · ' + a.dropped + ' dropped' : '') :
+    'idle · takes go into ' + m.dir + (m.error ? '\n' + m.error : '');
+  document.getElementById('rec-takes').replaceChildren(...m.takes.map((t) => el('li',
+    t.name + ': ' + t.records + ' frame sets, ' + secs(t.duration_ms) + (t.dropped ? ', ' + t.dropped + ' dropped' : '') +
+      (t.error ? ', incomplete: ' + t.error : ''))));
+}
+recButton.addEventListener('click', async () => {
+  const action = state.recording && state.recording.active ? 'stop' : 'start';
+  recButton.disabled = true;
+  let result;
+  try {
+    const r = await fetch('/record', {
+      method: 'POST',
+      headers: { 'Content-Type': 'application/json' },
+      body: JSON.stringify({ action }),
+    });
+    result = Object.assign({ status: r.status, action }, await r.json());
+  } catch (e) {
+    result = { status: 0, action, error: String(e) };
+  }
+  recButton.disabled = false;
+  state.recordResult = result;
+  if (result.status !== 200) {
+    document.getElementById('rec-state').textContent = action + ' refused: ' + result.error;
+  }
+});
+
 // --- the side panel --------------------------------------------------------------------
 const fmtUs = (v) => (v >= 1000 ? (v / 1000).toFixed(2) + ' ms' : v + ' µs');
 let lastPanel = 0;
 function showPanel(m) {
+  // What the page holds, from every update (the drawing below is throttled).
+  state.stages = m.health.stages.map((st) => ({ key: st.key, count: st.count, p50: st.p50, p99: st.p99, max: st.max,
+    bins: st.bins.reduce((a, b) => a + b, 0) }));
   const now = performance.now();
   if (now - lastPanel < 200) return;
   lastPanel = now;
@@ -597,7 +643,12 @@ function showPanel(m) {
   document.getElementById('h-missed').textContent = h.missed;
   showStages(h.stages);
   document.getElementById('h-updates').textContent = state.updates;
+  // Rebuilt only when what they list changed: a list that is replaced under the pointer
+  // cannot be clicked.
   const list = (el, items) => {
+    const key = items.map(([text, colour]) => text + colour).join('|');
+    if (el.dataset.key === key) return;
+    el.dataset.key = key;
     el.replaceChildren(...items.map(([text, colour, select]) => {
       const li = document.createElement('li');
       const sw = document.createElement('span');
@@ -608,9 +659,11 @@ function showPanel(m) {
       return li;
     }));
   };
-  list(document.getElementById('bodies'), [...bodies.values()].map((b) => [b.group.userData.name, '#ffd75e', () => select(b.group)]));
+  // The click finds the object by its ID then (it may have been made anew since).
+  list(document.getElementById('bodies'), [...bodies.entries()].map(([id, b]) => [b.group.userData.name, '#ffd75e',
+    () => { const now = bodies.get(id); if (now) select(now.group); }]));
   list(document.getElementById('markers'), [...markers.entries()].sort((a, b) => a[0] - b[0]).map(([id, o]) =>
-    [String(id), '#' + o.mesh.material.color.getHexString(), () => select(o.mesh)]));
+    [String(id), '#' + o.mesh.material.color.getHexString(), () => { const now = markers.get(id); if (now) select(now.mesh); }]));
   if (selected) describe(selected);
 }
 
@@ -650,8 +703,6 @@ function showStages(stages) {
     ctx.fillText('1ms', bw * 6 + 1, H - 1);
     ctx.fillText('≥32ms', W - 26, H - 1);
   }
-  state.stages = stages.map((st) => ({ key: st.key, count: st.count, p50: st.p50, p99: st.p99, max: st.max,
-    bins: st.bins.reduce((a, b) => a + b, 0) }));
 }
 
 let selected = null;
@@ -712,6 +763,7 @@ function connect() {
     else if (m.type === 'tracks') onTracks(m);
     else if (m.type === 'camera') onPaneText(m);
     else if (m.type === 'calibration') onCalibration(m);
+    else if (m.type === 'recording') onRecording(m);
   };
   ws.onclose = () => {
     state.connected = false;
