@@ -117,7 +117,9 @@ fn the_page_shows_what_the_tracks_topic_says_and_asks_no_other_host() {
     // The page's latency histograms are the summary's stages, from the same stamps and
     // computed the same way (warm-up left out, back-filled): read after the run ended,
     // each bin count adds up to its histogram's, which is the summary's but for the
-    // sets the UI's subscriber lost, and each median is the summary's.
+    // sets the UI's subscriber lost, and each median is the summary's (to 10 %: the sets
+    // lost on a loaded machine are not a random sample; with the CI's build beside it
+    // the UI lost 7 % and a median moved 8 %).
     let summary = &r["summary_latency"];
     let stages = r["stages"].as_array().unwrap();
     for key in [
@@ -149,10 +151,42 @@ fn the_page_shows_what_the_tracks_topic_says_and_asks_no_other_host() {
             summary[key]["p50"].as_f64().unwrap(),
         );
         assert!(
-            (page - run).abs() <= (0.05 * run).max(50.0),
+            (page - run).abs() <= (0.1 * run).max(300.0),
             "{key}: page p50 {page} µs, summary {run} µs"
         );
     }
+    // The sets complete and partial since the warm-up are the summary's, but for what
+    // the UI's subscriber lost.
+    let (page_sets, run_sets) = (&r["page_sets"], &r["summary_sets"]);
+    let seen = page_sets["complete"].as_f64().unwrap() + page_sets["partial"].as_f64().unwrap();
+    let run = run_sets["frames_complete"].as_f64().unwrap()
+        + run_sets["frames_partial"].as_f64().unwrap();
+    assert!(
+        seen <= run && seen >= 0.9 * run,
+        "{page_sets} vs {run_sets}"
+    );
+    // Every output's send latency is on the page: the UI's own, as the summary's
+    // `tracks_to_ui` (the page's is at most a second older).
+    let outputs = r["page_outputs"].as_array().unwrap();
+    let ui_live = outputs
+        .iter()
+        .find(|o| o["name"] == "ui")
+        .unwrap_or_else(|| panic!("no ui output on the page: {r}"));
+    assert_eq!(ui_live["kind"], "ui");
+    let run_ui = &summary["tracks_to_ui"];
+    let (page, run) = (
+        ui_live["count"].as_f64().unwrap(),
+        run_ui["count"].as_f64().unwrap(),
+    );
+    assert!(page <= run && page >= 0.8 * run, "{ui_live} vs {run_ui}");
+    let (page, run) = (
+        ui_live["p50"].as_f64().unwrap(),
+        run_ui["p50"].as_f64().unwrap(),
+    );
+    assert!(
+        (page - run).abs() <= (0.25 * run).max(30.0),
+        "{ui_live} vs {run_ui}"
+    );
     // A mask drawn on the first pane (5–20 % across, 5–15 % down its 640 × 480 frame) was
     // saved into the rig file, for that camera only, and the pane took it; the same edit
     // without the token or from another site is refused.

@@ -295,6 +295,8 @@ def main():
         demo.wait(timeout=120)
         result["health"] = page.evaluate("() => ocellusState.health")
         result["stages"] = page.evaluate("() => ocellusState.stages")
+        result["page_outputs"] = page.evaluate("() => ocellusState.outputs")
+        result["page_sets"] = page.evaluate("() => ocellusState.sets")
         browser.close()
     stop.set()
     sub.join(timeout=5)
@@ -327,6 +329,7 @@ def main():
         s = json.load(f)
     result["summary_outputs"] = s.get("outputs", [])
     result["summary_fused_hz"] = s.get("fused_hz")
+    result["summary_sets"] = {k: s.get(k) for k in ("frames_complete", "frames_partial", "frames_dropped")}
     result["summary_latency"] = s.get("latency_us", {})
     result["summary_takes"] = s.get("takes", [])
     # The take is a session recording: `ocellus replay` reads it whole.

@@ -362,6 +362,7 @@ mod tests {
             calibration: None,
             takes: None,
             warmup_sets: 0,
+            board: None,
         }
     }
 

@@ -171,6 +171,8 @@ pub struct RigInfo {
     /// Frame sets at the start the run's statistics leave out (the UI's health figures
     /// leave them out too).
     pub warmup_sets: u64,
+    /// Every output's live send latency (set by [`Outputs::start`]; the UI shows it).
+    pub board: Option<OutputBoard>,
 }
 
 impl RigInfo {
@@ -197,6 +199,7 @@ impl RigInfo {
             calibration: None,
             takes: None,
             warmup_sets: 0,
+            board: None,
         }
     }
 }
@@ -275,6 +278,76 @@ pub struct OutputReport {
 /// `outputs` and `vehicles`).
 pub fn outputs_and_vehicles(reports: &[OutputReport]) -> (Vec<OutputReport>, Vec<OutputReport>) {
     reports.iter().cloned().partition(|o| o.vehicle.is_none())
+}
+
+/// Every output's send latency as it goes (the web UI shows it): each output's thread
+/// posts its figures here about once a second.
+#[derive(Debug, Clone, Default)]
+pub struct OutputBoard {
+    entries: Arc<Mutex<Vec<LiveOutput>>>,
+}
+
+/// One output's figures on the [`OutputBoard`].
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct LiveOutput {
+    /// The output's name.
+    pub name: String,
+    /// Its kind (`natnet`, `vrpn`, `ui`, `ros2`, `mavlink`).
+    pub kind: &'static str,
+    /// Tracks published → its send of them returned, µs: median, 99th percentile, max.
+    pub p50_us: u64,
+    /// See `p50_us`.
+    pub p99_us: u64,
+    /// See `p50_us`.
+    pub max_us: u64,
+    /// Messages sent.
+    pub count: u64,
+    /// Clients connected now.
+    pub clients: u64,
+    /// Frames it did not get from the tracks topic (it fell behind).
+    pub missed: u64,
+}
+
+impl OutputBoard {
+    /// Reads the figures of every output, in start order (under the board's lock: no
+    /// copy).
+    pub fn read<R>(&self, f: impl FnOnce(&[LiveOutput]) -> R) -> Option<R> {
+        self.entries.lock().ok().map(|e| f(&e))
+    }
+
+    fn add(&self, name: &str, kind: &'static str) -> usize {
+        match self.entries.lock() {
+            Ok(mut e) => {
+                e.push(LiveOutput {
+                    name: name.to_owned(),
+                    kind,
+                    ..LiveOutput::default()
+                });
+                e.len() - 1
+            }
+            Err(_) => usize::MAX,
+        }
+    }
+
+    fn post(&self, slot: usize, latency: &Histogram<u64>, counters: &OutputCounters, missed: u64) {
+        if let Ok(mut e) = self.entries.lock()
+            && let Some(o) = e.get_mut(slot)
+        {
+            let q = |v: f64| {
+                if latency.is_empty() {
+                    0
+                } else {
+                    latency.value_at_quantile(v)
+                }
+            };
+            o.p50_us = q(0.5);
+            o.p99_us = q(0.99);
+            o.max_us = latency.max();
+            o.count = latency.len();
+            o.clients = counters.clients;
+            o.missed = missed;
+        }
+    }
 }
 
 struct Running {
@@ -361,6 +434,11 @@ impl Outputs {
         };
         let mut handles = Vec::new();
         let mut made = Vec::new();
+        // Every output's live figures, for the UI among them.
+        let board = OutputBoard::default();
+        let mut with_board = rig.clone();
+        with_board.board = Some(board.clone());
+        let rig = &with_board;
         for o in outputs {
             made.push((o.name(), o.kind(), sink(o, rig, config)?));
         }
@@ -386,6 +464,7 @@ impl Outputs {
             let (config, rig_name, stop) = (config.clone(), rig.name.clone(), stop.clone());
             let name = name.to_owned();
             let (realtime, outcomes) = (realtime.clone(), started.realtime.clone());
+            let posted = (board.clone(), board.add(&name, kind));
             let thread = format!("out-{name}");
             let handle = std::thread::Builder::new()
                 .name(thread.clone())
@@ -395,7 +474,7 @@ impl Outputs {
                     if let Ok(mut all) = outcomes.lock() {
                         all.extend(applied);
                     }
-                    run(&config, &rig_name, sink, &stop)
+                    run(&config, &rig_name, sink, &stop, &posted)
                 })
                 .map_err(|source| OutputError::Thread {
                     output: name.clone(),
@@ -490,6 +569,7 @@ fn run(
     rig: &str,
     mut sink: Box<dyn Sink>,
     stop: &AtomicBool,
+    (board, slot): &(OutputBoard, usize),
 ) -> Result<Finished, String> {
     let service = tracks_service_name(rig);
     let node = ocellus_capture::transport::create_node::<ipc::Service>(config)
@@ -528,6 +608,7 @@ fn run(
     let mut exposure = latency.clone();
     let mut next_index: Option<u64> = None;
     let mut missed = 0u64;
+    let mut posted_ns = 0u64;
     while !stop.load(Ordering::Relaxed) {
         match listener.timed_wait(|_| {}, POLL_INTERVAL) {
             // A signal (SIGCONT after a SIGSTOP, SIGWINCH, …) ended the wait early: a
@@ -566,7 +647,12 @@ fn run(
                 let _ = exposure.record(us(msg.stamps.exposure_ns));
             }
         }
-        sink.poll(ocellus_clock::monotonic_ns());
+        let now = ocellus_clock::monotonic_ns();
+        sink.poll(now);
+        if now >= posted_ns + 1_000_000_000 {
+            posted_ns = now;
+            board.post(*slot, &latency, &sink.counters(), missed);
+        }
     }
     sink.finish(ocellus_clock::monotonic_ns());
     Ok(Finished {

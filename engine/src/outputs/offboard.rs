@@ -1179,6 +1179,7 @@ mod tests {
             calibration: None,
             takes: None,
             warmup_sets: 0,
+            board: None,
         };
         let mut v = OffboardVehicle::open(&settings, &rig).unwrap();
         // Our heartbeat tells the autopilot where we are; it answers.

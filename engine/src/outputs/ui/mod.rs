@@ -190,6 +190,8 @@ pub struct Server {
     /// A live calibration's view: the page is served on after the run (its frames and
     /// tracks) ends, until the calibration lets go of it.
     linger: Option<CalibrationFeed>,
+    /// Every output's send latency.
+    board: Option<crate::outputs::OutputBoard>,
 }
 
 /// The newest state of a live calibration, as the JSON text the page gets.
@@ -329,6 +331,12 @@ struct Health {
     warmup_sets: u64,
     /// The trigger period, µs (the back-fill's interval).
     period_us: u64,
+    /// The rig's cameras (a set with all of them is complete).
+    cameras: u32,
+    /// After the warm-up: sets with every camera, and with some missing (the summary's
+    /// `frames_complete`, `frames_partial`).
+    complete: u64,
+    partial: u64,
     sets: u64,
     missed: u64,
     last_frame: Option<u64>,
@@ -336,7 +344,7 @@ struct Health {
 }
 
 impl Health {
-    fn new(warmup_sets: u64, rate_hz: f64) -> Self {
+    fn new(warmup_sets: u64, rate_hz: f64, cameras: usize) -> Self {
         let h = || {
             Histogram::<u64>::new_with_bounds(1, 60_000_000, 3)
                 .unwrap_or_else(|_| unreachable_histogram())
@@ -395,6 +403,9 @@ impl Health {
             } else {
                 0
             },
+            cameras: cameras.min(32) as u32,
+            complete: 0,
+            partial: 0,
             sets: 0,
             missed: 0,
             last_frame: None,
@@ -406,6 +417,11 @@ impl Health {
         if self.sets >= self.warmup_sets {
             for stage in &mut self.stages {
                 stage.record(&msg.stamps, self.period_us);
+            }
+            if msg.cameras_present.count_ones() >= self.cameras {
+                self.complete += 1;
+            } else {
+                self.partial += 1;
             }
         }
         if let Some(last) = self.last_frame
@@ -617,8 +633,9 @@ impl Server {
             text: String::with_capacity(16 * 1024),
             frames_sent: 0,
             updates_dropped: 0,
-            health: Health::new(rig.warmup_sets, rig.rate_hz),
+            health: Health::new(rig.warmup_sets, rig.rate_hz, rig.cameras.len()),
             linger: rig.calibration.clone(),
+            board: rig.board.clone(),
         })
     }
 
@@ -687,7 +704,7 @@ impl Sink for Server {
             return 0;
         };
         self.last_ns = now_ns;
-        tracks_json(&mut self.text, msg, &self.health);
+        tracks_json(&mut self.text, msg, &self.health, self.board.as_ref());
         let text: Arc<str> = Arc::from(self.text.as_str());
         let mut sent = 0;
         let mut dropped = 0;
@@ -1383,6 +1400,21 @@ fn websocket(mut stream: TcpStream, req: &Request, host: &str, shared: &Shared) 
     let _ = ws.flush();
 }
 
+/// `s` as the inside of a JSON string, without allocating.
+fn push_json_str(out: &mut String, s: &str) {
+    use std::fmt::Write as _;
+    for c in s.chars() {
+        match c {
+            '"' => out.push_str("\\\""),
+            '\\' => out.push_str("\\\\"),
+            c if u32::from(c) < 0x20 => {
+                let _ = write!(out, "\\u{:04x}", u32::from(c));
+            }
+            c => out.push(c),
+        }
+    }
+}
+
 fn push_f(out: &mut String, v: f64) {
     use std::fmt::Write as _;
     if v.is_finite() {
@@ -1442,7 +1474,12 @@ fn hello_json(rig: &RigInfo) -> String {
 /// camera_mask]`, the bodies `[id, x, y, z, qw,
 /// qx, qy, qz]` and the health figures. Written into `out` (cleared), no allocation once
 /// it has grown.
-fn tracks_json(out: &mut String, msg: &TracksMessage, health: &Health) {
+fn tracks_json(
+    out: &mut String,
+    msg: &TracksMessage,
+    health: &Health,
+    board: Option<&crate::outputs::OutputBoard>,
+) {
     use std::fmt::Write as _;
     out.clear();
     let _ = write!(
@@ -1484,11 +1521,42 @@ fn tracks_json(out: &mut String, msg: &TracksMessage, health: &Health) {
     }
     let _ = write!(
         out,
-        "],\"health\":{{\"fused_hz\":{:.2},\"sets\":{},\"missed\":{}",
+        "],\"health\":{{\"fused_hz\":{:.2},\"sets\":{},\"missed\":{},\"complete\":{},\"partial\":{}",
         health.rate_hz(),
         health.sets,
         health.missed,
+        health.complete,
+        health.partial,
     );
+    // Every output's send latency (tracks published → its send returned), about a
+    // second old.
+    out.push_str(",\"outputs\":[");
+    if let Some(b) = board {
+        b.read(|entries| {
+            for (i, o) in entries.iter().enumerate() {
+                if i > 0 {
+                    out.push(',');
+                }
+                let _ = write!(
+                    out,
+                    "{{\"name\":\"",
+                );
+                push_json_str(out, &o.name);
+                let _ = write!(
+                    out,
+                    "\",\"kind\":\"{}\",\"p50\":{},\"p99\":{},\"max\":{},\"count\":{},\"clients\":{},\"missed\":{}}}",
+                    o.kind,
+                    o.p50_us,
+                    o.p99_us,
+                    o.max_us,
+                    o.count,
+                    o.clients,
+                    o.missed
+                );
+            }
+        });
+    }
+    out.push(']');
     // The two headline figures, then every stage with its histogram.
     for key in ["exposure_to_tracks", "received_to_tracks"] {
         if let Some(st) = health.stages.iter().find(|st| st.key == key) {

@@ -24,6 +24,7 @@ fn rig() -> RigInfo {
         calibration: None,
         takes: None,
         warmup_sets: 0,
+        board: None,
     }
 }
 

@@ -25,6 +25,10 @@ const state = {
   // Camera panes by camera name: the newest frame shown and what was drawn over it.
   panes: {},
   renders: 0,
+  // From the newest update: every output's send latency, and the sets complete, partial
+  // and missed since the warm-up.
+  outputs: [],
+  sets: null,
   // A live wand calibration (`calibrate wand --live --ui`): its newest state as it came,
   // the states taken, and per camera the coverage cells drawn filled.
   calibration: null,
@@ -634,6 +638,8 @@ function showPanel(m) {
   // What the page holds, from every update (the drawing below is throttled).
   state.stages = m.health.stages.map((st) => ({ key: st.key, count: st.count, p50: st.p50, p99: st.p99, max: st.max,
     bins: st.bins.reduce((a, b) => a + b, 0) }));
+  state.outputs = m.health.outputs;
+  state.sets = { complete: m.health.complete, partial: m.health.partial, missed: m.health.missed };
   const now = performance.now();
   if (now - lastPanel < 200) return;
   lastPanel = now;
@@ -641,6 +647,17 @@ function showPanel(m) {
   document.getElementById('h-rate').textContent = h.fused_hz.toFixed(1) + ' Hz';
   document.getElementById('h-sets').textContent = h.sets;
   document.getElementById('h-missed').textContent = h.missed;
+  document.getElementById('h-complete').textContent = h.complete + ' / ' + h.partial;
+  // Each output's send latency, as the summary's `latency_us.tracks_to_<name>`.
+  const outs = document.getElementById('outputs');
+  const head = el('tr');
+  head.append(el('th', 'output'), el('td', 'p50'), el('td', 'p99'), el('td', 'clients'));
+  outs.replaceChildren(head, ...h.outputs.map((o) => {
+    const tr = el('tr');
+    tr.title = o.kind + ': ' + o.count + ' sent, max ' + fmtUs(o.max) + (o.missed ? ', ' + o.missed + ' frames missed' : '');
+    tr.append(el('th', o.name), el('td', fmtUs(o.p50)), el('td', fmtUs(o.p99)), el('td', String(o.clients)));
+    return tr;
+  }));
   showStages(h.stages);
   document.getElementById('h-updates').textContent = state.updates;
   // Rebuilt only when what they list changed: a list that is replaced under the pointer
