@@ -386,10 +386,20 @@ impl TakeSlot {
     /// Every published tracks message (on the fusion thread): the commands, then the
     /// take that records takes the message. Never blocks, never allocates.
     pub fn on_tracks(&mut self, msg: &TracksMessage, pipeline: &FusionPipeline) {
+        self.on_set(msg, pipeline.detections());
+    }
+
+    /// [`TakeSlot::on_tracks`] with the set's detections (one list per camera, raw
+    /// pixels).
+    pub fn on_set<D: AsRef<[nalgebra::Point2<f64>]>>(
+        &mut self,
+        msg: &TracksMessage,
+        detections: &[D],
+    ) {
         self.commands();
         if let Some(r) = self.current.as_mut() {
             let inner = &self.inner;
-            match r.record(msg, pipeline) {
+            match r.record_set(msg.stamps.exposure_ns, msg, detections) {
                 super::RecordOutcome::Queued => inner.records.fetch_add(1, Ordering::Relaxed),
                 super::RecordOutcome::Dropped(_) => inner.dropped.fetch_add(1, Ordering::Relaxed),
             };
@@ -445,5 +455,166 @@ impl TakeSlot {
         tracing::info!(take = %report.name, records = report.recording.records,
             "take written at the run's end");
         Some(report)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::fusion::pipeline::{CameraMask, PipelineConfig};
+    use crate::recorder::{RecordedSet, SessionRecording};
+    use ocellus_capture::detect::Rect;
+    use std::sync::atomic::AtomicBool;
+
+    fn calibration() -> Calibration {
+        let c = Calibration {
+            cameras: crate::sim::cameras::demo_cameras(2).unwrap(),
+            metadata: Default::default(),
+        };
+        Calibration::from_toml_str(&c.to_toml_string().unwrap(), "calibration.toml").unwrap()
+    }
+
+    fn stage(cal: &Calibration) -> StageConfig {
+        StageConfig {
+            rig: "takes".into(),
+            cameras: cal.cameras.iter().map(|c| c.name().to_owned()).collect(),
+            period_ns: 10_000_000,
+            tolerance_ns: 2_000_000,
+            deadline_ns: 8_000_000,
+            min_cameras: 2,
+            pipeline: PipelineConfig::default(),
+            warmup_sets: 0,
+            realtime: Default::default(),
+            mask_updates: Default::default(),
+        }
+    }
+
+    /// The fusion thread: a set every 2 ms, the mask changes taken before each as the
+    /// stage takes them, until `stop`.
+    fn fusion(
+        mut slot: TakeSlot,
+        masks: MaskUpdates,
+        stop: Arc<AtomicBool>,
+    ) -> std::thread::JoinHandle<TakeSlot> {
+        std::thread::spawn(move || {
+            let mut k = 0u64;
+            let dets = vec![vec![nalgebra::Point2::new(10.0, 20.0)], Vec::new()];
+            while !stop.load(Ordering::Relaxed) {
+                let _ = masks.take();
+                let mut m = TracksMessage {
+                    frame_index: k,
+                    cameras_present: 0b11,
+                    ..TracksMessage::default()
+                };
+                m.stamps.exposure_ns = 1_000_000_000 + k * 10_000_000;
+                slot.on_set(&m, &dets);
+                k += 1;
+                std::thread::sleep(Duration::from_millis(2));
+            }
+            slot
+        })
+    }
+
+    fn records(dir: &Path) -> (u64, SessionRecording) {
+        let rec = SessionRecording::open(dir).unwrap();
+        let mut reader = rec.records().unwrap();
+        let mut set = RecordedSet::new(2);
+        let mut n = 0;
+        while reader.next_set(&mut set).unwrap() {
+            n += 1;
+        }
+        (n, rec)
+    }
+
+    #[test]
+    fn takes_start_stop_number_themselves_and_hold_the_masks_in_force() {
+        let dir = tempfile::tempdir().unwrap();
+        let cal = calibration();
+        let masks = MaskUpdates::default();
+        let (takes, slot) = Takes::new(
+            dir.path(),
+            &cal,
+            &stage(&cal),
+            RecorderOptions::default(),
+            masks.clone(),
+        )
+        .unwrap();
+        // A mask edited before the take is in its settings.
+        let rect = Rect {
+            x0: 1,
+            y0: 2,
+            x1: 30,
+            y1: 40,
+        };
+        assert!(masks.push(CameraMask {
+            camera: cal.cameras[0].name().to_owned(),
+            rects: vec![rect],
+        }));
+        let stop = Arc::new(AtomicBool::new(false));
+        let worker = fusion(slot, masks.clone(), stop.clone());
+        // take-002 exists (a file): it is skipped, never written into.
+        std::fs::write(dir.path().join("take-002"), b"not a take").unwrap();
+
+        assert!(matches!(takes.stop(), Err(TakeError::NotRecording)));
+        let (name, path) = takes.start().unwrap();
+        assert_eq!(name, "take-001");
+        assert!(matches!(takes.start(), Err(TakeError::Recording(n)) if n == "take-001"));
+        // No mask edit while it records.
+        assert!(masks.is_held());
+        assert!(!masks.push(CameraMask {
+            camera: cal.cameras[1].name().to_owned(),
+            rects: vec![rect],
+        }));
+        std::thread::sleep(Duration::from_millis(100));
+        let status: serde_json::Value = serde_json::from_str(&takes.status_json()).unwrap();
+        assert_eq!(status["active"]["name"], "take-001");
+        let first = takes.stop().unwrap();
+        assert!(!masks.is_held());
+        assert!(first.recording.records > 10, "{first:?}");
+        assert_eq!(first.recording.dropped, 0);
+        let (n, rec) = records(&path);
+        assert_eq!(n, first.recording.records);
+        let in_force = &rec.stage().pipeline.masks;
+        assert_eq!(in_force.len(), 1, "{in_force:?}");
+        assert_eq!(in_force[0].rects, vec![rect]);
+
+        let (name, _) = takes.start().unwrap();
+        assert_eq!(name, "take-003");
+        assert_eq!(
+            std::fs::read(dir.path().join("take-002")).unwrap(),
+            b"not a take"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+        // The run ends while it records: the slot finishes it.
+        stop.store(true, Ordering::Relaxed);
+        let slot = worker.join().unwrap();
+        let last = slot.finish().unwrap();
+        assert_eq!(last.name, "take-003");
+        let (n, _) = records(&dir.path().join("take-003"));
+        assert_eq!(n, last.recording.records);
+        let all = takes.reports();
+        assert_eq!(
+            all.iter().map(|t| t.name.as_str()).collect::<Vec<_>>(),
+            ["take-001", "take-003"]
+        );
+        assert!(takes.recording().is_none());
+        assert!(!masks.is_held());
+    }
+
+    #[test]
+    fn a_takes_directory_that_is_a_file_is_refused_by_name() {
+        let dir = tempfile::tempdir().unwrap();
+        let file = dir.path().join("takes");
+        std::fs::write(&file, b"x").unwrap();
+        let cal = calibration();
+        let e = Takes::new(
+            &file,
+            &cal,
+            &stage(&cal),
+            RecorderOptions::default(),
+            MaskUpdates::default(),
+        )
+        .unwrap_err();
+        assert!(e.to_string().contains(&file.display().to_string()), "{e}");
     }
 }
