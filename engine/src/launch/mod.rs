@@ -486,6 +486,24 @@ impl Launch {
             rig,
         };
         if let Some(dir) = &spec.takes {
+            // Takes are started from the UI: without one, nothing could start them.
+            let rig_outputs: &[crate::rig::outputs::OutputSettings] = if spec.outputs {
+                &launch.rig.file().outputs
+            } else {
+                &[]
+            };
+            let has_ui = rig_outputs
+                .iter()
+                .chain(&spec.extra_outputs)
+                .any(|o| matches!(o, crate::rig::outputs::OutputSettings::Ui(_)));
+            if !has_ui {
+                return Err(LaunchError::Options(format!(
+                    "--takes {}: takes are started from the web UI; add --ui (or an \
+                     [[outputs]] kind = \"ui\" to {})",
+                    dir.display(),
+                    launch.rig.path().display()
+                )));
+            }
             launch.takes = Some(crate::recorder::takes::Takes::new(
                 dir,
                 launch.rig.calibration(),
