@@ -6,14 +6,6 @@ mod common;
 
 use std::path::PathBuf;
 
-/// The browser: `OCELLUS_CHROMIUM`, else Debian's `/usr/bin/chromium`.
-fn chromium() -> Option<PathBuf> {
-    std::env::var_os("OCELLUS_CHROMIUM")
-        .map(PathBuf::from)
-        .or_else(|| Some(PathBuf::from("/usr/bin/chromium")))
-        .filter(|p| p.exists())
-}
-
 #[test]
 #[cfg_attr(
     not(python_peers),
@@ -24,12 +16,7 @@ fn the_page_shows_what_the_tracks_topic_says_and_asks_no_other_host() {
     else {
         return;
     };
-    let Some(browser) = chromium() else {
-        let why = "no chromium (apt-get install chromium, or set OCELLUS_CHROMIUM)";
-        if std::env::var(common::REQUIRE_PYTHON_PEERS_ENV).as_deref() == Ok("1") {
-            panic!("ui_browser: {why}");
-        }
-        eprintln!("SKIPPED ui_browser: {why}");
+    let Some(browser) = common::chromium("ui_browser") else {
         return;
     };
     // Screenshots stay in the build directory for a person to look at.

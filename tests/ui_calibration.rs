@@ -9,14 +9,6 @@ use std::path::PathBuf;
 
 use serde_json::Value;
 
-/// The browser: `OCELLUS_CHROMIUM`, else Debian's `/usr/bin/chromium`.
-fn chromium() -> Option<PathBuf> {
-    std::env::var_os("OCELLUS_CHROMIUM")
-        .map(PathBuf::from)
-        .or_else(|| Some(PathBuf::from("/usr/bin/chromium")))
-        .filter(|p| p.exists())
-}
-
 fn u(v: &Value) -> u64 {
     v.as_u64().unwrap_or_else(|| panic!("not a count: {v}"))
 }
@@ -30,12 +22,7 @@ fn the_calibration_view_fills_in_and_ends_with_the_files_result() {
     let Some(python) = common::python_peer("ui_calibration", &["playwright", "toml"]) else {
         return;
     };
-    let Some(browser) = chromium() else {
-        let why = "no chromium (apt-get install chromium, or set OCELLUS_CHROMIUM)";
-        if std::env::var(common::REQUIRE_PYTHON_PEERS_ENV).as_deref() == Ok("1") {
-            panic!("ui_calibration: {why}");
-        }
-        eprintln!("SKIPPED ui_calibration: {why}");
+    let Some(browser) = common::chromium("ui_calibration") else {
         return;
     };
     let dir = tempfile::tempdir().unwrap();

@@ -163,6 +163,24 @@ impl PythonPeer {
     }
 }
 
+/// The browser of the UI tests: `OCELLUS_CHROMIUM`, else Debian's `/usr/bin/chromium`.
+/// Without one, prints a `SKIPPED` line naming `test` and returns `None`, or panics if
+/// [`REQUIRE_PYTHON_PEERS_ENV`] is `1` (as in CI).
+pub fn chromium(test: &str) -> Option<PathBuf> {
+    let found = std::env::var_os("OCELLUS_CHROMIUM")
+        .map(PathBuf::from)
+        .or_else(|| Some(PathBuf::from("/usr/bin/chromium")))
+        .filter(|p| p.exists());
+    if found.is_none() {
+        let why = "no chromium (apt-get install chromium, or set OCELLUS_CHROMIUM)";
+        if std::env::var(REQUIRE_PYTHON_PEERS_ENV).as_deref() == Ok("1") {
+            panic!("{test}: {why}");
+        }
+        eprintln!("SKIPPED {test}: {why}");
+    }
+    found
+}
+
 /// The path of a script in `tests/python/`.
 pub fn python_script(name: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))

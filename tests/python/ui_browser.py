@@ -31,6 +31,9 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "..", "examples
 import iceoryx2 as iox2  # noqa: E402
 from print_tracks import MAGIC, TracksMessage  # noqa: E402
 
+sys.path.insert(0, os.path.dirname(__file__))
+from ui_common import launch_chromium, wait_for_url  # noqa: E402
+
 
 def subscribe(prefix, seen, stop, errors):
     """Records each tracks message: frame -> (marker IDs, body IDs)."""
@@ -100,22 +103,11 @@ def main():
          "--rig-dir", rig_dir, "--summary", summary, "--takes", takes_dir],
         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
     )
-    url = None
     stderr_lines = []
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < 60:
-        line = demo.stderr.readline()
-        if not line:
-            break
-        stderr_lines.append(line)
-        m = re.search(r"web UI at (\S+)", line)
-        if m:
-            url = m.group(1)
-            break
+    url = wait_for_url(demo, stderr_lines)
     if url is None:
         print(json.dumps({"error": "no URL printed", "stderr": stderr_lines}))
         return 1
-    threading.Thread(target=lambda: stderr_lines.extend(demo.stderr), daemon=True).start()
 
     rig = toml.load(os.path.join(rig_dir, "rig.toml"))
     body_names = {i + 1: b["name"] for i, b in enumerate(rig.get("rigid_bodies", []))}
@@ -127,10 +119,7 @@ def main():
     result = {"url": url}
     requests, sockets, console = [], [], []
     with sync_playwright() as p:
-        browser = p.chromium.launch(
-            executable_path=a.chromium,
-            args=["--no-sandbox", "--enable-unsafe-swiftshader", "--use-angle=swiftshader"],
-        )
+        browser = launch_chromium(p, a.chromium)
         page = browser.new_page(viewport={"width": 1280, "height": 800})
         page.on("request", lambda r: requests.append(r.url))
         page.on("websocket", lambda w: sockets.append(w.url))

@@ -22,6 +22,9 @@ import time
 import toml
 from playwright.sync_api import sync_playwright
 
+sys.path.insert(0, os.path.dirname(__file__))
+from ui_common import launch_chromium, wait_for_url  # noqa: E402
+
 
 def console_counts(stdout):
     """The collection's counts as the console prints them: samples, and the pair matrix
@@ -66,30 +69,16 @@ def main():
     )
     stdout, stderr = [], []
     threading.Thread(target=lambda: stdout.extend(cmd.stdout), daemon=True).start()
-    url = None
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < 60:
-        line = cmd.stderr.readline()
-        if not line:
-            break
-        stderr.append(line)
-        m = re.search(r"web UI at (\S+)", line)
-        if m:
-            url = m.group(1)
-            break
+    url = wait_for_url(cmd, stderr)
     if url is None:
         cmd.kill()
         print(json.dumps({"error": "no URL printed", "stderr": stderr}))
         return 1
-    threading.Thread(target=lambda: stderr.extend(cmd.stderr), daemon=True).start()
 
     result = {"url": url}
     requests, console, series = [], [], []
     with sync_playwright() as p:
-        browser = p.chromium.launch(
-            executable_path=a.chromium,
-            args=["--no-sandbox", "--enable-unsafe-swiftshader", "--use-angle=swiftshader"],
-        )
+        browser = launch_chromium(p, a.chromium)
         page = browser.new_page(viewport={"width": 1280, "height": 800})
         page.on("request", lambda r: requests.append(r.url))
         page.on("console", lambda m: console.append(m.text))

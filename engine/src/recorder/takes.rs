@@ -461,33 +461,12 @@ impl TakeSlot {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::fusion::pipeline::{CameraMask, PipelineConfig};
+    use crate::fusion::pipeline::CameraMask;
     use crate::recorder::{RecordedSet, SessionRecording};
     use ocellus_capture::detect::Rect;
     use std::sync::atomic::AtomicBool;
 
-    fn calibration() -> Calibration {
-        let c = Calibration {
-            cameras: crate::sim::cameras::demo_cameras(2).unwrap(),
-            metadata: Default::default(),
-        };
-        Calibration::from_toml_str(&c.to_toml_string().unwrap(), "calibration.toml").unwrap()
-    }
-
-    fn stage(cal: &Calibration) -> StageConfig {
-        StageConfig {
-            rig: "takes".into(),
-            cameras: cal.cameras.iter().map(|c| c.name().to_owned()).collect(),
-            period_ns: 10_000_000,
-            tolerance_ns: 2_000_000,
-            deadline_ns: 8_000_000,
-            min_cameras: 2,
-            pipeline: PipelineConfig::default(),
-            warmup_sets: 0,
-            realtime: Default::default(),
-            mask_updates: Default::default(),
-        }
-    }
+    use crate::recorder::tests::{calibration, stage};
 
     /// The fusion thread: a set every 2 ms, the mask changes taken before each as the
     /// stage takes them, until `stop`.

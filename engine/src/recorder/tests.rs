@@ -12,7 +12,7 @@ use crate::fusion::pipeline::PipelineConfig;
 use crate::fusion::stage::StageConfig;
 use crate::wire::{TrackedPoint, TracksMessage};
 
-fn calibration() -> Calibration {
+pub(super) fn calibration() -> Calibration {
     let cams = crate::sim::cameras::demo_cameras(2).unwrap();
     let c = Calibration {
         cameras: cams,
@@ -22,7 +22,7 @@ fn calibration() -> Calibration {
     Calibration::from_toml_str(&c.to_toml_string().unwrap(), "calibration.toml").unwrap()
 }
 
-fn stage(cal: &Calibration) -> StageConfig {
+pub(super) fn stage(cal: &Calibration) -> StageConfig {
     StageConfig {
         rig: "test".into(),
         cameras: cal.cameras.iter().map(|c| c.name().to_owned()).collect(),
