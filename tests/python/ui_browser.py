@@ -153,7 +153,7 @@ def main():
         result["mask_save"] = page.evaluate("() => ocellusState.maskSave")
         try:
             page.wait_for_function(
-                f"() => ocellusState.panes[{json.dumps(first)}].masks === 1", timeout=10000)
+                f"() => (ocellusState.panes[{json.dumps(first)}] || {{}}).masks === 1", timeout=30000)
             result["pane_masks"] = 1
         except Exception as e:
             result["pane_masks"] = str(e)
@@ -202,6 +202,10 @@ def main():
         while True:
             time.sleep(0.5)
             panes_after = page.evaluate("() => ocellusState.panes")
+            # A pane that had no frame yet starts being watched at its first one.
+            for n in state["cameras"]:
+                if not panes_before.get(n) and panes_after.get(n):
+                    panes_before[n] = panes_after[n]
             grown = all(
                 panes_before.get(n) and panes_after.get(n)
                 and panes_after[n]["updates"] >= panes_before[n]["updates"] + 3
@@ -219,6 +223,16 @@ def main():
         time.sleep(3.0)
         after = page.evaluate("ocellusState.updates")
         result["updates_while_stuck"] = after - before
+        # Until the server has counted the stuck client's lost updates (the kernel's
+        # socket buffers take a while to fill on a loaded machine).
+        t_stuck = time.monotonic()
+        try:
+            page.wait_for_function(
+                "() => ocellusState.outputs.some((o) => o.kind === 'ui' && o.send_errors > 0)",
+                timeout=30000)
+        except Exception as e:
+            result["stuck_loss_timeout"] = str(e)[:200]
+        result["stuck_loss_seen_s"] = round(time.monotonic() - t_stuck, 2)
 
         # Click a marker in the list: its details show.
         page.click("#markers li")

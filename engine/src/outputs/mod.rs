@@ -304,6 +304,8 @@ pub struct LiveOutput {
     pub count: u64,
     /// Clients connected now.
     pub clients: u64,
+    /// Sends that failed or updates a client lost ([`OutputCounters::send_errors`]).
+    pub send_errors: u64,
     /// Frames it did not get from the tracks topic (it fell behind).
     pub missed: u64,
 }
@@ -345,6 +347,7 @@ impl OutputBoard {
             o.max_us = latency.max();
             o.count = latency.len();
             o.clients = counters.clients;
+            o.send_errors = counters.send_errors;
             o.missed = missed;
         }
     }

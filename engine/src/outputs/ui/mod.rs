@@ -1544,13 +1544,14 @@ fn tracks_json(
                 push_json_str(out, &o.name);
                 let _ = write!(
                     out,
-                    "\",\"kind\":\"{}\",\"p50\":{},\"p99\":{},\"max\":{},\"count\":{},\"clients\":{},\"missed\":{}}}",
+                    "\",\"kind\":\"{}\",\"p50\":{},\"p99\":{},\"max\":{},\"count\":{},\"clients\":{},\"send_errors\":{},\"missed\":{}}}",
                     o.kind,
                     o.p50_us,
                     o.p99_us,
                     o.max_us,
                     o.count,
                     o.clients,
+                    o.send_errors,
                     o.missed
                 );
             }
