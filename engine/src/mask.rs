@@ -429,15 +429,9 @@ pub fn run(opts: &MaskOptions) -> Result<MaskReport, MaskError> {
     let mut launch = Launch::start(
         rig,
         &LaunchSpec {
-            exe: opts.exe.clone(),
             iox_prefix: opts.iox_prefix.clone(),
-            record: None,
-            warmup_sets: 0,
-            control: None,
             outputs: false,
-            extra_outputs: Vec::new(),
-            calibration: None,
-            takes: None,
+            ..LaunchSpec::of_exe(opts.exe.clone())
         },
     )
     .map_err(|e| rig_err(e.to_string()))?;

@@ -569,15 +569,8 @@ pub fn run(
     let mut launch = Launch::start_in(
         rig,
         &LaunchSpec {
-            exe: opts.exe.clone(),
-            iox_prefix: None,
-            record: None,
             warmup_sets: crate::live::WARMUP_SETS,
-            control: None,
-            outputs: true,
-            extra_outputs: Vec::new(),
-            calibration: None,
-            takes: None,
+            ..LaunchSpec::of_exe(opts.exe.clone())
         },
         temp_dir,
     )?;

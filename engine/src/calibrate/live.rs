@@ -96,11 +96,7 @@ impl LiveRecording {
         let mut launch = Launch::start(
             rig,
             &LaunchSpec {
-                exe: opts.exe.clone(),
                 iox_prefix: opts.iox_prefix.clone(),
-                record: None,
-                warmup_sets: 0,
-                control: None,
                 outputs: false,
                 extra_outputs: opts
                     .ui
@@ -108,7 +104,7 @@ impl LiveRecording {
                     .map(|u| crate::rig::outputs::OutputSettings::Ui(u.settings.clone()))
                     .collect(),
                 calibration: opts.ui.as_ref().map(|u| u.feed.clone()),
-                takes: None,
+                ..LaunchSpec::of_exe(opts.exe.clone())
             },
         )
         .map_err(|e| live_err(e.to_string()))?;

@@ -232,6 +232,24 @@ pub struct LaunchSpec {
     pub takes: Option<PathBuf>,
 }
 
+impl LaunchSpec {
+    /// The rig as it is, from `exe`: its own prefix and outputs, nothing recorded, no
+    /// warm-up, no control socket, nothing besides; callers change what they need.
+    pub fn of_exe(exe: PathBuf) -> Self {
+        LaunchSpec {
+            exe,
+            iox_prefix: None,
+            record: None,
+            warmup_sets: 0,
+            control: None,
+            outputs: true,
+            extra_outputs: Vec::new(),
+            calibration: None,
+            takes: None,
+        }
+    }
+}
+
 /// The caller's part of a fusion stage run on the calling thread.
 pub trait Hooks {
     /// Called at least once a second; `true` ends the run.

@@ -344,26 +344,15 @@ mod tests {
     use crate::wire::{POSE_PREDICTED, RigidBodyPose};
 
     fn rig() -> RigInfo {
-        RigInfo {
-            name: "t".into(),
-            bodies: vec![Body {
+        RigInfo::of_bodies(
+            "t",
+            100.0,
+            vec![Body {
                 id: 1,
                 name: "cf1".into(),
                 markers_m: vec![[0.05, 0.0, 0.0], [-0.05, 0.0, 0.0], [0.0, 0.05, 0.0]],
             }],
-            rate_hz: 100.0,
-            volume: None,
-            sim_scene: false,
-            cameras: Vec::new(),
-            detector: Default::default(),
-            masks: Vec::new(),
-            path: None,
-            mask_updates: None,
-            calibration: None,
-            takes: None,
-            warmup_sets: 0,
-            board: None,
-        }
+        )
     }
 
     /// A vehicle sending to a socket of the test's, which decodes what arrives.

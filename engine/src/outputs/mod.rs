@@ -176,6 +176,28 @@ pub struct RigInfo {
 }
 
 impl RigInfo {
+    /// A rig of `bodies` at `rate_hz` and nothing else (no cameras, volume, masks, file):
+    /// the outputs' unit tests start from it.
+    #[cfg(test)]
+    pub(crate) fn of_bodies(name: &str, rate_hz: f64, bodies: Vec<Body>) -> Self {
+        RigInfo {
+            name: name.to_owned(),
+            bodies,
+            rate_hz,
+            volume: None,
+            sim_scene: false,
+            cameras: Vec::new(),
+            detector: Default::default(),
+            masks: Vec::new(),
+            path: None,
+            mask_updates: None,
+            calibration: None,
+            takes: None,
+            warmup_sets: 0,
+            board: None,
+        }
+    }
+
     /// The outputs' view of `rig`.
     pub fn of(rig: &Rig) -> Self {
         RigInfo {

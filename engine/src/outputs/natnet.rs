@@ -723,9 +723,10 @@ mod tests {
     use crate::wire::{POINT_TENTATIVE, TrackedPoint};
 
     fn rig() -> RigInfo {
-        RigInfo {
-            name: "t".into(),
-            bodies: vec![
+        RigInfo::of_bodies(
+            "t",
+            100.0,
+            vec![
                 Body {
                     id: 1,
                     name: "cf1".into(),
@@ -737,19 +738,7 @@ mod tests {
                     markers_m: vec![[0.03, 0.0, 0.0], [0.0, -0.03, 0.0], [0.0, 0.0, 0.02]],
                 },
             ],
-            rate_hz: 100.0,
-            volume: None,
-            sim_scene: false,
-            cameras: Vec::new(),
-            detector: Default::default(),
-            masks: Vec::new(),
-            path: None,
-            mask_updates: None,
-            calibration: None,
-            takes: None,
-            warmup_sets: 0,
-            board: None,
-        }
+        )
     }
 
     fn decode(bytes: &[u8]) -> natnet::Message {

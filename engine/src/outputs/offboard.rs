@@ -1159,27 +1159,19 @@ mod tests {
             },
         };
         let rig = RigInfo {
-            name: "t".into(),
-            bodies: vec![Body {
-                id: 1,
-                name: "cf1".into(),
-                markers_m: vec![[0.05, 0.0, 0.0], [-0.05, 0.0, 0.0], [0.0, 0.05, 0.0]],
-            }],
-            rate_hz: 100.0,
             volume: Some(crate::rig::VolumeSettings {
                 min_m: [-1.0, -1.0, 0.0],
                 max_m: [1.0, 1.0, 2.0],
             }),
-            sim_scene: false,
-            cameras: Vec::new(),
-            detector: Default::default(),
-            masks: Vec::new(),
-            path: None,
-            mask_updates: None,
-            calibration: None,
-            takes: None,
-            warmup_sets: 0,
-            board: None,
+            ..RigInfo::of_bodies(
+                "t",
+                100.0,
+                vec![Body {
+                    id: 1,
+                    name: "cf1".into(),
+                    markers_m: vec![[0.05, 0.0, 0.0], [-0.05, 0.0, 0.0], [0.0, 0.05, 0.0]],
+                }],
+            )
         };
         let mut v = OffboardVehicle::open(&settings, &rig).unwrap();
         // Our heartbeat tells the autopilot where we are; it answers.

@@ -327,7 +327,12 @@ impl Takes {
         }
     }
 
-    /// Whether a take records.
+    /// Whether a take records (no copy of its name: the UI asks on every update).
+    pub fn is_recording(&self) -> bool {
+        self.inner.state.lock().is_ok_and(|s| s.active.is_some())
+    }
+
+    /// The take that records, by name.
     pub fn recording(&self) -> Option<String> {
         self.inner
             .state

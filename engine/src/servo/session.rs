@@ -178,15 +178,8 @@ impl Session {
         let mut launch = Launch::start_in(
             g.rig,
             &LaunchSpec {
-                exe: spec.exe.clone(),
                 iox_prefix: Some(prefix),
-                record: None,
-                warmup_sets: 0,
-                control: None,
-                outputs: true,
-                extra_outputs: Vec::new(),
-                calibration: None,
-                takes: None,
+                ..LaunchSpec::of_exe(spec.exe.clone())
             },
             g.temp_dir,
         )?;

@@ -1355,7 +1355,7 @@ fn websocket(mut stream: TcpStream, req: &Request, host: &str, shared: &Shared) 
             return Ok(());
         };
         let v = t.version();
-        let due = t.recording().is_some() && takes_sent.elapsed() >= Duration::from_millis(500);
+        let due = t.is_recording() && takes_sent.elapsed() >= Duration::from_millis(500);
         if takes_seen == Some(v) && !due {
             return Ok(());
         }

@@ -7,24 +7,16 @@ use crate::wire::{RigidBodyPose, TrackedPoint};
 
 fn rig() -> RigInfo {
     RigInfo {
-        name: "lab".into(),
-        bodies: vec![Body {
-            id: 1,
-            name: "wand".into(),
-            markers_m: vec![[0.0, 0.0, 0.0], [0.1, 0.0, 0.0], [0.0, 0.1, 0.0]],
-        }],
-        rate_hz: 100.0,
-        volume: None,
-        sim_scene: false,
         cameras: crate::sim::cameras::demo_cameras(3).unwrap(),
-        detector: Default::default(),
-        masks: Vec::new(),
-        path: None,
-        mask_updates: None,
-        calibration: None,
-        takes: None,
-        warmup_sets: 0,
-        board: None,
+        ..RigInfo::of_bodies(
+            "lab",
+            100.0,
+            vec![Body {
+                id: 1,
+                name: "wand".into(),
+                markers_m: vec![[0.0, 0.0, 0.0], [0.1, 0.0, 0.0], [0.0, 0.1, 0.0]],
+            }],
+        )
     }
 }
 
