@@ -1,6 +1,6 @@
 #!/bin/bash
 # The A/B of docs/LATENCY.md, "The output threads": `ocellus run` on the demo's rig with a
-# NatNet and a VRPN output read by libmotioncapture's clients, under three [realtime]
+# NatNet and a VRPN output read by libmotioncapture's clients, under four [realtime]
 # sections, interleaved ROUNDS times; prints each run's tracks → sent figures.
 #
 #   cargo build --release && pip install -r tests/python/requirements.txt
@@ -41,4 +41,5 @@ for i in $(seq "$rounds"); do
   run "defaults$i" ""
   run "rt$i" "{$RT}"
   run "rt+outputs$i" "{$RT, \"outputs\": {\"priority\": 60}}"
+  run "rt+out+idle$i" "{$RT, \"outputs\": {\"priority\": 60}, \"cpu_latency_us\": 0}"
 done

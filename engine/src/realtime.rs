@@ -118,6 +118,55 @@ pub fn lock_memory(settings: &RealtimeSettings, role: Role) -> Option<Outcome> {
     ))
 }
 
+/// Where the kernel takes CPU wake-up latency requests (PM QoS).
+pub const CPU_LATENCY_PATH: &str = "/dev/cpu_dma_latency";
+
+/// A PM QoS request on the CPUs' wake-up latency, in force while this is alive: the
+/// kernel drops the request when the file is closed, by drop or by the process's end.
+#[derive(Debug)]
+pub struct CpuLatency {
+    _file: std::fs::File,
+}
+
+/// Asks the kernel to keep every CPU's wake-up latency at or below
+/// `realtime.cpu_latency_us` (writing it to [`CPU_LATENCY_PATH`]), if the settings ask;
+/// `None` when they do not. The request holds while the returned guard lives.
+pub fn cpu_latency(
+    settings: &RealtimeSettings,
+    role: Role,
+) -> Option<(Outcome, Option<CpuLatency>)> {
+    let us = settings.cpu_latency_us?;
+    let result = request_cpu_latency(std::path::Path::new(CPU_LATENCY_PATH), us);
+    let (result, guard) = match result {
+        Ok(g) => (Ok(()), Some(g)),
+        Err(e) => (Err(e), None),
+    };
+    Some((
+        Outcome::new(role, "process", "cpu_latency", format!("{us} µs"), result),
+        guard,
+    ))
+}
+
+fn request_cpu_latency(path: &std::path::Path, us: u32) -> Result<CpuLatency, String> {
+    use std::io::Write;
+    let value = i32::try_from(us).map_err(|_| format!("{us} µs does not fit the request"))?;
+    let mut file = std::fs::OpenOptions::new()
+        .write(true)
+        .open(path)
+        .map_err(|e| {
+            let hint = if e.kind() == io::ErrorKind::PermissionDenied {
+                " (the file is root's: run as root, or give the user write access to it)"
+            } else {
+                ""
+            };
+            format!("{}: {e}{hint}", path.display())
+        })?;
+    // The device takes the value as a native 32-bit integer.
+    file.write_all(&value.to_ne_bytes())
+        .map_err(|e| format!("{}: write: {e}", path.display()))?;
+    Ok(CpuLatency { _file: file })
+}
+
 fn mapped_kib() -> Option<u64> {
     status_kib(
         &std::fs::read_to_string("/proc/self/status").ok()?,
@@ -490,6 +539,20 @@ impl RealtimeReport {
 mod tests {
     use super::*;
     use crate::rig::realtime::ThreadSettings;
+
+    #[test]
+    fn a_cpu_latency_request_is_the_value_as_the_kernel_reads_it() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("cpu_dma_latency");
+        std::fs::write(&path, b"").unwrap();
+        let guard = request_cpu_latency(&path, 20).unwrap();
+        assert_eq!(std::fs::read(&path).unwrap(), 20i32.to_ne_bytes());
+        drop(guard);
+        // No device: refused, naming the file; the settings' absence asks nothing.
+        let e = request_cpu_latency(&dir.path().join("none"), 0).unwrap_err();
+        assert!(e.contains("none"), "{e}");
+        assert!(cpu_latency(&RealtimeSettings::default(), Role::Fusion).is_none());
+    }
 
     #[test]
     fn cpu_lists_parse() {

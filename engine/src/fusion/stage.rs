@@ -332,6 +332,12 @@ where
         Role::Fusion,
         "fusion",
     ));
+    // Held until the stage ends (the kernel drops the request with the process too).
+    let _cpu_latency =
+        crate::realtime::cpu_latency(&stage.realtime, Role::Fusion).and_then(|(outcome, guard)| {
+            realtime.push(outcome);
+            guard
+        });
     crate::realtime::log(&realtime);
     let (workers, worker_outcomes) = detection_workers(&stage.realtime, stage.cameras.len())?;
     let node = create_node::<S>(config)?;

@@ -21,6 +21,10 @@ pub const MAX_PREFAULT_STACK_KIB: u32 = 1024;
 /// Longest timer slack accepted, ns (Linux's default is 50 µs).
 pub const MAX_TIMER_SLACK_NS: u64 = 1_000_000;
 
+/// Longest CPU wake-up latency a rig may ask for, µs (the kernel's own default is
+/// 2 000 000 000 µs: no constraint).
+pub const MAX_CPU_LATENCY_US: u32 = 1_000_000;
+
 /// Highest CPU number accepted (the kernel's `CPU_SETSIZE`).
 pub const MAX_CPU: usize = 1023;
 
@@ -110,6 +114,14 @@ pub struct RealtimeSettings {
     /// Timer slack of the hot threads, ns (`PR_SET_TIMERSLACK`; Linux's default is
     /// 50 000): how late a timed wait may wake. Default 1000; 0 keeps the system's.
     pub timer_slack_ns: u64,
+    /// The longest wake-up latency the CPUs may have while the run lasts, µs: a PM QoS
+    /// request written to `/dev/cpu_dma_latency` and held by the fusion process (the
+    /// kernel drops it when that process ends, however it ends). `0` keeps every idle
+    /// CPU polling instead of sleeping, so that a thread woken by another (an output
+    /// woken by fusion's publish, fusion by a camera's frame) runs at once; it costs a
+    /// busy CPU's power. Default none: the system's idle states. Needs root (the file
+    /// is root's).
+    pub cpu_latency_us: Option<u32>,
     /// The capture processes' frame loops.
     pub capture: ThreadSettings,
     /// The fusion thread and its detection workers.
@@ -128,6 +140,7 @@ impl Default for RealtimeSettings {
             lock_memory: false,
             prefault_stack_kib: default_prefault_stack_kib(),
             timer_slack_ns: default_timer_slack_ns(),
+            cpu_latency_us: None,
             capture: ThreadSettings::default(),
             fusion: ThreadSettings::default(),
             servo: ThreadSettings::default(),
@@ -171,6 +184,17 @@ impl RealtimeSettings {
                 "realtime.timer_slack_ns",
                 self.timer_slack_ns.to_string(),
                 format!("must be at most {MAX_TIMER_SLACK_NS} ns (0 keeps the system's)"),
+            ));
+        }
+        if let Some(us) = self.cpu_latency_us
+            && us > MAX_CPU_LATENCY_US
+        {
+            return Err(SettingError::new(
+                "realtime.cpu_latency_us",
+                us.to_string(),
+                format!(
+                    "must be at most {MAX_CPU_LATENCY_US} µs (leave it out for the system's idle states)"
+                ),
             ));
         }
         for role in Role::ALL {
@@ -222,6 +246,7 @@ mod tests {
         assert_eq!(s.timer_slack_ns, 1000);
         assert_eq!(s.prefault_stack_kib, 256);
         assert!(!s.lock_memory);
+        assert_eq!(s.cpu_latency_us, None);
         for r in Role::ALL {
             assert_eq!(s.thread(r), &ThreadSettings::default());
         }
@@ -231,11 +256,13 @@ mod tests {
     fn a_full_section_parses() {
         let s = parse(
             "policy = \"rr\"\nlock_memory = true\nprefault_stack_kib = 512\ntimer_slack_ns = 1\n\
+             cpu_latency_us = 0\n\
              [capture]\npriority = 80\ncpus = [1]\n[fusion]\npriority = 70\ncpus = [0, 1]\n\
              [servo]\npriority = 90\n[outputs]\npriority = 60\ncpus = [0]\n",
         )
         .unwrap();
         assert_eq!(s.policy, Policy::Rr);
+        assert_eq!(s.cpu_latency_us, Some(0));
         assert_eq!(s.capture.priority, Some(80));
         assert_eq!(s.fusion.cpus.as_deref(), Some(&[0, 1][..]));
         assert_eq!(s.servo.cpus, None);
@@ -254,6 +281,7 @@ mod tests {
             ("[capture]\ncpus = [5000]", "realtime.capture.cpus"),
             ("timer_slack_ns = 2000000", "realtime.timer_slack_ns"),
             ("prefault_stack_kib = 4096", "realtime.prefault_stack_kib"),
+            ("cpu_latency_us = 2000000", "realtime.cpu_latency_us"),
         ] {
             let e = parse(text).unwrap_err();
             assert!(e.starts_with(field), "{text}: {e}");
