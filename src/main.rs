@@ -241,6 +241,18 @@ enum Command {
         #[command(subcommand)]
         servo: ServoCommand,
     },
+    /// Lists the cameras this machine sees (V4L2 with the `v4l` feature, GenICam / GigE
+    /// Vision with `genicam`) and what each offers; with --write-rig, adds a starting
+    /// `[[cameras]]` block for each GenICam camera to a rig (docs/CAMERAS.md).
+    Cameras {
+        /// Add a block per GenICam camera to this rig file (comments kept, atomic; the
+        /// result must load, so its calibration must name the cameras).
+        #[arg(long)]
+        write_rig: Option<PathBuf>,
+        /// Names for the written cameras, in the order listed (default `cam_<serial>`).
+        #[arg(long, value_delimiter = ',')]
+        names: Vec<String>,
+    },
     /// Checks a rig's [realtime] settings on this machine as this user: applies each
     /// role's (capture, fusion, servo) on a thread of its own and lock_memory, and says
     /// which took and why not; exits 1 if any was refused (docs/LATENCY.md).
@@ -1108,6 +1120,9 @@ fn cli_main() -> Result<()> {
                 report.latency_ns.max() as f64 / 1e3,
                 report.end
             );
+            if let Some(s) = &report.source {
+                eline!("camera {}: {s}", opts.camera);
+            }
             if let (Some(r), Some(path)) = (&report.recording, &opts.record) {
                 let (p50, p99) = report.record_call_ns.as_ref().map_or((0, 0), |h| {
                     (h.value_at_quantile(0.5), h.value_at_quantile(0.99))
@@ -1134,6 +1149,7 @@ fn cli_main() -> Result<()> {
             }
             Ok(())
         }
+        Command::Cameras { write_rig, names } => cameras(write_rig.as_deref(), &names),
         Command::Realtime { rig } => {
             let rig = ocellus_engine::rig::Rig::load(&rig)?;
             let outcomes = ocellus_engine::realtime::check(&rig.file().realtime);
@@ -1598,4 +1614,104 @@ fn demo_outputs(
         outputs.push(OutputSettings::Ros2(s));
     }
     outputs
+}
+
+/// `ocellus cameras`: what this machine sees; with `write_rig`, a block per GenICam camera.
+fn cameras(write_rig: Option<&std::path::Path>, names: &[String]) -> anyhow::Result<()> {
+    // A closed pipe (`ocellus cameras | head`) ends the listing, not the process.
+    macro_rules! outln {
+        ($($t:tt)*) => {{
+            use std::io::Write as _;
+            let _ = writeln!(std::io::stdout(), $($t)*);
+        }};
+    }
+    #[allow(unused_macros)]
+    macro_rules! outp {
+        ($($t:tt)*) => {{
+            use std::io::Write as _;
+            let _ = write!(std::io::stdout(), $($t)*);
+        }};
+    }
+    #[cfg(feature = "v4l")]
+    {
+        let v4l = ocellus_capture::v4l2::enumerate();
+        outln!("V4L2: {} camera(s)", v4l.len());
+        for c in v4l {
+            match c {
+                Ok(c) => outp!("{c}"),
+                Err(e) => outln!("  {e}"),
+            }
+        }
+    }
+    #[cfg(not(feature = "v4l"))]
+    outln!("V4L2: not in this build (`--features v4l`, needs libclang-dev)");
+    #[cfg(feature = "genicam")]
+    {
+        let found = ocellus_capture::genicam::enumerate::enumerate();
+        outln!("GenICam: {} camera(s)", found.len());
+        for c in &found {
+            outp!("{c}");
+        }
+        if let Some(path) = write_rig {
+            if found.is_empty() {
+                anyhow::bail!(
+                    "no GenICam camera found: nothing written to {}",
+                    path.display()
+                );
+            }
+            if !names.is_empty() && names.len() != found.len() {
+                anyhow::bail!(
+                    "--names gives {} name(s) for {} camera(s)",
+                    names.len(),
+                    found.len()
+                );
+            }
+            let original = ocellus_files::read_bounded(path, ocellus_files::MAX_CONFIG_BYTES)
+                .with_context(|| format!("{}", path.display()))?;
+            let mut text = original.clone();
+            if !text.ends_with('\n') {
+                text.push('\n');
+            }
+            for (i, c) in found.iter().enumerate() {
+                let name = names.get(i).cloned().unwrap_or_else(|| {
+                    let serial: String = c
+                        .serial
+                        .chars()
+                        .map(|ch| {
+                            if ch.is_ascii_alphanumeric() {
+                                ch.to_ascii_lowercase()
+                            } else {
+                                '_'
+                            }
+                        })
+                        .collect();
+                    format!("cam_{serial}")
+                });
+                text.push('\n');
+                text.push_str(&c.rig_block(&name));
+            }
+            ocellus_engine::rig::edit::replace(path, &original, &text)
+                .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+            outln!(
+                "wrote {} camera block(s) to {}",
+                found.len(),
+                path.display()
+            );
+        }
+    }
+    #[cfg(not(feature = "genicam"))]
+    {
+        outln!(
+            "GenICam: not in this build (`--features genicam`, needs libaravis-dev and \
+             libusb-1.0-0-dev)"
+        );
+        if let Some(path) = write_rig {
+            anyhow::bail!(
+                "--write-rig {}: this build has no GenICam support",
+                path.display()
+            );
+        }
+        let _ = names;
+    }
+    Ok(())
 }

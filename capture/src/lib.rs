@@ -9,6 +9,7 @@ pub mod chessboard;
 pub mod detect;
 pub mod frame_dir;
 pub mod frame_recorder;
+pub mod genicam;
 pub mod image;
 pub mod ipc;
 pub mod recording;

@@ -69,6 +69,12 @@ pub trait FrameSource: Send {
     /// bytes, rows `stride` apart) into `out`. `Ok(None)` when the source has ended (a
     /// replay at its end); an error when the camera is gone.
     fn next_frame(&mut self, out: &mut [u8]) -> Result<Option<FrameInfo>, SourceError>;
+
+    /// What the source itself counted, for the capture process's report (a camera's
+    /// incomplete frames, lost packets, clock mapping); `None` when it has nothing to add.
+    fn summary(&self) -> Option<String> {
+        None
+    }
 }
 
 /// A common trigger: every camera exposes at `start_ns + k · period_ns + offset_ns`
@@ -90,6 +96,20 @@ impl TriggerSchedule {
             + i128::from(k) * i128::from(self.period_ns)
             + i128::from(self.offset_ns);
         t.clamp(0, i128::from(u64::MAX)) as u64
+    }
+
+    /// A camera's measured offset from this common trigger: `stamp − (start + k ·
+    /// period)` for the nearest `k`, in `(−period/2, period/2]` (0 without a period).
+    pub fn measured_offset_ns(&self, exposure_mid_ns: u64) -> i64 {
+        if self.period_ns == 0 {
+            return 0;
+        }
+        let p = i128::from(self.period_ns);
+        let mut r = (i128::from(exposure_mid_ns) - i128::from(self.start_ns)).rem_euclid(p);
+        if r > p / 2 {
+            r -= p;
+        }
+        r as i64
     }
 
     /// The first trigger index whose mid-exposure is at or after `now_ns`.

@@ -98,6 +98,9 @@ pub struct CaptureReport {
     /// What became of the rig's `[realtime]` capture settings (and `lock_memory`) in this
     /// process.
     pub realtime: Vec<crate::realtime::Outcome>,
+    /// What the source itself counted ([`FrameSource::summary`]: a GenICam camera's
+    /// incomplete frames, lost packets, clock mapping).
+    pub source: Option<String>,
 }
 
 /// Errors of the capture process; each names the camera.
@@ -150,7 +153,10 @@ const LATENCY_MAX_NS: u64 = 10_000_000_000;
 pub fn preflight(rig: &Rig, cameras: &[String], config: &Config) -> Result<(), CaptureError> {
     for name in cameras {
         let camera = rig.camera(name)?;
-        if matches!(camera.settings.source, SourceSettings::Replay(_)) {
+        // A GenICam camera in a build without Aravis: refused now, not restarted forever.
+        let unsupported = matches!(camera.settings.source, SourceSettings::Genicam(_))
+            && !cfg!(feature = "genicam");
+        if unsupported || matches!(camera.settings.source, SourceSettings::Replay(_)) {
             drop(open_source(rig, &camera, config)?);
         }
     }
@@ -245,6 +251,33 @@ pub fn open_source(
                 .map_err(|e| open_err(e.to_string()))?;
             Ok(Box::new(source))
         }
+        #[cfg(feature = "genicam")]
+        SourceSettings::Genicam(g) => {
+            let mut config = (**g).clone();
+            // The rig's exposure for the camera unless the source table sets its own;
+            // the trigger grid for the software trigger and the offsets.
+            if config.exposure_us.is_none() {
+                config.exposure_us = Some(camera.exposure_ns as f64 / 1000.0);
+            }
+            config.schedule = Some(rig.schedule(camera));
+            let source =
+                ocellus_capture::genicam::GenicamSource::open(&name, config).map_err(|e| {
+                    CaptureError::OpenSource {
+                        camera: name.clone(),
+                        kind: "genicam",
+                        reason: e.to_string(),
+                    }
+                })?;
+            Ok(Box::new(source))
+        }
+        #[cfg(not(feature = "genicam"))]
+        SourceSettings::Genicam(_) => Err(CaptureError::OpenSource {
+            camera: name,
+            kind: "genicam",
+            reason: "this build has no GenICam support: rebuild with `--features genicam` \
+                     (needs libaravis-dev and libusb-1.0-0-dev; docs/CAMERAS.md)"
+                .to_owned(),
+        }),
         #[cfg(not(feature = "v4l"))]
         SourceSettings::V4l2(_) => Err(CaptureError::OpenSource {
             camera: name,
@@ -343,11 +376,15 @@ pub fn run(opts: &CaptureOptions) -> Result<CaptureReport, CaptureError> {
                 end = Some(CaptureEnd::SourceEnded);
                 break;
             }
-            Err(source) => {
+            Err(error) => {
+                // What the source counted is in the log before the process ends.
+                if let Some(s) = source.summary() {
+                    tracing::info!(camera = %opts.camera, "{s}");
+                }
                 return Err(CaptureError::Source {
                     camera: opts.camera.clone(),
                     frames,
-                    source,
+                    source: error,
                 });
             }
         };
@@ -406,6 +443,7 @@ pub fn run(opts: &CaptureOptions) -> Result<CaptureReport, CaptureError> {
     // Leave the domain; if this was its last process (the launcher was killed and could
     // not clean up), also remove the domain's node counter, which no node owns.
     drop(publisher);
+    let source_summary = source.summary();
     // The source may hold a node of its own (a synthetic camera rendering the sim world
     // subscribes to it): gone too, or the domain never looks idle to anyone.
     drop(source);
@@ -448,6 +486,7 @@ pub fn run(opts: &CaptureOptions) -> Result<CaptureReport, CaptureError> {
         recording,
         record_call_ns,
         realtime,
+        source: source_summary,
     })
 }
 

@@ -163,15 +163,7 @@ impl SequenceUnwrapper {
 /// period)` for the nearest `k`, in `(−period/2, period/2]`. A camera exactly on its
 /// schedule reports the schedule's own `offset_ns` (if that is within half a period).
 pub fn measured_trigger_offset_ns(schedule: &TriggerSchedule, exposure_mid_ns: u64) -> i64 {
-    if schedule.period_ns == 0 {
-        return 0;
-    }
-    let p = i128::from(schedule.period_ns);
-    let mut r = (i128::from(exposure_mid_ns) - i128::from(schedule.start_ns)).rem_euclid(p);
-    if r > p / 2 {
-        r -= p;
-    }
-    r as i64
+    schedule.measured_offset_ns(exposure_mid_ns)
 }
 
 #[cfg(test)]

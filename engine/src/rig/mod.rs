@@ -587,6 +587,9 @@ pub enum SourceSettings {
     /// A V4L2 device. The table is handed as is to the V4L2 source, which reads its own
     /// settings from it (device, format, resolution, …).
     V4l2(toml::Table),
+    /// A GenICam camera (GigE Vision, USB3 Vision) through Aravis (the `genicam`
+    /// feature; docs/CAMERAS.md). Parsed and checked in every build.
+    Genicam(Box<ocellus_capture::genicam::GenicamConfig>),
 }
 
 /// Settings of a synthetic camera.
@@ -976,6 +979,10 @@ impl Rig {
                 }
             }
             SourceSettings::V4l2(_) => {}
+            SourceSettings::Genicam(g) => {
+                g.validate(&cam.name)
+                    .map_err(|e| self.invalid(format!("cameras[{i}].source"), &g.device, e))?;
+            }
         }
         Ok(())
     }
