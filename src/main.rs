@@ -1616,7 +1616,7 @@ fn demo_outputs(
     outputs
 }
 
-/// `ocellus cameras`: what this machine sees; with `write_rig`, a block per GenICam camera.
+/// `ocellus cameras`: what this machine sees; with `write_rig`, a block per camera.
 fn cameras(write_rig: Option<&std::path::Path>, names: &[String]) -> anyhow::Result<()> {
     // A closed pipe (`ocellus cameras | head`) ends the listing, not the process.
     macro_rules! outln {
@@ -1625,20 +1625,41 @@ fn cameras(write_rig: Option<&std::path::Path>, names: &[String]) -> anyhow::Res
             let _ = writeln!(std::io::stdout(), $($t)*);
         }};
     }
-    #[allow(unused_macros)]
-    macro_rules! outp {
-        ($($t:tt)*) => {{
-            use std::io::Write as _;
-            let _ = write!(std::io::stdout(), $($t)*);
-        }};
-    }
+    #[cfg_attr(
+        not(any(feature = "v4l", feature = "genicam")),
+        allow(unused_variables)
+    )]
+    let clean = |s: &str| -> String {
+        s.chars()
+            .map(|c| {
+                if c.is_ascii_alphanumeric() {
+                    c.to_ascii_lowercase()
+                } else {
+                    '_'
+                }
+            })
+            .collect()
+    };
+    // (default name, block) of every camera a block can be written for, in listed order.
+    #[cfg_attr(not(any(feature = "v4l", feature = "genicam")), allow(unused_mut))]
+    let mut blocks: Vec<(String, String)> = Vec::new();
     #[cfg(feature = "v4l")]
     {
         let v4l = ocellus_capture::v4l2::enumerate();
         outln!("V4L2: {} camera(s)", v4l.len());
         for c in v4l {
             match c {
-                Ok(c) => outp!("{c}"),
+                Ok(c) => {
+                    outln!("{}", c.to_string().trim_end());
+                    let name = format!(
+                        "cam_{}",
+                        clean(&c.path.file_name().unwrap_or_default().to_string_lossy())
+                    );
+                    match c.rig_block(&name) {
+                        Some(b) => blocks.push((name, b)),
+                        None => outln!("    (no format Ocellus reads: no rig block)"),
+                    }
+                }
                 Err(e) => outln!("  {e}"),
             }
         }
@@ -1650,68 +1671,52 @@ fn cameras(write_rig: Option<&std::path::Path>, names: &[String]) -> anyhow::Res
         let found = ocellus_capture::genicam::enumerate::enumerate();
         outln!("GenICam: {} camera(s)", found.len());
         for c in &found {
-            outp!("{c}");
-        }
-        if let Some(path) = write_rig {
-            if found.is_empty() {
-                anyhow::bail!(
-                    "no GenICam camera found: nothing written to {}",
-                    path.display()
-                );
-            }
-            if !names.is_empty() && names.len() != found.len() {
-                anyhow::bail!(
-                    "--names gives {} name(s) for {} camera(s)",
-                    names.len(),
-                    found.len()
-                );
-            }
-            let original = ocellus_files::read_bounded(path, ocellus_files::MAX_CONFIG_BYTES)
-                .with_context(|| format!("{}", path.display()))?;
-            let mut text = original.clone();
-            if !text.ends_with('\n') {
-                text.push('\n');
-            }
-            for (i, c) in found.iter().enumerate() {
-                let name = names.get(i).cloned().unwrap_or_else(|| {
-                    let serial: String = c
-                        .serial
-                        .chars()
-                        .map(|ch| {
-                            if ch.is_ascii_alphanumeric() {
-                                ch.to_ascii_lowercase()
-                            } else {
-                                '_'
-                            }
-                        })
-                        .collect();
-                    format!("cam_{serial}")
-                });
-                text.push('\n');
-                text.push_str(&c.rig_block(&name));
-            }
-            ocellus_engine::rig::edit::replace(path, &original, &text)
-                .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
-            outln!(
-                "wrote {} camera block(s) to {}",
-                found.len(),
-                path.display()
-            );
+            outln!("{}", c.to_string().trim_end());
+            let name = format!("cam_{}", clean(&c.serial));
+            blocks.push((name.clone(), c.rig_block(&name)));
         }
     }
     #[cfg(not(feature = "genicam"))]
-    {
-        outln!(
-            "GenICam: not in this build (`--features genicam`, needs libaravis-dev and \
-             libusb-1.0-0-dev)"
-        );
-        if let Some(path) = write_rig {
-            anyhow::bail!(
-                "--write-rig {}: this build has no GenICam support",
-                path.display()
-            );
-        }
-        let _ = names;
+    outln!(
+        "GenICam: not in this build (`--features genicam`, needs libaravis-dev and \
+         libusb-1.0-0-dev)"
+    );
+    let Some(path) = write_rig else {
+        return Ok(());
+    };
+    if blocks.is_empty() {
+        anyhow::bail!("no camera to write: nothing written to {}", path.display());
     }
+    if !names.is_empty() && names.len() != blocks.len() {
+        anyhow::bail!(
+            "--names gives {} name(s) for {} camera(s)",
+            names.len(),
+            blocks.len()
+        );
+    }
+    let original = ocellus_files::read_bounded(path, ocellus_files::MAX_CONFIG_BYTES)
+        .with_context(|| format!("{}", path.display()))?;
+    let mut text = original.clone();
+    if !text.ends_with('\n') {
+        text.push('\n');
+    }
+    for (i, (default, block)) in blocks.iter().enumerate() {
+        text.push('\n');
+        match names.get(i) {
+            Some(n) => text.push_str(&block.replacen(
+                &format!("name = \"{default}\""),
+                &format!("name = \"{}\"", n.replace('"', "")),
+                1,
+            )),
+            None => text.push_str(block),
+        }
+    }
+    ocellus_engine::rig::edit::replace(path, &original, &text)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+    outln!(
+        "wrote {} camera block(s) to {}",
+        blocks.len(),
+        path.display()
+    );
     Ok(())
 }

@@ -39,8 +39,12 @@ fn emulator_available() -> bool {
 
 /// The emulator to ourselves (`None`, skipped, where it is not installed).
 fn emulator() -> Option<(std::sync::MutexGuard<'static, ()>, Fake)> {
+    lossy_emulator(&[])
+}
+
+fn lossy_emulator(args: &[&str]) -> Option<(std::sync::MutexGuard<'static, ()>, Fake)> {
     let one = EMULATOR.lock().unwrap_or_else(|e| e.into_inner());
-    emulator_available().then(|| (one, Fake::start()))
+    emulator_available().then(|| (one, Fake::start_with(args)))
 }
 
 /// The emulator, killed when dropped.
@@ -48,8 +52,14 @@ struct Fake(Child);
 
 impl Fake {
     fn start() -> Fake {
+        Fake::start_with(&[])
+    }
+
+    /// With more options (`-r N`: N packets in a thousand lost).
+    fn start_with(args: &[&str]) -> Fake {
         let child = Command::new(FAKE)
             .args(["-i", "127.0.0.1"])
+            .args(args)
             .stdout(Stdio::null())
             .stderr(Stdio::null())
             .spawn()
@@ -220,6 +230,64 @@ fn streams_ten_seconds_at_the_rigs_rate_format_and_settings() {
     assert!(p50 > 0.0 && p99 >= p50 && p99 < 100_000.0, "{report}");
 }
 
+/// `N skipped by the source` and the source's `N incomplete, M lost` of a report.
+fn counts(report: &str) -> (u64, u64, u64) {
+    let before = |key: &str| -> u64 {
+        let i = report
+            .find(key)
+            .unwrap_or_else(|| panic!("{key:?} in {report}"));
+        report[..i]
+            .split_whitespace()
+            .last()
+            .unwrap()
+            .parse()
+            .unwrap()
+    };
+    (
+        before(" skipped by the source"),
+        before(" incomplete"),
+        before(" lost,"),
+    )
+}
+
+#[test]
+fn frames_with_lost_packets_are_counted_and_never_published() {
+    // 3 packets in a thousand lost: about one 320×240 frame in six misses a packet.
+    let Some((_one, _fake)) = lossy_emulator(&["-r", "3"]) else {
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let rig = rig(
+        dir.path(),
+        50.0,
+        &format!("{GV_CAMERA}width = 320\nheight = 240\noffset_x = 0\noffset_y = 0\n"),
+    );
+    let out = ocellus()
+        .args(["capture", "--rig"])
+        .arg(&rig)
+        .args(["--camera", "cam_a", "--frames", "200"])
+        .output()
+        .unwrap();
+    let report = text(&out);
+    assert!(out.status.success(), "{report}");
+    assert!(report.contains("200 frames published"), "{report}");
+    let (skipped, incomplete, lost) = counts(&report);
+    eprintln!("200 frames published, {incomplete} incomplete, {lost} lost, {skipped} skipped");
+    assert!(incomplete >= 5, "{report}");
+    // Each incomplete frame is a gap in what was published, and nothing else is.
+    assert_eq!(skipped, incomplete, "{report}");
+    assert_eq!(lost, incomplete, "{report}");
+    // `packets R resent M missing`: the emulator resends nothing.
+    let i = report.find(" resent ").unwrap() + " resent ".len();
+    let missing: u64 = report[i..]
+        .split_whitespace()
+        .next()
+        .unwrap()
+        .parse()
+        .unwrap();
+    assert!(missing >= incomplete, "{report}");
+}
+
 #[test]
 fn a_software_trigger_gives_one_frame_per_trigger_at_its_time() {
     let Some((_one, _fake)) = emulator() else {
@@ -258,6 +326,19 @@ fn a_software_trigger_gives_one_frame_per_trigger_at_its_time() {
         .collect();
     let (min, mean, max) = (nums[0], nums[1], nums[2]);
     eprintln!("software trigger → exposure: min {min} mean {mean} max {max} ms");
+    let key = "fired after the grid's instant by mean ";
+    let i = report.find(key).unwrap() + key.len();
+    let late: Vec<f64> = report[i..]
+        .split_whitespace()
+        .filter_map(|w| w.parse().ok())
+        .take(2)
+        .collect();
+    eprintln!(
+        "software trigger fired after its instant: mean {} max {} µs",
+        late[0], late[1]
+    );
+    // A trigger goes out on the grid, not a frame late (a sanity bound, not a benchmark).
+    assert!(late[1] < 50_000.0, "{report}");
     assert!(min > -1.0, "{report}");
     assert!(mean < 30.0, "{report}");
     assert!(max < 90.0, "{report}");

@@ -44,9 +44,12 @@ pub const FRAME_TIMEOUT_PERIODS: u32 = 10;
 pub const MIN_FRAME_TIMEOUT: Duration = Duration::from_secs(1);
 /// This many incomplete frames in a row end the source with an error.
 pub const MAX_CONSECUTIVE_BAD_FRAMES: u32 = 50;
-/// How long before a software trigger's instant the frame loop wakes to fire it on time,
-/// ns (it sleeps the rest of the way on a 1 µs timer slack).
+/// How far ahead of the next software trigger's instant the frame loop must be to take
+/// it rather than the one after, ns.
 const TRIGGER_LEAD_NS: u64 = 200_000;
+/// The last stretch before a software trigger's instant is spun, not slept, ns: a sleep
+/// ends a wake-up late (tens to hundreds of µs on a virtual machine), a spin on time.
+const TRIGGER_SPIN_NS: u64 = 150_000;
 
 /// What the camera granted, read back through GenICam after the settings.
 #[derive(Debug, Clone, PartialEq)]
@@ -94,6 +97,9 @@ pub struct GenicamCounters {
     /// Software trigger → the frame's start of exposure on our clock, ns: least, most,
     /// sum (over `frames`): how soon the camera acts on a trigger.
     pub trigger_delay_ns: (i64, i64, i128),
+    /// How late each software trigger went out after its instant on the rig's grid, ns:
+    /// most, sum (over `triggers`).
+    pub fire_late_ns: (u64, u128),
 }
 
 /// A GenICam camera (see the module docs).
@@ -326,13 +332,19 @@ impl GenicamSource {
             .max(self.next_trigger.unwrap_or(0));
         let at = schedule.exposure_mid_ns(k).saturating_sub(half);
         self.next_trigger = Some(k + 1);
-        loop {
-            let now = monotonic_ns();
-            if now >= at {
-                break;
-            }
-            std::thread::sleep(Duration::from_nanos(at - now));
+        let now = monotonic_ns();
+        if at > now + TRIGGER_SPIN_NS {
+            std::thread::sleep(Duration::from_nanos(at - now - TRIGGER_SPIN_NS));
         }
+        let mut now = monotonic_ns();
+        while now < at {
+            std::hint::spin_loop();
+            now = monotonic_ns();
+        }
+        let late = now - at;
+        self.fired_ns = now;
+        let f = &mut self.counters.fire_late_ns;
+        *f = (f.0.max(late), f.1 + u128::from(late));
         self.camera
             .software_trigger()
             .map_err(|e| SourceError::Disconnected {
@@ -340,7 +352,6 @@ impl GenicamSource {
                 reason: format!("TriggerSoftware: {}", e.message()),
             })?;
         self.counters.triggers += 1;
-        self.fired_ns = monotonic_ns();
         Ok(())
     }
 }
@@ -640,6 +651,14 @@ impl FrameSource for GenicamSource {
                 ", {} software triggers ({} without a frame)",
                 c.triggers, c.triggers_without_frame
             ));
+            if c.triggers > 0 {
+                let (max, sum) = c.fire_late_ns;
+                s.push_str(&format!(
+                    ", fired after the grid's instant by mean {:.0} max {:.0} µs",
+                    sum as f64 / c.triggers as f64 / 1e3,
+                    max as f64 / 1e3
+                ));
+            }
             if c.frames > 0 {
                 let (lo, hi, sum) = c.trigger_delay_ns;
                 s.push_str(&format!(

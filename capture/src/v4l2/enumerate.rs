@@ -226,6 +226,74 @@ impl fmt::Display for CameraInfo {
     }
 }
 
+impl CameraInfo {
+    /// A starting `[[cameras]]` block for this camera, named `name`: the first format
+    /// Ocellus reads that the camera itself sends (GREY, then YUYV, MJPG, RGB3), at its
+    /// largest size and that size's fastest rate, published as GRAY8 (RGB3 as RGB24);
+    /// `None` if it offers nothing Ocellus reads.
+    pub fn rig_block(&self, name: &str) -> Option<String> {
+        let order = [
+            CameraPixelFormat::Grey,
+            CameraPixelFormat::Yuyv,
+            CameraPixelFormat::Mjpg,
+            CameraPixelFormat::Rgb3,
+        ];
+        let format = order.iter().find_map(|want| {
+            self.formats
+                .iter()
+                .find(|f| f.supported == Some(*want) && !f.emulated)
+        })?;
+        let pixel = format.supported?;
+        // Largest size; among its rates the fastest (30 Hz when the driver lists none).
+        let (width, height, fps) = format
+            .sizes
+            .iter()
+            .map(|s| match s {
+                SizeInfo::Discrete {
+                    width,
+                    height,
+                    rates,
+                } => {
+                    let fps = rates
+                        .iter()
+                        .map(|r| match r {
+                            RateInfo::Discrete(f) => *f,
+                            RateInfo::Range { max_fps, .. } => *max_fps,
+                        })
+                        .fold(0.0f64, f64::max);
+                    (*width, *height, if fps > 0.0 { fps } else { 30.0 })
+                }
+                SizeInfo::Stepwise {
+                    max_width,
+                    max_height,
+                    ..
+                } => (*max_width, *max_height, 30.0),
+            })
+            .max_by_key(|&(w, h, _)| u64::from(w) * u64::from(h))?;
+        let output = if pixel == CameraPixelFormat::Rgb3 {
+            "rgb24"
+        } else {
+            "gray8"
+        };
+        let code = String::from_utf8_lossy(&pixel.fourcc()).into_owned();
+        Some(format!(
+            "[[cameras]]\nname = \"{name}\"\n[cameras.source]\nkind = \"v4l2\"\n\
+             device = \"{}\"    # {}, {} ({}); a /dev/v4l/by-id/ link survives replugs\n\
+             width = {width}\nheight = {height}\nfps = {}\npixel_format = \"{code}\"\n\
+             output = \"{output}\"\n",
+            self.path
+                .display()
+                .to_string()
+                .replace('\\', "\\\\")
+                .replace('"', "\\\""),
+            self.card.replace('"', "'"),
+            self.driver.replace('"', "'"),
+            self.bus.replace('"', "'"),
+            fps.round().max(1.0) as u32,
+        ))
+    }
+}
+
 /// One device node: `Ok(None)` if it is not a streaming video-capture node (the
 /// metadata nodes UVC cameras also create).
 pub fn query_device(path: &Path) -> std::io::Result<Option<CameraInfo>> {
@@ -259,4 +327,71 @@ pub fn enumerate() -> Vec<Result<CameraInfo, String>> {
             Err(e) => Some(Err(format!("{}: {e}", p.display()))),
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::v4l2::V4l2Config;
+
+    fn format(
+        fourcc: &str,
+        supported: Option<CameraPixelFormat>,
+        sizes: Vec<SizeInfo>,
+    ) -> FormatInfo {
+        FormatInfo {
+            fourcc: fourcc.into(),
+            description: fourcc.into(),
+            compressed: fourcc == "MJPG",
+            emulated: false,
+            supported,
+            sizes,
+        }
+    }
+
+    fn size(width: u32, height: u32, rates: &[f64]) -> SizeInfo {
+        SizeInfo::Discrete {
+            width,
+            height,
+            rates: rates.iter().map(|&f| RateInfo::Discrete(f)).collect(),
+        }
+    }
+
+    #[test]
+    fn a_webcams_block_takes_its_uncompressed_format_at_its_largest_size() {
+        let info = CameraInfo {
+            path: "/dev/video0".into(),
+            card: "HD Webcam \"C270\"".into(),
+            driver: "uvcvideo".into(),
+            bus: "usb-0000:00:14.0-1".into(),
+            formats: vec![
+                format(
+                    "MJPG",
+                    Some(CameraPixelFormat::Mjpg),
+                    vec![size(1920, 1080, &[30.0])],
+                ),
+                format(
+                    "YUYV",
+                    Some(CameraPixelFormat::Yuyv),
+                    vec![size(640, 480, &[30.0, 15.0]), size(1280, 720, &[10.0, 7.5])],
+                ),
+            ],
+        };
+        let block = info.rig_block("cam_a").unwrap();
+        let table: toml::Table = toml::from_str(&block).unwrap();
+        let source = table["cameras"].as_array().unwrap()[0]["source"].clone();
+        let mut source = source.as_table().unwrap().clone();
+        assert_eq!(source.remove("kind").unwrap().as_str(), Some("v4l2"));
+        let config: V4l2Config = source.try_into().unwrap();
+        config.validate("cam_a").unwrap();
+        assert_eq!((config.width, config.height, config.fps), (1280, 720, 10));
+        assert_eq!(config.pixel_format, CameraPixelFormat::Yuyv);
+        assert_eq!(config.device, PathBuf::from("/dev/video0"));
+        // Nothing Ocellus reads: no block.
+        let h264 = CameraInfo {
+            formats: vec![format("H264", None, vec![size(1920, 1080, &[30.0])])],
+            ..info
+        };
+        assert_eq!(h264.rig_block("cam_b"), None);
+    }
 }
