@@ -359,7 +359,72 @@ pub fn background(how: Background) -> Result<(), String> {
     Ok(())
 }
 
+/// Gives `role`'s priority and CPU set to the threads of this process whose name starts
+/// with `prefix`: a library's own threads that do an output's work (RustDDS sends from
+/// its participant thread, not from the caller of `write`).
+pub fn apply_to_threads_named(
+    settings: &RealtimeSettings,
+    role: Role,
+    prefix: &str,
+) -> Vec<Outcome> {
+    let t = settings.thread(role);
+    if t.priority.is_none() && t.cpus.is_none() {
+        return Vec::new();
+    }
+    let Ok(tasks) = std::fs::read_dir("/proc/self/task") else {
+        return Vec::new();
+    };
+    let mut out = Vec::new();
+    for task in tasks.flatten() {
+        let Ok(comm) = std::fs::read_to_string(task.path().join("comm")) else {
+            continue;
+        };
+        let comm = comm.trim_end();
+        let Some(tid) = task
+            .file_name()
+            .to_str()
+            .and_then(|s| s.parse::<i32>().ok())
+        else {
+            continue;
+        };
+        if !comm.starts_with(prefix) {
+            continue;
+        }
+        if let Some(cpus) = &t.cpus {
+            let mut set = CpuSet::new();
+            for &c in cpus {
+                set.set(c);
+            }
+            let result =
+                rustix::thread::sched_setaffinity(rustix::thread::Pid::from_raw(tid), &set)
+                    .map_err(|e| io::Error::from(e).to_string());
+            out.push(Outcome::new(
+                role,
+                comm,
+                "cpus",
+                format!("{cpus:?}"),
+                result,
+            ));
+        }
+        if let Some(p) = t.priority {
+            out.push(Outcome::new(
+                role,
+                comm,
+                "priority",
+                format!("{} {p}", settings.policy.name()),
+                set_priority_of(tid, settings.policy, p),
+            ));
+        }
+    }
+    out
+}
+
 fn set_priority(policy: Policy, priority: u8) -> Result<(), String> {
+    set_priority_of(0, policy, priority)
+}
+
+/// `sched_setscheduler` on thread `tid` of this process (0: the calling thread).
+fn set_priority_of(tid: i32, policy: Policy, priority: u8) -> Result<(), String> {
     let raw = match policy {
         Policy::Fifo => libc::SCHED_FIFO,
         Policy::Rr => libc::SCHED_RR,
@@ -369,9 +434,9 @@ fn set_priority(policy: Policy, priority: u8) -> Result<(), String> {
     };
     // The engine's one scheduling call, not wrapped by rustix.
     // SAFETY: sched_setscheduler(2) reads `param`, a valid local, and changes only the
-    // calling thread's (pid 0's) policy; it touches no memory of ours.
+    // policy of thread `tid` (0: the caller); it touches no memory of ours.
     #[allow(unsafe_code)]
-    let rc = unsafe { libc::sched_setscheduler(0, raw | libc::SCHED_RESET_ON_FORK, &param) };
+    let rc = unsafe { libc::sched_setscheduler(tid, raw | libc::SCHED_RESET_ON_FORK, &param) };
     if rc == 0 {
         return Ok(());
     }
@@ -394,6 +459,8 @@ pub fn check(settings: &RealtimeSettings) -> Vec<Outcome> {
     if out.first().is_some_and(|o| o.applied) {
         let _ = rustix::mm::munlockall();
     }
+    // The request is dropped again with its guard, at the end of this statement.
+    out.extend(cpu_latency(settings, Role::Fusion).map(|(o, _)| o));
     for role in Role::ALL {
         let s = settings.clone();
         let name = "check thread".to_owned();

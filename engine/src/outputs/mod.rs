@@ -494,7 +494,16 @@ impl Outputs {
             let handle = std::thread::Builder::new()
                 .name(thread.clone())
                 .spawn(move || {
-                    let applied = crate::realtime::apply_thread(&realtime, Role::Outputs, &thread);
+                    let mut applied =
+                        crate::realtime::apply_thread(&realtime, Role::Outputs, &thread);
+                    if kind == "ros2" {
+                        // RustDDS sends from its own threads, made with the participant.
+                        applied.extend(crate::realtime::apply_to_threads_named(
+                            &realtime,
+                            Role::Outputs,
+                            "RustDDS",
+                        ));
+                    }
                     crate::realtime::log(&applied);
                     if let Ok(mut all) = outcomes.lock() {
                         all.extend(applied);
