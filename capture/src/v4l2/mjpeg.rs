@@ -241,6 +241,80 @@ mod tests {
         }
     }
 
+    /// Means of 32 × 32 blocks, row-major (RGB: per channel).
+    fn block_means(px: &[u8], width: usize, height: usize, channels: usize) -> Vec<f64> {
+        let mut out = Vec::new();
+        for by in 0..height / 32 {
+            for bx in 0..width / 32 {
+                for ch in 0..channels {
+                    let mut sum = 0u64;
+                    for y in by * 32..(by + 1) * 32 {
+                        for x in bx * 32..(bx + 1) * 32 {
+                            sum += u64::from(px[(y * width + x) * channels + ch]);
+                        }
+                    }
+                    out.push(sum as f64 / 1024.0);
+                }
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn real_camera_frames_decode_with_and_without_their_huffman_tables() {
+        // Real 640×480 4:2:2 JPEGs from a Nokia N70 and a Nintendo 3DS, with the standard
+        // tables UVC cameras assume (tests/data/real-camera-jpeg/README.md), against
+        // OpenCV's decode of the same files.
+        let dir =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/data/real-camera-jpeg");
+        let reference: toml::Table =
+            toml::from_str(&std::fs::read_to_string(dir.join("opencv_block_means.toml")).unwrap())
+                .unwrap();
+        for name in ["iptc.jpg", "sugarshack_frame0.jpg"] {
+            let jpeg = std::fs::read(dir.join(name)).unwrap();
+            let stripped = strip_huffman_tables(&jpeg);
+            assert!(
+                scan_jpeg_header(&jpeg).unwrap().has_huffman_tables,
+                "{name}"
+            );
+            assert!(
+                !scan_jpeg_header(&stripped).unwrap().has_huffman_tables,
+                "{name}"
+            );
+            let want = &reference[name];
+            for (format, key, channels) in [
+                (PixelFormat::Gray8, "gray", 1),
+                (PixelFormat::Rgb24, "rgb", 3),
+            ] {
+                let mut dec = MjpegDecoder::new(640, 480, format, jpeg.len()).unwrap();
+                let mut with = vec![0u8; 640 * 480 * channels];
+                dec.decode(&jpeg, &mut with, 640 * channels).unwrap();
+                let mut without = vec![0u8; 640 * 480 * channels];
+                dec.decode(&stripped, &mut without, 640 * channels).unwrap();
+                // The tables a camera leaves out are the ones the decoder puts back.
+                assert_eq!(with, without, "{name} {key}");
+                let got = block_means(&with, 640, 480, channels);
+                let want: Vec<f64> = want[key]
+                    .as_array()
+                    .unwrap()
+                    .iter()
+                    .map(|v| v.as_float().unwrap())
+                    .collect();
+                assert_eq!(got.len(), want.len(), "{name} {key}");
+                let worst = got
+                    .iter()
+                    .zip(&want)
+                    .map(|(g, w)| (g - w).abs())
+                    .fold(0.0, f64::max);
+                // Two IDCTs and upsamplers: block means agree to well under a grey level.
+                assert!(
+                    worst < 1.0,
+                    "{name} {key}: a block mean is {worst} off OpenCV's"
+                );
+            }
+        }
+    }
+
     #[test]
     fn decodes_rgb_into_tight_and_padded_destinations() {
         let px = quadrant_rgb();
