@@ -19,6 +19,7 @@ pub mod offline;
 pub mod outputs;
 pub mod realtime;
 pub mod recorder;
+pub mod remote;
 pub mod rig;
 pub mod servo;
 pub mod signals;
