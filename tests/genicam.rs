@@ -230,6 +230,19 @@ fn streams_ten_seconds_at_the_rigs_rate_format_and_settings() {
     assert!(p50 > 0.0 && p99 >= p50 && p99 < 100_000.0, "{report}");
 }
 
+/// The first `n` numbers in `report` after `key`.
+fn numbers_after(report: &str, key: &str, n: usize) -> Vec<f64> {
+    let i = report
+        .find(key)
+        .unwrap_or_else(|| panic!("{key:?} in {report}"))
+        + key.len();
+    report[i..]
+        .split_whitespace()
+        .filter_map(|w| w.parse().ok())
+        .take(n)
+        .collect()
+}
+
 /// `N skipped by the source` and the source's `N incomplete, M lost` of a report.
 fn counts(report: &str) -> (u64, u64, u64) {
     let before = |key: &str| -> u64 {
@@ -317,22 +330,10 @@ fn a_software_trigger_gives_one_frame_per_trigger_at_its_time() {
         "{report}"
     );
     // Trigger → start of exposure on our clock: the emulator's 40 ms polling, no more.
-    let key = "trigger → exposure min ";
-    let i = report.find(key).unwrap() + key.len();
-    let nums: Vec<f64> = report[i..]
-        .split_whitespace()
-        .filter_map(|w| w.parse().ok())
-        .take(3)
-        .collect();
+    let nums = numbers_after(&report, "trigger → exposure min ", 3);
     let (min, mean, max) = (nums[0], nums[1], nums[2]);
     eprintln!("software trigger → exposure: min {min} mean {mean} max {max} ms");
-    let key = "fired after the grid's instant by mean ";
-    let i = report.find(key).unwrap() + key.len();
-    let late: Vec<f64> = report[i..]
-        .split_whitespace()
-        .filter_map(|w| w.parse().ok())
-        .take(2)
-        .collect();
+    let late = numbers_after(&report, "fired after the grid's instant by mean ", 2);
     eprintln!(
         "software trigger fired after its instant: mean {} max {} µs",
         late[0], late[1]
